@@ -180,6 +180,15 @@ absl::Status Renderer::resize_targets(std::uint32_t width, std::uint32_t height)
 
 absl::StatusOr<RenderResult> Renderer::render(const GpuScene& scene, const scene::Camera& camera,
                                               const FrameSettings& settings) {
+  RenderResult result;
+  absl::StatusOr<FrameStats> stats = render(scene, camera, settings, result.frame);
+  if (!stats.ok()) return stats.status();
+  result.stats = *std::move(stats);
+  return result;
+}
+
+absl::StatusOr<FrameStats> Renderer::render(const GpuScene& scene, const scene::Camera& camera,
+                                            const FrameSettings& settings, scene::Frame& frame) {
   const Clock::time_point frame_start = Clock::now();
   if (absl::Status valid = scene::validate(camera); !valid.ok()) return valid;
   if (!scene.supports(settings.traversal)) {
@@ -205,8 +214,7 @@ absl::StatusOr<RenderResult> Renderer::render(const GpuScene& scene, const scene
         format_bytes(scene.memory_budget())));
   }
 
-  RenderResult result;
-  FrameStats& stats = result.stats;
+  FrameStats stats;
   stats.pixels = std::uint64_t{camera.width} * camera.height;
   if (absl::Status resized = resize_targets(camera.width, camera.height); !resized.ok()) {
     return resized;
@@ -240,8 +248,7 @@ absl::StatusOr<RenderResult> Renderer::render(const GpuScene& scene, const scene
   // Row 0 of each target is the image's top row (kernels/single_pass.frag), so the targets read
   // back straight into the Frame's arrays.
   const Clock::time_point readback_start = Clock::now();
-  scene::Frame& frame = result.frame;
-  frame = scene::Frame(camera.width, camera.height);
+  frame.resize(camera.width, camera.height);
   glPixelStorei(GL_PACK_ALIGNMENT, 4);
   read_rows(primid_target_.id(), GL_RED_INTEGER, GL_UNSIGNED_INT, camera.width, camera.height,
             sizeof(std::uint32_t), frame.primid.data());
@@ -252,7 +259,7 @@ absl::StatusOr<RenderResult> Renderer::render(const GpuScene& scene, const scene
   if (absl::Status gl = check_gl("reading the frame back"); !gl.ok()) return gl;
   stats.readback_ms = milliseconds_since(readback_start);
   stats.frame_ms = milliseconds_since(frame_start);
-  return result;
+  return stats;
 }
 
 }  // namespace shardcast::gpu

@@ -58,6 +58,11 @@ class Renderer {
   // for a GL failure (named).
   absl::StatusOr<RenderResult> render(const GpuScene& scene, const scene::Camera& camera,
                                       const FrameSettings& settings);
+  // The same into `frame`, whose arrays are reused when it already has the camera's size: a
+  // loop of frames (a service, a benchmark) then touches no fresh memory, whose first-touch
+  // page faults cost a 1024x1024 frame ~40 ms on the 2-core VM, a tenth of its cast.
+  absl::StatusOr<FrameStats> render(const GpuScene& scene, const scene::Camera& camera,
+                                    const FrameSettings& settings, scene::Frame& frame);
 
  private:
   explicit Renderer(std::unique_ptr<EglContext> context);

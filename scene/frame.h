@@ -3,6 +3,7 @@
 // at the top. Every caster (reference, GPU, cluster) fills this one type, so tests compare
 // casters by comparing Frames.
 
+#include <algorithm>
 #include <cstddef>
 #include <cstdint>
 #include <limits>
@@ -28,6 +29,22 @@ struct Frame {
         primid(std::size_t{w} * h, kNoTriangle),
         z(std::size_t{w} * h, std::numeric_limits<float>::infinity()),
         rgb(std::size_t{w} * h, glm::vec3(0.0f)) {}
+
+  // Gives the frame the size w x h, keeping its arrays' memory where it can; the contents are
+  // left as they are (the caller overwrites every pixel or calls clear()).
+  void resize(std::uint32_t w, std::uint32_t h) {
+    width = w;
+    height = h;
+    primid.resize(std::size_t{w} * h);
+    z.resize(std::size_t{w} * h);
+    rgb.resize(std::size_t{w} * h);
+  }
+  // Every pixel a miss.
+  void clear() {
+    std::fill(primid.begin(), primid.end(), kNoTriangle);
+    std::fill(z.begin(), z.end(), std::numeric_limits<float>::infinity());
+    std::fill(rgb.begin(), rgb.end(), glm::vec3(0.0f));
+  }
 
   std::size_t pixel_count() const { return std::size_t{width} * height; }
   std::size_t index(std::uint32_t x, std::uint32_t y) const {

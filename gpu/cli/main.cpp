@@ -136,33 +136,35 @@ int run(const Options& o) {
   if (!warmed.ok()) {
     return fail(kExitFailure, std::string(warmed.message()));
   }
+  // Frames are deterministic: a repeat renders the same pixels, and only its timings differ.
+  scene::Frame frame;
   for (const cli::NamedView& view : *views) {
-    std::optional<gpu::RenderResult> best;
+    std::optional<gpu::FrameStats> best;
     for (int r = 0; r < o.repeat; ++r) {
-      absl::StatusOr<gpu::RenderResult> result =
-          (*renderer)->render(**gpu_scene, view.camera, settings);
-      if (!result.ok()) {
-        return fail(result.status().code() == absl::StatusCode::kInvalidArgument ? kExitUsage
-                                                                                  : kExitFailure,
-                    fmt::format("{}: {}", view.stem, std::string(result.status().message())));
+      absl::StatusOr<gpu::FrameStats> stats =
+          (*renderer)->render(**gpu_scene, view.camera, settings, frame);
+      if (!stats.ok()) {
+        return fail(stats.status().code() == absl::StatusCode::kInvalidArgument ? kExitUsage
+                                                                                 : kExitFailure,
+                    fmt::format("{}: {}", view.stem, std::string(stats.status().message())));
       }
-      if (!best || result->stats.frame_ms < best->stats.frame_ms) best = *std::move(result);
+      if (!best || stats->frame_ms < best->frame_ms) best = *std::move(stats);
     }
     if (!o.out.empty()) {
       for (const auto& [extension, writer] :
            {std::pair{".png", &scene::write_png}, std::pair{".exr", &scene::write_exr}}) {
         const std::filesystem::path path = o.out / (view.stem + extension);
-        if (absl::Status written = writer(path, best->frame); !written.ok()) {
+        if (absl::Status written = writer(path, frame); !written.ok()) {
           return fail(kExitFailure, std::string(written.message()));
         }
       }
     }
     if (o.json) {
-      fmt::print("{}\n", stats_json(view, settings, **gpu_scene, best->stats).dump());
+      fmt::print("{}\n", stats_json(view, settings, **gpu_scene, *best).dump());
     } else {
       spdlog::info("{} {}x{} {} {}: {:.2f} ms, {:.2f} Mrays/s, {} hits", view.stem,
                    view.camera.width, view.camera.height, o.traversal, o.schedule,
-                   best->stats.frame_ms, best->stats.mrays_per_second(), best->stats.hits);
+                   best->frame_ms, best->mrays_per_second(), best->hits);
     }
   }
   return 0;

@@ -64,8 +64,10 @@ absl::StatusOr<std::unique_ptr<EmbreeCaster>> EmbreeCaster::create(const scene::
   return std::unique_ptr<EmbreeCaster>(new EmbreeCaster(std::move(state)));
 }
 
-scene::Frame EmbreeCaster::render(const scene::Camera& camera, unsigned threads) const {
-  scene::Frame frame(camera.width, camera.height);
+void EmbreeCaster::render(const scene::Camera& camera, unsigned threads,
+                          scene::Frame& frame) const {
+  frame.resize(camera.width, camera.height);
+  frame.clear();
   const scene::CameraBasis basis = scene::basis(camera);
   const glm::dvec3 eye = camera.eye - state_->origin;
   constexpr std::uint32_t kTile = 16;
@@ -105,7 +107,6 @@ scene::Frame EmbreeCaster::render(const scene::Camera& camera, unsigned threads)
   for (unsigned t = 1; t < std::max(1u, threads); ++t) pool.emplace_back(work);
   work();
   for (std::thread& thread : pool) thread.join();
-  return frame;
 }
 
 }  // namespace shardcast::bench

@@ -22,7 +22,8 @@ class EmbreeCaster {
   EmbreeCaster& operator=(const EmbreeCaster&) = delete;
 
   // primid (global ids) and Z; RGB is left black (the comparison is about speed).
-  scene::Frame render(const scene::Camera& camera, unsigned threads) const;
+  // Into `frame`, reusing its arrays (as the GPU renderer does, so both pay the same memory).
+  void render(const scene::Camera& camera, unsigned threads, scene::Frame& frame) const;
 
  private:
   struct State;

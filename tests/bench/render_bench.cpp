@@ -151,6 +151,8 @@ int main(int argc, char** argv) {
   }
 
   std::vector<Row> rows;
+  // One frame for every render of every caster: no render pays first-touch page faults.
+  scene::Frame frame;
   for (std::uint32_t size : sizes) {
     std::vector<scene::Frame> references;
     for (int k : views) {
@@ -173,16 +175,14 @@ int main(int argc, char** argv) {
         for (std::size_t v = 0; v < views.size(); ++v) {
           const scene::Camera camera = scene::orbit_camera(box, views[v], size, size);
           double best = 1e300;
-          std::optional<gpu::RenderResult> last;
           for (int r = 0; r < repeats; ++r) {
-            absl::StatusOr<gpu::RenderResult> result =
-                (*renderer)->render(**gpu_scene, camera, settings);
-            if (!result.ok()) return fail(1, result.status());
-            best = std::min(best, result->stats.frame_ms);
-            builder.row.passes = std::max(builder.row.passes, result->stats.passes);
-            last = *std::move(result);
+            absl::StatusOr<gpu::FrameStats> stats =
+                (*renderer)->render(**gpu_scene, camera, settings, frame);
+            if (!stats.ok()) return fail(1, stats.status());
+            best = std::min(best, stats->frame_ms);
+            builder.row.passes = std::max(builder.row.passes, stats->passes);
           }
-          builder.add_view(best, last->frame, references[v]);
+          builder.add_view(best, frame, references[v]);
         }
         rows.push_back(builder.finish(pixels));
       }
@@ -193,10 +193,9 @@ int main(int argc, char** argv) {
       for (std::size_t v = 0; v < views.size(); ++v) {
         const scene::Camera camera = scene::orbit_camera(box, views[v], size, size);
         double best = 1e300;
-        scene::Frame frame;
         for (int r = 0; r < repeats; ++r) {
           const auto start = Clock::now();
-          frame = (*embree)->render(camera, 2);
+          (*embree)->render(camera, 2, frame);
           best = std::min(best, std::chrono::duration<double, std::milli>(Clock::now() - start).count());
         }
         builder.add_view(best, frame, references[v]);

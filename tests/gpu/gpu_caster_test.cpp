@@ -384,5 +384,24 @@ TEST(Output, NoNanAndMissesAreTheConventionsValues) {
   }
 }
 
+// A reused frame keeps nothing of the frame before it: not its size, hits or misses.
+TEST(Output, AReusedFrameEqualsAFreshOne) {
+  const Mesh bunny = load("bunny.ply");
+  const std::unique_ptr<GpuScene> gpu_scene = upload(bunny);
+  ASSERT_NE(gpu_scene, nullptr);
+  Frame reused;
+  for (const auto& [view, size] : {std::pair{0, 96u}, std::pair{9, 64u}, std::pair{20, 80u}}) {
+    const Camera camera = scene::orbit_camera(bunny.bounds(), view, size, size);
+    absl::StatusOr<FrameStats> stats = renderer().render(*gpu_scene, camera, {}, reused);
+    ASSERT_TRUE(stats.ok()) << stats.status();
+    const Frame fresh = render(*gpu_scene, camera, Traversal::kDda);
+    ASSERT_EQ(reused.width, size);
+    ASSERT_EQ(reused.primid.size(), fresh.primid.size());
+    EXPECT_EQ(reused.primid, fresh.primid) << "view " << view;
+    EXPECT_EQ(reused.z, fresh.z) << "view " << view;
+    EXPECT_EQ(reused.rgb, fresh.rgb) << "view " << view;
+  }
+}
+
 }  // namespace
 }  // namespace shardcast::gpu

@@ -7,6 +7,7 @@ add_library(shardcast_scene
   ply_writer.cpp
   generators.cpp
   bsp.cpp
+  ray_routing.cpp
   grid.cpp
   empty_space.cpp
   camera.cpp

@@ -6,6 +6,7 @@
 #include <fmt/format.h>
 
 #include "scene/overlap.h"
+#include "scene/ply.h"
 
 namespace shardcast::scene {
 namespace {
@@ -123,6 +124,59 @@ std::vector<glm::dvec3> representative_points(const Mesh& mesh) {
   points.reserve(mesh.triangle_count());
   for (const glm::uvec3& tri : mesh.triangles) points.push_back(mesh.positions[tri.x]);
   return points;
+}
+
+absl::StatusOr<StreamedBsp> build_bsp_from_ply(const std::filesystem::path& path,
+                                               std::uint32_t cells, std::uint64_t max_points) {
+  if (max_points == 0) return absl::InvalidArgumentError("a BSP needs max_points >= 1");
+  absl::StatusOr<PlyHeaderInfo> header = read_ply_header(path);
+  if (!header.ok()) return header.status();
+  // Every face gives at least one triangle, so the header's face count is a lower bound of
+  // the triangle count, exact for a triangle-only file: the first guess of the stride.
+  auto stride_for = [max_points](std::uint64_t triangles) {
+    return std::max<std::uint64_t>(1, (triangles + max_points - 1) / max_points);
+  };
+  const std::uint64_t first_stride = stride_for(header->face_count);
+
+  StreamedBsp result;
+  Bounds3d root_box;
+  std::vector<glm::dvec3> points;
+  points.reserve(std::min(max_points, header->face_count / first_stride + 1));
+  bool overflowed = false;  // more points at first_stride than max_points: the stride is wrong
+  absl::Status visited = visit_ply_triangles(
+      path, [&](TriangleId id, const glm::dvec3& a, const glm::dvec3& b, const glm::dvec3& c) {
+        root_box.extend(a);
+        root_box.extend(b);
+        root_box.extend(c);
+        ++result.triangle_count;
+        if (!overflowed && id % first_stride == 0) {
+          if (points.size() == max_points) {
+            overflowed = true;
+            points = {};
+          } else {
+            points.push_back(a);
+          }
+        }
+        return true;
+      });
+  if (!visited.ok()) return visited;
+
+  // The stride is right exactly when its points fit: ceil(T / first_stride) <= max_points.
+  if (overflowed) {
+    const std::uint64_t stride = stride_for(result.triangle_count);
+    points.reserve(result.triangle_count / stride + 1);
+    visited = visit_ply_triangles(path, [&](TriangleId id, const glm::dvec3& a,
+                                            const glm::dvec3&, const glm::dvec3&) {
+      if (id % stride == 0) points.push_back(a);
+      return true;
+    });
+    if (!visited.ok()) return visited;
+  }
+  result.points_used = points.size();
+  absl::StatusOr<BspTree> tree = build_bsp(points, root_box, cells);
+  if (!tree.ok()) return tree.status();
+  result.tree = *std::move(tree);
+  return result;
 }
 
 BspAssignment assign_triangles(const BspTree& tree, const Mesh& mesh) {

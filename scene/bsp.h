@@ -22,6 +22,7 @@
 
 #include <cstddef>
 #include <cstdint>
+#include <filesystem>
 #include <span>
 #include <vector>
 
@@ -69,6 +70,23 @@ absl::StatusOr<BspTree> build_bsp(std::span<const glm::dvec3> points, const Boun
 
 // The representative point of each triangle of a mesh (its first vertex).
 std::vector<glm::dvec3> representative_points(const Mesh& mesh);
+
+// The master's pass: the tree built from a PLY file streamed (visit_ply_triangles), never
+// loaded. The root box is that of every triangle corner (a vertex no face uses does not
+// count, where Mesh::bounds() counts it); the points are the triangles' representative points,
+// all of them for a file of at most `max_points` triangles, else every k-th triangle's from
+// triangle 0, k = ceil(triangles / max_points), so the sample is deterministic. Memory: the
+// file's vertex positions (24 bytes a vertex, held by the visit) and at most max_points + 1
+// points; the file is streamed once, or twice for a file with polygons (its header counts
+// faces, not the triangles they fan into) whose triangle count changes k.
+struct StreamedBsp {
+  BspTree tree;
+  std::uint64_t triangle_count = 0;
+  std::uint64_t points_used = 0;
+};
+absl::StatusOr<StreamedBsp> build_bsp_from_ply(const std::filesystem::path& path,
+                                               std::uint32_t cells,
+                                               std::uint64_t max_points = std::uint64_t{1} << 24);
 
 // Which triangles each cell holds: cell_triangles[c] lists local triangle indices of the mesh
 // in increasing order.

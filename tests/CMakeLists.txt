@@ -20,6 +20,7 @@ if(SHARDCAST_TESTS)
 
   add_subdirectory(scene)
   add_subdirectory(gpu)
+  add_subdirectory(worker)
 endif()
 
 if(SHARDCAST_BENCHMARKS)

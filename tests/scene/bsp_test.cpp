@@ -1,6 +1,9 @@
 #include "scene/bsp.h"
 
+#include <filesystem>
+#include <fstream>
 #include <random>
+#include <unistd.h>
 
 #include <gtest/gtest.h>
 
@@ -185,6 +188,128 @@ TEST(Bsp, RefusesImpossibleCounts) {
   EXPECT_EQ(build_bsp(points, mesh.bounds(), 4).status().code(),
             absl::StatusCode::kInvalidArgument);
   EXPECT_TRUE(build_bsp(points, mesh.bounds(), 3).ok());
+}
+
+// A PLY of `mesh` in the test's temporary folder, removed with the object.
+class TemporaryPly {
+ public:
+  TemporaryPly(const Mesh& mesh, const std::string& name)
+      : path_(std::filesystem::temp_directory_path() /
+              ("shardcast_bsp_" + std::to_string(::getpid()) + "_" + name + ".ply")) {
+    const absl::Status written = write_ply(path_, mesh, {PlyPositionType::kDouble});
+    EXPECT_TRUE(written.ok()) << written;
+  }
+  ~TemporaryPly() {
+    std::error_code ignored;
+    std::filesystem::remove(path_, ignored);
+  }
+  const std::filesystem::path& path() const { return path_; }
+
+ private:
+  std::filesystem::path path_;
+};
+
+void expect_same_tree(const BspTree& a, const BspTree& b) {
+  EXPECT_EQ(a.root_box, b.root_box);
+  EXPECT_EQ(a.cells, b.cells);
+  ASSERT_EQ(a.nodes.size(), b.nodes.size());
+  for (std::size_t n = 0; n < a.nodes.size(); ++n) {
+    EXPECT_EQ(a.nodes[n].axis, b.nodes[n].axis) << "node " << n;
+    EXPECT_EQ(a.nodes[n].plane, b.nodes[n].plane) << "node " << n;
+    EXPECT_EQ(a.nodes[n].left, b.nodes[n].left) << "node " << n;
+    EXPECT_EQ(a.nodes[n].right, b.nodes[n].right) << "node " << n;
+    EXPECT_EQ(a.nodes[n].cell, b.nodes[n].cell) << "node " << n;
+  }
+}
+
+TEST(BspFromPly, AllPointsGiveTheTreeOfTheLoadedMesh) {
+  const Mesh mesh = testing::random_triangles(3000, 41);
+  const TemporaryPly file(mesh, "all");
+  for (std::uint32_t cells : {1u, 2u, 5u, 8u}) {
+    for (std::uint64_t max_points : {std::uint64_t{3000}, std::uint64_t{1} << 24}) {
+      absl::StatusOr<StreamedBsp> streamed = build_bsp_from_ply(file.path(), cells, max_points);
+      ASSERT_TRUE(streamed.ok()) << streamed.status();
+      EXPECT_EQ(streamed->triangle_count, 3000u);
+      EXPECT_EQ(streamed->points_used, 3000u);
+      expect_same_tree(streamed->tree, build(mesh, cells));
+    }
+  }
+}
+
+TEST(BspFromPly, SampledPointsAreEveryKthTriangleAndStillTileTheBox) {
+  const Mesh mesh = testing::random_triangles(3001, 42);
+  const TemporaryPly file(mesh, "sampled");
+  const std::vector<dvec3> all = representative_points(mesh);
+  for (std::uint64_t max_points : {1000u, 999u, 64u, 8u}) {
+    absl::StatusOr<StreamedBsp> streamed = build_bsp_from_ply(file.path(), 8, max_points);
+    ASSERT_TRUE(streamed.ok()) << streamed.status();
+    const std::uint64_t stride = (3001 + max_points - 1) / max_points;
+    std::vector<dvec3> sample;
+    for (std::size_t t = 0; t < all.size(); t += stride) sample.push_back(all[t]);
+    EXPECT_EQ(streamed->triangle_count, 3001u);
+    EXPECT_EQ(streamed->points_used, sample.size());
+    EXPECT_LE(streamed->points_used, max_points);
+    absl::StatusOr<BspTree> expected = build_bsp(sample, mesh.bounds(), 8);
+    ASSERT_TRUE(expected.ok()) << expected.status();
+    expect_same_tree(streamed->tree, *expected);
+    ASSERT_EQ(streamed->tree.cell_count(), 8u);
+    double total = 0.0;
+    for (const Bounds3d& cell : streamed->tree.cells) total += volume(cell);
+    EXPECT_NEAR(total, volume(streamed->tree.root_box), 1e-9 * volume(streamed->tree.root_box));
+  }
+}
+
+TEST(BspFromPly, PolygonsCountAsTheirTriangles) {
+  // A file of quads has twice the triangles its header counts as faces: the stride guessed
+  // from the header is too small, and a second pass takes the right one.
+  const std::filesystem::path path = std::filesystem::temp_directory_path() /
+                                     ("shardcast_bsp_" + std::to_string(::getpid()) + "_quads.ply");
+  constexpr int kSide = 6;
+  {
+    std::ofstream out(path);
+    out << "ply\nformat ascii 1.0\nelement vertex " << (kSide + 1) * (kSide + 1)
+        << "\nproperty double x\nproperty double y\nproperty double z\nelement face "
+        << kSide * kSide << "\nproperty list uchar int vertex_indices\nend_header\n";
+    for (int j = 0; j <= kSide; ++j)
+      for (int i = 0; i <= kSide; ++i) out << i << " " << j << " " << (i * j) % 3 << "\n";
+    for (int j = 0; j < kSide; ++j) {
+      for (int i = 0; i < kSide; ++i) {
+        const int v = j * (kSide + 1) + i;
+        out << "4 " << v << " " << v + 1 << " " << v + kSide + 2 << " " << v + kSide + 1 << "\n";
+      }
+    }
+  }
+  absl::StatusOr<Mesh> mesh = read_ply(path);
+  ASSERT_TRUE(mesh.ok()) << mesh.status();
+  ASSERT_EQ(mesh->triangle_count(), 2u * kSide * kSide);
+  const std::vector<dvec3> all = representative_points(*mesh);
+  for (std::uint64_t max_points = 1; max_points <= all.size() + 1; ++max_points) {
+    const std::uint32_t cells = max_points >= 4 ? 4 : 1;
+    absl::StatusOr<StreamedBsp> streamed = build_bsp_from_ply(path, cells, max_points);
+    ASSERT_TRUE(streamed.ok()) << streamed.status();
+    EXPECT_EQ(streamed->triangle_count, all.size());
+    const std::uint64_t stride = (all.size() + max_points - 1) / max_points;
+    std::vector<dvec3> sample;
+    for (std::size_t t = 0; t < all.size(); t += stride) sample.push_back(all[t]);
+    EXPECT_EQ(streamed->points_used, sample.size()) << max_points;
+    absl::StatusOr<BspTree> expected = build_bsp(sample, mesh->bounds(), cells);
+    ASSERT_TRUE(expected.ok()) << expected.status();
+    expect_same_tree(streamed->tree, *expected);
+  }
+  std::filesystem::remove(path);
+}
+
+TEST(BspFromPly, RefusesBadFilesAndCounts) {
+  EXPECT_FALSE(build_bsp_from_ply("/nonexistent/scene.ply", 2).ok());
+  const Mesh mesh = testing::random_triangles(10, 43);
+  const TemporaryPly file(mesh, "counts");
+  EXPECT_EQ(build_bsp_from_ply(file.path(), 0).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(build_bsp_from_ply(file.path(), 11).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(build_bsp_from_ply(file.path(), 2, 0).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  EXPECT_TRUE(build_bsp_from_ply(file.path(), 10).ok());
 }
 
 }  // namespace

@@ -18,7 +18,7 @@ namespace {
 // What the kernels need of the GL implementation.
 constexpr int kRequiredMajor = 4;
 constexpr int kRequiredMinor = 5;
-constexpr int kRequiredFragmentStorageBlocks = 9;  // SC_SSBO_COUNT in kernels/layout.h
+constexpr int kRequiredFragmentStorageBlocks = 10;  // SC_SSBO_COUNT in kernels/layout.h
 constexpr int kRequiredDrawBuffers = 3;            // primid, Z, RGB
 
 std::string egl_error_name(EGLint error) {

@@ -10,6 +10,7 @@
 #include <span>
 
 #include <glm/common.hpp>
+#include <glm/geometric.hpp>
 
 #include "gpu/kernels/layout.h"
 #include "gpu/log.h"
@@ -97,6 +98,12 @@ std::string map_name(scene::Traversal traversal) {
 
 }  // namespace
 
+double hit_tolerance(const scene::Bounds3d& scene_box) {
+  return 0x1p-16 * 0.5 * glm::length(scene_box.extent());
+}
+
+double cell_margin(const scene::Bounds3d& scene_box) { return 2.0 * hit_tolerance(scene_box); }
+
 std::string format_bytes(std::uint64_t bytes) {
   if (bytes < 1024) return fmt::format("{} B", bytes);
   if (bytes < (std::uint64_t{1} << 20)) return fmt::format("{:.1f} KiB", static_cast<double>(bytes) / 1024.0);
@@ -134,7 +141,20 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
   }
   std::unique_ptr<GpuScene> scene(new GpuScene());
   scene->scene_box_ = options.scene_box.value_or(mesh.bounds());
-  scene->cell_ = options.cell.value_or(scene->scene_box_);
+  if (!options.cluster_cells.empty()) {
+    if (options.cluster_cell >= options.cluster_cells.size()) {
+      return absl::InvalidArgumentError(fmt::format(
+          "cluster cell {} of {}", options.cluster_cell, options.cluster_cells.size()));
+    }
+    if (options.cluster_cells.size() >= SC_RAY_FROM_EYE) {
+      return absl::InvalidArgumentError(fmt::format(
+          "{} cluster cells; at most {}", options.cluster_cells.size(), SC_RAY_FROM_EYE - 1u));
+    }
+    scene->cluster_cell_count_ = static_cast<std::uint32_t>(options.cluster_cells.size());
+    scene->cluster_cell_ = options.cluster_cell;
+  }
+  scene->cell_ = !options.cluster_cells.empty() ? options.cluster_cells[options.cluster_cell]
+                                                : options.cell.value_or(scene->scene_box_);
   if (scene->scene_box_.empty() || !finite(scene->scene_box_) || scene->cell_.empty() ||
       !finite(scene->cell_)) {
     return absl::InvalidArgumentError("the scene box or cell is empty or not finite");
@@ -158,7 +178,9 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
     positions[v] = glm::vec3(mesh.positions[v] - origin);
     rebased.positions[v] = glm::dvec3(positions[v]);
   }
-  round_outward(scene::Bounds3d(scene->cell_.lo - origin, scene->cell_.hi - origin),
+  const glm::dvec3 margin(cell_margin(scene->scene_box_));
+  round_outward(scene::Bounds3d(scene->cell_.lo - margin - origin,
+                                scene->cell_.hi + margin - origin),
                 scene->grid_lo_, scene->grid_hi_);
 
   // The SSBO limit caps the grid: no map (nor the offsets) may outgrow one block.
@@ -250,6 +272,18 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
     }
     pending.push_back({"grid planes", SC_SSBO_PLANES, {},
                        as_words(std::span<const float>(planes))});
+  }
+  {
+    // Re-based in double exactly as the frame block's cell (gpu/renderer.cpp), so a cell's
+    // exit is the same double whether the cell or its neighbour computes it.
+    std::vector<glm::dvec4> cells;
+    const std::vector<scene::Bounds3d> own = {scene->cell_};
+    for (const scene::Bounds3d& c : options.cluster_cells.empty() ? own : options.cluster_cells) {
+      cells.push_back(glm::dvec4(c.lo - origin, 0.0));
+      cells.push_back(glm::dvec4(c.hi - origin, 0.0));
+    }
+    pending.push_back({"cluster cells", SC_SSBO_CELLS, {},
+                       as_words(std::span<const glm::dvec4>(cells))});
   }
   for (scene::Traversal t : scene->traversals_) {
     if (t == scene::Traversal::kDda) continue;

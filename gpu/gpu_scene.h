@@ -47,8 +47,12 @@ inline const std::vector<scene::Traversal> kAllTraversals = {
 struct SceneUploadOptions {
   // The whole scene's box (rays are clipped to it first); default: the mesh's box.
   std::optional<scene::Bounds3d> scene_box;
-  // This worker's cell (a ray must start in it; the grid covers it); default: scene_box.
+  // This worker's cell (the grid covers it, widened by hit_tolerance); default: scene_box.
   std::optional<scene::Bounds3d> cell;
+  // A cluster's cells (the BSP's leaves, world coordinates) and this worker's among them, whose
+  // box is then `cell`: a ray-passing cast asks where a ray left the cell it comes from.
+  std::vector<scene::Bounds3d> cluster_cells;
+  std::uint32_t cluster_cell = 0;
   // The re-basing origin; default: the centre of scene_box, computed in double and rounded to
   // the float spacing of the scene's coordinates (see gpu_scene.cpp).
   std::optional<glm::dvec3> origin;
@@ -79,6 +83,8 @@ class GpuScene {
   const glm::dvec3& origin() const { return origin_; }
   const scene::Bounds3d& scene_box() const { return scene_box_; }  // world coordinates
   const scene::Bounds3d& cell() const { return cell_; }            // world coordinates
+  std::uint32_t cluster_cell_count() const { return cluster_cell_count_; }  // >= 1
+  std::uint32_t cluster_cell() const { return cluster_cell_; }
   // The grid's box (re-based, in float: its first and last planes) and resolution.
   const glm::vec3& grid_lo() const { return grid_lo_; }
   const glm::vec3& grid_hi() const { return grid_hi_; }
@@ -107,6 +113,8 @@ class GpuScene {
   glm::dvec3 origin_{0.0};
   scene::Bounds3d scene_box_;
   scene::Bounds3d cell_;
+  std::uint32_t cluster_cell_count_ = 1;
+  std::uint32_t cluster_cell_ = 0;
   glm::vec3 grid_lo_{0.0f};
   glm::vec3 grid_hi_{0.0f};
   glm::ivec3 grid_resolution_{1};
@@ -123,6 +131,13 @@ class GpuScene {
   double build_ms_ = 0.0;
   double upload_ms_ = 0.0;
 };
+
+// How far outside a ray's window a hit still counts, and the margin of every walk: a small
+// fraction of the scene's radius (2^-16), far above float's rounding at the scene's size and
+// far below any feature. A worker's grid covers its cell widened by twice this, so a cluster
+// worker reads the triangles of its cell widened by cell_margin().
+double hit_tolerance(const scene::Bounds3d& scene_box);
+double cell_margin(const scene::Bounds3d& scene_box);
 
 // "12.3 MiB" (binary units), for messages about memory.
 std::string format_bytes(std::uint64_t bytes);

@@ -36,7 +36,7 @@ absl::Status check_complete(const GlFramebuffer& framebuffer, std::string_view n
 }  // namespace
 
 std::uint64_t MultiPassSchedule::state_bytes(std::uint32_t width, std::uint32_t height) {
-  return std::uint64_t{width} * height * (16 + 16 + 4);  // RGBA32UI + RGBA32F + D32F
+  return std::uint64_t{width} * height * (16 + 16);  // RGBA32UI + RGBA32F
 }
 
 MultiPassSchedule::MultiPassSchedule(bool timer_queries)
@@ -49,8 +49,8 @@ MultiPassSchedule::MultiPassSchedule(bool timer_queries)
   glNamedFramebufferDrawBuffers(walk_framebuffer_.id(), 2, walk_buffers);
   glNamedFramebufferDrawBuffer(advance_framebuffer_.id(), GL_NONE);
   const GLenum shade_buffers[] = {GL_COLOR_ATTACHMENT0, GL_COLOR_ATTACHMENT1,
-                                  GL_COLOR_ATTACHMENT2};
-  glNamedFramebufferDrawBuffers(shade_framebuffer_.id(), 3, shade_buffers);
+                                  GL_COLOR_ATTACHMENT2, GL_COLOR_ATTACHMENT3};
+  glNamedFramebufferDrawBuffers(shade_framebuffer_.id(), 4, shade_buffers);
 }
 
 absl::Status MultiPassSchedule::prepare(const KernelVariant& variant) {
@@ -76,13 +76,8 @@ absl::Status MultiPassSchedule::resize_state(const FrameTargets& targets) {
   if (targets.width != state_width_ || targets.height != state_height_) {
     walk_cells_ = make_state_texture(GL_RGBA32UI, targets.width, targets.height);
     walk_hits_ = make_state_texture(GL_RGBA32F, targets.width, targets.height);
-    depth_ = make_state_texture(GL_DEPTH_COMPONENT32F, targets.width, targets.height);
     glNamedFramebufferTexture(walk_framebuffer_.id(), GL_COLOR_ATTACHMENT0, walk_cells_.id(), 0);
     glNamedFramebufferTexture(walk_framebuffer_.id(), GL_COLOR_ATTACHMENT1, walk_hits_.id(), 0);
-    for (const GlFramebuffer* framebuffer :
-         {&walk_framebuffer_, &advance_framebuffer_, &shade_framebuffer_}) {
-      glNamedFramebufferTexture(framebuffer->id(), GL_DEPTH_ATTACHMENT, depth_.id(), 0);
-    }
     state_width_ = targets.width;
     state_height_ = targets.height;
   }
@@ -91,6 +86,11 @@ absl::Status MultiPassSchedule::resize_state(const FrameTargets& targets) {
     glNamedFramebufferTexture(shade_framebuffer_.id(), GL_COLOR_ATTACHMENT0, targets.primid, 0);
     glNamedFramebufferTexture(shade_framebuffer_.id(), GL_COLOR_ATTACHMENT1, targets.z, 0);
     glNamedFramebufferTexture(shade_framebuffer_.id(), GL_COLOR_ATTACHMENT2, targets.color, 0);
+    glNamedFramebufferTexture(shade_framebuffer_.id(), GL_COLOR_ATTACHMENT3, targets.t, 0);
+    for (const GlFramebuffer* framebuffer :
+         {&walk_framebuffer_, &advance_framebuffer_, &shade_framebuffer_}) {
+      glNamedFramebufferTexture(framebuffer->id(), GL_DEPTH_ATTACHMENT, targets.depth, 0);
+    }
     attached_primid_ = targets.primid;
   }
   if (absl::Status gl = check_gl(fmt::format("allocating {}x{} multi-pass state",
@@ -139,8 +139,6 @@ absl::Status MultiPassSchedule::cast(const KernelVariant& variant, const FrameTa
   time_query_stages_.clear();
   for (double& ms : stage_cpu_ms_) ms = 0.0;
 
-  const GLfloat creating = SC_DEPTH_CREATING;
-  glClearNamedFramebufferfv(walk_framebuffer_.id(), GL_DEPTH, 0, &creating);
   glBindTextureUnit(SC_TEXTURE_WALK_CELLS, walk_cells_.id());
   glBindTextureUnit(SC_TEXTURE_WALK_HITS, walk_hits_.id());
   glEnable(GL_DEPTH_TEST);

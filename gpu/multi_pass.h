@@ -32,7 +32,7 @@ class MultiPassSchedule final : public FrameSchedule {
   // A round's live-ray count is read this many rounds (of three passes) after it was issued.
   static constexpr int kQueryLagRounds = 1;
 
-  // Bytes of the walk state and depth targets of a width x height frame.
+  // Bytes of the walk state of a width x height frame.
   static std::uint64_t state_bytes(std::uint32_t width, std::uint32_t height);
 
   // Needs the context current; `timer_queries` says whether GL_TIME_ELAPSED is available.
@@ -59,13 +59,13 @@ class MultiPassSchedule final : public FrameSchedule {
 
   bool timer_queries_;
   std::map<KernelVariant, Kernels> kernels_;
-  // The walk state (read by every stage after generation) and the state depth buffer.
+  // The walk state (read by every stage after generation); the state depth buffer is the
+  // frame's (FrameTargets::depth), which the Renderer fills with each ray's first state.
   GlTexture walk_cells_;
   GlTexture walk_hits_;
-  GlTexture depth_;
   std::uint32_t state_width_ = 0;
   std::uint32_t state_height_ = 0;
-  GLuint attached_primid_ = 0;  // the frame targets shade_framebuffer_ has attached
+  GLuint attached_primid_ = 0;  // the frame targets the framebuffers have attached
   GlFramebuffer walk_framebuffer_;     // walk state + depth: generate, traverse
   GlFramebuffer advance_framebuffer_;  // depth only
   GlFramebuffer shade_framebuffer_;    // the frame's targets + depth

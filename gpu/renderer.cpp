@@ -35,9 +35,9 @@ double milliseconds_since(Clock::time_point start) {
 
 // Hits this much (a fraction of the scene's radius) outside the worker cell's ray interval
 // still count: ~100 float ulps at the radius, far below any feature (see kernels/ray.glsl).
-constexpr double kHitToleranceOfRadius = 0x1p-16;
 
-constexpr std::uint32_t kBytesPerPixel = 4 + 4 + 16;  // R32UI + R32F + RGBA32F
+// primid R32UI, Z R32F, RGBA32F, t R32F, depth D32F, ray sources R16UI.
+constexpr std::uint32_t kBytesPerPixel = 4 + 4 + 16 + 4 + 4 + 2;
 
 glm::dvec4 point4(const glm::dvec3& v) { return glm::dvec4(v, 0.0); }
 
@@ -56,7 +56,8 @@ void read_rows(GLuint texture, GLenum format, GLenum type, std::uint32_t width,
   }
 }
 
-layout::FrameBlock frame_block(const GpuScene& scene, const scene::Camera& camera) {
+layout::FrameBlock frame_block(const GpuScene& scene, const scene::Camera& camera,
+                               CastMode mode) {
   const scene::CameraBasis basis = scene::basis(camera);
   const glm::dvec3& origin = scene.origin();
   layout::FrameBlock block{};
@@ -69,8 +70,8 @@ layout::FrameBlock frame_block(const GpuScene& scene, const scene::Camera& camer
   block.cell_lo = point4(scene.cell().lo - origin);
   block.cell_hi = point4(scene.cell().hi - origin);
   block.screen = glm::dvec4(basis.s, basis.aspect, camera.width, camera.height);
-  const double radius = 0.5 * glm::length(scene.scene_box().extent());
-  block.grid_lo = glm::vec4(scene.grid_lo(), static_cast<float>(kHitToleranceOfRadius * radius));
+  block.grid_lo =
+      glm::vec4(scene.grid_lo(), static_cast<float>(hit_tolerance(scene.scene_box())));
   block.grid_hi = glm::vec4(scene.grid_hi(), 0.0f);
   const glm::ivec3 n = scene.grid_resolution();
   for (int k = 0; k < 3; ++k) {
@@ -80,6 +81,11 @@ layout::FrameBlock frame_block(const GpuScene& scene, const scene::Camera& camer
   // A walk visits at most n_x + n_y + n_z - 2 cells.
   block.grid_resolution = glm::ivec4(n, n.x + n.y + n.z);
   block.plane_offset = glm::ivec4(0, n.x + 1, n.x + n.y + 2, 0);
+  const int cast_mode = mode == CastMode::kRayPassing ? SC_CAST_RAY_PASSING
+                        : mode == CastMode::kSortLast ? SC_CAST_SORT_LAST
+                                                      : SC_CAST_WHOLE_RAY;
+  block.cast_window = glm::ivec4(cast_mode, static_cast<int>(scene.cluster_cell()),
+                          static_cast<int>(scene.cluster_cell_count()), 0);
   return block;
 }
 
@@ -151,18 +157,28 @@ absl::Status Renderer::resize_targets(std::uint32_t width, std::uint32_t height)
   const auto w = static_cast<GLsizei>(width);
   const auto h = static_cast<GLsizei>(height);
   // Immutable storage: new sizes take new textures (the formats stay, so no kernel re-JITs).
-  primid_target_ = make_texture(GL_TEXTURE_2D);
-  glTextureStorage2D(primid_target_.id(), 1, GL_R32UI, w, h);
-  z_target_ = make_texture(GL_TEXTURE_2D);
-  glTextureStorage2D(z_target_.id(), 1, GL_R32F, w, h);
-  color_target_ = make_texture(GL_TEXTURE_2D);
-  glTextureStorage2D(color_target_.id(), 1, GL_RGBA32F, w, h);
+  const auto target = [&](GLenum format) {
+    GlTexture texture = make_texture(GL_TEXTURE_2D);
+    glTextureStorage2D(texture.id(), 1, format, w, h);
+    // texelFetch only, but an integer texture with a filtering min filter is incomplete.
+    glTextureParameteri(texture.id(), GL_TEXTURE_MIN_FILTER, GL_NEAREST);
+    glTextureParameteri(texture.id(), GL_TEXTURE_MAG_FILTER, GL_NEAREST);
+    return texture;
+  };
+  primid_target_ = target(GL_R32UI);
+  z_target_ = target(GL_R32F);
+  color_target_ = target(GL_RGBA32F);
+  t_target_ = target(GL_R32F);
+  depth_target_ = target(GL_DEPTH_COMPONENT32F);
+  ray_sources_ = target(GL_R16UI);
   glNamedFramebufferTexture(framebuffer_.id(), GL_COLOR_ATTACHMENT0, primid_target_.id(), 0);
   glNamedFramebufferTexture(framebuffer_.id(), GL_COLOR_ATTACHMENT1, z_target_.id(), 0);
   glNamedFramebufferTexture(framebuffer_.id(), GL_COLOR_ATTACHMENT2, color_target_.id(), 0);
+  glNamedFramebufferTexture(framebuffer_.id(), GL_COLOR_ATTACHMENT3, t_target_.id(), 0);
+  glNamedFramebufferTexture(framebuffer_.id(), GL_DEPTH_ATTACHMENT, depth_target_.id(), 0);
   const GLenum draw_buffers[] = {GL_COLOR_ATTACHMENT0, GL_COLOR_ATTACHMENT1,
-                                 GL_COLOR_ATTACHMENT2};
-  glNamedFramebufferDrawBuffers(framebuffer_.id(), 3, draw_buffers);
+                                 GL_COLOR_ATTACHMENT2, GL_COLOR_ATTACHMENT3};
+  glNamedFramebufferDrawBuffers(framebuffer_.id(), 4, draw_buffers);
   const GLenum status = glCheckNamedFramebufferStatus(framebuffer_.id(), GL_DRAW_FRAMEBUFFER);
   if (absl::Status gl = check_gl(fmt::format("allocating {}x{} render targets", width, height));
       !gl.ok()) {
@@ -189,12 +205,35 @@ absl::StatusOr<RenderResult> Renderer::render(const GpuScene& scene, const scene
 
 absl::StatusOr<FrameStats> Renderer::render(const GpuScene& scene, const scene::Camera& camera,
                                             const FrameSettings& settings, scene::Frame& frame) {
+  return cast(scene, camera, settings, CastRequest{}, frame);
+}
+
+absl::StatusOr<FrameStats> Renderer::cast(const GpuScene& scene, const scene::Camera& camera,
+                                          const FrameSettings& settings,
+                                          const CastRequest& request, scene::Frame& frame,
+                                          std::vector<float>* hit_t) {
   const Clock::time_point frame_start = Clock::now();
   if (absl::Status valid = scene::validate(camera); !valid.ok()) return valid;
   if (!scene.supports(settings.traversal)) {
     return absl::FailedPreconditionError(
         fmt::format("the scene was uploaded without the {} traversal's map",
                     scene::to_string(settings.traversal)));
+  }
+  if (request.mode != CastMode::kWholeRay) {
+    const std::size_t pixels = std::size_t{camera.width} * camera.height;
+    if (request.sources.size() != pixels) {
+      return absl::InvalidArgumentError(fmt::format(
+          "{} ray sources for a {}x{} frame", request.sources.size(), camera.width,
+          camera.height));
+    }
+    for (std::uint16_t source : request.sources) {
+      if (source != kRayNotCast && source != kRayFromEye &&
+          (request.mode == CastMode::kSortLast || source > scene.cluster_cell_count())) {
+        return absl::InvalidArgumentError(fmt::format(
+            "ray source {} names no cell of the {} the scene was uploaded with", source,
+            scene.cluster_cell_count()));
+      }
+    }
   }
   FrameSchedule& schedule = *schedules_[static_cast<std::size_t>(settings.schedule)];
   const auto max_side = static_cast<std::uint32_t>(device().max_texture_size);
@@ -219,7 +258,7 @@ absl::StatusOr<FrameStats> Renderer::render(const GpuScene& scene, const scene::
   if (absl::Status resized = resize_targets(camera.width, camera.height); !resized.ok()) {
     return resized;
   }
-  const layout::FrameBlock block = frame_block(scene, camera);
+  const layout::FrameBlock block = frame_block(scene, camera, request.mode);
   glNamedBufferSubData(frame_block_.id(), 0, sizeof(block), &block);
   const GLuint miss_primid[4] = {scene::kNoTriangle, 0, 0, 0};
   const GLfloat miss_z[4] = {std::numeric_limits<float>::infinity(), 0.0f, 0.0f, 0.0f};
@@ -227,6 +266,27 @@ absl::StatusOr<FrameStats> Renderer::render(const GpuScene& scene, const scene::
   glClearNamedFramebufferuiv(framebuffer_.id(), GL_COLOR, 0, miss_primid);
   glClearNamedFramebufferfv(framebuffer_.id(), GL_COLOR, 1, miss_z);
   glClearNamedFramebufferfv(framebuffer_.id(), GL_COLOR, 2, miss_color);
+  glClearNamedFramebufferfv(framebuffer_.id(), GL_COLOR, 3, miss_z);
+  if (request.mode == CastMode::kWholeRay) {
+    const GLfloat creating = SC_DEPTH_CREATING;
+    glClearNamedFramebufferfv(framebuffer_.id(), GL_DEPTH, 0, &creating);
+  } else {
+    // The rays not cast start out, so early-z culls them in every pass.
+    first_states_.resize(request.sources.size());
+    for (std::size_t i = 0; i < request.sources.size(); ++i) {
+      first_states_[i] = request.sources[i] == kRayNotCast ? static_cast<float>(SC_DEPTH_OUT)
+                                                           : static_cast<float>(SC_DEPTH_CREATING);
+    }
+    glPixelStorei(GL_UNPACK_ALIGNMENT, 2);
+    glTextureSubImage2D(depth_target_.id(), 0, 0, 0, static_cast<GLsizei>(camera.width),
+                        static_cast<GLsizei>(camera.height), GL_DEPTH_COMPONENT, GL_FLOAT,
+                        first_states_.data());
+    glTextureSubImage2D(ray_sources_.id(), 0, 0, 0, static_cast<GLsizei>(camera.width),
+                        static_cast<GLsizei>(camera.height), GL_RED_INTEGER, GL_UNSIGNED_SHORT,
+                        request.sources.data());
+    glPixelStorei(GL_UNPACK_ALIGNMENT, 4);
+  }
+  glBindTextureUnit(SC_TEXTURE_RAY_SOURCES, ray_sources_.id());
   glBindFramebuffer(GL_DRAW_FRAMEBUFFER, framebuffer_.id());
   glViewport(0, 0, static_cast<GLsizei>(camera.width), static_cast<GLsizei>(camera.height));
   glDisable(GL_DEPTH_TEST);
@@ -237,8 +297,9 @@ absl::StatusOr<FrameStats> Renderer::render(const GpuScene& scene, const scene::
   if (absl::Status gl = check_gl("setting up the frame"); !gl.ok()) return gl;
   stats.setup_ms = milliseconds_since(frame_start);
 
-  const FrameTargets frame_targets{camera.width, camera.height, primid_target_.id(), z_target_.id(),
-                             color_target_.id()};
+  const FrameTargets frame_targets{camera.width,       camera.height,      primid_target_.id(),
+                                   z_target_.id(),     color_target_.id(), t_target_.id(),
+                                   depth_target_.id()};
   if (absl::Status cast = schedule.cast(scene.variant(settings.traversal), frame_targets,
                                                    block.grid_resolution.w, stats);
       !cast.ok()) {
@@ -256,6 +317,11 @@ absl::StatusOr<FrameStats> Renderer::render(const GpuScene& scene, const scene::
             frame.z.data());
   read_rows(color_target_.id(), GL_RGB, GL_FLOAT, camera.width, camera.height,
             sizeof(glm::vec3), frame.rgb.data());
+  if (hit_t != nullptr) {
+    hit_t->resize(frame.pixel_count());
+    read_rows(t_target_.id(), GL_RED, GL_FLOAT, camera.width, camera.height, sizeof(float),
+              hit_t->data());
+  }
   if (absl::Status gl = check_gl("reading the frame back"); !gl.ok()) return gl;
   stats.readback_ms = milliseconds_since(readback_start);
   stats.frame_ms = milliseconds_since(frame_start);

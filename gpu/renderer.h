@@ -14,6 +14,8 @@
 
 #include <array>
 #include <memory>
+#include <span>
+#include <vector>
 
 #include "absl/status/statusor.h"
 #include "gpu/egl_context.h"
@@ -30,6 +32,27 @@ namespace shardcast::gpu {
 struct FrameSettings {
   scene::Traversal traversal = scene::Traversal::kDda;
   Schedule schedule = Schedule::kSinglePass;
+};
+
+// What part of which rays a cast traces (SC_CAST_* in gpu/kernels/layout.h, where the windows
+// are explained). A cluster worker casts with ray passing or sort-last; a lone renderer casts
+// whole rays.
+enum class CastMode : std::uint8_t { kWholeRay, kRayPassing, kSortLast };
+
+// Values of CastRequest::sources.
+inline constexpr std::uint16_t kRayNotCast = 0;
+inline constexpr std::uint16_t kRayFromEye = 0xFFFF;  // ray passing: enters the scene here
+// Ray passing: the ray left cell `cell` (of SceneUploadOptions::cluster_cells) into this one.
+constexpr std::uint16_t ray_from_cell(std::uint32_t cell) {
+  return static_cast<std::uint16_t>(cell + 1);
+}
+
+struct CastRequest {
+  CastMode mode = CastMode::kWholeRay;
+  // Ray passing and sort-last: one value per pixel, in image order (y * width + x):
+  // kRayNotCast, kRayFromEye, or (ray passing) ray_from_cell(c). Sort-last casts every pixel
+  // that is not kRayNotCast over its segment in the cell.
+  std::span<const std::uint16_t> sources;
 };
 
 struct RenderResult {
@@ -64,6 +87,16 @@ class Renderer {
   absl::StatusOr<FrameStats> render(const GpuScene& scene, const scene::Camera& camera,
                                     const FrameSettings& settings, scene::Frame& frame);
 
+  // The cluster's cast: the rays and windows of `request` into `frame` (pixels not cast, and
+  // rays without a hit in their window, are misses) and, where `hit_t` is given, each hit's t
+  // (the sort-last composite's key: the same float on every worker; +inf for no hit). A pixel
+  // a ray-passing cast leaves a miss either was not cast or goes on to the next cell: the
+  // caller knows which (scene/ray_routing.h). Errors as render(), and INVALID_ARGUMENT for
+  // sources of the wrong size or naming a cell the scene was uploaded without.
+  absl::StatusOr<FrameStats> cast(const GpuScene& scene, const scene::Camera& camera,
+                                  const FrameSettings& settings, const CastRequest& request,
+                                  scene::Frame& frame, std::vector<float>* hit_t = nullptr);
+
  private:
   explicit Renderer(std::unique_ptr<EglContext> context);
   absl::Status resize_targets(std::uint32_t width, std::uint32_t height);
@@ -77,11 +110,15 @@ class Renderer {
   GlTexture primid_target_;
   GlTexture z_target_;
   GlTexture color_target_;
+  GlTexture t_target_;
+  GlTexture depth_target_;    // each ray's first state (FrameTargets::depth)
+  GlTexture ray_sources_;     // R16UI, CastRequest::sources
+  std::vector<float> first_states_;  // staging for depth_target_
   std::uint32_t target_width_ = 0;
   std::uint32_t target_height_ = 0;
 };
 
-// Bytes of the three render targets of a width x height frame (counted against the budget).
+// Bytes of the render targets of a width x height frame (counted against the budget).
 std::uint64_t target_bytes(std::uint32_t width, std::uint32_t height);
 
 }  // namespace shardcast::gpu

@@ -48,18 +48,22 @@ struct FrameStats {
   }
 };
 
-// The frame's render targets, owned by the Renderer: primid (R32UI), Z (R32F), RGB (RGBA32F).
+// The frame's render targets, owned by the Renderer: primid (R32UI), Z (R32F), RGB (RGBA32F),
+// the hit's t (R32F, the sort-last key), and the depth buffer (D32F) holding each ray's first
+// state: SC_DEPTH_CREATING for a ray to cast, SC_DEPTH_OUT for one this cast leaves alone.
 struct FrameTargets {
   std::uint32_t width = 0;
   std::uint32_t height = 0;
   GLuint primid = 0;
   GLuint z = 0;
   GLuint color = 0;
+  GLuint t = 0;
+  GLuint depth = 0;
 };
 
 // A schedule casts one frame whose state the Renderer has bound: the scene's buffers, the
-// frame's uniform block, the vertex array, and the framebuffer with `targets` cleared to the
-// miss values and the viewport set; `max_walk_cells` bounds the cells of one ray's walk (the
+// frame's uniform block, the ray sources, the vertex array, and the framebuffer with `targets`
+// cleared to the miss values (the depth to the rays' first states) and the viewport set; `max_walk_cells` bounds the cells of one ray's walk (the
 // frame block's grid_resolution.w). It writes every pixel that hits and fills the stats'
 // stages, passes, live rays and hits, and leaves the depth test off and the Renderer's
 // framebuffer bound.

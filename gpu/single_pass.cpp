@@ -4,6 +4,7 @@
 
 #include <chrono>
 
+#include "gpu/kernels/layout.h"
 #include "gpu/log.h"
 
 namespace shardcast::gpu {
@@ -29,12 +30,20 @@ absl::Status SinglePassSchedule::cast(const KernelVariant& variant, const FrameT
                                       int, FrameStats& stats) {
   if (absl::Status prepared = prepare(variant); !prepared.ok()) return prepared;
   const auto start = std::chrono::steady_clock::now();
-  glUseProgram(programs_.at(variant).id());
+  // Early-z passes only the rays to cast (SC_DEPTH_CREATING > the quad's depth).
+  const GLuint program = programs_.at(variant).id();
+  glUseProgram(program);
+  glProgramUniform1f(program, SC_UNIFORM_QUAD_DEPTH, static_cast<float>(SC_DEPTH_INTERSECTED));
+  glEnable(GL_DEPTH_TEST);
+  glDepthMask(GL_FALSE);
+  glDepthFunc(GL_LESS);
   if (timer_queries_) glBeginQuery(GL_TIME_ELAPSED, time_query_.id());
   glBeginQuery(GL_SAMPLES_PASSED, hits_query_.id());
   glDrawArrays(GL_TRIANGLES, 0, 3);
   glEndQuery(GL_SAMPLES_PASSED);
   if (timer_queries_) glEndQuery(GL_TIME_ELAPSED);
+  glDisable(GL_DEPTH_TEST);
+  glDepthMask(GL_TRUE);
 
   // Waiting for the results waits for the pass: the frame is read back next anyway.
   GLuint64 hits = 0;

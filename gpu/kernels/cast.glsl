@@ -18,8 +18,8 @@ CastRay cast_ray(PrimaryRay ray) {
 bool cast_begin(uvec2 pixel, bool resume, out CastRay ray_cast) {
   PrimaryRay ray;
   if (!generate_primary_ray(pixel, ray)) return false;
-  float t_min = ray.t_start - ray.tolerance;
-  float t_max = ray.t_end + ray.tolerance;
+  float t_min = ray.t_min - ray.margin;
+  float t_max = ray.t_max + ray.margin;
   if (!(resume ? walk_setup(ray.origin, ray.direction, t_min, t_max)
                : walk_start(ray.origin, ray.direction, t_min, t_max))) {
     return false;
@@ -35,9 +35,11 @@ bool cast_visit_cell(CastRay ray_cast, inout Hit best) {
   uint cell = walk_cell_index();
   if (cell_offsets[cell] != cell_offsets[cell + 1u]) {
     intersect_cell(ray_cast.ray, ray_cast.sheared, cell, best);
-    // Nothing in a later cell can be nearer (or tie nearer: a triangle at exactly this t_exit
-    // touches this closed cell and is listed here).
-    return !(best.t <= walk_t_exit()) && walk_advance();
+    // Nothing in a later cell can be nearer, or tie: a triangle whose float t is at most
+    // best.t has its exact hit at most a rounding error later, so within `margin` of this
+    // cell's exit, in this cell or one already visited. The margin makes the answer the
+    // nearest hit of the window whatever the grid, so one worker and a cluster agree.
+    return !(best.t < walk_t_exit() - ray_cast.ray.margin) && walk_advance();
   }
   return walk_past_empty_cell(cell);
 }

@@ -230,8 +230,7 @@ struct Hit {
 Hit no_hit() { return Hit(infinity(), 0xFFFFFFFFu, 0u, vec3(0.0)); }
 
 // Tests every triangle listed in grid cell `cell` and keeps the nearest acceptable hit in
-// `best`: t within the ray's worker-cell interval widened by its tolerance, and in front of
-// the eye. Whether a hit lies inside this grid cell is not asked: a triangle listed here whose
+// `best`: t within the ray's window (gpu/kernels/ray.glsl), and in front of the eye. Whether a hit lies inside this grid cell is not asked: a triangle listed here whose
 // hit lies in a later cell is a valid candidate that the walk keeps until it reaches that
 // cell (the caller stops only once best.t <= the cell's t_exit), and a hit whose float t lands
 // a rounding error outside the one cell listing it is still found. The grid cells only order
@@ -256,7 +255,7 @@ void intersect_cell(PrimaryRay ray, ShearedRay sheared, uint cell, inout Hit bes
       t = float(exact_t - ray.t_base);
     }
     if (result != kHit) continue;
-    if (!(t >= ray.t_start - ray.tolerance && t <= ray.t_end + ray.tolerance)) continue;
+    if (!(ray.t_min_excluded ? t > ray.t_min : t >= ray.t_min) || !(t <= ray.t_max)) continue;
     uint id = triangle_id(triangle);
     if (!(t < best.t || (t == best.t && id < best.id))) continue;
     // t_min = 0, exclusive, as in the reference: a triangle through the eye is not seen.

@@ -43,7 +43,24 @@ using ivec4 = glm::ivec4;
 #define SC_SSBO_CELL_TRIANGLES 6  // uint local triangle indices (the grid's CSR lists)
 #define SC_SSBO_PLANES 7          // float grid planes: x's n_x + 1, then y's, then z's
 #define SC_SSBO_EMPTY_SPACE 8     // the traversal's map, bytes packed little-endian into uints
-#define SC_SSBO_COUNT 9
+#define SC_SSBO_CELLS 9           // dvec4 lo, hi per cluster cell, re-based (ray passing)
+#define SC_SSBO_COUNT 10
+
+// Which part of its ray a cast traces (FrameBlock.cast_window.x; gpu/kernels/ray.glsl):
+//  - the whole ray: one worker holds the whole scene (shardcast-render);
+//  - ray passing: only the rays SC_TEXTURE_RAY_SOURCES names, each over the part of its line
+//    from where it enters this cell to where it leaves it, the windows of consecutive cells
+//    meeting at one float (the previous cell's exit), so that every hit is found by exactly
+//    one cell;
+//  - sort-last: the named rays over their whole segment in the cell, widened by the tolerance;
+//    the master keeps each pixel's nearest (t, primid) over the cells.
+#define SC_CAST_WHOLE_RAY 0
+#define SC_CAST_RAY_PASSING 1
+#define SC_CAST_SORT_LAST 2
+// SC_TEXTURE_RAY_SOURCES values: not cast; cast from where it enters the scene (or, sort-last,
+// cast); otherwise 1 + the cell the ray leaves into this one.
+#define SC_RAY_NOT_CAST 0u
+#define SC_RAY_FROM_EYE 0xFFFFu
 
 // The multi-pass schedule (gpu/multi_pass.h). A ray's state is its pixel's depth; a stage's pass
 // draws its quad at the depth of the state it leaves its rays in, with GL_LESS, so it reaches
@@ -62,6 +79,7 @@ using ivec4 = glm::ivec4;
 #define SC_UNIFORM_ADVANCE_HITS 2  // bool: the advance pass moves finished hits (else misses)
 #define SC_TEXTURE_WALK_CELLS 0    // RGBA32UI: cell xyz (x = SC_WALK_OVER: over), best triangle
 #define SC_TEXTURE_WALK_HITS 1     // RGBA32F: best t, best weights
+#define SC_TEXTURE_RAY_SOURCES 2   // R16UI: per pixel, SC_RAY_* (ray passing and sort-last)
 #define SC_WALK_OVER 0xFFFFFFFFu
 #define SC_NO_TRIANGLE 0xFFFFFFFFu
 
@@ -74,7 +92,7 @@ SC_UNIFORM_BLOCK_BEGIN(FrameBlock, SC_UBO_FRAME)
   dvec4 up;        // xyz: u
   dvec4 scene_lo;  // xyz: the whole scene's box, re-based (rays are clipped to it first)
   dvec4 scene_hi;
-  dvec4 cell_lo;   // xyz: this worker's cell, re-based (a ray must start in it)
+  dvec4 cell_lo;   // xyz: this worker's cell, re-based
   dvec4 cell_hi;
   dvec4 screen;    // s = tan(fov_y / 2), aspect = width / height, width, height
   vec4 grid_lo;    // xyz: the grid's box in float (= its first planes); w: hit tolerance
@@ -82,6 +100,7 @@ SC_UNIFORM_BLOCK_BEGIN(FrameBlock, SC_UBO_FRAME)
   vec4 cells_per_unit;   // xyz: resolution / extent (0 on a flat axis), for first guesses only
   ivec4 grid_resolution; // xyz: cells per axis; w: the most cells a walk can visit
   ivec4 plane_offset;    // xyz: where each axis's planes start in SC_SSBO_PLANES
+  ivec4 cast_window;     // x: SC_CAST_*; y: this worker's cell; z: cells in SC_SSBO_CELLS
 SC_UNIFORM_BLOCK_END(FrameBlock, frame)
 
 #ifdef __cplusplus
@@ -93,6 +112,7 @@ static_assert(offsetof(FrameBlock, grid_lo) == 288);
 static_assert(offsetof(FrameBlock, cells_per_unit) == 320);
 static_assert(offsetof(FrameBlock, grid_resolution) == 336);
 static_assert(offsetof(FrameBlock, plane_offset) == 352);
-static_assert(sizeof(FrameBlock) == 368);
+static_assert(offsetof(FrameBlock, cast_window) == 368);
+static_assert(sizeof(FrameBlock) == 384);
 }  // namespace shardcast::gpu::layout
 #endif

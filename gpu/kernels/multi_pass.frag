@@ -85,6 +85,7 @@ void main() {
 layout(location = 0) out uint out_primid;
 layout(location = 1) out float out_z;
 layout(location = 2) out vec4 out_color;
+layout(location = 3) out float out_t;
 
 void main() {
   ivec2 pixel = ivec2(gl_FragCoord.xy);
@@ -98,5 +99,6 @@ void main() {
   out_primid = shaded.primid;
   out_z = shaded.z;
   out_color = shaded.color;
+  out_t = best.t;
 }
 #endif

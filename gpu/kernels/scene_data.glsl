@@ -17,6 +17,8 @@ layout(std430, binding = SC_SSBO_CELL_TRIANGLES) readonly buffer CellTriangles {
   uint cell_triangles[];
 };
 layout(std430, binding = SC_SSBO_PLANES) readonly buffer Planes { float planes[]; };
+// The cluster's cells, lo then hi (ray passing asks where a ray left the previous one).
+layout(std430, binding = SC_SSBO_CELLS) readonly buffer Cells { dvec4 cells[]; };
 #if SC_TRAVERSAL != SC_TRAVERSAL_DDA
 layout(std430, binding = SC_SSBO_EMPTY_SPACE) readonly buffer EmptySpace { uint empty_space[]; };
 #endif

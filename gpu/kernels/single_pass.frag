@@ -9,6 +9,7 @@
 layout(location = 0) out uint out_primid;
 layout(location = 1) out float out_z;
 layout(location = 2) out vec4 out_color;
+layout(location = 3) out float out_t;  // the hit's t, the key the sort-last composite orders by
 
 void main() {
   CastRay ray_cast;
@@ -24,4 +25,5 @@ void main() {
   out_primid = shaded.primid;
   out_z = shaded.z;
   out_color = shaded.color;
+  out_t = best.t;
 }

@@ -75,6 +75,12 @@ std::vector<std::uint32_t> bytes_as_words(const std::vector<std::uint8_t>& bytes
   return words;
 }
 
+std::string map_name(scene::Traversal traversal) {
+  return fmt::format("{} map", scene::to_string(traversal));
+}
+
+}  // namespace
+
 // The box's centre, rounded to a multiple of the float spacing at the scene's largest
 // coordinate magnitude. Any origin works if every worker uses the same; this one keeps float
 // input exact where that is possible: a scene about the world's origin gets 0 on each axis
@@ -91,12 +97,6 @@ glm::dvec3 rebasing_origin(const scene::Bounds3d& box) {
   if (!(spacing > 0.0)) return centre;
   return glm::round(centre / spacing) * spacing;
 }
-
-std::string map_name(scene::Traversal traversal) {
-  return fmt::format("{} map", scene::to_string(traversal));
-}
-
-}  // namespace
 
 double hit_tolerance(const scene::Bounds3d& scene_box) {
   return 0x1p-16 * 0.5 * glm::length(scene_box.extent());

@@ -137,6 +137,9 @@ class GpuScene {
 // far below any feature. A worker's grid covers its cell widened by twice this, so a cluster
 // worker reads the triangles of its cell widened by cell_margin().
 double hit_tolerance(const scene::Bounds3d& scene_box);
+// The default re-basing origin of a scene box (see gpu_scene.cpp); every worker of a cluster
+// uses the one of the whole scene's box.
+glm::dvec3 rebasing_origin(const scene::Bounds3d& scene_box);
 double cell_margin(const scene::Bounds3d& scene_box);
 
 // "12.3 MiB" (binary units), for messages about memory.

@@ -63,6 +63,7 @@ class RayRouter {
                                           const Camera& camera);
 
   const Camera& camera() const { return camera_; }
+  const BspTree& tree() const { return *tree_; }
   std::uint32_t pixel_count() const { return camera_.width * camera_.height; }
 
   // The unit direction of pixel (x, y)'s ray (its origin is the camera's eye).

@@ -1,2 +1,5 @@
 shardcast_test(ray_ids_test ray_ids_test.cpp)
 target_link_libraries(ray_ids_test PRIVATE shardcast::worker)
+
+shardcast_test(cell_frame_test cell_frame_test.cpp)
+target_link_libraries(cell_frame_test PRIVATE shardcast::worker)

@@ -1,0 +1,344 @@
+// A whole cluster in one process: every BSP cell uploaded as its own worker scene on one
+// renderer, the rounds of ray passing (or sort-last's one round) run cell after cell, the frame
+// composited as the master does. The exactness property: for any worker count, strategy,
+// traversal and schedule, the primid and Z buffers equal one worker's, bit for bit.
+
+#include <fmt/format.h>
+#include <gtest/gtest.h>
+
+#include <cstring>
+
+#include <filesystem>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "gpu/renderer.h"
+#include "scene/bsp.h"
+#include "scene/camera.h"
+#include "scene/generators.h"
+#include "scene/overlap.h"
+#include "scene/ply.h"
+#include "scene/ray_routing.h"
+#include "worker/cell_frame.h"
+#include "worker/composite.h"
+
+namespace shardcast::worker {
+namespace {
+
+using gpu::FrameSettings;
+using gpu::GpuScene;
+using gpu::Renderer;
+using gpu::Schedule;
+using scene::Camera;
+using scene::Frame;
+using scene::Mesh;
+using scene::Traversal;
+
+const std::filesystem::path kScenesDir = SHARDCAST_SCENES_DIR;
+
+Renderer& renderer() {
+  static const std::unique_ptr<Renderer> instance = [] {
+    absl::StatusOr<std::unique_ptr<Renderer>> created = Renderer::create();
+    if (!created.ok()) {
+      ADD_FAILURE() << created.status();
+      std::abort();
+    }
+    return *std::move(created);
+  }();
+  return *instance;
+}
+
+// A worker's part: the triangles overlapping its cell widened by the margin, as a worker reads
+// them from the file (scene::read_ply_in_box).
+Mesh cell_part(const Mesh& mesh, const scene::Bounds3d& cell, double margin) {
+  const scene::Bounds3d box(cell.lo - glm::dvec3(margin), cell.hi + glm::dvec3(margin));
+  std::vector<std::uint32_t> triangles;
+  for (std::uint32_t t = 0; t < mesh.triangle_count(); ++t) {
+    const scene::TriangleCorners c = scene::corners(mesh, t);
+    if (scene::triangle_overlaps_box(c.a, c.b, c.c, box)) triangles.push_back(t);
+  }
+  return scene::extract_triangles(mesh, triangles);
+}
+
+// The cells of one cluster, uploaded.
+struct LocalCluster {
+  scene::BspTree tree;
+  std::vector<std::unique_ptr<GpuScene>> cells;
+};
+
+LocalCluster make_cluster(const Mesh& mesh, std::uint32_t workers) {
+  LocalCluster cluster;
+  absl::StatusOr<scene::BspTree> tree =
+      scene::build_bsp(scene::representative_points(mesh), mesh.bounds(), workers);
+  EXPECT_TRUE(tree.ok()) << tree.status();
+  if (!tree.ok()) return cluster;
+  cluster.tree = *std::move(tree);
+  const double margin = gpu::cell_margin(cluster.tree.root_box);
+  for (std::uint32_t c = 0; c < workers; ++c) {
+    const Mesh part = cell_part(mesh, cluster.tree.cells[c], margin);
+    if (part.triangle_count() == 0) {
+      cluster.cells.push_back(nullptr);  // an empty cell hits nothing and passes rays on
+      continue;
+    }
+    gpu::SceneUploadOptions options;
+    options.scene_box = cluster.tree.root_box;
+    options.cluster_cells = cluster.tree.cells;
+    options.cluster_cell = c;
+    absl::StatusOr<std::unique_ptr<GpuScene>> uploaded = renderer().upload(part, options);
+    EXPECT_TRUE(uploaded.ok()) << uploaded.status();
+    cluster.cells.push_back(uploaded.ok() ? *std::move(uploaded) : nullptr);
+  }
+  return cluster;
+}
+
+struct ClusterFrame {
+  Frame frame;
+  std::uint64_t rays_started = 0;  // rays that enter the scene
+  std::uint64_t rays_ended = 0;    // hits and rays leaving the scene, over the cells
+  int rounds = 0;
+};
+
+ClusterFrame render_cluster(const LocalCluster& cluster, const Camera& camera,
+                            const FrameSettings& settings, Strategy strategy) {
+  ClusterFrame result;
+  const glm::dvec3 origin = gpu::rebasing_origin(cluster.tree.root_box);
+  absl::StatusOr<scene::RayRouter> router = scene::RayRouter::create(cluster.tree, origin, camera);
+  EXPECT_TRUE(router.ok()) << router.status();
+  if (!router.ok()) return result;
+  for (std::uint16_t c : router->first_cells()) result.rays_started += c != scene::kNoCell;
+
+  std::vector<std::unique_ptr<CellFrame>> frames;
+  for (std::uint32_t c = 0; c < cluster.cells.size(); ++c) {
+    frames.push_back(std::make_unique<CellFrame>(renderer(), cluster.cells[c].get(), c, *router,
+                                                 settings, strategy));
+    frames.back()->start();
+  }
+  // A ray enters each convex cell at most once: more rounds than cells is a routing loop.
+  const int max_rounds = static_cast<int>(cluster.cells.size()) + 1;
+  for (bool any = true; any; ++result.rounds) {
+    EXPECT_LE(result.rounds, max_rounds) << "ray passing does not terminate";
+    if (result.rounds > max_rounds) return result;
+    std::vector<std::vector<std::vector<std::uint32_t>>> out(frames.size());
+    for (std::size_t c = 0; c < frames.size(); ++c) {
+      absl::StatusOr<std::vector<std::vector<std::uint32_t>>> passed = frames[c]->cast_round();
+      EXPECT_TRUE(passed.ok()) << passed.status();
+      if (passed.ok()) out[c] = *std::move(passed);
+    }
+    any = false;
+    for (std::size_t from = 0; from < out.size(); ++from) {
+      for (std::size_t to = 0; to < out[from].size(); ++to) {
+        if (out[from][to].empty()) continue;
+        const absl::Status received =
+            frames[to]->receive(out[from][to], static_cast<std::uint32_t>(from));
+        EXPECT_TRUE(received.ok()) << received;
+        any = true;
+      }
+    }
+  }
+  std::vector<FinishedPixels> finished;
+  for (const auto& frame : frames) {
+    finished.push_back(frame->finished());
+    result.rays_ended += frame->stats().rays_hit + frame->stats().rays_left;
+  }
+  const absl::Status composited =
+      composite(strategy, finished, camera.width, camera.height, result.frame);
+  EXPECT_TRUE(composited.ok()) << composited;
+  return result;
+}
+
+Frame render_whole(const GpuScene& scene, const Camera& camera, const FrameSettings& settings) {
+  absl::StatusOr<gpu::RenderResult> result = renderer().render(scene, camera, settings);
+  EXPECT_TRUE(result.ok()) << result.status();
+  return result.ok() ? std::move(result->frame) : Frame(camera.width, camera.height);
+}
+
+std::size_t differing(const std::vector<std::uint32_t>& a, const std::vector<std::uint32_t>& b) {
+  std::size_t n = 0;
+  for (std::size_t i = 0; i < a.size(); ++i) n += a[i] != b[i];
+  return n;
+}
+std::size_t differing_bits(const std::vector<float>& a, const std::vector<float>& b) {
+  std::size_t n = 0;
+  for (std::size_t i = 0; i < a.size(); ++i) {
+    n += std::memcmp(&a[i], &b[i], sizeof(float)) != 0;
+  }
+  return n;
+}
+
+struct Case {
+  std::string name;
+  Mesh mesh;
+  std::vector<Camera> cameras;
+};
+
+std::vector<Camera> orbit(const Mesh& mesh, std::uint32_t size, std::initializer_list<int> views) {
+  std::vector<Camera> cameras;
+  for (int k : views) cameras.push_back(scene::orbit_camera(mesh.bounds(), k, size, size));
+  return cameras;
+}
+
+Mesh load(const std::string& relative) {
+  absl::StatusOr<Mesh> mesh = scene::read_ply(kScenesDir / relative);
+  EXPECT_TRUE(mesh.ok()) << mesh.status();
+  return mesh.ok() ? *std::move(mesh) : Mesh();
+}
+
+std::vector<Camera> cameras_file(const std::string& relative, std::uint32_t size) {
+  absl::StatusOr<std::vector<scene::NamedCamera>> named =
+      scene::read_cameras(kScenesDir / relative);
+  EXPECT_TRUE(named.ok()) << named.status();
+  std::vector<Camera> cameras;
+  if (!named.ok()) return cameras;
+  for (scene::NamedCamera& n : *named) {
+    n.camera.width = size;
+    n.camera.height = size;
+    cameras.push_back(n.camera);
+  }
+  return cameras;
+}
+
+// Checks every worker count against one worker, for the given traversal/schedule pairs.
+void expect_exact(const Case& c, std::initializer_list<std::uint32_t> worker_counts,
+                  const std::vector<FrameSettings>& settings_list) {
+  gpu::SceneUploadOptions whole_options;
+  absl::StatusOr<std::unique_ptr<GpuScene>> whole = renderer().upload(c.mesh, whole_options);
+  ASSERT_TRUE(whole.ok()) << whole.status();
+  for (std::uint32_t workers : worker_counts) {
+    const LocalCluster cluster = make_cluster(c.mesh, workers);
+    ASSERT_EQ(cluster.cells.size(), workers);
+    for (const FrameSettings& settings : settings_list) {
+      for (std::size_t v = 0; v < c.cameras.size(); ++v) {
+        const Frame expected = render_whole(**whole, c.cameras[v], settings);
+        for (Strategy strategy : {Strategy::kRayPassing, Strategy::kSortLast}) {
+          const ClusterFrame got = render_cluster(cluster, c.cameras[v], settings, strategy);
+          const std::string what = fmt::format(
+              "{} camera {} with {} workers, {} {} {}", c.name, v, workers,
+              scene::to_string(settings.traversal), gpu::to_string(settings.schedule),
+              to_string(strategy));
+          ASSERT_EQ(got.frame.pixel_count(), expected.pixel_count()) << what;
+          EXPECT_EQ(differing(got.frame.primid, expected.primid), 0u) << what;
+          EXPECT_EQ(differing_bits(got.frame.z, expected.z), 0u) << what;
+          if (strategy == Strategy::kRayPassing) {
+            // Every ray that enters the scene ends exactly once, at a hit or leaving it.
+            EXPECT_EQ(got.rays_ended, got.rays_started) << what;
+          }
+        }
+      }
+    }
+  }
+}
+
+const std::vector<FrameSettings> kEveryTraversalSinglePass = {
+    {Traversal::kDda, Schedule::kSinglePass},
+    {Traversal::kProximityClouds, Schedule::kSinglePass},
+    {Traversal::kAnisotropicChessboard, Schedule::kSinglePass},
+    {Traversal::kExtendedAnisotropicChessboard, Schedule::kSinglePass}};
+const std::vector<FrameSettings> kMultiPass = {
+    {Traversal::kDda, Schedule::kMultiPass},
+    {Traversal::kExtendedAnisotropicChessboard, Schedule::kMultiPass}};
+
+TEST(LocalCluster, BunnyOrbitIsExactForAnyWorkerCount) {
+  const Mesh bunny = load("bunny.ply");
+  const Case c{"bunny", bunny, orbit(bunny, 64, {0, 7, 20})};
+  expect_exact(c, {1, 2, 3, 4, 5, 8}, kEveryTraversalSinglePass);
+}
+
+TEST(LocalCluster, MultiPassIsExactToo) {
+  const Mesh bunny = load("bunny.ply");
+  const Case c{"bunny", bunny, orbit(bunny, 64, {3})};
+  expect_exact(c, {1, 3, 4}, kMultiPass);
+}
+
+TEST(LocalCluster, LatticeIsExact) {
+  const Mesh lattice = scene::make_lattice(6);
+  const Case c{"lattice", lattice, orbit(lattice, 64, {0, 5})};
+  expect_exact(c, {2, 5, 8}, kEveryTraversalSinglePass);
+}
+
+// Rays exactly along split planes, faces in the box's faces, cameras inside the scene.
+TEST(LocalCluster, HardCasesAreExact) {
+  for (const auto& [ply, cams] :
+       {std::pair{"hard/cube.ply", "hard/cube.cams"},
+        std::pair{"hard/grid_flat.ply", "hard/grid_flat.cams"},
+        std::pair{"hard/grid_tilted.ply", "hard/grid_tilted.cams"},
+        std::pair{"hard/stadium.ply", "hard/stadium.cams"}}) {
+    const Mesh mesh = load(ply);
+    const Case c{ply, mesh, cameras_file(cams, 48)};
+    expect_exact(c, {2, 3, 4}, {{Traversal::kDda, Schedule::kSinglePass},
+                                {Traversal::kExtendedAnisotropicChessboard,
+                                 Schedule::kSinglePass}});
+  }
+}
+
+// A camera whose eye is inside a cell, and one looking along the first split plane.
+TEST(LocalCluster, EyeInsideACellAndRaysAlongASplitPlane) {
+  const Mesh bunny = load("bunny.ply");
+  absl::StatusOr<scene::BspTree> tree =
+      scene::build_bsp(scene::representative_points(bunny), bunny.bounds(), 2);
+  ASSERT_TRUE(tree.ok());
+  const scene::BspNode& root = tree->nodes.front();
+  const glm::dvec3 centre = bunny.bounds().center();
+  Camera inside = scene::orbit_camera(bunny.bounds(), 4, 64, 64);
+  inside.eye = centre + 0.1 * (inside.eye - centre);
+  Camera along = scene::orbit_camera(bunny.bounds(), 0, 64, 64);
+  along.eye[root.axis] = root.plane;
+  along.target = centre;
+  along.target[root.axis] = root.plane;
+  if (root.axis == 1) along.up = glm::dvec3(1.0, 0.0, 0.0);
+  const Case c{"bunny (hard cameras)", bunny, {inside, along}};
+  expect_exact(c, {2, 3, 5}, kEveryTraversalSinglePass);
+}
+
+TEST(Composite, APixelFromTwoCellsIsAnError) {
+  FinishedPixels a;
+  a.pixels = {3};
+  a.primid = {7};
+  a.z = {1.0f};
+  a.rgb = {glm::vec3(0.5f)};
+  const std::vector<FinishedPixels> cells = {a, a};
+  Frame frame;
+  const absl::Status status = composite(Strategy::kRayPassing, cells, 2, 2, frame);
+  EXPECT_EQ(status.code(), absl::StatusCode::kInternal);
+  EXPECT_NE(std::string(status.message()).find("pixel (1, 1) came from cells 0 and 1"),
+            std::string::npos)
+      << status;
+}
+
+TEST(Composite, SortLastKeepsTheNearestThenTheLowerId) {
+  FinishedPixels a, b;
+  a.pixels = {0, 1};
+  a.primid = {5, 9};
+  a.z = {2.0f, 2.0f};
+  a.rgb = {glm::vec3(0.1f), glm::vec3(0.1f)};
+  a.t = {2.0f, 2.0f};
+  b.pixels = {0, 1};
+  b.primid = {6, 4};
+  b.z = {1.0f, 2.0f};
+  b.rgb = {glm::vec3(0.2f), glm::vec3(0.2f)};
+  b.t = {1.0f, 2.0f};
+  const std::vector<FinishedPixels> cells = {a, b};
+  Frame frame;
+  ASSERT_TRUE(composite(Strategy::kSortLast, cells, 2, 1, frame).ok());
+  EXPECT_EQ(frame.primid[0], 6u);  // nearer
+  EXPECT_EQ(frame.primid[1], 4u);  // a tie: the lower id
+}
+
+TEST(CellFrame, ReceivingARayTwiceIsAnError) {
+  const Mesh bunny = load("bunny.ply");
+  const LocalCluster cluster = make_cluster(bunny, 2);
+  ASSERT_NE(cluster.cells[1], nullptr);
+  const Camera camera = scene::orbit_camera(bunny.bounds(), 0, 16, 16);
+  absl::StatusOr<scene::RayRouter> router =
+      scene::RayRouter::create(cluster.tree, cluster.cells[1]->origin(), camera);
+  ASSERT_TRUE(router.ok());
+  CellFrame frame(renderer(), cluster.cells[1].get(), 1, *router, {}, Strategy::kRayPassing);
+  const std::vector<std::uint32_t> ids = {5, 9};
+  EXPECT_TRUE(frame.receive(ids, 0).ok());
+  EXPECT_EQ(frame.receive(ids, 0).code(), absl::StatusCode::kInternal);
+  const std::vector<std::uint32_t> outside = {256};
+  EXPECT_EQ(frame.receive(outside, 0).code(), absl::StatusCode::kInvalidArgument);
+}
+
+}  // namespace
+}  // namespace shardcast::worker

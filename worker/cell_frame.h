@@ -1,0 +1,96 @@
+#pragma once
+// One worker's part of one cluster frame (the thesis's section 3.2), round by round, without MPI:
+// the MPI worker (worker/worker.h) drives it between its exchanges, and the in-process cluster
+// of the tests drives every cell's in turn, so both run the same frame logic.
+//
+// Ray passing: round 1 casts the rays that enter the scene in this cell; a ray that leaves the
+// cell without a hit goes, by id, to the cell it enters next (scene/ray_routing.h), which casts
+// it over its own window in a later round. A ray ends exactly once: at a hit, or where it leaves
+// the scene. Sort-last: one round casts every ray crossing the cell, and the master keeps each
+// pixel's nearest (t, primid).
+//
+//   CellFrame frame(renderer, scene, router, settings, Strategy::kRayPassing);
+//   frame.start();
+//   while (frame.has_rays()) { auto out = frame.cast_round(); ...; frame.receive(ids, from); }
+//   frame.finished();  // this cell's finished pixels, for the master
+
+#include <cstdint>
+#include <span>
+#include <string_view>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "gpu/renderer.h"
+#include "scene/frame.h"
+#include "scene/ray_routing.h"
+
+namespace shardcast::worker {
+
+enum class Strategy : std::uint8_t { kRayPassing, kSortLast };
+std::string_view to_string(Strategy strategy);  // "passing", "sort-last"
+absl::StatusOr<Strategy> parse_strategy(std::string_view name);
+
+// The pixels a cell finished, compact: its hits, in increasing pixel order per round.
+struct FinishedPixels {
+  std::vector<std::uint32_t> pixels;
+  std::vector<scene::TriangleId> primid;
+  std::vector<float> z;
+  std::vector<glm::vec3> rgb;
+  std::vector<float> t;  // sort-last: the composite's key
+
+  std::size_t size() const { return pixels.size(); }
+};
+
+// The thesis's Figure 4.12 for one rank and one frame.
+struct CellFrameStats {
+  double cast_ms = 0.0;       // the renderer's casts (sources upload, kernels, readback)
+  double routing_ms = 0.0;    // the CPU: first cells, finished hits, next cells
+  double upload_ms = 0.0;     // of cast_ms: uploading the round's ray sources
+  std::uint64_t rays_in = 0;      // started here (round 1) or received
+  std::uint64_t rays_hit = 0;     // ended here at a hit
+  std::uint64_t rays_left = 0;    // ended here leaving the scene
+  std::uint64_t rays_passed = 0;  // sent on to another cell
+  int rounds = 0;                 // rounds with rays to cast
+};
+
+class CellFrame {
+ public:
+  // `scene` is cell `cell`'s upload, or null for a cell without triangles (it has nothing to
+  // hit and passes every ray on); `router` is the frame's camera over the same tree and origin.
+  // All outlive the CellFrame.
+  CellFrame(gpu::Renderer& renderer, const gpu::GpuScene* scene, std::uint32_t cell,
+            const scene::RayRouter& router, const gpu::FrameSettings& settings,
+            Strategy strategy);
+
+  // Names round 1's rays: those entering the scene here (ray passing) or crossing the cell
+  // (sort-last).
+  void start();
+  // Rays passed in from `from_cell`, for the next round. Errors: an id outside the frame, or a
+  // ray this cell already has pending.
+  absl::Status receive(std::span<const std::uint32_t> ids, std::uint32_t from_cell);
+  bool has_rays() const { return pending_ != 0; }
+
+  // Casts the pending rays, keeps their hits and ends the rays that leave the scene; returns
+  // the rays to pass on, by destination cell (sorted ids; empty for sort-last).
+  absl::StatusOr<std::vector<std::vector<std::uint32_t>>> cast_round();
+
+  const FinishedPixels& finished() const { return finished_; }
+  const CellFrameStats& stats() const { return stats_; }
+  std::uint32_t cell() const { return cell_; }
+
+ private:
+  gpu::Renderer& renderer_;
+  const gpu::GpuScene* scene_;
+  std::uint32_t cell_;
+  const scene::RayRouter& router_;
+  gpu::FrameSettings settings_;
+  Strategy strategy_;
+  std::vector<std::uint16_t> sources_;  // the next round's, per pixel
+  std::uint64_t pending_ = 0;
+  scene::Frame round_frame_;
+  std::vector<float> round_t_;
+  FinishedPixels finished_;
+  CellFrameStats stats_;
+};
+
+}  // namespace shardcast::worker

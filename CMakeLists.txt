@@ -43,6 +43,7 @@ set(SHARDCAST_SHARED_DIR "${CMAKE_CURRENT_SOURCE_DIR}/../shared" CACHE PATH
 add_subdirectory(scene)
 add_subdirectory(gpu)
 add_subdirectory(worker)
+add_subdirectory(server)
 
 if(SHARDCAST_TESTS OR SHARDCAST_BENCHMARKS OR SHARDCAST_FUZZ)
   enable_testing()

@@ -98,6 +98,17 @@ glm::dvec3 rebasing_origin(const scene::Bounds3d& box) {
   return glm::round(centre / spacing) * spacing;
 }
 
+std::uint64_t estimate_upload_bytes(std::uint64_t triangles, std::uint64_t vertices,
+                                    const std::vector<scene::Traversal>& traversals,
+                                    const scene::GridOptions& grid) {
+  const auto cells = static_cast<std::uint64_t>(std::min(
+      static_cast<double>(grid.max_cells), grid.density * static_cast<double>(triangles)));
+  std::uint64_t per_cell = 4;  // the offsets
+  for (scene::Traversal t : traversals) per_cell += scene::EmptySpaceMap::bytes_per_cell(t);
+  const std::uint64_t planes = 3 * 4 * (static_cast<std::uint64_t>(std::cbrt(cells)) + 2);
+  return 12 * vertices + (12 + 4 + 2 * 4) * triangles + per_cell * (cells + 1) + planes;
+}
+
 double hit_tolerance(const scene::Bounds3d& scene_box) {
   return 0x1p-16 * 0.5 * glm::length(scene_box.extent());
 }

@@ -142,6 +142,14 @@ double hit_tolerance(const scene::Bounds3d& scene_box);
 glm::dvec3 rebasing_origin(const scene::Bounds3d& scene_box);
 double cell_margin(const scene::Bounds3d& scene_box);
 
+// What GpuScene::upload would allocate for a part of `triangles` triangles and `vertices`
+// vertices without normals or colors, before the part is read: what the master plans the
+// cluster's size with. The grid's references are taken as 2 per triangle (1.8 measured on the
+// subdivided bunny at the default density); the worker's upload checks the exact figure.
+std::uint64_t estimate_upload_bytes(std::uint64_t triangles, std::uint64_t vertices,
+                                    const std::vector<scene::Traversal>& traversals,
+                                    const scene::GridOptions& grid = {});
+
 // "12.3 MiB" (binary units), for messages about memory.
 std::string format_bytes(std::uint64_t bytes);
 

@@ -43,13 +43,15 @@ glm::dvec4 point4(const glm::dvec3& v) { return glm::dvec4(v, 0.0); }
 
 // Reads a target into `out` in bands of rows, each under GLsizei's 2 GiB (a 16384^2 RGB float
 // frame is 3 GiB).
+// Rows [first_row, end_row) of a target into the same rows of `out`, a whole image's array.
 void read_rows(GLuint texture, GLenum format, GLenum type, std::uint32_t width,
-               std::uint32_t height, std::size_t bytes_per_pixel, void* out) {
+               std::uint32_t first_row, std::uint32_t end_row, std::size_t bytes_per_pixel,
+               void* out) {
   const std::size_t row_bytes = std::size_t{width} * bytes_per_pixel;
   const std::size_t rows_per_band = std::max<std::size_t>(1, (std::size_t{1} << 30) / row_bytes);
   auto* bytes = static_cast<std::byte*>(out);
-  for (std::size_t y = 0; y < height; y += rows_per_band) {
-    const std::size_t rows = std::min<std::size_t>(rows_per_band, height - y);
+  for (std::size_t y = first_row; y < end_row; y += rows_per_band) {
+    const std::size_t rows = std::min<std::size_t>(rows_per_band, end_row - y);
     glGetTextureSubImage(texture, 0, 0, static_cast<GLint>(y), 0, static_cast<GLsizei>(width),
                          static_cast<GLsizei>(rows), 1, format, type,
                          static_cast<GLsizei>(rows * row_bytes), bytes + y * row_bytes);
@@ -226,7 +228,11 @@ absl::StatusOr<FrameStats> Renderer::cast(const GpuScene& scene, const scene::Ca
           "{} ray sources for a {}x{} frame", request.sources.size(), camera.width,
           camera.height));
     }
-    for (std::uint16_t source : request.sources) {
+    const std::uint32_t end = request.end_row == 0 ? camera.height
+                                                   : std::min(request.end_row, camera.height);
+    for (std::size_t i = std::size_t{request.first_row} * camera.width;
+         i < std::size_t{end} * camera.width; ++i) {
+      const std::uint16_t source = request.sources[i];
       if (source != kRayNotCast && source != kRayFromEye &&
           (request.mode == CastMode::kSortLast || source > scene.cluster_cell_count())) {
         return absl::InvalidArgumentError(fmt::format(
@@ -260,6 +266,14 @@ absl::StatusOr<FrameStats> Renderer::cast(const GpuScene& scene, const scene::Ca
   }
   const layout::FrameBlock block = frame_block(scene, camera, request.mode);
   glNamedBufferSubData(frame_block_.id(), 0, sizeof(block), &block);
+  // A band of rows: the clears, the passes and the readback are scissored to it.
+  const std::uint32_t first_row = std::min(request.first_row, camera.height);
+  const std::uint32_t end_row =
+      request.end_row == 0 ? camera.height : std::min(request.end_row, camera.height);
+  const auto band_rows = static_cast<GLsizei>(end_row > first_row ? end_row - first_row : 0);
+  const auto width = static_cast<GLsizei>(camera.width);
+  glEnable(GL_SCISSOR_TEST);
+  glScissor(0, static_cast<GLint>(first_row), width, band_rows);
   const GLuint miss_primid[4] = {scene::kNoTriangle, 0, 0, 0};
   const GLfloat miss_z[4] = {std::numeric_limits<float>::infinity(), 0.0f, 0.0f, 0.0f};
   const GLfloat miss_color[4] = {0.0f, 0.0f, 0.0f, 0.0f};
@@ -272,18 +286,19 @@ absl::StatusOr<FrameStats> Renderer::cast(const GpuScene& scene, const scene::Ca
     glClearNamedFramebufferfv(framebuffer_.id(), GL_DEPTH, 0, &creating);
   } else {
     // The rays not cast start out, so early-z culls them in every pass.
+    const std::size_t begin = std::size_t{first_row} * camera.width;
+    const std::size_t end = std::size_t{end_row} * camera.width;
     first_states_.resize(request.sources.size());
-    for (std::size_t i = 0; i < request.sources.size(); ++i) {
+    for (std::size_t i = begin; i < end; ++i) {
       first_states_[i] = request.sources[i] == kRayNotCast ? static_cast<float>(SC_DEPTH_OUT)
                                                            : static_cast<float>(SC_DEPTH_CREATING);
     }
     glPixelStorei(GL_UNPACK_ALIGNMENT, 2);
-    glTextureSubImage2D(depth_target_.id(), 0, 0, 0, static_cast<GLsizei>(camera.width),
-                        static_cast<GLsizei>(camera.height), GL_DEPTH_COMPONENT, GL_FLOAT,
-                        first_states_.data());
-    glTextureSubImage2D(ray_sources_.id(), 0, 0, 0, static_cast<GLsizei>(camera.width),
-                        static_cast<GLsizei>(camera.height), GL_RED_INTEGER, GL_UNSIGNED_SHORT,
-                        request.sources.data());
+    glTextureSubImage2D(depth_target_.id(), 0, 0, static_cast<GLint>(first_row), width,
+                        band_rows, GL_DEPTH_COMPONENT, GL_FLOAT, first_states_.data() + begin);
+    glTextureSubImage2D(ray_sources_.id(), 0, 0, static_cast<GLint>(first_row), width,
+                        band_rows, GL_RED_INTEGER, GL_UNSIGNED_SHORT,
+                        request.sources.data() + begin);
     glPixelStorei(GL_UNPACK_ALIGNMENT, 4);
   }
   glBindTextureUnit(SC_TEXTURE_RAY_SOURCES, ray_sources_.id());
@@ -300,26 +315,25 @@ absl::StatusOr<FrameStats> Renderer::cast(const GpuScene& scene, const scene::Ca
   const FrameTargets frame_targets{camera.width,       camera.height,      primid_target_.id(),
                                    z_target_.id(),     color_target_.id(), t_target_.id(),
                                    depth_target_.id()};
-  if (absl::Status cast = schedule.cast(scene.variant(settings.traversal), frame_targets,
-                                                   block.grid_resolution.w, stats);
-      !cast.ok()) {
-    return cast;
-  }
+  absl::Status cast_status = schedule.cast(scene.variant(settings.traversal), frame_targets,
+                                           block.grid_resolution.w, stats);
+  glDisable(GL_SCISSOR_TEST);
+  if (!cast_status.ok()) return cast_status;
 
   // Row 0 of each target is the image's top row (kernels/single_pass.frag), so the targets read
   // back straight into the Frame's arrays.
   const Clock::time_point readback_start = Clock::now();
   frame.resize(camera.width, camera.height);
   glPixelStorei(GL_PACK_ALIGNMENT, 4);
-  read_rows(primid_target_.id(), GL_RED_INTEGER, GL_UNSIGNED_INT, camera.width, camera.height,
-            sizeof(std::uint32_t), frame.primid.data());
-  read_rows(z_target_.id(), GL_RED, GL_FLOAT, camera.width, camera.height, sizeof(float),
+  read_rows(primid_target_.id(), GL_RED_INTEGER, GL_UNSIGNED_INT, camera.width, first_row,
+            end_row, sizeof(std::uint32_t), frame.primid.data());
+  read_rows(z_target_.id(), GL_RED, GL_FLOAT, camera.width, first_row, end_row, sizeof(float),
             frame.z.data());
-  read_rows(color_target_.id(), GL_RGB, GL_FLOAT, camera.width, camera.height,
+  read_rows(color_target_.id(), GL_RGB, GL_FLOAT, camera.width, first_row, end_row,
             sizeof(glm::vec3), frame.rgb.data());
   if (hit_t != nullptr) {
     hit_t->resize(frame.pixel_count());
-    read_rows(t_target_.id(), GL_RED, GL_FLOAT, camera.width, camera.height, sizeof(float),
+    read_rows(t_target_.id(), GL_RED, GL_FLOAT, camera.width, first_row, end_row, sizeof(float),
               hit_t->data());
   }
   if (absl::Status gl = check_gl("reading the frame back"); !gl.ok()) return gl;

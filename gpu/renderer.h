@@ -53,6 +53,11 @@ struct CastRequest {
   // kRayNotCast, kRayFromEye, or (ray passing) ray_from_cell(c). Sort-last casts every pixel
   // that is not kRayNotCast over its segment in the cell.
   std::span<const std::uint16_t> sources;
+  // Ray passing and sort-last: only image rows [first_row, end_row) (end_row 0: to the last)
+  // are cast, cleared and read back; the frame's other rows keep what they had. A worker casts
+  // a round in bands so that its CPU routes one band while the GPU casts the next.
+  std::uint32_t first_row = 0;
+  std::uint32_t end_row = 0;
 };
 
 struct RenderResult {

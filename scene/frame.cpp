@@ -31,4 +31,21 @@ FrameDifference compare(const Frame& a, const Frame& b) {
   return d;
 }
 
+namespace {
+std::uint64_t fnv1a(const void* data, std::size_t bytes) {
+  std::uint64_t hash = 0xcbf29ce484222325ull;
+  const auto* p = static_cast<const unsigned char*>(data);
+  for (std::size_t i = 0; i < bytes; ++i) hash = (hash ^ p[i]) * 0x100000001b3ull;
+  return hash;
+}
+}  // namespace
+
+std::uint64_t primid_digest(const Frame& frame) {
+  return fnv1a(frame.primid.data(), frame.primid.size() * sizeof(TriangleId));
+}
+
+std::uint64_t z_digest(const Frame& frame) {
+  return fnv1a(frame.z.data(), frame.z.size() * sizeof(float));
+}
+
 }  // namespace shardcast::scene

@@ -52,6 +52,11 @@ struct Frame {
   }
 };
 
+// FNV-1a over the primid values and over Z's bits: equal frames have equal digests, so programs
+// can print them (--json) and a test compares clusters with one worker across processes.
+std::uint64_t primid_digest(const Frame& frame);
+std::uint64_t z_digest(const Frame& frame);
+
 // How two frames of the same size differ; the measures the accuracy tests bound.
 struct FrameDifference {
   std::size_t pixels = 0;

@@ -21,6 +21,7 @@ if(SHARDCAST_TESTS)
   add_subdirectory(scene)
   add_subdirectory(gpu)
   add_subdirectory(worker)
+  add_subdirectory(cluster)
 endif()
 
 if(SHARDCAST_BENCHMARKS)

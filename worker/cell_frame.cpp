@@ -2,7 +2,9 @@
 
 #include <fmt/format.h>
 
+#include <algorithm>
 #include <chrono>
+#include <future>
 
 namespace shardcast::worker {
 namespace {
@@ -29,13 +31,14 @@ absl::StatusOr<Strategy> parse_strategy(std::string_view name) {
 
 CellFrame::CellFrame(gpu::Renderer& renderer, const gpu::GpuScene* scene, std::uint32_t cell,
                      const scene::RayRouter& router, const gpu::FrameSettings& settings,
-                     Strategy strategy)
+                     Strategy strategy, bool overlap)
     : renderer_(renderer),
       scene_(scene),
       cell_(cell),
       router_(router),
       settings_(settings),
       strategy_(strategy),
+      overlap_(overlap),
       sources_(router.pixel_count(), gpu::kRayNotCast) {}
 
 void CellFrame::start() {
@@ -78,28 +81,68 @@ absl::Status CellFrame::receive(std::span<const std::uint32_t> ids, std::uint32_
 }
 
 absl::StatusOr<std::vector<std::vector<std::uint32_t>>> CellFrame::cast_round() {
-  std::vector<std::vector<std::uint32_t>> passed(router_.tree().cell_count());
+  const std::uint32_t cells = static_cast<std::uint32_t>(router_.tree().cell_count());
+  std::vector<std::vector<std::uint32_t>> passed(cells);
   if (pending_ == 0) return passed;
   ++stats_.rounds;
-  if (scene_ != nullptr) {
+  const std::uint32_t width = router_.camera().width;
+  const std::uint32_t height = router_.camera().height;
+  if (scene_ == nullptr) {
+    // Nothing to hit: every ray goes on.
+    round_frame_.resize(width, height);
+    round_frame_.clear();
+    route(0, width * height, passed);
+    pending_ = 0;
+    return passed;
+  }
+  const std::uint32_t bands = overlap_ ? std::min(kOverlapBands, height) : 1;
+  std::vector<std::vector<std::vector<std::uint32_t>>> band_passed(
+      bands, std::vector<std::vector<std::uint32_t>>(cells));
+  std::future<void> routing;  // the previous band's
+  for (std::uint32_t band = 0; band < bands; ++band) {
+    const std::uint32_t first_row = band * height / bands;
+    const std::uint32_t end_row = (band + 1) * height / bands;
+    const auto begin = first_row * width;
+    const auto end = end_row * width;
+    if (std::all_of(sources_.begin() + begin, sources_.begin() + end,
+                    [](std::uint16_t s) { return s == gpu::kRayNotCast; })) {
+      continue;
+    }
     const Clock::time_point cast_start = Clock::now();
     const gpu::CastRequest request{strategy_ == Strategy::kSortLast ? gpu::CastMode::kSortLast
                                                                     : gpu::CastMode::kRayPassing,
-                                   sources_};
+                                   sources_, first_row, end_row};
     absl::StatusOr<gpu::FrameStats> cast =
         renderer_.cast(*scene_, router_.camera(), settings_, request, round_frame_,
                        strategy_ == Strategy::kSortLast ? &round_t_ : nullptr);
+    if (routing.valid()) routing.get();
     if (!cast.ok()) return cast.status();
     stats_.cast_ms += milliseconds_since(cast_start);
     stats_.upload_ms += cast->setup_ms;
-  } else {
-    round_frame_.resize(router_.camera().width, router_.camera().height);
-    round_frame_.clear();
+    // Band `band` is routed while the loop casts the next one: the routing touches only this
+    // band's pixels, the cast only the next band's.
+    auto task = [this, begin, end, &out = band_passed[band]] { route(begin, end, out); };
+    if (overlap_) {
+      routing = std::async(std::launch::async, task);
+    } else {
+      task();
+    }
   }
+  if (routing.valid()) routing.get();
+  pending_ = 0;
+  for (const auto& band : band_passed) {
+    for (std::uint32_t to = 0; to < cells; ++to) {
+      passed[to].insert(passed[to].end(), band[to].begin(), band[to].end());
+    }
+  }
+  return passed;
+}
 
+void CellFrame::route(std::uint32_t begin, std::uint32_t end,
+                      std::vector<std::vector<std::uint32_t>>& passed) {
   const Clock::time_point routing_start = Clock::now();
   std::vector<std::uint32_t> without_hit;
-  for (std::uint32_t i = 0; i < sources_.size(); ++i) {
+  for (std::uint32_t i = begin; i < end; ++i) {
     if (sources_[i] == gpu::kRayNotCast) continue;
     sources_[i] = gpu::kRayNotCast;
     if (round_frame_.primid[i] == scene::kNoTriangle) {
@@ -113,11 +156,11 @@ absl::StatusOr<std::vector<std::vector<std::uint32_t>>> CellFrame::cast_round() 
     if (strategy_ == Strategy::kSortLast) finished_.t.push_back(round_t_[i]);
     ++stats_.rays_hit;
   }
-  pending_ = 0;
   if (strategy_ == Strategy::kSortLast) {
     stats_.rays_left += without_hit.size();
   } else {
-    const std::vector<std::uint16_t> next = router_.next_cells(without_hit, cell());
+    const std::vector<std::uint16_t> next =
+        router_.next_cells(without_hit, cell(), overlap_ ? 1 : 2);
     for (std::size_t k = 0; k < without_hit.size(); ++k) {
       if (next[k] == scene::kNoCell) {
         ++stats_.rays_left;
@@ -128,7 +171,6 @@ absl::StatusOr<std::vector<std::vector<std::uint32_t>>> CellFrame::cast_round() 
     }
   }
   stats_.routing_ms += milliseconds_since(routing_start);
-  return passed;
 }
 
 }  // namespace shardcast::worker

@@ -58,9 +58,12 @@ class CellFrame {
   // `scene` is cell `cell`'s upload, or null for a cell without triangles (it has nothing to
   // hit and passes every ray on); `router` is the frame's camera over the same tree and origin.
   // All outlive the CellFrame.
+  // With `overlap`, a round is cast in kOverlapBands bands of rows, and a CPU thread routes
+  // each band's finished rays while the GPU casts the next (the thesis's CPU/GPU overlap).
   CellFrame(gpu::Renderer& renderer, const gpu::GpuScene* scene, std::uint32_t cell,
             const scene::RayRouter& router, const gpu::FrameSettings& settings,
-            Strategy strategy);
+            Strategy strategy, bool overlap = true);
+  static constexpr std::uint32_t kOverlapBands = 4;
 
   // Names round 1's rays: those entering the scene here (ray passing) or crossing the cell
   // (sort-last).
@@ -85,12 +88,18 @@ class CellFrame {
   const scene::RayRouter& router_;
   gpu::FrameSettings settings_;
   Strategy strategy_;
+  bool overlap_;
   std::vector<std::uint16_t> sources_;  // the next round's, per pixel
   std::uint64_t pending_ = 0;
   scene::Frame round_frame_;
   std::vector<float> round_t_;
   FinishedPixels finished_;
   CellFrameStats stats_;
+
+  // Keeps the hits of pixels [begin, end) of the round just cast, ends the rays that leave the
+  // scene and sorts the others into `passed` by destination.
+  void route(std::uint32_t begin, std::uint32_t end,
+             std::vector<std::vector<std::uint32_t>>& passed);
 };
 
 }  // namespace shardcast::worker

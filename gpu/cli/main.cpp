@@ -49,21 +49,9 @@ int fail(int code, std::string_view message) {
   return code;
 }
 
-// "256MiB", "1GiB", "1000000" (bytes); 0 means no budget.
-std::optional<std::uint64_t> parse_bytes(std::string_view text) {
-  std::uint64_t value = 0;
-  const auto [end, error] = std::from_chars(text.data(), text.data() + text.size(), value);
-  if (error != std::errc()) return std::nullopt;
-  const std::string_view unit(end, static_cast<std::size_t>(text.data() + text.size() - end));
-  if (unit.empty() || unit == "B") return value;
-  if (unit == "KiB") return value << 10;
-  if (unit == "MiB") return value << 20;
-  if (unit == "GiB") return value << 30;
-  return std::nullopt;
-}
-
 nlohmann::json stats_json(const cli::NamedView& view, const gpu::FrameSettings& settings,
-                          const gpu::GpuScene& gpu_scene, const gpu::FrameStats& stats) {
+                          const gpu::GpuScene& gpu_scene, const gpu::FrameStats& stats,
+                          const scene::Frame& frame) {
   nlohmann::json stages = nlohmann::json::object();
   for (const gpu::StageTiming& s : stats.stages) {
     stages[s.name] = {{"gpu_ms", s.gpu_ms}, {"cpu_ms", s.cpu_ms}};
@@ -89,6 +77,8 @@ nlohmann::json stats_json(const cli::NamedView& view, const gpu::FrameSettings& 
       {"live_rays", stats.live_rays},
       {"hits", stats.hits},
       {"mrays_per_s", stats.mrays_per_second()},
+      {"primid_digest", fmt::format("{:016x}", scene::primid_digest(frame))},
+      {"z_digest", fmt::format("{:016x}", scene::z_digest(frame))},
       {"kernel_mrays_per_s",
        kernel_ms > 0.0 ? static_cast<double>(stats.pixels) / (kernel_ms * 1e3) : 0.0},
   };
@@ -99,7 +89,7 @@ int run(const Options& o) {
   if (!traversal.ok()) return fail(kExitUsage, std::string(traversal.status().message()));
   absl::StatusOr<gpu::Schedule> schedule = gpu::parse_schedule(o.schedule);
   if (!schedule.ok()) return fail(kExitUsage, std::string(schedule.status().message()));
-  const std::optional<std::uint64_t> budget = parse_bytes(o.memory_budget);
+  const std::optional<std::uint64_t> budget = cli::parse_bytes(o.memory_budget);
   if (!budget) {
     return fail(kExitUsage, fmt::format("--memory-budget \"{}\" is not a size (e.g. 256MiB)",
                                         o.memory_budget));
@@ -160,7 +150,7 @@ int run(const Options& o) {
       }
     }
     if (o.json) {
-      fmt::print("{}\n", stats_json(view, settings, **gpu_scene, *best).dump());
+      fmt::print("{}\n", stats_json(view, settings, **gpu_scene, *best, frame).dump());
     } else {
       spdlog::info("{} {}x{} {} {}: {:.2f} ms, {:.2f} Mrays/s, {} hits", view.stem,
                    view.camera.width, view.camera.height, o.traversal, o.schedule,

@@ -1,5 +1,7 @@
 #include "scene/cli/camera_flags.h"
 
+#include <charconv>
+
 #include <fmt/format.h>
 
 namespace shardcast::cli {
@@ -68,6 +70,18 @@ absl::StatusOr<std::vector<NamedView>> resolve_views(const CameraFlags& flags,
     }
   }
   return views;
+}
+
+std::optional<std::uint64_t> parse_bytes(std::string_view text) {
+  std::uint64_t value = 0;
+  const auto [end, error] = std::from_chars(text.data(), text.data() + text.size(), value);
+  if (error != std::errc()) return std::nullopt;
+  const std::string_view unit(end, static_cast<std::size_t>(text.data() + text.size() - end));
+  if (unit.empty() || unit == "B") return value;
+  if (unit == "KiB") return value << 10;
+  if (unit == "MiB") return value << 20;
+  if (unit == "GiB") return value << 30;
+  return std::nullopt;
 }
 
 }  // namespace shardcast::cli

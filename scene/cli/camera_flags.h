@@ -10,6 +10,7 @@
 #include <filesystem>
 #include <optional>
 #include <string>
+#include <string_view>
 #include <vector>
 
 #include <CLI/CLI.hpp>
@@ -45,5 +46,8 @@ struct NamedView {
 // per the conventions); NOT_FOUND for a camera file that cannot be opened.
 absl::StatusOr<std::vector<NamedView>> resolve_views(const CameraFlags& flags,
                                                      const scene::Bounds3d& scene_box);
+
+// "256MiB", "1GiB", "1000000" (bytes; B, KiB, MiB, GiB); 0 means none. nullopt: not a size.
+std::optional<std::uint64_t> parse_bytes(std::string_view text);
 
 }  // namespace shardcast::cli

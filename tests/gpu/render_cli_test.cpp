@@ -12,6 +12,7 @@
 #include <vector>
 
 #include "scene/image/image_io.h"
+#include "tests/support/run_command.h"
 
 namespace {
 
@@ -23,18 +24,9 @@ struct CliRun {
 };
 
 CliRun run(const std::string& arguments) {
-  const std::string command =
-      fmt::format("{} {} 2>/dev/null", SHARDCAST_RENDER_CLI, arguments);
-  CliRun result;
-  FILE* pipe = popen(command.c_str(), "r");
-  if (pipe == nullptr) return result;
-  char buffer[4096];
-  for (std::size_t n; (n = std::fread(buffer, 1, sizeof(buffer), pipe)) > 0;) {
-    result.out.append(buffer, n);
-  }
-  const int status = pclose(pipe);
-  result.exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-  return result;
+  const shardcast::testing::CommandOutput output = shardcast::testing::run_command(
+      fmt::format("{} {} 2>/dev/null", SHARDCAST_RENDER_CLI, arguments));
+  return {output.exit_code, output.out};
 }
 
 std::filesystem::path scratch(const std::string& name) {

@@ -100,7 +100,7 @@ struct ClusterFrame {
 };
 
 ClusterFrame render_cluster(const LocalCluster& cluster, const Camera& camera,
-                            const FrameSettings& settings, Strategy strategy) {
+                            const FrameSettings& settings, Strategy strategy, bool overlap) {
   ClusterFrame result;
   const glm::dvec3 origin = gpu::rebasing_origin(cluster.tree.root_box);
   absl::StatusOr<scene::RayRouter> router = scene::RayRouter::create(cluster.tree, origin, camera);
@@ -111,7 +111,7 @@ ClusterFrame render_cluster(const LocalCluster& cluster, const Camera& camera,
   std::vector<std::unique_ptr<CellFrame>> frames;
   for (std::uint32_t c = 0; c < cluster.cells.size(); ++c) {
     frames.push_back(std::make_unique<CellFrame>(renderer(), cluster.cells[c].get(), c, *router,
-                                                 settings, strategy));
+                                                 settings, strategy, overlap));
     frames.back()->start();
   }
   // A ray enters each convex cell at most once: more rounds than cells is a routing loop.
@@ -210,12 +210,15 @@ void expect_exact(const Case& c, std::initializer_list<std::uint32_t> worker_cou
     for (const FrameSettings& settings : settings_list) {
       for (std::size_t v = 0; v < c.cameras.size(); ++v) {
         const Frame expected = render_whole(**whole, c.cameras[v], settings);
-        for (Strategy strategy : {Strategy::kRayPassing, Strategy::kSortLast}) {
-          const ClusterFrame got = render_cluster(cluster, c.cameras[v], settings, strategy);
+        for (auto [strategy, overlap] : {std::pair{Strategy::kRayPassing, true},
+                                         std::pair{Strategy::kRayPassing, false},
+                                         std::pair{Strategy::kSortLast, true}}) {
+          const ClusterFrame got =
+              render_cluster(cluster, c.cameras[v], settings, strategy, overlap);
           const std::string what = fmt::format(
-              "{} camera {} with {} workers, {} {} {}", c.name, v, workers,
+              "{} camera {} with {} workers, {} {} {}{}", c.name, v, workers,
               scene::to_string(settings.traversal), gpu::to_string(settings.schedule),
-              to_string(strategy));
+              to_string(strategy), overlap ? "" : " without overlap");
           ASSERT_EQ(got.frame.pixel_count(), expected.pixel_count()) << what;
           EXPECT_EQ(differing(got.frame.primid, expected.primid), 0u) << what;
           EXPECT_EQ(differing_bits(got.frame.z, expected.z), 0u) << what;

@@ -1,0 +1,246 @@
+// shardcast-server: rank 0 of the MPI job, the cluster's master.
+//
+//   mpiexec -n 1 shardcast-server --batch SCENE.ply [camera flags] [--out DIR] [--json]
+//           : -n N shardcast-worker
+//
+// Batch mode renders the cameras on the cluster and exits, with the outputs of shardcast-render
+// (view_KK / NAME / camera .png and .exr, one JSON line per view). Comma-separated
+// --traversal/--schedule/--strategy lists render every combination in one launch (outputs then
+// go to DIR/TRAVERSAL-SCHEDULE-STRATEGY/). Exit codes: 0 success, 1 a failure (scene, worker,
+// frame), 2 a rejected option or camera; every rank ends with the master.
+
+#include <mpi.h>
+
+#include <fmt/format.h>
+#include <spdlog/sinks/stdout_color_sinks.h>
+#include <spdlog/spdlog.h>
+
+#include <CLI/CLI.hpp>
+#include <algorithm>
+#include <filesystem>
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+#include "scene/cli/camera_flags.h"
+#include "scene/image/image_io.h"
+#include "scene/ply.h"
+#include "server/master.h"
+
+namespace shardcast {
+namespace {
+
+constexpr int kExitFailure = 1;
+constexpr int kExitUsage = 2;
+
+struct Options {
+  bool batch = false;
+  std::filesystem::path scene_path;
+  cli::CameraFlags camera;
+  std::vector<std::string> traversals = {"dda"};
+  std::vector<std::string> schedules = {"single"};
+  std::vector<std::string> strategies = {"passing"};
+  std::filesystem::path out;
+  bool json = false;
+  std::string worker_memory = "256MiB";
+  bool no_overlap = false;
+};
+
+int fail(int code, std::string_view message) {
+  fmt::print(stderr, "shardcast-server: {}\n", message);
+  return code;
+}
+
+struct Combination {
+  gpu::FrameSettings settings;
+  worker::Strategy strategy;
+  std::string name;  // "dda-single-passing"
+};
+
+nlohmann::json frame_json(const cli::NamedView& view, const Combination& c, bool overlap,
+                          const server::ClusterFrameStats& stats, const scene::Frame& frame) {
+  nlohmann::json ranks = nlohmann::json::array();
+  for (std::size_t cell = 0; cell < stats.cells.size(); ++cell) {
+    const worker::CellReport& r = stats.cells[cell];
+    ranks.push_back({{"rank", cell + 1},
+                     {"cast_ms", r.frame.cast_ms},
+                     {"idle_ms", r.idle_ms},
+                     {"routing_ms", r.frame.routing_ms},
+                     {"upload_ms", r.frame.upload_ms},
+                     {"busy_ms", r.busy_ms},
+                     {"rays_in", r.frame.rays_in},
+                     {"rays_hit", r.frame.rays_hit},
+                     {"rays_left", r.frame.rays_left},
+                     {"rays_passed", r.frame.rays_passed},
+                     {"bytes_sent", r.bytes_sent},
+                     {"messages_sent", r.messages_sent},
+                     {"rounds", r.frame.rounds}});
+  }
+  return {{"view", view.stem},
+          {"width", view.camera.width},
+          {"height", view.camera.height},
+          {"traversal", scene::to_string(c.settings.traversal)},
+          {"schedule", gpu::to_string(c.settings.schedule)},
+          {"strategy", worker::to_string(c.strategy)},
+          {"overlap", overlap},
+          {"workers", stats.cells.size()},
+          {"frame_ms", stats.frame_ms},
+          {"composite_ms", stats.composite_ms},
+          {"rounds", stats.rounds},
+          {"rays_started", stats.rays_started},
+          {"rays_ended", stats.rays_ended},
+          {"max_busy_ms", stats.max_busy_ms},
+          {"mean_busy_ms", stats.mean_busy_ms},
+          {"imbalance", stats.imbalance()},
+          {"primid_digest", fmt::format("{:016x}", scene::primid_digest(frame))},
+          {"z_digest", fmt::format("{:016x}", scene::z_digest(frame))},
+          {"ranks", ranks}};
+}
+
+// Everything that can be refused before the cluster starts.
+absl::StatusOr<std::vector<Combination>> combinations(const Options& o) {
+  std::vector<Combination> out;
+  for (const std::string& t : o.traversals) {
+    absl::StatusOr<scene::Traversal> traversal = scene::parse_traversal(t);
+    if (!traversal.ok()) return traversal.status();
+    for (const std::string& s : o.schedules) {
+      absl::StatusOr<gpu::Schedule> schedule = gpu::parse_schedule(s);
+      if (!schedule.ok()) return schedule.status();
+      for (const std::string& k : o.strategies) {
+        absl::StatusOr<worker::Strategy> strategy = worker::parse_strategy(k);
+        if (!strategy.ok()) return strategy.status();
+        out.push_back({{*traversal, *schedule}, *strategy, fmt::format("{}-{}-{}", t, s, k)});
+      }
+    }
+  }
+  return out;
+}
+
+int run(const Options& o) {
+  const auto refuse = [](int code, std::string_view message) {
+    server::Master::dismiss_workers();
+    return fail(code, message);
+  };
+  int world = 0;
+  MPI_Comm_size(MPI_COMM_WORLD, &world);
+  if (world < 2) {
+    return fail(kExitUsage,
+                "no worker ranks: launch as mpiexec -n 1 shardcast-server ... : -n N "
+                "shardcast-worker");
+  }
+  if (!o.batch) {
+    return refuse(kExitUsage,
+                  "only --batch is available: the gRPC service is the next layer (issue 5)");
+  }
+  absl::StatusOr<std::vector<Combination>> combos = combinations(o);
+  if (!combos.ok()) return refuse(kExitUsage, std::string(combos.status().message()));
+  const std::optional<std::uint64_t> budget = cli::parse_bytes(o.worker_memory);
+  if (!budget) {
+    return refuse(kExitUsage, fmt::format("--worker-memory \"{}\" is not a size (e.g. 256MiB)",
+                                          o.worker_memory));
+  }
+  // The cameras need the scene's box: the header and a streaming pass would give it, but the
+  // views are resolved against the BSP's root box, which the master computes anyway.
+  server::ClusterOptions options;
+  options.scene = o.scene_path;
+  options.worker_memory = *budget;
+  std::vector<scene::Traversal> traversals;
+  for (const Combination& c : *combos) {
+    if (std::find(traversals.begin(), traversals.end(), c.settings.traversal) ==
+        traversals.end()) {
+      traversals.push_back(c.settings.traversal);
+    }
+    const bool warmed = std::any_of(options.warm.begin(), options.warm.end(), [&](auto& w) {
+      return w.traversal == c.settings.traversal && w.schedule == c.settings.schedule;
+    });
+    if (!warmed) options.warm.push_back(c.settings);
+  }
+  options.traversals = traversals;
+  options.frame_width = o.camera.width;
+  options.frame_height = o.camera.height;
+  absl::StatusOr<std::unique_ptr<server::Master>> master = server::Master::start(options);
+  if (!master.ok()) return fail(kExitFailure, std::string(master.status().message()));
+  absl::StatusOr<std::vector<cli::NamedView>> views =
+      cli::resolve_views(o.camera, (*master)->tree().root_box);
+  if (!views.ok()) return fail(kExitUsage, std::string(views.status().message()));
+
+  scene::Frame frame;
+  for (const Combination& c : *combos) {
+    std::filesystem::path out = o.out;
+    if (!out.empty() && combos->size() > 1) out /= c.name;
+    if (!out.empty()) {
+      std::error_code error;
+      std::filesystem::create_directories(out, error);
+      if (error) {
+        return fail(kExitFailure, fmt::format("cannot create {}: {}", out.string(), error.message()));
+      }
+    }
+    for (const cli::NamedView& view : *views) {
+      absl::StatusOr<server::ClusterFrameStats> stats =
+          (*master)->render(view.camera, c.settings, c.strategy, frame, !o.no_overlap);
+      if (!stats.ok()) {
+        return fail(stats.status().code() == absl::StatusCode::kInvalidArgument ? kExitUsage
+                                                                                 : kExitFailure,
+                    fmt::format("{}: {}", view.stem, std::string(stats.status().message())));
+      }
+      if (!out.empty()) {
+        for (const auto& [extension, writer] :
+             {std::pair{".png", &scene::write_png}, std::pair{".exr", &scene::write_exr}}) {
+          if (absl::Status written = writer(out / (view.stem + extension), frame); !written.ok()) {
+            return fail(kExitFailure, std::string(written.message()));
+          }
+        }
+      }
+      if (o.json) {
+        fmt::print("{}\n", frame_json(view, c, !o.no_overlap, *stats, frame).dump());
+      } else {
+        spdlog::info("{} {} {}x{}: {:.1f} ms on {} workers, {} rounds, imbalance {:.2f}",
+                     view.stem, c.name, view.camera.width, view.camera.height, stats->frame_ms,
+                     stats->cells.size(), stats->rounds, stats->imbalance());
+      }
+    }
+  }
+  return 0;
+}
+
+}  // namespace
+}  // namespace shardcast
+
+int main(int argc, char** argv) {
+  MPI_Init(&argc, &argv);
+  shardcast::Options o;
+  CLI::App app{"The shardcast master (rank 0): mpiexec -n 1 shardcast-server --batch SCENE.ply "
+               "... : -n N shardcast-worker"};
+  app.add_flag("--batch", o.batch, "render the cameras on the cluster and exit");
+  app.add_option("scene", o.scene_path, "PLY scene")->required();
+  shardcast::cli::add_camera_flags(app, o.camera);
+  app.add_option("--traversal", o.traversals, "dda, pc, acd, eacd (comma-separated: each)")
+      ->delimiter(',');
+  app.add_option("--schedule", o.schedules, "multipass or single (comma-separated: each)")
+      ->delimiter(',');
+  app.add_option("--strategy", o.strategies, "passing or sort-last (comma-separated: each)")
+      ->delimiter(',');
+  app.add_option("--out", o.out, "write NAME.png and NAME.exr here");
+  app.add_flag("--json", o.json, "one JSON line per view and combination on stdout");
+  app.add_option("--worker-memory", o.worker_memory,
+                 "GPU memory budget per worker (B, KiB, MiB, GiB; 0: none)")
+      ->capture_default_str();
+  app.add_flag("--no-overlap", o.no_overlap,
+               "route a round's rays after its whole cast, not band by band beside the GPU");
+  int code = 0;
+  try {
+    app.parse(argc, argv);
+    // Logs go to stderr: stdout carries the --json lines.
+    spdlog::set_default_logger(spdlog::stderr_color_mt("master"));
+    spdlog::set_pattern("[%H:%M:%S.%e] [master] %v");
+    code = shardcast::run(o);
+  } catch (const CLI::CallForHelp& e) {
+    shardcast::server::Master::dismiss_workers();
+    code = app.exit(e);
+  } catch (const CLI::ParseError& e) {
+    shardcast::server::Master::dismiss_workers();
+    code = shardcast::fail(shardcast::kExitUsage, e.what());
+  }
+  MPI_Finalize();
+  return code;
+}

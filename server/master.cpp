@@ -1,0 +1,226 @@
+#include "server/master.h"
+
+#include <fmt/format.h>
+#include <spdlog/spdlog.h>
+
+#include <algorithm>
+#include <chrono>
+
+#include "gpu/gpu_scene.h"
+#include "gpu/multi_pass.h"
+#include "scene/ply.h"
+#include "scene/ray_routing.h"
+#include "worker/composite.h"
+
+namespace shardcast::server {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+using worker::kMasterRank;
+
+double milliseconds_since(Clock::time_point start) {
+  return std::chrono::duration<double, std::milli>(Clock::now() - start).count();
+}
+
+int world_size() {
+  int size = 0;
+  MPI_Comm_size(MPI_COMM_WORLD, &size);
+  return size;
+}
+
+// The master takes no part in the workers' communicator, but the split is collective.
+void leave_worker_split() {
+  MPI_Comm none = MPI_COMM_NULL;
+  MPI_Comm_split(MPI_COMM_WORLD, MPI_UNDEFINED, kMasterRank, &none);
+}
+
+}  // namespace
+
+void Master::dismiss_workers() {
+  leave_worker_split();
+  worker::broadcast_bytes(MPI_COMM_WORLD, kMasterRank, worker::encode(worker::Setup{}));
+}
+
+std::uint32_t Master::workers_needed(std::uint64_t triangles, std::uint64_t vertices,
+                                     const ClusterOptions& options) {
+  if (options.worker_memory == 0) return 1;
+  std::uint64_t frame_bytes = gpu::target_bytes(options.frame_width, options.frame_height);
+  if (std::any_of(options.warm.begin(), options.warm.end(), [](const gpu::FrameSettings& s) {
+        return s.schedule == gpu::Schedule::kMultiPass;
+      })) {
+    frame_bytes += gpu::MultiPassSchedule::state_bytes(options.frame_width, options.frame_height);
+  }
+  for (std::uint32_t n = 1; n < 65535; ++n) {
+    const auto share = [&](std::uint64_t count) {
+      return static_cast<std::uint64_t>(1.05 * static_cast<double>((count + n - 1) / n));
+    };
+    if (gpu::estimate_upload_bytes(share(triangles), share(vertices), options.traversals) +
+            frame_bytes <=
+        options.worker_memory) {
+      return n;
+    }
+  }
+  return 65535;
+}
+
+absl::StatusOr<std::unique_ptr<Master>> Master::start(const ClusterOptions& options) {
+  const auto workers = static_cast<std::uint32_t>(world_size() - 1);
+  if (workers == 0) {
+    leave_worker_split();
+    return absl::FailedPreconditionError(
+        "no worker ranks: launch as mpiexec -n 1 shardcast-server ... : -n N shardcast-worker");
+  }
+  absl::StatusOr<scene::PlyHeaderInfo> header = scene::read_ply_header(options.scene);
+  if (!header.ok()) {
+    dismiss_workers();
+    return header.status();
+  }
+  const std::uint32_t needed =
+      workers_needed(header->face_count, header->vertex_count, options);
+  if (needed > workers) {
+    dismiss_workers();
+    return absl::ResourceExhaustedError(fmt::format(
+        "{} ({} triangles) needs at least {} workers under a budget of {} per worker; {} were "
+        "started",
+        options.scene.string(), header->face_count, needed,
+        gpu::format_bytes(options.worker_memory), workers));
+  }
+  const Clock::time_point bsp_start = Clock::now();
+  absl::StatusOr<scene::StreamedBsp> bsp =
+      scene::build_bsp_from_ply(options.scene, workers, options.max_bsp_points);
+  if (!bsp.ok()) {
+    dismiss_workers();
+    return bsp.status();
+  }
+  spdlog::info("BSP of {} cells over {} triangles ({} points) in {:.1f} ms", workers,
+               bsp->triangle_count, bsp->points_used, milliseconds_since(bsp_start));
+
+  std::unique_ptr<Master> master(new Master());
+  master->triangle_count_ = bsp->triangle_count;
+  worker::Setup& setup = master->setup_;
+  setup.cells = workers;
+  setup.scene_path = std::filesystem::absolute(options.scene).string();
+  setup.tree = std::move(bsp->tree);
+  setup.origin = gpu::rebasing_origin(setup.tree.root_box);
+  setup.memory_budget = options.worker_memory;
+  setup.traversals = options.traversals;
+  setup.warm = options.warm;
+
+  leave_worker_split();
+  worker::broadcast_bytes(MPI_COMM_WORLD, kMasterRank, worker::encode(setup));
+  master->running_ = true;
+  // Workers that cannot read the file get their part from here.
+  std::vector<int> can_read(world_size(), 1);
+  int own = 1;
+  MPI_Gather(&own, 1, MPI_INT, can_read.data(), 1, MPI_INT, kMasterRank, MPI_COMM_WORLD);
+  const glm::dvec3 margin(gpu::cell_margin(setup.tree.root_box));
+  for (std::uint32_t cell = 0; cell < workers; ++cell) {
+    if (can_read[cell + 1]) continue;
+    const scene::Bounds3d& box = setup.tree.cells[cell];
+    absl::StatusOr<scene::Mesh> part = scene::read_ply_in_box(
+        options.scene, scene::Bounds3d(box.lo - margin, box.hi + margin));
+    // A part that cannot be read here either still goes, empty: the worker then reports.
+    const std::vector<std::byte> bytes = worker::encode(part.ok() ? *part : scene::Mesh{});
+    spdlog::info("worker {} cannot read {}: sending its {} triangles", cell + 1,
+                 options.scene.string(), part.ok() ? part->triangle_count() : 0);
+    MPI_Send(bytes.data(), static_cast<int>(bytes.size()), MPI_BYTE, static_cast<int>(cell + 1),
+             0, MPI_COMM_WORLD);
+  }
+  const std::vector<std::vector<std::byte>> reports =
+      worker::gather_bytes(MPI_COMM_WORLD, kMasterRank, {});
+  std::string failures;
+  for (std::uint32_t cell = 0; cell < workers; ++cell) {
+    absl::StatusOr<worker::WorkerReport> report =
+        worker::decode_worker_report(reports[cell + 1]);
+    if (!report.ok()) return report.status();
+    const absl::Status status = report->status.status();
+    if (!status.ok()) {
+      failures += fmt::format("{}worker {} (cell {}): {}", failures.empty() ? "" : "; ",
+                              cell + 1, cell, std::string(status.message()));
+    }
+    spdlog::info("worker {}: cell {} with {} triangles, {} on {} (loaded in {:.0f} ms)",
+                 cell + 1, cell, report->triangles, gpu::format_bytes(report->gpu_bytes),
+                 report->device, report->load_ms);
+    master->reports_.push_back(*std::move(report));
+  }
+  if (!failures.empty()) {
+    return absl::FailedPreconditionError(fmt::format("the cluster did not start: {}", failures));
+  }
+  return master;
+}
+
+Master::~Master() { shutdown(); }
+
+void Master::shutdown() {
+  if (!running_) return;
+  running_ = false;
+  worker::broadcast_bytes(MPI_COMM_WORLD, kMasterRank, worker::encode(worker::Command{}));
+}
+
+absl::StatusOr<ClusterFrameStats> Master::render(const scene::Camera& camera,
+                                                 const gpu::FrameSettings& settings,
+                                                 worker::Strategy strategy,
+                                                 scene::Frame& frame, bool overlap) {
+  if (absl::Status valid = scene::validate(camera); !valid.ok()) return valid;
+  if (!running_) return absl::FailedPreconditionError("the cluster is shut down");
+  const Clock::time_point start = Clock::now();
+  worker::Command command;
+  command.kind = worker::CommandKind::kFrame;
+  command.frame = ++frames_;
+  command.camera = camera;
+  command.settings = settings;
+  command.strategy = strategy;
+  command.overlap = overlap;
+  worker::broadcast_bytes(MPI_COMM_WORLD, kMasterRank, worker::encode(command));
+
+  ClusterFrameStats stats;
+  // While the workers cast: how many rays enter the scene, for the count check.
+  absl::StatusOr<scene::RayRouter> router =
+      scene::RayRouter::create(setup_.tree, setup_.origin, camera);
+  if (router.ok()) {
+    for (std::uint16_t c : router->first_cells()) stats.rays_started += c != scene::kNoCell;
+  }
+  const std::vector<std::vector<std::byte>> reports =
+      worker::gather_bytes(MPI_COMM_WORLD, kMasterRank, {});
+  const std::vector<std::vector<std::byte>> pixels =
+      worker::gather_bytes(MPI_COMM_WORLD, kMasterRank, {});
+  if (!router.ok()) return router.status();
+
+  std::string failures;
+  std::vector<worker::FinishedPixels> finished;
+  for (std::uint32_t cell = 0; cell < worker_count(); ++cell) {
+    absl::StatusOr<worker::CellReport> report = worker::decode_cell_report(reports[cell + 1]);
+    if (!report.ok()) return report.status();
+    if (const absl::Status status = report->status.status(); !status.ok()) {
+      failures += fmt::format("{}worker {} (cell {}): {}", failures.empty() ? "" : "; ",
+                              cell + 1, cell, std::string(status.message()));
+    }
+    absl::StatusOr<worker::FinishedPixels> part = worker::decode_finished(pixels[cell + 1]);
+    if (!part.ok()) return part.status();
+    finished.push_back(*std::move(part));
+    stats.rays_ended += report->frame.rays_hit + report->frame.rays_left;
+    stats.rounds = std::max(stats.rounds, report->frame.rounds);
+    stats.max_busy_ms = std::max(stats.max_busy_ms, report->busy_ms);
+    stats.mean_busy_ms += report->busy_ms / worker_count();
+    stats.cells.push_back(*std::move(report));
+  }
+  if (!failures.empty()) {
+    return absl::InternalError(fmt::format("frame {} failed: {}", frames_, failures));
+  }
+  const Clock::time_point composite_start = Clock::now();
+  if (absl::Status composited =
+          worker::composite(strategy, finished, camera.width, camera.height, frame);
+      !composited.ok()) {
+    return composited;
+  }
+  stats.composite_ms = milliseconds_since(composite_start);
+  if (strategy == worker::Strategy::kRayPassing && stats.rays_ended != stats.rays_started) {
+    return absl::InternalError(fmt::format(
+        "frame {}: {} rays entered the scene but {} ended", frames_, stats.rays_started,
+        stats.rays_ended));
+  }
+  stats.frame_ms = milliseconds_since(start);
+  return stats;
+}
+
+}  // namespace shardcast::server

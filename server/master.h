@@ -1,0 +1,95 @@
+#pragma once
+// The master rank (rank 0 of the MPI job): the thesis's master. It builds the BSP from a
+// streaming pass over the scene file, starts the workers (ranks 1..N, one cell each), and for
+// each frame broadcasts the camera, collects every worker's finished pixels and report, and
+// composites the frame. shardcast-server's batch mode drives it, and the gRPC service of the
+// next layer will: everything here happens on the thread that calls it (MPI from one thread).
+//
+//   auto master = Master::start(options);             // workers loaded, or an error
+//   auto stats = (*master)->render(camera, settings, Strategy::kRayPassing, frame);
+//   (*master)->shutdown();                            // also in the destructor
+
+#include <cstdint>
+#include <filesystem>
+#include <memory>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "gpu/renderer.h"
+#include "scene/bsp.h"
+#include "scene/camera.h"
+#include "scene/frame.h"
+#include "worker/cell_frame.h"
+#include "worker/protocol.h"
+
+namespace shardcast::server {
+
+struct ClusterOptions {
+  std::filesystem::path scene;
+  std::uint64_t worker_memory = 0;  // GPU bytes per worker; 0: no budget
+  std::vector<scene::Traversal> traversals = gpu::kAllTraversals;
+  std::vector<gpu::FrameSettings> warm;  // kernels every worker builds before the first frame
+  std::uint64_t max_bsp_points = std::uint64_t{1} << 24;  // a sample beyond this
+  // The largest frame to plan the budget for: its render targets (and multi-pass state, if a
+  // warmed kernel is multi-pass) count against each worker's memory beside its cell.
+  std::uint32_t frame_width = 512;
+  std::uint32_t frame_height = 512;
+};
+
+// A frame's figures: each worker's report (the thesis's Figure 4.12, per rank) and the frame's.
+struct ClusterFrameStats {
+  std::vector<worker::CellReport> cells;  // by cell
+  double frame_ms = 0.0;
+  double composite_ms = 0.0;
+  std::uint64_t rays_started = 0;  // rays that enter the scene
+  std::uint64_t rays_ended = 0;    // over the cells: hits and rays leaving the scene
+  int rounds = 0;                  // the most any worker cast
+  double max_busy_ms = 0.0;
+  double mean_busy_ms = 0.0;
+  double imbalance() const { return mean_busy_ms > 0.0 ? max_busy_ms / mean_busy_ms : 1.0; }
+};
+
+class Master {
+ public:
+  // The workers are the world's ranks but this one. Errors (the workers are then shut down):
+  // FAILED_PRECONDITION without workers; RESOURCE_EXHAUSTED when the scene needs more workers
+  // under the budget than there are (saying how many); a worker's load error, naming it.
+  static absl::StatusOr<std::unique_ptr<Master>> start(const ClusterOptions& options);
+  // Tells workers waiting for a setup to exit: for a master that fails before start().
+  static void dismiss_workers();
+  // The fewest workers whose cells fit `worker_memory` beside the largest frame (per-cell
+  // triangles ~ T / n, plus 5%).
+  static std::uint32_t workers_needed(std::uint64_t triangles, std::uint64_t vertices,
+                                      const ClusterOptions& options);
+
+  ~Master();
+  Master(const Master&) = delete;
+  Master& operator=(const Master&) = delete;
+
+  std::uint32_t worker_count() const { return static_cast<std::uint32_t>(reports_.size()); }
+  const std::vector<worker::WorkerReport>& worker_reports() const { return reports_; }
+  const scene::BspTree& tree() const { return setup_.tree; }
+  std::uint64_t triangle_count() const { return triangle_count_; }
+
+  // One frame on the cluster. Errors: INVALID_ARGUMENT for a camera the conventions reject
+  // (checked here, before the workers are asked); a worker's failure, naming the worker (the
+  // cluster stays usable); INTERNAL where the composite finds a pixel twice or the ray counts
+  // do not add up.
+  absl::StatusOr<ClusterFrameStats> render(const scene::Camera& camera,
+                                           const gpu::FrameSettings& settings,
+                                           worker::Strategy strategy, scene::Frame& frame,
+                                           bool overlap = true);
+
+  void shutdown();
+
+ private:
+  Master() = default;
+
+  worker::Setup setup_;
+  std::vector<worker::WorkerReport> reports_;
+  std::uint64_t triangle_count_ = 0;
+  std::uint64_t frames_ = 0;
+  bool running_ = false;
+};
+
+}  // namespace shardcast::server

@@ -1,0 +1,8 @@
+# The cluster end to end under a real mpiexec on localhost (MPICH's hydra), on llvmpipe.
+shardcast_test(cluster_test cluster_test.cpp)
+target_link_libraries(cluster_test PRIVATE nlohmann_json::nlohmann_json)
+target_compile_definitions(cluster_test PRIVATE
+  SHARDCAST_SERVER="$<TARGET_FILE:shardcast-server>"
+  SHARDCAST_WORKER="$<TARGET_FILE:shardcast-worker>"
+  SHARDCAST_RENDER="$<TARGET_FILE:shardcast-render>")
+add_dependencies(cluster_test shardcast-server shardcast-worker shardcast-render)

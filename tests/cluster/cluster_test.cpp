@@ -1,0 +1,243 @@
+// The cluster end to end: real mpiexec on localhost, one master and N workers on llvmpipe.
+// Exactness: for every worker count, strategy, traversal and schedule, each frame's primid and
+// Z digests equal shardcast-render's for the same camera (one worker, the whole scene). Then
+// the refusals and failures: no workers, a bad scene, the memory budget, a worker that fails a
+// frame, a worker that dies; none may hang (every run has a timeout).
+
+#include <fmt/format.h>
+#include <gtest/gtest.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <nlohmann/json.hpp>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "scene/generators.h"
+#include "scene/ply.h"
+#include "tests/support/run_command.h"
+
+namespace {
+
+const std::filesystem::path kScenesDir = SHARDCAST_SCENES_DIR;
+
+struct JobRun {
+  int exit_code = -1;
+  std::string out;  // stdout
+  std::string err;  // stderr
+  std::vector<nlohmann::json> lines() const {
+    std::vector<nlohmann::json> parsed;
+    std::size_t start = 0;
+    for (std::size_t end; (end = out.find('\n', start)) != std::string::npos; start = end + 1) {
+      if (end > start) parsed.push_back(nlohmann::json::parse(out.substr(start, end - start)));
+    }
+    return parsed;
+  }
+};
+
+std::filesystem::path scratch(const std::string& name) {
+  const std::filesystem::path dir = std::filesystem::temp_directory_path() /
+                                    fmt::format("shardcast_cluster_{}_{}", getpid(), name);
+  std::filesystem::remove_all(dir);
+  std::filesystem::create_directories(dir);
+  return dir;
+}
+
+// Runs a shell command with a wall-clock limit (coreutils timeout: a hang fails, not blocks).
+JobRun shell(const std::string& command, int timeout_s) {
+  static int counter = 0;
+  const std::filesystem::path err = scratch("stderr") / fmt::format("{}.txt", counter++);
+  const std::string line = fmt::format("timeout -k 10 {} {} 2>{}", timeout_s, command, err.string());
+  const shardcast::testing::CommandOutput output = shardcast::testing::run_command(line);
+  JobRun result;
+  result.exit_code = output.exit_code;
+  result.out = output.out;
+  std::ifstream in(err);
+  result.err.assign(std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>());
+  return result;
+}
+
+JobRun cluster(int workers, const std::string& arguments, int timeout_s = 600) {
+  return shell(fmt::format("mpiexec -n 1 {} {} : -n {} {}", SHARDCAST_SERVER, arguments,
+                           workers, SHARDCAST_WORKER),
+               timeout_s);
+}
+
+// shardcast-render's digests per view stem, for one worker holding the whole scene.
+std::map<std::string, std::pair<std::string, std::string>> single_worker(
+    const std::string& scene_and_cameras) {
+  const JobRun r = shell(fmt::format("{} {} --json", SHARDCAST_RENDER, scene_and_cameras), 600);
+  EXPECT_EQ(r.exit_code, 0) << r.err;
+  std::map<std::string, std::pair<std::string, std::string>> digests;
+  for (const nlohmann::json& line : r.lines()) {
+    digests[line["view"]] = {line["primid_digest"], line["z_digest"]};
+  }
+  return digests;
+}
+
+// Every combination of traversal, schedule and strategy for each worker count.
+void expect_exact(const std::string& scene_and_cameras, std::initializer_list<int> worker_counts) {
+  const auto expected = single_worker(scene_and_cameras);
+  ASSERT_FALSE(expected.empty());
+  for (int workers : worker_counts) {
+    const JobRun r = cluster(workers, fmt::format("--batch {} --json --traversal dda,pc,acd,eacd "
+                                               "--schedule single,multipass "
+                                               "--strategy passing,sort-last",
+                                               scene_and_cameras));
+    ASSERT_EQ(r.exit_code, 0) << workers << " workers: " << r.err;
+    const std::vector<nlohmann::json> lines = r.lines();
+    EXPECT_EQ(lines.size(), expected.size() * 16) << workers << " workers";
+    for (const nlohmann::json& line : lines) {
+      const std::string what =
+          fmt::format("{} {} {} {} {} with {} workers", scene_and_cameras,
+                      line["view"].get<std::string>(), line["traversal"].get<std::string>(),
+                      line["schedule"].get<std::string>(), line["strategy"].get<std::string>(),
+                      workers);
+      const auto& want = expected.at(line["view"]);
+      EXPECT_EQ(line["primid_digest"], want.first) << what;
+      EXPECT_EQ(line["z_digest"], want.second) << what;
+      EXPECT_EQ(line["workers"], workers) << what;
+      // The per-rank figures add up: every ray into a rank leaves it once.
+      std::uint64_t in = 0, out = 0;
+      for (const nlohmann::json& rank : line["ranks"]) {
+        in += rank["rays_in"].get<std::uint64_t>();
+        out += rank["rays_hit"].get<std::uint64_t>() + rank["rays_left"].get<std::uint64_t>() +
+               rank["rays_passed"].get<std::uint64_t>();
+      }
+      EXPECT_EQ(in, out) << what;
+      if (line["strategy"] == "passing") {
+        EXPECT_EQ(line["rays_started"], line["rays_ended"]) << what;
+      }
+    }
+  }
+}
+
+TEST(Cluster, BunnyIsExactForEveryWorkerCount) {
+  expect_exact(fmt::format("{} --view 11 --width 64 --height 64",
+                           (kScenesDir / "bunny.ply").string()),
+               {1, 2, 3, 4, 5, 8});
+}
+
+// A .cams file of shared/scenes with every camera at `size` (the files say 513x513).
+std::filesystem::path cameras_at(const std::string& name, int size) {
+  std::ifstream in(kScenesDir / "hard" / (name + ".cams"));
+  const std::filesystem::path path = scratch("cams") / (name + ".cams");
+  std::ofstream out(path);
+  for (std::string line; std::getline(in, line);) {
+    const std::size_t x = line.rfind(' ');
+    if (!line.empty() && line[0] != '#' && x != std::string::npos) {
+      line = line.substr(0, x) + fmt::format(" {}x{}", size, size);
+    }
+    out << line << '\n';
+  }
+  return path;
+}
+
+TEST(Cluster, LatticeIsExact) {
+  const std::filesystem::path dir = scratch("lattice");
+  const std::filesystem::path ply = dir / "lattice.ply";
+  ASSERT_TRUE(shardcast::scene::write_ply(ply, shardcast::scene::make_lattice(5)).ok());
+  expect_exact(fmt::format("{} --view 4 --width 64 --height 64", ply.string()), {3, 4});
+}
+
+// Rays along split planes and box faces (the cube's and the flat grid's own cameras), the
+// stadium's telephoto and inside views.
+TEST(Cluster, HardCasesAreExact) {
+  for (const char* name : {"cube", "grid_flat", "stadium"}) {
+    expect_exact(fmt::format("{} --cameras {}",
+                             (kScenesDir / "hard" / (std::string(name) + ".ply")).string(),
+                             cameras_at(name, 48).string()),
+                 {2, 5});
+  }
+}
+
+TEST(Cluster, RefusesToRunWithoutWorkers) {
+  const JobRun r = shell(fmt::format("mpiexec -n 1 {} --batch {}", SHARDCAST_SERVER,
+                                  (kScenesDir / "bunny.ply").string()),
+                      60);
+  EXPECT_EQ(r.exit_code, 2) << r.err;
+  EXPECT_NE(r.err.find("no worker ranks"), std::string::npos) << r.err;
+}
+
+TEST(Cluster, ABadSceneEndsEveryRank) {
+  const JobRun r = cluster(2, fmt::format("--batch {} --view 0",
+                                       (kScenesDir / "bad" / "truncated.ply").string()),
+                        60);
+  EXPECT_EQ(r.exit_code, 1) << r.err;
+  EXPECT_NE(r.err.find("truncated.ply"), std::string::npos) << r.err;
+  const JobRun missing = cluster(2, "--batch /nonexistent/scene.ply --view 0", 60);
+  EXPECT_EQ(missing.exit_code, 1) << missing.err;
+}
+
+// Under a budget that one worker cannot hold, the master says how many it needs, and a
+// cluster of that many renders the scene.
+TEST(Cluster, MemoryBudgetSetsTheWorkerCount) {
+  const std::string scene = (kScenesDir / "bunny.ply").string();
+  const JobRun refused = cluster(1, fmt::format("--batch {} --view 0 --width 32 --height 32 "
+                                             "--worker-memory 160KiB",
+                                             scene),
+                              60);
+  EXPECT_EQ(refused.exit_code, 1) << refused.err;
+  const std::size_t at = refused.err.find("needs at least ");
+  ASSERT_NE(at, std::string::npos) << refused.err;
+  const int needed = std::stoi(refused.err.substr(at + 15));
+  EXPECT_GT(needed, 1);
+  const JobRun fits = cluster(needed, fmt::format("--batch {} --view 0 --width 32 --height 32 "
+                                               "--worker-memory 160KiB --json",
+                                               scene),
+                           120);
+  EXPECT_EQ(fits.exit_code, 0) << fits.err;
+  EXPECT_EQ(fits.lines().size(), 1u) << fits.err;
+}
+
+// A worker that fails (here: its GL context, pointed at an EGL device that does not exist)
+// reports it; the master names the worker, every rank ends, and the job fails, without a hang.
+JobRun cluster_with_env(const std::string& env, int workers, const std::string& arguments) {
+  return shell(fmt::format("env {} mpiexec -n 1 {} {} : -n {} {}", env, SHARDCAST_SERVER,
+                           arguments, workers, SHARDCAST_WORKER),
+               120);
+}
+
+TEST(Cluster, AWorkerFailureIsReportedNotHung) {
+  const JobRun r = cluster_with_env(
+      "SHARDCAST_EGL_DEVICE=99", 2,
+      fmt::format("--batch {} --view 0 --width 32 --height 32", (kScenesDir / "bunny.ply").string()));
+  EXPECT_EQ(r.exit_code, 1) << r.err;
+  EXPECT_NE(r.err.find("the cluster did not start: worker 1 (cell 0)"), std::string::npos)
+      << r.err;
+  EXPECT_NE(r.err.find("99"), std::string::npos) << r.err;
+}
+
+// A worker killed mid-job: mpiexec ends every rank and exits non-zero, within the timeout.
+TEST(Cluster, AWorkerThatDiesEndsTheJob) {
+  std::thread killer([] {
+    for (int tries = 0; tries < 300; ++tries) {
+      std::this_thread::sleep_for(std::chrono::milliseconds(100));
+      // Kill once the workers have started their frames (loaded, GL up).
+      // Matches the worker processes alone, not the shell and mpiexec naming them.
+      const std::string pattern = fmt::format("'^{}'", SHARDCAST_WORKER);
+      if (std::system(fmt::format("pgrep -f {} >/dev/null 2>&1", pattern).c_str()) == 0) {
+        std::this_thread::sleep_for(std::chrono::seconds(2));
+        EXPECT_EQ(std::system(fmt::format("pkill -9 -n -f {}", pattern).c_str()), 0);
+        return;
+      }
+    }
+  });
+  const auto start = std::chrono::steady_clock::now();
+  const JobRun r = cluster(2, fmt::format("--batch {} --orbit --width 1024 --height 1024 "
+                                       "--schedule multipass",
+                                       (kScenesDir / "bunny.ply").string()),
+                        120);
+  killer.join();
+  EXPECT_NE(r.exit_code, 0) << r.err;
+  EXPECT_NE(r.exit_code, 124) << "the job hung until the timeout: " << r.err;
+  EXPECT_LT(std::chrono::steady_clock::now() - start, std::chrono::seconds(110));
+}
+
+}  // namespace

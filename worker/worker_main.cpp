@@ -1,0 +1,21 @@
+// shardcast-worker: a worker rank of the MPI job (ranks 1..N; rank 0 is shardcast-server). It
+// takes no arguments: the master sends the scene, the cell and every frame.
+
+#include <mpi.h>
+
+#include <spdlog/sinks/stdout_color_sinks.h>
+#include <spdlog/spdlog.h>
+
+#include "worker/worker_rank.h"
+
+int main(int argc, char** argv) {
+  MPI_Init(&argc, &argv);
+  int rank = 0;
+  MPI_Comm_rank(MPI_COMM_WORLD, &rank);
+  spdlog::set_default_logger(spdlog::stderr_color_mt("worker"));
+  spdlog::set_pattern(fmt::format("[%H:%M:%S.%e] [worker {}] %v", rank));
+  spdlog::set_level(spdlog::level::warn);
+  const int code = shardcast::worker::run_worker_rank();
+  MPI_Finalize();
+  return code;
+}

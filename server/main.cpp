@@ -44,6 +44,7 @@ struct Options {
   bool json = false;
   std::string worker_memory = "256MiB";
   bool no_overlap = false;
+  bool summary = false;
 };
 
 int fail(int code, std::string_view message) {
@@ -95,6 +96,45 @@ nlohmann::json frame_json(const cli::NamedView& view, const Combination& c, bool
           {"primid_digest", fmt::format("{:016x}", scene::primid_digest(frame))},
           {"z_digest", fmt::format("{:016x}", scene::z_digest(frame))},
           {"ranks", ranks}};
+}
+
+double median(std::vector<double> values) {
+  if (values.empty()) return 0.0;
+  std::sort(values.begin(), values.end());
+  return values[values.size() / 2];
+}
+
+// The benchmark's row for one combination over its views (medians), with each rank's median
+// busy time: on an oversubscribed machine the wall time says little, the busy times say what a
+// cluster with a core (or GPU) per rank would see.
+void print_summary_row(const Combination& c, bool overlap,
+                       const std::vector<server::ClusterFrameStats>& frames) {
+  std::vector<double> frame_ms, max_busy, mean_busy, imbalance, kib_passed, rays_passed, rounds;
+  std::vector<std::vector<double>> rank_busy;
+  for (const server::ClusterFrameStats& f : frames) {
+    frame_ms.push_back(f.frame_ms);
+    max_busy.push_back(f.max_busy_ms);
+    mean_busy.push_back(f.mean_busy_ms);
+    imbalance.push_back(f.imbalance());
+    double bytes = 0.0, passed = 0.0;
+    rank_busy.resize(f.cells.size());
+    for (std::size_t r = 0; r < f.cells.size(); ++r) {
+      bytes += static_cast<double>(f.cells[r].bytes_sent);
+      passed += static_cast<double>(f.cells[r].frame.rays_passed);
+      rank_busy[r].push_back(f.cells[r].busy_ms);
+    }
+    kib_passed.push_back(bytes / 1024.0);
+    rays_passed.push_back(passed);
+    rounds.push_back(f.rounds);
+  }
+  std::string ranks;
+  for (const auto& busy : rank_busy) {
+    ranks += fmt::format("{}{:.0f}", ranks.empty() ? "" : " / ", median(busy));
+  }
+  fmt::print("| {} | {} | {} | {:.1f} | {:.1f} | {:.1f} | {:.2f} | {:.0f} | {:.1f} | {:.0f} | {} |\n",
+             c.name, overlap ? "on" : "off", rank_busy.size(), median(frame_ms),
+             median(max_busy), median(mean_busy), median(imbalance), median(rays_passed),
+             median(kib_passed), median(rounds), ranks);
 }
 
 // Everything that can be refused before the cluster starts.
@@ -165,7 +205,13 @@ int run(const Options& o) {
   if (!views.ok()) return fail(kExitUsage, std::string(views.status().message()));
 
   scene::Frame frame;
+  if (o.summary) {
+    fmt::print("| combination | overlap | workers | frame ms | max busy ms | mean busy ms | "
+               "imbalance | rays passed | KiB passed | rounds | busy ms per rank |\n"
+               "|---|---|---|---|---|---|---|---|---|---|---|\n");
+  }
   for (const Combination& c : *combos) {
+    std::vector<server::ClusterFrameStats> frames;
     std::filesystem::path out = o.out;
     if (!out.empty() && combos->size() > 1) out /= c.name;
     if (!out.empty()) {
@@ -191,6 +237,7 @@ int run(const Options& o) {
           }
         }
       }
+      if (o.summary) frames.push_back(*stats);
       if (o.json) {
         fmt::print("{}\n", frame_json(view, c, !o.no_overlap, *stats, frame).dump());
       } else {
@@ -199,6 +246,7 @@ int run(const Options& o) {
                      stats->cells.size(), stats->rounds, stats->imbalance());
       }
     }
+    if (o.summary) print_summary_row(c, !o.no_overlap, frames);
   }
   return 0;
 }
@@ -225,6 +273,8 @@ int main(int argc, char** argv) {
   app.add_option("--worker-memory", o.worker_memory,
                  "GPU memory budget per worker (B, KiB, MiB, GiB; 0: none)")
       ->capture_default_str();
+  app.add_flag("--summary", o.summary,
+               "the benchmark: one table row per combination, medians over the views");
   app.add_flag("--no-overlap", o.no_overlap,
                "route a round's rays after its whole cast, not band by band beside the GPU");
   int code = 0;

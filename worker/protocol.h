@@ -17,8 +17,10 @@
 
 #include <cstddef>
 #include <cstdint>
+#include <cstring>
 #include <span>
 #include <string>
+#include <type_traits>
 #include <vector>
 
 #include "absl/status/status.h"
@@ -71,7 +73,7 @@ class ByteReader {
     std::uint64_t count = 0;
     if (!get(count) || count > (bytes_.size() - offset_) / sizeof(T)) return false;
     values.resize(count);
-    std::memcpy(values.data(), bytes_.data() + offset_, count * sizeof(T));
+    if (count > 0) std::memcpy(values.data(), bytes_.data() + offset_, count * sizeof(T));
     offset_ += count * sizeof(T);
     return true;
   }

@@ -23,6 +23,7 @@
 #include "scene/generators.h"
 #include "scene/ply.h"
 #include "scene/reference_caster.h"
+#include "tests/support/shared_renderer.h"
 
 namespace shardcast::gpu {
 namespace {
@@ -36,18 +37,7 @@ const std::filesystem::path kScenesDir = SHARDCAST_SCENES_DIR;
 constexpr double kPrimidMismatchBound = 1e-4;
 constexpr double kZErrorP99Bound = 1e-5;
 
-// One renderer for the whole binary.
-Renderer& renderer() {
-  static const std::unique_ptr<Renderer> instance = [] {
-    absl::StatusOr<std::unique_ptr<Renderer>> created = Renderer::create();
-    if (!created.ok()) {
-      ADD_FAILURE() << created.status();
-      std::abort();
-    }
-    return *std::move(created);
-  }();
-  return *instance;
-}
+Renderer& renderer() { return testing::shared_renderer(); }
 
 Mesh load(const std::string& relative) {
   absl::StatusOr<Mesh> mesh = scene::read_ply(kScenesDir / relative);

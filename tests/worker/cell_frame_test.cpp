@@ -22,6 +22,7 @@
 #include "scene/ray_routing.h"
 #include "worker/cell_frame.h"
 #include "worker/composite.h"
+#include "tests/support/shared_renderer.h"
 
 namespace shardcast::worker {
 namespace {
@@ -37,17 +38,7 @@ using scene::Traversal;
 
 const std::filesystem::path kScenesDir = SHARDCAST_SCENES_DIR;
 
-Renderer& renderer() {
-  static const std::unique_ptr<Renderer> instance = [] {
-    absl::StatusOr<std::unique_ptr<Renderer>> created = Renderer::create();
-    if (!created.ok()) {
-      ADD_FAILURE() << created.status();
-      std::abort();
-    }
-    return *std::move(created);
-  }();
-  return *instance;
-}
+Renderer& renderer() { return testing::shared_renderer(); }
 
 // A worker's part: the triangles overlapping its cell widened by the margin, as a worker reads
 // them from the file (scene::read_ply_in_box).

@@ -45,6 +45,7 @@ struct Options {
   std::string worker_memory = "256MiB";
   bool no_overlap = false;
   bool summary = false;
+  bool send_parts = false;
 };
 
 int fail(int code, std::string_view message) {
@@ -196,6 +197,7 @@ int run(const Options& o) {
     if (!warmed) options.warm.push_back(c.settings);
   }
   options.traversals = traversals;
+  options.send_parts = o.send_parts;
   options.frame_width = o.camera.width;
   options.frame_height = o.camera.height;
   absl::StatusOr<std::unique_ptr<server::Master>> master = server::Master::start(options);
@@ -275,6 +277,9 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   app.add_flag("--summary", o.summary,
                "the benchmark: one table row per combination, medians over the views");
+  app.add_flag("--send-parts", o.send_parts,
+               "send every worker its triangles over MPI (by default only workers that cannot "
+               "read the scene file get them so)");
   app.add_flag("--no-overlap", o.no_overlap,
                "route a round's rays after its whole cast, not band by band beside the GPU");
   int code = 0;

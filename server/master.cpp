@@ -105,6 +105,7 @@ absl::StatusOr<std::unique_ptr<Master>> Master::start(const ClusterOptions& opti
   setup.memory_budget = options.worker_memory;
   setup.traversals = options.traversals;
   setup.warm = options.warm;
+  setup.send_parts = options.send_parts;
 
   leave_worker_split();
   worker::broadcast_bytes(MPI_COMM_WORLD, kMasterRank, worker::encode(setup));
@@ -121,8 +122,8 @@ absl::StatusOr<std::unique_ptr<Master>> Master::start(const ClusterOptions& opti
         options.scene, scene::Bounds3d(box.lo - margin, box.hi + margin));
     // A part that cannot be read here either still goes, empty: the worker then reports.
     const std::vector<std::byte> bytes = worker::encode(part.ok() ? *part : scene::Mesh{});
-    spdlog::info("worker {} cannot read {}: sending its {} triangles", cell + 1,
-                 options.scene.string(), part.ok() ? part->triangle_count() : 0);
+    spdlog::info("worker {}: sending its {} triangles", cell + 1,
+                 part.ok() ? part->triangle_count() : 0);
     MPI_Send(bytes.data(), static_cast<int>(bytes.size()), MPI_BYTE, static_cast<int>(cell + 1),
              0, MPI_COMM_WORLD);
   }

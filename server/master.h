@@ -34,6 +34,9 @@ struct ClusterOptions {
   // warmed kernel is multi-pass) count against each worker's memory beside its cell.
   std::uint32_t frame_width = 512;
   std::uint32_t frame_height = 512;
+  // Send every worker its part over MPI, as for workers that cannot read the file (a scene on
+  // the master's disk only); by default only those get it.
+  bool send_parts = false;
 };
 
 // A frame's figures: each worker's report (the thesis's Figure 4.12, per rank) and the frame's.

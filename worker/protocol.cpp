@@ -41,6 +41,7 @@ std::vector<std::byte> encode(const Setup& setup) {
   w.put(setup.memory_budget);
   w.put_span(std::span<const scene::Traversal>(setup.traversals));
   w.put_span(std::span<const gpu::FrameSettings>(setup.warm));
+  w.put(setup.send_parts);
   return std::move(w.bytes());
 }
 
@@ -50,7 +51,7 @@ absl::StatusOr<Setup> decode_setup(std::span<const std::byte> bytes) {
   if (!r.get(s.cells) || !r.get_string(s.scene_path) || !r.get(s.tree.root_box) ||
       !r.get_vector(s.tree.nodes) || !r.get_vector(s.tree.cells) || !r.get(s.origin) ||
       !r.get(s.memory_budget) || !r.get_vector(s.traversals) || !r.get_vector(s.warm) ||
-      !r.done()) {
+      !r.get(s.send_parts) || !r.done()) {
     return corrupt("setup");
   }
   if (s.cells != 0 && s.tree.cells.size() != s.cells) return corrupt("setup");

@@ -100,6 +100,7 @@ struct Setup {
   std::uint64_t memory_budget = 0;  // per worker, bytes; 0: none
   std::vector<scene::Traversal> traversals;
   std::vector<gpu::FrameSettings> warm;  // kernels to build and JIT before the first frame
+  bool send_parts = false;  // the master sends every part, even to workers that see the file
 };
 std::vector<std::byte> encode(const Setup& setup);
 absl::StatusOr<Setup> decode_setup(std::span<const std::byte> bytes);

@@ -46,7 +46,8 @@ void load(const Setup& setup, std::uint32_t cell, LoadedCell& loaded) {
   const Clock::time_point start = Clock::now();
   const scene::Bounds3d& box = setup.tree.cells[cell];
   const glm::dvec3 margin(gpu::cell_margin(setup.tree.root_box));
-  int can_read = std::ifstream(setup.scene_path, std::ios::binary).good() ? 1 : 0;
+  int can_read =
+      !setup.send_parts && std::ifstream(setup.scene_path, std::ios::binary).good() ? 1 : 0;
   MPI_Gather(&can_read, 1, MPI_INT, nullptr, 0, MPI_INT, kMasterRank, MPI_COMM_WORLD);
   absl::StatusOr<scene::Mesh> part =
       can_read ? scene::read_ply_in_box(setup.scene_path,

@@ -139,6 +139,24 @@ std::filesystem::path cameras_at(const std::string& name, int size) {
   return path;
 }
 
+// Parts sent by the master over MPI (a worker that cannot see the file) give the same frames.
+TEST(Cluster, PartsSentByTheMasterAreExactToo) {
+  const std::string scene = fmt::format("{} --view 20 --width 64 --height 64",
+                                        (kScenesDir / "bunny.ply").string());
+  const auto expected = single_worker(scene);
+  const JobRun r = cluster(3, fmt::format("--batch {} --json --send-parts --strategy "
+                                          "passing,sort-last",
+                                          scene));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_NE(r.err.find("worker 3: sending its"), std::string::npos) << r.err;
+  const std::vector<nlohmann::json> lines = r.lines();
+  ASSERT_EQ(lines.size(), 2u);
+  for (const nlohmann::json& line : lines) {
+    EXPECT_EQ(line["primid_digest"], expected.at("view_20").first) << line["strategy"];
+    EXPECT_EQ(line["z_digest"], expected.at("view_20").second) << line["strategy"];
+  }
+}
+
 TEST(Cluster, LatticeIsExact) {
   const std::filesystem::path dir = scratch("lattice");
   const std::filesystem::path ply = dir / "lattice.ply";

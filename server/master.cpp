@@ -41,14 +41,21 @@ void Master::dismiss_workers() {
   worker::broadcast_bytes(MPI_COMM_WORLD, kMasterRank, worker::encode(worker::Setup{}));
 }
 
-std::uint32_t Master::workers_needed(std::uint64_t triangles, std::uint64_t vertices,
-                                     const ClusterOptions& options) {
+absl::StatusOr<std::uint32_t> Master::workers_needed(std::uint64_t triangles,
+                                                     std::uint64_t vertices,
+                                                     const ClusterOptions& options) {
   if (options.worker_memory == 0) return 1;
   std::uint64_t frame_bytes = gpu::target_bytes(options.frame_width, options.frame_height);
   if (std::any_of(options.warm.begin(), options.warm.end(), [](const gpu::FrameSettings& s) {
         return s.schedule == gpu::Schedule::kMultiPass;
       })) {
     frame_bytes += gpu::MultiPassSchedule::state_bytes(options.frame_width, options.frame_height);
+  }
+  if (frame_bytes >= options.worker_memory) {
+    return absl::ResourceExhaustedError(fmt::format(
+        "a {}x{} frame needs {} of render targets per worker, over the budget of {}",
+        options.frame_width, options.frame_height, gpu::format_bytes(frame_bytes),
+        gpu::format_bytes(options.worker_memory)));
   }
   for (std::uint32_t n = 1; n < 65535; ++n) {
     const auto share = [&](std::uint64_t count) {
@@ -75,14 +82,18 @@ absl::StatusOr<std::unique_ptr<Master>> Master::start(const ClusterOptions& opti
     dismiss_workers();
     return header.status();
   }
-  const std::uint32_t needed =
+  const absl::StatusOr<std::uint32_t> needed =
       workers_needed(header->face_count, header->vertex_count, options);
-  if (needed > workers) {
+  if (!needed.ok()) {
+    dismiss_workers();
+    return needed.status();
+  }
+  if (*needed > workers) {
     dismiss_workers();
     return absl::ResourceExhaustedError(fmt::format(
         "{} ({} triangles) needs at least {} workers under a budget of {} per worker; {} were "
         "started",
-        options.scene.string(), header->face_count, needed,
+        options.scene.string(), header->face_count, *needed,
         gpu::format_bytes(options.worker_memory), workers));
   }
   const Clock::time_point bsp_start = Clock::now();

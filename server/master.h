@@ -62,8 +62,10 @@ class Master {
   static void dismiss_workers();
   // The fewest workers whose cells fit `worker_memory` beside the largest frame (per-cell
   // triangles ~ T / n, plus 5%).
-  static std::uint32_t workers_needed(std::uint64_t triangles, std::uint64_t vertices,
-                                      const ClusterOptions& options);
+  // RESOURCE_EXHAUSTED where the frame's targets alone exceed the budget.
+  static absl::StatusOr<std::uint32_t> workers_needed(std::uint64_t triangles,
+                                                      std::uint64_t vertices,
+                                                      const ClusterOptions& options);
 
   ~Master();
   Master(const Master&) = delete;

@@ -183,6 +183,20 @@ TEST(Cluster, RefusesToRunWithoutWorkers) {
   EXPECT_NE(r.err.find("no worker ranks"), std::string::npos) << r.err;
 }
 
+// A rejected option or camera: exit code 2 with the problem named, every rank ended.
+TEST(Cluster, RejectsBadOptionsAndCameras) {
+  const std::string scene = (kScenesDir / "bunny.ply").string();
+  const JobRun nan = cluster(2, fmt::format("--batch {} --eye nan,0,0 --target 0,0,0", scene), 60);
+  EXPECT_EQ(nan.exit_code, 2) << nan.err;
+  EXPECT_NE(nan.err.find("NaN"), std::string::npos) << nan.err;
+  const JobRun bogus = cluster(2, fmt::format("--batch {} --traversal bogus", scene), 60);
+  EXPECT_EQ(bogus.exit_code, 2) << bogus.err;
+  EXPECT_NE(bogus.err.find("unknown traversal \"bogus\""), std::string::npos) << bogus.err;
+  const JobRun service = cluster(2, scene, 60);
+  EXPECT_EQ(service.exit_code, 2) << service.err;
+  EXPECT_NE(service.err.find("only --batch"), std::string::npos) << service.err;
+}
+
 TEST(Cluster, ABadSceneEndsEveryRank) {
   const JobRun r = cluster(2, fmt::format("--batch {} --view 0",
                                        (kScenesDir / "bad" / "truncated.ply").string()),
@@ -212,6 +226,13 @@ TEST(Cluster, MemoryBudgetSetsTheWorkerCount) {
                            120);
   EXPECT_EQ(fits.exit_code, 0) << fits.err;
   EXPECT_EQ(fits.lines().size(), 1u) << fits.err;
+  // A frame that no worker count can hold is refused for what it is.
+  const JobRun huge = cluster(2, fmt::format("--batch {} --view 0 --width 8192 --height 8192 "
+                                             "--worker-memory 64MiB",
+                                             scene),
+                              60);
+  EXPECT_EQ(huge.exit_code, 1) << huge.err;
+  EXPECT_NE(huge.err.find("a 8192x8192 frame needs"), std::string::npos) << huge.err;
 }
 
 // A worker that fails (here: its GL context, pointed at an EGL device that does not exist)

@@ -15,15 +15,10 @@
 #include "gpu/kernels/layout.h"
 #include "gpu/log.h"
 #include "scene/bvh.h"
+#include "scene/timing.h"
 
 namespace shardcast::gpu {
 namespace {
-
-using Clock = std::chrono::steady_clock;
-
-double milliseconds_since(Clock::time_point start) {
-  return std::chrono::duration<double, std::milli>(Clock::now() - start).count();
-}
 
 bool finite(const scene::Bounds3d& box) {
   for (int k = 0; k < 3; ++k) {

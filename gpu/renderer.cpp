@@ -14,6 +14,7 @@
 #include "gpu/log.h"
 #include "gpu/multi_pass.h"
 #include "gpu/single_pass.h"
+#include "scene/timing.h"
 
 namespace shardcast::gpu {
 
@@ -26,15 +27,6 @@ static_assert(static_cast<int>(scene::Traversal::kExtendedAnisotropicChessboard)
               SC_TRAVERSAL_EXTENDED_ANISOTROPIC_CHESSBOARD);
 
 namespace {
-
-using Clock = std::chrono::steady_clock;
-
-double milliseconds_since(Clock::time_point start) {
-  return std::chrono::duration<double, std::milli>(Clock::now() - start).count();
-}
-
-// Hits this much (a fraction of the scene's radius) outside the worker cell's ray interval
-// still count: ~100 float ulps at the radius, far below any feature (see kernels/ray.glsl).
 
 // primid R32UI, Z R32F, RGBA32F, t R32F, depth D32F, ray sources R16UI.
 constexpr std::uint32_t kBytesPerPixel = 4 + 4 + 16 + 4 + 4 + 2;
@@ -221,6 +213,10 @@ absl::StatusOr<FrameStats> Renderer::cast(const GpuScene& scene, const scene::Ca
         fmt::format("the scene was uploaded without the {} traversal's map",
                     scene::to_string(settings.traversal)));
   }
+  // A band of rows: the clears, the passes and the readback are scissored to it.
+  const std::uint32_t first_row = std::min(request.first_row, camera.height);
+  const std::uint32_t end_row =
+      request.end_row == 0 ? camera.height : std::min(request.end_row, camera.height);
   if (request.mode != CastMode::kWholeRay) {
     const std::size_t pixels = std::size_t{camera.width} * camera.height;
     if (request.sources.size() != pixels) {
@@ -228,10 +224,11 @@ absl::StatusOr<FrameStats> Renderer::cast(const GpuScene& scene, const scene::Ca
           "{} ray sources for a {}x{} frame", request.sources.size(), camera.width,
           camera.height));
     }
-    const std::uint32_t end = request.end_row == 0 ? camera.height
-                                                   : std::min(request.end_row, camera.height);
-    for (std::size_t i = std::size_t{request.first_row} * camera.width;
-         i < std::size_t{end} * camera.width; ++i) {
+    // Checks the band's sources and gives each ray its first state: the rays not cast start
+    // out, so early-z culls them in every pass.
+    first_states_.resize(pixels);
+    for (std::size_t i = std::size_t{first_row} * camera.width;
+         i < std::size_t{end_row} * camera.width; ++i) {
       const std::uint16_t source = request.sources[i];
       if (source != kRayNotCast && source != kRayFromEye &&
           (request.mode == CastMode::kSortLast || source > scene.cluster_cell_count())) {
@@ -239,6 +236,8 @@ absl::StatusOr<FrameStats> Renderer::cast(const GpuScene& scene, const scene::Ca
             "ray source {} names no cell of the {} the scene was uploaded with", source,
             scene.cluster_cell_count()));
       }
+      first_states_[i] = source == kRayNotCast ? static_cast<float>(SC_DEPTH_OUT)
+                                               : static_cast<float>(SC_DEPTH_CREATING);
     }
   }
   FrameSchedule& schedule = *schedules_[static_cast<std::size_t>(settings.schedule)];
@@ -266,10 +265,6 @@ absl::StatusOr<FrameStats> Renderer::cast(const GpuScene& scene, const scene::Ca
   }
   const layout::FrameBlock block = frame_block(scene, camera, request.mode);
   glNamedBufferSubData(frame_block_.id(), 0, sizeof(block), &block);
-  // A band of rows: the clears, the passes and the readback are scissored to it.
-  const std::uint32_t first_row = std::min(request.first_row, camera.height);
-  const std::uint32_t end_row =
-      request.end_row == 0 ? camera.height : std::min(request.end_row, camera.height);
   const auto band_rows = static_cast<GLsizei>(end_row > first_row ? end_row - first_row : 0);
   const auto width = static_cast<GLsizei>(camera.width);
   glEnable(GL_SCISSOR_TEST);
@@ -285,14 +280,7 @@ absl::StatusOr<FrameStats> Renderer::cast(const GpuScene& scene, const scene::Ca
     const GLfloat creating = SC_DEPTH_CREATING;
     glClearNamedFramebufferfv(framebuffer_.id(), GL_DEPTH, 0, &creating);
   } else {
-    // The rays not cast start out, so early-z culls them in every pass.
     const std::size_t begin = std::size_t{first_row} * camera.width;
-    const std::size_t end = std::size_t{end_row} * camera.width;
-    first_states_.resize(request.sources.size());
-    for (std::size_t i = begin; i < end; ++i) {
-      first_states_[i] = request.sources[i] == kRayNotCast ? static_cast<float>(SC_DEPTH_OUT)
-                                                           : static_cast<float>(SC_DEPTH_CREATING);
-    }
     glPixelStorei(GL_UNPACK_ALIGNMENT, 2);
     glTextureSubImage2D(depth_target_.id(), 0, 0, static_cast<GLint>(first_row), width,
                         band_rows, GL_DEPTH_COMPONENT, GL_FLOAT, first_states_.data() + begin);

@@ -21,6 +21,7 @@
 #include "gpu/egl_context.h"
 #include "gpu/gl_objects.h"
 #include "gpu/gpu_scene.h"
+#include "gpu/kernels/layout.h"
 #include "gpu/schedule.h"
 #include "scene/camera.h"
 #include "scene/empty_space.h"
@@ -40,8 +41,9 @@ struct FrameSettings {
 enum class CastMode : std::uint8_t { kWholeRay, kRayPassing, kSortLast };
 
 // Values of CastRequest::sources.
-inline constexpr std::uint16_t kRayNotCast = 0;
-inline constexpr std::uint16_t kRayFromEye = 0xFFFF;  // ray passing: enters the scene here
+// The kernels' SC_RAY_* codes (gpu/kernels/layout.h), one definition for both sides.
+inline constexpr std::uint16_t kRayNotCast = SC_RAY_NOT_CAST;
+inline constexpr std::uint16_t kRayFromEye = SC_RAY_FROM_EYE;  // ray passing: enters the scene here
 // Ray passing: the ray left cell `cell` (of SceneUploadOptions::cluster_cells) into this one.
 constexpr std::uint16_t ray_from_cell(std::uint32_t cell) {
   return static_cast<std::uint16_t>(cell + 1);

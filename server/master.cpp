@@ -4,23 +4,18 @@
 #include <spdlog/spdlog.h>
 
 #include <algorithm>
-#include <chrono>
 
 #include "gpu/gpu_scene.h"
 #include "gpu/multi_pass.h"
 #include "scene/ply.h"
 #include "scene/ray_routing.h"
 #include "worker/composite.h"
+#include "scene/timing.h"
 
 namespace shardcast::server {
 namespace {
 
-using Clock = std::chrono::steady_clock;
 using worker::kMasterRank;
-
-double milliseconds_since(Clock::time_point start) {
-  return std::chrono::duration<double, std::milli>(Clock::now() - start).count();
-}
 
 int world_size() {
   int size = 0;
@@ -74,8 +69,7 @@ absl::StatusOr<std::unique_ptr<Master>> Master::start(const ClusterOptions& opti
   const auto workers = static_cast<std::uint32_t>(world_size() - 1);
   if (workers == 0) {
     leave_worker_split();
-    return absl::FailedPreconditionError(
-        "no worker ranks: launch as mpiexec -n 1 shardcast-server ... : -n N shardcast-worker");
+    return absl::FailedPreconditionError("the MPI job has no worker ranks");
   }
   absl::StatusOr<scene::PlyHeaderInfo> header = scene::read_ply_header(options.scene);
   if (!header.ok()) {

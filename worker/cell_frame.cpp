@@ -3,19 +3,11 @@
 #include <fmt/format.h>
 
 #include <algorithm>
-#include <chrono>
 #include <future>
 
+#include "scene/timing.h"
+
 namespace shardcast::worker {
-namespace {
-
-using Clock = std::chrono::steady_clock;
-
-double milliseconds_since(Clock::time_point start) {
-  return std::chrono::duration<double, std::milli>(Clock::now() - start).count();
-}
-
-}  // namespace
 
 std::string_view to_string(Strategy strategy) {
   return strategy == Strategy::kSortLast ? "sort-last" : "passing";

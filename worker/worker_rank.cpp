@@ -3,7 +3,6 @@
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
 
-#include <chrono>
 #include <fstream>
 #include <memory>
 #include <optional>
@@ -14,15 +13,10 @@
 #include "worker/cell_frame.h"
 #include "worker/protocol.h"
 #include "worker/ray_ids.h"
+#include "scene/timing.h"
 
 namespace shardcast::worker {
 namespace {
-
-using Clock = std::chrono::steady_clock;
-
-double milliseconds_since(Clock::time_point start) {
-  return std::chrono::duration<double, std::milli>(Clock::now() - start).count();
-}
 
 // The worker's loaded state; what failed to load is a status every frame reports.
 struct LoadedCell {

@@ -19,18 +19,14 @@
 #include "scene/image/image_io.h"
 #include "scene/ply.h"
 #include "scene/reference_caster.h"
+#include "scene/timing.h"
 
 namespace {
 
 using namespace shardcast;
-using Clock = std::chrono::steady_clock;
 
 constexpr int kExitFailure = 1;
 constexpr int kExitUsage = 2;
-
-double milliseconds_since(Clock::time_point start) {
-  return std::chrono::duration<double, std::milli>(Clock::now() - start).count();
-}
 
 int fail(int code, const std::string& message) {
   fmt::print(stderr, "shardcast-reference: {}\n", message);

@@ -33,20 +33,52 @@ constexpr std::uint32_t kBytesPerPixel = 4 + 4 + 16 + 4 + 4 + 2;
 
 glm::dvec4 point4(const glm::dvec3& v) { return glm::dvec4(v, 0.0); }
 
-// Reads a target into `out` in bands of rows, each under GLsizei's 2 GiB (a 16384^2 RGB float
-// frame is 3 GiB).
-// Rows [first_row, end_row) of a target into the same rows of `out`, a whole image's array.
-void read_rows(GLuint texture, GLenum format, GLenum type, std::uint32_t width,
-               std::uint32_t first_row, std::uint32_t end_row, std::size_t bytes_per_pixel,
-               void* out) {
-  const std::size_t row_bytes = std::size_t{width} * bytes_per_pixel;
+// A rectangle of image pixels: columns [x0, x1), rows [y0, y1).
+struct PixelRect {
+  std::uint32_t x0 = 0;
+  std::uint32_t x1 = 0;
+  std::uint32_t y0 = 0;
+  std::uint32_t y1 = 0;
+
+  bool empty() const { return x0 >= x1 || y0 >= y1; }
+  GLsizei width() const { return static_cast<GLsizei>(x1 - x0); }
+  GLsizei height() const { return static_cast<GLsizei>(y1 - y0); }
+};
+
+// The pixels of `rect` of a target into the same pixels of `out`, a whole image's array of
+// `image_width` pixels a row, in bands of rows each under GLsizei's 2 GiB (a 16384^2 RGB float
+// frame is 3 GiB). The other pixels of `out` are left as they are.
+void read_rect(GLuint texture, GLenum format, GLenum type, std::uint32_t image_width,
+               const PixelRect& rect, std::size_t bytes_per_pixel, void* out) {
+  const std::size_t row_bytes = std::size_t{image_width} * bytes_per_pixel;
   const std::size_t rows_per_band = std::max<std::size_t>(1, (std::size_t{1} << 30) / row_bytes);
-  auto* bytes = static_cast<std::byte*>(out);
-  for (std::size_t y = first_row; y < end_row; y += rows_per_band) {
-    const std::size_t rows = std::min<std::size_t>(rows_per_band, end_row - y);
-    glGetTextureSubImage(texture, 0, 0, static_cast<GLint>(y), 0, static_cast<GLsizei>(width),
-                         static_cast<GLsizei>(rows), 1, format, type,
-                         static_cast<GLsizei>(rows * row_bytes), bytes + y * row_bytes);
+  auto* bytes = static_cast<std::byte*>(out) + rect.x0 * bytes_per_pixel;
+  // Rows narrower than the image land at the image's stride.
+  glPixelStorei(GL_PACK_ROW_LENGTH, static_cast<GLint>(image_width));
+  for (std::size_t y = rect.y0; y < rect.y1; y += rows_per_band) {
+    const std::size_t rows = std::min<std::size_t>(rows_per_band, rect.y1 - y);
+    const std::size_t span = (rows - 1) * row_bytes + rect.x1 * bytes_per_pixel -
+                             rect.x0 * bytes_per_pixel;
+    glGetTextureSubImage(texture, 0, static_cast<GLint>(rect.x0), static_cast<GLint>(y), 0,
+                         rect.width(), static_cast<GLsizei>(rows), 1, format, type,
+                         static_cast<GLsizei>(span), bytes + y * row_bytes);
+  }
+  glPixelStorei(GL_PACK_ROW_LENGTH, 0);
+}
+
+// Sets the pixels of rows [first_row, end_row) of a whole image's array that lie outside
+// `rect` to `value`: what the GL clear gives the pixels of a band that no ray was cast in.
+template <typename T>
+void fill_outside(std::vector<T>& image, std::uint32_t width, std::uint32_t first_row,
+                  std::uint32_t end_row, const PixelRect& rect, const T& value) {
+  for (std::uint32_t y = first_row; y < end_row; ++y) {
+    const auto row = image.begin() + static_cast<std::ptrdiff_t>(std::size_t{y} * width);
+    if (rect.empty() || y < rect.y0 || y >= rect.y1) {
+      std::fill(row, row + width, value);
+    } else {
+      std::fill(row, row + rect.x0, value);
+      std::fill(row + rect.x1, row + width, value);
+    }
   }
 }
 
@@ -217,6 +249,11 @@ absl::StatusOr<FrameStats> Renderer::cast(const GpuScene& scene, const scene::Ca
   const std::uint32_t first_row = std::min(request.first_row, camera.height);
   const std::uint32_t end_row =
       request.end_row == 0 ? camera.height : std::min(request.end_row, camera.height);
+  // The bounding rectangle of the band's rays: the clears, passes, uploads and readback cover
+  // only it, since llvmpipe pays for every pixel of each (a later round's few thousand passed
+  // rays, or a cell's footprint, are a small part of a full-width band). The band's pixels
+  // outside it get the clear's miss values on the CPU, as if cleared and read back.
+  PixelRect rect{0, camera.width, first_row, std::max(first_row, end_row)};
   if (request.mode != CastMode::kWholeRay) {
     const std::size_t pixels = std::size_t{camera.width} * camera.height;
     if (request.sources.size() != pixels) {
@@ -227,17 +264,27 @@ absl::StatusOr<FrameStats> Renderer::cast(const GpuScene& scene, const scene::Ca
     // Checks the band's sources and gives each ray its first state: the rays not cast start
     // out, so early-z culls them in every pass.
     first_states_.resize(pixels);
-    for (std::size_t i = std::size_t{first_row} * camera.width;
-         i < std::size_t{end_row} * camera.width; ++i) {
-      const std::uint16_t source = request.sources[i];
-      if (source != kRayNotCast && source != kRayFromEye &&
-          (request.mode == CastMode::kSortLast || source > scene.cluster_cell_count())) {
-        return absl::InvalidArgumentError(fmt::format(
-            "ray source {} names no cell of the {} the scene was uploaded with", source,
-            scene.cluster_cell_count()));
+    rect = PixelRect{camera.width, 0, end_row, first_row};
+    for (std::uint32_t y = first_row; y < end_row; ++y) {
+      const std::size_t row = std::size_t{y} * camera.width;
+      for (std::uint32_t x = 0; x < camera.width; ++x) {
+        const std::uint16_t source = request.sources[row + x];
+        if (source != kRayNotCast && source != kRayFromEye &&
+            (request.mode == CastMode::kSortLast || source > scene.cluster_cell_count())) {
+          return absl::InvalidArgumentError(fmt::format(
+              "ray source {} names no cell of the {} the scene was uploaded with", source,
+              scene.cluster_cell_count()));
+        }
+        if (source == kRayNotCast) {
+          first_states_[row + x] = static_cast<float>(SC_DEPTH_OUT);
+          continue;
+        }
+        first_states_[row + x] = static_cast<float>(SC_DEPTH_CREATING);
+        rect.x0 = std::min(rect.x0, x);
+        rect.x1 = std::max(rect.x1, x + 1);
+        rect.y0 = std::min(rect.y0, y);
+        rect.y1 = std::max(rect.y1, y + 1);
       }
-      first_states_[i] = source == kRayNotCast ? static_cast<float>(SC_DEPTH_OUT)
-                                               : static_cast<float>(SC_DEPTH_CREATING);
     }
   }
   FrameSchedule& schedule = *schedules_[static_cast<std::size_t>(settings.schedule)];
@@ -260,17 +307,31 @@ absl::StatusOr<FrameStats> Renderer::cast(const GpuScene& scene, const scene::Ca
 
   FrameStats stats;
   stats.pixels = std::uint64_t{camera.width} * camera.height;
+  const scene::TriangleId no_triangle = scene::kNoTriangle;
+  const float infinity = std::numeric_limits<float>::infinity();
+  if (rect.empty()) {
+    // No ray to cast: the band is all misses, and no GL call is needed to say so.
+    frame.resize(camera.width, camera.height);
+    fill_outside(frame.primid, camera.width, first_row, end_row, rect, no_triangle);
+    fill_outside(frame.z, camera.width, first_row, end_row, rect, infinity);
+    fill_outside(frame.rgb, camera.width, first_row, end_row, rect, glm::vec3(0.0f));
+    if (hit_t != nullptr) {
+      hit_t->resize(frame.pixel_count());
+      fill_outside(*hit_t, camera.width, first_row, end_row, rect, infinity);
+    }
+    stats.frame_ms = milliseconds_since(frame_start);
+    return stats;
+  }
   if (absl::Status resized = resize_targets(camera.width, camera.height); !resized.ok()) {
     return resized;
   }
   const layout::FrameBlock block = frame_block(scene, camera, request.mode);
   glNamedBufferSubData(frame_block_.id(), 0, sizeof(block), &block);
-  const auto band_rows = static_cast<GLsizei>(end_row > first_row ? end_row - first_row : 0);
-  const auto width = static_cast<GLsizei>(camera.width);
   glEnable(GL_SCISSOR_TEST);
-  glScissor(0, static_cast<GLint>(first_row), width, band_rows);
+  glScissor(static_cast<GLint>(rect.x0), static_cast<GLint>(rect.y0), rect.width(),
+            rect.height());
   const GLuint miss_primid[4] = {scene::kNoTriangle, 0, 0, 0};
-  const GLfloat miss_z[4] = {std::numeric_limits<float>::infinity(), 0.0f, 0.0f, 0.0f};
+  const GLfloat miss_z[4] = {infinity, 0.0f, 0.0f, 0.0f};
   const GLfloat miss_color[4] = {0.0f, 0.0f, 0.0f, 0.0f};
   glClearNamedFramebufferuiv(framebuffer_.id(), GL_COLOR, 0, miss_primid);
   glClearNamedFramebufferfv(framebuffer_.id(), GL_COLOR, 1, miss_z);
@@ -280,13 +341,16 @@ absl::StatusOr<FrameStats> Renderer::cast(const GpuScene& scene, const scene::Ca
     const GLfloat creating = SC_DEPTH_CREATING;
     glClearNamedFramebufferfv(framebuffer_.id(), GL_DEPTH, 0, &creating);
   } else {
-    const std::size_t begin = std::size_t{first_row} * camera.width;
+    const std::size_t begin = std::size_t{rect.y0} * camera.width + rect.x0;
     glPixelStorei(GL_UNPACK_ALIGNMENT, 2);
-    glTextureSubImage2D(depth_target_.id(), 0, 0, static_cast<GLint>(first_row), width,
-                        band_rows, GL_DEPTH_COMPONENT, GL_FLOAT, first_states_.data() + begin);
-    glTextureSubImage2D(ray_sources_.id(), 0, 0, static_cast<GLint>(first_row), width,
-                        band_rows, GL_RED_INTEGER, GL_UNSIGNED_SHORT,
-                        request.sources.data() + begin);
+    glPixelStorei(GL_UNPACK_ROW_LENGTH, static_cast<GLint>(camera.width));
+    glTextureSubImage2D(depth_target_.id(), 0, static_cast<GLint>(rect.x0),
+                        static_cast<GLint>(rect.y0), rect.width(), rect.height(),
+                        GL_DEPTH_COMPONENT, GL_FLOAT, first_states_.data() + begin);
+    glTextureSubImage2D(ray_sources_.id(), 0, static_cast<GLint>(rect.x0),
+                        static_cast<GLint>(rect.y0), rect.width(), rect.height(),
+                        GL_RED_INTEGER, GL_UNSIGNED_SHORT, request.sources.data() + begin);
+    glPixelStorei(GL_UNPACK_ROW_LENGTH, 0);
     glPixelStorei(GL_UNPACK_ALIGNMENT, 4);
   }
   glBindTextureUnit(SC_TEXTURE_RAY_SOURCES, ray_sources_.id());
@@ -313,16 +377,20 @@ absl::StatusOr<FrameStats> Renderer::cast(const GpuScene& scene, const scene::Ca
   const Clock::time_point readback_start = Clock::now();
   frame.resize(camera.width, camera.height);
   glPixelStorei(GL_PACK_ALIGNMENT, 4);
-  read_rows(primid_target_.id(), GL_RED_INTEGER, GL_UNSIGNED_INT, camera.width, first_row,
-            end_row, sizeof(std::uint32_t), frame.primid.data());
-  read_rows(z_target_.id(), GL_RED, GL_FLOAT, camera.width, first_row, end_row, sizeof(float),
+  read_rect(primid_target_.id(), GL_RED_INTEGER, GL_UNSIGNED_INT, camera.width, rect,
+            sizeof(std::uint32_t), frame.primid.data());
+  read_rect(z_target_.id(), GL_RED, GL_FLOAT, camera.width, rect, sizeof(float),
             frame.z.data());
-  read_rows(color_target_.id(), GL_RGB, GL_FLOAT, camera.width, first_row, end_row,
-            sizeof(glm::vec3), frame.rgb.data());
+  read_rect(color_target_.id(), GL_RGB, GL_FLOAT, camera.width, rect, sizeof(glm::vec3),
+            frame.rgb.data());
+  fill_outside(frame.primid, camera.width, first_row, end_row, rect, no_triangle);
+  fill_outside(frame.z, camera.width, first_row, end_row, rect, infinity);
+  fill_outside(frame.rgb, camera.width, first_row, end_row, rect, glm::vec3(0.0f));
   if (hit_t != nullptr) {
     hit_t->resize(frame.pixel_count());
-    read_rows(t_target_.id(), GL_RED, GL_FLOAT, camera.width, first_row, end_row, sizeof(float),
+    read_rect(t_target_.id(), GL_RED, GL_FLOAT, camera.width, rect, sizeof(float),
               hit_t->data());
+    fill_outside(*hit_t, camera.width, first_row, end_row, rect, infinity);
   }
   if (absl::Status gl = check_gl("reading the frame back"); !gl.ok()) return gl;
   stats.readback_ms = milliseconds_since(readback_start);

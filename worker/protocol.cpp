@@ -2,7 +2,10 @@
 
 #include <fmt/format.h>
 
+#include <algorithm>
+#include <chrono>
 #include <limits>
+#include <thread>
 
 namespace shardcast::worker {
 namespace {
@@ -176,11 +179,26 @@ absl::StatusOr<FinishedPixels> decode_finished(std::span<const std::byte> bytes)
   return p;
 }
 
+void wait_yielding(MPI_Request& request) {
+  constexpr auto kFirstSleep = std::chrono::microseconds(10);
+  constexpr auto kLongestSleep = std::chrono::microseconds(200);
+  auto sleep = kFirstSleep;
+  for (int done = 0;;) {
+    MPI_Test(&request, &done, MPI_STATUS_IGNORE);
+    if (done) return;
+    std::this_thread::sleep_for(sleep);
+    sleep = std::min(2 * sleep, kLongestSleep);
+  }
+}
+
 std::vector<std::byte> broadcast_bytes(MPI_Comm comm, int root, std::vector<std::byte> bytes) {
   std::uint64_t size = bytes.size();
-  MPI_Bcast(&size, 1, MPI_UINT64_T, root, comm);
+  MPI_Request request = MPI_REQUEST_NULL;
+  MPI_Ibcast(&size, 1, MPI_UINT64_T, root, comm, &request);
+  wait_yielding(request);
   bytes.resize(size);
-  MPI_Bcast(bytes.data(), as_count(size), MPI_BYTE, root, comm);
+  MPI_Ibcast(bytes.data(), as_count(size), MPI_BYTE, root, comm, &request);
+  wait_yielding(request);
   return bytes;
 }
 
@@ -192,7 +210,9 @@ std::vector<std::vector<std::byte>> gather_bytes(MPI_Comm comm, int root,
   MPI_Comm_size(comm, &size);
   const int count = as_count(bytes.size());
   std::vector<int> counts(rank == root ? static_cast<std::size_t>(size) : 0);
-  MPI_Gather(&count, 1, MPI_INT, counts.data(), 1, MPI_INT, root, comm);
+  MPI_Request request = MPI_REQUEST_NULL;
+  MPI_Igather(&count, 1, MPI_INT, counts.data(), 1, MPI_INT, root, comm, &request);
+  wait_yielding(request);
   std::vector<int> offsets(counts.size());
   std::size_t total = 0;
   for (std::size_t r = 0; r < counts.size(); ++r) {
@@ -200,8 +220,9 @@ std::vector<std::vector<std::byte>> gather_bytes(MPI_Comm comm, int root,
     total += static_cast<std::size_t>(counts[r]);
   }
   std::vector<std::byte> all(total);
-  MPI_Gatherv(bytes.data(), count, MPI_BYTE, all.data(), counts.data(), offsets.data(), MPI_BYTE,
-              root, comm);
+  MPI_Igatherv(bytes.data(), count, MPI_BYTE, all.data(), counts.data(), offsets.data(), MPI_BYTE,
+               root, comm, &request);
+  wait_yielding(request);
   std::vector<std::vector<std::byte>> out(counts.size());
   for (std::size_t r = 0; r < counts.size(); ++r) {
     const auto begin = all.begin() + offsets[r];
@@ -221,15 +242,18 @@ std::vector<std::vector<std::byte>> all_to_all_bytes(
     send_counts[r] = as_count(outgoing[r].size());
     send.insert(send.end(), outgoing[r].begin(), outgoing[r].end());
   }
-  MPI_Alltoall(send_counts.data(), 1, MPI_INT, recv_counts.data(), 1, MPI_INT, comm);
+  MPI_Request request = MPI_REQUEST_NULL;
+  MPI_Ialltoall(send_counts.data(), 1, MPI_INT, recv_counts.data(), 1, MPI_INT, comm, &request);
+  wait_yielding(request);
   std::size_t total = 0;
   for (std::size_t r = 0; r < ranks; ++r) {
     recv_offsets[r] = as_count(total);
     total += static_cast<std::size_t>(recv_counts[r]);
   }
   std::vector<std::byte> receive(total);
-  MPI_Alltoallv(send.data(), send_counts.data(), send_offsets.data(), MPI_BYTE, receive.data(),
-                recv_counts.data(), recv_offsets.data(), MPI_BYTE, comm);
+  MPI_Ialltoallv(send.data(), send_counts.data(), send_offsets.data(), MPI_BYTE, receive.data(),
+                 recv_counts.data(), recv_offsets.data(), MPI_BYTE, comm, &request);
+  wait_yielding(request);
   std::vector<std::vector<std::byte>> incoming(ranks);
   for (std::size_t r = 0; r < ranks; ++r) {
     const auto begin = receive.begin() + recv_offsets[r];

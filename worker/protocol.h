@@ -109,7 +109,8 @@ absl::StatusOr<Setup> decode_setup(std::span<const std::byte> bytes);
 std::vector<std::byte> encode(const scene::Mesh& part);
 absl::StatusOr<scene::Mesh> decode_mesh(std::span<const std::byte> bytes);
 
-enum class CommandKind : std::uint32_t { kShutdown = 0, kFrame = 1 };
+// kOpen: a new Setup follows (broadcast), for the worker to load in place of its cell.
+enum class CommandKind : std::uint32_t { kShutdown = 0, kFrame = 1, kOpen = 2 };
 struct Command {
   CommandKind kind = CommandKind::kShutdown;
   std::uint64_t frame = 0;
@@ -154,6 +155,12 @@ absl::StatusOr<CellReport> decode_cell_report(std::span<const std::byte> bytes);
 
 std::vector<std::byte> encode(const FinishedPixels& pixels);
 absl::StatusOr<FinishedPixels> decode_finished(std::span<const std::byte> bytes);
+
+// Waits for a nonblocking MPI operation without spinning. MPICH's blocking calls busy-poll, and
+// with more ranks than cores (or a server waiting between frames) a waiting rank's polling takes
+// the core a casting rank needs; polling with sleeps of 10 to 200 us gives it back, for at most
+// ~0.2 ms of added latency per wait. Every collective of the protocol waits this way.
+void wait_yielding(MPI_Request& request);
 
 // Collectives on byte strings. Broadcast: the root's bytes to every rank. Gather: every rank's
 // bytes to the root, in rank order (empty elsewhere).

@@ -1,11 +1,14 @@
 #include "scene/image/image_io.h"
 
+#include <OpenImageIO/filesystem.h>
 #include <OpenImageIO/imageio.h>
 #include <fmt/format.h>
 
 #include <algorithm>
 #include <array>
 #include <cmath>
+#include <limits>
+#include <glm/vec3.hpp>
 #include <memory>
 #include <string>
 
@@ -25,24 +28,40 @@ absl::Status write_failure(const std::filesystem::path& path, const std::string&
   return absl::InternalError(fmt::format("{}: cannot write image: {}", path.string(), why));
 }
 
-// Opens `path` for writing with `spec` and writes `pixels` in `format`; one error path for both
-// image kinds.
+// Opens `path` for writing with `spec` and writes `pixels` in `format`; one error path for every
+// image kind. With `proxy`, the bytes go there and `path` only names the format (its extension).
 absl::Status write_image(const std::filesystem::path& path, const OIIO::ImageSpec& spec,
-                         OIIO::TypeDesc format, const void* pixels) {
+                         OIIO::TypeDesc format, const void* pixels,
+                         OIIO::Filesystem::IOProxy* proxy = nullptr) {
   std::unique_ptr<OIIO::ImageOutput> out = OIIO::ImageOutput::create(path.string());
   if (!out) return write_failure(path, OIIO::geterror());
+  if (proxy != nullptr && !out->set_ioproxy(proxy)) return write_failure(path, out->geterror());
   if (!out->open(path.string(), spec) || !out->write_image(format, pixels) || !out->close()) {
     return write_failure(path, out->geterror());
   }
   return absl::OkStatus();
 }
 
-absl::StatusOr<std::unique_ptr<OIIO::ImageInput>> open_image(const std::filesystem::path& path) {
+// Writes into memory: the file `name` (its extension names the format) would have held.
+absl::StatusOr<std::vector<std::uint8_t>> encode_image(std::string_view name,
+                                                       const OIIO::ImageSpec& spec,
+                                                       OIIO::TypeDesc format, const void* pixels) {
+  std::vector<unsigned char> bytes;
+  OIIO::Filesystem::IOVecOutput proxy(bytes);
+  if (absl::Status written = write_image(std::filesystem::path(name), spec, format, pixels, &proxy);
+      !written.ok()) {
+    return written;
+  }
+  return std::vector<std::uint8_t>(bytes.begin(), bytes.end());
+}
+
+absl::StatusOr<std::unique_ptr<OIIO::ImageInput>> open_image(
+    const std::filesystem::path& path, OIIO::Filesystem::IOProxy* proxy = nullptr) {
   std::error_code error;
-  if (!std::filesystem::exists(path, error)) {
+  if (proxy == nullptr && !std::filesystem::exists(path, error)) {
     return absl::NotFoundError(fmt::format("{}: no such image file", path.string()));
   }
-  std::unique_ptr<OIIO::ImageInput> in = OIIO::ImageInput::open(path.string());
+  std::unique_ptr<OIIO::ImageInput> in = OIIO::ImageInput::open(path.string(), nullptr, proxy);
   if (!in) {
     return absl::InvalidArgumentError(
         fmt::format("{}: cannot read image: {}", path.string(), OIIO::geterror()));
@@ -77,16 +96,11 @@ Rgb8Image to_srgb8(const Frame& frame) {
   return image;
 }
 
-absl::Status write_png(const std::filesystem::path& path, const Frame& frame) {
-  const Rgb8Image image = to_srgb8(frame);
-  OIIO::ImageSpec spec(static_cast<int>(frame.width), static_cast<int>(frame.height), 3,
-                       OIIO::TypeDesc::UINT8);
-  spec.attribute("oiio:ColorSpace", "sRGB");
-  return write_image(path, spec, OIIO::TypeDesc::UINT8, image.rgb.data());
-}
+namespace {
 
-absl::StatusOr<Rgb8Image> read_png(const std::filesystem::path& path) {
-  absl::StatusOr<std::unique_ptr<OIIO::ImageInput>> in = open_image(path);
+absl::StatusOr<Rgb8Image> read_rgb8(const std::filesystem::path& path,
+                                    OIIO::Filesystem::IOProxy* proxy) {
+  absl::StatusOr<std::unique_ptr<OIIO::ImageInput>> in = open_image(path, proxy);
   if (!in.ok()) return in.status();
   const OIIO::ImageSpec& spec = (*in)->spec();
   if (spec.nchannels != 3 || spec.format != OIIO::TypeDesc::UINT8) {
@@ -102,7 +116,28 @@ absl::StatusOr<Rgb8Image> read_png(const std::filesystem::path& path) {
   return image;
 }
 
-absl::Status write_exr(const std::filesystem::path& path, const Frame& frame) {
+OIIO::ImageSpec rgb8_spec(const Rgb8Image& image) {
+  OIIO::ImageSpec spec(static_cast<int>(image.width), static_cast<int>(image.height), 3,
+                       OIIO::TypeDesc::UINT8);
+  spec.attribute("oiio:ColorSpace", "sRGB");
+  return spec;
+}
+
+}  // namespace
+
+absl::Status write_png(const std::filesystem::path& path, const Frame& frame) {
+  const Rgb8Image image = to_srgb8(frame);
+  return write_image(path, rgb8_spec(image), OIIO::TypeDesc::UINT8, image.rgb.data());
+}
+
+absl::StatusOr<Rgb8Image> read_png(const std::filesystem::path& path) {
+  return read_rgb8(path, nullptr);
+}
+
+namespace {
+
+// The conventions' EXR layout of a frame: the spec and its pixels.
+std::pair<OIIO::ImageSpec, std::vector<ExrPixel>> exr_image(const Frame& frame) {
   OIIO::ImageSpec spec(static_cast<int>(frame.width), static_cast<int>(frame.height),
                        static_cast<int>(kExrChannels.size()), OIIO::TypeDesc::FLOAT);
   spec.channelnames.assign(kExrChannels.begin(), kExrChannels.end());
@@ -116,12 +151,12 @@ absl::Status write_exr(const std::filesystem::path& path, const Frame& frame) {
     pixels[i] =
         ExrPixel{frame.rgb[i].r, frame.rgb[i].g, frame.rgb[i].b, frame.z[i], frame.primid[i]};
   }
-  // TypeUnknown: the buffer is in the spec's native per-channel formats, stored as they are.
-  return write_image(path, spec, OIIO::TypeUnknown, pixels.data());
+  return {std::move(spec), std::move(pixels)};
 }
 
-absl::StatusOr<Frame> read_exr(const std::filesystem::path& path) {
-  absl::StatusOr<std::unique_ptr<OIIO::ImageInput>> in = open_image(path);
+absl::StatusOr<Frame> read_exr(const std::filesystem::path& path,
+                               OIIO::Filesystem::IOProxy* proxy) {
+  absl::StatusOr<std::unique_ptr<OIIO::ImageInput>> in = open_image(path, proxy);
   if (!in.ok()) return in.status();
   const OIIO::ImageSpec& spec = (*in)->spec();
 
@@ -155,6 +190,89 @@ absl::StatusOr<Frame> read_exr(const std::filesystem::path& path) {
       read_channel(channel[4], OIIO::TypeDesc::UINT, frame.primid.data(), OIIO::AutoStride);
   if (!ok) return read_failure(path, (*in)->geterror());
   return frame;
+}
+
+}  // namespace
+
+absl::Status write_exr(const std::filesystem::path& path, const Frame& frame) {
+  const auto [spec, pixels] = exr_image(frame);
+  // TypeUnknown: the buffer is in the spec's native per-channel formats, stored as they are.
+  return write_image(path, spec, OIIO::TypeUnknown, pixels.data());
+}
+
+absl::StatusOr<Frame> read_exr(const std::filesystem::path& path) {
+  return read_exr(path, nullptr);
+}
+
+absl::StatusOr<std::vector<std::uint8_t>> encode_png(const Rgb8Image& image) {
+  return encode_image("frame.png", rgb8_spec(image), OIIO::TypeDesc::UINT8, image.rgb.data());
+}
+
+absl::StatusOr<std::vector<std::uint8_t>> encode_jpeg(const Rgb8Image& image, int quality) {
+  if (quality < 1 || quality > 100) {
+    return absl::InvalidArgumentError(fmt::format("JPEG quality {} is not in 1..100", quality));
+  }
+  OIIO::ImageSpec spec = rgb8_spec(image);
+  spec.attribute("Compression", fmt::format("jpeg:{}", quality));
+  return encode_image("frame.jpg", spec, OIIO::TypeDesc::UINT8, image.rgb.data());
+}
+
+absl::StatusOr<std::vector<std::uint8_t>> encode_exr(const Frame& frame) {
+  const auto [spec, pixels] = exr_image(frame);
+  return encode_image("frame.exr", spec, OIIO::TypeUnknown, pixels.data());
+}
+
+absl::StatusOr<Rgb8Image> decode_rgb8(std::span<const std::uint8_t> bytes,
+                                      std::string_view format) {
+  OIIO::Filesystem::IOMemReader proxy(bytes.data(), bytes.size());
+  return read_rgb8(fmt::format("frame.{}", format), &proxy);
+}
+
+absl::StatusOr<Frame> decode_exr(std::span<const std::uint8_t> bytes) {
+  OIIO::Filesystem::IOMemReader proxy(bytes.data(), bytes.size());
+  return read_exr("frame.exr", &proxy);
+}
+
+namespace {
+
+// A hue per value, far apart for neighbouring ids (a multiplicative hash), never black.
+glm::u8vec3 id_colour(std::uint32_t id) {
+  const std::uint32_t h = id * 2654435761u;
+  return {static_cast<std::uint8_t>(64 + (h >> 24) % 192),
+          static_cast<std::uint8_t>(64 + (h >> 16) % 192),
+          static_cast<std::uint8_t>(64 + (h >> 8) % 192)};
+}
+
+}  // namespace
+
+Rgb8Image depth_image(const Frame& frame) {
+  Rgb8Image image{frame.width, frame.height, std::vector<std::uint8_t>(3 * frame.pixel_count())};
+  float near = std::numeric_limits<float>::infinity();
+  float far = 0.0f;
+  for (std::size_t i = 0; i < frame.pixel_count(); ++i) {
+    if (frame.primid[i] == kNoTriangle) continue;
+    near = std::min(near, frame.z[i]);
+    far = std::max(far, frame.z[i]);
+  }
+  const float span = far > near ? far - near : 1.0f;
+  for (std::size_t i = 0; i < frame.pixel_count(); ++i) {
+    if (frame.primid[i] == kNoTriangle) continue;
+    // Near white, far dark grey: a hit is never black, so misses stay distinguishable.
+    const float v = 1.0f - 0.8f * (frame.z[i] - near) / span;
+    const auto level = static_cast<std::uint8_t>(std::lround(255.0f * v));
+    for (int k = 0; k < 3; ++k) image.rgb[3 * i + k] = level;
+  }
+  return image;
+}
+
+Rgb8Image primid_image(const Frame& frame) {
+  Rgb8Image image{frame.width, frame.height, std::vector<std::uint8_t>(3 * frame.pixel_count())};
+  for (std::size_t i = 0; i < frame.pixel_count(); ++i) {
+    if (frame.primid[i] == kNoTriangle) continue;
+    const glm::u8vec3 c = id_colour(frame.primid[i]);
+    for (int k = 0; k < 3; ++k) image.rgb[3 * i + k] = c[k];
+  }
+  return image;
 }
 
 }  // namespace shardcast::scene

@@ -7,6 +7,8 @@
 
 #include <cstdint>
 #include <filesystem>
+#include <span>
+#include <string_view>
 #include <vector>
 
 #include "absl/status/status.h"
@@ -35,5 +37,19 @@ absl::Status write_exr(const std::filesystem::path& path, const Frame& frame);
 // An OpenEXR file with channels R, G, B, Z stored as float32 and primid as uint32 (other
 // channels are ignored); a missing channel or another storage type is INVALID_ARGUMENT.
 absl::StatusOr<Frame> read_exr(const std::filesystem::path& path);
+
+// The same files in memory, for the service's frames: the bytes write_png (of an 8-bit image),
+// a JPEG at `quality` (1..100) and write_exr would write, and back. `format` names the 8-bit
+// format: "png" or "jpg".
+absl::StatusOr<std::vector<std::uint8_t>> encode_png(const Rgb8Image& image);
+absl::StatusOr<std::vector<std::uint8_t>> encode_jpeg(const Rgb8Image& image, int quality);
+absl::StatusOr<std::vector<std::uint8_t>> encode_exr(const Frame& frame);
+absl::StatusOr<Rgb8Image> decode_rgb8(std::span<const std::uint8_t> bytes, std::string_view format);
+absl::StatusOr<Frame> decode_exr(std::span<const std::uint8_t> bytes);
+
+// The data channels as pictures: Z from white (nearest hit) to dark grey (farthest), and a
+// colour per triangle id; misses black in both.
+Rgb8Image depth_image(const Frame& frame);
+Rgb8Image primid_image(const Frame& frame);
 
 }  // namespace shardcast::scene

@@ -65,25 +65,14 @@ absl::StatusOr<std::uint32_t> Master::workers_needed(std::uint64_t triangles,
   return 65535;
 }
 
-absl::StatusOr<std::unique_ptr<Master>> Master::start(const ClusterOptions& options) {
-  const auto workers = static_cast<std::uint32_t>(world_size() - 1);
-  if (workers == 0) {
-    leave_worker_split();
-    return absl::FailedPreconditionError("the MPI job has no worker ranks");
-  }
+absl::StatusOr<worker::Setup> Master::plan(const ClusterOptions& options, std::uint32_t workers,
+                                           std::uint64_t& triangle_count) {
   absl::StatusOr<scene::PlyHeaderInfo> header = scene::read_ply_header(options.scene);
-  if (!header.ok()) {
-    dismiss_workers();
-    return header.status();
-  }
+  if (!header.ok()) return header.status();
   const absl::StatusOr<std::uint32_t> needed =
       workers_needed(header->face_count, header->vertex_count, options);
-  if (!needed.ok()) {
-    dismiss_workers();
-    return needed.status();
-  }
+  if (!needed.ok()) return needed.status();
   if (*needed > workers) {
-    dismiss_workers();
     return absl::ResourceExhaustedError(fmt::format(
         "{} ({} triangles) needs at least {} workers under a budget of {} per worker; {} were "
         "started",
@@ -93,16 +82,11 @@ absl::StatusOr<std::unique_ptr<Master>> Master::start(const ClusterOptions& opti
   const Clock::time_point bsp_start = Clock::now();
   absl::StatusOr<scene::StreamedBsp> bsp =
       scene::build_bsp_from_ply(options.scene, workers, options.max_bsp_points);
-  if (!bsp.ok()) {
-    dismiss_workers();
-    return bsp.status();
-  }
+  if (!bsp.ok()) return bsp.status();
   spdlog::info("BSP of {} cells over {} triangles ({} points) in {:.1f} ms", workers,
                bsp->triangle_count, bsp->points_used, milliseconds_since(bsp_start));
-
-  std::unique_ptr<Master> master(new Master());
-  master->triangle_count_ = bsp->triangle_count;
-  worker::Setup& setup = master->setup_;
+  triangle_count = bsp->triangle_count;
+  worker::Setup setup;
   setup.cells = workers;
   setup.scene_path = std::filesystem::absolute(options.scene).string();
   setup.tree = std::move(bsp->tree);
@@ -111,14 +95,21 @@ absl::StatusOr<std::unique_ptr<Master>> Master::start(const ClusterOptions& opti
   setup.traversals = options.traversals;
   setup.warm = options.warm;
   setup.send_parts = options.send_parts;
+  return setup;
+}
 
-  leave_worker_split();
+absl::Status Master::load(const ClusterOptions& options) {
+  const worker::Setup& setup = setup_;
+  const std::uint32_t workers = setup.cells;
+  reports_.clear();
   worker::broadcast_bytes(MPI_COMM_WORLD, kMasterRank, worker::encode(setup));
-  master->running_ = true;
   // Workers that cannot read the file get their part from here.
   std::vector<int> can_read(world_size(), 1);
   int own = 1;
-  MPI_Gather(&own, 1, MPI_INT, can_read.data(), 1, MPI_INT, kMasterRank, MPI_COMM_WORLD);
+  MPI_Request request = MPI_REQUEST_NULL;
+  MPI_Igather(&own, 1, MPI_INT, can_read.data(), 1, MPI_INT, kMasterRank, MPI_COMM_WORLD,
+              &request);
+  worker::wait_yielding(request);
   const glm::dvec3 margin(gpu::cell_margin(setup.tree.root_box));
   for (std::uint32_t cell = 0; cell < workers; ++cell) {
     if (can_read[cell + 1]) continue;
@@ -129,8 +120,9 @@ absl::StatusOr<std::unique_ptr<Master>> Master::start(const ClusterOptions& opti
     const std::vector<std::byte> bytes = worker::encode(part.ok() ? *part : scene::Mesh{});
     spdlog::info("worker {}: sending its {} triangles", cell + 1,
                  part.ok() ? part->triangle_count() : 0);
-    MPI_Send(bytes.data(), static_cast<int>(bytes.size()), MPI_BYTE, static_cast<int>(cell + 1),
-             0, MPI_COMM_WORLD);
+    MPI_Isend(bytes.data(), static_cast<int>(bytes.size()), MPI_BYTE, static_cast<int>(cell + 1),
+              0, MPI_COMM_WORLD, &request);
+    worker::wait_yielding(request);
   }
   const std::vector<std::vector<std::byte>> reports =
       worker::gather_bytes(MPI_COMM_WORLD, kMasterRank, {});
@@ -147,12 +139,53 @@ absl::StatusOr<std::unique_ptr<Master>> Master::start(const ClusterOptions& opti
     spdlog::info("worker {}: cell {} with {} triangles, {} on {} (loaded in {:.0f} ms)",
                  cell + 1, cell, report->triangles, gpu::format_bytes(report->gpu_bytes),
                  report->device, report->load_ms);
-    master->reports_.push_back(*std::move(report));
+    reports_.push_back(*std::move(report));
   }
   if (!failures.empty()) {
-    return absl::FailedPreconditionError(fmt::format("the cluster did not start: {}", failures));
+    return absl::FailedPreconditionError(failures);
+  }
+  scene_open_ = true;
+  return absl::OkStatus();
+}
+
+absl::StatusOr<std::unique_ptr<Master>> Master::start(const ClusterOptions& options) {
+  const auto workers = static_cast<std::uint32_t>(world_size() - 1);
+  if (workers == 0) {
+    leave_worker_split();
+    return absl::FailedPreconditionError("the MPI job has no worker ranks");
+  }
+  std::unique_ptr<Master> master(new Master());
+  absl::StatusOr<worker::Setup> setup = plan(options, workers, master->triangle_count_);
+  if (!setup.ok()) {
+    dismiss_workers();
+    return setup.status();
+  }
+  master->setup_ = *std::move(setup);
+  leave_worker_split();
+  master->running_ = true;
+  if (absl::Status loaded = master->load(options); !loaded.ok()) {
+    return absl::FailedPreconditionError(
+        fmt::format("the cluster did not start: {}", std::string(loaded.message())));
   }
   return master;
+}
+
+absl::Status Master::open(const ClusterOptions& options) {
+  if (!running_) return absl::FailedPreconditionError("the cluster is shut down");
+  std::uint64_t triangles = 0;
+  absl::StatusOr<worker::Setup> setup = plan(options, worker_count(), triangles);
+  if (!setup.ok()) return setup.status();
+  worker::Command command;
+  command.kind = worker::CommandKind::kOpen;
+  worker::broadcast_bytes(MPI_COMM_WORLD, kMasterRank, worker::encode(command));
+  scene_open_ = false;
+  triangle_count_ = triangles;
+  setup_ = *std::move(setup);
+  if (absl::Status loaded = load(options); !loaded.ok()) {
+    return absl::FailedPreconditionError(fmt::format("{} did not load: {}", options.scene.string(),
+                                                     std::string(loaded.message())));
+  }
+  return absl::OkStatus();
 }
 
 Master::~Master() { shutdown(); }
@@ -169,6 +202,9 @@ absl::StatusOr<ClusterFrameStats> Master::render(const scene::Camera& camera,
                                                  scene::Frame& frame, bool overlap) {
   if (absl::Status valid = scene::validate(camera); !valid.ok()) return valid;
   if (!running_) return absl::FailedPreconditionError("the cluster is shut down");
+  if (!scene_open_) {
+    return absl::FailedPreconditionError("no scene is open: the last one failed to load");
+  }
   const Clock::time_point start = Clock::now();
   worker::Command command;
   command.kind = worker::CommandKind::kFrame;

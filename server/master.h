@@ -71,7 +71,14 @@ class Master {
   Master(const Master&) = delete;
   Master& operator=(const Master&) = delete;
 
-  std::uint32_t worker_count() const { return static_cast<std::uint32_t>(reports_.size()); }
+  // Replaces the open scene by another on the same workers. Errors found before the workers are
+  // asked (the file, the budget, the BSP) keep the open scene; a worker's load error leaves none
+  // open, and frames are then FAILED_PRECONDITION until a scene opens.
+  absl::Status open(const ClusterOptions& options);
+  bool scene_open() const { return scene_open_; }
+  const std::string& scene_path() const { return setup_.scene_path; }
+
+  std::uint32_t worker_count() const { return setup_.cells; }
   const std::vector<worker::WorkerReport>& worker_reports() const { return reports_; }
   const scene::BspTree& tree() const { return setup_.tree; }
   std::uint64_t triangle_count() const { return triangle_count_; }
@@ -89,12 +96,19 @@ class Master {
 
  private:
   Master() = default;
+  // The setup for `options` over `workers` cells: the header, the budget and the BSP.
+  static absl::StatusOr<worker::Setup> plan(const ClusterOptions& options, std::uint32_t workers,
+                                            std::uint64_t& triangle_count);
+  // Sends setup_ to the workers (and parts to those that cannot read the file) and collects
+  // their reports.
+  absl::Status load(const ClusterOptions& options);
 
   worker::Setup setup_;
   std::vector<worker::WorkerReport> reports_;
   std::uint64_t triangle_count_ = 0;
   std::uint64_t frames_ = 0;
   bool running_ = false;
+  bool scene_open_ = false;
 };
 
 }  // namespace shardcast::server

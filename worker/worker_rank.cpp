@@ -32,7 +32,9 @@ absl::StatusOr<scene::Mesh> receive_part() {
   int count = 0;
   MPI_Get_count(&probe, MPI_BYTE, &count);
   std::vector<std::byte> bytes(static_cast<std::size_t>(count));
-  MPI_Recv(bytes.data(), count, MPI_BYTE, kMasterRank, 0, MPI_COMM_WORLD, MPI_STATUS_IGNORE);
+  MPI_Request request = MPI_REQUEST_NULL;
+  MPI_Irecv(bytes.data(), count, MPI_BYTE, kMasterRank, 0, MPI_COMM_WORLD, &request);
+  wait_yielding(request);
   return decode_mesh(bytes);
 }
 
@@ -42,7 +44,9 @@ void load(const Setup& setup, std::uint32_t cell, LoadedCell& loaded) {
   const glm::dvec3 margin(gpu::cell_margin(setup.tree.root_box));
   int can_read =
       !setup.send_parts && std::ifstream(setup.scene_path, std::ios::binary).good() ? 1 : 0;
-  MPI_Gather(&can_read, 1, MPI_INT, nullptr, 0, MPI_INT, kMasterRank, MPI_COMM_WORLD);
+  MPI_Request request = MPI_REQUEST_NULL;
+  MPI_Igather(&can_read, 1, MPI_INT, nullptr, 0, MPI_INT, kMasterRank, MPI_COMM_WORLD, &request);
+  wait_yielding(request);
   absl::StatusOr<scene::Mesh> part =
       can_read ? scene::read_ply_in_box(setup.scene_path,
                                         scene::Bounds3d(box.lo - margin, box.hi + margin))
@@ -154,7 +158,9 @@ void render_part(const Command& command, const Setup& setup, std::uint32_t cell,
     const Clock::time_point wait_start = Clock::now();
     const std::vector<std::vector<std::byte>> incoming = all_to_all_bytes(workers, outgoing);
     std::uint64_t totals[2] = {rays_sent, status.ok() ? 0u : 1u};
-    MPI_Allreduce(MPI_IN_PLACE, totals, 2, MPI_UINT64_T, MPI_SUM, workers);
+    MPI_Request request = MPI_REQUEST_NULL;
+    MPI_Iallreduce(MPI_IN_PLACE, totals, 2, MPI_UINT64_T, MPI_SUM, workers, &request);
+    wait_yielding(request);
     report.idle_ms += milliseconds_since(wait_start);
     for (std::uint32_t from = 0; from < cells && status.ok(); ++from) {
       if (incoming[from].empty()) continue;
@@ -178,6 +184,22 @@ void render_part(const Command& command, const Setup& setup, std::uint32_t cell,
   report.busy_ms = milliseconds_since(start) - report.idle_ms;
 }
 
+absl::StatusOr<Setup> receive_setup(int rank) {
+  const std::vector<std::byte> setup_bytes = broadcast_bytes(MPI_COMM_WORLD, kMasterRank, {});
+  absl::StatusOr<Setup> setup = decode_setup(setup_bytes);
+  if (!setup.ok()) {
+    spdlog::error("worker {}: {}", rank, std::string(setup.status().message()));
+    MPI_Abort(MPI_COMM_WORLD, 1);
+  }
+  return setup;
+}
+
+void load_and_report(const Setup& setup, std::uint32_t cell, LoadedCell& loaded) {
+  load(setup, cell, loaded);
+  loaded.report.status = WireStatus::of(loaded.status);
+  gather_bytes(MPI_COMM_WORLD, kMasterRank, encode(loaded.report));
+}
+
 }  // namespace
 
 int run_worker_rank() {
@@ -186,21 +208,14 @@ int run_worker_rank() {
   MPI_Comm workers = MPI_COMM_NULL;
   MPI_Comm_split(MPI_COMM_WORLD, 1, rank, &workers);
 
-  const std::vector<std::byte> setup_bytes = broadcast_bytes(MPI_COMM_WORLD, kMasterRank, {});
-  absl::StatusOr<Setup> setup = decode_setup(setup_bytes);
-  if (!setup.ok()) {
-    spdlog::error("worker {}: {}", rank, std::string(setup.status().message()));
-    MPI_Abort(MPI_COMM_WORLD, 1);
-  }
+  absl::StatusOr<Setup> setup = receive_setup(rank);
   if (setup->cells == 0) {  // the master gave up before starting the workers
     MPI_Comm_free(&workers);
     return 0;
   }
   const auto cell = static_cast<std::uint32_t>(rank - 1);
-  LoadedCell loaded;
-  load(*setup, cell, loaded);
-  loaded.report.status = WireStatus::of(loaded.status);
-  gather_bytes(MPI_COMM_WORLD, kMasterRank, encode(loaded.report));
+  auto loaded = std::make_unique<LoadedCell>();
+  load_and_report(*setup, cell, *loaded);
 
   for (;;) {
     const std::vector<std::byte> command_bytes =
@@ -211,9 +226,15 @@ int run_worker_rank() {
       MPI_Abort(MPI_COMM_WORLD, 1);
     }
     if (command->kind == CommandKind::kShutdown) break;
+    if (command->kind == CommandKind::kOpen) {
+      setup = receive_setup(rank);
+      loaded = std::make_unique<LoadedCell>();  // the old cell's GPU memory goes first
+      load_and_report(*setup, cell, *loaded);
+      continue;
+    }
     CellReport report;
     FinishedPixels finished;
-    render_part(*command, *setup, cell, workers, loaded, report, finished);
+    render_part(*command, *setup, cell, workers, *loaded, report, finished);
     gather_bytes(MPI_COMM_WORLD, kMasterRank, encode(report));
     gather_bytes(MPI_COMM_WORLD, kMasterRank, encode(finished));
   }

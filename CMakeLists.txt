@@ -35,6 +35,9 @@ set_target_properties(OpenImageIO::OpenImageIO PROPERTIES
   INTERFACE_INCLUDE_DIRECTORIES "${_oiio_includes}")
 # The GPU caster: GLVND's libOpenGL (GL 4.5 core entry points) and libEGL (headless contexts).
 find_package(OpenGL REQUIRED COMPONENTS OpenGL EGL)
+# The service: gRPC and Protobuf (protoc and gRPC's C++ plugin generate proto/'s code).
+find_package(Protobuf REQUIRED)
+find_package(gRPC CONFIG REQUIRED)
 
 # Where the shared scenes live (../shared beside the checkout); tests read them from here.
 set(SHARDCAST_SHARED_DIR "${CMAKE_CURRENT_SOURCE_DIR}/../shared" CACHE PATH
@@ -43,7 +46,9 @@ set(SHARDCAST_SHARED_DIR "${CMAKE_CURRENT_SOURCE_DIR}/../shared" CACHE PATH
 add_subdirectory(scene)
 add_subdirectory(gpu)
 add_subdirectory(worker)
+add_subdirectory(proto)
 add_subdirectory(server)
+add_subdirectory(client)
 
 if(SHARDCAST_TESTS OR SHARDCAST_BENCHMARKS OR SHARDCAST_FUZZ)
   enable_testing()

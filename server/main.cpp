@@ -1,7 +1,9 @@
 // shardcast-server: rank 0 of the MPI job, the cluster's master.
 //
+//   mpiexec -n 1 shardcast-server --scene-root DIR --scene NAME [--listen HOST:PORT]
+//           : -n N shardcast-worker                      (the gRPC service, until SIGTERM)
 //   mpiexec -n 1 shardcast-server --batch SCENE.ply [camera flags] [--out DIR] [--json]
-//           : -n N shardcast-worker
+//           : -n N shardcast-worker                      (render and exit)
 //
 // Batch mode renders the cameras on the cluster and exits, with the outputs of shardcast-render
 // (view_KK / NAME / camera .png and .exr, one JSON line per view). Comma-separated
@@ -10,6 +12,8 @@
 // frame), 2 a rejected option or camera; every rank ends with the master.
 
 #include <mpi.h>
+#include <pthread.h>
+#include <signal.h>
 
 #include <fmt/format.h>
 #include <spdlog/sinks/stdout_color_sinks.h>
@@ -26,6 +30,7 @@
 #include "scene/image/image_io.h"
 #include "scene/ply.h"
 #include "server/master.h"
+#include "server/serve.h"
 
 namespace shardcast {
 namespace {
@@ -37,9 +42,11 @@ struct Options {
   bool batch = false;
   std::filesystem::path scene_path;
   cli::CameraFlags camera;
-  std::vector<std::string> traversals = {"dda"};
-  std::vector<std::string> schedules = {"single"};
-  std::vector<std::string> strategies = {"passing"};
+  // Batch mode renders each; the service takes the first as its default (eacd when none).
+  std::vector<std::string> traversals;
+  std::vector<std::string> schedules;
+  std::vector<std::string> strategies;
+  server::ServeOptions serve;
   std::filesystem::path out;
   bool json = false;
   std::string worker_memory = "256MiB";
@@ -139,7 +146,13 @@ void print_summary_row(const Combination& c, bool overlap,
 }
 
 // Everything that can be refused before the cluster starts.
-absl::StatusOr<std::vector<Combination>> combinations(const Options& o) {
+absl::StatusOr<std::vector<Combination>> combinations(Options& o) {
+  const auto or_default = [](std::vector<std::string>& names, const char* name) {
+    if (names.empty()) names = {name};
+  };
+  or_default(o.traversals, o.batch ? "dda" : "eacd");
+  or_default(o.schedules, "single");
+  or_default(o.strategies, "passing");
   std::vector<Combination> out;
   for (const std::string& t : o.traversals) {
     absl::StatusOr<scene::Traversal> traversal = scene::parse_traversal(t);
@@ -157,7 +170,34 @@ absl::StatusOr<std::vector<Combination>> combinations(const Options& o) {
   return out;
 }
 
-int run(const Options& o) {
+// The service: every traversal can be asked for; the default settings' kernels are built and
+// JIT-compiled at start, the others on first use.
+int serve(Options o, const Combination& defaults, std::uint64_t budget) {
+  server::ServeOptions& serve = o.serve;
+  if (serve.scene_root.empty() || serve.scene.empty()) {
+    server::Master::dismiss_workers();
+    return fail(kExitUsage, "the service needs --scene-root DIR and --scene NAME (or --batch)");
+  }
+  serve.cluster.worker_memory = budget;
+  serve.cluster.warm = {defaults.settings};
+  serve.cluster.send_parts = o.send_parts;
+  // The memory plan assumes frames up to 1024 a side; a larger one is refused at render time
+  // if its targets do not fit beside the cell.
+  serve.cluster.frame_width = std::min<std::uint32_t>(serve.max_side, 1024);
+  serve.cluster.frame_height = serve.cluster.frame_width;
+  serve.defaults.set_traversal(static_cast<shardcast::v1::Traversal>(
+      1 + static_cast<int>(defaults.settings.traversal)));
+  serve.defaults.set_schedule(defaults.settings.schedule == gpu::Schedule::kSinglePass
+                                  ? shardcast::v1::SCHEDULE_SINGLE_PASS
+                                  : shardcast::v1::SCHEDULE_MULTI_PASS);
+  serve.defaults.set_strategy(defaults.strategy == worker::Strategy::kRayPassing
+                                  ? shardcast::v1::STRATEGY_RAY_PASSING
+                                  : shardcast::v1::STRATEGY_SORT_LAST);
+  serve.defaults.set_no_overlap(o.no_overlap);
+  return server::serve(serve);
+}
+
+int run(Options o) {
   const auto refuse = [](int code, std::string_view message) {
     server::Master::dismiss_workers();
     return fail(code, message);
@@ -169,10 +209,6 @@ int run(const Options& o) {
                 "no worker ranks: launch as mpiexec -n 1 shardcast-server ... : -n N "
                 "shardcast-worker");
   }
-  if (!o.batch) {
-    return refuse(kExitUsage,
-                  "only --batch is available: the gRPC service is the next layer (issue 5)");
-  }
   absl::StatusOr<std::vector<Combination>> combos = combinations(o);
   if (!combos.ok()) return refuse(kExitUsage, std::string(combos.status().message()));
   const std::optional<std::uint64_t> budget = cli::parse_bytes(o.worker_memory);
@@ -180,6 +216,8 @@ int run(const Options& o) {
     return refuse(kExitUsage, fmt::format("--worker-memory \"{}\" is not a size (e.g. 256MiB)",
                                           o.worker_memory));
   }
+  if (!o.batch) return serve(o, combos->front(), *budget);
+  if (o.scene_path.empty()) return refuse(kExitUsage, "--batch needs a SCENE.ply");
   // The cameras need the scene's box: the header and a streaming pass would give it, but the
   // views are resolved against the BSP's root box, which the master computes anyway.
   server::ClusterOptions options;
@@ -257,12 +295,34 @@ int run(const Options& o) {
 }  // namespace shardcast
 
 int main(int argc, char** argv) {
+  // SIGINT and SIGTERM are blocked before MPI_Init so that no thread it starts takes them: the
+  // service waits for them on a thread of its own (server/serve.cpp); batch mode unblocks them
+  // again on this thread below, keeping their default action.
+  sigset_t stop_signals;
+  sigemptyset(&stop_signals);
+  sigaddset(&stop_signals, SIGINT);
+  sigaddset(&stop_signals, SIGTERM);
+  pthread_sigmask(SIG_BLOCK, &stop_signals, nullptr);
   MPI_Init(&argc, &argv);
   shardcast::Options o;
   CLI::App app{"The shardcast master (rank 0): mpiexec -n 1 shardcast-server --batch SCENE.ply "
                "... : -n N shardcast-worker"};
   app.add_flag("--batch", o.batch, "render the cameras on the cluster and exit");
-  app.add_option("scene", o.scene_path, "PLY scene")->required();
+  app.add_option("scene", o.scene_path, "PLY scene (batch mode)");
+  auto* service = app.add_option_group("service", "the gRPC service (without --batch)");
+  service->add_option("--listen", o.serve.listen, "HOST:PORT to listen on (port 0: any free)")
+      ->capture_default_str();
+  service->add_option("--port-file", o.serve.port_file, "write the bound port here");
+  service->add_option("--scene-root", o.serve.scene_root,
+                      "the folder OpenScene names resolve in");
+  service->add_option("--scene", o.serve.scene, "the scene opened at start, under the root");
+  service->add_option("--tls-cert", o.serve.tls_cert, "PEM certificate chain (TLS)");
+  service->add_option("--tls-key", o.serve.tls_key, "PEM private key (TLS)");
+  service->add_option("--token-file", o.serve.token_file,
+                      "file holding the bearer token every call must carry");
+  service->add_option("--max-side", o.serve.max_side, "the resolution cap, pixels a side")
+      ->capture_default_str()
+      ->check(CLI::Range(1u, shardcast::scene::kMaxImageSide));
   shardcast::cli::add_camera_flags(app, o.camera);
   app.add_option("--traversal", o.traversals, "dda, pc, acd, eacd (comma-separated: each)")
       ->delimiter(',');
@@ -288,6 +348,7 @@ int main(int argc, char** argv) {
     // Logs go to stderr: stdout carries the --json lines.
     spdlog::set_default_logger(spdlog::stderr_color_mt("master"));
     spdlog::set_pattern("[%H:%M:%S.%e] [master] %v");
+    if (o.batch) pthread_sigmask(SIG_UNBLOCK, &stop_signals, nullptr);
     code = shardcast::run(o);
   } catch (const CLI::CallForHelp& e) {
     shardcast::server::Master::dismiss_workers();

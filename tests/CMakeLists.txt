@@ -22,6 +22,8 @@ if(SHARDCAST_TESTS)
   add_subdirectory(gpu)
   add_subdirectory(worker)
   add_subdirectory(cluster)
+  add_subdirectory(service)
+  add_subdirectory(view)
 endif()
 
 if(SHARDCAST_BENCHMARKS)

@@ -1,6 +1,6 @@
 # The cluster end to end under a real mpiexec on localhost (MPICH's hydra), on llvmpipe.
 shardcast_test(cluster_test cluster_test.cpp)
-target_link_libraries(cluster_test PRIVATE nlohmann_json::nlohmann_json)
+target_link_libraries(cluster_test PRIVATE nlohmann_json::nlohmann_json fmt::fmt)
 target_compile_definitions(cluster_test PRIVATE
   SHARDCAST_SERVER="$<TARGET_FILE:shardcast-server>"
   SHARDCAST_WORKER="$<TARGET_FILE:shardcast-worker>"

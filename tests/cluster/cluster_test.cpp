@@ -22,46 +22,15 @@
 #include "scene/generators.h"
 #include "scene/ply.h"
 #include "tests/support/run_command.h"
+#include "tests/support/job.h"
 
 namespace {
 
+using shardcast::testing::JobRun;
+using shardcast::testing::scratch;
+using shardcast::testing::shell;
+
 const std::filesystem::path kScenesDir = SHARDCAST_SCENES_DIR;
-
-struct JobRun {
-  int exit_code = -1;
-  std::string out;  // stdout
-  std::string err;  // stderr
-  std::vector<nlohmann::json> lines() const {
-    std::vector<nlohmann::json> parsed;
-    std::size_t start = 0;
-    for (std::size_t end; (end = out.find('\n', start)) != std::string::npos; start = end + 1) {
-      if (end > start) parsed.push_back(nlohmann::json::parse(out.substr(start, end - start)));
-    }
-    return parsed;
-  }
-};
-
-std::filesystem::path scratch(const std::string& name) {
-  const std::filesystem::path dir = std::filesystem::temp_directory_path() /
-                                    fmt::format("shardcast_cluster_{}_{}", getpid(), name);
-  std::filesystem::remove_all(dir);
-  std::filesystem::create_directories(dir);
-  return dir;
-}
-
-// Runs a shell command with a wall-clock limit (coreutils timeout: a hang fails, not blocks).
-JobRun shell(const std::string& command, int timeout_s) {
-  static int counter = 0;
-  const std::filesystem::path err = scratch("stderr") / fmt::format("{}.txt", counter++);
-  const std::string line = fmt::format("timeout -k 10 {} {} 2>{}", timeout_s, command, err.string());
-  const shardcast::testing::CommandOutput output = shardcast::testing::run_command(line);
-  JobRun result;
-  result.exit_code = output.exit_code;
-  result.out = output.out;
-  std::ifstream in(err);
-  result.err.assign(std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>());
-  return result;
-}
 
 JobRun cluster(int workers, const std::string& arguments, int timeout_s = 600) {
   return shell(fmt::format("mpiexec -n 1 {} {} : -n {} {}", SHARDCAST_SERVER, arguments,
@@ -192,9 +161,14 @@ TEST(Cluster, RejectsBadOptionsAndCameras) {
   const JobRun bogus = cluster(2, fmt::format("--batch {} --traversal bogus", scene), 60);
   EXPECT_EQ(bogus.exit_code, 2) << bogus.err;
   EXPECT_NE(bogus.err.find("unknown traversal \"bogus\""), std::string::npos) << bogus.err;
+  // A scene without --batch is neither mode: the service opens scenes under --scene-root.
   const JobRun service = cluster(2, scene, 60);
   EXPECT_EQ(service.exit_code, 2) << service.err;
-  EXPECT_NE(service.err.find("only --batch"), std::string::npos) << service.err;
+  EXPECT_NE(service.err.find("needs --scene-root DIR and --scene NAME"), std::string::npos)
+      << service.err;
+  const JobRun no_scene = cluster(2, "--batch --view 0", 60);
+  EXPECT_EQ(no_scene.exit_code, 2) << no_scene.err;
+  EXPECT_NE(no_scene.err.find("--batch needs a SCENE.ply"), std::string::npos) << no_scene.err;
 }
 
 TEST(Cluster, ABadSceneEndsEveryRank) {

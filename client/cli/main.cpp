@@ -1,0 +1,533 @@
+// shardcast: the command-line client of a shardcast server.
+//
+//   shardcast [--server HOST:PORT] info [--scene NAME]       the scene and how it is split
+//   shardcast status [--wait SECONDS]                         ranks, devices, memory, frames
+//   shardcast render [camera flags] [--out DIR]               frames as shardcast-render writes
+//   shardcast path (--orbit | --file PATH.json|.csv) --out DIR  numbered frames + timings.csv
+//   shardcast bench [--width W --height H --frames N]         Interact latency and frames/s
+//
+// A server's error is printed with its status code; the exit code is 1 for a failure, 2 for a
+// request the server (or this program) refused as invalid.
+
+#include <fmt/format.h>
+#include <unistd.h>
+
+#include <CLI/CLI.hpp>
+#include <glm/trigonometric.hpp>
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <thread>
+
+#include "client/cli/camera_path.h"
+#include "client/connection.h"
+#include "proto/convert.h"
+#include "scene/cli/camera_flags.h"
+#include "scene/image/image_io.h"
+#include "scene/timing.h"
+
+namespace shardcast {
+namespace {
+
+namespace v1 = shardcast::v1;
+
+constexpr int kExitFailure = 1;
+constexpr int kExitUsage = 2;
+constexpr auto kCallDeadline = std::chrono::minutes(10);
+
+int fail(const absl::Status& status) {
+  fmt::print(stderr, "shardcast: {}\n", client::describe(status));
+  return status.code() == absl::StatusCode::kInvalidArgument ||
+                 status.code() == absl::StatusCode::kNotFound
+             ? kExitUsage
+             : kExitFailure;
+}
+
+struct Settings {
+  std::string traversal, schedule, strategy;
+  bool no_overlap = false;
+};
+
+void add_settings_flags(CLI::App& app, Settings& s) {
+  app.add_option("--traversal", s.traversal, "dda, pc, acd or eacd (default: the scene's)");
+  app.add_option("--schedule", s.schedule, "single or multipass (default: the scene's)");
+  app.add_option("--strategy", s.strategy, "passing or sort-last (default: the scene's)");
+  app.add_flag("--no-overlap", s.no_overlap, "route rays after each round's whole cast");
+}
+
+absl::StatusOr<v1::RenderSettings> to_wire(const Settings& s) {
+  v1::RenderSettings out;
+  const auto upper = [](std::string name) {
+    std::transform(name.begin(), name.end(), name.begin(),
+                   [](unsigned char c) { return c == '-' ? '_' : std::toupper(c); });
+    return name;
+  };
+  v1::Traversal traversal = v1::TRAVERSAL_UNSPECIFIED;
+  if (!s.traversal.empty() && !v1::Traversal_Parse("TRAVERSAL_" + upper(s.traversal), &traversal)) {
+    return absl::InvalidArgumentError(
+        fmt::format("--traversal {}: not dda, pc, acd or eacd", s.traversal));
+  }
+  const std::string schedule = s.schedule == "single" ? "single_pass"
+                               : s.schedule == "multipass" ? "multi_pass" : s.schedule;
+  v1::Schedule sched = v1::SCHEDULE_UNSPECIFIED;
+  if (!s.schedule.empty() && !v1::Schedule_Parse("SCHEDULE_" + upper(schedule), &sched)) {
+    return absl::InvalidArgumentError(
+        fmt::format("--schedule {}: not single or multipass", s.schedule));
+  }
+  const std::string strategy = s.strategy == "passing" ? "ray_passing" : s.strategy;
+  v1::Strategy strat = v1::STRATEGY_UNSPECIFIED;
+  if (!s.strategy.empty() && !v1::Strategy_Parse("STRATEGY_" + upper(strategy), &strat)) {
+    return absl::InvalidArgumentError(
+        fmt::format("--strategy {}: not passing or sort-last", s.strategy));
+  }
+  out.set_traversal(traversal);
+  out.set_schedule(sched);
+  out.set_strategy(strat);
+  out.set_no_overlap(s.no_overlap);
+  return out;
+}
+
+std::span<const std::uint8_t> bytes_of(const std::string& data) {
+  return {reinterpret_cast<const std::uint8_t*>(data.data()), data.size()};
+}
+
+// The open scene's info (GetStatus names it; opening the open scene only returns its info).
+absl::StatusOr<v1::SceneInfo> scene_info(const client::Connection& connection,
+                                         const std::string& scene) {
+  v1::OpenSceneRequest request;
+  request.set_scene(scene);
+  if (scene.empty()) {
+    v1::ServerStatus status;
+    auto context = connection.context(kCallDeadline);
+    if (grpc::Status s = connection.stub().GetStatus(context.get(), {}, &status); !s.ok()) {
+      return client::to_status(s);
+    }
+    if (status.scene().empty()) return absl::FailedPreconditionError("the server has no scene open");
+    request.set_scene(status.scene());
+  }
+  v1::SceneInfo info;
+  auto context = connection.context(kCallDeadline);
+  if (grpc::Status s = connection.stub().OpenScene(context.get(), request, &info); !s.ok()) {
+    return client::to_status(s);
+  }
+  return info;
+}
+
+// A frame's EXR as NAME.exr and its colour as NAME.png, as shardcast-render writes them.
+absl::Status write_frame(const std::filesystem::path& dir, const std::string& stem,
+                         const v1::Frame& frame) {
+  absl::StatusOr<scene::Frame> decoded = scene::decode_exr(bytes_of(frame.data()));
+  if (!decoded.ok()) return decoded.status();
+  if (absl::Status s = scene::write_exr(dir / (stem + ".exr"), *decoded); !s.ok()) return s;
+  return scene::write_png(dir / (stem + ".png"), *decoded);
+}
+
+absl::Status make_dir(const std::filesystem::path& dir) {
+  std::error_code error;
+  std::filesystem::create_directories(dir, error);
+  if (error) {
+    return absl::InternalError(fmt::format("cannot create {}: {}", dir.string(), error.message()));
+  }
+  return absl::OkStatus();
+}
+
+int info(const client::Connection& connection, const std::string& scene, const Settings& s) {
+  absl::StatusOr<v1::RenderSettings> defaults = to_wire(s);
+  if (!defaults.ok()) return fail(defaults.status());
+  absl::StatusOr<v1::SceneInfo> info = scene_info(connection, scene);
+  if (!info.ok()) return fail(info.status());
+  const v1::Bounds& b = info->bounds();
+  fmt::print("scene      {}\ntriangles  {}\nbounds     ({:.4g}, {:.4g}, {:.4g}) .. ({:.4g}, {:.4g}, "
+             "{:.4g})\nmax side   {}\ndefaults   {} / {} / {}\n\n",
+             info->scene(), info->triangles(), b.min().x(), b.min().y(), b.min().z(), b.max().x(),
+             b.max().y(), b.max().z(), info->max_side(),
+             v1::Traversal_Name(info->defaults().traversal()),
+             v1::Schedule_Name(info->defaults().schedule()),
+             v1::Strategy_Name(info->defaults().strategy()));
+  fmt::print("| cell | rank | triangles | GPU MiB | load ms | device |\n|---|---|---|---|---|---|\n");
+  for (const v1::CellInfo& c : info->cells()) {
+    fmt::print("| {} | {} | {} | {:.1f} | {:.0f} | {} |\n", c.cell(), c.rank(), c.triangles(),
+               static_cast<double>(c.gpu_bytes()) / (1 << 20), c.load_ms(), c.device());
+  }
+  return 0;
+}
+
+int status(const client::Connection& connection, int wait_s) {
+  if (wait_s > 0) {
+    if (absl::Status ready = connection.wait_until_serving(std::chrono::seconds(wait_s));
+        !ready.ok()) {
+      return fail(ready);
+    }
+  }
+  v1::ServerStatus st;
+  auto context = connection.context(kCallDeadline);
+  if (grpc::Status s = connection.stub().GetStatus(context.get(), {}, &st); !s.ok()) {
+    return fail(client::to_status(s));
+  }
+  fmt::print("ranks          {} (a master and {} workers)\nscene          {}\nframes served  "
+             "{}\nactive streams {}\nserver memory  {:.1f} MiB resident\nrecent frames  {} "
+             "(cluster p50 {:.1f} ms, p95 {:.1f} ms)\n\n",
+             st.ranks(), st.workers_size(), st.scene(), st.frames_served(), st.active_streams(),
+             static_cast<double>(st.resident_bytes()) / (1 << 20), st.recent_size(),
+             st.recent_cluster_ms_p50(), st.recent_cluster_ms_p95());
+  fmt::print("| rank | triangles | GPU MiB | device |\n|---|---|---|---|\n");
+  for (const v1::WorkerStatus& w : st.workers()) {
+    fmt::print("| {} | {} | {:.1f} | {} |\n", w.rank(), w.triangles(),
+               static_cast<double>(w.gpu_bytes()) / (1 << 20), w.device());
+  }
+  return 0;
+}
+
+int render(const client::Connection& connection, const cli::CameraFlags& flags,
+           const Settings& s, const std::filesystem::path& out, bool json) {
+  absl::StatusOr<v1::RenderSettings> settings = to_wire(s);
+  if (!settings.ok()) return fail(settings.status());
+  absl::StatusOr<v1::SceneInfo> info = scene_info(connection, "");
+  if (!info.ok()) return fail(info.status());
+  absl::StatusOr<std::vector<cli::NamedView>> views =
+      cli::resolve_views(flags, wire::from_proto(info->bounds()));
+  if (!views.ok()) return fail(views.status());
+  if (!out.empty()) {
+    if (absl::Status made = make_dir(out); !made.ok()) return fail(made);
+  }
+  for (const cli::NamedView& view : *views) {
+    v1::RenderFrameRequest request;
+    *request.mutable_camera() = wire::to_proto(view.camera);
+    *request.mutable_settings() = *settings;
+    request.mutable_format()->set_encoding(v1::ENCODING_EXR);
+    v1::Frame frame;
+    auto context = connection.context(kCallDeadline);
+    if (grpc::Status st = connection.stub().RenderFrame(context.get(), request, &frame); !st.ok()) {
+      return fail(client::to_status(st));
+    }
+    if (!out.empty()) {
+      if (absl::Status written = write_frame(out, view.stem, frame); !written.ok()) {
+        return fail(written);
+      }
+    }
+    if (json) {
+      fmt::print("{}\n", nlohmann::json{{"view", view.stem},
+                                        {"width", frame.width()},
+                                        {"height", frame.height()},
+                                        {"cluster_ms", frame.stats().cluster_ms()},
+                                        {"server_ms", frame.stats().server_ms()},
+                                        {"primid_digest",
+                                         fmt::format("{:016x}", frame.stats().primid_digest())}}
+                             .dump());
+    } else {
+      fmt::print(stderr, "{}: {}x{} in {:.1f} ms on the cluster\n", view.stem, frame.width(),
+                 frame.height(), frame.stats().cluster_ms());
+    }
+  }
+  return 0;
+}
+
+// The server's per-frame figures over a run, a sample per frame.
+struct StageSamples {
+  std::vector<double> cluster, cast, passing, composite, encode, queue, server, imbalance;
+  void add(const v1::FrameStats& st) {
+    cluster.push_back(st.cluster_ms());
+    cast.push_back(st.cast_ms());
+    passing.push_back(st.passing_ms());
+    composite.push_back(st.composite_ms());
+    encode.push_back(st.encode_ms());
+    queue.push_back(st.queue_ms());
+    server.push_back(st.server_ms());
+    imbalance.push_back(st.imbalance());
+  }
+};
+
+void progress(std::uint32_t done, std::uint32_t count) {
+  constexpr int kWidth = 30;
+  const int filled = count == 0 ? kWidth : static_cast<int>(kWidth * done / count);
+  fmt::print(stderr, "\r[{}{}] {}/{}", std::string(static_cast<std::size_t>(filled), '#'),
+             std::string(static_cast<std::size_t>(kWidth - filled), ' '), done, count);
+  if (done == count) fmt::print(stderr, "\n");
+}
+
+int path(const client::Connection& connection, bool orbit, const std::filesystem::path& file,
+         std::uint32_t width, std::uint32_t height, const Settings& s,
+         const std::filesystem::path& out) {
+  absl::StatusOr<v1::RenderSettings> settings = to_wire(s);
+  if (!settings.ok()) return fail(settings.status());
+  if (orbit == !file.empty()) {
+    return fail(absl::InvalidArgumentError("give one of --orbit and --file"));
+  }
+  v1::RenderPathRequest request;
+  *request.mutable_settings() = *settings;
+  request.mutable_format()->set_encoding(v1::ENCODING_EXR);
+  if (orbit) {
+    request.mutable_orbit()->set_width(width);
+    request.mutable_orbit()->set_height(height);
+  } else {
+    absl::StatusOr<std::vector<scene::Camera>> cameras = client::read_camera_path(file);
+    if (!cameras.ok()) return fail(cameras.status());
+    for (const scene::Camera& c : *cameras) {
+      *request.mutable_cameras()->add_cameras() = wire::to_proto(c);
+    }
+  }
+  if (absl::Status made = make_dir(out); !made.ok()) return fail(made);
+  std::ofstream timings(out / "timings.csv");
+  timings << "index,name,width,height,received_ms,cluster_ms,cast_ms,passing_ms,composite_ms,"
+             "encode_ms,queue_ms,server_ms,max_busy_ms,mean_busy_ms,imbalance,rounds,bytes\n";
+  auto context = connection.context(kCallDeadline);
+  std::unique_ptr<grpc::ClientReader<v1::PathFrame>> reader =
+      connection.stub().RenderPath(context.get(), request);
+  v1::PathFrame frame;
+  const Clock::time_point start = Clock::now();
+  Clock::time_point last = start;
+  std::uint32_t count = 0;
+  std::vector<double> interval;
+  StageSamples stages;
+  while (reader->Read(&frame)) {
+    const double received_ms = milliseconds_since(last);
+    last = Clock::now();
+    count = frame.count();
+    const std::string name = orbit ? fmt::format("view_{:02d}", frame.index())
+                                   : fmt::format("frame_{:04d}", frame.index());
+    if (absl::Status written = write_frame(out, name, frame.frame()); !written.ok()) {
+      context->TryCancel();
+      reader->Finish();
+      return fail(written);
+    }
+    const v1::FrameStats& st = frame.frame().stats();
+    timings << fmt::format("{},{},{},{},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},"
+                           "{:.3f},{:.3f},{:.3f},{},{}\n",
+                           frame.index(), name, frame.frame().width(), frame.frame().height(),
+                           received_ms, st.cluster_ms(), st.cast_ms(), st.passing_ms(),
+                           st.composite_ms(), st.encode_ms(), st.queue_ms(), st.server_ms(),
+                           st.max_busy_ms(), st.mean_busy_ms(), st.imbalance(), st.rounds(),
+                           frame.frame().data().size());
+    interval.push_back(received_ms);
+    stages.add(st);
+    progress(frame.index() + 1, frame.count());
+  }
+  if (grpc::Status st = reader->Finish(); !st.ok()) return fail(client::to_status(st));
+  fmt::print("{} frames written to {} (timings in {})\n", count, out.string(),
+             (out / "timings.csv").string());
+  const double seconds = milliseconds_since(start) / 1000.0;
+  fmt::print("\nmedians over the path (ms):\n| frames/s | between frames | cluster | cast | "
+             "passing | composite | encode | server | imbalance |\n"
+             "|---|---|---|---|---|---|---|---|---|\n"
+             "| {:.1f} | {:.1f} | {:.1f} | {:.1f} | {:.1f} | {:.2f} | {:.1f} | {:.1f} | {:.2f} |\n",
+             static_cast<double>(count) / seconds, percentile(interval, 0.5),
+             percentile(stages.cluster, 0.5), percentile(stages.cast, 0.5),
+             percentile(stages.passing, 0.5), percentile(stages.composite, 0.5),
+             percentile(stages.encode, 0.5), percentile(stages.server, 0.5),
+             percentile(stages.imbalance, 0.5));
+  return 0;
+}
+
+struct BenchOptions {
+  std::uint32_t width = 256, height = 256;
+  int frames = 60;
+  int warmup = 3;
+  std::string encoding = "jpeg";
+  int burst = 0;
+  bool json = false;
+};
+
+// Closed loop over one Interact stream: camera k is sent when frame k-1 has been decoded, the
+// camera turning about the scene's centre; latency is camera sent to frame decoded.
+int bench(const client::Connection& connection, const BenchOptions& b, const Settings& s) {
+  absl::StatusOr<v1::RenderSettings> settings = to_wire(s);
+  if (!settings.ok()) return fail(settings.status());
+  v1::Encoding encoding = v1::ENCODING_JPEG;
+  const std::string wanted = b.encoding == "raw" ? "RAW_RGBA8" : b.encoding;
+  std::string name = "ENCODING_" + wanted;
+  std::transform(name.begin(), name.end(), name.begin(), ::toupper);
+  if (!v1::Encoding_Parse(name, &encoding) || encoding == v1::ENCODING_EXR) {
+    return fail(absl::InvalidArgumentError(
+        fmt::format("--encoding {}: not png, jpeg or raw", b.encoding)));
+  }
+  absl::StatusOr<v1::SceneInfo> info = scene_info(connection, "");
+  if (!info.ok()) return fail(info.status());
+  const scene::Bounds3d box = wire::from_proto(info->bounds());
+
+  auto context = connection.context();
+  auto stream = connection.stub().Interact(context.get());
+  const auto camera_at = [&](std::uint64_t k) {
+    // Between orbit views: a degree a frame, so every frame is a new view.
+    scene::Camera c = scene::orbit_camera(box, 0, b.width, b.height);
+    const glm::dvec3 centre = 0.5 * (box.lo + box.hi);
+    const double a = glm::radians(static_cast<double>(k));
+    const glm::dvec3 d = c.eye - centre;
+    c.eye = centre + glm::dvec3(d.x * std::cos(a) + d.z * std::sin(a), d.y,
+                                -d.x * std::sin(a) + d.z * std::cos(a));
+    return c;
+  };
+  std::vector<double> latency, transport, decode;
+  StageSamples stages;
+  v1::Frame frame;
+  const int total = b.warmup + b.frames;
+  Clock::time_point timed_start = Clock::now();
+  for (int k = 1; k <= total; ++k) {
+    if (k == b.warmup + 1) timed_start = Clock::now();
+    v1::InteractRequest update;
+    update.set_camera_id(static_cast<std::uint64_t>(k));
+    *update.mutable_camera() = wire::to_proto(camera_at(static_cast<std::uint64_t>(k)));
+    *update.mutable_settings() = *settings;
+    update.mutable_format()->set_encoding(encoding);
+    const Clock::time_point sent = Clock::now();
+    if (!stream->Write(update) || !stream->Read(&frame)) break;
+    const Clock::time_point decode_start = Clock::now();
+    absl::StatusOr<std::vector<std::uint8_t>> rgba = client::decode_rgba8(frame);
+    if (!rgba.ok()) return fail(rgba.status());
+    if (k <= b.warmup) continue;
+    const double total_ms = milliseconds_since(sent);
+    const v1::FrameStats& st = frame.stats();
+    latency.push_back(total_ms);
+    stages.add(st);
+    decode.push_back(milliseconds_since(decode_start));
+    transport.push_back(std::max(0.0, total_ms - st.server_ms() - decode.back()));
+  }
+  const double elapsed_s = milliseconds_since(timed_start) / 1000.0;
+  std::uint64_t burst_last = 0, burst_frames = 0;
+  double rss_before = 0.0, rss_after = 0.0;
+  if (b.burst > 0 && static_cast<int>(latency.size()) == b.frames) {
+    const auto rss = [&] {
+      v1::ServerStatus st;
+      auto c = connection.context(kCallDeadline);
+      connection.stub().GetStatus(c.get(), {}, &st);
+      return static_cast<double>(st.resident_bytes()) / (1 << 20);
+    };
+    rss_before = rss();
+    std::thread reader([&] {
+      v1::Frame f;
+      while (stream->Read(&f)) {
+        ++burst_frames;
+        burst_last = f.camera_id();
+      }
+    });
+    for (int i = 1; i <= b.burst; ++i) {
+      v1::InteractRequest update;
+      update.set_camera_id(static_cast<std::uint64_t>(total + i));
+      *update.mutable_camera() = wire::to_proto(camera_at(static_cast<std::uint64_t>(total + i)));
+      *update.mutable_settings() = *settings;
+      update.mutable_format()->set_encoding(encoding);
+      if (!stream->Write(update)) break;
+    }
+    stream->WritesDone();
+    reader.join();
+    rss_after = rss();
+  } else {
+    stream->WritesDone();
+    while (stream->Read(&frame)) {
+    }
+  }
+  if (grpc::Status st = stream->Finish(); !st.ok()) return fail(client::to_status(st));
+  if (static_cast<int>(latency.size()) != b.frames) {
+    return fail(absl::InternalError("the stream ended early"));
+  }
+  const double fps = static_cast<double>(b.frames) / elapsed_s;
+  const double p50 = percentile(latency, 0.5);
+  const auto share = [&](const std::vector<double>& stage) {
+    return fmt::format("{:.1f} ({:.0f}%)", percentile(stage, 0.5),
+                       100.0 * percentile(stage, 0.5) / p50);
+  };
+  if (b.json) {
+    fmt::print("{}\n",
+               nlohmann::json{{"width", b.width},
+                              {"height", b.height},
+                              {"workers", info->cells_size()},
+                              {"frames", b.frames},
+                              {"encoding", b.encoding},
+                              {"fps", fps},
+                              {"latency_p50_ms", p50},
+                              {"latency_p95_ms", percentile(latency, 0.95)},
+                              {"cluster_p50_ms", percentile(stages.cluster, 0.5)},
+                              {"cast_p50_ms", percentile(stages.cast, 0.5)},
+                              {"passing_p50_ms", percentile(stages.passing, 0.5)},
+                              {"composite_p50_ms", percentile(stages.composite, 0.5)},
+                              {"encode_p50_ms", percentile(stages.encode, 0.5)},
+                              {"queue_p50_ms", percentile(stages.queue, 0.5)},
+                              {"transport_p50_ms", percentile(transport, 0.5)},
+                              {"decode_p50_ms", percentile(decode, 0.5)},
+                              {"burst", b.burst},
+                              {"burst_frames", burst_frames},
+                              {"burst_last_camera", burst_last},
+                              {"server_rss_before_mib", rss_before},
+                              {"server_rss_after_mib", rss_after}}
+                   .dump());
+    return 0;
+  }
+  fmt::print("| size | workers | encoding | frames/s | latency p50 ms | p95 ms | cast | passing "
+             "| composite | encode | queue | transport | decode |\n"
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+  fmt::print("| {}x{} | {} | {} | {:.1f} | {:.1f} | {:.1f} | {} | {} | {} | {} | {} | {} | {} |\n",
+             b.width, b.height, info->cells_size(), b.encoding, fps, p50,
+             percentile(latency, 0.95), share(stages.cast), share(stages.passing), share(stages.composite),
+             share(stages.encode), share(stages.queue), share(transport), share(decode));
+  if (b.burst > 0) {
+    fmt::print("burst of {} updates: {} frames, the last for camera {} (sent {}); server memory "
+               "{:.1f} -> {:.1f} MiB\n",
+               b.burst, burst_frames, burst_last, total + b.burst, rss_before, rss_after);
+  }
+  return 0;
+}
+
+}  // namespace
+}  // namespace shardcast
+
+int main(int argc, char** argv) {
+  using namespace shardcast;
+  CLI::App app{"shardcast: the client of a shardcast render server"};
+  app.require_subcommand(1);
+  client::ConnectOptions connect;
+  client::add_connect_flags(app, connect);
+
+  Settings settings;
+  std::string scene;
+  auto* info_cmd = app.add_subcommand("info", "the open scene (or --scene NAME, opened)");
+  info_cmd->add_option("--scene", scene, "open this scene (under the server's scene root)");
+  add_settings_flags(*info_cmd, settings);
+
+  int wait_s = 0;
+  auto* status_cmd = app.add_subcommand("status", "ranks, devices, memory and recent frames");
+  status_cmd->add_option("--wait", wait_s, "wait up to this many seconds for the server to serve");
+
+  cli::CameraFlags camera;
+  std::filesystem::path out;
+  bool json = false;
+  auto* render_cmd = app.add_subcommand("render", "render views into --out as NAME.png/.exr");
+  cli::add_camera_flags(*render_cmd, camera);
+  add_settings_flags(*render_cmd, settings);
+  render_cmd->add_option("--out", out, "write NAME.png and NAME.exr here");
+  render_cmd->add_flag("--json", json, "a JSON line per view on stdout");
+
+  bool orbit = false;
+  std::filesystem::path file;
+  std::uint32_t width = 512, height = 512;
+  auto* path_cmd = app.add_subcommand("path", "a camera path into numbered frames + timings.csv");
+  path_cmd->add_flag("--orbit", orbit, "the standard 36-view orbit (view_KK files)");
+  path_cmd->add_option("--file", file, "cameras from a .json or .csv file (frame_NNNN files)");
+  path_cmd->add_option("--width", width, "orbit frame width")->capture_default_str();
+  path_cmd->add_option("--height", height, "orbit frame height")->capture_default_str();
+  path_cmd->add_option("--out", out, "output folder")->required();
+  add_settings_flags(*path_cmd, settings);
+
+  BenchOptions b;
+  auto* bench_cmd = app.add_subcommand("bench", "Interact latency and frames/s");
+  bench_cmd->add_option("--width", b.width)->capture_default_str();
+  bench_cmd->add_option("--height", b.height)->capture_default_str();
+  bench_cmd->add_option("--frames", b.frames, "timed frames")->capture_default_str()
+      ->check(CLI::PositiveNumber);
+  bench_cmd->add_option("--warmup", b.warmup, "untimed frames first")->capture_default_str();
+  bench_cmd->add_option("--encoding", b.encoding, "jpeg, png or raw")->capture_default_str();
+  bench_cmd->add_option("--burst", b.burst,
+                        "then send this many updates at once and report server memory");
+  bench_cmd->add_flag("--json", b.json, "one JSON line instead of the table");
+  add_settings_flags(*bench_cmd, settings);
+
+  CLI11_PARSE(app, argc, argv);
+  absl::StatusOr<client::Connection> connection = client::Connection::open(connect);
+  if (!connection.ok()) return fail(connection.status());
+  if (info_cmd->parsed()) return info(*connection, scene, settings);
+  if (status_cmd->parsed()) return status(*connection, wait_s);
+  if (render_cmd->parsed()) return render(*connection, camera, settings, out, json);
+  if (path_cmd->parsed()) return path(*connection, orbit, file, width, height, settings, out);
+  return bench(*connection, b, settings);
+}

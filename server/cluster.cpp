@@ -1,0 +1,69 @@
+#include "server/cluster.h"
+
+#include <mpi.h>
+
+#include <fmt/format.h>
+
+namespace shardcast::server {
+
+MpiCluster::MpiCluster(ClusterOptions options) : options_(std::move(options)) {}
+
+MpiCluster::~MpiCluster() { shutdown(); }
+
+void MpiCluster::shutdown() {
+  if (master_) {
+    master_->shutdown();
+    master_.reset();
+  } else if (!started_) {
+    Master::dismiss_workers();
+  }
+  started_ = true;
+}
+
+std::uint32_t MpiCluster::world_size() const {
+  int size = 0;
+  MPI_Comm_size(MPI_COMM_WORLD, &size);
+  return static_cast<std::uint32_t>(size);
+}
+
+SceneSummary MpiCluster::summary() const {
+  SceneSummary out;
+  out.path = master_->scene_path();
+  out.triangles = master_->triangle_count();
+  out.bounds = master_->tree().root_box;
+  for (std::size_t cell = 0; cell < master_->worker_reports().size(); ++cell) {
+    const worker::WorkerReport& r = master_->worker_reports()[cell];
+    out.cells.push_back(
+        {master_->tree().cells[cell], r.triangles, r.gpu_bytes, r.device, r.load_ms});
+  }
+  return out;
+}
+
+absl::StatusOr<SceneSummary> MpiCluster::open(const std::filesystem::path& scene) {
+  ClusterOptions options = options_;
+  options.scene = scene;
+  if (!master_) {
+    if (started_) return absl::UnavailableError("the cluster did not start, or has shut down");
+    started_ = true;
+    absl::StatusOr<std::unique_ptr<Master>> master = Master::start(options);
+    if (!master.ok()) return master.status();
+    master_ = *std::move(master);
+    return summary();
+  }
+  if (master_->scene_open() &&
+      std::filesystem::path(master_->scene_path()) == std::filesystem::absolute(scene)) {
+    return summary();
+  }
+  if (absl::Status opened = master_->open(options); !opened.ok()) return opened;
+  return summary();
+}
+
+absl::StatusOr<ClusterFrameStats> MpiCluster::render(const scene::Camera& camera,
+                                                     const gpu::FrameSettings& settings,
+                                                     worker::Strategy strategy, bool overlap,
+                                                     scene::Frame& frame) {
+  if (!master_) return absl::FailedPreconditionError("no scene is open");
+  return master_->render(camera, settings, strategy, frame, overlap);
+}
+
+}  // namespace shardcast::server

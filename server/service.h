@@ -1,0 +1,102 @@
+#pragma once
+// The gRPC service shardcast.v1.Render (proto/shardcast/v1/shardcast.proto) over a cluster: it
+// checks requests, resolves their defaults, queues their frames on the cluster thread
+// (RenderQueue) and encodes the frames on its own threads. It never touches MPI.
+
+#include <atomic>
+#include <cstdint>
+#include <deque>
+#include <filesystem>
+#include <mutex>
+#include <optional>
+#include <string>
+
+#include "absl/status/statusor.h"
+#include "server/cluster.h"
+#include "server/render_queue.h"
+#include "shardcast/v1/shardcast.grpc.pb.h"
+
+namespace shardcast::server {
+
+struct ServiceOptions {
+  std::filesystem::path scene_root;  // OpenScene names resolve here; nothing outside is read
+  std::uint32_t max_side = 2048;     // the resolution cap, pixels per side
+  std::string token;                 // non-empty: every call must carry "Bearer <token>"
+  std::size_t max_path_cameras = 4096;
+  // The settings requests leave unspecified, until an OpenScene sets others.
+  shardcast::v1::RenderSettings defaults;
+};
+
+// The resolved settings of a request: every field specified.
+struct ResolvedSettings {
+  gpu::FrameSettings frame;
+  worker::Strategy strategy = worker::Strategy::kRayPassing;
+  bool overlap = true;
+  shardcast::v1::RenderSettings wire;
+};
+
+class RenderService final : public shardcast::v1::Render::Service {
+ public:
+  RenderService(RenderQueue& queue, ServiceOptions options);
+
+  // The scene the server opened at start (so the first calls need no OpenScene).
+  void set_scene(const SceneSummary& scene);
+  void set_world_size(std::uint32_t ranks) { world_size_ = ranks; }
+  // The scene root's path for `name`: NOT_FOUND for a name that is empty, leaves the root or is
+  // not a regular file.
+  absl::StatusOr<std::filesystem::path> resolve_scene(const std::string& name) const;
+
+  grpc::Status OpenScene(grpc::ServerContext* context,
+                         const shardcast::v1::OpenSceneRequest* request,
+                         shardcast::v1::SceneInfo* reply) override;
+  grpc::Status RenderFrame(grpc::ServerContext* context,
+                           const shardcast::v1::RenderFrameRequest* request,
+                           shardcast::v1::Frame* reply) override;
+  grpc::Status Interact(
+      grpc::ServerContext* context,
+      grpc::ServerReaderWriter<shardcast::v1::Frame, shardcast::v1::InteractRequest>* stream)
+      override;
+  grpc::Status RenderPath(grpc::ServerContext* context,
+                          const shardcast::v1::RenderPathRequest* request,
+                          grpc::ServerWriter<shardcast::v1::PathFrame>* writer) override;
+  grpc::Status GetStatus(grpc::ServerContext* context,
+                         const shardcast::v1::GetStatusRequest* request,
+                         shardcast::v1::ServerStatus* reply) override;
+
+ private:
+  grpc::Status check_token(const grpc::ServerContext& context) const;
+  absl::StatusOr<ResolvedSettings> resolve(const shardcast::v1::RenderSettings& settings) const;
+  absl::StatusOr<scene::Camera> check_camera(const shardcast::v1::Camera& camera) const;
+  absl::Status check_format(const shardcast::v1::FrameFormat& format) const;
+  absl::StatusOr<scene::Bounds3d> scene_bounds() const;
+  // Queues the frame, waits for it while the client stays, encodes it.
+  absl::StatusOr<shardcast::v1::Frame> make_frame(grpc::ServerContext& context,
+                                                  const scene::Camera& camera,
+                                                  const ResolvedSettings& settings,
+                                                  const shardcast::v1::FrameFormat& format,
+                                                  std::chrono::steady_clock::time_point received);
+  // Waits for a queued job; CANCELLED when the client leaves first (the job is then skipped if
+  // it has not started), UNAVAILABLE when the server stops first.
+  absl::Status wait(grpc::ServerContext& context, std::future<bool>& done,
+                    const std::shared_ptr<std::atomic<bool>>& cancelled) const;
+  void record(const shardcast::v1::FrameStats& stats);
+  shardcast::v1::SceneInfo scene_info() const;
+
+  RenderQueue& queue_;
+  const ServiceOptions options_;
+
+  mutable std::mutex mutex_;  // guards the scene, the defaults and the recent frames
+  std::optional<SceneSummary> scene_;
+  std::string scene_name_;  // relative to the root
+  shardcast::v1::RenderSettings defaults_;
+  std::deque<shardcast::v1::FrameStats> recent_;
+  std::atomic<std::uint64_t> frames_served_{0};
+  std::atomic<std::uint64_t> frame_sequence_{0};
+  std::atomic<std::uint32_t> active_streams_{0};
+  std::atomic<std::uint32_t> world_size_{0};
+};
+
+// An absl::Status as a gRPC status: the same code and message.
+grpc::Status to_grpc(const absl::Status& status);
+
+}  // namespace shardcast::server

@@ -49,6 +49,9 @@ class ServiceCluster : public ::testing::Test {
     std::this_thread::sleep_for(std::chrono::milliseconds(100));
     std::ifstream(port_file_) >> port_;
     ASSERT_GT(port_, 0) << log();
+    // ctest runs each test in a process of its own: every one starts once the workers serve.
+    const JobRun ready = client("status --wait 300");
+    ASSERT_EQ(ready.exit_code, 0) << ready.err << log();
   }
   static void TearDownTestSuite() { stop_server(); }
 
@@ -74,7 +77,9 @@ class ServiceCluster : public ::testing::Test {
     std::ifstream in(dir_ / "server.log");
     return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
   }
-  static std::string server() { return fmt::format("localhost:{}", port_); }
+  // An IP literal, not "localhost": Debian's c-ares 1.18 leaks 10 bytes answering "localhost"
+  // from /etc/hosts (c-ares issue 439), which fails the sanitizer build's clients at exit.
+  static std::string server() { return fmt::format("127.0.0.1:{}", port_); }
   static JobRun client(const std::string& arguments, int timeout_s = 300) {
     return shell(fmt::format("{} --server {} {}", SHARDCAST_CLIENT, server(), arguments),
                  timeout_s);
@@ -181,7 +186,7 @@ TEST_F(ServiceCluster, BadRequestsGetTheirCodes) {
   EXPECT_NE(broken.exit_code, 0);
   EXPECT_NE(broken.err.find("broken.ply"), std::string::npos) << broken.err;
   EXPECT_EQ(client("render --view 1 --width 16 --height 16").exit_code, 0);
-  const JobRun nowhere = shell(fmt::format("{} --server localhost:1 status", SHARDCAST_CLIENT), 60);
+  const JobRun nowhere = shell(fmt::format("{} --server 127.0.0.1:1 status", SHARDCAST_CLIENT), 60);
   EXPECT_EQ(nowhere.exit_code, 1);
   EXPECT_NE(nowhere.err.find("UNAVAILABLE"), std::string::npos) << nowhere.err;
 }

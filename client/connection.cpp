@@ -120,11 +120,7 @@ absl::StatusOr<std::vector<std::uint8_t>> decode_rgba8(const shardcast::v1::Fram
                                                       image->width, image->height, frame.width(),
                                                       frame.height()));
       }
-      std::vector<std::uint8_t> rgba(4 * pixels, 255);
-      for (std::size_t i = 0; i < pixels; ++i) {
-        for (int k = 0; k < 3; ++k) rgba[4 * i + k] = image->rgb[3 * i + k];
-      }
-      return rgba;
+      return scene::to_rgba8(*image);
     }
     default:
       return absl::InvalidArgumentError(

@@ -307,18 +307,19 @@ absl::StatusOr<FrameStats> Renderer::cast(const GpuScene& scene, const scene::Ca
 
   FrameStats stats;
   stats.pixels = std::uint64_t{camera.width} * camera.height;
-  const scene::TriangleId no_triangle = scene::kNoTriangle;
   const float infinity = std::numeric_limits<float>::infinity();
+  // The band's pixels outside `rect` as the clears leave them: misses.
+  const auto fill_misses_outside_rect = [&] {
+    fill_outside(frame.primid, camera.width, first_row, end_row, rect, scene::kNoTriangle);
+    fill_outside(frame.z, camera.width, first_row, end_row, rect, infinity);
+    fill_outside(frame.rgb, camera.width, first_row, end_row, rect, glm::vec3(0.0f));
+    if (hit_t != nullptr) fill_outside(*hit_t, camera.width, first_row, end_row, rect, infinity);
+  };
   if (rect.empty()) {
     // No ray to cast: the band is all misses, and no GL call is needed to say so.
     frame.resize(camera.width, camera.height);
-    fill_outside(frame.primid, camera.width, first_row, end_row, rect, no_triangle);
-    fill_outside(frame.z, camera.width, first_row, end_row, rect, infinity);
-    fill_outside(frame.rgb, camera.width, first_row, end_row, rect, glm::vec3(0.0f));
-    if (hit_t != nullptr) {
-      hit_t->resize(frame.pixel_count());
-      fill_outside(*hit_t, camera.width, first_row, end_row, rect, infinity);
-    }
+    if (hit_t != nullptr) hit_t->resize(frame.pixel_count());
+    fill_misses_outside_rect();
     stats.frame_ms = milliseconds_since(frame_start);
     return stats;
   }
@@ -383,15 +384,12 @@ absl::StatusOr<FrameStats> Renderer::cast(const GpuScene& scene, const scene::Ca
             frame.z.data());
   read_rect(color_target_.id(), GL_RGB, GL_FLOAT, camera.width, rect, sizeof(glm::vec3),
             frame.rgb.data());
-  fill_outside(frame.primid, camera.width, first_row, end_row, rect, no_triangle);
-  fill_outside(frame.z, camera.width, first_row, end_row, rect, infinity);
-  fill_outside(frame.rgb, camera.width, first_row, end_row, rect, glm::vec3(0.0f));
   if (hit_t != nullptr) {
     hit_t->resize(frame.pixel_count());
     read_rect(t_target_.id(), GL_RED, GL_FLOAT, camera.width, rect, sizeof(float),
               hit_t->data());
-    fill_outside(*hit_t, camera.width, first_row, end_row, rect, infinity);
   }
+  fill_misses_outside_rect();
   if (absl::Status gl = check_gl("reading the frame back"); !gl.ok()) return gl;
   stats.readback_ms = milliseconds_since(readback_start);
   stats.frame_ms = milliseconds_since(frame_start);

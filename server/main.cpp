@@ -31,6 +31,7 @@
 #include "scene/ply.h"
 #include "server/master.h"
 #include "server/serve.h"
+#include "server/service.h"
 
 namespace shardcast {
 namespace {
@@ -185,15 +186,7 @@ int serve(Options o, const Combination& defaults, std::uint64_t budget) {
   // if its targets do not fit beside the cell.
   serve.cluster.frame_width = std::min<std::uint32_t>(serve.max_side, 1024);
   serve.cluster.frame_height = serve.cluster.frame_width;
-  serve.defaults.set_traversal(static_cast<shardcast::v1::Traversal>(
-      1 + static_cast<int>(defaults.settings.traversal)));
-  serve.defaults.set_schedule(defaults.settings.schedule == gpu::Schedule::kSinglePass
-                                  ? shardcast::v1::SCHEDULE_SINGLE_PASS
-                                  : shardcast::v1::SCHEDULE_MULTI_PASS);
-  serve.defaults.set_strategy(defaults.strategy == worker::Strategy::kRayPassing
-                                  ? shardcast::v1::STRATEGY_RAY_PASSING
-                                  : shardcast::v1::STRATEGY_SORT_LAST);
-  serve.defaults.set_no_overlap(o.no_overlap);
+  serve.defaults = server::to_wire(defaults.settings, defaults.strategy, !o.no_overlap);
   return server::serve(serve);
 }
 

@@ -98,7 +98,7 @@ absl::StatusOr<worker::Setup> Master::plan(const ClusterOptions& options, std::u
   return setup;
 }
 
-absl::Status Master::load(const ClusterOptions& options) {
+absl::Status Master::load() {
   const worker::Setup& setup = setup_;
   const std::uint32_t workers = setup.cells;
   reports_.clear();
@@ -115,7 +115,7 @@ absl::Status Master::load(const ClusterOptions& options) {
     if (can_read[cell + 1]) continue;
     const scene::Bounds3d& box = setup.tree.cells[cell];
     absl::StatusOr<scene::Mesh> part = scene::read_ply_in_box(
-        options.scene, scene::Bounds3d(box.lo - margin, box.hi + margin));
+        setup.scene_path, scene::Bounds3d(box.lo - margin, box.hi + margin));
     // A part that cannot be read here either still goes, empty: the worker then reports.
     const std::vector<std::byte> bytes = worker::encode(part.ok() ? *part : scene::Mesh{});
     spdlog::info("worker {}: sending its {} triangles", cell + 1,
@@ -163,7 +163,7 @@ absl::StatusOr<std::unique_ptr<Master>> Master::start(const ClusterOptions& opti
   master->setup_ = *std::move(setup);
   leave_worker_split();
   master->running_ = true;
-  if (absl::Status loaded = master->load(options); !loaded.ok()) {
+  if (absl::Status loaded = master->load(); !loaded.ok()) {
     return absl::FailedPreconditionError(
         fmt::format("the cluster did not start: {}", std::string(loaded.message())));
   }
@@ -181,7 +181,7 @@ absl::Status Master::open(const ClusterOptions& options) {
   scene_open_ = false;
   triangle_count_ = triangles;
   setup_ = *std::move(setup);
-  if (absl::Status loaded = load(options); !loaded.ok()) {
+  if (absl::Status loaded = load(); !loaded.ok()) {
     return absl::FailedPreconditionError(fmt::format("{} did not load: {}", options.scene.string(),
                                                      std::string(loaded.message())));
   }

@@ -101,7 +101,7 @@ class Master {
                                             std::uint64_t& triangle_count);
   // Sends setup_ to the workers (and parts to those that cannot read the file) and collects
   // their reports.
-  absl::Status load(const ClusterOptions& options);
+  absl::Status load();
 
   worker::Setup setup_;
   std::vector<worker::WorkerReport> reports_;

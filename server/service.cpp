@@ -86,13 +86,8 @@ absl::StatusOr<std::vector<std::uint8_t>> encode(const scene::Frame& frame,
       return scene::encode_jpeg(
           image, static_cast<int>(format.jpeg_quality() == 0 ? kDefaultJpegQuality
                                                              : format.jpeg_quality()));
-    default: {  // ENCODING_RAW_RGBA8 (check_format refused the rest)
-      std::vector<std::uint8_t> rgba(4 * frame.pixel_count(), 255);
-      for (std::size_t i = 0; i < frame.pixel_count(); ++i) {
-        for (int k = 0; k < 3; ++k) rgba[4 * i + k] = image.rgb[3 * i + k];
-      }
-      return rgba;
-    }
+    default:  // ENCODING_RAW_RGBA8 (check_format refused the rest)
+      return scene::to_rgba8(image);
   }
 }
 
@@ -145,6 +140,25 @@ grpc::Status RenderService::check_token(const grpc::ServerContext& context) cons
   return grpc::Status::OK;
 }
 
+v1::RenderSettings to_wire(const gpu::FrameSettings& frame, worker::Strategy strategy,
+                           bool overlap) {
+  v1::RenderSettings out;
+  switch (frame.traversal) {
+    case scene::Traversal::kDda: out.set_traversal(v1::TRAVERSAL_DDA); break;
+    case scene::Traversal::kProximityClouds: out.set_traversal(v1::TRAVERSAL_PC); break;
+    case scene::Traversal::kAnisotropicChessboard: out.set_traversal(v1::TRAVERSAL_ACD); break;
+    case scene::Traversal::kExtendedAnisotropicChessboard:
+      out.set_traversal(v1::TRAVERSAL_EACD);
+      break;
+  }
+  out.set_schedule(frame.schedule == gpu::Schedule::kSinglePass ? v1::SCHEDULE_SINGLE_PASS
+                                                                : v1::SCHEDULE_MULTI_PASS);
+  out.set_strategy(strategy == worker::Strategy::kRayPassing ? v1::STRATEGY_RAY_PASSING
+                                                             : v1::STRATEGY_SORT_LAST);
+  out.set_no_overlap(!overlap);
+  return out;
+}
+
 absl::StatusOr<ResolvedSettings> RenderService::resolve(const v1::RenderSettings& settings) const {
   v1::RenderSettings wire;
   {
@@ -186,15 +200,25 @@ absl::StatusOr<ResolvedSettings> RenderService::resolve(const v1::RenderSettings
   return out;
 }
 
-absl::StatusOr<scene::Camera> RenderService::check_camera(const v1::Camera& wire) const {
-  const scene::Camera camera = wire::from_proto(wire);
+absl::Status RenderService::check_camera(const scene::Camera& camera) const {
   if (camera.width > options_.max_side || camera.height > options_.max_side) {
     return absl::InvalidArgumentError(
         fmt::format("a {}x{} frame is over this server's cap of {} pixels a side", camera.width,
                     camera.height, options_.max_side));
   }
-  if (absl::Status valid = scene::validate(camera); !valid.ok()) return valid;
-  return camera;
+  return scene::validate(camera);
+}
+
+absl::StatusOr<CheckedRequest> RenderService::check_request(
+    const v1::Camera& camera, const v1::RenderSettings& settings,
+    const v1::FrameFormat& format) const {
+  CheckedRequest out{wire::from_proto(camera), {}};
+  if (absl::Status valid = check_camera(out.camera); !valid.ok()) return valid;
+  absl::StatusOr<ResolvedSettings> resolved = resolve(settings);
+  if (!resolved.ok()) return resolved.status();
+  out.settings = *std::move(resolved);
+  if (absl::Status valid = check_format(format); !valid.ok()) return valid;
+  return out;
 }
 
 absl::Status RenderService::check_format(const v1::FrameFormat& format) const {
@@ -341,13 +365,11 @@ grpc::Status RenderService::RenderFrame(grpc::ServerContext* context,
                                         const v1::RenderFrameRequest* request, v1::Frame* reply) {
   const Clock::time_point received = Clock::now();
   if (grpc::Status token = check_token(*context); !token.ok()) return token;
-  absl::StatusOr<scene::Camera> camera = check_camera(request->camera());
-  if (!camera.ok()) return to_grpc(camera.status());
-  absl::StatusOr<ResolvedSettings> settings = resolve(request->settings());
-  if (!settings.ok()) return to_grpc(settings.status());
-  if (absl::Status format = check_format(request->format()); !format.ok()) return to_grpc(format);
+  absl::StatusOr<CheckedRequest> checked =
+      check_request(request->camera(), request->settings(), request->format());
+  if (!checked.ok()) return to_grpc(checked.status());
   absl::StatusOr<v1::Frame> frame =
-      make_frame(*context, *camera, *settings, request->format(), received);
+      make_frame(*context, checked->camera, checked->settings, request->format(), received);
   if (!frame.ok()) return to_grpc(frame.status());
   *reply = *std::move(frame);
   reply->set_sequence(++frame_sequence_);
@@ -385,18 +407,16 @@ grpc::Status RenderService::Interact(
             "camera_id {} follows {}: the ids of a stream must increase", request.camera_id(),
             last_id));
       }
-      absl::StatusOr<scene::Camera> camera = check_camera(request.camera());
-      if (status.ok() && !camera.ok()) status = camera.status();
-      absl::StatusOr<ResolvedSettings> settings = resolve(request.settings());
-      if (status.ok() && !settings.ok()) status = settings.status();
-      if (status.ok()) status = check_format(request.format());
+      absl::StatusOr<CheckedRequest> checked =
+          check_request(request.camera(), request.settings(), request.format());
+      if (status.ok() && !checked.ok()) status = checked.status();
       std::lock_guard lock(mutex);
       if (!status.ok()) {
         refused = absl::Status(status.code(), fmt::format("camera {}: {}", request.camera_id(),
                                                           std::string(status.message())));
         break;
       }
-      latest = Pending{request, *camera, *settings, received};
+      latest = Pending{request, checked->camera, checked->settings, received};
       last_id = request.camera_id();
       first = false;
       changed.notify_one();
@@ -488,10 +508,9 @@ grpc::Status RenderService::RenderPath(grpc::ServerContext* context,
   }
   // Every camera is checked before the first frame, so a bad path renders nothing.
   for (std::size_t i = 0; i < cameras.size(); ++i) {
-    absl::StatusOr<scene::Camera> checked = check_camera(wire::to_proto(cameras[i]));
-    if (!checked.ok()) {
+    if (absl::Status valid = check_camera(cameras[i]); !valid.ok()) {
       return {grpc::StatusCode::INVALID_ARGUMENT,
-              fmt::format("camera {}: {}", i, std::string(checked.status().message()))};
+              fmt::format("camera {}: {}", i, std::string(valid.message()))};
     }
   }
   for (std::size_t i = 0; i < cameras.size(); ++i) {

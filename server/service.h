@@ -35,6 +35,16 @@ struct ResolvedSettings {
   shardcast::v1::RenderSettings wire;
 };
 
+// A request's camera and settings, checked and resolved.
+struct CheckedRequest {
+  scene::Camera camera;
+  ResolvedSettings settings;
+};
+
+// The wire form of our settings (the inverse of what RenderService resolves).
+shardcast::v1::RenderSettings to_wire(const gpu::FrameSettings& frame, worker::Strategy strategy,
+                                      bool overlap);
+
 class RenderService final : public shardcast::v1::Render::Service {
  public:
   RenderService(RenderQueue& queue, ServiceOptions options);
@@ -66,8 +76,13 @@ class RenderService final : public shardcast::v1::Render::Service {
  private:
   grpc::Status check_token(const grpc::ServerContext& context) const;
   absl::StatusOr<ResolvedSettings> resolve(const shardcast::v1::RenderSettings& settings) const;
-  absl::StatusOr<scene::Camera> check_camera(const shardcast::v1::Camera& camera) const;
+  // The resolution cap and the conventions' validity.
+  absl::Status check_camera(const scene::Camera& camera) const;
   absl::Status check_format(const shardcast::v1::FrameFormat& format) const;
+  // All three checks of a frame request; INVALID_ARGUMENT names the first problem.
+  absl::StatusOr<CheckedRequest> check_request(const shardcast::v1::Camera& camera,
+                                               const shardcast::v1::RenderSettings& settings,
+                                               const shardcast::v1::FrameFormat& format) const;
   absl::StatusOr<scene::Bounds3d> scene_bounds() const;
   // Queues the frame, waits for it while the client stays, encodes it.
   absl::StatusOr<shardcast::v1::Frame> make_frame(grpc::ServerContext& context,

@@ -184,14 +184,15 @@ void render_part(const Command& command, const Setup& setup, std::uint32_t cell,
   report.busy_ms = milliseconds_since(start) - report.idle_ms;
 }
 
-absl::StatusOr<Setup> receive_setup(int rank) {
+// A setup that does not decode ends the job: the master and this worker disagree on the protocol.
+Setup receive_setup(int rank) {
   const std::vector<std::byte> setup_bytes = broadcast_bytes(MPI_COMM_WORLD, kMasterRank, {});
   absl::StatusOr<Setup> setup = decode_setup(setup_bytes);
   if (!setup.ok()) {
     spdlog::error("worker {}: {}", rank, std::string(setup.status().message()));
     MPI_Abort(MPI_COMM_WORLD, 1);
   }
-  return setup;
+  return *std::move(setup);
 }
 
 void load_and_report(const Setup& setup, std::uint32_t cell, LoadedCell& loaded) {
@@ -208,14 +209,14 @@ int run_worker_rank() {
   MPI_Comm workers = MPI_COMM_NULL;
   MPI_Comm_split(MPI_COMM_WORLD, 1, rank, &workers);
 
-  absl::StatusOr<Setup> setup = receive_setup(rank);
-  if (setup->cells == 0) {  // the master gave up before starting the workers
+  Setup setup = receive_setup(rank);
+  if (setup.cells == 0) {  // the master gave up before starting the workers
     MPI_Comm_free(&workers);
     return 0;
   }
   const auto cell = static_cast<std::uint32_t>(rank - 1);
   auto loaded = std::make_unique<LoadedCell>();
-  load_and_report(*setup, cell, *loaded);
+  load_and_report(setup, cell, *loaded);
 
   for (;;) {
     const std::vector<std::byte> command_bytes =
@@ -229,12 +230,12 @@ int run_worker_rank() {
     if (command->kind == CommandKind::kOpen) {
       setup = receive_setup(rank);
       loaded = std::make_unique<LoadedCell>();  // the old cell's GPU memory goes first
-      load_and_report(*setup, cell, *loaded);
+      load_and_report(setup, cell, *loaded);
       continue;
     }
     CellReport report;
     FinishedPixels finished;
-    render_part(*command, *setup, cell, workers, *loaded, report, finished);
+    render_part(*command, setup, cell, workers, *loaded, report, finished);
     gather_bytes(MPI_COMM_WORLD, kMasterRank, encode(report));
     gather_bytes(MPI_COMM_WORLD, kMasterRank, encode(finished));
   }

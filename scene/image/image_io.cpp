@@ -125,6 +125,15 @@ OIIO::ImageSpec rgb8_spec(const Rgb8Image& image) {
 
 }  // namespace
 
+std::vector<std::uint8_t> to_rgba8(const Rgb8Image& image) {
+  const std::size_t pixels = std::size_t{image.width} * image.height;
+  std::vector<std::uint8_t> rgba(4 * pixels, 255);
+  for (std::size_t i = 0; i < pixels; ++i) {
+    for (int k = 0; k < 3; ++k) rgba[4 * i + k] = image.rgb[3 * i + k];
+  }
+  return rgba;
+}
+
 absl::Status write_png(const std::filesystem::path& path, const Frame& frame) {
   const Rgb8Image image = to_srgb8(frame);
   return write_image(path, rgb8_spec(image), OIIO::TypeDesc::UINT8, image.rgb.data());

@@ -28,6 +28,8 @@ struct Rgb8Image {
   std::vector<std::uint8_t> rgb;
 };
 Rgb8Image to_srgb8(const Frame& frame);
+// The same pixels as RGBA8 (alpha 255), 4 bytes per pixel.
+std::vector<std::uint8_t> to_rgba8(const Rgb8Image& image);
 
 absl::Status write_png(const std::filesystem::path& path, const Frame& frame);
 // Any 3-channel 8-bit image OpenImageIO reads (a PNG of write_png, for tests and checkers).

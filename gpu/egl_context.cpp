@@ -182,6 +182,7 @@ absl::Status query_limits(DeviceInfo& info) {
   glGetIntegerv(GL_MAX_FRAGMENT_SHADER_STORAGE_BLOCKS, &info.max_fragment_shader_storage_blocks);
   glGetIntegerv(GL_MAX_SHADER_STORAGE_BUFFER_BINDINGS, &info.max_shader_storage_buffer_bindings);
   glGetIntegerv(GL_MAX_TEXTURE_SIZE, &info.max_texture_size);
+  glGetInteger64v(GL_MAX_TEXTURE_BUFFER_SIZE, &info.max_texture_buffer_size);
   glGetIntegerv(GL_MAX_COLOR_ATTACHMENTS, &info.max_color_attachments);
   glGetIntegerv(GL_MAX_DRAW_BUFFERS, &info.max_draw_buffers);
   glGetQueryiv(GL_TIME_ELAPSED, GL_QUERY_COUNTER_BITS, &info.timer_query_bits);

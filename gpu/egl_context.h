@@ -37,6 +37,7 @@ struct DeviceInfo {
   int max_fragment_shader_storage_blocks = 0;
   int max_shader_storage_buffer_bindings = 0;
   int max_texture_size = 0;  // the largest render target side
+  std::int64_t max_texture_buffer_size = 0;  // texels per buffer texture
   int max_color_attachments = 0;
   int max_draw_buffers = 0;
   int timer_query_bits = 0;  // 0: GL_TIME_ELAPSED unsupported

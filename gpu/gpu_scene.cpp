@@ -45,12 +45,14 @@ bool lexicographically_less(const glm::vec3& p, const glm::vec3& q) {
   return p.z < q.z;
 }
 
-// A host array on its way to one SSBO.
+// A host array on its way to one SSBO, or to a buffer texture where texel_format is set.
 struct PendingBuffer {
   std::string name;
-  int binding;  // SC_SSBO_*, or -1 for a map (bound per traversal)
+  int binding;  // SC_SSBO_*, SC_TEXTURE_* for a buffer texture, or -1 for a map (per traversal)
   scene::Traversal traversal = scene::Traversal::kDda;
   std::vector<std::uint32_t> words;  // every buffer is 32-bit scalars (see layout.h)
+  GLenum texel_format = 0;           // GL_RGB32F: the texels of a buffer texture
+  std::uint32_t texel_words = 1;     // 32-bit words per texel
 
   // GL refuses zero-sized storage; an empty array still takes one word.
   std::uint64_t bytes() const { return std::max<std::uint64_t>(words.size(), 1) * 4; }
@@ -129,7 +131,11 @@ KernelVariant GpuScene::variant(scene::Traversal traversal) const {
 
 void GpuScene::bind(scene::Traversal traversal) const {
   for (const Buffer& b : common_buffers_) {
-    glBindBufferBase(GL_SHADER_STORAGE_BUFFER, static_cast<GLuint>(b.binding), b.buffer.id());
+    if (b.texture) {
+      glBindTextureUnit(static_cast<GLuint>(b.binding), b.texture.id());
+    } else {
+      glBindBufferBase(GL_SHADER_STORAGE_BUFFER, static_cast<GLuint>(b.binding), b.buffer.id());
+    }
   }
   for (const auto& [map_traversal, buffer] : maps_) {
     if (map_traversal == traversal) {
@@ -233,8 +239,8 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
   scene->grid_references_ = grid.reference_count();
 
   std::vector<PendingBuffer> pending;
-  pending.push_back({"positions", SC_SSBO_POSITIONS, {},
-                     as_words(std::span<const glm::vec3>(positions))});
+  pending.push_back({"positions", SC_TEXTURE_POSITIONS, {},
+                     as_words(std::span<const glm::vec3>(positions)), GL_RGB32F, 3});
   {
     std::vector<std::uint32_t> corners(3 * mesh.triangle_count());
     for (std::size_t t = 0; t < mesh.triangle_count(); ++t) {
@@ -314,6 +320,13 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
           format_bytes(p.bytes()), device.renderer,
           format_bytes(static_cast<std::uint64_t>(device.max_shader_storage_block_size))));
     }
+    if (p.texel_format != 0 &&
+        p.words.size() / p.texel_words > static_cast<std::uint64_t>(device.max_texture_buffer_size)) {
+      return absl::ResourceExhaustedError(
+          fmt::format("the {} ({} texels) exceed the largest buffer texture of {} ({} texels)",
+                      p.name, p.words.size() / p.texel_words, device.renderer,
+                      device.max_texture_buffer_size));
+    }
   }
   if (options.memory_budget != 0 && total > options.memory_budget) {
     std::string items;
@@ -338,10 +351,19 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
       return gl;
     }
     scene->uploaded_bytes_ += p.bytes();
+    GlTexture texture;
+    if (p.texel_format != 0) {
+      texture = make_texture(GL_TEXTURE_BUFFER);
+      glTextureBuffer(texture.id(), p.texel_format, buffer.id());
+      if (absl::Status gl = check_gl(fmt::format("making the {} a buffer texture", p.name));
+          !gl.ok()) {
+        return gl;
+      }
+    }
     if (p.binding < 0) {
       scene->maps_.emplace_back(p.traversal, std::move(buffer));
     } else {
-      scene->common_buffers_.push_back({p.binding, std::move(buffer)});
+      scene->common_buffers_.push_back({p.binding, std::move(buffer), std::move(texture)});
     }
     p.words = {};
   }

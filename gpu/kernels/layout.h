@@ -3,8 +3,12 @@
 // get it prepended, so the two can never disagree about an offset (the static_asserts below pin
 // the std140 offsets the GLSL compiler will use).
 //
-// All buffers are SSBOs (std430) of 32-bit scalars, never vec3 arrays (std430 pads a vec3 array
-// to 16 bytes per element): a vertex is 3 consecutive floats, a triangle 3 consecutive uints.
+// Buffers are SSBOs (std430) of 32-bit scalars, never vec3 arrays (std430 pads a vec3 array
+// to 16 bytes per element): a triangle is 3 consecutive uints. The positions are the exception:
+// an RGB32F buffer texture over the same packed floats, because the triangle loop reads 9 of
+// them per triangle and llvmpipe turns each scalar SSBO read into its own bounds-checked
+// gather, where one texel fetch reads a vertex (measured: the 0.94M-triangle bunny's 1024^2
+// frame 530 -> 403 ms; moving the other arrays to textures changed nothing).
 #ifdef __cplusplus
 #pragma once
 #include <cstddef>
@@ -34,7 +38,6 @@ using ivec4 = glm::ivec4;
 #define SC_UBO_FRAME 0
 
 // Shader storage bindings. Attribute buffers exist only where the scene has the attribute.
-#define SC_SSBO_POSITIONS 0       // float x, y, z per vertex, re-based
 #define SC_SSBO_TRIANGLES 1       // uint a, b, c per triangle, corners in canonical order
 #define SC_SSBO_TRIANGLE_IDS 2    // uint global id per triangle (only when not the identity)
 #define SC_SSBO_NORMALS 3         // float nx, ny, nz per vertex
@@ -44,7 +47,7 @@ using ivec4 = glm::ivec4;
 #define SC_SSBO_PLANES 7          // float grid planes: x's n_x + 1, then y's, then z's
 #define SC_SSBO_EMPTY_SPACE 8     // the traversal's map, bytes packed little-endian into uints
 #define SC_SSBO_CELLS 9           // dvec4 lo, hi per cluster cell, re-based (ray passing)
-#define SC_SSBO_COUNT 10
+#define SC_SSBO_COUNT 10          // binding points 0 .. 9 (0 is unused)
 
 // Which part of its ray a cast traces (FrameBlock.cast_window.x; gpu/kernels/ray.glsl):
 //  - the whole ray: one worker holds the whole scene (shardcast-render);
@@ -80,6 +83,7 @@ using ivec4 = glm::ivec4;
 #define SC_TEXTURE_WALK_CELLS 0    // RGBA32UI: cell xyz (x = SC_WALK_OVER: over), best triangle
 #define SC_TEXTURE_WALK_HITS 1     // RGBA32F: best t, best weights
 #define SC_TEXTURE_RAY_SOURCES 2   // R16UI: per pixel, SC_RAY_* (ray passing and sort-last)
+#define SC_TEXTURE_POSITIONS 3     // RGB32F buffer texture: x, y, z per vertex, re-based
 #define SC_WALK_OVER 0xFFFFFFFFu
 #define SC_NO_TRIANGLE 0xFFFFFFFFu
 

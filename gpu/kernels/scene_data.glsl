@@ -1,7 +1,7 @@
 // The scene as the kernels read it (gpu/gpu_scene.h uploads it). Optional attributes are
 // compiled in only where the scene has them: SC_HAS_TRIANGLE_IDS, SC_HAS_NORMALS, SC_HAS_COLORS.
 
-layout(std430, binding = SC_SSBO_POSITIONS) readonly buffer Positions { float positions[]; };
+layout(binding = SC_TEXTURE_POSITIONS) uniform samplerBuffer positions;
 layout(std430, binding = SC_SSBO_TRIANGLES) readonly buffer Triangles { uint triangles[]; };
 #ifdef SC_HAS_TRIANGLE_IDS
 layout(std430, binding = SC_SSBO_TRIANGLE_IDS) readonly buffer TriangleIds { uint triangle_ids[]; };
@@ -27,7 +27,7 @@ layout(std430, binding = SC_SSBO_EMPTY_SPACE) readonly buffer EmptySpace { uint 
 float infinity() { return uintBitsToFloat(0x7F800000u); }
 
 vec3 vertex_position(uint v) {
-  return vec3(positions[3u * v], positions[3u * v + 1u], positions[3u * v + 2u]);
+  return texelFetch(positions, int(v)).xyz;
 }
 
 // The corners of local triangle t, lexicographically ordered by position (see intersect.glsl).

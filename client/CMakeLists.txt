@@ -14,3 +14,22 @@ target_link_libraries(shardcast PRIVATE shardcast::client shardcast::cli shardca
                                         absl::strings nlohmann_json::nlohmann_json fmt::fmt)
 shardcast_target_defaults(shardcast)
 install(TARGETS shardcast)
+
+# The benchmarks through the client: the results report (docs/results) on localhost clusters.
+# Its plots need Debian's python3 with python3-matplotlib (not a virtual environment's).
+find_program(SHARDCAST_PYTHON3 NAMES python3 PATHS /usr/bin NO_DEFAULT_PATH)
+if(NOT SHARDCAST_PYTHON3)
+  find_program(SHARDCAST_PYTHON3 NAMES python3 REQUIRED)
+endif()
+add_executable(shardcast-bench bench/main.cpp bench/report.cpp bench/local_cluster.cpp)
+target_link_libraries(shardcast-bench PRIVATE shardcast::client shardcast::master shardcast::scene
+                                              shardcast::image spdlog::spdlog fmt::fmt)
+target_compile_definitions(shardcast-bench PRIVATE
+  SHARDCAST_SERVER_PATH="$<TARGET_FILE:shardcast-server>"
+  SHARDCAST_WORKER_PATH="$<TARGET_FILE:shardcast-worker>"
+  SHARDCAST_PYTHON3="${SHARDCAST_PYTHON3}"
+  SHARDCAST_PLOT_SCRIPT="${CMAKE_CURRENT_SOURCE_DIR}/bench/plot_report.py"
+  SHARDCAST_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
+  SHARDCAST_SHARED_SCENES_DIR="${SHARDCAST_SHARED_DIR}/scenes")
+add_dependencies(shardcast-bench shardcast-server shardcast-worker)
+shardcast_target_defaults(shardcast-bench)

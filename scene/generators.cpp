@@ -118,6 +118,92 @@ Mesh make_sphere(std::uint64_t triangles, bool normals) {
   return make_uv_sphere(slices, slices / 2 + 1, 1.0, normals);
 }
 
+Mesh make_turbine(std::uint64_t triangles) {
+  constexpr int kBlades = 24;
+  constexpr double kHubRadius = 0.3, kHubHeight = 0.5, kTipRadius = 1.0;
+  // Each blade's skins are span x chord quads on two sides; the hub takes a blade's share.
+  const auto per_part = static_cast<double>(triangles) / (kBlades + 1);
+  const auto chord = std::max<std::uint32_t>(2, static_cast<std::uint32_t>(std::sqrt(per_part / 12.0)));
+  const auto span = std::max<std::uint32_t>(2, 3 * chord);
+  Mesh mesh;
+  auto add_quad = [&](std::uint32_t a, std::uint32_t b, std::uint32_t c, std::uint32_t d) {
+    mesh.triangles.emplace_back(a, b, c);
+    mesh.triangles.emplace_back(a, c, d);
+  };
+  // The hub: a closed cylinder, side rings of `hub_slices` vertices and a centre on each end.
+  const auto hub_slices = std::max<std::uint32_t>(8, static_cast<std::uint32_t>(std::sqrt(per_part)));
+  const std::uint32_t hub_rings = std::max<std::uint32_t>(2, hub_slices / 4);
+  for (std::uint32_t i = 0; i < hub_rings; ++i) {
+    const double y = kHubHeight * (static_cast<double>(i) / (hub_rings - 1) - 0.5);
+    for (std::uint32_t j = 0; j < hub_slices; ++j) {
+      const double a = 2.0 * std::numbers::pi * j / hub_slices;
+      mesh.positions.emplace_back(kHubRadius * std::cos(a), kHubRadius * std::sin(a), y);
+    }
+  }
+  for (std::uint32_t i = 0; i + 1 < hub_rings; ++i) {
+    for (std::uint32_t j = 0; j < hub_slices; ++j) {
+      const std::uint32_t k = (j + 1) % hub_slices;
+      add_quad(i * hub_slices + j, (i + 1) * hub_slices + j, (i + 1) * hub_slices + k,
+               i * hub_slices + k);
+    }
+  }
+  const auto bottom = static_cast<std::uint32_t>(mesh.positions.size());
+  mesh.positions.emplace_back(0.0, 0.0, -0.5 * kHubHeight);
+  mesh.positions.emplace_back(0.0, 0.0, 0.5 * kHubHeight);
+  const std::uint32_t top_ring = (hub_rings - 1) * hub_slices;
+  for (std::uint32_t j = 0; j < hub_slices; ++j) {
+    const std::uint32_t k = (j + 1) % hub_slices;
+    mesh.triangles.emplace_back(bottom, j, k);
+    mesh.triangles.emplace_back(bottom + 1, top_ring + k, top_ring + j);
+  }
+  // A blade: at radius r (span s in [0, 1]) an airfoil-like section of chord c(s), twisted by
+  // up to 60 degrees from root to tip; side 0 the upper skin, side 1 the lower.
+  for (int blade = 0; blade < kBlades; ++blade) {
+    const double base_angle = 2.0 * std::numbers::pi * blade / kBlades;
+    const auto first = static_cast<std::uint32_t>(mesh.positions.size());
+    for (int side = 0; side < 2; ++side) {
+      for (std::uint32_t i = 0; i <= span; ++i) {
+        const double s = static_cast<double>(i) / span;
+        const double r = kHubRadius * 0.98 + s * (kTipRadius - kHubRadius * 0.98);
+        const double twist = 0.35 + 1.05 * s;
+        const double c = 0.32 * (1.0 - 0.45 * s);
+        for (std::uint32_t j = 0; j <= chord; ++j) {
+          const double u = static_cast<double>(j) / chord;  // leading to trailing edge
+          // Exactly 0 at both edges (sin(pi) is not), so the two skins meet in one position.
+          const double thickness =
+              j == 0 || j == chord ? 0.0 : 0.012 * (1.0 - 0.6 * s) * std::sin(std::numbers::pi * u);
+          const double camber = 0.03 * c * std::sin(std::numbers::pi * u) / 0.32;
+          const double x = c * (u - 0.5);
+          const double y = camber + (side == 0 ? thickness : -thickness);
+          // The section's plane turned by the twist about the blade's radial axis.
+          const double along = x * std::cos(twist) - y * std::sin(twist);
+          const double height = x * std::sin(twist) + y * std::cos(twist);
+          mesh.positions.emplace_back(r * std::cos(base_angle) - along * std::sin(base_angle),
+                                      r * std::sin(base_angle) + along * std::cos(base_angle),
+                                      height * 0.8);
+        }
+      }
+    }
+    const std::uint32_t row = chord + 1, sheet = (span + 1) * row;
+    auto at = [&](int side, std::uint32_t i, std::uint32_t j) {
+      return first + static_cast<std::uint32_t>(side) * sheet + i * row + j;
+    };
+    for (std::uint32_t i = 0; i < span; ++i) {
+      for (std::uint32_t j = 0; j < chord; ++j) {
+        add_quad(at(0, i, j), at(0, i, j + 1), at(0, i + 1, j + 1), at(0, i + 1, j));
+        add_quad(at(1, i, j), at(1, i + 1, j), at(1, i + 1, j + 1), at(1, i, j + 1));
+      }
+    }
+    // Root and tip caps join the skins (their edge vertices coincide at u = 0 and 1, where the
+    // thickness is 0, so the shell is closed up to those zero-area slivers).
+    for (std::uint32_t j = 0; j < chord; ++j) {
+      add_quad(at(0, 0, j), at(1, 0, j), at(1, 0, j + 1), at(0, 0, j + 1));
+      add_quad(at(0, span, j), at(0, span, j + 1), at(1, span, j + 1), at(1, span, j));
+    }
+  }
+  return mesh;
+}
+
 Mesh make_lattice(std::uint32_t nodes) {
   Mesh mesh;
   const double half_width[3] = {0.03, 0.025, 0.02};

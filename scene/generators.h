@@ -34,6 +34,13 @@ absl::StatusOr<Mesh> subdivide(const Mesh& mesh, int levels);
 // seen mostly face-on, which is what loads a BSP and a grid the way the scan did.
 Mesh make_manuscript(std::uint32_t cells);
 
+// A "turbine": a cylindrical hub along +Z (the orbit sees it face-on at view 0) with 24 twisted, cambered blades, each a closed thin
+// shell (upper and lower skin, leading and trailing edges, root and tip caps) of about
+// `triangles` / 25 triangles, the hub the rest. It stands in for the scanned turbine blade of
+// the thesis (not available here): thin, curved parts close together, where rays graze one
+// blade and pass to the next, and where a BSP cut splits many blades.
+Mesh make_turbine(std::uint64_t triangles);
+
 // The decimated Stanford bunny of shared/scenes/bunny.ply (3,674 triangles), compiled into
 // the library: the default scene, here without any file.
 absl::StatusOr<Mesh> embedded_bunny();

@@ -54,6 +54,8 @@ struct Options {
   bool no_overlap = false;
   bool summary = false;
   bool send_parts = false;
+  double grid_density = scene::GridOptions{}.density;
+  bool no_rebase = false;
 };
 
 int fail(int code, std::string_view message) {
@@ -182,6 +184,8 @@ int serve(Options o, const Combination& defaults, std::uint64_t budget) {
   serve.cluster.worker_memory = budget;
   serve.cluster.warm = {defaults.settings};
   serve.cluster.send_parts = o.send_parts;
+  serve.cluster.grid_density = o.grid_density;
+  serve.cluster.rebase = !o.no_rebase;
   // The memory plan assumes frames up to 1024 a side; a larger one is refused at render time
   // if its targets do not fit beside the cell.
   serve.cluster.frame_width = std::min<std::uint32_t>(serve.max_side, 1024);
@@ -216,6 +220,8 @@ int run(Options o) {
   server::ClusterOptions options;
   options.scene = o.scene_path;
   options.worker_memory = *budget;
+  options.grid_density = o.grid_density;
+  options.rebase = !o.no_rebase;
   std::vector<scene::Traversal> traversals;
   for (const Combination& c : *combos) {
     if (std::find(traversals.begin(), traversals.end(), c.settings.traversal) ==
@@ -333,6 +339,14 @@ int main(int argc, char** argv) {
   app.add_flag("--send-parts", o.send_parts,
                "send every worker its triangles over MPI (by default only workers that cannot "
                "read the scene file get them so)");
+  app.add_option("--grid-density", o.grid_density,
+                 "grid cells per triangle in each worker's grid (more: fewer triangle tests per "
+                 "ray, more memory)")
+      ->capture_default_str()
+      ->check(CLI::Range(0.01, 64.0));
+  app.add_flag("--no-rebase", o.no_rebase,
+               "keep world coordinates when rounding to float (for measuring what re-basing "
+               "gains)");
   app.add_flag("--no-overlap", o.no_overlap,
                "route a round's rays after its whole cast, not band by band beside the GPU");
   int code = 0;

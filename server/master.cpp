@@ -56,7 +56,9 @@ absl::StatusOr<std::uint32_t> Master::workers_needed(std::uint64_t triangles,
     const auto share = [&](std::uint64_t count) {
       return static_cast<std::uint64_t>(1.05 * static_cast<double>((count + n - 1) / n));
     };
-    if (gpu::estimate_upload_bytes(share(triangles), share(vertices), options.traversals) +
+    scene::GridOptions grid;
+    grid.density = options.grid_density;
+    if (gpu::estimate_upload_bytes(share(triangles), share(vertices), options.traversals, grid) +
             frame_bytes <=
         options.worker_memory) {
       return n;
@@ -90,7 +92,8 @@ absl::StatusOr<worker::Setup> Master::plan(const ClusterOptions& options, std::u
   setup.cells = workers;
   setup.scene_path = std::filesystem::absolute(options.scene).string();
   setup.tree = std::move(bsp->tree);
-  setup.origin = gpu::rebasing_origin(setup.tree.root_box);
+  setup.origin = options.rebase ? gpu::rebasing_origin(setup.tree.root_box) : glm::dvec3(0.0);
+  setup.grid_density = options.grid_density;
   setup.memory_budget = options.worker_memory;
   setup.traversals = options.traversals;
   setup.warm = options.warm;

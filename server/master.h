@@ -28,6 +28,10 @@ struct ClusterOptions {
   std::filesystem::path scene;
   std::uint64_t worker_memory = 0;  // GPU bytes per worker; 0: no budget
   std::vector<scene::Traversal> traversals = gpu::kAllTraversals;
+  double grid_density = scene::GridOptions{}.density;  // each worker's grid (scene/grid.h)
+  // Re-base coordinates on the scene's centre before they become float (gpu/gpu_scene.h); off,
+  // the world origin is used: the float caster the re-basing is measured against.
+  bool rebase = true;
   std::vector<gpu::FrameSettings> warm;  // kernels every worker builds before the first frame
   std::uint64_t max_bsp_points = std::uint64_t{1} << 24;  // a sample beyond this
   // The largest frame to plan the budget for: its render targets (and multi-pass state, if a

@@ -24,6 +24,7 @@ if(SHARDCAST_TESTS)
   add_subdirectory(cluster)
   add_subdirectory(service)
   add_subdirectory(view)
+  add_subdirectory(report)
 endif()
 
 if(SHARDCAST_BENCHMARKS)

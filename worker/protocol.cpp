@@ -41,6 +41,7 @@ std::vector<std::byte> encode(const Setup& setup) {
   w.put_span(std::span<const scene::BspNode>(setup.tree.nodes));
   w.put_span(std::span<const scene::Bounds3d>(setup.tree.cells));
   w.put(setup.origin);
+  w.put(setup.grid_density);
   w.put(setup.memory_budget);
   w.put_span(std::span<const scene::Traversal>(setup.traversals));
   w.put_span(std::span<const gpu::FrameSettings>(setup.warm));
@@ -53,7 +54,7 @@ absl::StatusOr<Setup> decode_setup(std::span<const std::byte> bytes) {
   Setup s;
   if (!r.get(s.cells) || !r.get_string(s.scene_path) || !r.get(s.tree.root_box) ||
       !r.get_vector(s.tree.nodes) || !r.get_vector(s.tree.cells) || !r.get(s.origin) ||
-      !r.get(s.memory_budget) || !r.get_vector(s.traversals) || !r.get_vector(s.warm) ||
+      !r.get(s.grid_density) || !r.get(s.memory_budget) || !r.get_vector(s.traversals) || !r.get_vector(s.warm) ||
       !r.get(s.send_parts) || !r.done()) {
     return corrupt("setup");
   }

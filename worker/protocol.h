@@ -28,6 +28,7 @@
 #include "gpu/renderer.h"
 #include "scene/bsp.h"
 #include "scene/camera.h"
+#include "scene/grid.h"
 #include "scene/mesh.h"
 #include "worker/cell_frame.h"
 
@@ -97,6 +98,7 @@ struct Setup {
   std::string scene_path;
   scene::BspTree tree;
   glm::dvec3 origin{0.0};           // the re-basing origin of the whole scene
+  double grid_density = scene::GridOptions{}.density;  // cells per triangle in each cell's grid
   std::uint64_t memory_budget = 0;  // per worker, bytes; 0: none
   std::vector<scene::Traversal> traversals;
   std::vector<gpu::FrameSettings> warm;  // kernels to build and JIT before the first frame

@@ -69,6 +69,7 @@ void load(const Setup& setup, std::uint32_t cell, LoadedCell& loaded) {
     options.cluster_cells = setup.tree.cells;
     options.cluster_cell = cell;
     options.origin = setup.origin;
+    options.grid.density = setup.grid_density;
     options.traversals = setup.traversals;
     options.memory_budget = setup.memory_budget;
     absl::StatusOr<std::unique_ptr<gpu::GpuScene>> scene =

@@ -48,7 +48,7 @@ struct GenOptions {
 const std::vector<std::string> kKinds = {
     "bunny",  "sphere",     "lattice",     "manuscript",       "subdivide",
     "cube",   "degenerate", "grid-flat",   "grid-tilted",      "bunny-far",
-    "bunny-far-double", "bunny-dups", "stadium"};
+    "bunny-far-double", "bunny-dups", "stadium", "turbine"};
 
 absl::StatusOr<Mesh> load_input(const GenOptions& options) {
   if (options.input.empty()) return embedded_bunny();
@@ -60,6 +60,7 @@ absl::StatusOr<Mesh> generate(const GenOptions& o) {
   if (k == "sphere") return make_sphere(o.triangles, o.normals);
   if (k == "lattice") return make_lattice(o.nodes);
   if (k == "manuscript") return make_manuscript(o.cells);
+  if (k == "turbine") return make_turbine(o.triangles);
   if (k == "cube") return make_cube();
   if (k == "degenerate") return make_degenerate();
   if (k == "grid-flat") return make_flat_grid();
@@ -226,7 +227,7 @@ int main(int argc, char** argv) {
                       "embedded bunny")->check(CLI::ExistingFile);
   gen_cmd->add_option("--levels", gen.levels, "Subdivision levels (bunny, subdivide)")
       ->check(CLI::Range(0, 15));
-  gen_cmd->add_option("--triangles", gen.triangles, "Triangle count (sphere)")
+  gen_cmd->add_option("--triangles", gen.triangles, "Triangle count (sphere, turbine)")
       ->check(CLI::Range(std::uint64_t{8}, std::uint64_t{4'000'000'000}));
   gen_cmd->add_option("--nodes", gen.nodes, "Nodes per axis (lattice)")->check(CLI::Range(2u, 200u));
   gen_cmd->add_option("--cells", gen.cells, "Cells per side (manuscript)")

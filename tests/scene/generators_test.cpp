@@ -129,6 +129,28 @@ TEST(Generators, ManuscriptIsAHeightField) {
   EXPECT_GT(engraved, 100u);
 }
 
+TEST(Generators, TurbineIsNearItsSizeAndClosedOnceCoincidentVerticesAreWelded) {
+  const Mesh turbine = make_turbine(200'000);
+  EXPECT_NEAR(static_cast<double>(turbine.triangle_count()), 200'000.0, 20'000.0);
+  const Bounds3d box = turbine.bounds();
+  EXPECT_NEAR(box.extent().x, 2.0, 0.05);  // blade tips at radius 1
+  EXPECT_LT(box.extent().z, 0.6);           // a disc seen face-on from the orbit's view 0
+  // The skins meet at the leading and trailing edges in coincident vertices: welded, every
+  // blade and the hub are closed and consistently wound.
+  Mesh welded = turbine;
+  std::map<std::tuple<double, double, double>, std::uint32_t> first;
+  std::vector<std::uint32_t> id(turbine.vertex_count());
+  for (std::uint32_t v = 0; v < turbine.vertex_count(); ++v) {
+    const dvec3& p = turbine.positions[v];
+    id[v] = first.try_emplace({p.x, p.y, p.z}, v).first->second;
+  }
+  for (glm::uvec3& t : welded.triangles) t = glm::uvec3(id[t.x], id[t.y], id[t.z]);
+  // Welding turns the slivers at the edges' ends into repeated-index triangles: drop those.
+  std::erase_if(welded.triangles,
+                [](const glm::uvec3& t) { return t.x == t.y || t.y == t.z || t.x == t.z; });
+  EXPECT_TRUE(is_closed_and_consistently_wound(welded));
+}
+
 TEST(Generators, HardCasesEqualTheSharedFiles) {
   SCOPED_TRACE("cube");
   expect_same_triangles(make_cube(), load("hard/cube.ply"));

@@ -105,8 +105,15 @@ def plot_overhead(folder, frames, ranks, sweep):
     for r in ranks:
         if (r["variant"] == DEFAULT and r["cluster"] == "default" and int(r["workers"]) == most
                 and int(r["size"]) == sweep and (r["scene"], r["view"]) in keys):
-            for part in ("cast_ms", "routing_ms", "upload_ms", "idle_ms"):
-                per_rank[(r["scene"], int(r["rank"]))][part].append(float(r[part]))
+            # cast_ms includes the upload; busy_ms is everything but idle: what is left of it
+            # after the cast and the routing is the ray transfer (and bookkeeping).
+            cast, upload = float(r["cast_ms"]), float(r["upload_ms"])
+            routing, busy = float(r["routing_ms"]), float(r["busy_ms"])
+            parts_of_rank = {"cast_ms": cast - upload, "upload_ms": upload, "routing_ms": routing,
+                             "transfer_ms": max(0.0, busy - cast - routing),
+                             "idle_ms": float(r["idle_ms"])}
+            for part, value in parts_of_rank.items():
+                per_rank[(r["scene"], int(r["rank"]))][part].append(value)
     master = defaultdict(lambda: defaultdict(list))
     for r in chosen:
         master[r["scene"]]["composite_ms"].append(float(r["composite_ms"]))
@@ -114,8 +121,8 @@ def plot_overhead(folder, frames, ranks, sweep):
         master[r["scene"]]["transport_ms"].append(
             float(r["roundtrip_ms"]) - float(r["server_ms"]))
     labels, stacks = [], defaultdict(list)
-    parts = ["cast_ms", "routing_ms", "upload_ms", "idle_ms", "composite_ms", "encode_ms",
-             "transport_ms"]
+    parts = ["cast_ms", "upload_ms", "routing_ms", "transfer_ms", "idle_ms", "composite_ms",
+             "encode_ms", "transport_ms"]
     for scene in sorted(master):
         ranks_of_scene = sorted(k for s, k in per_rank if s == scene)
         labels.append(f"{scene}\nmaster")

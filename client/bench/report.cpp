@@ -862,10 +862,12 @@ absl::Status Report::write_markdown(const std::string& device) const {
                   "composite, encode and transport (client round trip less the server's "
                   "time).\n\n",
                   p.primary, p.sweep_size, most, base.label));
-  add("| rank | cast ms | CPU routing ms | upload ms | idle ms | busy ms | rays in | rays passed |\n"
-      "|---|---|---|---|---|---|---|---|\n");
+  // cast_ms includes the upload; busy_ms is all but idle, so what is left of it after the cast
+  // and the routing is the ray transfer (and bookkeeping).
+  add("| rank | cast ms (of it upload) | CPU routing ms | ray transfer ms | idle ms | busy ms | "
+      "rays in | rays passed |\n|---|---|---|---|---|---|---|---|\n");
   {
-    std::map<std::uint32_t, std::array<double, 7>> sums;
+    std::map<std::uint32_t, std::array<double, 8>> sums;
     double composite = 0.0, encode = 0.0, transport = 0.0;
     int frames = 0;
     for (const ViewTiming& t : timings_) {
@@ -881,17 +883,19 @@ absl::Status Report::write_markdown(const std::string& device) const {
         auto& s = sums[r.rank()];
         s[0] += r.cast_ms();
         s[1] += r.routing_ms();
-        s[2] += r.upload_ms();
+        s[2] += std::max(0.0, r.busy_ms() - r.cast_ms() - r.routing_ms());
         s[3] += r.idle_ms();
         s[4] += r.busy_ms();
         s[5] += static_cast<double>(r.rays_in());
         s[6] += static_cast<double>(r.rays_passed());
+        s[7] += r.upload_ms();
       }
     }
     const double f = std::max(frames, 1);
     for (const auto& [rank, s] : sums) {
-      add(fmt::format("| {} | {:.1f} | {:.1f} | {:.2f} | {:.1f} | {:.1f} | {:.0f} | {:.0f} |\n", rank,
-                      s[0] / f, s[1] / f, s[2] / f, s[3] / f, s[4] / f, s[5] / f, s[6] / f));
+      add(fmt::format("| {} | {:.1f} ({:.2f}) | {:.1f} | {:.1f} | {:.1f} | {:.1f} | {:.0f} | {:.0f} |\n",
+                      rank, s[0] / f, s[7] / f, s[1] / f, s[2] / f, s[3] / f, s[4] / f, s[5] / f,
+                      s[6] / f));
     }
     add(fmt::format("| 0 (master) | composite {:.2f} ms | encode {:.2f} ms | transport {:.2f} ms "
                     "| | | | |\n",

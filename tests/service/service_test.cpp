@@ -7,6 +7,12 @@
 #include <grpcpp/grpcpp.h>
 #include <unistd.h>
 
+#if defined(__has_feature)
+#if __has_feature(address_sanitizer)
+#include <sanitizer/allocator_interface.h>
+#endif
+#endif
+
 #include <atomic>
 #include <cmath>
 #include <filesystem>
@@ -72,7 +78,15 @@ class FakeCluster final : public shardcast::server::Cluster {
   std::chrono::milliseconds delay_;
 };
 
+// Resident memory of what is live. Under AddressSanitizer freed blocks stay resident in its
+// quarantine (up to 256 MiB), so RSS would grow with every message a burst frees; the
+// allocator's caches are handed back first, and what remains is what the process holds.
 std::uint64_t resident_bytes() {
+#if defined(__has_feature)
+#if __has_feature(address_sanitizer)
+  __sanitizer_purge_allocator();
+#endif
+#endif
   std::ifstream statm("/proc/self/statm");
   std::uint64_t size = 0, resident = 0;
   statm >> size >> resident;

@@ -34,6 +34,16 @@ def save(fig, path):
     plt.close(fig)
 
 
+def finish(fig, ax, path, title, xlabel, ylabel):
+    """Labels, a light grid and a small legend: every line plot's frame."""
+    ax.set_title(title)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7)
+    save(fig, path)
+
+
 def default_rows(frames):
     return [r for r in frames if r["variant"] == DEFAULT and r["cluster"] == "default"]
 
@@ -86,12 +96,9 @@ def plot_speedup(folder, frames, sweep):
         base_n, base_ms = points[0]
         ax.plot([n for n, _ in points], [base_ms / ms for _, ms in points], marker="o",
                 label=f"{scene} (vs {base_n})")
-    ax.set_title(f"speedup over the fewest workers that fit, {sweep}²")
-    ax.set_xlabel("workers")
-    ax.set_ylabel("speedup (median frame time)")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7)
-    save(fig, folder / "speedup.png")
+    finish(fig, ax, folder / "speedup.png",
+           f"speedup over the fewest workers that fit, {sweep}²",
+           "workers", "speedup (median frame time)")
 
 
 def plot_overhead(folder, frames, ranks, sweep):
@@ -154,12 +161,9 @@ def plot_strategies(folder, frames, sweep, primary):
     for variant in sorted({v for v, _ in medians}):
         points = sorted((n, ms) for (v, n), ms in medians.items() if v == variant)
         ax.plot([n for n, _ in points], [ms for _, ms in points], marker="o", label=variant)
-    ax.set_title(f"{primary}, {sweep}²: strategies, overlap, traversals, schedules")
-    ax.set_xlabel("workers")
-    ax.set_ylabel("median cluster frame time (ms)")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7)
-    save(fig, folder / "strategies.png")
+    finish(fig, ax, folder / "strategies.png",
+           f"{primary}, {sweep}²: strategies, overlap, traversals, schedules",
+           "workers", "median cluster frame time (ms)")
 
 
 def plot_imbalance(folder, frames, sweep):
@@ -172,12 +176,9 @@ def plot_imbalance(folder, frames, sweep):
                         and int(r["size"]) == sweep)
         if points:
             ax.plot([p[0] for p in points], [p[1] for p in points], marker=".", label=scene)
-    ax.set_title(f"load imbalance across the orbit, {most} workers, {sweep}²")
-    ax.set_xlabel("orbit angle (degrees)")
-    ax.set_ylabel("max / mean worker busy time")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7)
-    save(fig, folder / "imbalance.png")
+    finish(fig, ax, folder / "imbalance.png",
+           f"load imbalance across the orbit, {most} workers, {sweep}²",
+           "orbit angle (degrees)", "max / mean worker busy time")
 
 
 def plot_speed_vs_error(folder, errors):

@@ -146,13 +146,26 @@ Plan make_plan(const ReportOptions& o) {
   return p;
 }
 
+constexpr const char* kFarNote = "bunny_far_double (+1e5 on every axis)";
+
+// "bunny" for the opened "bunny.ply".
+std::string scene_name(const v1::SceneInfo& info) {
+  return std::filesystem::path(info.scene()).stem().string();
+}
+
+std::uint64_t largest_cell_bytes(const v1::SceneInfo& info) {
+  std::uint64_t bytes = 0;
+  for (const v1::CellInfo& cell : info.cells()) bytes = std::max(bytes, cell.gpu_bytes());
+  return bytes;
+}
+
 // One view's best frame of the repeats.
 struct ViewTiming {
   std::string scene;
   std::uint32_t workers = 0;
   std::uint32_t size = 0;
   std::string variant;
-  std::string cluster;  // "default", "density 4", ...
+  std::string cluster = "default";  // the cluster's flags (the orbits run on default ones)
   std::uint32_t view = 0;
   double roundtrip_ms = 0.0;  // the client's: request sent to frame received
   v1::FrameStats stats;       // of the frame with the least cluster time
@@ -236,7 +249,6 @@ class Report {
                                    double& roundtrip_ms);
   absl::Status time_orbit(const LocalCluster& cluster, const v1::SceneInfo& info,
                           std::uint32_t workers, std::uint32_t size, const Variant& v,
-                          const std::string& cluster_name,
                           const std::vector<std::uint32_t>& views);
   absl::StatusOr<const scene::Frame*> reference(const std::string& scene,
                                                 const scene::Camera& camera, int view);
@@ -244,8 +256,18 @@ class Report {
                                   std::uint32_t size, const v1::RenderSettings& settings);
   absl::Status speed_against_error(const LocalCluster& cluster, const v1::SceneInfo& info,
                                    std::uint32_t workers);
+  // The timed views of one scene, worker count, size and settings.
+  std::vector<const ViewTiming*> timings_of(const std::string& scene, std::uint32_t workers,
+                                            std::uint32_t size, const std::string& variant) const;
   double median_cluster_ms(const std::string& scene, std::uint32_t workers, std::uint32_t size,
-                           const std::string& variant, const std::string& cluster) const;
+                           const std::string& variant) const;
+  absl::StatusOr<scene::Frame> render_exr(const LocalCluster& cluster, const scene::Camera& camera,
+                                          const v1::RenderSettings& settings);
+  // Opens `scene` on `cluster`, adds its error row (knob = value) and returns the scene's info.
+  absl::StatusOr<v1::SceneInfo> add_error_row(const LocalCluster& cluster, const std::string& scene,
+                                              const std::string& knob, const std::string& value,
+                                              const std::string& note);
+  const SceneSpec& spec_of(const std::string& name) const;
   absl::Status write_tables() const;
   absl::Status write_markdown(const std::string& device) const;
 
@@ -266,19 +288,22 @@ absl::Status Report::prepare_scenes() {
   std::filesystem::create_directories(scene_root_);
   for (const SceneSpec& spec : plan_.scenes) {
     const std::filesystem::path file = scene_root_ / (spec.name + ".ply");
-    absl::StatusOr<scene::Mesh> mesh = spec.make();
-    if (!mesh.ok()) return mesh.status();
     if (!std::filesystem::exists(file)) {
+      absl::StatusOr<scene::Mesh> mesh = spec.make();
+      if (!mesh.ok()) return mesh.status();
       if (absl::Status written = scene::write_ply(file, *mesh); !written.ok()) return written;
       spdlog::info("wrote {} ({} triangles)", file.string(), mesh->triangle_count());
     }
+    // The counts the master plans with (Master::plan reads the header too).
+    absl::StatusOr<scene::PlyHeaderInfo> header = scene::read_ply_header(file);
+    if (!header.ok()) return header.status();
     server::ClusterOptions planning;
     planning.worker_memory = kWorkerBudget;
     planning.frame_width = planning.frame_height = 1024;
     absl::StatusOr<std::uint32_t> needed =
-        server::Master::workers_needed(mesh->triangle_count(), mesh->vertex_count(), planning);
+        server::Master::workers_needed(header->face_count, header->vertex_count, planning);
     if (!needed.ok()) return needed.status();
-    fits_.push_back({spec.name, mesh->triangle_count(), mesh->vertex_count(), *needed, {}, {}});
+    fits_.push_back({spec.name, header->face_count, header->vertex_count, *needed, {}, {}});
   }
   // The far bunny (float vs re-based coordinates) comes from shared/scenes.
   const std::filesystem::path far = o_.shared_scenes / "hard" / "bunny_far_double.ply";
@@ -350,7 +375,6 @@ v1::FrameFormat exr() {
 
 absl::Status Report::time_orbit(const LocalCluster& cluster, const v1::SceneInfo& info,
                                 std::uint32_t workers, std::uint32_t size, const Variant& v,
-                                const std::string& cluster_name,
                                 const std::vector<std::uint32_t>& views) {
   const scene::Bounds3d box = wire::from_proto(info.bounds());
   const Clock::time_point start = Clock::now();
@@ -367,32 +391,53 @@ absl::Status Report::time_orbit(const LocalCluster& cluster, const v1::SceneInfo
         best.roundtrip_ms = roundtrip;
       }
     }
-    best.scene = info.scene().substr(0, info.scene().size() - 4);
+    best.scene = scene_name(info);
     best.workers = workers;
     best.size = size;
     best.variant = v.label;
-    best.cluster = cluster_name;
     best.view = view;
     timings_.push_back(std::move(best));
   }
-  spdlog::info("{} on {} workers, {}², {} ({}): median {:.1f} ms ({:.0f} s)", info.scene(),
-               workers, size, v.label, cluster_name,
-               median_cluster_ms(timings_.back().scene, workers, size, v.label, cluster_name),
+  spdlog::info("{} on {} workers, {}², {}: median {:.1f} ms ({:.0f} s)", info.scene(), workers,
+               size, v.label, median_cluster_ms(scene_name(info), workers, size, v.label),
                milliseconds_since(start) / 1000.0);
   return absl::OkStatus();
 }
 
-double Report::median_cluster_ms(const std::string& scene, std::uint32_t workers,
-                                 std::uint32_t size, const std::string& variant,
-                                 const std::string& cluster) const {
-  std::vector<double> values;
+std::vector<const ViewTiming*> Report::timings_of(const std::string& scene,
+                                                  std::uint32_t workers, std::uint32_t size,
+                                                  const std::string& variant) const {
+  std::vector<const ViewTiming*> chosen;
   for (const ViewTiming& t : timings_) {
-    if (t.scene == scene && t.workers == workers && t.size == size && t.variant == variant &&
-        t.cluster == cluster) {
-      values.push_back(t.stats.cluster_ms());
+    if (t.scene == scene && t.workers == workers && t.size == size && t.variant == variant) {
+      chosen.push_back(&t);
     }
   }
+  return chosen;
+}
+
+double Report::median_cluster_ms(const std::string& scene, std::uint32_t workers,
+                                 std::uint32_t size, const std::string& variant) const {
+  std::vector<double> values;
+  for (const ViewTiming* t : timings_of(scene, workers, size, variant)) {
+    values.push_back(t->stats.cluster_ms());
+  }
   return values.empty() ? 0.0 : percentile(values, 0.5);
+}
+
+absl::StatusOr<scene::Frame> Report::render_exr(const LocalCluster& cluster,
+                                                const scene::Camera& camera,
+                                                const v1::RenderSettings& settings) {
+  double roundtrip = 0.0;
+  absl::StatusOr<v1::Frame> frame = render(cluster, camera, settings, exr(), roundtrip);
+  if (!frame.ok()) return frame.status();
+  const auto* bytes = reinterpret_cast<const std::uint8_t*>(frame->data().data());
+  return scene::decode_exr({bytes, frame->data().size()});
+}
+
+const SceneSpec& Report::spec_of(const std::string& name) const {
+  return *std::find_if(plan_.scenes.begin(), plan_.scenes.end(),
+                       [&](const SceneSpec& s) { return s.name == name; });
 }
 
 absl::StatusOr<const scene::Frame*> Report::reference(const std::string& scene,
@@ -416,7 +461,7 @@ absl::StatusOr<const scene::Frame*> Report::reference(const std::string& scene,
 // median best cluster time of those views (each the best of the repeats).
 absl::StatusOr<ErrorRow> Report::errors(const LocalCluster& cluster, const v1::SceneInfo& info,
                                         std::uint32_t size, const v1::RenderSettings& settings) {
-  const std::string scene = info.scene().substr(0, info.scene().size() - 4);
+  const std::string scene = scene_name(info);
   const scene::Bounds3d box = wire::from_proto(info.bounds());
   ErrorRow row;
   std::vector<double> times, mismatch, holes, z99, psnrs;
@@ -430,11 +475,7 @@ absl::StatusOr<ErrorRow> Report::errors(const LocalCluster& cluster, const v1::S
       if (r == 0 || timed->stats().cluster_ms() < best) best = timed->stats().cluster_ms();
     }
     times.push_back(best);
-    double roundtrip = 0.0;
-    absl::StatusOr<v1::Frame> frame = render(cluster, camera, settings, exr(), roundtrip);
-    if (!frame.ok()) return frame.status();
-    const auto* bytes = reinterpret_cast<const std::uint8_t*>(frame->data().data());
-    absl::StatusOr<scene::Frame> decoded = scene::decode_exr({bytes, frame->data().size()});
+    absl::StatusOr<scene::Frame> decoded = render_exr(cluster, camera, settings);
     if (!decoded.ok()) return decoded.status();
     absl::StatusOr<const scene::Frame*> ref = reference(scene, camera, static_cast<int>(view));
     if (!ref.ok()) return ref.status();
@@ -462,7 +503,7 @@ absl::StatusOr<ErrorRow> Report::errors(const LocalCluster& cluster, const v1::S
 // Traversal, resolution and JPEG quality on the primary scene (the cluster's default grid).
 absl::Status Report::speed_against_error(const LocalCluster& cluster, const v1::SceneInfo& info,
                                          std::uint32_t workers) {
-  const std::string scene = info.scene().substr(0, info.scene().size() - 4);
+  const std::string scene = scene_name(info);
   for (v1::Traversal t : {v1::TRAVERSAL_DDA, v1::TRAVERSAL_PC, v1::TRAVERSAL_ACD,
                           v1::TRAVERSAL_EACD}) {
     const Variant v = variant(t, v1::SCHEDULE_SINGLE_PASS, v1::STRATEGY_RAY_PASSING, true);
@@ -482,12 +523,8 @@ absl::Status Report::speed_against_error(const LocalCluster& cluster, const v1::
     std::vector<double> psnrs;
     for (std::uint32_t view : plan_.error_views) {
       const scene::Camera camera = scene::orbit_camera(box, static_cast<int>(view), size, size);
-      double roundtrip = 0.0;
-      absl::StatusOr<v1::Frame> frame =
-          render(cluster, camera, default_variant().settings, exr(), roundtrip);
-      if (!frame.ok()) return frame.status();
-      const auto* bytes = reinterpret_cast<const std::uint8_t*>(frame->data().data());
-      absl::StatusOr<scene::Frame> decoded = scene::decode_exr({bytes, frame->data().size()});
+      absl::StatusOr<scene::Frame> decoded =
+          render_exr(cluster, camera, default_variant().settings);
       if (!decoded.ok()) return decoded.status();
       const scene::Camera fine = scene::orbit_camera(box, static_cast<int>(view), largest, largest);
       absl::StatusOr<const scene::Frame*> ref = reference(scene, fine, static_cast<int>(view));
@@ -500,7 +537,7 @@ absl::Status Report::speed_against_error(const LocalCluster& cluster, const v1::
     ErrorRow row;
     row.knob = "resolution";
     row.value = fmt::format("{}²", size);
-    row.frame_ms = median_cluster_ms(scene, workers, size, default_variant().label, "default");
+    row.frame_ms = median_cluster_ms(scene, workers, size, default_variant().label);
     row.psnr_db = *std::min_element(psnrs.begin(), psnrs.end());
     row.note = fmt::format("PSNR at {}² against the float64 reference at {}², box-filtered",
                            common, largest);
@@ -544,6 +581,23 @@ absl::Status Report::speed_against_error(const LocalCluster& cluster, const v1::
   return absl::OkStatus();
 }
 
+absl::StatusOr<v1::SceneInfo> Report::add_error_row(const LocalCluster& cluster,
+                                                    const std::string& scene,
+                                                    const std::string& knob,
+                                                    const std::string& value,
+                                                    const std::string& note) {
+  absl::StatusOr<v1::SceneInfo> info = open(cluster, scene);
+  if (!info.ok()) return info.status();
+  absl::StatusOr<ErrorRow> row =
+      errors(cluster, *info, plan_.sweep_size, default_variant().settings);
+  if (!row.ok()) return row.status();
+  row->knob = knob;
+  row->value = value;
+  row->note = note;
+  error_rows_.push_back(*std::move(row));
+  return info;
+}
+
 absl::Status Report::run() {
   if (absl::Status prepared = prepare_scenes(); !prepared.ok()) return prepared;
   const std::uint32_t most = plan_.workers.back();
@@ -562,19 +616,14 @@ absl::Status Report::run() {
         spdlog::info("{} does not fit {} workers: {}", spec.name, n, std::string(info.status().message()));
         continue;
       }
-      std::uint64_t gpu_bytes = 0;
       double load_ms = 0.0;
-      for (const v1::CellInfo& cell : info->cells()) {
-        gpu_bytes = std::max(gpu_bytes, cell.gpu_bytes());
-        load_ms = std::max(load_ms, cell.load_ms());
-      }
-      fit.max_gpu_bytes[n] = gpu_bytes;
+      for (const v1::CellInfo& cell : info->cells()) load_ms = std::max(load_ms, cell.load_ms());
+      fit.max_gpu_bytes[n] = largest_cell_bytes(*info);
       fit.load_ms[n] = load_ms;
       std::vector<std::uint32_t> sizes = {plan_.sweep_size};
       if (n == most) sizes = plan_.sizes;
       for (std::uint32_t size : sizes) {
-        if (absl::Status s = time_orbit(**cluster, *info, n, size, base, "default", plan_.views);
-            !s.ok()) {
+        if (absl::Status s = time_orbit(**cluster, *info, n, size, base, plan_.views); !s.ok()) {
           return s;
         }
       }
@@ -591,8 +640,7 @@ absl::Status Report::run() {
             variant(v1::TRAVERSAL_EACD, v1::SCHEDULE_MULTI_PASS, v1::STRATEGY_RAY_PASSING, true));
       }
       for (const Variant& v : variants) {
-        if (absl::Status s =
-                time_orbit(**cluster, *info, n, plan_.sweep_size, v, "default", plan_.views);
+        if (absl::Status s = time_orbit(**cluster, *info, n, plan_.sweep_size, v, plan_.views);
             !s.ok()) {
           return s;
         }
@@ -603,14 +651,9 @@ absl::Status Report::run() {
     }
     // Re-based (the default) on the far bunny, at the most workers.
     if (n == most) {
-      absl::StatusOr<v1::SceneInfo> far = open(**cluster, "bunny_far_double");
+      absl::StatusOr<v1::SceneInfo> far =
+          add_error_row(**cluster, "bunny_far_double", "coordinates", "re-based", kFarNote);
       if (!far.ok()) return far.status();
-      absl::StatusOr<ErrorRow> row = errors(**cluster, *far, plan_.sweep_size, base.settings);
-      if (!row.ok()) return row.status();
-      row->knob = "coordinates";
-      row->value = "re-based";
-      row->note = "bunny_far_double (+1e5 on every axis)";
-      error_rows_.push_back(*row);
     }
   }
   // Grid density and float (world) coordinates need clusters of their own.
@@ -624,30 +667,21 @@ absl::Status Report::run() {
         start_cluster(n, plan_.primary, {"--grid-density", fmt::format("{}", density)},
                       fmt::format("density_{}", density));
     if (!cluster.ok()) return cluster.status();
-    absl::StatusOr<v1::SceneInfo> info = open(**cluster, plan_.primary);
+    absl::StatusOr<v1::SceneInfo> info =
+        add_error_row(**cluster, plan_.primary, "grid density",
+                      fmt::format("{}{}", density, is_default ? " (default)" : ""), "");
     if (!info.ok()) return info.status();
-    absl::StatusOr<ErrorRow> row = errors(**cluster, *info, plan_.sweep_size, base.settings);
-    if (!row.ok()) return row.status();
-    std::uint64_t gpu_bytes = 0;
-    for (const v1::CellInfo& cell : info->cells()) gpu_bytes = std::max(gpu_bytes, cell.gpu_bytes());
-    row->knob = "grid density";
-    row->value = fmt::format("{}{}", density, is_default ? " (default)" : "");
-    row->note = fmt::format("{:.1f} MiB GPU memory on the largest worker",
-                            static_cast<double>(gpu_bytes) / (1 << 20));
-    error_rows_.push_back(*row);
+    error_rows_.back().note =
+        fmt::format("{:.1f} MiB GPU memory on the largest worker",
+                    static_cast<double>(largest_cell_bytes(*info)) / (1 << 20));
   }
   {
     absl::StatusOr<std::unique_ptr<LocalCluster>> cluster =
         start_cluster(n, "bunny_far_double", {"--no-rebase"}, "no_rebase");
     if (!cluster.ok()) return cluster.status();
-    absl::StatusOr<v1::SceneInfo> info = open(**cluster, "bunny_far_double");
+    absl::StatusOr<v1::SceneInfo> info = add_error_row(**cluster, "bunny_far_double", "coordinates",
+                                                       "float (world origin)", kFarNote);
     if (!info.ok()) return info.status();
-    absl::StatusOr<ErrorRow> row = errors(**cluster, *info, plan_.sweep_size, base.settings);
-    if (!row.ok()) return row.status();
-    row->knob = "coordinates";
-    row->value = "float (world origin)";
-    row->note = "bunny_far_double (+1e5 on every axis)";
-    error_rows_.push_back(*row);
   }
   if (absl::Status s = write_tables(); !s.ok()) return s;
   return write_markdown(device_);
@@ -671,8 +705,7 @@ absl::Status Report::write_tables() const {
     out << "scene,triangles,vertices,fewest_workers_256mib,thesis_workers,workers,"
            "max_gpu_mib,load_ms\n";
     for (const SceneFit& f : fits_) {
-      const SceneSpec& spec = *std::find_if(plan_.scenes.begin(), plan_.scenes.end(),
-                                            [&](const SceneSpec& s) { return s.name == f.scene; });
+      const SceneSpec& spec = spec_of(f.scene);
       for (std::uint32_t n : plan_.workers) {
         const auto it = f.max_gpu_bytes.find(n);
         out << fmt::format("{},{},{},{},{},{},{},{}\n", f.scene, f.triangles, f.vertices,
@@ -784,8 +817,7 @@ absl::Status Report::write_markdown(const std::string& device) const {
   for (std::size_t i = 0; i < p.workers.size(); ++i) add("---|");
   add("---|---|\n");
   for (const SceneFit& f : fits_) {
-    const SceneSpec& spec = *std::find_if(p.scenes.begin(), p.scenes.end(),
-                                          [&](const SceneSpec& s) { return s.name == f.scene; });
+    const SceneSpec& spec = spec_of(f.scene);
     add(fmt::format("| {} | {} | {} |", f.scene, spec.stands_for, f.triangles));
     for (std::uint32_t n : p.workers) {
       const auto it = f.max_gpu_bytes.find(n);
@@ -806,12 +838,9 @@ absl::Status Report::write_markdown(const std::string& device) const {
   for (const SceneSpec& spec : p.scenes) {
     for (std::uint32_t size : p.sizes) {
       std::vector<double> ms, trip;
-      for (const ViewTiming& t : timings_) {
-        if (t.scene == spec.name && t.workers == most && t.size == size &&
-            t.variant == base.label && t.cluster == "default") {
-          ms.push_back(t.stats.cluster_ms());
-          trip.push_back(t.roundtrip_ms);
-        }
+      for (const ViewTiming* t : timings_of(spec.name, most, size, base.label)) {
+        ms.push_back(t->stats.cluster_ms());
+        trip.push_back(t->roundtrip_ms);
       }
       if (ms.empty()) continue;
       add(fmt::format("| {} | {}² | {:.1f} | {:.1f} | {:.1f} | {:.1f} |\n", spec.name, size,
@@ -837,15 +866,12 @@ absl::Status Report::write_markdown(const std::string& device) const {
     std::uint32_t baseline_n = 0;
     for (std::uint32_t n : p.workers) {
       std::vector<double> busy, imbalance;
-      for (const ViewTiming& t : timings_) {
-        if (t.scene == spec.name && t.workers == n && t.size == p.sweep_size &&
-            t.variant == base.label && t.cluster == "default") {
-          busy.push_back(t.stats.mean_busy_ms());
-          imbalance.push_back(t.stats.imbalance());
-        }
+      for (const ViewTiming* t : timings_of(spec.name, n, p.sweep_size, base.label)) {
+        busy.push_back(t->stats.mean_busy_ms());
+        imbalance.push_back(t->stats.imbalance());
       }
       if (busy.empty()) continue;
-      const double ms = median_cluster_ms(spec.name, n, p.sweep_size, base.label, "default");
+      const double ms = median_cluster_ms(spec.name, n, p.sweep_size, base.label);
       if (baseline_n == 0) {
         baseline = ms;
         baseline_n = n;
@@ -870,16 +896,12 @@ absl::Status Report::write_markdown(const std::string& device) const {
     std::map<std::uint32_t, std::array<double, 8>> sums;
     double composite = 0.0, encode = 0.0, transport = 0.0;
     int frames = 0;
-    for (const ViewTiming& t : timings_) {
-      if (t.scene != p.primary || t.workers != most || t.size != p.sweep_size ||
-          t.variant != base.label || t.cluster != "default") {
-        continue;
-      }
+    for (const ViewTiming* t : timings_of(p.primary, most, p.sweep_size, base.label)) {
       ++frames;
-      composite += t.stats.composite_ms();
-      encode += t.stats.encode_ms();
-      transport += t.roundtrip_ms - t.stats.server_ms();
-      for (const v1::RankStats& r : t.stats.ranks()) {
+      composite += t->stats.composite_ms();
+      encode += t->stats.encode_ms();
+      transport += t->roundtrip_ms - t->stats.server_ms();
+      for (const v1::RankStats& r : t->stats.ranks()) {
         auto& s = sums[r.rank()];
         s[0] += r.cast_ms();
         s[1] += r.routing_ms();
@@ -913,7 +935,7 @@ absl::Status Report::write_markdown(const std::string& device) const {
   add("\n");
   std::vector<std::string> labels;
   for (const ViewTiming& t : timings_) {
-    if (t.scene == p.primary && t.size == p.sweep_size && t.cluster == "default" &&
+    if (t.scene == p.primary && t.size == p.sweep_size &&
         std::find(labels.begin(), labels.end(), t.variant) == labels.end()) {
       labels.push_back(t.variant);
     }
@@ -921,7 +943,7 @@ absl::Status Report::write_markdown(const std::string& device) const {
   for (const std::string& label : labels) {
     add(fmt::format("| {} |", label));
     for (std::uint32_t n : p.workers) {
-      const double ms = median_cluster_ms(p.primary, n, p.sweep_size, label, "default");
+      const double ms = median_cluster_ms(p.primary, n, p.sweep_size, label);
       add(ms > 0.0 ? fmt::format(" {:.1f} |", ms) : std::string(" — |"));
     }
     add("\n");
@@ -936,14 +958,11 @@ absl::Status Report::write_markdown(const std::string& device) const {
     std::vector<double> values;
     std::uint32_t worst_view = 0;
     double worst = 0.0;
-    for (const ViewTiming& t : timings_) {
-      if (t.scene == spec.name && t.workers == most && t.size == p.sweep_size &&
-          t.variant == base.label && t.cluster == "default") {
-        values.push_back(t.stats.imbalance());
-        if (t.stats.imbalance() > worst) {
-          worst = t.stats.imbalance();
-          worst_view = t.view;
-        }
+    for (const ViewTiming* t : timings_of(spec.name, most, p.sweep_size, base.label)) {
+      values.push_back(t->stats.imbalance());
+      if (t->stats.imbalance() > worst) {
+        worst = t->stats.imbalance();
+        worst_view = t->view;
       }
     }
     if (values.empty()) continue;

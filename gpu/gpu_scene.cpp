@@ -51,7 +51,7 @@ struct PendingBuffer {
   int binding;  // SC_SSBO_*, SC_TEXTURE_* for a buffer texture, or -1 for a map (per traversal)
   scene::Traversal traversal = scene::Traversal::kDda;
   std::vector<std::uint32_t> words;  // every buffer is 32-bit scalars (see layout.h)
-  GLenum texel_format = 0;           // GL_RGB32F: the texels of a buffer texture
+  GLenum texel_format = 0;           // GL_RGB32F, GL_R32UI, ...: the texels of a buffer texture
   std::uint32_t texel_words = 1;     // 32-bit words per texel
 
   // GL refuses zero-sized storage; an empty array still takes one word.
@@ -257,7 +257,7 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
       sort_pair(0, 1);
       std::copy(tri.begin(), tri.end(), corners.begin() + static_cast<std::ptrdiff_t>(3 * t));
     }
-    pending.push_back({"triangles", SC_SSBO_TRIANGLES, {}, std::move(corners)});
+    pending.push_back({"triangles", SC_TEXTURE_TRIANGLES, {}, std::move(corners), GL_RGB32UI, 3});
   }
   if (scene->triangle_ids_) {
     pending.push_back({"triangle ids", SC_SSBO_TRIANGLE_IDS, {},
@@ -302,7 +302,8 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
     const scene::EmptySpaceMap map = scene::build_empty_space_map(grid, t, grid_options.threads);
     pending.push_back({map_name(t), -1, t, bytes_as_words(map.values)});
   }
-  pending.push_back({"grid cell offsets", SC_SSBO_CELL_OFFSETS, {}, std::move(grid.cell_offsets)});
+  pending.push_back(
+      {"grid cell offsets", SC_TEXTURE_CELL_OFFSETS, {}, std::move(grid.cell_offsets), GL_R32UI, 1});
   pending.push_back(
       {"grid cell lists", SC_SSBO_CELL_TRIANGLES, {}, std::move(grid.cell_triangles)});
   scene->build_ms_ = milliseconds_since(build_start);
@@ -314,7 +315,8 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
     scene->allocations_.push_back({p.name, p.bytes()});
     total += p.bytes();
     if (p.bytes() > largest->bytes()) largest = &p;
-    if (p.bytes() > static_cast<std::uint64_t>(device.max_shader_storage_block_size)) {
+    if (p.texel_format == 0 &&
+        p.bytes() > static_cast<std::uint64_t>(device.max_shader_storage_block_size)) {
       return absl::ResourceExhaustedError(fmt::format(
           "the {} ({}) exceed the largest shader storage block of {} ({})", p.name,
           format_bytes(p.bytes()), device.renderer,

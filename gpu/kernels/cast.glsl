@@ -33,7 +33,7 @@ bool cast_begin(uvec2 pixel, bool resume, out CastRay ray_cast) {
 // the ray's interval, or `best` is final.
 bool cast_visit_cell(CastRay ray_cast, inout Hit best) {
   uint cell = walk_cell_index();
-  if (cell_offsets[cell] != cell_offsets[cell + 1u]) {
+  if (cell_offset(cell) != cell_offset(cell + 1u)) {
     intersect_cell(ray_cast.ray, ray_cast.sheared, cell, best);
     // Nothing in a later cell can be nearer, or tie: a triangle whose float t is at most
     // best.t has its exact hit at most a rounding error later, so within `margin` of this

@@ -235,32 +235,56 @@ Hit no_hit() { return Hit(infinity(), 0xFFFFFFFFu, 0u, vec3(0.0)); }
 // cell (the caller stops only once best.t <= the cell's t_exit), and a hit whose float t lands
 // a rounding error outside the one cell listing it is still found. The grid cells only order
 // the search; the nearest acceptable hit among the visited cells is the answer.
+// Keeps hit (t, triangle) in `best` if it is acceptable and nearer, or as near with a lower id:
+// a total order, so the order triangles are tested in does not matter.
+void keep_nearest(PrimaryRay ray, float t, uint triangle, vec3 weights, inout Hit best) {
+  if (!(ray.t_min_excluded ? t > ray.t_min : t >= ray.t_min) || !(t <= ray.t_max)) return;
+  uint id = triangle_id(triangle);
+  if (!(t < best.t || (t == best.t && id < best.id))) return;
+  // t_min = 0, exclusive, as in the reference: a triangle through the eye is not seen.
+  if (ray.eye_in_scene && !(ray.t_base + double(t) > 0.0LF)) return;
+  best = Hit(t, id, triangle, weights);
+}
+
 void intersect_cell(PrimaryRay ray, ShearedRay sheared, uint cell, inout Hit best) {
   float ray_scale = abs(ray.origin.x) + abs(ray.origin.y) + abs(ray.origin.z);
-  uint end = cell_offsets[cell + 1u];
-  for (uint i = cell_offsets[cell]; i < end; ++i) {
+  uint begin = cell_offset(cell);
+  uint end = cell_offset(cell + 1u);
+  bool uncertain = false;
+  for (uint i = begin; i < end; ++i) {
     uint triangle = cell_triangles[i];
     uvec3 corners = triangle_corners(triangle);
-    vec3 a = vertex_position(corners.x);
-    vec3 b = vertex_position(corners.y);
-    vec3 c = vertex_position(corners.z);
     float t;
     vec3 weights;
-    int result = intersect_triangle(sheared, ray_scale, a, b, c, t, weights);
-    if (result == kUncertain) {
+    int result = intersect_triangle(sheared, ray_scale, vertex_position(corners.x),
+                                    vertex_position(corners.y), vertex_position(corners.z), t,
+                                    weights);
+    uncertain = uncertain || result == kUncertain;
+    if (result == kHit) keep_nearest(ray, t, triangle, weights, best);
+  }
+  // The triangles float could not decide, in a loop of their own: llvmpipe runs every branch
+  // of a loop body for all lanes, so the double test inside the loop above would cost every
+  // triangle of every cell; here it costs a cell one pass, and only the rare rays with an
+  // uncertain triangle loop over the cell again.
+  if (uncertain) {
+    // Formed here, not per ray: three double divisions.
+    ExactRay exact = exact_ray(frame.eye.xyz, ray.exact_direction);
+    for (uint i = begin; i < end; ++i) {
+      uint triangle = cell_triangles[i];
+      uvec3 corners = triangle_corners(triangle);
+      vec3 a = vertex_position(corners.x);
+      vec3 b = vertex_position(corners.y);
+      vec3 c = vertex_position(corners.z);
+      float t;
+      vec3 weights;
+      if (intersect_triangle(sheared, ray_scale, a, b, c, t, weights) != kUncertain) continue;
       double exact_t;
-      // Formed here, not per ray: few rays ever need it (three double divisions).
-      ExactRay exact = exact_ray(frame.eye.xyz, ray.exact_direction);
-      result = intersect_triangle_exact(exact, dvec3(a), dvec3(b), dvec3(c), exact_t, weights);
-      t = float(exact_t - ray.t_base);
+      if (intersect_triangle_exact(exact, dvec3(a), dvec3(b), dvec3(c), exact_t, weights) !=
+          kHit) {
+        continue;
+      }
+      keep_nearest(ray, float(exact_t - ray.t_base), triangle, weights, best);
     }
-    if (result != kHit) continue;
-    if (!(ray.t_min_excluded ? t > ray.t_min : t >= ray.t_min) || !(t <= ray.t_max)) continue;
-    uint id = triangle_id(triangle);
-    if (!(t < best.t || (t == best.t && id < best.id))) continue;
-    // t_min = 0, exclusive, as in the reference: a triangle through the eye is not seen.
-    if (ray.eye_in_scene && !(ray.t_base + double(t) > 0.0LF)) continue;
-    best = Hit(t, id, triangle, weights);
   }
 }
 

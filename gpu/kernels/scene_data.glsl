@@ -2,7 +2,7 @@
 // compiled in only where the scene has them: SC_HAS_TRIANGLE_IDS, SC_HAS_NORMALS, SC_HAS_COLORS.
 
 layout(binding = SC_TEXTURE_POSITIONS) uniform samplerBuffer positions;
-layout(std430, binding = SC_SSBO_TRIANGLES) readonly buffer Triangles { uint triangles[]; };
+layout(binding = SC_TEXTURE_TRIANGLES) uniform usamplerBuffer triangles;  // see cell_offsets
 #ifdef SC_HAS_TRIANGLE_IDS
 layout(std430, binding = SC_SSBO_TRIANGLE_IDS) readonly buffer TriangleIds { uint triangle_ids[]; };
 #endif
@@ -12,7 +12,11 @@ layout(std430, binding = SC_SSBO_NORMALS) readonly buffer Normals { float normal
 #ifdef SC_HAS_COLORS
 layout(std430, binding = SC_SSBO_COLORS) readonly buffer Colors { uint colors[]; };
 #endif
-layout(std430, binding = SC_SSBO_CELL_OFFSETS) readonly buffer CellOffsets { uint cell_offsets[]; };
+// The offsets are read twice a cell and the corners once a triangle, where a buffer texture's
+// fetch beats llvmpipe's bounds-checked SSBO gather (the 0.94M-triangle bunny's 1024^2 frame:
+// offsets 7 %, corners 13 % faster). The lists, planes and maps are not: moved to textures,
+// the lists and the maps changed nothing and the planes were 25 % slower.
+layout(binding = SC_TEXTURE_CELL_OFFSETS) uniform usamplerBuffer cell_offsets;
 layout(std430, binding = SC_SSBO_CELL_TRIANGLES) readonly buffer CellTriangles {
   uint cell_triangles[];
 };
@@ -32,7 +36,7 @@ vec3 vertex_position(uint v) {
 
 // The corners of local triangle t, lexicographically ordered by position (see intersect.glsl).
 uvec3 triangle_corners(uint t) {
-  return uvec3(triangles[3u * t], triangles[3u * t + 1u], triangles[3u * t + 2u]);
+  return texelFetch(triangles, int(t)).xyz;
 }
 
 uint triangle_id(uint t) {
@@ -42,6 +46,9 @@ uint triangle_id(uint t) {
   return t;
 #endif
 }
+
+// Cell c's list is cell_triangles[cell_offset(c) .. cell_offset(c + 1)).
+uint cell_offset(uint c) { return texelFetch(cell_offsets, int(c)).x; }
 
 // Byte i of the empty-space map (scene/empty_space.h's layouts are byte arrays).
 #if SC_TRAVERSAL != SC_TRAVERSAL_DDA

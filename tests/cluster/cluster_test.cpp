@@ -228,24 +228,31 @@ TEST(Cluster, AWorkerFailureIsReportedNotHung) {
 }
 
 // A worker killed mid-job: mpiexec ends every rank and exits non-zero, within the timeout.
+// Only this job's worker is killed: ctest runs other cluster jobs beside it, so the victim is
+// found under the mpiexec whose command line names this test's own output directory.
 TEST(Cluster, AWorkerThatDiesEndsTheJob) {
-  std::thread killer([] {
+  const std::string out = scratch("worker_dies").string();
+  // The shell and mpiexec name `out`; mpiexec's proxy is their grandchild-or-child, and the
+  // ranks are the proxy's children.
+  const std::string job = fmt::format("pgrep -d, -f 'mpiexec.*{}'", out);
+  const std::string proxies = fmt::format("pgrep -d, -P \"$({})\"", job);
+  const std::string workers =
+      fmt::format("-P \"$({})\" -f '^{}'", proxies, SHARDCAST_WORKER);
+  std::thread killer([&] {
     for (int tries = 0; tries < 300; ++tries) {
       std::this_thread::sleep_for(std::chrono::milliseconds(100));
       // Kill once the workers have started their frames (loaded, GL up).
-      // Matches the worker processes alone, not the shell and mpiexec naming them.
-      const std::string pattern = fmt::format("'^{}'", SHARDCAST_WORKER);
-      if (std::system(fmt::format("pgrep -f {} >/dev/null 2>&1", pattern).c_str()) == 0) {
+      if (std::system(fmt::format("pgrep {} >/dev/null 2>&1", workers).c_str()) == 0) {
         std::this_thread::sleep_for(std::chrono::seconds(2));
-        EXPECT_EQ(std::system(fmt::format("pkill -9 -n -f {}", pattern).c_str()), 0);
+        EXPECT_EQ(std::system(fmt::format("pkill -9 -n {}", workers).c_str()), 0);
         return;
       }
     }
   });
   const auto start = std::chrono::steady_clock::now();
   const JobRun r = cluster(2, fmt::format("--batch {} --orbit --width 1024 --height 1024 "
-                                       "--schedule multipass",
-                                       (kScenesDir / "bunny.ply").string()),
+                                       "--schedule multipass --out {}",
+                                       (kScenesDir / "bunny.ply").string(), out),
                         120);
   killer.join();
   EXPECT_NE(r.exit_code, 0) << r.err;

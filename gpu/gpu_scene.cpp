@@ -103,7 +103,8 @@ std::uint64_t estimate_upload_bytes(std::uint64_t triangles, std::uint64_t verti
   std::uint64_t per_cell = 4;  // the offsets
   for (scene::Traversal t : traversals) per_cell += scene::EmptySpaceMap::bytes_per_cell(t);
   const std::uint64_t planes = 3 * 4 * (static_cast<std::uint64_t>(std::cbrt(cells)) + 2);
-  return 12 * vertices + (12 + 4 + 2 * 4) * triangles + per_cell * (cells + 1) + planes;
+  // A vertex texel, a triangle texel (corners and id) and about two list entries a triangle.
+  return 16 * vertices + (16 + 2 * 4) * triangles + per_cell * (cells + 1) + planes;
 }
 
 double hit_tolerance(const scene::Bounds3d& scene_box) {
@@ -126,7 +127,7 @@ bool GpuScene::supports(scene::Traversal traversal) const {
 }
 
 KernelVariant GpuScene::variant(scene::Traversal traversal) const {
-  return KernelVariant{traversal, triangle_ids_, normals_, colors_};
+  return KernelVariant{traversal, normals_, colors_};
 }
 
 void GpuScene::bind(scene::Traversal traversal) const {
@@ -173,7 +174,6 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
   }
   scene->origin_ = options.origin.value_or(rebasing_origin(scene->scene_box_));
   const glm::dvec3 origin = scene->origin_;
-  scene->triangle_ids_ = !mesh.triangle_ids.empty();
   scene->normals_ = mesh.has_normals();
   scene->colors_ = mesh.has_colors();
   scene->traversals_ = options.traversals.empty() ? std::vector{scene::Traversal::kDda}
@@ -239,10 +239,15 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
   scene->grid_references_ = grid.reference_count();
 
   std::vector<PendingBuffer> pending;
-  pending.push_back({"positions", SC_TEXTURE_POSITIONS, {},
-                     as_words(std::span<const glm::vec3>(positions)), GL_RGB32F, 3});
   {
-    std::vector<std::uint32_t> corners(3 * mesh.triangle_count());
+    std::vector<glm::vec4> texels(positions.size());
+    for (std::size_t v = 0; v < positions.size(); ++v) texels[v] = glm::vec4(positions[v], 0.0f);
+    pending.push_back({"positions", SC_TEXTURE_POSITIONS, {},
+                       as_words(std::span<const glm::vec4>(texels)), GL_RGBA32F, 4});
+  }
+  {
+    // Corners and id, one texel a triangle: the triangle loop reads both.
+    std::vector<std::uint32_t> texels(4 * mesh.triangle_count());
     for (std::size_t t = 0; t < mesh.triangle_count(); ++t) {
       std::array<std::uint32_t, 3> tri = {mesh.triangles[t].x, mesh.triangles[t].y,
                                           mesh.triangles[t].z};
@@ -255,13 +260,10 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
       sort_pair(0, 1);
       sort_pair(1, 2);
       sort_pair(0, 1);
-      std::copy(tri.begin(), tri.end(), corners.begin() + static_cast<std::ptrdiff_t>(3 * t));
+      std::copy(tri.begin(), tri.end(), texels.begin() + static_cast<std::ptrdiff_t>(4 * t));
+      texels[4 * t + 3] = mesh.id_of(t);
     }
-    pending.push_back({"triangles", SC_TEXTURE_TRIANGLES, {}, std::move(corners), GL_RGB32UI, 3});
-  }
-  if (scene->triangle_ids_) {
-    pending.push_back({"triangle ids", SC_SSBO_TRIANGLE_IDS, {},
-                       as_words(std::span<const scene::TriangleId>(mesh.triangle_ids))});
+    pending.push_back({"triangles", SC_TEXTURE_TRIANGLES, {}, std::move(texels), GL_RGBA32UI, 4});
   }
   if (scene->normals_) {
     pending.push_back({"normals", SC_SSBO_NORMALS, {},

@@ -121,7 +121,6 @@ class GpuScene {
   glm::vec3 grid_hi_{0.0f};
   glm::ivec3 grid_resolution_{1};
   std::size_t grid_references_ = 0;
-  bool triangle_ids_ = false;
   bool normals_ = false;
   bool colors_ = false;
   std::vector<Buffer> common_buffers_;  // everything but the maps

@@ -56,7 +56,6 @@ std::string preamble(KernelEntry entry, const KernelVariant& variant) {
     text += fmt::format("#define SC_STAGE {}\n", stage_of(entry));
   }
   text += fmt::format("#define SC_TRAVERSAL {}\n", static_cast<int>(variant.traversal));
-  if (variant.triangle_ids) text += "#define SC_HAS_TRIANGLE_IDS 1\n";
   if (variant.normals) text += "#define SC_HAS_NORMALS 1\n";
   if (variant.colors) text += "#define SC_HAS_COLORS 1\n";
   return text;
@@ -130,7 +129,6 @@ absl::StatusOr<GlShader> compile(GLenum stage, std::string_view stage_name,
 
 std::string to_string(const KernelVariant& variant) {
   std::string name(scene::to_string(variant.traversal));
-  if (variant.triangle_ids) name += "+ids";
   if (variant.normals) name += "+normals";
   if (variant.colors) name += "+colors";
   return name;

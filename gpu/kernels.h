@@ -20,13 +20,12 @@ namespace shardcast::gpu {
 
 struct KernelVariant {
   scene::Traversal traversal = scene::Traversal::kDda;
-  bool triangle_ids = false;  // the scene's ids are not the identity
   bool normals = false;
   bool colors = false;
 
   friend auto operator<=>(const KernelVariant&, const KernelVariant&) = default;
 };
-std::string to_string(const KernelVariant& variant);  // "eacd+ids+normals"
+std::string to_string(const KernelVariant& variant);  // "eacd+normals"
 
 // The entry points: the single-pass kernel and the multi-pass schedule's stage kernels (the
 // thesis's ray generator, traverser with intersector, the state advance, shader), all built

@@ -237,9 +237,8 @@ Hit no_hit() { return Hit(infinity(), 0xFFFFFFFFu, 0u, vec3(0.0)); }
 // the search; the nearest acceptable hit among the visited cells is the answer.
 // Keeps hit (t, triangle) in `best` if it is acceptable and nearer, or as near with a lower id:
 // a total order, so the order triangles are tested in does not matter.
-void keep_nearest(PrimaryRay ray, float t, uint triangle, vec3 weights, inout Hit best) {
+void keep_nearest(PrimaryRay ray, float t, uint triangle, uint id, vec3 weights, inout Hit best) {
   if (!(ray.t_min_excluded ? t > ray.t_min : t >= ray.t_min) || !(t <= ray.t_max)) return;
-  uint id = triangle_id(triangle);
   if (!(t < best.t || (t == best.t && id < best.id))) return;
   // t_min = 0, exclusive, as in the reference: a triangle through the eye is not seen.
   if (ray.eye_in_scene && !(ray.t_base + double(t) > 0.0LF)) return;
@@ -253,14 +252,14 @@ void intersect_cell(PrimaryRay ray, ShearedRay sheared, uint cell, inout Hit bes
   bool uncertain = false;
   for (uint i = begin; i < end; ++i) {
     uint triangle = cell_triangles[i];
-    uvec3 corners = triangle_corners(triangle);
+    uvec4 texel = triangle_texel(triangle);
     float t;
     vec3 weights;
-    int result = intersect_triangle(sheared, ray_scale, vertex_position(corners.x),
-                                    vertex_position(corners.y), vertex_position(corners.z), t,
+    int result = intersect_triangle(sheared, ray_scale, vertex_position(texel.x),
+                                    vertex_position(texel.y), vertex_position(texel.z), t,
                                     weights);
     uncertain = uncertain || result == kUncertain;
-    if (result == kHit) keep_nearest(ray, t, triangle, weights, best);
+    if (result == kHit) keep_nearest(ray, t, triangle, texel.w, weights, best);
   }
   // The triangles float could not decide, in a loop of their own: llvmpipe runs every branch
   // of a loop body for all lanes, so the double test inside the loop above would cost every
@@ -271,10 +270,10 @@ void intersect_cell(PrimaryRay ray, ShearedRay sheared, uint cell, inout Hit bes
     ExactRay exact = exact_ray(frame.eye.xyz, ray.exact_direction);
     for (uint i = begin; i < end; ++i) {
       uint triangle = cell_triangles[i];
-      uvec3 corners = triangle_corners(triangle);
-      vec3 a = vertex_position(corners.x);
-      vec3 b = vertex_position(corners.y);
-      vec3 c = vertex_position(corners.z);
+      uvec4 texel = triangle_texel(triangle);
+      vec3 a = vertex_position(texel.x);
+      vec3 b = vertex_position(texel.y);
+      vec3 c = vertex_position(texel.z);
       float t;
       vec3 weights;
       if (intersect_triangle(sheared, ray_scale, a, b, c, t, weights) != kUncertain) continue;
@@ -283,7 +282,7 @@ void intersect_cell(PrimaryRay ray, ShearedRay sheared, uint cell, inout Hit bes
           kHit) {
         continue;
       }
-      keep_nearest(ray, float(exact_t - ray.t_base), triangle, weights, best);
+      keep_nearest(ray, float(exact_t - ray.t_base), triangle, texel.w, weights, best);
     }
   }
 }

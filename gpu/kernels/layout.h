@@ -5,11 +5,12 @@
 //
 // Buffers are SSBOs (std430) of 32-bit scalars, never vec3 arrays (std430 pads a vec3 array
 // to 16 bytes per element). The arrays the triangle loop and the walk read most are the
-// exception: buffer textures over the same packed words, because llvmpipe turns each scalar
+// exception: buffer textures of four-component texels, because llvmpipe turns each scalar
 // SSBO read into its own bounds-checked gather, where one texel fetch reads a vertex or a
-// triangle's three corners (measured on the 0.94M-triangle bunny's 1024^2 frame: positions
-// 530 -> 403 ms, corners 13 % and cell offsets 7 % faster; see gpu/kernels/scene_data.glsl
-// for the arrays that stayed SSBOs).
+// triangle's corners and id, and a 16-byte texel is fetched faster than a 12-byte one
+// (measured on the 0.94M-triangle bunny's 1024^2 frame: positions as RGB32F 530 -> 403 ms;
+// corners 13 % and cell offsets 7 % faster as textures, then 14 % more as RGBA; see
+// gpu/kernels/scene_data.glsl for the arrays that stayed SSBOs).
 #ifdef __cplusplus
 #pragma once
 #include <cstddef>
@@ -39,14 +40,13 @@ using ivec4 = glm::ivec4;
 #define SC_UBO_FRAME 0
 
 // Shader storage bindings. Attribute buffers exist only where the scene has the attribute.
-#define SC_SSBO_TRIANGLE_IDS 2    // uint global id per triangle (only when not the identity)
 #define SC_SSBO_NORMALS 3         // float nx, ny, nz per vertex
 #define SC_SSBO_COLORS 4          // uint RGBA8 (alpha unused) per vertex
 #define SC_SSBO_CELL_TRIANGLES 6  // uint local triangle indices (the grid's CSR lists)
 #define SC_SSBO_PLANES 7          // float grid planes: x's n_x + 1, then y's, then z's
 #define SC_SSBO_EMPTY_SPACE 8     // the traversal's map, bytes packed little-endian into uints
 #define SC_SSBO_CELLS 9           // dvec4 lo, hi per cluster cell, re-based (ray passing)
-#define SC_SSBO_COUNT 10          // binding points 0 .. 9 (0, 1 and 5 are unused)
+#define SC_SSBO_COUNT 10          // binding points 0 .. 9 (0, 1, 2 and 5 are unused)
 
 // Which part of its ray a cast traces (FrameBlock.cast_window.x; gpu/kernels/ray.glsl):
 //  - the whole ray: one worker holds the whole scene (shardcast-render);
@@ -82,8 +82,8 @@ using ivec4 = glm::ivec4;
 #define SC_TEXTURE_WALK_CELLS 0    // RGBA32UI: cell xyz (x = SC_WALK_OVER: over), best triangle
 #define SC_TEXTURE_WALK_HITS 1     // RGBA32F: best t, best weights
 #define SC_TEXTURE_RAY_SOURCES 2   // R16UI: per pixel, SC_RAY_* (ray passing and sort-last)
-#define SC_TEXTURE_POSITIONS 3     // RGB32F buffer texture: x, y, z per vertex, re-based
-#define SC_TEXTURE_TRIANGLES 4     // RGB32UI buffer texture: corners a, b, c in canonical order
+#define SC_TEXTURE_POSITIONS 3     // RGBA32F buffer texture: x, y, z per vertex, re-based; w 0
+#define SC_TEXTURE_TRIANGLES 4     // RGBA32UI buffer texture: corners a, b, c (canonical order), id
 #define SC_TEXTURE_CELL_OFFSETS 5  // R32UI buffer texture: cells + 1 (the grid's CSR offsets)
 #define SC_WALK_OVER 0xFFFFFFFFu
 #define SC_NO_TRIANGLE 0xFFFFFFFFu

@@ -1,11 +1,8 @@
 // The scene as the kernels read it (gpu/gpu_scene.h uploads it). Optional attributes are
-// compiled in only where the scene has them: SC_HAS_TRIANGLE_IDS, SC_HAS_NORMALS, SC_HAS_COLORS.
+// compiled in only where the scene has them: SC_HAS_NORMALS, SC_HAS_COLORS.
 
 layout(binding = SC_TEXTURE_POSITIONS) uniform samplerBuffer positions;
 layout(binding = SC_TEXTURE_TRIANGLES) uniform usamplerBuffer triangles;  // see cell_offsets
-#ifdef SC_HAS_TRIANGLE_IDS
-layout(std430, binding = SC_SSBO_TRIANGLE_IDS) readonly buffer TriangleIds { uint triangle_ids[]; };
-#endif
 #ifdef SC_HAS_NORMALS
 layout(std430, binding = SC_SSBO_NORMALS) readonly buffer Normals { float normals[]; };
 #endif
@@ -34,18 +31,11 @@ vec3 vertex_position(uint v) {
   return texelFetch(positions, int(v)).xyz;
 }
 
-// The corners of local triangle t, lexicographically ordered by position (see intersect.glsl).
-uvec3 triangle_corners(uint t) {
-  return texelFetch(triangles, int(t)).xyz;
-}
-
-uint triangle_id(uint t) {
-#ifdef SC_HAS_TRIANGLE_IDS
-  return triangle_ids[t];
-#else
-  return t;
-#endif
-}
+// Local triangle t: its corners, lexicographically ordered by position (see intersect.glsl),
+// and its global id.
+uvec4 triangle_texel(uint t) { return texelFetch(triangles, int(t)); }
+uvec3 triangle_corners(uint t) { return triangle_texel(t).xyz; }
+uint triangle_id(uint t) { return triangle_texel(t).w; }
 
 // Cell c's list is cell_triangles[cell_offset(c) .. cell_offset(c + 1)).
 uint cell_offset(uint c) { return texelFetch(cell_offsets, int(c)).x; }

@@ -82,6 +82,43 @@ void fill_outside(std::vector<T>& image, std::uint32_t width, std::uint32_t firs
   }
 }
 
+// The pixels whose rays can meet `box`: the bounding rectangle of its corners' projections,
+// widened by two pixels (rounding is ~1e-9 of a pixel even for a telephoto view); every ray
+// outside it misses the box, so the scene, and costs llvmpipe a masked run of the whole kernel
+// (the 940k bunny's orbit at 1024^2: about half the pixels). The whole frame where a corner is
+// not in front of the eye (an eye in or beside the box: the projection is unbounded).
+PixelRect box_footprint(const scene::Camera& camera, const scene::Bounds3d& box) {
+  const scene::CameraBasis b = scene::basis(camera);
+  const PixelRect whole{0, camera.width, 0, camera.height};
+  double x_lo = std::numeric_limits<double>::infinity();
+  double y_lo = x_lo;
+  double x_hi = -x_lo;
+  double y_hi = -x_lo;
+  for (int corner = 0; corner < 8; ++corner) {
+    const glm::dvec3 p((corner & 1) != 0 ? box.hi.x : box.lo.x,
+                       (corner & 2) != 0 ? box.hi.y : box.lo.y,
+                       (corner & 4) != 0 ? box.hi.z : box.lo.z);
+    const glm::dvec3 v = p - camera.eye;
+    const double depth = glm::dot(v, b.f);
+    if (!(depth > 1e-6 * glm::length(v))) return whole;
+    // The conventions' pixel of a direction, inverted: px = (2 (x + 0.5) / width - 1) s aspect,
+    // py = (1 - 2 (y + 0.5) / height) s, with (px, py) = (v.r, v.u) / v.f.
+    const double x = (glm::dot(v, b.r) / depth / (b.s * b.aspect) + 1.0) * 0.5 * camera.width - 0.5;
+    const double y = (1.0 - glm::dot(v, b.u) / depth / b.s) * 0.5 * camera.height - 0.5;
+    x_lo = std::min(x_lo, x);
+    x_hi = std::max(x_hi, x);
+    y_lo = std::min(y_lo, y);
+    y_hi = std::max(y_hi, y);
+  }
+  const auto pixel = [](double value, std::uint32_t size) {
+    return static_cast<std::uint32_t>(std::clamp(value, 0.0, static_cast<double>(size)));
+  };
+  return PixelRect{pixel(std::floor(x_lo) - 2.0, camera.width),
+                   pixel(std::ceil(x_hi) + 3.0, camera.width),
+                   pixel(std::floor(y_lo) - 2.0, camera.height),
+                   pixel(std::ceil(y_hi) + 3.0, camera.height)};
+}
+
 layout::FrameBlock frame_block(const GpuScene& scene, const scene::Camera& camera,
                                CastMode mode) {
   const scene::CameraBasis basis = scene::basis(camera);
@@ -254,7 +291,11 @@ absl::StatusOr<FrameStats> Renderer::cast(const GpuScene& scene, const scene::Ca
   // rays, or a cell's footprint, are a small part of a full-width band). The band's pixels
   // outside it get the clear's miss values on the CPU, as if cleared and read back.
   PixelRect rect{0, camera.width, first_row, std::max(first_row, end_row)};
-  if (request.mode != CastMode::kWholeRay) {
+  if (request.mode == CastMode::kWholeRay) {
+    const PixelRect footprint = box_footprint(camera, scene.scene_box());
+    rect = PixelRect{footprint.x0, footprint.x1, std::max(rect.y0, footprint.y0),
+                     std::min(rect.y1, footprint.y1)};
+  } else {
     const std::size_t pixels = std::size_t{camera.width} * camera.height;
     if (request.sources.size() != pixels) {
       return absl::InvalidArgumentError(fmt::format(

@@ -110,23 +110,36 @@ bool walk_setup(vec3 origin, vec3 direction, float t_min, float t_max) {
   return walk_t_start <= walk_t_end;
 }
 
-// walk_setup, then the first cell; false if the ray misses the grid.
+// Whether the walk's first cell on axis k lies at least m cells from `base` in direction
+// `step`: on a moving axis, the plane into that cell is crossed by an event taken at the walk's
+// start; on a non-moving one (step 1), that plane is at or below the origin (a ray in a plane
+// belongs to the cell above).
+bool walk_starts_past(int k, int base, int step, int m) {
+  int cell = base + step * m;
+  float plane = grid_plane(k, step > 0 ? cell : cell + 1);
+  precise float t = (plane - walk_origin[k]) * walk_inverse_direction[k];
+  return walk_moving[k] ? event_taken_by(Event(t, k), Event(walk_t_start, kAfterAllAxes))
+                        : plane <= walk_origin[k];
+}
+
+// walk_setup, then the first cell; false if the ray misses the grid. Moving and non-moving
+// axes share one guess and one pair of correction loops: llvmpipe runs every loop's body at
+// least once, masked, so two pairs would cost every ray both.
 bool walk_start(vec3 origin, vec3 direction, float t_min, float t_max) {
   if (!walk_setup(origin, direction, t_min, t_max)) return false;
   for (int k = 0; k < 3; ++k) {
     int n = frame.grid_resolution[k];
-    if (walk_moving[k]) {
-      int base = walk_step[k] > 0 ? 0 : n - 1;
-      walk_cell[k] =
-          base + walk_step[k] * walk_crossings(k, base, n - 1, Event(walk_t_start, kAfterAllAxes));
-    } else {
-      // The last cell whose lower plane is <= o_k: a ray in a plane belongs to the cell above.
-      float guess = floor((origin[k] - frame.grid_lo[k]) * frame.cells_per_unit[k]);
-      int i = int(clamp(guess, 0.0, float(n - 1)));
-      while (i < n - 1 && grid_plane(k, i + 1) <= origin[k]) ++i;
-      while (i > 0 && grid_plane(k, i) > origin[k]) --i;
-      walk_cell[k] = i;
-    }
+    bool moving = walk_moving[k];
+    int step = moving ? walk_step[k] : 1;
+    int base = step > 0 ? 0 : n - 1;
+    float x = moving ? origin[k] + walk_t_start * direction[k] : origin[k];
+    float guess_cell = floor((x - frame.grid_lo[k]) * frame.cells_per_unit[k]);
+    float guess = step > 0 ? guess_cell - float(base) : float(base) - guess_cell;
+    int limit = n - 1;
+    int m = guess >= float(limit) ? limit : (guess > 0.0 ? int(guess) : 0);
+    while (m < limit && walk_starts_past(k, base, step, m + 1)) ++m;
+    while (m > 0 && !walk_starts_past(k, base, step, m)) --m;
+    walk_cell[k] = base + step * m;
     walk_update_next(k);
   }
   return true;

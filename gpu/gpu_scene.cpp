@@ -51,7 +51,7 @@ struct PendingBuffer {
   int binding;  // SC_SSBO_*, SC_TEXTURE_* for a buffer texture, or -1 for a map (per traversal)
   scene::Traversal traversal = scene::Traversal::kDda;
   std::vector<std::uint32_t> words;  // every buffer is 32-bit scalars (see layout.h)
-  GLenum texel_format = 0;           // GL_RGB32F, GL_R32UI, ...: the texels of a buffer texture
+  GLenum texel_format = 0;           // GL_RGBA32F, GL_R32UI, ...: a buffer texture's texels
   std::uint32_t texel_words = 1;     // 32-bit words per texel
 
   // GL refuses zero-sized storage; an empty array still takes one word.

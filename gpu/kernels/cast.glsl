@@ -33,8 +33,10 @@ bool cast_begin(uvec2 pixel, bool resume, out CastRay ray_cast) {
 // the ray's interval, or `best` is final.
 bool cast_visit_cell(CastRay ray_cast, inout Hit best) {
   uint cell = walk_cell_index();
-  if (cell_offset(cell) != cell_offset(cell + 1u)) {
-    intersect_cell(ray_cast.ray, ray_cast.sheared, cell, best);
+  uint begin = cell_offset(cell);
+  uint end = cell_offset(cell + 1u);
+  if (begin != end) {
+    intersect_cell(ray_cast.ray, ray_cast.sheared, begin, end, best);
     // Nothing in a later cell can be nearer, or tie: a triangle whose float t is at most
     // best.t has its exact hit at most a rounding error later, so within `margin` of this
     // cell's exit, in this cell or one already visited. The margin makes the answer the

@@ -245,10 +245,9 @@ void keep_nearest(PrimaryRay ray, float t, uint triangle, uint id, vec3 weights,
   best = Hit(t, id, triangle, weights);
 }
 
-void intersect_cell(PrimaryRay ray, ShearedRay sheared, uint cell, inout Hit best) {
+// Tests the triangles cell_triangles[begin .. end), one grid cell's list.
+void intersect_cell(PrimaryRay ray, ShearedRay sheared, uint begin, uint end, inout Hit best) {
   float ray_scale = abs(ray.origin.x) + abs(ray.origin.y) + abs(ray.origin.z);
-  uint begin = cell_offset(cell);
-  uint end = cell_offset(cell + 1u);
   bool uncertain = false;
   for (uint i = begin; i < end; ++i) {
     uint triangle = cell_triangles[i];

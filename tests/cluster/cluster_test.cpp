@@ -232,8 +232,8 @@ TEST(Cluster, AWorkerFailureIsReportedNotHung) {
 // found under the mpiexec whose command line names this test's own output directory.
 TEST(Cluster, AWorkerThatDiesEndsTheJob) {
   const std::string out = scratch("worker_dies").string();
-  // The shell and mpiexec name `out`; mpiexec's proxy is their grandchild-or-child, and the
-  // ranks are the proxy's children.
+  // The shell and mpiexec name `out`; their children include hydra's proxy, whose children
+  // are the ranks.
   const std::string job = fmt::format("pgrep -d, -f 'mpiexec.*{}'", out);
   const std::string proxies = fmt::format("pgrep -d, -P \"$({})\"", job);
   const std::string workers =

@@ -17,8 +17,12 @@ cmake --build "$asan_dir" --parallel "$(nproc)"
 # deadlocks against llvmpipe's JIT registering its frames under that same lock.
 export ASAN_OPTIONS="detect_leaks=1:abort_on_error=1:strict_string_checks=1:fast_unwind_on_malloc=1"
 export UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1"
-# MPICH asks hwloc for the machine's topology at MPI_Init; hwloc's PCI plugin leaks what it
-# allocates there (LeakSanitizer reports it at exit from the plugin's unloaded frames, so no
-# suppression can name it). The cluster tests' ranks run on one machine and need no PCI topology.
-export HWLOC_COMPONENTS=-pci
+# MPICH asks hwloc for the machine's topology at MPI_Init, and the cluster tests' ranks, all on
+# one machine, need neither of these two of its plugins:
+#  - pci leaks what it allocates there (LeakSanitizer reports it at exit from the plugin's
+#    unloaded frames, so no suppression can name it);
+#  - gl opens every X display :0 to :N to look for NVIDIA GPUs, so a rank starting while a
+#    viewer test's Xvfb runs connects to it, and Xlib ends that rank when the Xvfb goes away
+#    ("X connection to :1 broken"): a cluster that then never served hung the report test.
+export HWLOC_COMPONENTS=-pci,-gl
 ctest --test-dir "$asan_dir" --output-on-failure --parallel "$(nproc)" --timeout 600

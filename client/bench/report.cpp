@@ -90,6 +90,10 @@ struct Plan {
   std::vector<double> densities;           // besides the default 2
   std::vector<int> jpeg_qualities;
   int repeats = 10;
+  // A cluster that has not loaded its scene by then is an error carrying the server's log. The
+  // quick run's scenes load in seconds even under the sanitizers, so it gives up well before a
+  // test's own timeout would kill it with no log.
+  std::chrono::seconds load_timeout{600};
 };
 
 Plan make_plan(const ReportOptions& o) {
@@ -118,6 +122,7 @@ Plan make_plan(const ReportOptions& o) {
     p.error_views = {0, 18};
     p.densities = {1.0};
     p.jpeg_qualities = {50, 90};
+    p.load_timeout = std::chrono::seconds(90);
   } else {
     p.scenes = {
         {"bunny", "the bunny itself (3,674 triangles, shared/scenes)", 0, bunny},
@@ -326,6 +331,7 @@ absl::StatusOr<std::unique_ptr<LocalCluster>> Report::start_cluster(
   launch.workers = workers;
   launch.server_flags = std::move(flags);
   launch.run_dir = o_.work / fmt::format("cluster_{}_{}", clusters_started_++, name);
+  launch.load_timeout = plan_.load_timeout;
   return LocalCluster::start(launch);
 }
 

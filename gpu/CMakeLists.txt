@@ -28,7 +28,9 @@ foreach(kernel
     kernels/cast.glsl
     kernels/single_pass.frag
     kernels/multi_pass.frag
-    kernels/fullscreen.vert)
+    kernels/fullscreen.vert
+    kernels/coverage.vert
+    kernels/coverage.frag)
   get_filename_component(kernel_name "${kernel}" NAME)
   string(REPLACE "." "_" kernel_symbol "${kernel_name}")
   shardcast_embed_file(shardcast_gpu ${kernel} shardcast::gpu::embedded ${kernel_symbol})

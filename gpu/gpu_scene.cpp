@@ -72,6 +72,56 @@ std::vector<std::uint32_t> bytes_as_words(const std::vector<std::uint8_t>& bytes
   return words;
 }
 
+// The coverage pass's proxies: per block of coverage_block()^3 grid cells, the box of its
+// non-empty cells widened by `margin` on every side, as lo and hi texels (re-based, rounded
+// outward). A hit lies in a non-empty cell, so a ball of radius `margin` about it lies in a box.
+//
+// A block spans a 16th of the grid's longest axis (at least a cell): on the 0.94M-triangle
+// bunny at 1024^2 (136 x 133 x 104 cells) blocks of 2, 4, 8 and 16 cells cost the pass 31, 12,
+// 6 and 5 ms; the cast after it took about the same time behind 2, 4 and 8, 5-8 % longer
+// behind 16.
+int coverage_block(const glm::ivec3& resolution) {
+  return std::max(1, std::max({resolution.x, resolution.y, resolution.z}) / 16);
+}
+
+std::vector<glm::vec4> coverage_boxes(const scene::UniformGrid& grid, double margin,
+                                      scene::Bounds3d& bounds) {
+  const int block = coverage_block(grid.resolution);
+  const glm::ivec3 blocks = (grid.resolution + (block - 1)) / block;
+  const auto outward = [](const glm::dvec3& p, float towards) {
+    return glm::vec4(std::nextafter(static_cast<float>(p.x), towards),
+                     std::nextafter(static_cast<float>(p.y), towards),
+                     std::nextafter(static_cast<float>(p.z), towards), 0.0f);
+  };
+  std::vector<glm::vec4> boxes;
+  for (int bz = 0; bz < blocks.z; ++bz) {
+    for (int by = 0; by < blocks.y; ++by) {
+      for (int bx = 0; bx < blocks.x; ++bx) {
+        const glm::ivec3 first = glm::ivec3(bx, by, bz) * block;
+        const glm::ivec3 last = glm::min(first + (block - 1), grid.resolution - 1);
+        glm::ivec3 lo(std::numeric_limits<int>::max());
+        glm::ivec3 hi(-1);
+        for (int z = first.z; z <= last.z; ++z) {
+          for (int y = first.y; y <= last.y; ++y) {
+            for (int x = first.x; x <= last.x; ++x) {
+              if (grid.cell_empty(grid.linear_index(x, y, z))) continue;
+              lo = glm::min(lo, glm::ivec3(x, y, z));
+              hi = glm::max(hi, glm::ivec3(x, y, z));
+            }
+          }
+        }
+        if (hi.x < 0) continue;
+        const scene::Bounds3d box(grid.cell_bounds(lo).lo - margin,
+                                  grid.cell_bounds(hi).hi + margin);
+        bounds.extend(box);
+        boxes.push_back(outward(box.lo, -std::numeric_limits<float>::infinity()));
+        boxes.push_back(outward(box.hi, std::numeric_limits<float>::infinity()));
+      }
+    }
+  }
+  return boxes;
+}
+
 std::string map_name(scene::Traversal traversal) {
   return fmt::format("{} map", scene::to_string(traversal));
 }
@@ -103,8 +153,11 @@ std::uint64_t estimate_upload_bytes(std::uint64_t triangles, std::uint64_t verti
   std::uint64_t per_cell = 4;  // the offsets
   for (scene::Traversal t : traversals) per_cell += scene::EmptySpaceMap::bytes_per_cell(t);
   const std::uint64_t planes = 3 * 4 * (static_cast<std::uint64_t>(std::cbrt(cells)) + 2);
-  // A vertex texel, a triangle texel (corners and id) and about two list entries a triangle.
-  return 16 * vertices + (16 + 2 * 4) * triangles + per_cell * (cells + 1) + planes;
+  // A vertex texel, a triangle texel (corners and id) and about two list entries a triangle;
+  // at most one coverage box (two texels) a block, and a block per cell or fewer than 31^3
+  // (a block is at least a 16th of the longest axis, so 31 fit on an axis).
+  const std::uint64_t coverage = 32 * std::min<std::uint64_t>(cells + 1, 31 * 31 * 31);
+  return 16 * vertices + (16 + 2 * 4) * triangles + per_cell * (cells + 1) + planes + coverage;
 }
 
 double hit_tolerance(const scene::Bounds3d& scene_box) {
@@ -237,6 +290,13 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
   }
   scene->grid_resolution_ = grid.resolution;
   scene->grid_references_ = grid.reference_count();
+  scene->coverage_margin_ = std::max(
+      {grid.cell_size.x, grid.cell_size.y, grid.cell_size.z, hit_tolerance(scene->scene_box_)});
+  scene::Bounds3d coverage_bounds;
+  std::vector<glm::vec4> coverage = coverage_boxes(grid, scene->coverage_margin_, coverage_bounds);
+  scene->coverage_box_count_ = static_cast<std::uint32_t>(coverage.size() / 2);
+  scene->coverage_bounds_ =
+      scene::Bounds3d(coverage_bounds.lo + origin, coverage_bounds.hi + origin);
 
   std::vector<PendingBuffer> pending;
   {
@@ -308,6 +368,12 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
       {"grid cell offsets", SC_TEXTURE_CELL_OFFSETS, {}, std::move(grid.cell_offsets), GL_R32UI, 1});
   pending.push_back(
       {"grid cell lists", SC_SSBO_CELL_TRIANGLES, {}, std::move(grid.cell_triangles)});
+  pending.push_back({"coverage boxes",
+                     SC_TEXTURE_COVERAGE_BOXES,
+                     {},
+                     as_words(std::span<const glm::vec4>(coverage)),
+                     GL_RGBA32F,
+                     4});
   scene->build_ms_ = milliseconds_since(build_start);
 
   // Every allocation is checked before anything is uploaded.

@@ -90,6 +90,12 @@ class GpuScene {
   const glm::vec3& grid_hi() const { return grid_hi_; }
   const glm::ivec3& grid_resolution() const { return grid_resolution_; }
   std::size_t grid_references() const { return grid_references_; }
+  // The coverage pass's proxies (gpu/renderer.cpp): boxes that hold every hittable triangle
+  // with at least `coverage_margin` to spare on every side, `coverage_bounds` their union (both
+  // in world coordinates).
+  std::uint32_t coverage_box_count() const { return coverage_box_count_; }
+  const scene::Bounds3d& coverage_bounds() const { return coverage_bounds_; }
+  double coverage_margin() const { return coverage_margin_; }
 
   bool supports(scene::Traversal traversal) const;
   KernelVariant variant(scene::Traversal traversal) const;
@@ -121,6 +127,9 @@ class GpuScene {
   glm::vec3 grid_hi_{0.0f};
   glm::ivec3 grid_resolution_{1};
   std::size_t grid_references_ = 0;
+  std::uint32_t coverage_box_count_ = 0;
+  scene::Bounds3d coverage_bounds_;
+  double coverage_margin_ = 0.0;
   bool normals_ = false;
   bool colors_ = false;
   std::vector<Buffer> common_buffers_;  // everything but the maps

@@ -20,6 +20,8 @@ std::span<const std::byte> cast_glsl();
 std::span<const std::byte> single_pass_frag();
 std::span<const std::byte> multi_pass_frag();
 std::span<const std::byte> fullscreen_vert();
+std::span<const std::byte> coverage_vert();
+std::span<const std::byte> coverage_frag();
 }  // namespace embedded
 
 namespace {
@@ -107,7 +109,7 @@ std::string info_log(GLuint object, bool is_program) {
 
 absl::StatusOr<GlShader> compile(GLenum stage, std::string_view stage_name,
                                  const std::vector<SourcePart>& parts,
-                                 const KernelVariant& variant) {
+                                 std::string_view program_name) {
   GlShader shader(glCreateShader(stage));
   const std::string source = join(parts);
   const GLchar* text = source.c_str();
@@ -117,12 +119,39 @@ absl::StatusOr<GlShader> compile(GLenum stage, std::string_view stage_name,
   GLint compiled = GL_FALSE;
   glGetShaderiv(shader.id(), GL_COMPILE_STATUS, &compiled);
   if (compiled != GL_TRUE) {
-    return absl::InternalError(fmt::format("compiling the {} shader of kernel {} failed:\n{}\n{}",
-                                           stage_name, to_string(variant),
-                                           info_log(shader.id(), false),
+    return absl::InternalError(fmt::format("compiling the {} shader of {} failed:\n{}\n{}",
+                                           stage_name, program_name, info_log(shader.id(), false),
                                            numbered_listing(parts)));
   }
   return shader;
+}
+
+// Compiles both stages and links them; errors name `name` and list the failing stage's parts.
+absl::StatusOr<GlProgram> link_program(const std::string& name,
+                                       const std::vector<SourcePart>& vertex_parts,
+                                       const std::vector<SourcePart>& fragment_parts) {
+  absl::StatusOr<GlShader> vertex = compile(GL_VERTEX_SHADER, "vertex", vertex_parts, name);
+  if (!vertex.ok()) return vertex.status();
+  absl::StatusOr<GlShader> fragment = compile(GL_FRAGMENT_SHADER, "fragment", fragment_parts, name);
+  if (!fragment.ok()) return fragment.status();
+
+  GlProgram program(glCreateProgram());
+  glAttachShader(program.id(), vertex->id());
+  glAttachShader(program.id(), fragment->id());
+  glLinkProgram(program.id());
+  GLint linked = GL_FALSE;
+  glGetProgramiv(program.id(), GL_LINK_STATUS, &linked);
+  if (linked != GL_TRUE) {
+    return absl::InternalError(fmt::format("linking {} failed:\n{}\n{}", name,
+                                           info_log(program.id(), true),
+                                           numbered_listing(fragment_parts)));
+  }
+  glDetachShader(program.id(), vertex->id());
+  glDetachShader(program.id(), fragment->id());
+  if (absl::Status gl = check_gl(fmt::format("building {}", name)); !gl.ok()) {
+    return gl;
+  }
+  return program;
 }
 
 }  // namespace
@@ -157,30 +186,21 @@ absl::StatusOr<GlProgram> build_kernel(KernelEntry entry, const KernelVariant& v
         {"multi_pass.frag", std::string(text_of(embedded::multi_pass_frag()))});
   }
 
-  absl::StatusOr<GlShader> vertex = compile(GL_VERTEX_SHADER, "vertex", vertex_parts, variant);
-  if (!vertex.ok()) return vertex.status();
-  absl::StatusOr<GlShader> fragment =
-      compile(GL_FRAGMENT_SHADER, "fragment", fragment_parts, variant);
-  if (!fragment.ok()) return fragment.status();
+  return link_program(fmt::format("kernel {}", to_string(variant)), vertex_parts, fragment_parts);
+}
 
-  GlProgram program(glCreateProgram());
-  glAttachShader(program.id(), vertex->id());
-  glAttachShader(program.id(), fragment->id());
-  glLinkProgram(program.id());
-  GLint linked = GL_FALSE;
-  glGetProgramiv(program.id(), GL_LINK_STATUS, &linked);
-  if (linked != GL_TRUE) {
-    return absl::InternalError(fmt::format("linking kernel {} failed:\n{}\n{}",
-                                           to_string(variant), info_log(program.id(), true),
-                                           numbered_listing(fragment_parts)));
-  }
-  glDetachShader(program.id(), vertex->id());
-  glDetachShader(program.id(), fragment->id());
-  if (absl::Status gl = check_gl(fmt::format("building kernel {}", to_string(variant)));
-      !gl.ok()) {
-    return gl;
-  }
-  return program;
+absl::StatusOr<GlProgram> build_coverage_program() {
+  const std::string preamble = "#version 450 core\n";
+  const std::string layout(text_of(embedded::layout_h()));
+  const std::vector<SourcePart> vertex_parts = {
+      {"preamble", preamble},
+      {"layout.h", layout},
+      {"coverage.vert", std::string(text_of(embedded::coverage_vert()))}};
+  const std::vector<SourcePart> fragment_parts = {
+      {"preamble", preamble},
+      {"layout.h", layout},
+      {"coverage.frag", std::string(text_of(embedded::coverage_frag()))}};
+  return link_program("the coverage pass", vertex_parts, fragment_parts);
 }
 
 }  // namespace shardcast::gpu

@@ -37,4 +37,8 @@ enum class KernelEntry { kSinglePass, kGenerate, kTraverse, kAdvance, kShade };
 // line numbered by part and line as the log names them ("2:14" is line 14 of part 2).
 absl::StatusOr<GlProgram> build_kernel(KernelEntry entry, const KernelVariant& variant);
 
+// The coverage pass's program (kernels/coverage.vert): the scene's proxy boxes, drawn into the
+// depth buffer only. Errors as build_kernel.
+absl::StatusOr<GlProgram> build_coverage_program();
+
 }  // namespace shardcast::gpu

@@ -119,6 +119,27 @@ PixelRect box_footprint(const scene::Camera& camera, const scene::Bounds3d& box)
                    pixel(std::ceil(y_hi) + 3.0, camera.height)};
 }
 
+// Whether the coverage pass may decide which of `camera`'s rays to cast: every proxy box lies
+// in front of the eye (so none is clipped), and the boxes' margin spans at least half a pixel
+// at their farthest corner, so the rasterizer's coverage (to 1/256 of a pixel) cannot drop the
+// pixel of a ray that reaches a triangle.
+bool coverage_applies(const GpuScene& scene, const scene::Camera& camera) {
+  const scene::Bounds3d& box = scene.coverage_bounds();
+  if (box.empty()) return false;
+  const scene::CameraBasis b = scene::basis(camera);
+  double farthest = 0.0;
+  for (int corner = 0; corner < 8; ++corner) {
+    const glm::dvec3 p((corner & 1) != 0 ? box.hi.x : box.lo.x,
+                       (corner & 2) != 0 ? box.hi.y : box.lo.y,
+                       (corner & 4) != 0 ? box.hi.z : box.lo.z);
+    const glm::dvec3 v = p - camera.eye;
+    if (!(glm::dot(v, b.f) > 1e-6 * glm::length(v))) return false;
+    farthest = std::max(farthest, glm::length(v));
+  }
+  // A pixel spans 2 s / height of the image plane at unit depth, in x as in y.
+  return scene.coverage_margin() / farthest >= b.s / camera.height;
+}
+
 layout::FrameBlock frame_block(const GpuScene& scene, const scene::Camera& camera,
                                CastMode mode) {
   const scene::CameraBasis basis = scene::basis(camera);
@@ -196,6 +217,10 @@ absl::StatusOr<std::unique_ptr<Renderer>> Renderer::create(const ContextOptions&
   glNamedBufferStorage(renderer->frame_block_.id(), sizeof(layout::FrameBlock), nullptr,
                        GL_DYNAMIC_STORAGE_BIT);
   renderer->framebuffer_ = make_framebuffer();
+  renderer->coverage_query_ = make_query(GL_SAMPLES_PASSED);
+  absl::StatusOr<GlProgram> coverage = build_coverage_program();
+  if (!coverage.ok()) return coverage.status();
+  renderer->coverage_program_ = *std::move(coverage);
   if (absl::Status gl = check_gl("creating the renderer's GL objects"); !gl.ok()) return gl;
   return renderer;
 }
@@ -291,6 +316,7 @@ absl::StatusOr<FrameStats> Renderer::cast(const GpuScene& scene, const scene::Ca
   // rays, or a cell's footprint, are a small part of a full-width band). The band's pixels
   // outside it get the clear's miss values on the CPU, as if cleared and read back.
   PixelRect rect{0, camera.width, first_row, std::max(first_row, end_row)};
+  std::uint64_t rays_named = 0;  // ray passing and sort-last: the sources that name a ray
   if (request.mode == CastMode::kWholeRay) {
     const PixelRect footprint = box_footprint(camera, scene.scene_box());
     rect = PixelRect{footprint.x0, footprint.x1, std::max(rect.y0, footprint.y0),
@@ -321,6 +347,7 @@ absl::StatusOr<FrameStats> Renderer::cast(const GpuScene& scene, const scene::Ca
           continue;
         }
         first_states_[row + x] = static_cast<float>(SC_DEPTH_CREATING);
+        ++rays_named;
         rect.x0 = std::min(rect.x0, x);
         rect.x1 = std::max(rect.x1, x + 1);
         rect.y0 = std::min(rect.y0, y);
@@ -348,6 +375,10 @@ absl::StatusOr<FrameStats> Renderer::cast(const GpuScene& scene, const scene::Ca
 
   FrameStats stats;
   stats.pixels = std::uint64_t{camera.width} * camera.height;
+  stats.rays_cast =
+      request.mode == CastMode::kWholeRay
+          ? static_cast<std::uint64_t>(rect.width()) * static_cast<std::uint64_t>(rect.height())
+          : rays_named;
   const float infinity = std::numeric_limits<float>::infinity();
   // The band's pixels outside `rect` as the clears leave them: misses.
   const auto fill_misses_outside_rect = [&] {
@@ -379,9 +410,11 @@ absl::StatusOr<FrameStats> Renderer::cast(const GpuScene& scene, const scene::Ca
   glClearNamedFramebufferfv(framebuffer_.id(), GL_COLOR, 1, miss_z);
   glClearNamedFramebufferfv(framebuffer_.id(), GL_COLOR, 2, miss_color);
   glClearNamedFramebufferfv(framebuffer_.id(), GL_COLOR, 3, miss_z);
+  const bool coverage = request.mode == CastMode::kWholeRay && coverage_applies(scene, camera);
   if (request.mode == CastMode::kWholeRay) {
-    const GLfloat creating = SC_DEPTH_CREATING;
-    glClearNamedFramebufferfv(framebuffer_.id(), GL_DEPTH, 0, &creating);
+    // With the coverage pass, a ray is out until a proxy box covers its pixel.
+    const GLfloat first_state = coverage ? SC_DEPTH_OUT : SC_DEPTH_CREATING;
+    glClearNamedFramebufferfv(framebuffer_.id(), GL_DEPTH, 0, &first_state);
   } else {
     const std::size_t begin = std::size_t{rect.y0} * camera.width + rect.x0;
     glPixelStorei(GL_UNPACK_ALIGNMENT, 2);
@@ -405,6 +438,31 @@ absl::StatusOr<FrameStats> Renderer::cast(const GpuScene& scene, const scene::Ca
   scene.bind(settings.traversal);
   if (absl::Status gl = check_gl("setting up the frame"); !gl.ok()) return gl;
   stats.setup_ms = milliseconds_since(frame_start);
+  if (coverage) {
+    // llvmpipe runs a kernel for every 4x2 block of pixels that passes early-z, all of it
+    // whatever its rays do: the pixels no proxy covers (the scene box's footprint around the
+    // mesh) cost nothing from here on.
+    const Clock::time_point coverage_start = Clock::now();
+    glUseProgram(coverage_program_.id());
+    // GL_GREATER: a pixel's first box turns it from out to creating, and later boxes fail, so
+    // the query counts pixels, not fragments.
+    glEnable(GL_DEPTH_TEST);
+    glDepthFunc(GL_GREATER);
+    glDepthMask(GL_TRUE);
+    glColorMask(GL_FALSE, GL_FALSE, GL_FALSE, GL_FALSE);
+    glEnable(GL_CULL_FACE);
+    glBeginQuery(GL_SAMPLES_PASSED, coverage_query_.id());
+    glDrawArrays(GL_TRIANGLES, 0, static_cast<GLsizei>(36 * scene.coverage_box_count()));
+    glEndQuery(GL_SAMPLES_PASSED);
+    glDisable(GL_CULL_FACE);
+    glColorMask(GL_TRUE, GL_TRUE, GL_TRUE, GL_TRUE);
+    glDisable(GL_DEPTH_TEST);
+    GLuint64 covered = 0;
+    glGetQueryObjectui64v(coverage_query_.id(), GL_QUERY_RESULT, &covered);
+    stats.rays_cast = covered;
+    if (absl::Status gl = check_gl("the coverage pass"); !gl.ok()) return gl;
+    stats.stages.push_back({"coverage", -1.0, milliseconds_since(coverage_start)});
+  }
 
   const FrameTargets frame_targets{camera.width,       camera.height,      primid_target_.id(),
                                    z_target_.id(),     color_target_.id(), t_target_.id(),

@@ -112,6 +112,8 @@ class Renderer {
   std::unique_ptr<EglContext> context_;
   std::array<std::unique_ptr<FrameSchedule>, 2> schedules_;  // by Schedule
   GlVertexArray vertex_array_;
+  GlProgram coverage_program_;  // kernels/coverage.vert: which pixels' rays a whole-ray cast casts
+  GlQuery coverage_query_;      // the pixels it covers
   GlBuffer frame_block_;
   GlFramebuffer framebuffer_;
   GlTexture primid_target_;

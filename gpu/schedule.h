@@ -42,6 +42,9 @@ struct FrameStats {
   int passes = 0;
   std::vector<std::uint64_t> live_rays;  // multi-pass: the counts its occlusion queries saw
   std::uint64_t hits = 0;                // pixels that hit (an occlusion query)
+  // Pixels whose ray the cast traced: the coverage pass's count (an occlusion query), else the
+  // cast's rectangle (whole rays) or the sources that name a ray (ray passing, sort-last).
+  std::uint64_t rays_cast = 0;
   std::uint64_t pixels = 0;
   double mrays_per_second() const {
     return frame_ms > 0.0 ? static_cast<double>(pixels) / (frame_ms * 1e3) : 0.0;

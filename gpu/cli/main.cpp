@@ -76,6 +76,7 @@ nlohmann::json stats_json(const cli::NamedView& view, const gpu::FrameSettings& 
       {"passes", stats.passes},
       {"live_rays", stats.live_rays},
       {"hits", stats.hits},
+      {"rays_cast", stats.rays_cast},
       {"mrays_per_s", stats.mrays_per_second()},
       {"primid_digest", fmt::format("{:016x}", scene::primid_digest(frame))},
       {"z_digest", fmt::format("{:016x}", scene::z_digest(frame))},

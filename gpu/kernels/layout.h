@@ -85,6 +85,7 @@ using ivec4 = glm::ivec4;
 #define SC_TEXTURE_POSITIONS 3     // RGBA32F buffer texture: x, y, z per vertex, re-based; w 0
 #define SC_TEXTURE_TRIANGLES 4     // RGBA32UI buffer texture: corners a, b, c (canonical order), id
 #define SC_TEXTURE_CELL_OFFSETS 5  // R32UI buffer texture: cells + 1 (the grid's CSR offsets)
+#define SC_TEXTURE_COVERAGE_BOXES 6  // RGBA32F buffer texture: lo, hi per proxy box, re-based
 #define SC_WALK_OVER 0xFFFFFFFFu
 #define SC_NO_TRIANGLE 0xFFFFFFFFu
 

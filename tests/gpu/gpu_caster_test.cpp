@@ -374,6 +374,80 @@ TEST(Output, NoNanAndMissesAreTheConventionsValues) {
   }
 }
 
+// Pixels whose ray meets `box` (a slab test, in double).
+std::uint64_t rays_meeting(const Camera& camera, const scene::Bounds3d& box) {
+  const scene::CameraBasis basis = scene::basis(camera);
+  std::uint64_t count = 0;
+  for (std::uint32_t y = 0; y < camera.height; ++y) {
+    for (std::uint32_t x = 0; x < camera.width; ++x) {
+      const glm::dvec3 d = scene::ray_direction(basis, camera, x, y);
+      double t0 = 0.0;
+      double t1 = std::numeric_limits<double>::infinity();
+      for (int k = 0; k < 3; ++k) {
+        const double a = (box.lo[k] - camera.eye[k]) / d[k];
+        const double b = (box.hi[k] - camera.eye[k]) / d[k];
+        t0 = std::max(t0, std::min(a, b));
+        t1 = std::min(t1, std::max(a, b));
+      }
+      if (t0 <= t1) ++count;
+    }
+  }
+  return count;
+}
+
+bool has_stage(const FrameStats& stats, const std::string& name) {
+  return std::any_of(stats.stages.begin(), stats.stages.end(),
+                     [&](const StageTiming& stage) { return stage.name == name; });
+}
+
+// The coverage pass casts the rays of the pixels its proxy boxes cover, which include every
+// hit (the reference tests above check the frames), and fewer than the rays that meet the
+// scene's box. It stands aside where it could not be sure: an eye inside the scene (a box
+// behind the eye would be clipped), and cells narrower than half a pixel.
+TEST(Coverage, CastsEveryHitAndFewerRaysThanTheBoxAndStandsAsideWhereUnsure) {
+  const Mesh bunny = load("bunny.ply");
+  const std::unique_ptr<GpuScene> gpu_scene = upload(bunny);
+  ASSERT_NE(gpu_scene, nullptr);
+  ASSERT_GT(gpu_scene->coverage_box_count(), 0u);
+  for (Schedule schedule : {Schedule::kSinglePass, Schedule::kMultiPass}) {
+    for (int view : {0, 9, 27}) {
+      const Camera camera = scene::orbit_camera(bunny.bounds(), view, 128, 128);
+      Frame frame;
+      absl::StatusOr<FrameStats> stats =
+          renderer().render(*gpu_scene, camera, {Traversal::kAnisotropicChessboard, schedule}, frame);
+      ASSERT_TRUE(stats.ok()) << stats.status();
+      EXPECT_TRUE(has_stage(*stats, "coverage")) << "view " << view;
+      const std::uint64_t box_rays = rays_meeting(camera, bunny.bounds());
+      std::printf("  view %d: %llu hits, %llu rays cast, %llu meet the box\n", view,
+                  static_cast<unsigned long long>(stats->hits),
+                  static_cast<unsigned long long>(stats->rays_cast),
+                  static_cast<unsigned long long>(box_rays));
+      EXPECT_GE(stats->rays_cast, stats->hits) << "view " << view;
+      EXPECT_LT(stats->rays_cast, box_rays) << "view " << view;
+    }
+  }
+
+  // The eye at the scene's centre: every pixel's ray is cast.
+  Camera inside = scene::orbit_camera(bunny.bounds(), 0, 64, 64);
+  inside.eye = bunny.bounds().center();
+  inside.target = inside.eye + glm::dvec3(0.0, 0.0, -1.0);
+  Frame inside_frame;
+  absl::StatusOr<FrameStats> stats = renderer().render(*gpu_scene, inside, {}, inside_frame);
+  ASSERT_TRUE(stats.ok()) << stats.status();
+  EXPECT_FALSE(has_stage(*stats, "coverage"));
+  EXPECT_EQ(stats->rays_cast, stats->pixels);
+
+  // From 10 times as far the bunny spans a few pixels and a cell less than half of one: no
+  // coverage pass, and still hits.
+  Camera far = scene::orbit_camera(bunny.bounds(), 0, 64, 64);
+  far.eye = far.target + 10.0 * (far.eye - far.target);
+  Frame far_frame;
+  stats = renderer().render(*gpu_scene, far, {}, far_frame);
+  ASSERT_TRUE(stats.ok()) << stats.status();
+  EXPECT_FALSE(has_stage(*stats, "coverage"));
+  EXPECT_GT(stats->hits, 0u);
+}
+
 // A reused frame keeps nothing of the frame before it: not its size, hits or misses.
 TEST(Output, AReusedFrameEqualsAFreshOne) {
   const Mesh bunny = load("bunny.ply");

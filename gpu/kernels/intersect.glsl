@@ -103,7 +103,8 @@ const int kUncertain = 2;
 
 // The test on corners in canonical order. kHit with t (in the ray's units, may be negative:
 // the caller bounds it) and the barycentric weights of a, b, c; kMiss for a miss or a ray in
-// the triangle's plane; kUncertain where an edge function is within its error bound.
+// the triangle's plane; kUncertain where an edge function is within its error bound and the
+// certain ones do not already make it a miss.
 int intersect_triangle(ShearedRay ray, float ray_scale, vec3 a, vec3 b, vec3 c, out float t,
                        out vec3 weights) {
   vec3 pa = project_corner(ray, a);
@@ -114,10 +115,21 @@ int intersect_triangle(ShearedRay ray, float ray_scale, vec3 a, vec3 b, vec3 c, 
   float w = edge_function(pa, pb);   // weight of c
   t = 0.0;
   weights = vec3(0.0);
-  if (!edge_is_certain(u, pb, pc, ray_scale) || !edge_is_certain(v, pa, pc, ray_scale) ||
-      !edge_is_certain(w, pa, pb, ray_scale)) {
-    return kUncertain;
-  }
+  // A certain sign is the exact one, so two certain edges of opposite signs are a miss whatever
+  // the third edge is. Most uncertain edges belong to triangles the ray misses by far: an edge
+  // function is the ray's distance from the edge's line, not its segment, and the bound grows
+  // with the corners' distance from the ray. Asked first, this leaves 0.6 % of the 0.94M-triangle
+  // bunny's rays with an uncertain triangle at 1024^2 instead of 5 %, and the double loop below
+  // runs for far fewer blocks of pixels.
+  bool u_certain = edge_is_certain(u, pb, pc, ray_scale);
+  bool v_certain = edge_is_certain(v, pa, pc, ray_scale);
+  bool w_certain = edge_is_certain(w, pa, pb, ray_scale);
+  bool certainly_negative =
+      (u_certain && u < 0.0) || (v_certain && v < 0.0) || (w_certain && w < 0.0);
+  bool certainly_positive =
+      (u_certain && u > 0.0) || (v_certain && v > 0.0) || (w_certain && w > 0.0);
+  if (certainly_negative && certainly_positive) return kMiss;
+  if (!(u_certain && v_certain && w_certain)) return kUncertain;
   // Both windings are hits: inside means no two edge functions of opposite sign.
   if ((u < 0.0 || v < 0.0 || w < 0.0) && (u > 0.0 || v > 0.0 || w > 0.0)) return kMiss;
   precise float det = u + v + w;

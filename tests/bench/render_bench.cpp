@@ -189,6 +189,9 @@ int main(int argc, char** argv) {
     }
 #ifdef SHARDCAST_HAVE_EMBREE
     if (embree.ok()) {
+      // One frame untimed first, as the GPU's kernels are warmed: the GPU rows ran for minutes
+      // since Embree's last frame, long enough for this VM to evict its cold pages.
+      (*embree)->render(scene::orbit_camera(box, views.front(), size, size), 2, frame);
       RowBuilder builder(Row{"embree", "bvh", "rtcIntersect1", size});
       for (std::size_t v = 0; v < views.size(); ++v) {
         const scene::Camera camera = scene::orbit_camera(box, views[v], size, size);

@@ -5,8 +5,9 @@
 //
 // Without a scene it renders the embedded bunny subdivided `--levels` times (default 4:
 // 940,544 triangles, the floor scene). Kernels are warmed before timing, so no frame
-// pays a shader JIT. Each row: median over the views of each view's frame time (best of
-// --repeats), Mrays/s at that median, passes, and the primid mismatch over all views' pixels.
+// pays a shader JIT. Each view is rendered by every caster in turn before the next view.
+// Each row: median over the views of each view's frame time (best of --repeats), Mrays/s at
+// that median, passes, and the primid mismatch over all views' pixels.
 
 #include <algorithm>
 #include <chrono>
@@ -162,6 +163,14 @@ int main(int argc, char** argv) {
       references.push_back(*std::move(reference));
     }
     const double pixels = static_cast<double>(size) * size;
+    // Every caster renders a view before the next view starts, so that the machine's drift (on
+    // this VM, times move by tens of percent within minutes) meets every row alike, Embree's
+    // included: the ratio is of renders made at the same time.
+    struct GpuCaster {
+      gpu::FrameSettings settings;
+      RowBuilder builder;
+    };
+    std::vector<GpuCaster> casters;
     for (scene::Traversal traversal : traversals) {
       for (gpu::Schedule schedule : schedules) {
         const gpu::FrameSettings settings{traversal, schedule};
@@ -170,41 +179,46 @@ int main(int argc, char** argv) {
                        std::string(warm.message()));
           continue;
         }
-        RowBuilder builder(Row{"gpu", std::string(scene::to_string(traversal)),
-                               std::string(gpu::to_string(schedule)), size});
-        for (std::size_t v = 0; v < views.size(); ++v) {
-          const scene::Camera camera = scene::orbit_camera(box, views[v], size, size);
-          double best = 1e300;
-          for (int r = 0; r < repeats; ++r) {
-            absl::StatusOr<gpu::FrameStats> stats =
-                (*renderer)->render(**gpu_scene, camera, settings, frame);
-            if (!stats.ok()) return fail(1, stats.status());
-            best = std::min(best, stats->frame_ms);
-            builder.row.passes = std::max(builder.row.passes, stats->passes);
-          }
-          builder.add_view(best, frame, references[v]);
-        }
-        rows.push_back(builder.finish(pixels));
+        casters.push_back({settings, RowBuilder(Row{"gpu", std::string(scene::to_string(traversal)),
+                                                    std::string(gpu::to_string(schedule)), size})});
       }
     }
 #ifdef SHARDCAST_HAVE_EMBREE
+    std::optional<RowBuilder> embree_row;
     if (embree.ok()) {
-      // One frame untimed first, as the GPU's kernels are warmed: the GPU rows ran for minutes
-      // since Embree's last frame, long enough for this VM to evict its cold pages.
+      embree_row.emplace(Row{"embree", "bvh", "rtcIntersect1", size});
+      // Warmed like the kernels: one frame untimed.
       (*embree)->render(scene::orbit_camera(box, views.front(), size, size), 2, frame);
-      RowBuilder builder(Row{"embree", "bvh", "rtcIntersect1", size});
-      for (std::size_t v = 0; v < views.size(); ++v) {
-        const scene::Camera camera = scene::orbit_camera(box, views[v], size, size);
+    }
+#endif
+    for (std::size_t v = 0; v < views.size(); ++v) {
+      const scene::Camera camera = scene::orbit_camera(box, views[v], size, size);
+      for (GpuCaster& caster : casters) {
+        double best = 1e300;
+        for (int r = 0; r < repeats; ++r) {
+          absl::StatusOr<gpu::FrameStats> stats =
+              (*renderer)->render(**gpu_scene, camera, caster.settings, frame);
+          if (!stats.ok()) return fail(1, stats.status());
+          best = std::min(best, stats->frame_ms);
+          caster.builder.row.passes = std::max(caster.builder.row.passes, stats->passes);
+        }
+        caster.builder.add_view(best, frame, references[v]);
+      }
+#ifdef SHARDCAST_HAVE_EMBREE
+      if (embree_row) {
         double best = 1e300;
         for (int r = 0; r < repeats; ++r) {
           const auto start = Clock::now();
           (*embree)->render(camera, 2, frame);
           best = std::min(best, std::chrono::duration<double, std::milli>(Clock::now() - start).count());
         }
-        builder.add_view(best, frame, references[v]);
+        embree_row->add_view(best, frame, references[v]);
       }
-      rows.push_back(builder.finish(pixels));
+#endif
     }
+    for (GpuCaster& caster : casters) rows.push_back(caster.builder.finish(pixels));
+#ifdef SHARDCAST_HAVE_EMBREE
+    if (embree_row) rows.push_back(embree_row->finish(pixels));
 #endif
   }
 

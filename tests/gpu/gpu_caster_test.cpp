@@ -413,8 +413,8 @@ TEST(Coverage, CastsEveryHitAndFewerRaysThanTheBoxAndStandsAsideWhereUnsure) {
     for (int view : {0, 9, 27}) {
       const Camera camera = scene::orbit_camera(bunny.bounds(), view, 128, 128);
       Frame frame;
-      absl::StatusOr<FrameStats> stats =
-          renderer().render(*gpu_scene, camera, {Traversal::kAnisotropicChessboard, schedule}, frame);
+      const FrameSettings settings{Traversal::kAnisotropicChessboard, schedule};
+      absl::StatusOr<FrameStats> stats = renderer().render(*gpu_scene, camera, settings, frame);
       ASSERT_TRUE(stats.ok()) << stats.status();
       EXPECT_TRUE(has_stage(*stats, "coverage")) << "view " << view;
       const std::uint64_t box_rays = rays_meeting(camera, bunny.bounds());

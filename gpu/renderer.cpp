@@ -82,6 +82,11 @@ void fill_outside(std::vector<T>& image, std::uint32_t width, std::uint32_t firs
   }
 }
 
+// Whether `v`, from the eye, lies in front of it by more than a rounding error.
+bool in_front_of_eye(const scene::CameraBasis& basis, const glm::dvec3& v) {
+  return glm::dot(v, basis.f) > 1e-6 * glm::length(v);
+}
+
 // The pixels whose rays can meet `box`: the bounding rectangle of its corners' projections,
 // widened by two pixels (rounding is ~1e-9 of a pixel even for a telephoto view); every ray
 // outside it misses the box, so the scene, and costs llvmpipe a masked run of the whole kernel
@@ -95,12 +100,9 @@ PixelRect box_footprint(const scene::Camera& camera, const scene::Bounds3d& box)
   double x_hi = -x_lo;
   double y_hi = -x_lo;
   for (int corner = 0; corner < 8; ++corner) {
-    const glm::dvec3 p((corner & 1) != 0 ? box.hi.x : box.lo.x,
-                       (corner & 2) != 0 ? box.hi.y : box.lo.y,
-                       (corner & 4) != 0 ? box.hi.z : box.lo.z);
-    const glm::dvec3 v = p - camera.eye;
+    const glm::dvec3 v = box.corner(corner) - camera.eye;
+    if (!in_front_of_eye(b, v)) return whole;
     const double depth = glm::dot(v, b.f);
-    if (!(depth > 1e-6 * glm::length(v))) return whole;
     // The conventions' pixel of a direction, inverted: px = (2 (x + 0.5) / width - 1) s aspect,
     // py = (1 - 2 (y + 0.5) / height) s, with (px, py) = (v.r, v.u) / v.f.
     const double x = (glm::dot(v, b.r) / depth / (b.s * b.aspect) + 1.0) * 0.5 * camera.width - 0.5;
@@ -129,11 +131,8 @@ bool coverage_applies(const GpuScene& scene, const scene::Camera& camera) {
   const scene::CameraBasis b = scene::basis(camera);
   double farthest = 0.0;
   for (int corner = 0; corner < 8; ++corner) {
-    const glm::dvec3 p((corner & 1) != 0 ? box.hi.x : box.lo.x,
-                       (corner & 2) != 0 ? box.hi.y : box.lo.y,
-                       (corner & 4) != 0 ? box.hi.z : box.lo.z);
-    const glm::dvec3 v = p - camera.eye;
-    if (!(glm::dot(v, b.f) > 1e-6 * glm::length(v))) return false;
+    const glm::dvec3 v = box.corner(corner) - camera.eye;
+    if (!in_front_of_eye(b, v)) return false;
     farthest = std::max(farthest, glm::length(v));
   }
   // A pixel spans 2 s / height of the image plane at unit depth, in x as in y.

@@ -21,6 +21,11 @@ struct Bounds3d {
   bool empty() const { return lo.x > hi.x || lo.y > hi.y || lo.z > hi.z; }
   glm::dvec3 extent() const { return hi - lo; }
   glm::dvec3 center() const { return 0.5 * (lo + hi); }
+  // Corner i of 8: bit k of i picks hi over lo on axis k.
+  glm::dvec3 corner(int i) const {
+    return glm::dvec3((i & 1) != 0 ? hi.x : lo.x, (i & 2) != 0 ? hi.y : lo.y,
+                      (i & 4) != 0 ? hi.z : lo.z);
+  }
 
   void extend(const glm::dvec3& p) {
     lo = glm::dvec3(std::min(lo.x, p.x), std::min(lo.y, p.y), std::min(lo.z, p.z));

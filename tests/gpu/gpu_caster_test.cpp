@@ -22,6 +22,7 @@
 #include "scene/frame.h"
 #include "scene/generators.h"
 #include "scene/ply.h"
+#include "scene/ray_routing.h"
 #include "scene/reference_caster.h"
 #include "tests/support/shared_renderer.h"
 
@@ -374,22 +375,18 @@ TEST(Output, NoNanAndMissesAreTheConventionsValues) {
   }
 }
 
-// Pixels whose ray meets `box` (a slab test, in double).
+// Pixels whose ray meets `box` (the kernels' own clip, scene/ray_routing.h).
 std::uint64_t rays_meeting(const Camera& camera, const scene::Bounds3d& box) {
   const scene::CameraBasis basis = scene::basis(camera);
   std::uint64_t count = 0;
   for (std::uint32_t y = 0; y < camera.height; ++y) {
     for (std::uint32_t x = 0; x < camera.width; ++x) {
-      const glm::dvec3 d = scene::ray_direction(basis, camera, x, y);
       double t0 = 0.0;
-      double t1 = std::numeric_limits<double>::infinity();
-      for (int k = 0; k < 3; ++k) {
-        const double a = (box.lo[k] - camera.eye[k]) / d[k];
-        const double b = (box.hi[k] - camera.eye[k]) / d[k];
-        t0 = std::max(t0, std::min(a, b));
-        t1 = std::min(t1, std::max(a, b));
+      double t1 = scene::kClipFarAway;
+      if (scene::clip_to_box(camera.eye, scene::ray_direction(basis, camera, x, y), box.lo,
+                             box.hi, t0, t1)) {
+        ++count;
       }
-      if (t0 <= t1) ++count;
     }
   }
   return count;

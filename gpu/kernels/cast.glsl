@@ -55,5 +55,6 @@ struct ShadedHit {
 
 ShadedHit cast_shade(CastRay ray_cast, Hit best) {
   return ShadedHit(best.id, hit_distance(ray_cast.ray, best),
-                   vec4(shade_hit(best, ray_cast.ray.direction), 1.0));
+                   vec4(shade_hit(best, hit_weights(ray_cast.ray, ray_cast.sheared, best),
+                                  ray_cast.ray.direction), 1.0));
 }

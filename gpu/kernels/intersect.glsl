@@ -68,15 +68,6 @@ float edge_function(vec3 p, vec3 q) {
   return e;
 }
 
-// The depth where the ray crosses the edge p -> q (its edge function is 0), from p and q alone.
-float edge_depth(vec3 p, vec3 q) {
-  precise float dx = p.x - q.x;
-  precise float dy = p.y - q.y;
-  precise float along = abs(dx) >= abs(dy) ? p.x / dx : p.y / dy;
-  precise float t = p.z + along * (q.z - p.z);
-  return t;
-}
-
 // An edge function within this bound may have the wrong sign in float. The projected corners
 // carry an absolute error (the float ray's offset from the double one, and the projection's
 // rounding) of at most 2^-21 of S = ray scale + the corners' largest magnitude (L1, 3D); the
@@ -101,49 +92,71 @@ const int kMiss = 0;
 const int kHit = 1;
 const int kUncertain = 2;
 
+// The projected corners of a triangle and its three edge functions: the weights of a, b, c
+// before the division by their sum.
+struct EdgeFunctions {
+  vec3 pa;
+  vec3 pb;
+  vec3 pc;
+  vec3 uvw;
+  bvec3 certain;
+};
+
+EdgeFunctions edge_functions(ShearedRay ray, float ray_scale, vec3 a, vec3 b, vec3 c) {
+  EdgeFunctions e;
+  e.pa = project_corner(ray, a);
+  e.pb = project_corner(ray, b);
+  e.pc = project_corner(ray, c);
+  e.uvw = vec3(edge_function(e.pb, e.pc), -edge_function(e.pa, e.pc), edge_function(e.pa, e.pb));
+  e.certain = bvec3(edge_is_certain(e.uvw.x, e.pb, e.pc, ray_scale),
+                    edge_is_certain(e.uvw.y, e.pa, e.pc, ray_scale),
+                    edge_is_certain(e.uvw.z, e.pa, e.pb, ray_scale));
+  return e;
+}
+
 // The test on corners in canonical order. kHit with t (in the ray's units, may be negative:
-// the caller bounds it) and the barycentric weights of a, b, c; kMiss for a miss or a ray in
-// the triangle's plane; kUncertain where an edge function is within its error bound and the
-// certain ones do not already make it a miss.
-int intersect_triangle(ShearedRay ray, float ray_scale, vec3 a, vec3 b, vec3 c, out float t,
-                       out vec3 weights) {
-  vec3 pa = project_corner(ray, a);
-  vec3 pb = project_corner(ray, b);
-  vec3 pc = project_corner(ray, c);
-  float u = edge_function(pb, pc);   // weight of a
-  float v = -edge_function(pa, pc);  // weight of b
-  float w = edge_function(pa, pb);   // weight of c
+// the caller bounds it); kMiss for a miss or a ray in the triangle's plane; kUncertain where
+// an edge function is within its error bound and the certain ones do not already make it a
+// miss. The weights are not formed here: only the nearest hit needs them (hit_weights), and
+// llvmpipe runs every branch for every triangle tested, so each division here costs them all.
+int intersect_triangle(ShearedRay ray, float ray_scale, vec3 a, vec3 b, vec3 c, out float t) {
+  EdgeFunctions e = edge_functions(ray, ray_scale, a, b, c);
+  float u = e.uvw.x, v = e.uvw.y, w = e.uvw.z;
   t = 0.0;
-  weights = vec3(0.0);
   // A certain sign is the exact one, so two certain edges of opposite signs are a miss whatever
   // the third edge is. Most uncertain edges belong to triangles the ray misses by far: an edge
   // function is the ray's distance from the edge's line, not its segment, and the bound grows
   // with the corners' distance from the ray. Asked first, this leaves 0.6 % of the 0.94M-triangle
   // bunny's rays with an uncertain triangle at 1024^2 instead of 5 %, and the double loop below
   // runs for far fewer blocks of pixels.
-  bool u_certain = edge_is_certain(u, pb, pc, ray_scale);
-  bool v_certain = edge_is_certain(v, pa, pc, ray_scale);
-  bool w_certain = edge_is_certain(w, pa, pb, ray_scale);
-  bool certainly_negative =
-      (u_certain && u < 0.0) || (v_certain && v < 0.0) || (w_certain && w < 0.0);
-  bool certainly_positive =
-      (u_certain && u > 0.0) || (v_certain && v > 0.0) || (w_certain && w > 0.0);
+  bool certainly_negative = any(bvec3(e.certain.x && u < 0.0, e.certain.y && v < 0.0,
+                                      e.certain.z && w < 0.0));
+  bool certainly_positive = any(bvec3(e.certain.x && u > 0.0, e.certain.y && v > 0.0,
+                                      e.certain.z && w > 0.0));
   if (certainly_negative && certainly_positive) return kMiss;
-  if (!(u_certain && v_certain && w_certain)) return kUncertain;
+  if (!all(e.certain)) return kUncertain;
   // Both windings are hits: inside means no two edge functions of opposite sign.
   if ((u < 0.0 || v < 0.0 || w < 0.0) && (u > 0.0 || v > 0.0 || w > 0.0)) return kMiss;
   precise float det = u + v + w;
   if (det == 0.0) return kMiss;
+  // At a vertex (two zeros) t is the vertex's depth. On an edge p -> q (one zero) it is where
+  // the ray crosses the edge, from p and q alone: p.z + (p.x / dx) (q.z - p.z), or with y.
+  // Inside, it is the corners' depths weighted. llvmpipe computes every case, so the edge's
+  // and the inside's ratio share one division.
   int zeros = int(u == 0.0) + int(v == 0.0) + int(w == 0.0);
-  if (zeros == 2) {
-    t = u != 0.0 ? pa.z : (v != 0.0 ? pb.z : pc.z);
-  } else if (zeros == 1) {
-    t = u == 0.0 ? edge_depth(pb, pc) : (v == 0.0 ? edge_depth(pa, pc) : edge_depth(pa, pb));
-  } else {
-    precise float inside = pa.z + (v * (pb.z - pa.z) + w * (pc.z - pa.z)) / det;
-    t = inside;
-  }
-  weights = vec3(u, v, w) / det;
+  vec3 p = u == 0.0 ? e.pb : e.pa;
+  vec3 q = u == 0.0 || v == 0.0 ? e.pc : e.pb;
+  precise float dx = p.x - q.x;
+  precise float dy = p.y - q.y;
+  bool along_x = abs(dx) >= abs(dy);
+  precise float inside_numerator = v * (e.pb.z - e.pa.z) + w * (e.pc.z - e.pa.z);
+  bool on_edge = zeros == 1;
+  precise float ratio = (on_edge ? (along_x ? p.x : p.y) : inside_numerator) /
+                        (on_edge ? (along_x ? dx : dy) : det);
+  precise float edge_t = p.z + ratio * (q.z - p.z);
+  precise float inside_t = e.pa.z + ratio;
+  float vertex_t = u != 0.0 ? e.pa.z : (v != 0.0 ? e.pb.z : e.pc.z);
+  t = zeros == 2 ? vertex_t : (on_edge ? edge_t : inside_t);
   return kHit;
 }
 
@@ -236,10 +249,9 @@ struct Hit {
   float t;
   uint id;
   uint triangle;  // local index
-  vec3 weights;   // of the triangle's canonical corners
 };
 
-Hit no_hit() { return Hit(infinity(), 0xFFFFFFFFu, 0u, vec3(0.0)); }
+Hit no_hit() { return Hit(infinity(), 0xFFFFFFFFu, 0u); }
 
 // Tests every triangle listed in grid cell `cell` and keeps the nearest acceptable hit in
 // `best`: t within the ray's window (gpu/kernels/ray.glsl), and in front of the eye. Whether a hit lies inside this grid cell is not asked: a triangle listed here whose
@@ -249,12 +261,12 @@ Hit no_hit() { return Hit(infinity(), 0xFFFFFFFFu, 0u, vec3(0.0)); }
 // the search; the nearest acceptable hit among the visited cells is the answer.
 // Keeps hit (t, triangle) in `best` if it is acceptable and nearer, or as near with a lower id:
 // a total order, so the order triangles are tested in does not matter.
-void keep_nearest(PrimaryRay ray, float t, uint triangle, uint id, vec3 weights, inout Hit best) {
+void keep_nearest(PrimaryRay ray, float t, uint triangle, uint id, inout Hit best) {
   if (!(ray.t_min_excluded ? t > ray.t_min : t >= ray.t_min) || !(t <= ray.t_max)) return;
   if (!(t < best.t || (t == best.t && id < best.id))) return;
   // t_min = 0, exclusive, as in the reference: a triangle through the eye is not seen.
   if (ray.eye_in_scene && !(ray.t_base + double(t) > 0.0LF)) return;
-  best = Hit(t, id, triangle, weights);
+  best = Hit(t, id, triangle);
 }
 
 // Tests the triangles cell_triangles[begin .. end), one grid cell's list.
@@ -265,12 +277,10 @@ void intersect_cell(PrimaryRay ray, ShearedRay sheared, uint begin, uint end, in
     uint triangle = cell_triangles[i];
     uvec4 texel = triangle_texel(triangle);
     float t;
-    vec3 weights;
     int result = intersect_triangle(sheared, ray_scale, vertex_position(texel.x),
-                                    vertex_position(texel.y), vertex_position(texel.z), t,
-                                    weights);
+                                    vertex_position(texel.y), vertex_position(texel.z), t);
     uncertain = uncertain || result == kUncertain;
-    if (result == kHit) keep_nearest(ray, t, triangle, texel.w, weights, best);
+    if (result == kHit) keep_nearest(ray, t, triangle, texel.w, best);
   }
   // The triangles float could not decide, in a loop of their own: llvmpipe runs every branch
   // of a loop body for all lanes, so the double test inside the loop above would cost every
@@ -286,14 +296,14 @@ void intersect_cell(PrimaryRay ray, ShearedRay sheared, uint begin, uint end, in
       vec3 b = vertex_position(texel.y);
       vec3 c = vertex_position(texel.z);
       float t;
-      vec3 weights;
-      if (intersect_triangle(sheared, ray_scale, a, b, c, t, weights) != kUncertain) continue;
+      if (intersect_triangle(sheared, ray_scale, a, b, c, t) != kUncertain) continue;
       double exact_t;
+      vec3 weights;
       if (intersect_triangle_exact(exact, dvec3(a), dvec3(b), dvec3(c), exact_t, weights) !=
           kHit) {
         continue;
       }
-      keep_nearest(ray, float(exact_t - ray.t_base), triangle, texel.w, weights, best);
+      keep_nearest(ray, float(exact_t - ray.t_base), triangle, texel.w, best);
     }
   }
 }
@@ -314,4 +324,21 @@ float hit_distance(PrimaryRay ray, Hit hit) {
   // Near-coplanar hits move Z by a few percent; a crossing much farther away (a plane the
   // double ray meets far outside the triangle) keeps the float value.
   return z > 0.0LF && abs(z - float_z) <= 0.25LF * abs(float_z) ? float(z) : float(float_z);
+}
+
+// The barycentric weights of the chosen hit's canonical corners, as the test that accepted it
+// forms them: float where its edge functions are all certain, else the double test's.
+vec3 hit_weights(PrimaryRay ray, ShearedRay sheared, Hit hit) {
+  uvec3 corners = triangle_corners(hit.triangle);
+  vec3 a = vertex_position(corners.x);
+  vec3 b = vertex_position(corners.y);
+  vec3 c = vertex_position(corners.z);
+  float ray_scale = abs(ray.origin.x) + abs(ray.origin.y) + abs(ray.origin.z);
+  EdgeFunctions e = edge_functions(sheared, ray_scale, a, b, c);
+  if (all(e.certain)) return e.uvw / (e.uvw.x + e.uvw.y + e.uvw.z);
+  double t;
+  vec3 weights;
+  intersect_triangle_exact(exact_ray(frame.eye.xyz, ray.exact_direction), dvec3(a), dvec3(b),
+                           dvec3(c), t, weights);
+  return weights;
 }

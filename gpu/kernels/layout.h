@@ -80,7 +80,7 @@ using ivec4 = glm::ivec4;
 #define SC_UNIFORM_STEPS 1         // int: cells a traverse pass visits at most
 #define SC_UNIFORM_ADVANCE_HITS 2  // bool: the advance pass moves finished hits (else misses)
 #define SC_TEXTURE_WALK_CELLS 0    // RGBA32UI: cell xyz (x = SC_WALK_OVER: over), best triangle
-#define SC_TEXTURE_WALK_HITS 1     // RGBA32F: best t, best weights
+#define SC_TEXTURE_WALK_HITS 1     // R32F: best t
 #define SC_TEXTURE_RAY_SOURCES 2   // R16UI: per pixel, SC_RAY_* (ray passing and sort-last)
 #define SC_TEXTURE_POSITIONS 3     // RGBA32F buffer texture: x, y, z per vertex, re-based; w 0
 #define SC_TEXTURE_TRIANGLES 4     // RGBA32UI buffer texture: corners a, b, c (canonical order), id

@@ -17,20 +17,20 @@
 layout(binding = SC_TEXTURE_WALK_CELLS) uniform usampler2D walk_cells;
 layout(binding = SC_TEXTURE_WALK_HITS) uniform sampler2D walk_hits;
 
-Hit stored_hit(uvec4 cell_state, vec4 hit_state) {
+Hit stored_hit(uvec4 cell_state, float best_t) {
   uint triangle = cell_state.w;
   if (triangle == SC_NO_TRIANGLE) return no_hit();
-  return Hit(hit_state.x, triangle_id(triangle), triangle, hit_state.yzw);
+  return Hit(best_t, triangle_id(triangle), triangle);
 }
 
 #if SC_STAGE == SC_STAGE_GENERATE || SC_STAGE == SC_STAGE_TRAVERSE
 layout(location = 0) out uvec4 out_walk_cell;
-layout(location = 1) out vec4 out_walk_hit;
+layout(location = 1) out float out_walk_hit;
 
 void store_walk(bool over, Hit best) {
   out_walk_cell = uvec4(over ? uvec3(SC_WALK_OVER) : uvec3(walk_cell),
                         best.id == 0xFFFFFFFFu ? SC_NO_TRIANGLE : best.triangle);
-  out_walk_hit = vec4(best.t, best.weights);
+  out_walk_hit = best.t;
 }
 #endif
 
@@ -53,7 +53,7 @@ layout(location = SC_UNIFORM_STEPS) uniform int steps;
 void main() {
   ivec2 pixel = ivec2(gl_FragCoord.xy);
   uvec4 cell_state = texelFetch(walk_cells, pixel, 0);
-  Hit best = stored_hit(cell_state, texelFetch(walk_hits, pixel, 0));
+  Hit best = stored_hit(cell_state, texelFetch(walk_hits, pixel, 0).x);
   bool over = cell_state.x == SC_WALK_OVER;
   CastRay ray_cast;
   if (!over) {
@@ -92,7 +92,7 @@ void main() {
   uvec4 cell_state = texelFetch(walk_cells, pixel, 0);
   // A ray still traversing (only past the guard on the passes) has no final hit.
   if (cell_state.x != SC_WALK_OVER || cell_state.w == SC_NO_TRIANGLE) discard;
-  Hit best = stored_hit(cell_state, texelFetch(walk_hits, pixel, 0));
+  Hit best = stored_hit(cell_state, texelFetch(walk_hits, pixel, 0).x);
   CastRay ray_cast;
   cast_begin(uvec2(pixel), true, ray_cast);
   ShadedHit shaded = cast_shade(ray_cast, best);

@@ -1,14 +1,14 @@
 // Shading of shared/conventions.md: one head light at the eye, Phong with l = h = v.
 
-vec3 shade_hit(Hit hit, vec3 direction) {
+vec3 shade_hit(Hit hit, vec3 weights, vec3 direction) {
   uvec3 corners = triangle_corners(hit.triangle);
   vec3 normal = vec3(0.0);
 #ifdef SC_HAS_NORMALS
-  normal = hit.weights.x * vec3(normals[3u * corners.x], normals[3u * corners.x + 1u],
+  normal = weights.x * vec3(normals[3u * corners.x], normals[3u * corners.x + 1u],
                                 normals[3u * corners.x + 2u]) +
-           hit.weights.y * vec3(normals[3u * corners.y], normals[3u * corners.y + 1u],
+           weights.y * vec3(normals[3u * corners.y], normals[3u * corners.y + 1u],
                                 normals[3u * corners.y + 2u]) +
-           hit.weights.z * vec3(normals[3u * corners.z], normals[3u * corners.z + 1u],
+           weights.z * vec3(normals[3u * corners.z], normals[3u * corners.z + 1u],
                                 normals[3u * corners.z + 2u]);
 #endif
   float length_of_normal = length(normal);
@@ -24,9 +24,9 @@ vec3 shade_hit(Hit hit, vec3 direction) {
 
   vec3 albedo = vec3(0.8);
 #ifdef SC_HAS_COLORS
-  albedo = hit.weights.x * unpackUnorm4x8(colors[corners.x]).rgb +
-           hit.weights.y * unpackUnorm4x8(colors[corners.y]).rgb +
-           hit.weights.z * unpackUnorm4x8(colors[corners.z]).rgb;
+  albedo = weights.x * unpackUnorm4x8(colors[corners.x]).rgb +
+           weights.y * unpackUnorm4x8(colors[corners.y]).rgb +
+           weights.z * unpackUnorm4x8(colors[corners.z]).rgb;
 #endif
   // Turning n to face the viewer makes dot(n, v) its absolute value.
   float n_dot_v = abs(dot(normal, -direction));

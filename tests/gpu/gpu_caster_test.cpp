@@ -375,6 +375,43 @@ TEST(Output, NoNanAndMissesAreTheConventionsValues) {
   }
 }
 
+// Interpolated normals and colors weigh the hit's corners by its barycentric weights, which the
+// kernels form only for the chosen hit (hit_weights in gpu/kernels/intersect.glsl): the colour
+// of every pixel where both casters hit the same triangle matches the reference's, in both
+// schedules. A coarse sphere's vertex normals are 15 degrees apart and every vertex has its own
+// colour, so weights that were off, or another corner's, would move the colour by far more.
+TEST(Output, InterpolatedShadingMatchesTheReference) {
+  Mesh sphere = scene::make_uv_sphere(24, 12, 1.0, true);
+  sphere.colors.resize(sphere.positions.size());
+  for (std::size_t v = 0; v < sphere.colors.size(); ++v) {
+    sphere.colors[v] = glm::u8vec3(40 + (v * 37) % 200, 40 + (v * 91) % 200, 40 + (v * 53) % 200);
+  }
+  const std::unique_ptr<GpuScene> gpu_scene = upload(sphere);
+  ASSERT_NE(gpu_scene, nullptr);
+  const scene::Bvh bvh = scene::Bvh::build(sphere);
+  for (int view : {0, 7, 20}) {
+    const Camera camera = scene::orbit_camera(sphere.bounds(), view, 96, 96);
+    const Frame expected = reference(sphere, bvh, camera);
+    for (Schedule schedule : {Schedule::kSinglePass, Schedule::kMultiPass}) {
+      const Frame frame =
+          render(*gpu_scene, camera, Traversal::kAnisotropicChessboard, schedule);
+      std::size_t compared = 0;
+      float worst = 0.0f;
+      for (std::size_t i = 0; i < frame.pixel_count(); ++i) {
+        if (frame.primid[i] == scene::kNoTriangle || frame.primid[i] != expected.primid[i]) {
+          continue;
+        }
+        ++compared;
+        for (int c = 0; c < 3; ++c) {
+          worst = std::max(worst, std::abs(frame.rgb[i][c] - expected.rgb[i][c]));
+        }
+      }
+      EXPECT_GT(compared, frame.pixel_count() / 8) << "view " << view;
+      EXPECT_LT(worst, 1e-3f) << "view " << view << ", " << compared << " pixels compared";
+    }
+  }
+}
+
 // Pixels whose ray meets `box` (the kernels' own clip, scene/ray_routing.h).
 std::uint64_t rays_meeting(const Camera& camera, const scene::Bounds3d& box) {
   const scene::CameraBasis basis = scene::basis(camera);

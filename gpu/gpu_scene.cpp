@@ -48,11 +48,12 @@ bool lexicographically_less(const glm::vec3& p, const glm::vec3& q) {
 // A host array on its way to one SSBO, or to a buffer texture where texel_format is set.
 struct PendingBuffer {
   std::string name;
-  int binding;  // SC_SSBO_*, SC_TEXTURE_* for a buffer texture, or -1 for a map (per traversal)
+  int binding;  // SC_SSBO_*, SC_IMAGE_* or SC_TEXTURE_* for a buffer texture, -1 for a map
   scene::Traversal traversal = scene::Traversal::kDda;
   std::vector<std::uint32_t> words;  // every buffer is 32-bit scalars (see layout.h)
   GLenum texel_format = 0;           // GL_RGBA32F, GL_R32UI, ...: a buffer texture's texels
   std::uint32_t texel_words = 1;     // 32-bit words per texel
+  bool image = false;                // the kernels read the texture with imageLoad
 
   // GL refuses zero-sized storage; an empty array still takes one word.
   std::uint64_t bytes() const { return std::max<std::uint64_t>(words.size(), 1) * 4; }
@@ -185,7 +186,10 @@ KernelVariant GpuScene::variant(scene::Traversal traversal) const {
 
 void GpuScene::bind(scene::Traversal traversal) const {
   for (const Buffer& b : common_buffers_) {
-    if (b.texture) {
+    if (b.image_format != 0) {
+      glBindImageTexture(static_cast<GLuint>(b.binding), b.texture.id(), 0, GL_FALSE, 0,
+                         GL_READ_ONLY, b.image_format);
+    } else if (b.texture) {
       glBindTextureUnit(static_cast<GLuint>(b.binding), b.texture.id());
     } else {
       glBindBufferBase(GL_SHADER_STORAGE_BUFFER, static_cast<GLuint>(b.binding), b.buffer.id());
@@ -302,8 +306,8 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
   {
     std::vector<glm::vec4> texels(positions.size());
     for (std::size_t v = 0; v < positions.size(); ++v) texels[v] = glm::vec4(positions[v], 0.0f);
-    pending.push_back({"positions", SC_TEXTURE_POSITIONS, {},
-                       as_words(std::span<const glm::vec4>(texels)), GL_RGBA32F, 4});
+    pending.push_back({"positions", SC_IMAGE_POSITIONS, {},
+                       as_words(std::span<const glm::vec4>(texels)), GL_RGBA32F, 4, true});
   }
   {
     // Corners and id, one texel a triangle: the triangle loop reads both.
@@ -323,7 +327,8 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
       std::copy(tri.begin(), tri.end(), texels.begin() + static_cast<std::ptrdiff_t>(4 * t));
       texels[4 * t + 3] = mesh.id_of(t);
     }
-    pending.push_back({"triangles", SC_TEXTURE_TRIANGLES, {}, std::move(texels), GL_RGBA32UI, 4});
+    pending.push_back(
+        {"triangles", SC_IMAGE_TRIANGLES, {}, std::move(texels), GL_RGBA32UI, 4, true});
   }
   if (scene->normals_) {
     pending.push_back({"normals", SC_SSBO_NORMALS, {},
@@ -365,7 +370,8 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
     pending.push_back({map_name(t), -1, t, bytes_as_words(map.values)});
   }
   pending.push_back(
-      {"grid cell offsets", SC_TEXTURE_CELL_OFFSETS, {}, std::move(grid.cell_offsets), GL_R32UI, 1});
+      {"grid cell offsets", SC_IMAGE_CELL_OFFSETS, {}, std::move(grid.cell_offsets), GL_R32UI, 1,
+       true});
   pending.push_back(
       {"grid cell lists", SC_SSBO_CELL_TRIANGLES, {}, std::move(grid.cell_triangles)});
   pending.push_back({"coverage boxes",
@@ -433,7 +439,8 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
     if (p.binding < 0) {
       scene->maps_.emplace_back(p.traversal, std::move(buffer));
     } else {
-      scene->common_buffers_.push_back({p.binding, std::move(buffer), std::move(texture)});
+      scene->common_buffers_.push_back(
+          {p.binding, std::move(buffer), std::move(texture), p.image ? p.texel_format : 0});
     }
     p.words = {};
   }

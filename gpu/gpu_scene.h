@@ -106,17 +106,18 @@ class GpuScene {
   double build_ms() const { return build_ms_; }    // grid and maps, on the CPU
   double upload_ms() const { return upload_ms_; }  // buffer creation and transfer, finished
 
-  // Binds the buffers a frame of `traversal` reads to their SC_SSBO_* points (the positions to
-  // their SC_TEXTURE_* unit).
+  // Binds the buffers a frame of `traversal` reads to their SC_SSBO_* points (the buffer
+  // textures to their SC_IMAGE_* or SC_TEXTURE_* unit).
   void bind(scene::Traversal traversal) const;
 
  private:
   GpuScene() = default;
 
   struct Buffer {
-    int binding = -1;   // SC_SSBO_*, or SC_TEXTURE_* where `texture` is set
+    int binding = -1;   // SC_SSBO_*, or SC_IMAGE_* / SC_TEXTURE_* where `texture` is set
     GlBuffer buffer;
     GlTexture texture;  // a buffer texture over `buffer`, or none
+    GLenum image_format = 0;  // the texture's format where it is read as an image, else 0
   };
   glm::dvec3 origin_{0.0};
   scene::Bounds3d scene_box_;

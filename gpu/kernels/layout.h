@@ -4,13 +4,13 @@
 // the std140 offsets the GLSL compiler will use).
 //
 // Buffers are SSBOs (std430) of 32-bit scalars, never vec3 arrays (std430 pads a vec3 array
-// to 16 bytes per element). The arrays the triangle loop and the walk read most are the
-// exception: buffer textures of four-component texels, because llvmpipe turns each scalar
-// SSBO read into its own bounds-checked gather, where one texel fetch reads a vertex or a
-// triangle's corners and id, and a 16-byte texel is fetched faster than a 12-byte one
-// (measured on the 0.94M-triangle bunny's 1024^2 frame: positions as RGB32F 530 -> 403 ms;
-// corners 13 % and cell offsets 7 % faster as textures, then 14 % more as RGBA; see
-// gpu/kernels/scene_data.glsl for the arrays that stayed SSBOs).
+// to 16 bytes per element). The arrays the triangle loop reads are the exception: buffer
+// textures of four-component texels read with imageLoad, because llvmpipe turns each scalar
+// SSBO read into a loop over the lanes, and a texel fetch of any format but RGBA8 into a call
+// (every live vector register spilled around it), while it inlines an image load. One 16-byte
+// load reads a vertex, or a triangle's corners and id (measured on the 0.94M-triangle bunny's
+// 1024^2 frame: positions as RGB32F textures 530 -> 403 ms, RGBA 14 % faster again; as images
+// 5-7 % faster again; see gpu/kernels/scene_data.glsl for the arrays that stayed SSBOs).
 #ifdef __cplusplus
 #pragma once
 #include <cstddef>
@@ -82,10 +82,11 @@ using ivec4 = glm::ivec4;
 #define SC_TEXTURE_WALK_CELLS 0    // RGBA32UI: cell xyz (x = SC_WALK_OVER: over), best triangle
 #define SC_TEXTURE_WALK_HITS 1     // R32F: best t
 #define SC_TEXTURE_RAY_SOURCES 2   // R16UI: per pixel, SC_RAY_* (ray passing and sort-last)
-#define SC_TEXTURE_POSITIONS 3     // RGBA32F buffer texture: x, y, z per vertex, re-based; w 0
-#define SC_TEXTURE_TRIANGLES 4     // RGBA32UI buffer texture: corners a, b, c (canonical order), id
-#define SC_TEXTURE_CELL_OFFSETS 5  // R32UI buffer texture: cells + 1 (the grid's CSR offsets)
 #define SC_TEXTURE_COVERAGE_BOXES 6  // RGBA32F buffer texture: lo, hi per proxy box, re-based
+// Image units (imageLoad of buffer textures, read-only).
+#define SC_IMAGE_POSITIONS 0     // RGBA32F: x, y, z per vertex, re-based; w 0
+#define SC_IMAGE_TRIANGLES 1     // RGBA32UI: corners a, b, c (canonical order), id
+#define SC_IMAGE_CELL_OFFSETS 2  // R32UI: cells + 1 (the grid's CSR offsets)
 #define SC_WALK_OVER 0xFFFFFFFFu
 #define SC_NO_TRIANGLE 0xFFFFFFFFu
 

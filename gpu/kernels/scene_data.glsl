@@ -1,19 +1,20 @@
 // The scene as the kernels read it (gpu/gpu_scene.h uploads it). Optional attributes are
 // compiled in only where the scene has them: SC_HAS_NORMALS, SC_HAS_COLORS.
 
-layout(binding = SC_TEXTURE_POSITIONS) uniform samplerBuffer positions;
-layout(binding = SC_TEXTURE_TRIANGLES) uniform usamplerBuffer triangles;  // see cell_offsets
+layout(binding = SC_IMAGE_POSITIONS, rgba32f) readonly uniform imageBuffer positions;
+layout(binding = SC_IMAGE_TRIANGLES, rgba32ui) readonly uniform uimageBuffer triangles;
 #ifdef SC_HAS_NORMALS
 layout(std430, binding = SC_SSBO_NORMALS) readonly buffer Normals { float normals[]; };
 #endif
 #ifdef SC_HAS_COLORS
 layout(std430, binding = SC_SSBO_COLORS) readonly buffer Colors { uint colors[]; };
 #endif
-// The offsets are read twice a cell and the corners once a triangle, where a buffer texture's
-// fetch beats llvmpipe's bounds-checked SSBO gather (the 0.94M-triangle bunny's 1024^2 frame:
-// offsets 7 %, corners 13 % faster). The lists, planes and maps are not: moved to textures,
-// the lists and the maps changed nothing and the planes were 25 % slower.
-layout(binding = SC_TEXTURE_CELL_OFFSETS) uniform usamplerBuffer cell_offsets;
+// The offsets are read twice a cell and the corners once a triangle, where a buffer texture
+// beats llvmpipe's bounds-checked SSBO gather (the 0.94M-triangle bunny's 1024^2 frame:
+// offsets 7 %, corners 13 % faster as textures). The lists, planes and maps are not: as
+// textures the lists and the maps changed nothing and the planes were 25 % slower; as images
+// the lists and the maps changed nothing either.
+layout(binding = SC_IMAGE_CELL_OFFSETS, r32ui) readonly uniform uimageBuffer cell_offsets;
 layout(std430, binding = SC_SSBO_CELL_TRIANGLES) readonly buffer CellTriangles {
   uint cell_triangles[];
 };
@@ -28,17 +29,17 @@ layout(std430, binding = SC_SSBO_EMPTY_SPACE) readonly buffer EmptySpace { uint 
 float infinity() { return uintBitsToFloat(0x7F800000u); }
 
 vec3 vertex_position(uint v) {
-  return texelFetch(positions, int(v)).xyz;
+  return imageLoad(positions, int(v)).xyz;
 }
 
 // Local triangle t: its corners, lexicographically ordered by position (see intersect.glsl),
 // and its global id.
-uvec4 triangle_texel(uint t) { return texelFetch(triangles, int(t)); }
+uvec4 triangle_texel(uint t) { return imageLoad(triangles, int(t)); }
 uvec3 triangle_corners(uint t) { return triangle_texel(t).xyz; }
 uint triangle_id(uint t) { return triangle_texel(t).w; }
 
 // Cell c's list is cell_triangles[cell_offset(c) .. cell_offset(c + 1)).
-uint cell_offset(uint c) { return texelFetch(cell_offsets, int(c)).x; }
+uint cell_offset(uint c) { return imageLoad(cell_offsets, int(c)).x; }
 
 // Byte i of the empty-space map (scene/empty_space.h's layouts are byte arrays).
 #if SC_TRAVERSAL != SC_TRAVERSAL_DDA

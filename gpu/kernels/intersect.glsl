@@ -273,9 +273,16 @@ void keep_nearest(PrimaryRay ray, float t, uint triangle, uint id, inout Hit bes
 void intersect_cell(PrimaryRay ray, ShearedRay sheared, uint begin, uint end, inout Hit best) {
   float ray_scale = abs(ray.origin.x) + abs(ray.origin.y) + abs(ray.origin.z);
   bool uncertain = false;
+  // The next triangle's list entry and corners are read one test ahead, so that their loads
+  // (two dependent cache misses on a large scene) overlap the current test's arithmetic:
+  // 5 % of the 0.94M-triangle bunny's frame; reading its positions ahead too gained nothing.
+  uint next_triangle = cell_triangles[begin];
+  uvec4 next_texel = triangle_texel(next_triangle);
   for (uint i = begin; i < end; ++i) {
-    uint triangle = cell_triangles[i];
-    uvec4 texel = triangle_texel(triangle);
+    uint triangle = next_triangle;
+    uvec4 texel = next_texel;
+    next_triangle = cell_triangles[min(i + 1u, end - 1u)];
+    next_texel = triangle_texel(next_triangle);
     float t;
     int result = intersect_triangle(sheared, ray_scale, vertex_position(texel.x),
                                     vertex_position(texel.y), vertex_position(texel.z), t);

@@ -154,11 +154,11 @@ std::uint64_t estimate_upload_bytes(std::uint64_t triangles, std::uint64_t verti
   std::uint64_t per_cell = 4;  // the offsets
   for (scene::Traversal t : traversals) per_cell += scene::EmptySpaceMap::bytes_per_cell(t);
   const std::uint64_t planes = 3 * 4 * (static_cast<std::uint64_t>(std::cbrt(cells)) + 2);
-  // A vertex texel, a triangle texel (corners and id) and about two list entries a triangle;
+  // A vertex texel, and a texel (corners and id) per list entry, about two a triangle;
   // at most one coverage box (two texels) a block, and a block per cell or fewer than 31^3
   // (a block is at least a 16th of the longest axis, so 31 fit on an axis).
   const std::uint64_t coverage = 32 * std::min<std::uint64_t>(cells + 1, 31 * 31 * 31);
-  return 16 * vertices + (16 + 2 * 4) * triangles + per_cell * (cells + 1) + planes + coverage;
+  return 16 * vertices + 2 * 16 * triangles + per_cell * (cells + 1) + planes + coverage;
 }
 
 double hit_tolerance(const scene::Bounds3d& scene_box) {
@@ -310,7 +310,10 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
                        as_words(std::span<const glm::vec4>(texels)), GL_RGBA32F, 4, true});
   }
   {
-    // Corners and id, one texel a triangle: the triangle loop reads both.
+    // Corners and id, one texel per entry of the grid's lists, so a cell's triangles are
+    // contiguous texels: a list of indices made each test a lane-by-lane SSBO read and one
+    // more dependent cache miss (5 % of the 0.94M-triangle bunny's 1024^2 frame, for 16 bytes
+    // a list entry instead of 4 and no texel per triangle: 5.0 MiB more, 49.5 -> 54.5 MiB).
     std::vector<std::uint32_t> texels(4 * mesh.triangle_count());
     for (std::size_t t = 0; t < mesh.triangle_count(); ++t) {
       std::array<std::uint32_t, 3> tri = {mesh.triangles[t].x, mesh.triangles[t].y,
@@ -327,8 +330,14 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
       std::copy(tri.begin(), tri.end(), texels.begin() + static_cast<std::ptrdiff_t>(4 * t));
       texels[4 * t + 3] = mesh.id_of(t);
     }
+    std::vector<std::uint32_t> listed(4 * grid.cell_triangles.size());
+    for (std::size_t r = 0; r < grid.cell_triangles.size(); ++r) {
+      std::copy_n(texels.begin() + static_cast<std::ptrdiff_t>(4 * grid.cell_triangles[r]), 4,
+                  listed.begin() + static_cast<std::ptrdiff_t>(4 * r));
+    }
     pending.push_back(
-        {"triangles", SC_IMAGE_TRIANGLES, {}, std::move(texels), GL_RGBA32UI, 4, true});
+        {"grid cell triangles", SC_IMAGE_CELL_TRIANGLES, {}, std::move(listed), GL_RGBA32UI, 4,
+         true});
   }
   if (scene->normals_) {
     pending.push_back({"normals", SC_SSBO_NORMALS, {},
@@ -372,8 +381,6 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
   pending.push_back(
       {"grid cell offsets", SC_IMAGE_CELL_OFFSETS, {}, std::move(grid.cell_offsets), GL_R32UI, 1,
        true});
-  pending.push_back(
-      {"grid cell lists", SC_SSBO_CELL_TRIANGLES, {}, std::move(grid.cell_triangles)});
   pending.push_back({"coverage boxes",
                      SC_TEXTURE_COVERAGE_BOXES,
                      {},

@@ -248,7 +248,7 @@ int intersect_triangle_exact(ExactRay ray, dvec3 a, dvec3 b, dvec3 c, out double
 struct Hit {
   float t;
   uint id;
-  uint triangle;  // local index
+  uint triangle;  // its entry in the grid's lists (scene_data.glsl)
 };
 
 Hit no_hit() { return Hit(infinity(), 0xFFFFFFFFu, 0u); }
@@ -269,25 +269,17 @@ void keep_nearest(PrimaryRay ray, float t, uint triangle, uint id, inout Hit bes
   best = Hit(t, id, triangle);
 }
 
-// Tests the triangles cell_triangles[begin .. end), one grid cell's list.
+// Tests list entries begin .. end - 1, one grid cell's triangles.
 void intersect_cell(PrimaryRay ray, ShearedRay sheared, uint begin, uint end, inout Hit best) {
   float ray_scale = abs(ray.origin.x) + abs(ray.origin.y) + abs(ray.origin.z);
   bool uncertain = false;
-  // The next triangle's list entry and corners are read one test ahead, so that their loads
-  // (two dependent cache misses on a large scene) overlap the current test's arithmetic:
-  // 5 % of the 0.94M-triangle bunny's frame; reading its positions ahead too gained nothing.
-  uint next_triangle = cell_triangles[begin];
-  uvec4 next_texel = triangle_texel(next_triangle);
-  for (uint i = begin; i < end; ++i) {
-    uint triangle = next_triangle;
-    uvec4 texel = next_texel;
-    next_triangle = cell_triangles[min(i + 1u, end - 1u)];
-    next_texel = triangle_texel(next_triangle);
+  for (uint entry = begin; entry < end; ++entry) {
+    uvec4 texel = triangle_texel(entry);
     float t;
     int result = intersect_triangle(sheared, ray_scale, vertex_position(texel.x),
                                     vertex_position(texel.y), vertex_position(texel.z), t);
     uncertain = uncertain || result == kUncertain;
-    if (result == kHit) keep_nearest(ray, t, triangle, texel.w, best);
+    if (result == kHit) keep_nearest(ray, t, entry, texel.w, best);
   }
   // The triangles float could not decide, in a loop of their own: llvmpipe runs every branch
   // of a loop body for all lanes, so the double test inside the loop above would cost every
@@ -296,9 +288,8 @@ void intersect_cell(PrimaryRay ray, ShearedRay sheared, uint begin, uint end, in
   if (uncertain) {
     // Formed here, not per ray: three double divisions.
     ExactRay exact = exact_ray(frame.eye.xyz, ray.exact_direction);
-    for (uint i = begin; i < end; ++i) {
-      uint triangle = cell_triangles[i];
-      uvec4 texel = triangle_texel(triangle);
+    for (uint entry = begin; entry < end; ++entry) {
+      uvec4 texel = triangle_texel(entry);
       vec3 a = vertex_position(texel.x);
       vec3 b = vertex_position(texel.y);
       vec3 c = vertex_position(texel.z);
@@ -310,7 +301,7 @@ void intersect_cell(PrimaryRay ray, ShearedRay sheared, uint begin, uint end, in
           kHit) {
         continue;
       }
-      keep_nearest(ray, float(exact_t - ray.t_base), triangle, texel.w, best);
+      keep_nearest(ray, float(exact_t - ray.t_base), entry, texel.w, best);
     }
   }
 }

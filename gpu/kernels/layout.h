@@ -42,11 +42,10 @@ using ivec4 = glm::ivec4;
 // Shader storage bindings. Attribute buffers exist only where the scene has the attribute.
 #define SC_SSBO_NORMALS 3         // float nx, ny, nz per vertex
 #define SC_SSBO_COLORS 4          // uint RGBA8 (alpha unused) per vertex
-#define SC_SSBO_CELL_TRIANGLES 6  // uint local triangle indices (the grid's CSR lists)
 #define SC_SSBO_PLANES 7          // float grid planes: x's n_x + 1, then y's, then z's
 #define SC_SSBO_EMPTY_SPACE 8     // the traversal's map, bytes packed little-endian into uints
 #define SC_SSBO_CELLS 9           // dvec4 lo, hi per cluster cell, re-based (ray passing)
-#define SC_SSBO_COUNT 10          // binding points 0 .. 9 (0, 1, 2 and 5 are unused)
+#define SC_SSBO_COUNT 10          // binding points 0 .. 9 (0, 1, 2, 5 and 6 are unused)
 
 // Which part of its ray a cast traces (FrameBlock.cast_window.x; gpu/kernels/ray.glsl):
 //  - the whole ray: one worker holds the whole scene (shardcast-render);
@@ -84,9 +83,10 @@ using ivec4 = glm::ivec4;
 #define SC_TEXTURE_RAY_SOURCES 2   // R16UI: per pixel, SC_RAY_* (ray passing and sort-last)
 #define SC_TEXTURE_COVERAGE_BOXES 6  // RGBA32F buffer texture: lo, hi per proxy box, re-based
 // Image units (imageLoad of buffer textures, read-only).
-#define SC_IMAGE_POSITIONS 0     // RGBA32F: x, y, z per vertex, re-based; w 0
-#define SC_IMAGE_TRIANGLES 1     // RGBA32UI: corners a, b, c (canonical order), id
-#define SC_IMAGE_CELL_OFFSETS 2  // R32UI: cells + 1 (the grid's CSR offsets)
+#define SC_IMAGE_POSITIONS 0       // RGBA32F: x, y, z per vertex, re-based; w 0
+#define SC_IMAGE_CELL_TRIANGLES 1  // RGBA32UI per entry of the grid's CSR lists: the triangle's
+                                   // corners a, b, c (canonical order) and id
+#define SC_IMAGE_CELL_OFFSETS 2    // R32UI: cells + 1 (the grid's CSR offsets)
 #define SC_WALK_OVER 0xFFFFFFFFu
 #define SC_NO_TRIANGLE 0xFFFFFFFFu
 

@@ -2,7 +2,7 @@
 // compiled in only where the scene has them: SC_HAS_NORMALS, SC_HAS_COLORS.
 
 layout(binding = SC_IMAGE_POSITIONS, rgba32f) readonly uniform imageBuffer positions;
-layout(binding = SC_IMAGE_TRIANGLES, rgba32ui) readonly uniform uimageBuffer triangles;
+layout(binding = SC_IMAGE_CELL_TRIANGLES, rgba32ui) readonly uniform uimageBuffer cell_triangles;
 #ifdef SC_HAS_NORMALS
 layout(std430, binding = SC_SSBO_NORMALS) readonly buffer Normals { float normals[]; };
 #endif
@@ -11,13 +11,9 @@ layout(std430, binding = SC_SSBO_COLORS) readonly buffer Colors { uint colors[];
 #endif
 // The offsets are read twice a cell and the corners once a triangle, where a buffer texture
 // beats llvmpipe's bounds-checked SSBO gather (the 0.94M-triangle bunny's 1024^2 frame:
-// offsets 7 %, corners 13 % faster as textures). The lists, planes and maps are not: as
-// textures the lists and the maps changed nothing and the planes were 25 % slower; as images
-// the lists and the maps changed nothing either.
+// offsets 7 %, corners 13 % faster as textures). The planes and maps are not: as textures the
+// maps changed nothing and the planes were 25 % slower; as images the maps changed nothing.
 layout(binding = SC_IMAGE_CELL_OFFSETS, r32ui) readonly uniform uimageBuffer cell_offsets;
-layout(std430, binding = SC_SSBO_CELL_TRIANGLES) readonly buffer CellTriangles {
-  uint cell_triangles[];
-};
 layout(std430, binding = SC_SSBO_PLANES) readonly buffer Planes { float planes[]; };
 // The cluster's cells, lo then hi (ray passing asks where a ray left the previous one).
 layout(std430, binding = SC_SSBO_CELLS) readonly buffer Cells { dvec4 cells[]; };
@@ -32,13 +28,13 @@ vec3 vertex_position(uint v) {
   return imageLoad(positions, int(v)).xyz;
 }
 
-// Local triangle t: its corners, lexicographically ordered by position (see intersect.glsl),
-// and its global id.
-uvec4 triangle_texel(uint t) { return imageLoad(triangles, int(t)); }
-uvec3 triangle_corners(uint t) { return triangle_texel(t).xyz; }
-uint triangle_id(uint t) { return triangle_texel(t).w; }
+// Entry r of the grid's lists: its triangle's corners, lexicographically ordered by position
+// (see intersect.glsl), and its global id.
+uvec4 triangle_texel(uint r) { return imageLoad(cell_triangles, int(r)); }
+uvec3 triangle_corners(uint r) { return triangle_texel(r).xyz; }
+uint triangle_id(uint r) { return triangle_texel(r).w; }
 
-// Cell c's list is cell_triangles[cell_offset(c) .. cell_offset(c + 1)).
+// Cell c's triangles are entries cell_offset(c) .. cell_offset(c + 1) - 1.
 uint cell_offset(uint c) { return imageLoad(cell_offsets, int(c)).x; }
 
 // Byte i of the empty-space map (scene/empty_space.h's layouts are byte arrays).

@@ -18,6 +18,7 @@
 
 struct ShearedRay {
   vec3 origin;
+  float scale;  // the origin's L1 size: the ray's share of S in edge_is_certain
   int kx;
   int ky;
   int kz;
@@ -38,6 +39,7 @@ ShearedRay shear_ray(vec3 origin, vec3 direction) {
   }
   ShearedRay ray;
   ray.origin = origin;
+  ray.scale = abs(origin.x) + abs(origin.y) + abs(origin.z);
   ray.kx = kx;
   ray.ky = ky;
   ray.kz = kz;
@@ -102,15 +104,15 @@ struct EdgeFunctions {
   bvec3 certain;
 };
 
-EdgeFunctions edge_functions(ShearedRay ray, float ray_scale, vec3 a, vec3 b, vec3 c) {
+EdgeFunctions edge_functions(ShearedRay ray, vec3 a, vec3 b, vec3 c) {
   EdgeFunctions e;
   e.pa = project_corner(ray, a);
   e.pb = project_corner(ray, b);
   e.pc = project_corner(ray, c);
   e.uvw = vec3(edge_function(e.pb, e.pc), -edge_function(e.pa, e.pc), edge_function(e.pa, e.pb));
-  e.certain = bvec3(edge_is_certain(e.uvw.x, e.pb, e.pc, ray_scale),
-                    edge_is_certain(e.uvw.y, e.pa, e.pc, ray_scale),
-                    edge_is_certain(e.uvw.z, e.pa, e.pb, ray_scale));
+  e.certain = bvec3(edge_is_certain(e.uvw.x, e.pb, e.pc, ray.scale),
+                    edge_is_certain(e.uvw.y, e.pa, e.pc, ray.scale),
+                    edge_is_certain(e.uvw.z, e.pa, e.pb, ray.scale));
   return e;
 }
 
@@ -119,8 +121,8 @@ EdgeFunctions edge_functions(ShearedRay ray, float ray_scale, vec3 a, vec3 b, ve
 // an edge function is within its error bound and the certain ones do not already make it a
 // miss. The weights are not formed here: only the nearest hit needs them (hit_weights), and
 // llvmpipe runs every branch for every triangle tested, so each division here costs them all.
-int intersect_triangle(ShearedRay ray, float ray_scale, vec3 a, vec3 b, vec3 c, out float t) {
-  EdgeFunctions e = edge_functions(ray, ray_scale, a, b, c);
+int intersect_triangle(ShearedRay ray, vec3 a, vec3 b, vec3 c, out float t) {
+  EdgeFunctions e = edge_functions(ray, a, b, c);
   float u = e.uvw.x, v = e.uvw.y, w = e.uvw.z;
   t = 0.0;
   // A certain sign is the exact one, so two certain edges of opposite signs are a miss whatever
@@ -271,13 +273,12 @@ void keep_nearest(PrimaryRay ray, float t, uint triangle, uint id, inout Hit bes
 
 // Tests list entries begin .. end - 1, one grid cell's triangles.
 void intersect_cell(PrimaryRay ray, ShearedRay sheared, uint begin, uint end, inout Hit best) {
-  float ray_scale = abs(ray.origin.x) + abs(ray.origin.y) + abs(ray.origin.z);
   bool uncertain = false;
   for (uint entry = begin; entry < end; ++entry) {
     uvec4 texel = triangle_texel(entry);
     float t;
-    int result = intersect_triangle(sheared, ray_scale, vertex_position(texel.x),
-                                    vertex_position(texel.y), vertex_position(texel.z), t);
+    int result = intersect_triangle(sheared, vertex_position(texel.x), vertex_position(texel.y),
+                                    vertex_position(texel.z), t);
     uncertain = uncertain || result == kUncertain;
     if (result == kHit) keep_nearest(ray, t, entry, texel.w, best);
   }
@@ -294,7 +295,7 @@ void intersect_cell(PrimaryRay ray, ShearedRay sheared, uint begin, uint end, in
       vec3 b = vertex_position(texel.y);
       vec3 c = vertex_position(texel.z);
       float t;
-      if (intersect_triangle(sheared, ray_scale, a, b, c, t) != kUncertain) continue;
+      if (intersect_triangle(sheared, a, b, c, t) != kUncertain) continue;
       double exact_t;
       vec3 weights;
       if (intersect_triangle_exact(exact, dvec3(a), dvec3(b), dvec3(c), exact_t, weights) !=
@@ -331,8 +332,7 @@ vec3 hit_weights(PrimaryRay ray, ShearedRay sheared, Hit hit) {
   vec3 a = vertex_position(corners.x);
   vec3 b = vertex_position(corners.y);
   vec3 c = vertex_position(corners.z);
-  float ray_scale = abs(ray.origin.x) + abs(ray.origin.y) + abs(ray.origin.z);
-  EdgeFunctions e = edge_functions(sheared, ray_scale, a, b, c);
+  EdgeFunctions e = edge_functions(sheared, a, b, c);
   if (all(e.certain)) return e.uvw / (e.uvw.x + e.uvw.y + e.uvw.z);
   double t;
   vec3 weights;

@@ -146,12 +146,55 @@ glm::dvec3 rebasing_origin(const scene::Bounds3d& box) {
   return glm::round(centre / spacing) * spacing;
 }
 
+std::vector<std::uint32_t> split_cell_lists(scene::UniformGrid& grid,
+                                            std::span<const glm::vec3> positions,
+                                            std::span<const glm::uvec3> triangles) {
+  constexpr std::uint32_t kMaxCount = (1u << SC_SPLIT_COUNT_BITS) - 1;
+  std::vector<std::uint32_t> splits(grid.cell_count(), SC_SPLIT_NONE);
+  std::array<std::vector<std::uint32_t>, 3> below, both, above;
+  for (std::size_t c = 0; c < grid.cell_count(); ++c) {
+    const std::span<std::uint32_t> list(grid.cell_triangles.data() + grid.cell_offsets[c],
+                                        grid.cell_triangles.data() + grid.cell_offsets[c + 1]);
+    const glm::ivec3 cell = grid.cell_coords(c);
+    std::size_t best_cost = list.size();
+    int best_axis = -1;
+    for (int k = 0; k < 3; ++k) {
+      const float mid = 0.5f * (static_cast<float>(grid.plane(k, cell[k])) +
+                                static_cast<float>(grid.plane(k, cell[k] + 1)));
+      below[k].clear();
+      both[k].clear();
+      above[k].clear();
+      for (std::uint32_t t : list) {
+        const glm::uvec3& tri = triangles[t];
+        const float lo = std::min({positions[tri.x][k], positions[tri.y][k], positions[tri.z][k]});
+        const float hi = std::max({positions[tri.x][k], positions[tri.y][k], positions[tri.z][k]});
+        (hi < mid ? below : lo > mid ? above : both)[k].push_back(t);
+      }
+      // What a ray that stays in one half tests, at worst.
+      const std::size_t cost = std::max(below[k].size(), above[k].size()) + both[k].size();
+      if (cost < best_cost && below[k].size() <= kMaxCount && both[k].size() <= kMaxCount) {
+        best_cost = cost;
+        best_axis = k;
+      }
+    }
+    if (best_axis < 0) continue;
+    const auto k = static_cast<std::size_t>(best_axis);
+    auto out = std::copy(below[k].begin(), below[k].end(), list.begin());
+    out = std::copy(both[k].begin(), both[k].end(), out);
+    std::copy(above[k].begin(), above[k].end(), out);
+    splits[c] = static_cast<std::uint32_t>(best_axis) |
+                (static_cast<std::uint32_t>(below[k].size()) << 2) |
+                (static_cast<std::uint32_t>(both[k].size()) << (2 + SC_SPLIT_COUNT_BITS));
+  }
+  return splits;
+}
+
 std::uint64_t estimate_upload_bytes(std::uint64_t triangles, std::uint64_t vertices,
                                     const std::vector<scene::Traversal>& traversals,
                                     const scene::GridOptions& grid) {
   const auto cells = static_cast<std::uint64_t>(std::min(
       static_cast<double>(grid.max_cells), grid.density * static_cast<double>(triangles)));
-  std::uint64_t per_cell = 4;  // the offsets
+  std::uint64_t per_cell = 8;  // the offsets and the splits
   for (scene::Traversal t : traversals) per_cell += scene::EmptySpaceMap::bytes_per_cell(t);
   const std::uint64_t planes = 3 * 4 * (static_cast<std::uint64_t>(std::cbrt(cells)) + 2);
   // A vertex texel, and a texel (corners and id) per list entry, about two a triangle;
@@ -292,6 +335,7 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
     grid.cell_offsets = std::move(offsets);
     grid.cell_triangles = std::move(lists);
   }
+  std::vector<std::uint32_t> splits = split_cell_lists(grid, positions, mesh.triangles);
   scene->grid_resolution_ = grid.resolution;
   scene->grid_references_ = grid.reference_count();
   scene->coverage_margin_ = std::max(
@@ -381,6 +425,10 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
   pending.push_back(
       {"grid cell offsets", SC_IMAGE_CELL_OFFSETS, {}, std::move(grid.cell_offsets), GL_R32UI, 1,
        true});
+  // 4 bytes a cell (1.88M cells, 7.2 MiB, on the 0.94M-triangle bunny) for a third fewer
+  // triangle tests a ray.
+  pending.push_back({"grid cell splits", SC_IMAGE_CELL_SPLITS, {}, std::move(splits), GL_R32UI,
+                     1, true});
   pending.push_back({"coverage boxes",
                      SC_TEXTURE_COVERAGE_BOXES,
                      {},

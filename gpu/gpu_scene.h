@@ -161,6 +161,16 @@ std::uint64_t estimate_upload_bytes(std::uint64_t triangles, std::uint64_t verti
                                     const std::vector<scene::Traversal>& traversals,
                                     const scene::GridOptions& grid = {});
 
+// Splits each cell's list of `grid` at the cell's midplane on one axis (SC_IMAGE_CELL_SPLITS in
+// gpu/kernels/layout.h): reorders its entries as those wholly below the midplane, those that
+// reach both halves, those wholly above, on the axis where a ray that stays in one half tests
+// the fewest, and returns each cell's split word. The midplane is the one the kernels compute
+// from the float planes, 0.5 * (plane_i + plane_i+1) in float; "wholly below" is decided on the
+// triangle's float corners, exactly. A cell whose split would save nothing stays unsplit.
+std::vector<std::uint32_t> split_cell_lists(scene::UniformGrid& grid,
+                                            std::span<const glm::vec3> positions,
+                                            std::span<const glm::uvec3> triangles);
+
 // "12.3 MiB" (binary units), for messages about memory.
 std::string format_bytes(std::uint64_t bytes);
 

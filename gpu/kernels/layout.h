@@ -87,6 +87,12 @@ using ivec4 = glm::ivec4;
 #define SC_IMAGE_CELL_TRIANGLES 1  // RGBA32UI per entry of the grid's CSR lists: the triangle's
                                    // corners a, b, c (canonical order) and id
 #define SC_IMAGE_CELL_OFFSETS 2    // R32UI: cells + 1 (the grid's CSR offsets)
+#define SC_IMAGE_CELL_SPLITS 3     // R32UI per cell: how its list is split (SC_SPLIT_*)
+// A cell's list split at the cell's midplane on one axis: its entries ordered as those wholly
+// below the midplane, those that reach both halves, those wholly above. Bits 0-1: the axis, or
+// SC_SPLIT_NONE; bits 2-16: the entries below; bits 17-31: the entries in both halves.
+#define SC_SPLIT_NONE 3u
+#define SC_SPLIT_COUNT_BITS 15u
 #define SC_WALK_OVER 0xFFFFFFFFu
 #define SC_NO_TRIANGLE 0xFFFFFFFFu
 

@@ -60,9 +60,7 @@ void main() {
     // The generator's walk started, so this one sets up the same.
     cast_begin(uvec2(pixel), true, ray_cast);
     walk_resume(ivec3(cell_state.xyz));
-    for (int visited = 0; visited < steps && !over; ++visited) {
-      over = !cast_visit_cell(ray_cast, best);
-    }
+    over = cast_walk(ray_cast, steps, best);
   }
   store_walk(over, best);
 }

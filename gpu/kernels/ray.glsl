@@ -24,7 +24,7 @@ struct PrimaryRay {
   bool t_min_excluded;
   // The float t of a hit is within a few float spacings of the scene's size of the exact one;
   // `margin` is far above that: the walk covers the window widened by it, and stops only once
-  // its best hit is `margin` before the cell it is in ends (see cast_visit_cell).
+  // its best hit is `margin` before the cell it is in ends (see cast_visit_listed_cell).
   float margin;
   bool eye_in_scene;  // the ray starts at the eye: hits must also have t_base + t > 0
 };

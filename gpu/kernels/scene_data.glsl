@@ -14,6 +14,7 @@ layout(std430, binding = SC_SSBO_COLORS) readonly buffer Colors { uint colors[];
 // offsets 7 %, corners 13 % faster as textures). The planes and maps are not: as textures the
 // maps changed nothing and the planes were 25 % slower; as images the maps changed nothing.
 layout(binding = SC_IMAGE_CELL_OFFSETS, r32ui) readonly uniform uimageBuffer cell_offsets;
+layout(binding = SC_IMAGE_CELL_SPLITS, r32ui) readonly uniform uimageBuffer cell_splits;
 layout(std430, binding = SC_SSBO_PLANES) readonly buffer Planes { float planes[]; };
 // The cluster's cells, lo then hi (ray passing asks where a ray left the previous one).
 layout(std430, binding = SC_SSBO_CELLS) readonly buffer Cells { dvec4 cells[]; };
@@ -36,6 +37,9 @@ uint triangle_id(uint r) { return triangle_texel(r).w; }
 
 // Cell c's triangles are entries cell_offset(c) .. cell_offset(c + 1) - 1.
 uint cell_offset(uint c) { return imageLoad(cell_offsets, int(c)).x; }
+
+// How cell c's list is split (SC_SPLIT_* in layout.h).
+uint cell_split(uint c) { return imageLoad(cell_splits, int(c)).x; }
 
 // Byte i of the empty-space map (scene/empty_space.h's layouts are byte arrays).
 #if SC_TRAVERSAL != SC_TRAVERSAL_DDA

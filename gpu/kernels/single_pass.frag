@@ -17,9 +17,7 @@ void main() {
   Hit best = no_hit();
   // A walk visits at most n_x + n_y + n_z - 2 cells; the bound only guards the driver against
   // a loop that the walk's rules already end.
-  for (int visited = 0; visited < frame.grid_resolution.w; ++visited) {
-    if (!cast_visit_cell(ray_cast, best)) break;
-  }
+  cast_walk(ray_cast, frame.grid_resolution.w, best);
   if (best.id == 0xFFFFFFFFu) discard;
   ShadedHit shaded = cast_shade(ray_cast, best);
   out_primid = shaded.primid;

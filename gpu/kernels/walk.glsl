@@ -67,6 +67,15 @@ uint walk_cell_index() {
              (uint(walk_cell.y) + uint(frame.grid_resolution.y) * uint(walk_cell.z));
 }
 float walk_t_exit() { return min(walk_t_end, walk_next_event().t); }
+// Where the walk entered its cell: the last of the cell's entry planes it crossed (the event it
+// took, to the bit), or its start.
+float walk_t_enter() {
+  float t = walk_t_start;
+  for (int k = 0; k < 3; ++k) {
+    if (walk_moving[k]) t = max(t, walk_crossing(k, walk_entry_plane(k, walk_cell[k])));
+  }
+  return t;
+}
 
 bool walk_taken(int k, int from, int count, Event bound) {
   return event_taken_by(

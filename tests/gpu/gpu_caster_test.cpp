@@ -9,18 +9,22 @@
 #include <fmt/format.h>
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <filesystem>
 #include <limits>
 #include <memory>
+#include <span>
 #include <string>
 #include <vector>
 
+#include "gpu/kernels/layout.h"
 #include "gpu/renderer.h"
 #include "scene/bvh.h"
 #include "scene/camera.h"
 #include "scene/frame.h"
 #include "scene/generators.h"
+#include "scene/grid.h"
 #include "scene/ply.h"
 #include "scene/ray_routing.h"
 #include "scene/reference_caster.h"
@@ -499,6 +503,66 @@ TEST(Output, AReusedFrameEqualsAFreshOne) {
     EXPECT_EQ(reused.z, fresh.z) << "view " << view;
     EXPECT_EQ(reused.rgb, fresh.rgb) << "view " << view;
   }
+}
+
+// The host half of the split lists (SC_IMAGE_CELL_SPLITS): each cell's list is a permutation of
+// the grid's, and each part holds what the kernel assumes of it, against the float midplane
+// the kernel computes.
+TEST(CellSplits, EachPartHoldsOnlyWhatItsHalfCanMeet) {
+  absl::StatusOr<Mesh> bunny = scene::embedded_bunny();
+  ASSERT_TRUE(bunny.ok()) << bunny.status();
+  const absl::StatusOr<Mesh> mesh = scene::subdivide(*bunny, 2);
+  ASSERT_TRUE(mesh.ok()) << mesh.status();
+  std::vector<glm::vec3> positions;
+  Mesh rebased = *mesh;
+  for (glm::dvec3& p : rebased.positions) {
+    positions.push_back(glm::vec3(p));
+    p = glm::dvec3(positions.back());
+  }
+  absl::StatusOr<scene::UniformGrid> grid = scene::build_grid(rebased, rebased.bounds(), {});
+  ASSERT_TRUE(grid.ok()) << grid.status();
+  const scene::UniformGrid original = *grid;
+  const std::vector<std::uint32_t> splits = split_cell_lists(*grid, positions, mesh->triangles);
+  ASSERT_EQ(splits.size(), grid->cell_count());
+  ASSERT_EQ(grid->cell_offsets, original.cell_offsets);
+  std::size_t split_cells = 0, tests_saved = 0;
+  for (std::size_t c = 0; c < grid->cell_count(); ++c) {
+    const std::span<const std::uint32_t> list = grid->triangles_in(c);
+    std::vector<std::uint32_t> sorted(list.begin(), list.end());
+    std::sort(sorted.begin(), sorted.end());
+    const std::span<const std::uint32_t> before = original.triangles_in(c);
+    ASSERT_TRUE(std::equal(sorted.begin(), sorted.end(), before.begin(), before.end()))
+        << "cell " << c;
+    const std::uint32_t axis = splits[c] & 3u;
+    if (axis == SC_SPLIT_NONE) {
+      EXPECT_TRUE(std::equal(list.begin(), list.end(), before.begin(), before.end()));
+      continue;
+    }
+    const std::size_t below = (splits[c] >> 2) & ((1u << SC_SPLIT_COUNT_BITS) - 1);
+    const std::size_t both = splits[c] >> (2 + SC_SPLIT_COUNT_BITS);
+    ASSERT_LE(below + both, list.size()) << "cell " << c;
+    const glm::ivec3 cell = grid->cell_coords(c);
+    const int k = static_cast<int>(axis);
+    const float mid = 0.5f * (static_cast<float>(grid->plane(k, cell[k])) +
+                              static_cast<float>(grid->plane(k, cell[k] + 1)));
+    for (std::size_t r = 0; r < list.size(); ++r) {
+      const glm::uvec3 tri = mesh->triangles[list[r]];
+      const float lo = std::min({positions[tri.x][k], positions[tri.y][k], positions[tri.z][k]});
+      const float hi = std::max({positions[tri.x][k], positions[tri.y][k], positions[tri.z][k]});
+      if (r < below) {
+        EXPECT_LT(hi, mid) << "cell " << c << " entry " << r << " is listed below";
+      } else if (r >= below + both) {
+        EXPECT_GT(lo, mid) << "cell " << c << " entry " << r << " is listed above";
+      }
+    }
+    const std::size_t above = list.size() - below - both;
+    EXPECT_LT(std::max(below, above) + both, list.size()) << "cell " << c << " split for nothing";
+    ++split_cells;
+    tests_saved += list.size() - (std::max(below, above) + both);
+  }
+  // The subdivided bunny's surface cells hold ~10 triangles at the default density: most split.
+  EXPECT_GT(split_cells, grid->cell_count() / 100);
+  EXPECT_GT(tests_saved, grid->reference_count() / 10);
 }
 
 }  // namespace

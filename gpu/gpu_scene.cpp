@@ -182,9 +182,9 @@ std::vector<std::uint32_t> split_cell_lists(scene::UniformGrid& grid,
     auto out = std::copy(below[k].begin(), below[k].end(), list.begin());
     out = std::copy(both[k].begin(), both[k].end(), out);
     std::copy(above[k].begin(), above[k].end(), out);
-    splits[c] = static_cast<std::uint32_t>(best_axis) |
-                (static_cast<std::uint32_t>(below[k].size()) << 2) |
-                (static_cast<std::uint32_t>(both[k].size()) << (2 + SC_SPLIT_COUNT_BITS));
+    splits[c] = SC_SPLIT_WORD(static_cast<std::uint32_t>(best_axis),
+                              static_cast<std::uint32_t>(below[k].size()),
+                              static_cast<std::uint32_t>(both[k].size()));
   }
   return splits;
 }

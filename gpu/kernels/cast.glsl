@@ -34,15 +34,16 @@ bool cast_begin(uvec2 pixel, bool resume, out CastRay ray_cast) {
 // float ray and hit are far closer than a margin to the exact ones), and a hit on that
 // triangle farther on lies in the later cell that lists it, where the walk finds it; likewise
 // above.
-void cast_split_entries(CastRay ray_cast, uint cell, inout uint begin, inout uint end) {
+void cast_split_entries(CastRay ray_cast, uint cell, float t_exit, inout uint begin,
+                        inout uint end) {
   uint split = cell_split(cell);
-  int k = int(split & 3u);
+  int k = int(SC_SPLIT_AXIS(split));
   if (k == int(SC_SPLIT_NONE)) return;
-  uint below = (split >> 2u) & ((1u << SC_SPLIT_COUNT_BITS) - 1u);
-  uint both = split >> (2u + SC_SPLIT_COUNT_BITS);
+  uint below = SC_SPLIT_BELOW(split);
+  uint both = SC_SPLIT_BOTH(split);
   precise float mid = 0.5 * (grid_plane(k, walk_cell[k]) + grid_plane(k, walk_cell[k] + 1));
   float x_enter = walk_origin[k] + walk_t_enter() * walk_direction[k];
-  float x_exit = walk_origin[k] + walk_t_exit() * walk_direction[k];
+  float x_exit = walk_origin[k] + t_exit * walk_direction[k];
   float gap = 2.0 * ray_cast.ray.margin;
   if (max(x_enter, x_exit) < mid - gap) {
     end = begin + below + both;
@@ -55,13 +56,14 @@ void cast_split_entries(CastRay ray_cast, uint cell, inout uint begin, inout uin
 // then steps on. False when the cast is over: the walk left the grid or the ray's interval,
 // or `best` is final.
 bool cast_visit_listed_cell(CastRay ray_cast, uint cell, uint begin, uint end, inout Hit best) {
-  cast_split_entries(ray_cast, cell, begin, end);
+  float t_exit = walk_t_exit();
+  cast_split_entries(ray_cast, cell, t_exit, begin, end);
   intersect_cell(ray_cast.ray, ray_cast.sheared, begin, end, best);
   // Nothing in a later cell can be nearer, or tie: a triangle whose float t is at most
   // best.t has its exact hit at most a rounding error later, so within `margin` of this
   // cell's exit, in this cell or one already visited. The margin makes the answer the
   // nearest hit of the window whatever the grid, so one worker and a cluster agree.
-  return !(best.t < walk_t_exit() - ray_cast.ray.margin) && walk_advance();
+  return !(best.t < t_exit - ray_cast.ray.margin) && walk_advance();
 }
 
 const int kCastListed = 0;  // the walk stands in a listed cell

@@ -93,6 +93,11 @@ using ivec4 = glm::ivec4;
 // SC_SPLIT_NONE; bits 2-16: the entries below; bits 17-31: the entries in both halves.
 #define SC_SPLIT_NONE 3u
 #define SC_SPLIT_COUNT_BITS 15u
+#define SC_SPLIT_WORD(axis, below, both) \
+  ((axis) | ((below) << 2u) | ((both) << (2u + SC_SPLIT_COUNT_BITS)))
+#define SC_SPLIT_AXIS(word) ((word) & 3u)
+#define SC_SPLIT_BELOW(word) (((word) >> 2u) & ((1u << SC_SPLIT_COUNT_BITS) - 1u))
+#define SC_SPLIT_BOTH(word) ((word) >> (2u + SC_SPLIT_COUNT_BITS))
 #define SC_WALK_OVER 0xFFFFFFFFu
 #define SC_NO_TRIANGLE 0xFFFFFFFFu
 

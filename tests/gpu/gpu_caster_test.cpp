@@ -533,13 +533,13 @@ TEST(CellSplits, EachPartHoldsOnlyWhatItsHalfCanMeet) {
     const std::span<const std::uint32_t> before = original.triangles_in(c);
     ASSERT_TRUE(std::equal(sorted.begin(), sorted.end(), before.begin(), before.end()))
         << "cell " << c;
-    const std::uint32_t axis = splits[c] & 3u;
+    const std::uint32_t axis = SC_SPLIT_AXIS(splits[c]);
     if (axis == SC_SPLIT_NONE) {
       EXPECT_TRUE(std::equal(list.begin(), list.end(), before.begin(), before.end()));
       continue;
     }
-    const std::size_t below = (splits[c] >> 2) & ((1u << SC_SPLIT_COUNT_BITS) - 1);
-    const std::size_t both = splits[c] >> (2 + SC_SPLIT_COUNT_BITS);
+    const std::size_t below = SC_SPLIT_BELOW(splits[c]);
+    const std::size_t both = SC_SPLIT_BOTH(splits[c]);
     ASSERT_LE(below + both, list.size()) << "cell " << c;
     const glm::ivec3 cell = grid->cell_coords(c);
     const int k = static_cast<int>(axis);

@@ -3,6 +3,7 @@
 add_library(shardcast_scene
   mesh.cpp
   overlap.cpp
+  ply_header.cpp
   ply_reader.cpp
   ply_writer.cpp
   generators.cpp

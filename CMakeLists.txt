@@ -8,6 +8,15 @@ option(SHARDCAST_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSani
 option(SHARDCAST_FUZZ "Build the libFuzzer targets (needs clang)" OFF)
 option(SHARDCAST_BENCHMARKS "Build the Google Benchmark programs" ON)
 option(SHARDCAST_TESTS "Build the unit tests" ON)
+# A cluster node builds what it runs: a worker node needs neither the service (gRPC,
+# Protobuf) nor the viewer's window (GLFW, X) nor the report's plots (python3-matplotlib).
+option(SHARDCAST_SERVICE "Build the server, its gRPC service and the command-line clients" ON)
+option(SHARDCAST_VIEWER "Build shardcast-view, the interactive window (GLFW, X11)" ON)
+option(SHARDCAST_REPORT "Build shardcast-bench, the results report (plots with python3)" ON)
+if(NOT SHARDCAST_SERVICE AND (SHARDCAST_VIEWER OR SHARDCAST_REPORT))
+  message(FATAL_ERROR "SHARDCAST_VIEWER and SHARDCAST_REPORT are clients of the service: "
+                      "they need SHARDCAST_SERVICE=ON")
+endif()
 
 set(CMAKE_CXX_STANDARD 20)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)
@@ -35,9 +44,11 @@ set_target_properties(OpenImageIO::OpenImageIO PROPERTIES
   INTERFACE_INCLUDE_DIRECTORIES "${_oiio_includes}")
 # The GPU caster: GLVND's libOpenGL (GL 4.5 core entry points) and libEGL (headless contexts).
 find_package(OpenGL REQUIRED COMPONENTS OpenGL EGL)
-# The service: gRPC and Protobuf (protoc and gRPC's C++ plugin generate proto/'s code).
-find_package(Protobuf REQUIRED)
-find_package(gRPC CONFIG REQUIRED)
+if(SHARDCAST_SERVICE)
+  # The service: gRPC and Protobuf (protoc and gRPC's C++ plugin generate proto/'s code).
+  find_package(Protobuf REQUIRED)
+  find_package(gRPC CONFIG REQUIRED)
+endif()
 
 # Where the shared scenes live (../shared beside the checkout); tests read them from here.
 set(SHARDCAST_SHARED_DIR "${CMAKE_CURRENT_SOURCE_DIR}/../shared" CACHE PATH
@@ -46,9 +57,11 @@ set(SHARDCAST_SHARED_DIR "${CMAKE_CURRENT_SOURCE_DIR}/../shared" CACHE PATH
 add_subdirectory(scene)
 add_subdirectory(gpu)
 add_subdirectory(worker)
-add_subdirectory(proto)
-add_subdirectory(server)
-add_subdirectory(client)
+if(SHARDCAST_SERVICE)
+  add_subdirectory(proto)
+  add_subdirectory(server)
+  add_subdirectory(client)
+endif()
 
 if(SHARDCAST_TESTS OR SHARDCAST_BENCHMARKS OR SHARDCAST_FUZZ)
   enable_testing()

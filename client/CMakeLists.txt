@@ -7,7 +7,7 @@ target_link_libraries(shardcast_client
   PRIVATE shardcast::image absl::strings fmt::fmt)
 shardcast_target_defaults(shardcast_client)
 
-add_subdirectory(view)
+add_subdirectory(view)  # the camera control (no GL); the window with SHARDCAST_VIEWER
 
 add_executable(shardcast cli/main.cpp cli/camera_path.cpp)
 target_link_libraries(shardcast PRIVATE shardcast::client shardcast::cli shardcast::image
@@ -15,15 +15,20 @@ target_link_libraries(shardcast PRIVATE shardcast::client shardcast::cli shardca
 shardcast_target_defaults(shardcast)
 install(TARGETS shardcast)
 
+if(NOT SHARDCAST_REPORT)
+  return()
+endif()
 # The benchmarks through the client: the results report (docs/results) on localhost clusters.
 # Its plots need Debian's python3 with python3-matplotlib (not a virtual environment's).
 find_program(SHARDCAST_PYTHON3 NAMES python3 PATHS /usr/bin NO_DEFAULT_PATH)
 if(NOT SHARDCAST_PYTHON3)
   find_program(SHARDCAST_PYTHON3 NAMES python3 REQUIRED)
 endif()
-add_executable(shardcast-bench bench/main.cpp bench/report.cpp bench/local_cluster.cpp)
-target_link_libraries(shardcast-bench PRIVATE shardcast::client shardcast::master shardcast::scene
-                                              shardcast::image spdlog::spdlog fmt::fmt)
+add_executable(shardcast-bench bench/main.cpp bench/report.cpp bench/report_tables.cpp
+                               bench/local_cluster.cpp)
+target_link_libraries(shardcast-bench PRIVATE shardcast::client shardcast::gpu_plan
+                                              shardcast::scene shardcast::image spdlog::spdlog
+                                              fmt::fmt)
 target_compile_definitions(shardcast-bench PRIVATE
   SHARDCAST_SERVER_PATH="$<TARGET_FILE:shardcast-server>"
   SHARDCAST_WORKER_PATH="$<TARGET_FILE:shardcast-worker>"

@@ -1,3 +1,13 @@
+# shardcast_gpu_plan: what a frame is cast with and what an upload and its frames take, without
+# GL, for the master, the service and the clients (frame_settings.h, upload_plan.h).
+add_library(shardcast_gpu_plan frame_settings.cpp upload_plan.cpp)
+add_library(shardcast::gpu_plan ALIAS shardcast_gpu_plan)
+target_include_directories(shardcast_gpu_plan PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(shardcast_gpu_plan
+  PUBLIC shardcast::scene absl::status absl::statusor glm::glm
+  PRIVATE fmt::fmt)
+shardcast_target_defaults(shardcast_gpu_plan)
+
 # shardcast_gpu: the GLSL ray caster on a headless EGL context (one worker's renderer). It knows
 # no MPI or gRPC. The kernels are compiled into the library (cmake/EmbedFile.cmake), never read
 # from disk at run time.
@@ -14,7 +24,7 @@ add_library(shardcast_gpu
 add_library(shardcast::gpu ALIAS shardcast_gpu)
 target_include_directories(shardcast_gpu PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(shardcast_gpu
-  PUBLIC shardcast::scene absl::status absl::statusor glm::glm spdlog::spdlog
+  PUBLIC shardcast::gpu_plan shardcast::scene absl::status absl::statusor glm::glm spdlog::spdlog
   PRIVATE OpenGL::OpenGL OpenGL::EGL fmt::fmt)
 shardcast_target_defaults(shardcast_gpu)
 

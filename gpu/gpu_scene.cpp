@@ -18,7 +18,24 @@
 #include "scene/timing.h"
 
 namespace shardcast::gpu {
+
+// A host array on its way to one SSBO, or to a buffer texture where texel_format is set.
+struct detail::PendingBuffer {
+  std::string name;
+  int binding;  // SC_SSBO_*, SC_IMAGE_* or SC_TEXTURE_* for a buffer texture, -1 for a map
+  scene::Traversal traversal = scene::Traversal::kDda;
+  std::vector<std::uint32_t> words;  // every buffer is 32-bit scalars (see layout.h)
+  GLenum texel_format = 0;           // GL_RGBA32F, GL_R32UI, ...: a buffer texture's texels
+  std::uint32_t texel_words = 1;     // 32-bit words per texel
+  bool image = false;                // the kernels read the texture with imageLoad
+
+  // GL refuses zero-sized storage; an empty array still takes one word.
+  std::uint64_t bytes() const { return std::max<std::uint64_t>(words.size(), 1) * 4; }
+};
+
 namespace {
+
+using detail::PendingBuffer;
 
 bool finite(const scene::Bounds3d& box) {
   for (int k = 0; k < 3; ++k) {
@@ -44,20 +61,6 @@ bool lexicographically_less(const glm::vec3& p, const glm::vec3& q) {
   if (p.y != q.y) return p.y < q.y;
   return p.z < q.z;
 }
-
-// A host array on its way to one SSBO, or to a buffer texture where texel_format is set.
-struct PendingBuffer {
-  std::string name;
-  int binding;  // SC_SSBO_*, SC_IMAGE_* or SC_TEXTURE_* for a buffer texture, -1 for a map
-  scene::Traversal traversal = scene::Traversal::kDda;
-  std::vector<std::uint32_t> words;  // every buffer is 32-bit scalars (see layout.h)
-  GLenum texel_format = 0;           // GL_RGBA32F, GL_R32UI, ...: a buffer texture's texels
-  std::uint32_t texel_words = 1;     // 32-bit words per texel
-  bool image = false;                // the kernels read the texture with imageLoad
-
-  // GL refuses zero-sized storage; an empty array still takes one word.
-  std::uint64_t bytes() const { return std::max<std::uint64_t>(words.size(), 1) * 4; }
-};
 
 template <typename T>
 std::vector<std::uint32_t> as_words(std::span<const T> values) {
@@ -127,24 +130,87 @@ std::string map_name(scene::Traversal traversal) {
   return fmt::format("{} map", scene::to_string(traversal));
 }
 
-}  // namespace
-
-// The box's centre, rounded to a multiple of the float spacing at the scene's largest
-// coordinate magnitude. Any origin works if every worker uses the same; this one keeps float
-// input exact where that is possible: a scene about the world's origin gets 0 on each axis
-// where its centre is within half a spacing of it (hard/grid_tilted.ply), and a far scene
-// (hard/bunny_far.ply) subtracts a multiple of its coordinates' spacing from coordinates within
-// a factor of two of it, which is exact (Sterbenz). The exact centre would round every vertex
-// of both once more.
-glm::dvec3 rebasing_origin(const scene::Bounds3d& box) {
-  const glm::dvec3 centre = box.center();
-  const glm::dvec3 magnitude = glm::max(glm::abs(box.lo), glm::abs(box.hi));
-  const double largest = std::max({magnitude.x, magnitude.y, magnitude.z});
-  // The float spacing at `largest`: 2^(exponent - 23).
-  const double spacing = largest > 0.0 ? std::ldexp(1.0, std::ilogb(largest) - 23) : 0.0;
-  if (!(spacing > 0.0)) return centre;
-  return glm::round(centre / spacing) * spacing;
+// Zero-area triangles (by the reference's exact test on the file's positions) leave the lists:
+// never hit, as in the reference.
+void drop_zero_area_triangles(const scene::Mesh& mesh, scene::UniformGrid& grid) {
+  std::vector<std::uint8_t> hittable(mesh.triangle_count());
+  for (std::size_t t = 0; t < mesh.triangle_count(); ++t) {
+    const scene::TriangleCorners c = scene::corners(mesh, t);
+    hittable[t] = scene::has_zero_area(c.a, c.b, c.c) ? 0 : 1;
+  }
+  std::vector<std::uint32_t> offsets(grid.cell_offsets.size());
+  std::vector<std::uint32_t> lists;
+  lists.reserve(grid.cell_triangles.size());
+  for (std::size_t c = 0; c < grid.cell_count(); ++c) {
+    offsets[c] = static_cast<std::uint32_t>(lists.size());
+    for (std::uint32_t t : grid.triangles_in(c)) {
+      if (hittable[t]) lists.push_back(t);
+    }
+  }
+  offsets.back() = static_cast<std::uint32_t>(lists.size());
+  grid.cell_offsets = std::move(offsets);
+  grid.cell_triangles = std::move(lists);
 }
+
+PendingBuffer position_texels(const std::vector<glm::vec3>& positions) {
+  std::vector<glm::vec4> texels(positions.size());
+  for (std::size_t v = 0; v < positions.size(); ++v) texels[v] = glm::vec4(positions[v], 0.0f);
+  return {"positions", SC_IMAGE_POSITIONS, {}, as_words(std::span<const glm::vec4>(texels)),
+          GL_RGBA32F, 4, true};
+}
+
+// Corners and id, one texel per entry of the grid's lists, so a cell's triangles are
+// contiguous texels: a list of indices made each test a lane-by-lane SSBO read and one more
+// dependent cache miss (5 % of the 0.94M-triangle bunny's 1024^2 frame, for 16 bytes a list
+// entry instead of 4 and no texel per triangle: 5.0 MiB more, 49.5 -> 54.5 MiB).
+PendingBuffer list_entry_texels(const scene::Mesh& mesh, const std::vector<glm::vec3>& positions,
+                                const scene::UniformGrid& grid) {
+  std::vector<std::uint32_t> texels(4 * mesh.triangle_count());
+  for (std::size_t t = 0; t < mesh.triangle_count(); ++t) {
+    std::array<std::uint32_t, 3> tri = {mesh.triangles[t].x, mesh.triangles[t].y,
+                                        mesh.triangles[t].z};
+    // The reference's sorting network, on the float positions the kernel compares.
+    auto sort_pair = [&](int i, int j) {
+      if (lexicographically_less(positions[tri[j]], positions[tri[i]])) {
+        std::swap(tri[i], tri[j]);
+      }
+    };
+    sort_pair(0, 1);
+    sort_pair(1, 2);
+    sort_pair(0, 1);
+    std::copy(tri.begin(), tri.end(), texels.begin() + static_cast<std::ptrdiff_t>(4 * t));
+    texels[4 * t + 3] = mesh.id_of(t);
+  }
+  std::vector<std::uint32_t> listed(4 * grid.cell_triangles.size());
+  for (std::size_t r = 0; r < grid.cell_triangles.size(); ++r) {
+    std::copy_n(texels.begin() + static_cast<std::ptrdiff_t>(4 * grid.cell_triangles[r]), 4,
+                listed.begin() + static_cast<std::ptrdiff_t>(4 * r));
+  }
+  return {"grid cell triangles", SC_IMAGE_CELL_TRIANGLES, {}, std::move(listed), GL_RGBA32UI, 4,
+          true};
+}
+
+PendingBuffer packed_colors(const scene::Mesh& mesh) {
+  std::vector<std::uint32_t> colors(mesh.vertex_count());
+  for (std::size_t v = 0; v < mesh.vertex_count(); ++v) {
+    const glm::u8vec3& c = mesh.colors[v];
+    colors[v] = std::uint32_t{c.r} | (std::uint32_t{c.g} << 8) | (std::uint32_t{c.b} << 16);
+  }
+  return {"colors", SC_SSBO_COLORS, {}, std::move(colors)};
+}
+
+// Each axis's planes rounded to float once: the kernels and the CPU's split lists see the same.
+PendingBuffer grid_planes(const scene::UniformGrid& grid) {
+  std::vector<float> planes;
+  for (int k = 0; k < 3; ++k) {
+    for (int i = 0; i <= grid.resolution[k]; ++i) {
+      planes.push_back(static_cast<float>(grid.plane(k, i)));
+    }
+  }
+  return {"grid planes", SC_SSBO_PLANES, {}, as_words(std::span<const float>(planes))};
+}
+
+}  // namespace
 
 std::vector<std::uint32_t> split_cell_lists(scene::UniformGrid& grid,
                                             std::span<const glm::vec3> positions,
@@ -189,36 +255,6 @@ std::vector<std::uint32_t> split_cell_lists(scene::UniformGrid& grid,
   return splits;
 }
 
-std::uint64_t estimate_upload_bytes(std::uint64_t triangles, std::uint64_t vertices,
-                                    const std::vector<scene::Traversal>& traversals,
-                                    const scene::GridOptions& grid) {
-  const auto cells = static_cast<std::uint64_t>(std::min(
-      static_cast<double>(grid.max_cells), grid.density * static_cast<double>(triangles)));
-  std::uint64_t per_cell = 8;  // the offsets and the splits
-  for (scene::Traversal t : traversals) per_cell += scene::EmptySpaceMap::bytes_per_cell(t);
-  const std::uint64_t planes = 3 * 4 * (static_cast<std::uint64_t>(std::cbrt(cells)) + 2);
-  // A vertex texel, and a texel (corners and id) per list entry, about two a triangle;
-  // at most one coverage box (two texels) a block, and a block per cell or fewer than 31^3
-  // (a block is at least a 16th of the longest axis, so 31 fit on an axis).
-  const std::uint64_t coverage = 32 * std::min<std::uint64_t>(cells + 1, 31 * 31 * 31);
-  return 16 * vertices + 2 * 16 * triangles + per_cell * (cells + 1) + planes + coverage;
-}
-
-double hit_tolerance(const scene::Bounds3d& scene_box) {
-  return 0x1p-16 * 0.5 * glm::length(scene_box.extent());
-}
-
-double cell_margin(const scene::Bounds3d& scene_box) { return 2.0 * hit_tolerance(scene_box); }
-
-std::string format_bytes(std::uint64_t bytes) {
-  if (bytes < 1024) return fmt::format("{} B", bytes);
-  if (bytes < (std::uint64_t{1} << 20)) return fmt::format("{:.1f} KiB", static_cast<double>(bytes) / 1024.0);
-  if (bytes < (std::uint64_t{1} << 30)) {
-    return fmt::format("{:.1f} MiB", static_cast<double>(bytes) / (1 << 20));
-  }
-  return fmt::format("{:.2f} GiB", static_cast<double>(bytes) / (1 << 30));
-}
-
 bool GpuScene::supports(scene::Traversal traversal) const {
   return std::find(traversals_.begin(), traversals_.end(), traversal) != traversals_.end();
 }
@@ -253,32 +289,7 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
     return absl::InvalidArgumentError("the scene has no triangles");
   }
   std::unique_ptr<GpuScene> scene(new GpuScene());
-  scene->scene_box_ = options.scene_box.value_or(mesh.bounds());
-  if (!options.cluster_cells.empty()) {
-    if (options.cluster_cell >= options.cluster_cells.size()) {
-      return absl::InvalidArgumentError(fmt::format(
-          "cluster cell {} of {}", options.cluster_cell, options.cluster_cells.size()));
-    }
-    if (options.cluster_cells.size() >= SC_RAY_FROM_EYE) {
-      return absl::InvalidArgumentError(fmt::format(
-          "{} cluster cells; at most {}", options.cluster_cells.size(), SC_RAY_FROM_EYE - 1u));
-    }
-    scene->cluster_cell_count_ = static_cast<std::uint32_t>(options.cluster_cells.size());
-    scene->cluster_cell_ = options.cluster_cell;
-  }
-  scene->cell_ = !options.cluster_cells.empty() ? options.cluster_cells[options.cluster_cell]
-                                                : options.cell.value_or(scene->scene_box_);
-  if (scene->scene_box_.empty() || !finite(scene->scene_box_) || scene->cell_.empty() ||
-      !finite(scene->cell_)) {
-    return absl::InvalidArgumentError("the scene box or cell is empty or not finite");
-  }
-  scene->origin_ = options.origin.value_or(rebasing_origin(scene->scene_box_));
-  const glm::dvec3 origin = scene->origin_;
-  scene->normals_ = mesh.has_normals();
-  scene->colors_ = mesh.has_colors();
-  scene->traversals_ = options.traversals.empty() ? std::vector{scene::Traversal::kDda}
-                                                  : options.traversals;
-  scene->memory_budget_ = options.memory_budget;
+  if (absl::Status placed = scene->place(mesh, options); !placed.ok()) return placed;
 
   // Re-based float positions, and the same values in double for the grid: membership is decided
   // on the geometry the GPU will intersect.
@@ -287,136 +298,27 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
   rebased.positions.resize(mesh.vertex_count());
   rebased.triangles = mesh.triangles;
   for (std::size_t v = 0; v < mesh.vertex_count(); ++v) {
-    positions[v] = glm::vec3(mesh.positions[v] - origin);
+    positions[v] = glm::vec3(mesh.positions[v] - scene->origin_);
     rebased.positions[v] = glm::dvec3(positions[v]);
   }
-  const glm::dvec3 margin(cell_margin(scene->scene_box_));
-  round_outward(scene::Bounds3d(scene->cell_.lo - margin - origin,
-                                scene->cell_.hi + margin - origin),
-                scene->grid_lo_, scene->grid_hi_);
-
-  // The SSBO limit caps the grid: no map (nor the offsets) may outgrow one block.
-  scene::GridOptions grid_options = options.grid;
-  std::size_t widest_cell_bytes = 4;  // the offsets
-  for (scene::Traversal t : scene->traversals_) {
-    widest_cell_bytes = std::max(widest_cell_bytes, scene::EmptySpaceMap::bytes_per_cell(t));
-  }
-  const auto cells_that_fit = static_cast<std::uint64_t>(device.max_shader_storage_block_size) /
-                              widest_cell_bytes;
-  if (cells_that_fit < grid_options.max_cells) {
-    logger().debug("grid capped at {} cells: {} per cell must fit one {} shader storage block",
-                  cells_that_fit, widest_cell_bytes,
-                  format_bytes(static_cast<std::uint64_t>(device.max_shader_storage_block_size)));
-    grid_options.max_cells = std::max<std::uint64_t>(cells_that_fit, 1);
-  }
-  absl::StatusOr<scene::UniformGrid> built = scene::build_grid(
-      rebased, scene::Bounds3d(glm::dvec3(scene->grid_lo_), glm::dvec3(scene->grid_hi_)),
-      grid_options);
+  const scene::GridOptions grid_options = scene->capped_grid_options(options.grid, device);
+  absl::StatusOr<scene::UniformGrid> built = scene->build_grid(rebased, grid_options);
   if (!built.ok()) return built.status();
   scene::UniformGrid& grid = *built;
-
-  // Zero-area triangles (by the reference's exact test on the file's positions) leave the lists.
-  std::vector<std::uint8_t> hittable(mesh.triangle_count());
-  for (std::size_t t = 0; t < mesh.triangle_count(); ++t) {
-    const scene::TriangleCorners c = scene::corners(mesh, t);
-    hittable[t] = scene::has_zero_area(c.a, c.b, c.c) ? 0 : 1;
-  }
-  {
-    std::vector<std::uint32_t> offsets(grid.cell_offsets.size());
-    std::vector<std::uint32_t> lists;
-    lists.reserve(grid.cell_triangles.size());
-    for (std::size_t c = 0; c < grid.cell_count(); ++c) {
-      offsets[c] = static_cast<std::uint32_t>(lists.size());
-      for (std::uint32_t t : grid.triangles_in(c)) {
-        if (hittable[t]) lists.push_back(t);
-      }
-    }
-    offsets.back() = static_cast<std::uint32_t>(lists.size());
-    grid.cell_offsets = std::move(offsets);
-    grid.cell_triangles = std::move(lists);
-  }
+  drop_zero_area_triangles(mesh, grid);
   std::vector<std::uint32_t> splits = split_cell_lists(grid, positions, mesh.triangles);
-  scene->grid_resolution_ = grid.resolution;
-  scene->grid_references_ = grid.reference_count();
-  scene->coverage_margin_ = std::max(
-      {grid.cell_size.x, grid.cell_size.y, grid.cell_size.z, hit_tolerance(scene->scene_box_)});
-  scene::Bounds3d coverage_bounds;
-  std::vector<glm::vec4> coverage = coverage_boxes(grid, scene->coverage_margin_, coverage_bounds);
-  scene->coverage_box_count_ = static_cast<std::uint32_t>(coverage.size() / 2);
-  scene->coverage_bounds_ =
-      scene::Bounds3d(coverage_bounds.lo + origin, coverage_bounds.hi + origin);
+  std::vector<glm::vec4> coverage = scene->place_coverage_boxes(grid);
 
   std::vector<PendingBuffer> pending;
-  {
-    std::vector<glm::vec4> texels(positions.size());
-    for (std::size_t v = 0; v < positions.size(); ++v) texels[v] = glm::vec4(positions[v], 0.0f);
-    pending.push_back({"positions", SC_IMAGE_POSITIONS, {},
-                       as_words(std::span<const glm::vec4>(texels)), GL_RGBA32F, 4, true});
-  }
-  {
-    // Corners and id, one texel per entry of the grid's lists, so a cell's triangles are
-    // contiguous texels: a list of indices made each test a lane-by-lane SSBO read and one
-    // more dependent cache miss (5 % of the 0.94M-triangle bunny's 1024^2 frame, for 16 bytes
-    // a list entry instead of 4 and no texel per triangle: 5.0 MiB more, 49.5 -> 54.5 MiB).
-    std::vector<std::uint32_t> texels(4 * mesh.triangle_count());
-    for (std::size_t t = 0; t < mesh.triangle_count(); ++t) {
-      std::array<std::uint32_t, 3> tri = {mesh.triangles[t].x, mesh.triangles[t].y,
-                                          mesh.triangles[t].z};
-      // The reference's sorting network, on the float positions the kernel compares.
-      auto sort_pair = [&](int i, int j) {
-        if (lexicographically_less(positions[tri[j]], positions[tri[i]])) {
-          std::swap(tri[i], tri[j]);
-        }
-      };
-      sort_pair(0, 1);
-      sort_pair(1, 2);
-      sort_pair(0, 1);
-      std::copy(tri.begin(), tri.end(), texels.begin() + static_cast<std::ptrdiff_t>(4 * t));
-      texels[4 * t + 3] = mesh.id_of(t);
-    }
-    std::vector<std::uint32_t> listed(4 * grid.cell_triangles.size());
-    for (std::size_t r = 0; r < grid.cell_triangles.size(); ++r) {
-      std::copy_n(texels.begin() + static_cast<std::ptrdiff_t>(4 * grid.cell_triangles[r]), 4,
-                  listed.begin() + static_cast<std::ptrdiff_t>(4 * r));
-    }
-    pending.push_back(
-        {"grid cell triangles", SC_IMAGE_CELL_TRIANGLES, {}, std::move(listed), GL_RGBA32UI, 4,
-         true});
-  }
+  pending.push_back(position_texels(positions));
+  pending.push_back(list_entry_texels(mesh, positions, grid));
   if (scene->normals_) {
     pending.push_back({"normals", SC_SSBO_NORMALS, {},
                        as_words(std::span<const glm::vec3>(mesh.normals))});
   }
-  if (scene->colors_) {
-    std::vector<std::uint32_t> colors(mesh.vertex_count());
-    for (std::size_t v = 0; v < mesh.vertex_count(); ++v) {
-      const glm::u8vec3& c = mesh.colors[v];
-      colors[v] = std::uint32_t{c.r} | (std::uint32_t{c.g} << 8) | (std::uint32_t{c.b} << 16);
-    }
-    pending.push_back({"colors", SC_SSBO_COLORS, {}, std::move(colors)});
-  }
-  {
-    std::vector<float> planes;
-    for (int k = 0; k < 3; ++k) {
-      for (int i = 0; i <= grid.resolution[k]; ++i) {
-        planes.push_back(static_cast<float>(grid.plane(k, i)));
-      }
-    }
-    pending.push_back({"grid planes", SC_SSBO_PLANES, {},
-                       as_words(std::span<const float>(planes))});
-  }
-  {
-    // Re-based in double exactly as the frame block's cell (gpu/renderer.cpp), so a cell's
-    // exit is the same double whether the cell or its neighbour computes it.
-    std::vector<glm::dvec4> cells;
-    const std::vector<scene::Bounds3d> own = {scene->cell_};
-    for (const scene::Bounds3d& c : options.cluster_cells.empty() ? own : options.cluster_cells) {
-      cells.push_back(glm::dvec4(c.lo - origin, 0.0));
-      cells.push_back(glm::dvec4(c.hi - origin, 0.0));
-    }
-    pending.push_back({"cluster cells", SC_SSBO_CELLS, {},
-                       as_words(std::span<const glm::dvec4>(cells))});
-  }
+  if (scene->colors_) pending.push_back(packed_colors(mesh));
+  pending.push_back(grid_planes(grid));
+  pending.push_back(scene->cluster_cell_boxes(options));
   for (scene::Traversal t : scene->traversals_) {
     if (t == scene::Traversal::kDda) continue;
     const scene::EmptySpaceMap map = scene::build_empty_space_map(grid, t, grid_options.threads);
@@ -437,11 +339,106 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
                      4});
   scene->build_ms_ = milliseconds_since(build_start);
 
+  if (absl::Status fits = scene->count_allocations(pending, device); !fits.ok()) return fits;
+  if (absl::Status uploaded = scene->upload_buffers(pending); !uploaded.ok()) return uploaded;
+  logger().info(
+      "scene: {} triangles, {} vertices, grid {}x{}x{} with {} references, {} on the GPU "
+      "(built in {:.1f} ms, uploaded in {:.1f} ms)",
+      mesh.triangle_count(), mesh.vertex_count(), grid.resolution.x, grid.resolution.y,
+      grid.resolution.z, scene->grid_references_, format_bytes(scene->uploaded_bytes_),
+      scene->build_ms_, scene->upload_ms_);
+  return scene;
+}
+
+absl::Status GpuScene::place(const scene::Mesh& mesh, const SceneUploadOptions& options) {
+  scene_box_ = options.scene_box.value_or(mesh.bounds());
+  if (!options.cluster_cells.empty()) {
+    if (options.cluster_cell >= options.cluster_cells.size()) {
+      return absl::InvalidArgumentError(fmt::format(
+          "cluster cell {} of {}", options.cluster_cell, options.cluster_cells.size()));
+    }
+    if (options.cluster_cells.size() >= SC_RAY_FROM_EYE) {
+      return absl::InvalidArgumentError(fmt::format(
+          "{} cluster cells; at most {}", options.cluster_cells.size(), SC_RAY_FROM_EYE - 1u));
+    }
+    cluster_cell_count_ = static_cast<std::uint32_t>(options.cluster_cells.size());
+    cluster_cell_ = options.cluster_cell;
+  }
+  cell_ = !options.cluster_cells.empty() ? options.cluster_cells[options.cluster_cell]
+                                         : options.cell.value_or(scene_box_);
+  if (scene_box_.empty() || !finite(scene_box_) || cell_.empty() || !finite(cell_)) {
+    return absl::InvalidArgumentError("the scene box or cell is empty or not finite");
+  }
+  origin_ = options.origin.value_or(rebasing_origin(scene_box_));
+  normals_ = mesh.has_normals();
+  colors_ = mesh.has_colors();
+  traversals_ =
+      options.traversals.empty() ? std::vector{scene::Traversal::kDda} : options.traversals;
+  memory_budget_ = options.memory_budget;
+  return absl::OkStatus();
+}
+
+scene::GridOptions GpuScene::capped_grid_options(const scene::GridOptions& options,
+                                                 const DeviceInfo& device) const {
+  // The SSBO limit caps the grid: no map (nor the offsets) may outgrow one block.
+  scene::GridOptions capped = options;
+  std::size_t widest_cell_bytes = 4;  // the offsets
+  for (scene::Traversal t : traversals_) {
+    widest_cell_bytes = std::max(widest_cell_bytes, scene::EmptySpaceMap::bytes_per_cell(t));
+  }
+  const auto cells_that_fit = static_cast<std::uint64_t>(device.max_shader_storage_block_size) /
+                              widest_cell_bytes;
+  if (cells_that_fit < capped.max_cells) {
+    logger().debug("grid capped at {} cells: {} per cell must fit one {} shader storage block",
+                   cells_that_fit, widest_cell_bytes,
+                   format_bytes(static_cast<std::uint64_t>(device.max_shader_storage_block_size)));
+    capped.max_cells = std::max<std::uint64_t>(cells_that_fit, 1);
+  }
+  return capped;
+}
+
+absl::StatusOr<scene::UniformGrid> GpuScene::build_grid(const scene::Mesh& rebased,
+                                                        const scene::GridOptions& options) {
+  // The cell widened by the margin, rounded outward to float: the grid's first and last planes.
+  const glm::dvec3 margin(cell_margin(scene_box_));
+  round_outward(scene::Bounds3d(cell_.lo - margin - origin_, cell_.hi + margin - origin_),
+                grid_lo_, grid_hi_);
+  absl::StatusOr<scene::UniformGrid> grid = scene::build_grid(
+      rebased, scene::Bounds3d(glm::dvec3(grid_lo_), glm::dvec3(grid_hi_)), options);
+  return grid;
+}
+
+std::vector<glm::vec4> GpuScene::place_coverage_boxes(const scene::UniformGrid& grid) {
+  grid_resolution_ = grid.resolution;
+  grid_references_ = grid.reference_count();
+  coverage_margin_ = std::max(
+      {grid.cell_size.x, grid.cell_size.y, grid.cell_size.z, hit_tolerance(scene_box_)});
+  scene::Bounds3d bounds;
+  std::vector<glm::vec4> boxes = coverage_boxes(grid, coverage_margin_, bounds);
+  coverage_box_count_ = static_cast<std::uint32_t>(boxes.size() / 2);
+  coverage_bounds_ = scene::Bounds3d(bounds.lo + origin_, bounds.hi + origin_);
+  return boxes;
+}
+
+detail::PendingBuffer GpuScene::cluster_cell_boxes(const SceneUploadOptions& options) const {
+  // Re-based in double exactly as the frame block's cell (gpu/renderer.cpp), so a cell's
+  // exit is the same double whether the cell or its neighbour computes it.
+  std::vector<glm::dvec4> cells;
+  const std::vector<scene::Bounds3d> own = {cell_};
+  for (const scene::Bounds3d& c : options.cluster_cells.empty() ? own : options.cluster_cells) {
+    cells.push_back(glm::dvec4(c.lo - origin_, 0.0));
+    cells.push_back(glm::dvec4(c.hi - origin_, 0.0));
+  }
+  return {"cluster cells", SC_SSBO_CELLS, {}, as_words(std::span<const glm::dvec4>(cells))};
+}
+
+absl::Status GpuScene::count_allocations(const std::vector<PendingBuffer>& pending,
+                                         const DeviceInfo& device) {
   // Every allocation is checked before anything is uploaded.
   std::uint64_t total = 0;
   const PendingBuffer* largest = &pending.front();
   for (const PendingBuffer& p : pending) {
-    scene->allocations_.push_back({p.name, p.bytes()});
+    allocations_.push_back({p.name, p.bytes()});
     total += p.bytes();
     if (p.bytes() > largest->bytes()) largest = &p;
     if (p.texel_format == 0 &&
@@ -459,18 +456,21 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
                       device.max_texture_buffer_size));
     }
   }
-  if (options.memory_budget != 0 && total > options.memory_budget) {
+  if (memory_budget_ != 0 && total > memory_budget_) {
     std::string items;
-    for (const GpuAllocation& a : scene->allocations_) {
+    for (const GpuAllocation& a : allocations_) {
       items += fmt::format("{}{} {}", items.empty() ? "" : ", ", a.name, format_bytes(a.bytes));
     }
     return absl::ResourceExhaustedError(fmt::format(
         "the scene needs {} of GPU memory, over the budget of {}: the {} ({}) would not fit "
         "beside the rest ({}); all items: {}",
-        format_bytes(total), format_bytes(options.memory_budget), largest->name,
+        format_bytes(total), format_bytes(memory_budget_), largest->name,
         format_bytes(largest->bytes()), format_bytes(total - largest->bytes()), items));
   }
+  return absl::OkStatus();
+}
 
+absl::Status GpuScene::upload_buffers(std::vector<PendingBuffer>& pending) {
   const Clock::time_point upload_start = Clock::now();
   for (PendingBuffer& p : pending) {
     GlBuffer buffer = make_buffer();
@@ -481,7 +481,7 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
         !gl.ok()) {
       return gl;
     }
-    scene->uploaded_bytes_ += p.bytes();
+    uploaded_bytes_ += p.bytes();
     GlTexture texture;
     if (p.texel_format != 0) {
       texture = make_texture(GL_TEXTURE_BUFFER);
@@ -492,22 +492,16 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
       }
     }
     if (p.binding < 0) {
-      scene->maps_.emplace_back(p.traversal, std::move(buffer));
+      maps_.emplace_back(p.traversal, std::move(buffer));
     } else {
-      scene->common_buffers_.push_back(
+      common_buffers_.push_back(
           {p.binding, std::move(buffer), std::move(texture), p.image ? p.texel_format : 0});
     }
     p.words = {};
   }
   glFinish();
-  scene->upload_ms_ = milliseconds_since(upload_start);
-  logger().info(
-      "scene: {} triangles, {} vertices, grid {}x{}x{} with {} references, {} on the GPU "
-      "(built in {:.1f} ms, uploaded in {:.1f} ms)",
-      mesh.triangle_count(), mesh.vertex_count(), grid.resolution.x, grid.resolution.y,
-      grid.resolution.z, scene->grid_references_, format_bytes(scene->uploaded_bytes_),
-      scene->build_ms_, scene->upload_ms_);
-  return scene;
+  upload_ms_ = milliseconds_since(upload_start);
+  return absl::OkStatus();
 }
 
 }  // namespace shardcast::gpu

@@ -16,7 +16,8 @@
 // reference); its planes rounded to float once; one empty-space map per traversal asked for.
 //
 // Memory. Every byte uploaded is counted, item by item, and the total is checked against the
-// budget before the first byte is uploaded (the thesis's workers had 256 MB cards).
+// budget before the first byte is uploaded (gpu/upload_plan.h estimates it before the part is
+// read).
 
 #include <chrono>
 #include <cstdint>
@@ -31,18 +32,13 @@
 #include "gpu/egl_context.h"
 #include "gpu/gl_objects.h"
 #include "gpu/kernels.h"
+#include "gpu/upload_plan.h"
 #include "scene/bounds.h"
 #include "scene/empty_space.h"
 #include "scene/grid.h"
 #include "scene/mesh.h"
 
 namespace shardcast::gpu {
-
-inline constexpr std::uint64_t kDefaultMemoryBudget = std::uint64_t{256} << 20;
-
-inline const std::vector<scene::Traversal> kAllTraversals = {
-    scene::Traversal::kDda, scene::Traversal::kProximityClouds,
-    scene::Traversal::kAnisotropicChessboard, scene::Traversal::kExtendedAnisotropicChessboard};
 
 struct SceneUploadOptions {
   // The whole scene's box (rays are clipped to it first); default: the mesh's box.
@@ -57,7 +53,7 @@ struct SceneUploadOptions {
   // the float spacing of the scene's coordinates (see gpu_scene.cpp).
   std::optional<glm::dvec3> origin;
   // The traversals that frames may use: one empty-space map each (none for DDA).
-  std::vector<scene::Traversal> traversals = kAllTraversals;
+  std::vector<scene::Traversal> traversals = scene::kAllTraversals;
   scene::GridOptions grid;
   // Bytes of GPU memory the scene and a frame's targets may use together; 0: no limit.
   std::uint64_t memory_budget = kDefaultMemoryBudget;
@@ -68,6 +64,10 @@ struct GpuAllocation {
   std::string name;  // "positions", "eacd map", ...
   std::uint64_t bytes = 0;
 };
+
+namespace detail {
+struct PendingBuffer;  // a host array on its way to the GPU (gpu_scene.cpp)
+}  // namespace detail
 
 class GpuScene {
  public:
@@ -111,7 +111,24 @@ class GpuScene {
   void bind(scene::Traversal traversal) const;
 
  private:
+  using PendingBuffer = detail::PendingBuffer;
+
   GpuScene() = default;
+  // The upload's steps, in order. Where the scene sits: its box, cell, origin and what it has.
+  absl::Status place(const scene::Mesh& mesh, const SceneUploadOptions& options);
+  // `options` with the grid capped so that no map (nor the offsets) outgrows one SSBO.
+  scene::GridOptions capped_grid_options(const scene::GridOptions& options,
+                                         const DeviceInfo& device) const;
+  // The cell's grid over the re-based float positions, its planes set.
+  absl::StatusOr<scene::UniformGrid> build_grid(const scene::Mesh& rebased,
+                                                const scene::GridOptions& options);
+  // The grid's figures and the coverage pass's proxy boxes (re-based texels, lo and hi).
+  std::vector<glm::vec4> place_coverage_boxes(const scene::UniformGrid& grid);
+  PendingBuffer cluster_cell_boxes(const SceneUploadOptions& options) const;
+  // Every allocation against the device's limits and the budget, before any is made.
+  absl::Status count_allocations(const std::vector<PendingBuffer>& pending,
+                                 const DeviceInfo& device);
+  absl::Status upload_buffers(std::vector<PendingBuffer>& pending);
 
   struct Buffer {
     int binding = -1;   // SC_SSBO_*, or SC_IMAGE_* / SC_TEXTURE_* where `texture` is set
@@ -143,24 +160,6 @@ class GpuScene {
   double upload_ms_ = 0.0;
 };
 
-// How far outside a ray's window a hit still counts, and the margin of every walk: a small
-// fraction of the scene's radius (2^-16), far above float's rounding at the scene's size and
-// far below any feature. A worker's grid covers its cell widened by twice this, so a cluster
-// worker reads the triangles of its cell widened by cell_margin().
-double hit_tolerance(const scene::Bounds3d& scene_box);
-// The default re-basing origin of a scene box (see gpu_scene.cpp); every worker of a cluster
-// uses the one of the whole scene's box.
-glm::dvec3 rebasing_origin(const scene::Bounds3d& scene_box);
-double cell_margin(const scene::Bounds3d& scene_box);
-
-// What GpuScene::upload would allocate for a part of `triangles` triangles and `vertices`
-// vertices without normals or colors, before the part is read: what the master plans the
-// cluster's size with. The grid's references are taken as 2 per triangle (1.8 measured on the
-// subdivided bunny at the default density); the worker's upload checks the exact figure.
-std::uint64_t estimate_upload_bytes(std::uint64_t triangles, std::uint64_t vertices,
-                                    const std::vector<scene::Traversal>& traversals,
-                                    const scene::GridOptions& grid = {});
-
 // Splits each cell's list of `grid` at the cell's midplane on one axis (SC_IMAGE_CELL_SPLITS in
 // gpu/kernels/layout.h): reorders its entries as those wholly below the midplane, those that
 // reach both halves, those wholly above, on the axis where a ray that stays in one half tests
@@ -170,8 +169,5 @@ std::uint64_t estimate_upload_bytes(std::uint64_t triangles, std::uint64_t verti
 std::vector<std::uint32_t> split_cell_lists(scene::UniformGrid& grid,
                                             std::span<const glm::vec3> positions,
                                             std::span<const glm::uvec3> triangles);
-
-// "12.3 MiB" (binary units), for messages about memory.
-std::string format_bytes(std::uint64_t bytes);
 
 }  // namespace shardcast::gpu

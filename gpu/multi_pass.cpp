@@ -35,10 +35,6 @@ absl::Status check_complete(const GlFramebuffer& framebuffer, std::string_view n
 
 }  // namespace
 
-std::uint64_t MultiPassSchedule::state_bytes(std::uint32_t width, std::uint32_t height) {
-  return std::uint64_t{width} * height * (16 + 4);  // RGBA32UI + R32F
-}
-
 MultiPassSchedule::MultiPassSchedule(bool timer_queries)
     : timer_queries_(timer_queries),
       walk_framebuffer_(make_framebuffer()),
@@ -74,6 +70,7 @@ absl::Status MultiPassSchedule::prepare(const KernelVariant& variant) {
 
 absl::Status MultiPassSchedule::resize_state(const FrameTargets& targets) {
   if (targets.width != state_width_ || targets.height != state_height_) {
+    // frame_bytes (gpu/upload_plan.cpp) counts these formats against the budget.
     walk_cells_ = make_state_texture(GL_RGBA32UI, targets.width, targets.height);
     walk_hits_ = make_state_texture(GL_R32F, targets.width, targets.height);
     glNamedFramebufferTexture(walk_framebuffer_.id(), GL_COLOR_ATTACHMENT0, walk_cells_.id(), 0);

@@ -32,8 +32,6 @@ class MultiPassSchedule final : public FrameSchedule {
   // A round's live-ray count is read this many rounds (of three passes) after it was issued.
   static constexpr int kQueryLagRounds = 1;
 
-  // Bytes of the walk state of a width x height frame.
-  static std::uint64_t state_bytes(std::uint32_t width, std::uint32_t height);
 
   // Needs the context current; `timer_queries` says whether GL_TIME_ELAPSED is available.
   explicit MultiPassSchedule(bool timer_queries);

@@ -28,9 +28,6 @@ static_assert(static_cast<int>(scene::Traversal::kExtendedAnisotropicChessboard)
 
 namespace {
 
-// primid R32UI, Z R32F, RGBA32F, t R32F, depth D32F, ray sources R16UI.
-constexpr std::uint32_t kBytesPerPixel = 4 + 4 + 16 + 4 + 4 + 2;
-
 glm::dvec4 point4(const glm::dvec3& v) { return glm::dvec4(v, 0.0); }
 
 // A rectangle of image pixels: columns [x0, x1), rows [y0, y1).
@@ -139,6 +136,158 @@ bool coverage_applies(const GpuScene& scene, const scene::Camera& camera) {
   return scene.coverage_margin() / farthest >= b.s / camera.height;
 }
 
+// The rays a cast traces and the bounding rectangle of their pixels, within rows
+// [first_row, end_row): the clears, passes, uploads and readback cover only the rectangle, since
+// llvmpipe pays for every pixel of each (a later round's few thousand passed rays, or a cell's
+// footprint, are a small part of a full-width band). The band's pixels outside it get the
+// clear's miss values on the CPU, as if cleared and read back.
+struct RaysToCast {
+  PixelRect rect;
+  // The coverage pass's count replaces this where it runs: the rectangle (whole rays) or the
+  // sources that name a ray (ray passing, sort-last).
+  std::uint64_t count = 0;
+};
+
+// Whole rays: the scene box's footprint. Ray passing and sort-last: the sources, checked, each
+// ray's first state set in `first_states` (the rays not cast start out, so early-z culls them
+// in every pass).
+absl::StatusOr<RaysToCast> rays_to_cast(const GpuScene& scene, const scene::Camera& camera,
+                                        const CastRequest& request, std::uint32_t first_row,
+                                        std::uint32_t end_row, std::vector<float>& first_states) {
+  RaysToCast rays;
+  if (request.mode == CastMode::kWholeRay) {
+    const PixelRect footprint = box_footprint(camera, scene.scene_box());
+    rays.rect = PixelRect{footprint.x0, footprint.x1, std::max(first_row, footprint.y0),
+                          std::min(std::max(first_row, end_row), footprint.y1)};
+    rays.count = rays.rect.empty() ? 0
+                                   : static_cast<std::uint64_t>(rays.rect.width()) *
+                                         static_cast<std::uint64_t>(rays.rect.height());
+    return rays;
+  }
+  const std::size_t pixels = std::size_t{camera.width} * camera.height;
+  if (request.sources.size() != pixels) {
+    return absl::InvalidArgumentError(fmt::format("{} ray sources for a {}x{} frame",
+                                                  request.sources.size(), camera.width,
+                                                  camera.height));
+  }
+  first_states.resize(pixels);
+  rays.rect = PixelRect{camera.width, 0, end_row, first_row};
+  for (std::uint32_t y = first_row; y < end_row; ++y) {
+    const std::size_t row = std::size_t{y} * camera.width;
+    for (std::uint32_t x = 0; x < camera.width; ++x) {
+      const std::uint16_t source = request.sources[row + x];
+      if (source != kRayNotCast && source != kRayFromEye &&
+          (request.mode == CastMode::kSortLast || source > scene.cluster_cell_count())) {
+        return absl::InvalidArgumentError(fmt::format(
+            "ray source {} names no cell of the {} the scene was uploaded with", source,
+            scene.cluster_cell_count()));
+      }
+      if (source == kRayNotCast) {
+        first_states[row + x] = static_cast<float>(SC_DEPTH_OUT);
+        continue;
+      }
+      first_states[row + x] = static_cast<float>(SC_DEPTH_CREATING);
+      ++rays.count;
+      rays.rect.x0 = std::min(rays.rect.x0, x);
+      rays.rect.x1 = std::max(rays.rect.x1, x + 1);
+      rays.rect.y0 = std::min(rays.rect.y0, y);
+      rays.rect.y1 = std::max(rays.rect.y1, y + 1);
+    }
+  }
+  return rays;
+}
+
+// A frame the device's targets hold, and whose targets fit the budget beside the scene.
+absl::Status check_frame_fits(const DeviceInfo& device, const GpuScene& scene,
+                              const scene::Camera& camera, const FrameSettings& settings) {
+  const auto max_side = static_cast<std::uint32_t>(device.max_texture_size);
+  if (camera.width > max_side || camera.height > max_side) {
+    return absl::ResourceExhaustedError(
+        fmt::format("a {}x{} frame exceeds the device's render targets ({} per side)",
+                    camera.width, camera.height, max_side));
+  }
+  const std::uint64_t targets = frame_bytes(camera.width, camera.height, settings.schedule);
+  if (scene.memory_budget() != 0 && scene.uploaded_bytes() + targets > scene.memory_budget()) {
+    return absl::ResourceExhaustedError(fmt::format(
+        "a {}x{} frame needs {} of render targets beside the scene's {}, over the budget of {}",
+        camera.width, camera.height, format_bytes(targets), format_bytes(scene.uploaded_bytes()),
+        format_bytes(scene.memory_budget())));
+  }
+  return absl::OkStatus();
+}
+
+// The scissor test on, to `rect`, for one cast: off again however the cast returns, so no
+// later GL call of the process (a clear, another renderer's frame) is clipped by it.
+class ScissoredTo {
+ public:
+  explicit ScissoredTo(const PixelRect& rect) {
+    glEnable(GL_SCISSOR_TEST);
+    glScissor(static_cast<GLint>(rect.x0), static_cast<GLint>(rect.y0), rect.width(),
+              rect.height());
+  }
+  ~ScissoredTo() { glDisable(GL_SCISSOR_TEST); }
+  ScissoredTo(const ScissoredTo&) = delete;
+  ScissoredTo& operator=(const ScissoredTo&) = delete;
+};
+
+// The colour targets (primid, Z, RGB, t) to the values of a miss, within the scissor.
+void clear_to_misses(GLuint framebuffer) {
+  const float infinity = std::numeric_limits<float>::infinity();
+  const GLuint miss_primid[4] = {scene::kNoTriangle, 0, 0, 0};
+  const GLfloat miss_z[4] = {infinity, 0.0f, 0.0f, 0.0f};
+  const GLfloat miss_color[4] = {0.0f, 0.0f, 0.0f, 0.0f};
+  glClearNamedFramebufferuiv(framebuffer, GL_COLOR, 0, miss_primid);
+  glClearNamedFramebufferfv(framebuffer, GL_COLOR, 1, miss_z);
+  glClearNamedFramebufferfv(framebuffer, GL_COLOR, 2, miss_color);
+  glClearNamedFramebufferfv(framebuffer, GL_COLOR, 3, miss_z);
+}
+
+// Ray passing and sort-last: the rectangle's first states into the depth target, its ray
+// sources into their texture.
+void upload_sources(GLuint depth_target, GLuint ray_sources, const scene::Camera& camera,
+                    const PixelRect& rect, const std::vector<float>& first_states,
+                    std::span<const std::uint16_t> sources) {
+  const std::size_t begin = std::size_t{rect.y0} * camera.width + rect.x0;
+  glPixelStorei(GL_UNPACK_ALIGNMENT, 2);
+  glPixelStorei(GL_UNPACK_ROW_LENGTH, static_cast<GLint>(camera.width));
+  glTextureSubImage2D(depth_target, 0, static_cast<GLint>(rect.x0), static_cast<GLint>(rect.y0),
+                      rect.width(), rect.height(), GL_DEPTH_COMPONENT, GL_FLOAT,
+                      first_states.data() + begin);
+  glTextureSubImage2D(ray_sources, 0, static_cast<GLint>(rect.x0), static_cast<GLint>(rect.y0),
+                      rect.width(), rect.height(), GL_RED_INTEGER, GL_UNSIGNED_SHORT,
+                      sources.data() + begin);
+  glPixelStorei(GL_UNPACK_ROW_LENGTH, 0);
+  glPixelStorei(GL_UNPACK_ALIGNMENT, 4);
+}
+
+// The coverage pass: the proxy boxes into the depth buffer, so that a pixel's ray starts out
+// until a box covers it; its count of covered pixels is the frame's rays cast. llvmpipe runs a
+// kernel for every 4x2 block of pixels that passes early-z, all of it whatever its rays do: the
+// pixels no proxy covers (the scene box's footprint around the mesh) cost nothing from here on.
+absl::Status cover(GLuint program, GLuint query, std::uint32_t boxes, FrameStats& stats) {
+  const Clock::time_point coverage_start = Clock::now();
+  glUseProgram(program);
+  // GL_GREATER: a pixel's first box turns it from out to creating, and later boxes fail, so
+  // the query counts pixels, not fragments.
+  glEnable(GL_DEPTH_TEST);
+  glDepthFunc(GL_GREATER);
+  glDepthMask(GL_TRUE);
+  glColorMask(GL_FALSE, GL_FALSE, GL_FALSE, GL_FALSE);
+  glEnable(GL_CULL_FACE);
+  glBeginQuery(GL_SAMPLES_PASSED, query);
+  glDrawArrays(GL_TRIANGLES, 0, static_cast<GLsizei>(36 * boxes));
+  glEndQuery(GL_SAMPLES_PASSED);
+  glDisable(GL_CULL_FACE);
+  glColorMask(GL_TRUE, GL_TRUE, GL_TRUE, GL_TRUE);
+  glDisable(GL_DEPTH_TEST);
+  GLuint64 covered = 0;
+  glGetQueryObjectui64v(query, GL_QUERY_RESULT, &covered);
+  stats.rays_cast = covered;
+  if (absl::Status gl = check_gl("the coverage pass"); !gl.ok()) return gl;
+  stats.stages.push_back({"coverage", -1.0, milliseconds_since(coverage_start)});
+  return absl::OkStatus();
+}
+
 layout::FrameBlock frame_block(const GpuScene& scene, const scene::Camera& camera,
                                CastMode mode) {
   const scene::CameraBasis basis = scene::basis(camera);
@@ -173,28 +322,6 @@ layout::FrameBlock frame_block(const GpuScene& scene, const scene::Camera& camer
 }
 
 }  // namespace
-
-std::string_view to_string(Schedule schedule) {
-  switch (schedule) {
-    case Schedule::kMultiPass:
-      return "multipass";
-    case Schedule::kSinglePass:
-      return "single";
-  }
-  return "unknown";
-}
-
-absl::StatusOr<Schedule> parse_schedule(std::string_view name) {
-  for (Schedule s : {Schedule::kMultiPass, Schedule::kSinglePass}) {
-    if (name == to_string(s)) return s;
-  }
-  return absl::InvalidArgumentError(
-      fmt::format("unknown schedule \"{}\"; expected multipass or single", name));
-}
-
-std::uint64_t target_bytes(std::uint32_t width, std::uint32_t height) {
-  return std::uint64_t{width} * height * kBytesPerPixel;
-}
 
 Renderer::Renderer(std::unique_ptr<EglContext> context) : context_(std::move(context)) {}
 
@@ -244,6 +371,7 @@ absl::Status Renderer::resize_targets(std::uint32_t width, std::uint32_t height)
   const auto w = static_cast<GLsizei>(width);
   const auto h = static_cast<GLsizei>(height);
   // Immutable storage: new sizes take new textures (the formats stay, so no kernel re-JITs).
+  // frame_bytes (gpu/upload_plan.cpp) counts these formats against the budget.
   const auto target = [&](GLenum format) {
     GlTexture texture = make_texture(GL_TEXTURE_2D);
     glTextureStorage2D(texture.id(), 1, format, w, h);
@@ -310,74 +438,17 @@ absl::StatusOr<FrameStats> Renderer::cast(const GpuScene& scene, const scene::Ca
   const std::uint32_t first_row = std::min(request.first_row, camera.height);
   const std::uint32_t end_row =
       request.end_row == 0 ? camera.height : std::min(request.end_row, camera.height);
-  // The bounding rectangle of the band's rays: the clears, passes, uploads and readback cover
-  // only it, since llvmpipe pays for every pixel of each (a later round's few thousand passed
-  // rays, or a cell's footprint, are a small part of a full-width band). The band's pixels
-  // outside it get the clear's miss values on the CPU, as if cleared and read back.
-  PixelRect rect{0, camera.width, first_row, std::max(first_row, end_row)};
-  std::uint64_t rays_named = 0;  // ray passing and sort-last: the sources that name a ray
-  if (request.mode == CastMode::kWholeRay) {
-    const PixelRect footprint = box_footprint(camera, scene.scene_box());
-    rect = PixelRect{footprint.x0, footprint.x1, std::max(rect.y0, footprint.y0),
-                     std::min(rect.y1, footprint.y1)};
-  } else {
-    const std::size_t pixels = std::size_t{camera.width} * camera.height;
-    if (request.sources.size() != pixels) {
-      return absl::InvalidArgumentError(fmt::format(
-          "{} ray sources for a {}x{} frame", request.sources.size(), camera.width,
-          camera.height));
-    }
-    // Checks the band's sources and gives each ray its first state: the rays not cast start
-    // out, so early-z culls them in every pass.
-    first_states_.resize(pixels);
-    rect = PixelRect{camera.width, 0, end_row, first_row};
-    for (std::uint32_t y = first_row; y < end_row; ++y) {
-      const std::size_t row = std::size_t{y} * camera.width;
-      for (std::uint32_t x = 0; x < camera.width; ++x) {
-        const std::uint16_t source = request.sources[row + x];
-        if (source != kRayNotCast && source != kRayFromEye &&
-            (request.mode == CastMode::kSortLast || source > scene.cluster_cell_count())) {
-          return absl::InvalidArgumentError(fmt::format(
-              "ray source {} names no cell of the {} the scene was uploaded with", source,
-              scene.cluster_cell_count()));
-        }
-        if (source == kRayNotCast) {
-          first_states_[row + x] = static_cast<float>(SC_DEPTH_OUT);
-          continue;
-        }
-        first_states_[row + x] = static_cast<float>(SC_DEPTH_CREATING);
-        ++rays_named;
-        rect.x0 = std::min(rect.x0, x);
-        rect.x1 = std::max(rect.x1, x + 1);
-        rect.y0 = std::min(rect.y0, y);
-        rect.y1 = std::max(rect.y1, y + 1);
-      }
-    }
-  }
-  FrameSchedule& schedule = *schedules_[static_cast<std::size_t>(settings.schedule)];
-  const auto max_side = static_cast<std::uint32_t>(device().max_texture_size);
-  if (camera.width > max_side || camera.height > max_side) {
-    return absl::ResourceExhaustedError(
-        fmt::format("a {}x{} frame exceeds the device's render targets ({} per side)",
-                    camera.width, camera.height, max_side));
-  }
-  std::uint64_t targets = target_bytes(camera.width, camera.height);
-  if (settings.schedule == Schedule::kMultiPass) {
-    targets += MultiPassSchedule::state_bytes(camera.width, camera.height);
-  }
-  if (scene.memory_budget() != 0 && scene.uploaded_bytes() + targets > scene.memory_budget()) {
-    return absl::ResourceExhaustedError(fmt::format(
-        "a {}x{} frame needs {} of render targets beside the scene's {}, over the budget of {}",
-        camera.width, camera.height, format_bytes(targets), format_bytes(scene.uploaded_bytes()),
-        format_bytes(scene.memory_budget())));
+  absl::StatusOr<RaysToCast> rays =
+      rays_to_cast(scene, camera, request, first_row, end_row, first_states_);
+  if (!rays.ok()) return rays.status();
+  const PixelRect rect = rays->rect;
+  if (absl::Status fits = check_frame_fits(device(), scene, camera, settings); !fits.ok()) {
+    return fits;
   }
 
   FrameStats stats;
   stats.pixels = std::uint64_t{camera.width} * camera.height;
-  stats.rays_cast =
-      request.mode == CastMode::kWholeRay
-          ? static_cast<std::uint64_t>(rect.width()) * static_cast<std::uint64_t>(rect.height())
-          : rays_named;
+  stats.rays_cast = rays->count;
   const float infinity = std::numeric_limits<float>::infinity();
   // The band's pixels outside `rect` as the clears leave them: misses.
   const auto fill_misses_outside_rect = [&] {
@@ -399,33 +470,16 @@ absl::StatusOr<FrameStats> Renderer::cast(const GpuScene& scene, const scene::Ca
   }
   const layout::FrameBlock block = frame_block(scene, camera, request.mode);
   glNamedBufferSubData(frame_block_.id(), 0, sizeof(block), &block);
-  glEnable(GL_SCISSOR_TEST);
-  glScissor(static_cast<GLint>(rect.x0), static_cast<GLint>(rect.y0), rect.width(),
-            rect.height());
-  const GLuint miss_primid[4] = {scene::kNoTriangle, 0, 0, 0};
-  const GLfloat miss_z[4] = {infinity, 0.0f, 0.0f, 0.0f};
-  const GLfloat miss_color[4] = {0.0f, 0.0f, 0.0f, 0.0f};
-  glClearNamedFramebufferuiv(framebuffer_.id(), GL_COLOR, 0, miss_primid);
-  glClearNamedFramebufferfv(framebuffer_.id(), GL_COLOR, 1, miss_z);
-  glClearNamedFramebufferfv(framebuffer_.id(), GL_COLOR, 2, miss_color);
-  glClearNamedFramebufferfv(framebuffer_.id(), GL_COLOR, 3, miss_z);
+  const ScissoredTo scissor(rect);
+  clear_to_misses(framebuffer_.id());
   const bool coverage = request.mode == CastMode::kWholeRay && coverage_applies(scene, camera);
   if (request.mode == CastMode::kWholeRay) {
     // With the coverage pass, a ray is out until a proxy box covers its pixel.
     const GLfloat first_state = coverage ? SC_DEPTH_OUT : SC_DEPTH_CREATING;
     glClearNamedFramebufferfv(framebuffer_.id(), GL_DEPTH, 0, &first_state);
   } else {
-    const std::size_t begin = std::size_t{rect.y0} * camera.width + rect.x0;
-    glPixelStorei(GL_UNPACK_ALIGNMENT, 2);
-    glPixelStorei(GL_UNPACK_ROW_LENGTH, static_cast<GLint>(camera.width));
-    glTextureSubImage2D(depth_target_.id(), 0, static_cast<GLint>(rect.x0),
-                        static_cast<GLint>(rect.y0), rect.width(), rect.height(),
-                        GL_DEPTH_COMPONENT, GL_FLOAT, first_states_.data() + begin);
-    glTextureSubImage2D(ray_sources_.id(), 0, static_cast<GLint>(rect.x0),
-                        static_cast<GLint>(rect.y0), rect.width(), rect.height(),
-                        GL_RED_INTEGER, GL_UNSIGNED_SHORT, request.sources.data() + begin);
-    glPixelStorei(GL_UNPACK_ROW_LENGTH, 0);
-    glPixelStorei(GL_UNPACK_ALIGNMENT, 4);
+    upload_sources(depth_target_.id(), ray_sources_.id(), camera, rect, first_states_,
+                   request.sources);
   }
   glBindTextureUnit(SC_TEXTURE_RAY_SOURCES, ray_sources_.id());
   glBindFramebuffer(GL_DRAW_FRAMEBUFFER, framebuffer_.id());
@@ -438,37 +492,17 @@ absl::StatusOr<FrameStats> Renderer::cast(const GpuScene& scene, const scene::Ca
   if (absl::Status gl = check_gl("setting up the frame"); !gl.ok()) return gl;
   stats.setup_ms = milliseconds_since(frame_start);
   if (coverage) {
-    // llvmpipe runs a kernel for every 4x2 block of pixels that passes early-z, all of it
-    // whatever its rays do: the pixels no proxy covers (the scene box's footprint around the
-    // mesh) cost nothing from here on.
-    const Clock::time_point coverage_start = Clock::now();
-    glUseProgram(coverage_program_.id());
-    // GL_GREATER: a pixel's first box turns it from out to creating, and later boxes fail, so
-    // the query counts pixels, not fragments.
-    glEnable(GL_DEPTH_TEST);
-    glDepthFunc(GL_GREATER);
-    glDepthMask(GL_TRUE);
-    glColorMask(GL_FALSE, GL_FALSE, GL_FALSE, GL_FALSE);
-    glEnable(GL_CULL_FACE);
-    glBeginQuery(GL_SAMPLES_PASSED, coverage_query_.id());
-    glDrawArrays(GL_TRIANGLES, 0, static_cast<GLsizei>(36 * scene.coverage_box_count()));
-    glEndQuery(GL_SAMPLES_PASSED);
-    glDisable(GL_CULL_FACE);
-    glColorMask(GL_TRUE, GL_TRUE, GL_TRUE, GL_TRUE);
-    glDisable(GL_DEPTH_TEST);
-    GLuint64 covered = 0;
-    glGetQueryObjectui64v(coverage_query_.id(), GL_QUERY_RESULT, &covered);
-    stats.rays_cast = covered;
-    if (absl::Status gl = check_gl("the coverage pass"); !gl.ok()) return gl;
-    stats.stages.push_back({"coverage", -1.0, milliseconds_since(coverage_start)});
+    absl::Status covered = cover(coverage_program_.id(), coverage_query_.id(),
+                                 scene.coverage_box_count(), stats);
+    if (!covered.ok()) return covered;
   }
 
   const FrameTargets frame_targets{camera.width,       camera.height,      primid_target_.id(),
                                    z_target_.id(),     color_target_.id(), t_target_.id(),
                                    depth_target_.id()};
+  FrameSchedule& schedule = *schedules_[static_cast<std::size_t>(settings.schedule)];
   absl::Status cast_status = schedule.cast(scene.variant(settings.traversal), frame_targets,
                                            block.grid_resolution.w, stats);
-  glDisable(GL_SCISSOR_TEST);
   if (!cast_status.ok()) return cast_status;
 
   // Row 0 of each target is the image's top row (kernels/single_pass.frag), so the targets read

@@ -19,6 +19,7 @@
 
 #include "absl/status/statusor.h"
 #include "gpu/egl_context.h"
+#include "gpu/frame_settings.h"
 #include "gpu/gl_objects.h"
 #include "gpu/gpu_scene.h"
 #include "gpu/kernels/layout.h"
@@ -29,11 +30,6 @@
 #include "scene/mesh.h"
 
 namespace shardcast::gpu {
-
-struct FrameSettings {
-  scene::Traversal traversal = scene::Traversal::kDda;
-  Schedule schedule = Schedule::kSinglePass;
-};
 
 // What part of which rays a cast traces (SC_CAST_* in gpu/kernels/layout.h, where the windows
 // are explained). A cluster worker casts with ray passing or sort-last; a lone renderer casts
@@ -126,8 +122,5 @@ class Renderer {
   std::uint32_t target_width_ = 0;
   std::uint32_t target_height_ = 0;
 };
-
-// Bytes of the render targets of a width x height frame (counted against the budget).
-std::uint64_t target_bytes(std::uint32_t width, std::uint32_t height);
 
 }  // namespace shardcast::gpu

@@ -1,12 +1,7 @@
 #pragma once
-// How a frame's rays are driven through the kernels' stages (ray generation, traversal,
-// intersection, shading), selectable per frame:
-//  - single-pass: one loop per fragment from generation to shading (gpu/single_pass.h);
-//  - multi-pass, as in the thesis: one pass per stage, the ray state in the depth buffer
-//    (creating, traversing, intersecting, intersected, shaded, out), early-z culling of
-//    finished rays, an occlusion query every k passes to count the live ones (gpu/multi_pass.h).
-// Both build their kernels from the same GLSL parts (KernelEntry in gpu/kernels.h), so both
-// give the same primid buffer by construction.
+// The schedules that drive a frame's rays through the kernels' stages (gpu/frame_settings.h
+// says what each does): the interface the Renderer casts through, and the per-frame figures
+// they report.
 
 #include <cstdint>
 #include <string>
@@ -15,15 +10,11 @@
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
+#include "gpu/frame_settings.h"
 #include "gpu/gl.h"
 #include "gpu/kernels.h"
 
 namespace shardcast::gpu {
-
-enum class Schedule : std::uint8_t { kMultiPass, kSinglePass };
-
-std::string_view to_string(Schedule schedule);  // "multipass", "single"
-absl::StatusOr<Schedule> parse_schedule(std::string_view name);
 
 // One stage's cost in a frame. gpu_ms comes from a GL_TIME_ELAPSED query (negative where the
 // implementation has none; llvmpipe's stops when the draw is binned, before it is rasterized);

@@ -29,9 +29,7 @@ std::string_view to_string(Traversal traversal) {
 }
 
 absl::StatusOr<Traversal> parse_traversal(std::string_view name) {
-  for (Traversal t :
-       {Traversal::kDda, Traversal::kProximityClouds, Traversal::kAnisotropicChessboard,
-        Traversal::kExtendedAnisotropicChessboard}) {
+  for (Traversal t : kAllTraversals) {
     if (name == to_string(t)) return t;
   }
   return absl::InvalidArgumentError(

@@ -105,6 +105,11 @@ enum class Traversal : std::uint8_t {
   kExtendedAnisotropicChessboard,  // EACD, Es & Isler 2007
 };
 
+// Every traversal, in the enum's order.
+inline const std::vector<Traversal> kAllTraversals = {
+    Traversal::kDda, Traversal::kProximityClouds, Traversal::kAnisotropicChessboard,
+    Traversal::kExtendedAnisotropicChessboard};
+
 // "dda", "pc", "acd", "eacd".
 std::string_view to_string(Traversal traversal);
 // The inverse of to_string; InvalidArgument names the accepted spellings.

@@ -1,5 +1,7 @@
 #include "scene/frame.h"
 
+#include <fmt/format.h>
+
 #include <algorithm>
 #include <cassert>
 #include <cmath>
@@ -43,6 +45,8 @@ std::uint64_t fnv1a(const void* data, std::size_t bytes) {
 std::uint64_t primid_digest(const Frame& frame) {
   return fnv1a(frame.primid.data(), frame.primid.size() * sizeof(TriangleId));
 }
+
+std::string digest_hex(std::uint64_t digest) { return fmt::format("{:016x}", digest); }
 
 std::uint64_t z_digest(const Frame& frame) {
   return fnv1a(frame.z.data(), frame.z.size() * sizeof(float));

@@ -7,6 +7,7 @@
 #include <cstddef>
 #include <cstdint>
 #include <limits>
+#include <string>
 #include <vector>
 
 #include <glm/vec3.hpp>
@@ -56,6 +57,8 @@ struct Frame {
 // can print them (--json) and a test compares clusters with one worker across processes.
 std::uint64_t primid_digest(const Frame& frame);
 std::uint64_t z_digest(const Frame& frame);
+// A digest as every --json output prints it: 16 lowercase hex digits.
+std::string digest_hex(std::uint64_t digest);
 
 // How two frames of the same size differ; the measures the accuracy tests bound.
 struct FrameDifference {

@@ -1,23 +1,25 @@
-# The master (rank 0 of the MPI job), the gRPC service over it, and shardcast-server, their
-# program (the service, or batch mode).
-add_library(shardcast_master master.cpp)
+# The master (rank 0 of the MPI job) and MpiCluster, the cluster it makes of the job's workers:
+# MPI, and no GL (the master never renders).
+add_library(shardcast_master master.cpp mpi_cluster.cpp)
 add_library(shardcast::master ALIAS shardcast_master)
+target_include_directories(shardcast_master PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(shardcast_master
-  PUBLIC shardcast::worker_mpi
-  PRIVATE fmt::fmt spdlog::spdlog)
+  PUBLIC shardcast::worker_messages shardcast::gpu_plan shardcast::scene
+  PRIVATE shardcast::collectives fmt::fmt spdlog::spdlog)
 shardcast_target_defaults(shardcast_master)
 
-# The service without MPI in it: the cluster interface, the queue of the cluster thread and the
-# gRPC handlers (the service tests link it with a fake cluster).
-add_library(shardcast_service cluster.cpp render_queue.cpp service.cpp serve.cpp)
+# The service without MPI or GL in it: the cluster interface, the queue of the cluster thread,
+# the gRPC handlers and the serving loop (the service tests drive them with a fake cluster).
+add_library(shardcast_service render_queue.cpp service.cpp serve.cpp)
 add_library(shardcast::service ALIAS shardcast_service)
 target_link_libraries(shardcast_service
-  PUBLIC shardcast::master shardcast::wire
+  PUBLIC shardcast::wire shardcast::worker_messages shardcast::gpu_plan
   PRIVATE shardcast::image gRPC::grpc++_reflection absl::strings fmt::fmt spdlog::spdlog)
 shardcast_target_defaults(shardcast_service)
 
 add_executable(shardcast-server main.cpp)
-target_link_libraries(shardcast-server PRIVATE shardcast::service shardcast::master shardcast::cli
+target_link_libraries(shardcast-server PRIVATE shardcast::service shardcast::master
+                                               shardcast::collectives shardcast::cli
                                                shardcast::image spdlog::spdlog fmt::fmt
                                                CLI11::CLI11 nlohmann_json::nlohmann_json)
 shardcast_target_defaults(shardcast-server)

@@ -1,21 +1,56 @@
 #pragma once
 // What the service drives: a cluster that opens scenes and renders frames, one call at a time on
-// the thread that owns it (the MPI thread). MpiCluster is the real one, a Master over the MPI
-// job's workers; the service tests drive a fake one through the same interface.
+// the thread that owns it (the MPI thread), and the values that cross this interface. Nothing
+// here needs MPI or GL: MpiCluster (server/mpi_cluster.h) is the real cluster, a Master over the
+// MPI job's workers; the service tests drive a fake one through the same interface.
 
 #include <cstdint>
 #include <filesystem>
-#include <memory>
 #include <string>
 #include <vector>
 
 #include "absl/status/statusor.h"
+#include "gpu/frame_settings.h"
 #include "scene/bounds.h"
 #include "scene/camera.h"
+#include "scene/empty_space.h"
 #include "scene/frame.h"
-#include "server/master.h"
+#include "scene/grid.h"
+#include "worker/messages.h"
 
 namespace shardcast::server {
+
+struct ClusterOptions {
+  std::filesystem::path scene;
+  std::uint64_t worker_memory = 0;  // GPU bytes per worker; 0: no budget
+  std::vector<scene::Traversal> traversals = scene::kAllTraversals;  // one map each
+  double grid_density = scene::GridOptions{}.density;  // each worker's grid (scene/grid.h)
+  // Re-base coordinates on the scene's centre before they become float (gpu/gpu_scene.h); off,
+  // the world origin is used: the float caster the re-basing is measured against.
+  bool rebase = true;
+  std::vector<gpu::FrameSettings> warm;  // kernels every worker builds before the first frame
+  std::uint64_t max_bsp_points = std::uint64_t{1} << 24;  // a sample beyond this
+  // The largest frame to plan the budget for: its render targets (and multi-pass state, if a
+  // warmed kernel is multi-pass) count against each worker's memory beside its cell.
+  std::uint32_t frame_width = 512;
+  std::uint32_t frame_height = 512;
+  // Send every worker its part over MPI, as for workers that cannot read the file (a scene on
+  // the master's disk only); by default only those get it.
+  bool send_parts = false;
+};
+
+// A frame's figures: each worker's report (the thesis's Figure 4.12, per rank) and the frame's.
+struct ClusterFrameStats {
+  std::vector<worker::CellReport> cells;  // by cell
+  double frame_ms = 0.0;
+  double composite_ms = 0.0;
+  std::uint64_t rays_started = 0;  // rays that enter the scene
+  std::uint64_t rays_ended = 0;    // over the cells: hits and rays leaving the scene
+  int rounds = 0;                  // the most any worker cast
+  double max_busy_ms = 0.0;
+  double mean_busy_ms = 0.0;
+  double imbalance() const { return mean_busy_ms > 0.0 ? max_busy_ms / mean_busy_ms : 1.0; }
+};
 
 struct CellSummary {
   scene::Bounds3d box;
@@ -42,31 +77,6 @@ class Cluster {
                                                    const gpu::FrameSettings& settings,
                                                    worker::Strategy strategy, bool overlap,
                                                    scene::Frame& frame) = 0;
-};
-
-// The MPI job's workers under a Master, started by the first open().
-class MpiCluster final : public Cluster {
- public:
-  // `options` minus the scene: the budget, traversals and kernels every scene is loaded with.
-  explicit MpiCluster(ClusterOptions options);
-  ~MpiCluster() override;
-
-  std::uint32_t world_size() const override;
-  absl::StatusOr<SceneSummary> open(const std::filesystem::path& scene) override;
-  absl::StatusOr<ClusterFrameStats> render(const scene::Camera& camera,
-                                           const gpu::FrameSettings& settings,
-                                           worker::Strategy strategy, bool overlap,
-                                           scene::Frame& frame) override;
-  // Tells the workers to exit; also in the destructor. Workers that were never started (no scene
-  // opened) are dismissed.
-  void shutdown();
-
- private:
-  SceneSummary summary() const;
-
-  ClusterOptions options_;
-  std::unique_ptr<Master> master_;
-  bool started_ = false;  // Master::start was tried: the workers have had their setup
 };
 
 }  // namespace shardcast::server

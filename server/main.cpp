@@ -26,12 +26,13 @@
 #include <string>
 #include <vector>
 
+#include "proto/convert.h"
 #include "scene/cli/camera_flags.h"
 #include "scene/image/image_io.h"
-#include "scene/ply.h"
 #include "server/master.h"
+#include "server/mpi_cluster.h"
 #include "server/serve.h"
-#include "server/service.h"
+#include "worker/collectives.h"
 
 namespace shardcast {
 namespace {
@@ -43,7 +44,8 @@ struct Options {
   bool batch = false;
   std::filesystem::path scene_path;
   cli::CameraFlags camera;
-  // Batch mode renders each; the service takes the first as its default (eacd when none).
+  // Batch mode renders each; the service takes the first as its default. Both default to the
+  // traversal that is fastest here and costs no empty-space map (docs/results.md).
   std::vector<std::string> traversals;
   std::vector<std::string> schedules;
   std::vector<std::string> strategies;
@@ -104,8 +106,8 @@ nlohmann::json frame_json(const cli::NamedView& view, const Combination& c, bool
           {"max_busy_ms", stats.max_busy_ms},
           {"mean_busy_ms", stats.mean_busy_ms},
           {"imbalance", stats.imbalance()},
-          {"primid_digest", fmt::format("{:016x}", scene::primid_digest(frame))},
-          {"z_digest", fmt::format("{:016x}", scene::z_digest(frame))},
+          {"primid_digest", scene::digest_hex(scene::primid_digest(frame))},
+          {"z_digest", scene::digest_hex(scene::z_digest(frame))},
           {"ranks", ranks}};
 }
 
@@ -153,7 +155,7 @@ absl::StatusOr<std::vector<Combination>> combinations(Options& o) {
   const auto or_default = [](std::vector<std::string>& names, const char* name) {
     if (names.empty()) names = {name};
   };
-  or_default(o.traversals, o.batch ? "dda" : "eacd");
+  or_default(o.traversals, "dda");
   or_default(o.schedules, "single");
   or_default(o.strategies, "passing");
   std::vector<Combination> out;
@@ -181,17 +183,21 @@ int serve(Options o, const Combination& defaults, std::uint64_t budget) {
     server::Master::dismiss_workers();
     return fail(kExitUsage, "the service needs --scene-root DIR and --scene NAME (or --batch)");
   }
-  serve.cluster.worker_memory = budget;
-  serve.cluster.warm = {defaults.settings};
-  serve.cluster.send_parts = o.send_parts;
-  serve.cluster.grid_density = o.grid_density;
-  serve.cluster.rebase = !o.no_rebase;
+  server::ClusterOptions cluster_options;
+  cluster_options.worker_memory = budget;
+  cluster_options.warm = {defaults.settings};
+  cluster_options.send_parts = o.send_parts;
+  cluster_options.grid_density = o.grid_density;
+  cluster_options.rebase = !o.no_rebase;
   // The memory plan assumes frames up to 1024 a side; a larger one is refused at render time
   // if its targets do not fit beside the cell.
-  serve.cluster.frame_width = std::min<std::uint32_t>(serve.max_side, 1024);
-  serve.cluster.frame_height = serve.cluster.frame_width;
-  serve.defaults = server::to_wire(defaults.settings, defaults.strategy, !o.no_overlap);
-  return server::serve(serve);
+  cluster_options.frame_width = std::min<std::uint32_t>(serve.max_side, 1024);
+  cluster_options.frame_height = cluster_options.frame_width;
+  serve.defaults = wire::to_proto(defaults.settings, defaults.strategy, !o.no_overlap);
+  server::MpiCluster cluster(cluster_options);  // dismisses the workers on every early return
+  const int code = server::serve(serve, cluster);
+  cluster.shutdown();
+  return code;
 }
 
 int run(Options o) {
@@ -269,11 +275,9 @@ int run(Options o) {
                     fmt::format("{}: {}", view.stem, std::string(stats.status().message())));
       }
       if (!out.empty()) {
-        for (const auto& [extension, writer] :
-             {std::pair{".png", &scene::write_png}, std::pair{".exr", &scene::write_exr}}) {
-          if (absl::Status written = writer(out / (view.stem + extension), frame); !written.ok()) {
-            return fail(kExitFailure, std::string(written.message()));
-          }
+        if (absl::Status written = scene::write_frame_files(out, view.stem, frame);
+            !written.ok()) {
+          return fail(kExitFailure, std::string(written.message()));
         }
       }
       if (o.summary) frames.push_back(*stats);
@@ -302,7 +306,11 @@ int main(int argc, char** argv) {
   sigaddset(&stop_signals, SIGINT);
   sigaddset(&stop_signals, SIGTERM);
   pthread_sigmask(SIG_BLOCK, &stop_signals, nullptr);
-  MPI_Init(&argc, &argv);
+  if (const absl::Status mpi = shardcast::worker::init_mpi(argc, argv); !mpi.ok()) {
+    // The workers wait for a setup that cannot come: the job ends, naming the reason.
+    shardcast::fail(shardcast::kExitFailure, std::string(mpi.message()));
+    MPI_Abort(MPI_COMM_WORLD, shardcast::kExitFailure);
+  }
   shardcast::Options o;
   CLI::App app{"The shardcast master (rank 0): mpiexec -n 1 shardcast-server --batch SCENE.ply "
                "... : -n N shardcast-worker"};

@@ -5,12 +5,12 @@
 
 #include <algorithm>
 
-#include "gpu/gpu_scene.h"
-#include "gpu/multi_pass.h"
+#include "gpu/upload_plan.h"
 #include "scene/ply.h"
 #include "scene/ray_routing.h"
-#include "worker/composite.h"
 #include "scene/timing.h"
+#include "worker/collectives.h"
+#include "worker/composite.h"
 
 namespace shardcast::server {
 namespace {
@@ -29,6 +29,20 @@ void leave_worker_split() {
   MPI_Comm_split(MPI_COMM_WORLD, MPI_UNDEFINED, kMasterRank, &none);
 }
 
+gpu::WorkerMemory worker_memory(const ClusterOptions& options) {
+  gpu::WorkerMemory memory;
+  memory.budget = options.worker_memory;
+  memory.frame_width = options.frame_width;
+  memory.frame_height = options.frame_height;
+  memory.multi_pass = std::any_of(options.warm.begin(), options.warm.end(),
+                                  [](const gpu::FrameSettings& s) {
+                                    return s.schedule == gpu::Schedule::kMultiPass;
+                                  });
+  memory.traversals = options.traversals;
+  memory.grid.density = options.grid_density;
+  return memory;
+}
+
 }  // namespace
 
 void Master::dismiss_workers() {
@@ -36,43 +50,12 @@ void Master::dismiss_workers() {
   worker::broadcast_bytes(MPI_COMM_WORLD, kMasterRank, worker::encode(worker::Setup{}));
 }
 
-absl::StatusOr<std::uint32_t> Master::workers_needed(std::uint64_t triangles,
-                                                     std::uint64_t vertices,
-                                                     const ClusterOptions& options) {
-  if (options.worker_memory == 0) return 1;
-  std::uint64_t frame_bytes = gpu::target_bytes(options.frame_width, options.frame_height);
-  if (std::any_of(options.warm.begin(), options.warm.end(), [](const gpu::FrameSettings& s) {
-        return s.schedule == gpu::Schedule::kMultiPass;
-      })) {
-    frame_bytes += gpu::MultiPassSchedule::state_bytes(options.frame_width, options.frame_height);
-  }
-  if (frame_bytes >= options.worker_memory) {
-    return absl::ResourceExhaustedError(fmt::format(
-        "a {}x{} frame needs {} of render targets per worker, over the budget of {}",
-        options.frame_width, options.frame_height, gpu::format_bytes(frame_bytes),
-        gpu::format_bytes(options.worker_memory)));
-  }
-  for (std::uint32_t n = 1; n < 65535; ++n) {
-    const auto share = [&](std::uint64_t count) {
-      return static_cast<std::uint64_t>(1.05 * static_cast<double>((count + n - 1) / n));
-    };
-    scene::GridOptions grid;
-    grid.density = options.grid_density;
-    if (gpu::estimate_upload_bytes(share(triangles), share(vertices), options.traversals, grid) +
-            frame_bytes <=
-        options.worker_memory) {
-      return n;
-    }
-  }
-  return 65535;
-}
-
 absl::StatusOr<worker::Setup> Master::plan(const ClusterOptions& options, std::uint32_t workers,
                                            std::uint64_t& triangle_count) {
   absl::StatusOr<scene::PlyHeaderInfo> header = scene::read_ply_header(options.scene);
   if (!header.ok()) return header.status();
   const absl::StatusOr<std::uint32_t> needed =
-      workers_needed(header->face_count, header->vertex_count, options);
+      gpu::workers_needed(header->face_count, header->vertex_count, worker_memory(options));
   if (!needed.ok()) return needed.status();
   if (*needed > workers) {
     return absl::ResourceExhaustedError(fmt::format(

@@ -1,4 +1,4 @@
-#include "server/cluster.h"
+#include "server/mpi_cluster.h"
 
 #include <mpi.h>
 

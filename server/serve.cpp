@@ -13,9 +13,9 @@
 #include <thread>
 
 #include "absl/strings/ascii.h"
-#include "scene/text_file.h"
+#include "proto/address.h"
 #include "proto/convert.h"
-#include "server/cluster.h"
+#include "scene/text_file.h"
 #include "server/render_queue.h"
 #include "server/service.h"
 
@@ -27,17 +27,9 @@ constexpr int kExitUsage = 2;
 constexpr int kMaxRequestBytes = 4 << 20;  // a path of ~50k cameras
 constexpr auto kShutdownGrace = std::chrono::seconds(2);
 
-
-bool is_loopback(std::string_view address) {
-  const std::size_t colon = address.rfind(':');
-  const std::string_view host = address.substr(0, colon);
-  return host == "localhost" || host == "127.0.0.1" || host == "[::1]" ||
-         host.starts_with("127.");
-}
-
 }  // namespace
 
-int serve(const ServeOptions& options) {
+int serve(const ServeOptions& options, Cluster& cluster) {
   // Signals are taken by one thread (sigwait). They must be blocked in every thread, MPI's
   // included: main() blocks them before MPI_Init, and threads started from here inherit that.
   sigset_t stop_signals;
@@ -46,7 +38,6 @@ int serve(const ServeOptions& options) {
   sigaddset(&stop_signals, SIGTERM);
   pthread_sigmask(SIG_BLOCK, &stop_signals, nullptr);
 
-  MpiCluster cluster(options.cluster);  // dismisses the workers on every early return
   const auto refuse = [](std::string_view why) {
     spdlog::error("{}", why);
     return kExitUsage;
@@ -64,7 +55,7 @@ int serve(const ServeOptions& options) {
     grpc::SslServerCredentialsOptions ssl;
     ssl.pem_key_cert_pairs.push_back({*key, *cert});
     credentials = grpc::SslServerCredentials(ssl);
-  } else if (!is_loopback(options.listen)) {
+  } else if (!wire::is_loopback(options.listen)) {
     return refuse(fmt::format(
         "--listen {}: without --tls-cert/--tls-key the server listens on localhost only",
         options.listen));
@@ -142,7 +133,6 @@ int serve(const ServeOptions& options) {
   queue.run(cluster);
   signals.join();
   server->Wait();
-  cluster.shutdown();
   spdlog::info("stopped");
   return 0;
 }

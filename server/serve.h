@@ -1,14 +1,14 @@
 #pragma once
 // shardcast-server's service mode: the gRPC front end on rank 0. It listens (NOT_SERVING on
 // grpc.health.v1 until the workers have loaded the first scene), then drives the cluster from
-// this thread until SIGINT or SIGTERM, when it stops taking calls, tells the workers to exit and
-// returns.
+// this thread until SIGINT or SIGTERM, when it stops taking calls, shuts the cluster down and
+// returns. It knows the cluster only by its interface (server/cluster.h): no MPI here.
 
 #include <cstdint>
 #include <filesystem>
 #include <string>
 
-#include "server/master.h"
+#include "server/cluster.h"
 #include "shardcast/v1/shardcast.pb.h"
 
 namespace shardcast::server {
@@ -21,12 +21,13 @@ struct ServeOptions {
   std::filesystem::path tls_cert, tls_key;  // both or neither
   std::filesystem::path token_file;
   std::uint32_t max_side = 2048;
-  ClusterOptions cluster;  // the budget, traversals and warmed kernels of every scene
   shardcast::v1::RenderSettings defaults;
 };
 
-// The exit code: 0 after a signal, 1 when the server or the first scene fails, 2 for options
-// it refuses (a non-local address without TLS, unreadable TLS or token files).
-int serve(const ServeOptions& options);
+// Serves `cluster` until a signal, on this thread: it must be the thread that may drive the
+// cluster. The exit code: 0 after a signal, 1 when the server or the first scene fails, 2 for
+// options it refuses (a non-local address without TLS, unreadable TLS or token files). Every
+// return leaves `cluster` to its owner, who shuts it down.
+int serve(const ServeOptions& options, Cluster& cluster);
 
 }  // namespace shardcast::server

@@ -80,14 +80,12 @@ absl::StatusOr<std::vector<std::uint8_t>> encode(const scene::Frame& frame,
                                  : format.channel() == v1::CHANNEL_PRIMID ? scene::primid_image(frame)
                                                                           : scene::to_srgb8(frame);
   switch (format.encoding()) {
-    case v1::ENCODING_PNG:
-      return scene::encode_png(image);
     case v1::ENCODING_JPEG:
-      return scene::encode_jpeg(
-          image, static_cast<int>(format.jpeg_quality() == 0 ? kDefaultJpegQuality
-                                                             : format.jpeg_quality()));
-    default:  // ENCODING_RAW_RGBA8 (check_format refused the rest)
+      return scene::encode_jpeg(image, static_cast<int>(format.jpeg_quality()));
+    case v1::ENCODING_RAW_RGBA8:
       return scene::to_rgba8(image);
+    default:  // ENCODING_PNG (RenderService::resolve filled in and refused the rest)
+      return scene::encode_png(image);
   }
 }
 
@@ -140,25 +138,6 @@ grpc::Status RenderService::check_token(const grpc::ServerContext& context) cons
   return grpc::Status::OK;
 }
 
-v1::RenderSettings to_wire(const gpu::FrameSettings& frame, worker::Strategy strategy,
-                           bool overlap) {
-  v1::RenderSettings out;
-  switch (frame.traversal) {
-    case scene::Traversal::kDda: out.set_traversal(v1::TRAVERSAL_DDA); break;
-    case scene::Traversal::kProximityClouds: out.set_traversal(v1::TRAVERSAL_PC); break;
-    case scene::Traversal::kAnisotropicChessboard: out.set_traversal(v1::TRAVERSAL_ACD); break;
-    case scene::Traversal::kExtendedAnisotropicChessboard:
-      out.set_traversal(v1::TRAVERSAL_EACD);
-      break;
-  }
-  out.set_schedule(frame.schedule == gpu::Schedule::kSinglePass ? v1::SCHEDULE_SINGLE_PASS
-                                                                : v1::SCHEDULE_MULTI_PASS);
-  out.set_strategy(strategy == worker::Strategy::kRayPassing ? v1::STRATEGY_RAY_PASSING
-                                                             : v1::STRATEGY_SORT_LAST);
-  out.set_no_overlap(!overlap);
-  return out;
-}
-
 absl::StatusOr<ResolvedSettings> RenderService::resolve(const v1::RenderSettings& settings) const {
   v1::RenderSettings wire;
   {
@@ -168,33 +147,16 @@ absl::StatusOr<ResolvedSettings> RenderService::resolve(const v1::RenderSettings
   if (settings.traversal() != v1::TRAVERSAL_UNSPECIFIED) wire.set_traversal(settings.traversal());
   if (settings.schedule() != v1::SCHEDULE_UNSPECIFIED) wire.set_schedule(settings.schedule());
   if (settings.strategy() != v1::STRATEGY_UNSPECIFIED) wire.set_strategy(settings.strategy());
-  wire.set_no_overlap(settings.no_overlap());
+  if (settings.has_no_overlap()) wire.set_no_overlap(settings.no_overlap());
+  absl::StatusOr<scene::Traversal> traversal = wire::from_proto(wire.traversal());
+  if (!traversal.ok()) return traversal.status();
+  absl::StatusOr<gpu::Schedule> schedule = wire::from_proto(wire.schedule());
+  if (!schedule.ok()) return schedule.status();
+  absl::StatusOr<worker::Strategy> strategy = wire::from_proto(wire.strategy());
+  if (!strategy.ok()) return strategy.status();
   ResolvedSettings out;
-  switch (wire.traversal()) {
-    case v1::TRAVERSAL_DDA: out.frame.traversal = scene::Traversal::kDda; break;
-    case v1::TRAVERSAL_PC: out.frame.traversal = scene::Traversal::kProximityClouds; break;
-    case v1::TRAVERSAL_ACD: out.frame.traversal = scene::Traversal::kAnisotropicChessboard; break;
-    case v1::TRAVERSAL_EACD:
-      out.frame.traversal = scene::Traversal::kExtendedAnisotropicChessboard;
-      break;
-    default:
-      return absl::InvalidArgumentError(fmt::format("traversal {} is not one of DDA, PC, ACD, EACD",
-                                                    static_cast<int>(settings.traversal())));
-  }
-  switch (wire.schedule()) {
-    case v1::SCHEDULE_SINGLE_PASS: out.frame.schedule = gpu::Schedule::kSinglePass; break;
-    case v1::SCHEDULE_MULTI_PASS: out.frame.schedule = gpu::Schedule::kMultiPass; break;
-    default:
-      return absl::InvalidArgumentError(fmt::format(
-          "schedule {} is not SINGLE_PASS or MULTI_PASS", static_cast<int>(settings.schedule())));
-  }
-  switch (wire.strategy()) {
-    case v1::STRATEGY_RAY_PASSING: out.strategy = worker::Strategy::kRayPassing; break;
-    case v1::STRATEGY_SORT_LAST: out.strategy = worker::Strategy::kSortLast; break;
-    default:
-      return absl::InvalidArgumentError(fmt::format(
-          "strategy {} is not RAY_PASSING or SORT_LAST", static_cast<int>(settings.strategy())));
-  }
+  out.frame = {*traversal, *schedule};
+  out.strategy = *strategy;
   out.overlap = !wire.no_overlap();
   out.wire = wire;
   return out;
@@ -212,19 +174,21 @@ absl::Status RenderService::check_camera(const scene::Camera& camera) const {
 absl::StatusOr<CheckedRequest> RenderService::check_request(
     const v1::Camera& camera, const v1::RenderSettings& settings,
     const v1::FrameFormat& format) const {
-  CheckedRequest out{wire::from_proto(camera), {}};
+  CheckedRequest out{wire::from_proto(camera), {}, {}};
   if (absl::Status valid = check_camera(out.camera); !valid.ok()) return valid;
   absl::StatusOr<ResolvedSettings> resolved = resolve(settings);
   if (!resolved.ok()) return resolved.status();
   out.settings = *std::move(resolved);
-  if (absl::Status valid = check_format(format); !valid.ok()) return valid;
+  absl::StatusOr<v1::FrameFormat> resolved_format = resolve(format);
+  if (!resolved_format.ok()) return resolved_format.status();
+  out.format = *std::move(resolved_format);
   return out;
 }
 
-absl::Status RenderService::check_format(const v1::FrameFormat& format) const {
+absl::StatusOr<v1::FrameFormat> RenderService::resolve(const v1::FrameFormat& format) const {
   if (!v1::Encoding_IsValid(format.encoding())) {
-    return absl::InvalidArgumentError(
-        fmt::format("encoding {} is not PNG, JPEG, RAW_RGBA8 or EXR", static_cast<int>(format.encoding())));
+    return absl::InvalidArgumentError(fmt::format("encoding {} is not PNG, JPEG, RAW_RGBA8 or EXR",
+                                                  static_cast<int>(format.encoding())));
   }
   if (!v1::Channel_IsValid(format.channel())) {
     return absl::InvalidArgumentError(fmt::format("channel {} is not COLOR, DEPTH or PRIMID",
@@ -234,7 +198,13 @@ absl::Status RenderService::check_format(const v1::FrameFormat& format) const {
     return absl::InvalidArgumentError(
         fmt::format("JPEG quality {} is not in 1..100", format.jpeg_quality()));
   }
-  return absl::OkStatus();
+  v1::FrameFormat out = format;
+  if (out.encoding() == v1::ENCODING_UNSPECIFIED) out.set_encoding(v1::ENCODING_PNG);
+  if (out.channel() == v1::CHANNEL_UNSPECIFIED) out.set_channel(v1::CHANNEL_COLOR);
+  if (out.encoding() == v1::ENCODING_JPEG && out.jpeg_quality() == 0) {
+    out.set_jpeg_quality(kDefaultJpegQuality);
+  }
+  return out;
 }
 
 absl::StatusOr<scene::Bounds3d> RenderService::scene_bounds() const {
@@ -369,7 +339,7 @@ grpc::Status RenderService::RenderFrame(grpc::ServerContext* context,
       check_request(request->camera(), request->settings(), request->format());
   if (!checked.ok()) return to_grpc(checked.status());
   absl::StatusOr<v1::Frame> frame =
-      make_frame(*context, checked->camera, checked->settings, request->format(), received);
+      make_frame(*context, checked->camera, checked->settings, checked->format, received);
   if (!frame.ok()) return to_grpc(frame.status());
   *reply = *std::move(frame);
   reply->set_sequence(++frame_sequence_);
@@ -385,9 +355,8 @@ grpc::Status RenderService::Interact(
   // The latest camera update, checked; the reader replaces it (latest wins), the loop below
   // takes it. A bad update ends the reads, so the reader is done before the call returns.
   struct Pending {
-    v1::InteractRequest request;
-    scene::Camera camera;
-    ResolvedSettings settings;
+    std::uint64_t camera_id = 0;
+    CheckedRequest checked;
     Clock::time_point received;
   };
   std::mutex mutex;
@@ -416,7 +385,7 @@ grpc::Status RenderService::Interact(
                                                           std::string(status.message())));
         break;
       }
-      latest = Pending{request, checked->camera, checked->settings, received};
+      latest = Pending{request.camera_id(), *std::move(checked), received};
       last_id = request.camera_id();
       first = false;
       changed.notify_one();
@@ -445,13 +414,14 @@ grpc::Status RenderService::Interact(
       latest.reset();
     }
     absl::StatusOr<v1::Frame> frame =
-        make_frame(*context, next.camera, next.settings, next.request.format(), next.received);
+        make_frame(*context, next.checked.camera, next.checked.settings, next.checked.format,
+                   next.received);
     if (!frame.ok()) {
       if (frame.status().code() != absl::StatusCode::kCancelled) result = frame.status();
       break;
     }
     frame->set_sequence(++sequence);
-    frame->set_camera_id(next.request.camera_id());
+    frame->set_camera_id(next.camera_id);
     if (!stream->Write(*frame)) break;  // the client left
   }
   // The reader may still be blocked in Read (a client that keeps its stream open after an
@@ -474,7 +444,8 @@ grpc::Status RenderService::RenderPath(grpc::ServerContext* context,
   const StreamCount count(active_streams_);
   absl::StatusOr<ResolvedSettings> settings = resolve(request->settings());
   if (!settings.ok()) return to_grpc(settings.status());
-  if (absl::Status format = check_format(request->format()); !format.ok()) return to_grpc(format);
+  absl::StatusOr<v1::FrameFormat> format = resolve(request->format());
+  if (!format.ok()) return to_grpc(format.status());
 
   std::vector<scene::Camera> cameras;
   if (request->has_orbit()) {
@@ -514,8 +485,7 @@ grpc::Status RenderService::RenderPath(grpc::ServerContext* context,
     }
   }
   for (std::size_t i = 0; i < cameras.size(); ++i) {
-    absl::StatusOr<v1::Frame> frame = make_frame(*context, cameras[i], *settings,
-                                                 request->format(),
+    absl::StatusOr<v1::Frame> frame = make_frame(*context, cameras[i], *settings, *format,
                                                  i == 0 ? received : Clock::now());
     if (!frame.ok()) return to_grpc(frame.status());
     v1::PathFrame out;

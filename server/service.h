@@ -35,15 +35,12 @@ struct ResolvedSettings {
   shardcast::v1::RenderSettings wire;
 };
 
-// A request's camera and settings, checked and resolved.
+// A request's camera, settings and format, checked and resolved.
 struct CheckedRequest {
   scene::Camera camera;
   ResolvedSettings settings;
+  shardcast::v1::FrameFormat format;
 };
-
-// The wire form of our settings (the inverse of what RenderService resolves).
-shardcast::v1::RenderSettings to_wire(const gpu::FrameSettings& frame, worker::Strategy strategy,
-                                      bool overlap);
 
 class RenderService final : public shardcast::v1::Render::Service {
  public:
@@ -78,7 +75,10 @@ class RenderService final : public shardcast::v1::Render::Service {
   absl::StatusOr<ResolvedSettings> resolve(const shardcast::v1::RenderSettings& settings) const;
   // The resolution cap and the conventions' validity.
   absl::Status check_camera(const scene::Camera& camera) const;
-  absl::Status check_format(const shardcast::v1::FrameFormat& format) const;
+  // The format with its unspecified fields filled in (PNG, colour, JPEG quality 90), or
+  // INVALID_ARGUMENT naming what is not a format.
+  absl::StatusOr<shardcast::v1::FrameFormat> resolve(
+      const shardcast::v1::FrameFormat& format) const;
   // All three checks of a frame request; INVALID_ARGUMENT names the first problem.
   absl::StatusOr<CheckedRequest> check_request(const shardcast::v1::Camera& camera,
                                                const shardcast::v1::RenderSettings& settings,

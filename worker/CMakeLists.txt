@@ -1,28 +1,34 @@
-# shardcast_worker: a worker's part of a cluster frame (cell_frame), the master's composite of
-# the parts, and the wire codec of the ray-id batches that workers pass to each other. No MPI:
-# the MPI ranks (worker/mpi) drive it, and the tests run a whole cluster in one process.
-add_library(shardcast_worker
-  cell_frame.cpp
-  composite.cpp
-  ray_ids.cpp
-)
+# shardcast_worker_messages: what the master and the workers say to each other and its codec
+# (messages.h, the ray-id batches of ray_ids.h), and the master's composite of the finished
+# pixels they carry. Neither MPI nor GL: the service and the clients carry these values too.
+add_library(shardcast_worker_messages messages.cpp ray_ids.cpp composite.cpp)
+add_library(shardcast::worker_messages ALIAS shardcast_worker_messages)
+target_include_directories(shardcast_worker_messages PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(shardcast_worker_messages
+  PUBLIC shardcast::gpu_plan shardcast::scene absl::status absl::statusor glm::glm
+  PRIVATE fmt::fmt)
+shardcast_target_defaults(shardcast_worker_messages)
+
+# shardcast_worker: a worker's part of a cluster frame on its GPU renderer (cell_frame.h). No
+# MPI: the MPI ranks drive it, and the tests run a whole cluster in one process.
+add_library(shardcast_worker cell_frame.cpp)
 add_library(shardcast::worker ALIAS shardcast_worker)
-target_include_directories(shardcast_worker PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(shardcast_worker
-  PUBLIC shardcast::scene shardcast::gpu absl::status absl::statusor
+  PUBLIC shardcast::worker_messages shardcast::gpu shardcast::scene
   PRIVATE fmt::fmt)
 shardcast_target_defaults(shardcast_worker)
 
-# The MPI ranks: the protocol between master and workers, and a worker's life.
+# shardcast_collectives: the messages' bytes between ranks over MPI. No GL: the master links it.
 find_package(MPI REQUIRED COMPONENTS CXX)
-add_library(shardcast_worker_mpi protocol.cpp worker_rank.cpp)
-add_library(shardcast::worker_mpi ALIAS shardcast_worker_mpi)
-target_link_libraries(shardcast_worker_mpi
-  PUBLIC shardcast::worker MPI::MPI_CXX
-  PRIVATE fmt::fmt spdlog::spdlog)
-shardcast_target_defaults(shardcast_worker_mpi)
+add_library(shardcast_collectives collectives.cpp)
+add_library(shardcast::collectives ALIAS shardcast_collectives)
+target_include_directories(shardcast_collectives PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(shardcast_collectives PUBLIC MPI::MPI_CXX absl::status PRIVATE fmt::fmt)
+shardcast_target_defaults(shardcast_collectives)
 
-add_executable(shardcast-worker worker_main.cpp)
-target_link_libraries(shardcast-worker PRIVATE shardcast::worker_mpi spdlog::spdlog fmt::fmt)
+# shardcast-worker: a worker rank's life (worker_rank.h).
+add_executable(shardcast-worker worker_main.cpp worker_rank.cpp)
+target_link_libraries(shardcast-worker PRIVATE shardcast::worker shardcast::collectives
+                                               spdlog::spdlog fmt::fmt)
 shardcast_target_defaults(shardcast-worker)
 install(TARGETS shardcast-worker)

@@ -1,7 +1,7 @@
 #pragma once
-// One worker's part of one cluster frame (the thesis's section 3.2), round by round, without MPI:
-// the MPI worker (worker/worker.h) drives it between its exchanges, and the in-process cluster
-// of the tests drives every cell's in turn, so both run the same frame logic.
+// One worker's part of one cluster frame (the thesis's section 3.2), round by round, without
+// MPI: the MPI worker (worker/worker_rank.h) drives it between its exchanges, and the
+// in-process cluster of the tests drives every cell's in turn, so both run the same frame logic.
 //
 // Ray passing: round 1 casts the rays that enter the scene in this cell; a ray that leaves the
 // cell without a hit goes, by id, to the cell it enters next (scene/ray_routing.h), which casts
@@ -23,35 +23,9 @@
 #include "gpu/renderer.h"
 #include "scene/frame.h"
 #include "scene/ray_routing.h"
+#include "worker/messages.h"
 
 namespace shardcast::worker {
-
-enum class Strategy : std::uint8_t { kRayPassing, kSortLast };
-std::string_view to_string(Strategy strategy);  // "passing", "sort-last"
-absl::StatusOr<Strategy> parse_strategy(std::string_view name);
-
-// The pixels a cell finished, compact: its hits, in increasing pixel order per round.
-struct FinishedPixels {
-  std::vector<std::uint32_t> pixels;
-  std::vector<scene::TriangleId> primid;
-  std::vector<float> z;
-  std::vector<glm::vec3> rgb;
-  std::vector<float> t;  // sort-last: the composite's key
-
-  std::size_t size() const { return pixels.size(); }
-};
-
-// The thesis's Figure 4.12 for one rank and one frame.
-struct CellFrameStats {
-  double cast_ms = 0.0;       // the renderer's casts (sources upload, kernels, readback)
-  double routing_ms = 0.0;    // the CPU: first cells, finished hits, next cells
-  double upload_ms = 0.0;     // of cast_ms: uploading the round's ray sources
-  std::uint64_t rays_in = 0;      // started here (round 1) or received
-  std::uint64_t rays_hit = 0;     // ended here at a hit
-  std::uint64_t rays_left = 0;    // ended here leaving the scene
-  std::uint64_t rays_passed = 0;  // sent on to another cell
-  int rounds = 0;                 // rounds with rays to cast
-};
 
 class CellFrame {
  public:

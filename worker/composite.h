@@ -8,7 +8,7 @@
 
 #include "absl/status/status.h"
 #include "scene/frame.h"
-#include "worker/cell_frame.h"
+#include "worker/messages.h"
 
 namespace shardcast::worker {
 

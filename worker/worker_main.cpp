@@ -6,15 +6,21 @@
 #include <spdlog/sinks/stdout_color_sinks.h>
 #include <spdlog/spdlog.h>
 
+#include "worker/collectives.h"
 #include "worker/worker_rank.h"
 
 int main(int argc, char** argv) {
-  MPI_Init(&argc, &argv);
+  const absl::Status mpi = shardcast::worker::init_mpi(argc, argv);
   int rank = 0;
   MPI_Comm_rank(MPI_COMM_WORLD, &rank);
   spdlog::set_default_logger(spdlog::stderr_color_mt("worker"));
   spdlog::set_pattern(fmt::format("[%H:%M:%S.%e] [worker {}] %v", rank));
   spdlog::set_level(spdlog::level::warn);
+  if (!mpi.ok()) {
+    // The master cannot be told in the protocol's terms: the job ends, naming the reason.
+    spdlog::error("{}", std::string(mpi.message()));
+    MPI_Abort(MPI_COMM_WORLD, 1);
+  }
   const int code = shardcast::worker::run_worker_rank();
   MPI_Finalize();
   return code;

@@ -10,10 +10,10 @@
 #include "gpu/renderer.h"
 #include "scene/ply.h"
 #include "scene/ray_routing.h"
-#include "worker/cell_frame.h"
-#include "worker/protocol.h"
-#include "worker/ray_ids.h"
 #include "scene/timing.h"
+#include "worker/cell_frame.h"
+#include "worker/collectives.h"
+#include "worker/messages.h"
 
 namespace shardcast::worker {
 namespace {
@@ -91,27 +91,6 @@ void load(const Setup& setup, std::uint32_t cell, LoadedCell& loaded) {
     }
   }
   loaded.report.load_ms = milliseconds_since(start);
-}
-
-// A batch of ray ids on the wire: the frame it belongs to, then the ids (worker/ray_ids.h).
-std::vector<std::byte> encode_batch(std::uint64_t frame, std::span<const std::uint32_t> ids) {
-  ByteWriter w;
-  w.put(frame);
-  const std::vector<std::byte> encoded = encode_ray_ids(ids);
-  w.bytes().insert(w.bytes().end(), encoded.begin(), encoded.end());
-  return std::move(w.bytes());
-}
-
-absl::StatusOr<std::vector<std::uint32_t>> decode_batch(std::span<const std::byte> bytes,
-                                                        std::uint64_t frame,
-                                                        std::uint32_t pixels) {
-  std::uint64_t tag = 0;
-  if (!ByteReader(bytes).get(tag)) return absl::DataLossError("a ray batch without its frame");
-  if (tag != frame) {
-    return absl::InternalError(
-        fmt::format("a ray batch of frame {} arrived during frame {}", tag, frame));
-  }
-  return decode_ray_ids(bytes.subspan(sizeof(tag)), pixels);
 }
 
 // One frame's part; fills `report` and `finished`. Takes part in every round's exchange even

@@ -48,45 +48,35 @@ int fail(const absl::Status& status) {
 
 struct Settings {
   std::string traversal, schedule, strategy;
-  bool no_overlap = false;
+  std::optional<bool> no_overlap;  // unset: the scene's default
 };
 
 void add_settings_flags(CLI::App& app, Settings& s) {
   app.add_option("--traversal", s.traversal, "dda, pc, acd or eacd (default: the scene's)");
   app.add_option("--schedule", s.schedule, "single or multipass (default: the scene's)");
   app.add_option("--strategy", s.strategy, "passing or sort-last (default: the scene's)");
-  app.add_flag("--no-overlap", s.no_overlap, "route rays after each round's whole cast");
+  app.add_flag("--no-overlap,!--overlap", s.no_overlap,
+               "route rays after each round's whole cast, or (--overlap) beside it (default: "
+               "the scene's)");
 }
 
 absl::StatusOr<v1::RenderSettings> to_wire(const Settings& s) {
-  v1::RenderSettings out;
-  const auto upper = [](std::string name) {
-    std::transform(name.begin(), name.end(), name.begin(),
-                   [](unsigned char c) { return c == '-' ? '_' : std::toupper(c); });
-    return name;
+  // "--traversal bvh: unknown traversal "bvh"; expected dda, pc, acd or eacd".
+  const auto refuse = [](std::string_view flag, std::string_view value, const absl::Status& why) {
+    return absl::InvalidArgumentError(
+        fmt::format("--{} {}: {}", flag, value, std::string(why.message())));
   };
-  v1::Traversal traversal = v1::TRAVERSAL_UNSPECIFIED;
-  if (!s.traversal.empty() && !v1::Traversal_Parse("TRAVERSAL_" + upper(s.traversal), &traversal)) {
-    return absl::InvalidArgumentError(
-        fmt::format("--traversal {}: not dda, pc, acd or eacd", s.traversal));
-  }
-  const std::string schedule = s.schedule == "single" ? "single_pass"
-                               : s.schedule == "multipass" ? "multi_pass" : s.schedule;
-  v1::Schedule sched = v1::SCHEDULE_UNSPECIFIED;
-  if (!s.schedule.empty() && !v1::Schedule_Parse("SCHEDULE_" + upper(schedule), &sched)) {
-    return absl::InvalidArgumentError(
-        fmt::format("--schedule {}: not single or multipass", s.schedule));
-  }
-  const std::string strategy = s.strategy == "passing" ? "ray_passing" : s.strategy;
-  v1::Strategy strat = v1::STRATEGY_UNSPECIFIED;
-  if (!s.strategy.empty() && !v1::Strategy_Parse("STRATEGY_" + upper(strategy), &strat)) {
-    return absl::InvalidArgumentError(
-        fmt::format("--strategy {}: not passing or sort-last", s.strategy));
-  }
-  out.set_traversal(traversal);
-  out.set_schedule(sched);
-  out.set_strategy(strat);
-  out.set_no_overlap(s.no_overlap);
+  absl::StatusOr<v1::Traversal> traversal = wire::parse_traversal(s.traversal);
+  if (!traversal.ok()) return refuse("traversal", s.traversal, traversal.status());
+  absl::StatusOr<v1::Schedule> schedule = wire::parse_schedule(s.schedule);
+  if (!schedule.ok()) return refuse("schedule", s.schedule, schedule.status());
+  absl::StatusOr<v1::Strategy> strategy = wire::parse_strategy(s.strategy);
+  if (!strategy.ok()) return refuse("strategy", s.strategy, strategy.status());
+  v1::RenderSettings out;
+  out.set_traversal(*traversal);
+  out.set_schedule(*schedule);
+  out.set_strategy(*strategy);
+  if (s.no_overlap) out.set_no_overlap(*s.no_overlap);
   return out;
 }
 
@@ -121,8 +111,7 @@ absl::Status write_frame(const std::filesystem::path& dir, const std::string& st
                          const v1::Frame& frame) {
   absl::StatusOr<scene::Frame> decoded = scene::decode_exr(bytes_of(frame.data()));
   if (!decoded.ok()) return decoded.status();
-  if (absl::Status s = scene::write_exr(dir / (stem + ".exr"), *decoded); !s.ok()) return s;
-  return scene::write_png(dir / (stem + ".png"), *decoded);
+  return scene::write_frame_files(dir, stem, *decoded);
 }
 
 absl::Status make_dir(const std::filesystem::path& dir) {
@@ -132,6 +121,13 @@ absl::Status make_dir(const std::filesystem::path& dir) {
     return absl::InternalError(fmt::format("cannot create {}: {}", dir.string(), error.message()));
   }
   return absl::OkStatus();
+}
+
+// A resolved setting's name ("eacd"), as the flags spell it.
+template <typename WireEnum>
+std::string settings_name(WireEnum value) {
+  const auto ours = wire::from_proto(value);
+  return ours.ok() ? std::string(to_string(*ours)) : "unspecified";
 }
 
 int info(const client::Connection& connection, const std::string& scene, const Settings& s) {
@@ -144,9 +140,9 @@ int info(const client::Connection& connection, const std::string& scene, const S
              "{:.4g})\nmax side   {}\ndefaults   {} / {} / {}\n\n",
              info->scene(), info->triangles(), b.min().x(), b.min().y(), b.min().z(), b.max().x(),
              b.max().y(), b.max().z(), info->max_side(),
-             v1::Traversal_Name(info->defaults().traversal()),
-             v1::Schedule_Name(info->defaults().schedule()),
-             v1::Strategy_Name(info->defaults().strategy()));
+             settings_name(info->defaults().traversal()),
+             settings_name(info->defaults().schedule()),
+             settings_name(info->defaults().strategy()));
   fmt::print("| cell | rank | triangles | GPU MiB | load ms | device |\n|---|---|---|---|---|---|\n");
   for (const v1::CellInfo& c : info->cells()) {
     fmt::print("| {} | {} | {} | {:.1f} | {:.0f} | {} |\n", c.cell(), c.rank(), c.triangles(),
@@ -215,7 +211,7 @@ int render(const client::Connection& connection, const cli::CameraFlags& flags,
                                         {"cluster_ms", frame.stats().cluster_ms()},
                                         {"server_ms", frame.stats().server_ms()},
                                         {"primid_digest",
-                                         fmt::format("{:016x}", frame.stats().primid_digest())}}
+                                         scene::digest_hex(frame.stats().primid_digest())}}
                              .dump());
     } else {
       fmt::print(stderr, "{}: {}x{} in {:.1f} ms on the cluster\n", view.stem, frame.width(),
@@ -335,11 +331,8 @@ struct BenchOptions {
 int bench(const client::Connection& connection, const BenchOptions& b, const Settings& s) {
   absl::StatusOr<v1::RenderSettings> settings = to_wire(s);
   if (!settings.ok()) return fail(settings.status());
-  v1::Encoding encoding = v1::ENCODING_JPEG;
-  const std::string wanted = b.encoding == "raw" ? "RAW_RGBA8" : b.encoding;
-  std::string name = "ENCODING_" + wanted;
-  std::transform(name.begin(), name.end(), name.begin(), ::toupper);
-  if (!v1::Encoding_Parse(name, &encoding) || encoding == v1::ENCODING_EXR) {
+  const absl::StatusOr<v1::Encoding> encoding = wire::parse_encoding(b.encoding);
+  if (!encoding.ok() || *encoding == v1::ENCODING_EXR) {
     return fail(absl::InvalidArgumentError(
         fmt::format("--encoding {}: not png, jpeg or raw", b.encoding)));
   }
@@ -370,7 +363,7 @@ int bench(const client::Connection& connection, const BenchOptions& b, const Set
     update.set_camera_id(static_cast<std::uint64_t>(k));
     *update.mutable_camera() = wire::to_proto(camera_at(static_cast<std::uint64_t>(k)));
     *update.mutable_settings() = *settings;
-    update.mutable_format()->set_encoding(encoding);
+    update.mutable_format()->set_encoding(*encoding);
     const Clock::time_point sent = Clock::now();
     if (!stream->Write(update) || !stream->Read(&frame)) break;
     const Clock::time_point decode_start = Clock::now();
@@ -407,7 +400,7 @@ int bench(const client::Connection& connection, const BenchOptions& b, const Set
       update.set_camera_id(static_cast<std::uint64_t>(total + i));
       *update.mutable_camera() = wire::to_proto(camera_at(static_cast<std::uint64_t>(total + i)));
       *update.mutable_settings() = *settings;
-      update.mutable_format()->set_encoding(encoding);
+      update.mutable_format()->set_encoding(*encoding);
       if (!stream->Write(update)) break;
     }
     stream->WritesDone();

@@ -6,6 +6,9 @@ target_include_directories(shardcast_view_control PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(shardcast_view_control PUBLIC shardcast::scene glm::glm)
 shardcast_target_defaults(shardcast_view_control)
 
+if(NOT SHARDCAST_VIEWER)
+  return()
+endif()
 # An on-screen window: GLX (the top level asks only for libOpenGL and EGL, the headless
 # workers' needs). OpenGL::GL is GLVND's libOpenGL plus libGLX, which GLFW's X11 backend uses.
 find_package(OpenGL REQUIRED COMPONENTS OpenGL GLX)

@@ -43,6 +43,7 @@
 #include "client/connection.h"
 #include "client/view/orbit_control.h"
 #include "client/view/session.h"
+#include "proto/address.h"
 #include "proto/convert.h"
 #include "scene/image/image_io.h"
 
@@ -68,21 +69,6 @@ struct Options {
   std::uint64_t exit_after_frames = 0;  // 0: run until quit
   double connect_timeout_s = 60.0;
 };
-
-// Raw frames cost nothing to decode but are 4 bytes a pixel: right over loopback, too big for a
-// real network, where JPEG's tenth of the bytes wins.
-bool is_loopback(const std::string& server) {
-  std::string host = server;
-  if (const auto scheme = host.find("://"); scheme != std::string::npos) {
-    host = host.substr(scheme + 3);
-  }
-  if (!host.empty() && host.front() == '[') {
-    host = host.substr(1, host.find(']') - 1);
-  } else if (const auto colon = host.rfind(':'); colon != std::string::npos) {
-    host = host.substr(0, colon);
-  }
-  return host == "localhost" || host == "::1" || host.starts_with("127.");
-}
 
 v1::Traversal traversal_for_key(unsigned int key) {
   switch (key) {
@@ -111,15 +97,17 @@ class Viewer {
  public:
   Viewer(GLFWwindow* window, const Options& options, Session& session)
       : window_(window), options_(options), session_(session) {
-    settings_.set_traversal(traversal_from_flag(options.traversal));
-    format_.set_channel(options.channel == "depth"    ? v1::CHANNEL_DEPTH
-                        : options.channel == "primid" ? v1::CHANNEL_PRIMID
-                                                      : v1::CHANNEL_COLOR);
-    const bool raw = options.encoding == "raw" ||
-                     (options.encoding == "auto" && is_loopback(options.session.connect.server));
-    format_.set_encoding(raw                         ? v1::ENCODING_RAW_RGBA8
-                         : options.encoding == "png" ? v1::ENCODING_PNG
-                                                     : v1::ENCODING_JPEG);
+    // The flags were checked against these names (main), so the parses succeed.
+    settings_.set_traversal(
+        wire::parse_traversal(options.traversal).value_or(v1::TRAVERSAL_UNSPECIFIED));
+    format_.set_channel(wire::parse_channel(options.channel).value_or(v1::CHANNEL_COLOR));
+    // Raw frames cost nothing to decode but are 4 bytes a pixel: right over loopback, too big
+    // for a real network, where JPEG's tenth of the bytes wins.
+    const std::string encoding =
+        options.encoding != "auto"                          ? options.encoding
+        : wire::is_loopback(options.session.connect.server) ? "raw"
+                                                            : "jpeg";
+    format_.set_encoding(wire::parse_encoding(encoding).value_or(v1::ENCODING_JPEG));
     format_.set_jpeg_quality(static_cast<std::uint32_t>(options.jpeg_quality));
 
     glfwSetWindowUserPointer(window_, this);
@@ -166,14 +154,6 @@ class Viewer {
  private:
   static Viewer& self(GLFWwindow* window) {
     return *static_cast<Viewer*>(glfwGetWindowUserPointer(window));
-  }
-
-  static v1::Traversal traversal_from_flag(const std::string& name) {
-    if (name == "dda") return v1::TRAVERSAL_DDA;
-    if (name == "pc") return v1::TRAVERSAL_PC;
-    if (name == "acd") return v1::TRAVERSAL_ACD;
-    if (name == "eacd") return v1::TRAVERSAL_EACD;
-    return v1::TRAVERSAL_UNSPECIFIED;
   }
 
   // Printable commands come as characters, not key codes, so they follow the user's keyboard

@@ -78,8 +78,8 @@ nlohmann::json stats_json(const cli::NamedView& view, const gpu::FrameSettings& 
       {"hits", stats.hits},
       {"rays_cast", stats.rays_cast},
       {"mrays_per_s", stats.mrays_per_second()},
-      {"primid_digest", fmt::format("{:016x}", scene::primid_digest(frame))},
-      {"z_digest", fmt::format("{:016x}", scene::z_digest(frame))},
+      {"primid_digest", scene::digest_hex(scene::primid_digest(frame))},
+      {"z_digest", scene::digest_hex(scene::z_digest(frame))},
       {"kernel_mrays_per_s",
        kernel_ms > 0.0 ? static_cast<double>(stats.pixels) / (kernel_ms * 1e3) : 0.0},
   };
@@ -142,12 +142,9 @@ int run(const Options& o) {
       if (!best || stats->frame_ms < best->frame_ms) best = *std::move(stats);
     }
     if (!o.out.empty()) {
-      for (const auto& [extension, writer] :
-           {std::pair{".png", &scene::write_png}, std::pair{".exr", &scene::write_exr}}) {
-        const std::filesystem::path path = o.out / (view.stem + extension);
-        if (absl::Status written = writer(path, frame); !written.ok()) {
-          return fail(kExitFailure, std::string(written.message()));
-        }
+      if (absl::Status written = scene::write_frame_files(o.out, view.stem, frame);
+          !written.ok()) {
+        return fail(kExitFailure, std::string(written.message()));
       }
     }
     if (o.json) {

@@ -74,9 +74,9 @@ int main(int argc, char** argv) {
     if (!frame.ok()) return fail(kExitUsage, std::string(frame.status().message()));
     const double render_ms = milliseconds_since(start);
     if (!out_dir.empty()) {
-      for (absl::Status written : {scene::write_png(out_dir / (view.stem + ".png"), *frame),
-                                   scene::write_exr(out_dir / (view.stem + ".exr"), *frame)}) {
-        if (!written.ok()) return fail(kExitFailure, std::string(written.message()));
+      if (absl::Status written = scene::write_frame_files(out_dir, view.stem, *frame);
+          !written.ok()) {
+        return fail(kExitFailure, std::string(written.message()));
       }
     }
     std::size_t hits = 0;

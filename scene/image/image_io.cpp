@@ -213,6 +213,13 @@ absl::StatusOr<Frame> read_exr(const std::filesystem::path& path) {
   return read_exr(path, nullptr);
 }
 
+absl::Status write_frame_files(const std::filesystem::path& dir, std::string_view stem,
+                               const Frame& frame) {
+  const std::string name(stem);
+  if (absl::Status png = write_png(dir / (name + ".png"), frame); !png.ok()) return png;
+  return write_exr(dir / (name + ".exr"), frame);
+}
+
 absl::StatusOr<std::vector<std::uint8_t>> encode_png(const Rgb8Image& image) {
   return encode_image("frame.png", rgb8_spec(image), OIIO::TypeDesc::UINT8, image.rgb.data());
 }

@@ -40,6 +40,10 @@ absl::Status write_exr(const std::filesystem::path& path, const Frame& frame);
 // channels are ignored); a missing channel or another storage type is INVALID_ARGUMENT.
 absl::StatusOr<Frame> read_exr(const std::filesystem::path& path);
 
+// STEM.png and STEM.exr in `dir`: the two files every renderer writes for a view.
+absl::Status write_frame_files(const std::filesystem::path& dir, std::string_view stem,
+                               const Frame& frame);
+
 // The same files in memory, for the service's frames: the bytes write_png (of an 8-bit image),
 // a JPEG at `quality` (1..100) and write_exr would write, and back. `format` names the 8-bit
 // format: "png" or "jpg".

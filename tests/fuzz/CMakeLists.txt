@@ -3,11 +3,13 @@
 if(NOT CMAKE_CXX_COMPILER_ID MATCHES "Clang")
   message(FATAL_ERROR "SHARDCAST_FUZZ needs clang (libFuzzer)")
 endif()
-# The library is instrumented for coverage too: without it libFuzzer sees only the harness and
-# cannot steer into the reader.
-target_compile_options(shardcast_scene PRIVATE -fsanitize=fuzzer-no-link)
-add_executable(ply_fuzz ply_fuzz.cpp)
-target_link_libraries(ply_fuzz PRIVATE shardcast::scene)
+# The reader is compiled into the fuzzer, instrumented for coverage with it (without that
+# libFuzzer sees only the harness and cannot steer into the reader); the rest of the scene
+# library, which every other test links, stays uninstrumented. The objects here come before the
+# library, so its copies of the reader are never linked.
+add_executable(ply_fuzz ply_fuzz.cpp ${PROJECT_SOURCE_DIR}/scene/ply_reader.cpp
+                        ${PROJECT_SOURCE_DIR}/scene/ply_header.cpp)
+target_link_libraries(ply_fuzz PRIVATE shardcast::scene fmt::fmt)
 target_compile_options(ply_fuzz PRIVATE -fsanitize=fuzzer)
 target_link_options(ply_fuzz PRIVATE -fsanitize=fuzzer)
 shardcast_target_defaults(ply_fuzz)

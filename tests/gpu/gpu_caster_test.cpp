@@ -99,9 +99,6 @@ void expect_identical_primids(const Frame& expected, const Frame& actual,
   EXPECT_EQ(d.primid_mismatches, 0u) << what << ": " << describe(d);
 }
 
-constexpr Traversal kAllTraversals[] = {Traversal::kDda, Traversal::kProximityClouds,
-                                        Traversal::kAnisotropicChessboard,
-                                        Traversal::kExtendedAnisotropicChessboard};
 constexpr std::uint32_t kScheduleCheckSide = 128;
 
 // The camera with its longer side at most `side` pixels, the aspect kept.
@@ -146,7 +143,7 @@ Tally check_scene(const std::string& name, const Mesh& mesh,
     }
     // Both schedules, every traversal, at a reduced size (the suite's time): the same frame.
     const Camera small = reduced(named.camera, kScheduleCheckSide);
-    for (Traversal t : kAllTraversals) {
+    for (Traversal t : scene::kAllTraversals) {
       expect_identical_schedules(
           render(*gpu_scene, small, t, Schedule::kSinglePass),
           render(*gpu_scene, small, t, Schedule::kMultiPass),

@@ -1,7 +1,9 @@
 // The service through an in-process channel over a fake cluster: every bad request gets its
-// status code and message, frames decode in every encoding, Interact coalesces a burst of camera
-// updates (bounded memory, the last camera's frame arrives, ids only increase), two clients get
-// their own views, a client that leaves stops its work, and a bearer token is asked for.
+// status code and message, frames decode in every encoding, unset settings keep the scene's
+// defaults, Interact coalesces a burst of camera updates (bounded memory, the last camera's
+// frame arrives, ids only increase), two clients get their own views, a client that leaves stops
+// its work, and a bearer token is asked for. No assertion waits a while: the fake cluster holds
+// frames at a gate, and the tests wait for the conditions they need.
 
 #include <gtest/gtest.h>
 #include <grpcpp/grpcpp.h>
@@ -15,8 +17,11 @@
 
 #include <atomic>
 #include <cmath>
+#include <condition_variable>
 #include <filesystem>
 #include <fstream>
+#include <limits>
+#include <mutex>
 #include <thread>
 
 #include <glm/geometric.hpp>
@@ -34,10 +39,11 @@ using shardcast::scene::Camera;
 using shardcast::scene::Frame;
 
 // Renders a frame that says which camera made it: every pixel's primid is the eye's x rounded,
-// its Z the eye's distance to the target; each frame takes `delay`.
+// its Z the eye's distance to the target. Frames pass a gate: while it holds no permits a frame
+// waits at it (tests that need a frame in progress, or a queue behind one, close it), and it
+// records what it was asked for.
 class FakeCluster final : public shardcast::server::Cluster {
  public:
-  explicit FakeCluster(std::chrono::milliseconds delay) : delay_(delay) {}
   std::uint32_t world_size() const override { return 3; }
   absl::StatusOr<shardcast::server::SceneSummary> open(
       const std::filesystem::path& scene) override {
@@ -53,10 +59,18 @@ class FakeCluster final : public shardcast::server::Cluster {
     return summary;
   }
   absl::StatusOr<shardcast::server::ClusterFrameStats> render(
-      const Camera& camera, const shardcast::gpu::FrameSettings&, shardcast::worker::Strategy,
-      bool, Frame& frame) override {
+      const Camera& camera, const shardcast::gpu::FrameSettings& settings,
+      shardcast::worker::Strategy, bool overlap, Frame& frame) override {
+    {
+      std::unique_lock lock(mutex_);
+      ++started_;
+      changed_.notify_all();
+      changed_.wait(lock, [&] { return permits_ > 0; });
+      --permits_;
+      last_overlap_ = overlap;
+      last_settings_ = settings;
+    }
     ++renders;
-    std::this_thread::sleep_for(delay_);
     frame = Frame(camera.width, camera.height);
     for (std::size_t i = 0; i < frame.pixel_count(); ++i) {
       frame.primid[i] = static_cast<std::uint32_t>(std::lround(camera.eye.x));
@@ -67,15 +81,46 @@ class FakeCluster final : public shardcast::server::Cluster {
     stats.cells.resize(2);
     stats.cells[0].busy_ms = 1.0;
     stats.cells[1].busy_ms = 2.0;
-    stats.frame_ms = static_cast<double>(delay_.count());
+    stats.frame_ms = 1.0;
     stats.max_busy_ms = 2.0;
     stats.mean_busy_ms = 1.5;
     return stats;
   }
+
+  // Frames wait at the gate from now on.
+  void close_gate() {
+    std::lock_guard lock(mutex_);
+    permits_ = 0;
+  }
+  // Lets `frames` frames through (every frame, by default).
+  void open_gate(long frames = std::numeric_limits<long>::max()) {
+    std::lock_guard lock(mutex_);
+    permits_ = frames;
+    changed_.notify_all();
+  }
+  // Waits for the `count`th frame to reach the gate; false after 30 s.
+  bool wait_until_started(int count) {
+    std::unique_lock lock(mutex_);
+    return changed_.wait_for(lock, std::chrono::seconds(30), [&] { return started_ >= count; });
+  }
+  bool last_overlap() const {
+    std::lock_guard lock(mutex_);
+    return last_overlap_;
+  }
+  shardcast::gpu::FrameSettings last_settings() const {
+    std::lock_guard lock(mutex_);
+    return last_settings_;
+  }
+
   std::atomic<int> renders{0};
 
  private:
-  std::chrono::milliseconds delay_;
+  mutable std::mutex mutex_;
+  std::condition_variable changed_;
+  long permits_ = std::numeric_limits<long>::max();
+  int started_ = 0;
+  bool last_overlap_ = true;
+  shardcast::gpu::FrameSettings last_settings_;
 };
 
 // Resident memory of what is live. Under AddressSanitizer freed blocks stay resident in its
@@ -104,7 +149,7 @@ v1::Camera camera(double eye_x, std::uint32_t side = 16) {
 
 class ServiceTest : public ::testing::Test {
  protected:
-  void start(std::chrono::milliseconds delay, std::string token = "") {
+  void start(std::string token = "", v1::RenderSettings defaults = {}) {
     root_ = std::filesystem::temp_directory_path() /
             ("shardcast_service_" + std::to_string(getpid()) + "_" +
              ::testing::UnitTest::GetInstance()->current_test_info()->name());
@@ -116,14 +161,17 @@ class ServiceTest : public ::testing::Test {
     std::ofstream(root_.parent_path() / "outside.ply") << "ply\n";
     std::filesystem::create_symlink(root_.parent_path() / "outside.ply", root_ / "link.ply");
 
-    cluster_ = std::make_unique<FakeCluster>(delay);
+    cluster_ = std::make_unique<FakeCluster>();
     shardcast::server::ServiceOptions options;
     options.scene_root = root_;
     options.max_side = 512;
     options.token = std::move(token);
+    // As shardcast-server gives them: every setting specified.
     options.defaults.set_traversal(v1::TRAVERSAL_EACD);
     options.defaults.set_schedule(v1::SCHEDULE_SINGLE_PASS);
     options.defaults.set_strategy(v1::STRATEGY_RAY_PASSING);
+    options.defaults.set_no_overlap(false);
+    options.defaults.MergeFrom(defaults);
     service_ = std::make_unique<shardcast::server::RenderService>(queue_, options);
     service_->set_scene(*cluster_->open(root_ / "scene.ply"));
     grpc::ServerBuilder builder;
@@ -135,6 +183,7 @@ class ServiceTest : public ::testing::Test {
     stub_ = v1::Render::NewStub(server_->InProcessChannel(arguments));
   }
   void TearDown() override {
+    if (cluster_) cluster_->open_gate();
     queue_.stop();
     if (server_) server_->Shutdown(std::chrono::system_clock::now() + std::chrono::seconds(2));
     if (cluster_thread_.joinable()) cluster_thread_.join();
@@ -147,11 +196,24 @@ class ServiceTest : public ::testing::Test {
     context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(20));
     return stub_->RenderFrame(&context, request, frame);
   }
-  grpc::Status open(const std::string& name, v1::SceneInfo* info) {
+  grpc::Status open(const std::string& name, v1::SceneInfo* info,
+                    const v1::RenderSettings* defaults = nullptr) {
     grpc::ClientContext context;
     v1::OpenSceneRequest request;
     request.set_scene(name);
+    if (defaults != nullptr) *request.mutable_defaults() = *defaults;
     return stub_->OpenScene(&context, request, info);
+  }
+  // The server's status, once every stream has ended (false after 30 s).
+  bool wait_until_no_streams(v1::ServerStatus* status) {
+    for (int tries = 0; tries < 3000; ++tries) {
+      grpc::ClientContext context;
+      if (stub_->GetStatus(&context, {}, status).ok() && status->active_streams() == 0) {
+        return true;
+      }
+      std::this_thread::sleep_for(std::chrono::milliseconds(10));
+    }
+    return false;
   }
 
   std::filesystem::path root_;
@@ -164,7 +226,7 @@ class ServiceTest : public ::testing::Test {
 };
 
 TEST_F(ServiceTest, OpenSceneFindsOnlyFilesUnderTheRoot) {
-  start(std::chrono::milliseconds(0));
+  start();
   v1::SceneInfo info;
   ASSERT_TRUE(open("inner/other.ply", &info).ok());
   EXPECT_EQ(info.scene(), "inner/other.ply");
@@ -188,7 +250,7 @@ TEST_F(ServiceTest, OpenSceneFindsOnlyFilesUnderTheRoot) {
 }
 
 TEST_F(ServiceTest, BadRequestsGetInvalidArgumentNamingTheProblem) {
-  start(std::chrono::milliseconds(0));
+  start();
   struct Case {
     const char* what;
     std::function<void(v1::RenderFrameRequest&)> spoil;
@@ -235,10 +297,15 @@ TEST_F(ServiceTest, BadRequestsGetInvalidArgumentNamingTheProblem) {
 }
 
 TEST_F(ServiceTest, FramesDecodeInEveryEncoding) {
-  start(std::chrono::milliseconds(0));
+  start();
   v1::RenderFrameRequest request;
   *request.mutable_camera() = camera(7.0, 24);
   v1::Frame frame;
+  // No format: a PNG of the colour, and the reply says so.
+  ASSERT_TRUE(render(request, &frame).ok());
+  EXPECT_EQ(frame.format().encoding(), v1::ENCODING_PNG);
+  EXPECT_EQ(frame.format().channel(), v1::CHANNEL_COLOR);
+  EXPECT_TRUE(frame.data().starts_with("\x89PNG"));
   request.mutable_format()->set_encoding(v1::ENCODING_EXR);
   ASSERT_TRUE(render(request, &frame).ok());
   const auto& data = frame.data();
@@ -279,9 +346,12 @@ TEST_F(ServiceTest, FramesDecodeInEveryEncoding) {
 }
 
 // A burst of camera updates: the server keeps only the latest, so memory stays put, frames come
-// in increasing camera order and the last camera sent gets its frame.
+// in increasing camera order and the last camera sent gets its frame. The burst arrives while
+// the first frame is held at the gate, so what the server must coalesce does not depend on how
+// fast this machine writes.
 TEST_F(ServiceTest, InteractCoalescesABurstOfCameraUpdates) {
-  start(std::chrono::milliseconds(10));
+  start();
+  cluster_->close_gate();
   grpc::ClientContext context;
   auto stream = stub_->Interact(&context);
   std::vector<std::uint64_t> received;
@@ -303,6 +373,8 @@ TEST_F(ServiceTest, InteractCoalescesABurstOfCameraUpdates) {
     ASSERT_TRUE(stream->Write(update));
   }
   stream->WritesDone();
+  EXPECT_TRUE(cluster_->wait_until_started(1));
+  cluster_->open_gate();
   reader.join();
   EXPECT_TRUE(stream->Finish().ok());
   const std::uint64_t after = resident_bytes();
@@ -318,7 +390,7 @@ TEST_F(ServiceTest, InteractCoalescesABurstOfCameraUpdates) {
 }
 
 TEST_F(ServiceTest, InteractRefusesABadUpdateWithItsMessage) {
-  start(std::chrono::milliseconds(0));
+  start();
   grpc::ClientContext context;
   auto stream = stub_->Interact(&context);
   v1::InteractRequest update;
@@ -338,7 +410,7 @@ TEST_F(ServiceTest, InteractRefusesABadUpdateWithItsMessage) {
 }
 
 TEST_F(ServiceTest, TwoClientsEachGetTheirOwnViews) {
-  start(std::chrono::milliseconds(5));
+  start();
   constexpr int kUpdates = 30;
   std::array<std::vector<std::uint32_t>, 2> primids;
   std::array<std::thread, 2> clients;
@@ -373,9 +445,11 @@ TEST_F(ServiceTest, TwoClientsEachGetTheirOwnViews) {
 }
 
 // A client that leaves mid-path: its remaining frames are not rendered and the server serves
-// the next client.
+// the next client. The path's second frame is held at the gate while the client leaves, so
+// every step waits for what it needs, never for a while.
 TEST_F(ServiceTest, AClientThatLeavesStopsItsWork) {
-  start(std::chrono::milliseconds(30));
+  start();
+  cluster_->open_gate(1);
   {
     grpc::ClientContext context;
     v1::RenderPathRequest path;
@@ -385,30 +459,35 @@ TEST_F(ServiceTest, AClientThatLeavesStopsItsWork) {
     v1::PathFrame frame;
     ASSERT_TRUE(reader->Read(&frame));
     EXPECT_EQ(frame.count(), 36u);
+    ASSERT_TRUE(cluster_->wait_until_started(2));
     context.TryCancel();
     while (reader->Read(&frame)) {
     }
     EXPECT_EQ(reader->Finish().error_code(), grpc::StatusCode::CANCELLED);
   }
-  std::this_thread::sleep_for(std::chrono::milliseconds(300));
-  const int rendered = cluster_->renders;
-  EXPECT_LT(rendered, 8) << "the path went on after its client left";
-  // A deadline that passes while queued behind nothing but a slow frame: DEADLINE_EXCEEDED.
+  v1::ServerStatus status;
+  ASSERT_TRUE(wait_until_no_streams(&status)) << "the path's call did not end";
+  // A deadline that passes while the frame waits (here: at the gate) is DEADLINE_EXCEEDED.
   {
     grpc::ClientContext context;
-    context.set_deadline(std::chrono::system_clock::now() + std::chrono::milliseconds(5));
+    context.set_deadline(std::chrono::system_clock::now() + std::chrono::milliseconds(200));
     v1::RenderFrameRequest request;
     *request.mutable_camera() = camera(1.0);
     v1::Frame frame;
     EXPECT_EQ(stub_->RenderFrame(&context, request, &frame).error_code(),
               grpc::StatusCode::DEADLINE_EXCEEDED);
   }
+  cluster_->open_gate();
+  // The next client's frame is queued behind whatever the two left behind, so once it is back
+  // every earlier job has run or been dropped: the path's second frame (held when its client
+  // left) and perhaps the expired frame, never a third frame of the path.
   v1::RenderFrameRequest request;
   *request.mutable_camera() = camera(3.0);
   v1::Frame frame;
   EXPECT_TRUE(render(request, &frame).ok());
+  EXPECT_GE(cluster_->renders, 3);
+  EXPECT_LE(cluster_->renders, 4) << "the path went on after its client left";
   grpc::ClientContext context;
-  v1::ServerStatus status;
   ASSERT_TRUE(stub_->GetStatus(&context, {}, &status).ok());
   EXPECT_EQ(status.active_streams(), 0u);
   EXPECT_EQ(status.ranks(), 0u);  // set_world_size was not called: the fake's count is not used
@@ -418,8 +497,44 @@ TEST_F(ServiceTest, AClientThatLeavesStopsItsWork) {
   EXPECT_GT(status.resident_bytes(), 0u);
 }
 
+// A request leaves no_overlap unset unless it says otherwise: the scene's default holds, from
+// the server's options or the last OpenScene that set it (proto3 presence, not false).
+TEST_F(ServiceTest, UnsetSettingsKeepTheScenesDefaults) {
+  v1::RenderSettings no_overlap;
+  no_overlap.set_no_overlap(true);
+  start("", no_overlap);
+  v1::RenderFrameRequest request;
+  *request.mutable_camera() = camera(1.0);
+  v1::Frame frame;
+  ASSERT_TRUE(render(request, &frame).ok());
+  EXPECT_FALSE(cluster_->last_overlap()) << "the server's --no-overlap was overridden";
+  EXPECT_TRUE(frame.settings().no_overlap());
+  EXPECT_TRUE(frame.settings().has_no_overlap());
+  request.mutable_settings()->set_no_overlap(false);
+  ASSERT_TRUE(render(request, &frame).ok());
+  EXPECT_TRUE(cluster_->last_overlap()) << "an explicit no_overlap = false was ignored";
+
+  // OpenScene's defaults change only what they set.
+  v1::RenderSettings dda;
+  dda.set_traversal(v1::TRAVERSAL_DDA);
+  v1::SceneInfo info;
+  ASSERT_TRUE(open("scene.ply", &info, &dda).ok());
+  EXPECT_TRUE(info.defaults().no_overlap());
+  EXPECT_EQ(info.defaults().traversal(), v1::TRAVERSAL_DDA);
+  request.clear_settings();
+  ASSERT_TRUE(render(request, &frame).ok());
+  EXPECT_FALSE(cluster_->last_overlap());
+  EXPECT_EQ(cluster_->last_settings().traversal, shardcast::scene::Traversal::kDda);
+  v1::RenderSettings overlap;
+  overlap.set_no_overlap(false);
+  ASSERT_TRUE(open("scene.ply", &info, &overlap).ok());
+  ASSERT_TRUE(render(request, &frame).ok());
+  EXPECT_TRUE(cluster_->last_overlap());
+  EXPECT_EQ(cluster_->last_settings().traversal, shardcast::scene::Traversal::kDda);
+}
+
 TEST_F(ServiceTest, ATokenIsAskedForWhenSet) {
-  start(std::chrono::milliseconds(0), "s3cret");
+  start("s3cret");
   v1::ServerStatus status;
   {
     grpc::ClientContext context;

@@ -2,6 +2,9 @@
 shardcast_test(orbit_control_test orbit_control_test.cpp)
 target_link_libraries(orbit_control_test PRIVATE shardcast::view_control)
 
+if(NOT SHARDCAST_VIEWER)
+  return()
+endif()
 # shardcast-view under Xvfb against a localhost cluster, driven by xdotool (both from Debian:
 # xvfb, xdotool).
 shardcast_test(viewer_xvfb_test viewer_xvfb_test.cpp)

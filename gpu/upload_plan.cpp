@@ -1,0 +1,106 @@
+#include "gpu/upload_plan.h"
+
+#include <fmt/format.h>
+
+#include <algorithm>
+#include <cmath>
+
+#include <glm/common.hpp>
+#include <glm/geometric.hpp>
+
+namespace shardcast::gpu {
+namespace {
+
+// The renderer's targets (gpu/renderer.cpp): primid R32UI, Z R32F, RGBA32F, t R32F, depth
+// D32F, ray sources R16UI.
+constexpr std::uint64_t kTargetBytesPerPixel = 4 + 4 + 16 + 4 + 4 + 2;
+// The multi-pass walk state (gpu/multi_pass.cpp): RGBA32UI + R32F.
+constexpr std::uint64_t kMultiPassStateBytesPerPixel = 16 + 4;
+
+// The most workers a plan names: ray sources are 16-bit cell numbers (gpu/kernels/layout.h).
+constexpr std::uint32_t kMostWorkers = 65535;
+
+}  // namespace
+
+double hit_tolerance(const scene::Bounds3d& scene_box) {
+  return 0x1p-16 * 0.5 * glm::length(scene_box.extent());
+}
+
+double cell_margin(const scene::Bounds3d& scene_box) { return 2.0 * hit_tolerance(scene_box); }
+
+// The box's centre, rounded to a multiple of the float spacing at the scene's largest
+// coordinate magnitude. Any origin works if every worker uses the same; this one keeps float
+// input exact where that is possible: a scene about the world's origin gets 0 on each axis
+// where its centre is within half a spacing of it (hard/grid_tilted.ply), and a far scene
+// (hard/bunny_far.ply) subtracts a multiple of its coordinates' spacing from coordinates within
+// a factor of two of it, which is exact (Sterbenz). The exact centre would round every vertex
+// of both once more.
+glm::dvec3 rebasing_origin(const scene::Bounds3d& box) {
+  const glm::dvec3 centre = box.center();
+  const glm::dvec3 magnitude = glm::max(glm::abs(box.lo), glm::abs(box.hi));
+  const double largest = std::max({magnitude.x, magnitude.y, magnitude.z});
+  // The float spacing at `largest`: 2^(exponent - 23).
+  const double spacing = largest > 0.0 ? std::ldexp(1.0, std::ilogb(largest) - 23) : 0.0;
+  if (!(spacing > 0.0)) return centre;
+  return glm::round(centre / spacing) * spacing;
+}
+
+std::uint64_t estimate_upload_bytes(std::uint64_t triangles, std::uint64_t vertices,
+                                    const std::vector<scene::Traversal>& traversals,
+                                    const scene::GridOptions& grid) {
+  const auto cells = static_cast<std::uint64_t>(std::min(
+      static_cast<double>(grid.max_cells), grid.density * static_cast<double>(triangles)));
+  std::uint64_t per_cell = 8;  // the offsets and the splits
+  for (scene::Traversal t : traversals) per_cell += scene::EmptySpaceMap::bytes_per_cell(t);
+  const std::uint64_t planes = 3 * 4 * (static_cast<std::uint64_t>(std::cbrt(cells)) + 2);
+  // A vertex texel, and a texel (corners and id) per list entry, about two a triangle;
+  // at most one coverage box (two texels) a block, and a block per cell or fewer than 31^3
+  // (a block is at least a 16th of the longest axis, so 31 fit on an axis).
+  const std::uint64_t coverage = 32 * std::min<std::uint64_t>(cells + 1, 31 * 31 * 31);
+  return 16 * vertices + 2 * 16 * triangles + per_cell * (cells + 1) + planes + coverage;
+}
+
+std::uint64_t frame_bytes(std::uint32_t width, std::uint32_t height, Schedule schedule) {
+  const std::uint64_t per_pixel =
+      kTargetBytesPerPixel + (schedule == Schedule::kMultiPass ? kMultiPassStateBytesPerPixel : 0);
+  return std::uint64_t{width} * height * per_pixel;
+}
+
+absl::StatusOr<std::uint32_t> workers_needed(std::uint64_t triangles, std::uint64_t vertices,
+                                             const WorkerMemory& memory) {
+  if (memory.budget == 0) return 1;
+  const std::uint64_t frame =
+      frame_bytes(memory.frame_width, memory.frame_height,
+                  memory.multi_pass ? Schedule::kMultiPass : Schedule::kSinglePass);
+  if (frame >= memory.budget) {
+    return absl::ResourceExhaustedError(fmt::format(
+        "a {}x{} frame needs {} of render targets per worker, over the budget of {}",
+        memory.frame_width, memory.frame_height, format_bytes(frame),
+        format_bytes(memory.budget)));
+  }
+  for (std::uint32_t n = 1; n < kMostWorkers; ++n) {
+    const auto share = [&](std::uint64_t count) {
+      return static_cast<std::uint64_t>(1.05 * static_cast<double>((count + n - 1) / n));
+    };
+    if (estimate_upload_bytes(share(triangles), share(vertices), memory.traversals,
+                              memory.grid) +
+            frame <=
+        memory.budget) {
+      return n;
+    }
+  }
+  return kMostWorkers;
+}
+
+std::string format_bytes(std::uint64_t bytes) {
+  if (bytes < 1024) return fmt::format("{} B", bytes);
+  if (bytes < (std::uint64_t{1} << 20)) {
+    return fmt::format("{:.1f} KiB", static_cast<double>(bytes) / 1024.0);
+  }
+  if (bytes < (std::uint64_t{1} << 30)) {
+    return fmt::format("{:.1f} MiB", static_cast<double>(bytes) / (1 << 20));
+  }
+  return fmt::format("{:.2f} GiB", static_cast<double>(bytes) / (1 << 30));
+}
+
+}  // namespace shardcast::gpu

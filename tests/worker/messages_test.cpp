@@ -1,0 +1,302 @@
+// The codec of what the master and the workers say to each other (worker/messages.h), without
+// MPI: every message survives a round trip, and bytes that are not a message (any prefix of
+// one, a flipped count, trailing bytes, a field that is no value of its type) decode to
+// DATA_LOSS, never to a crash, a read past the end or an allocation the bytes cannot back.
+
+#include "worker/messages.h"
+
+#include <gtest/gtest.h>
+
+#include <cstring>
+#include <limits>
+#include <random>
+
+namespace shardcast::worker {
+namespace {
+
+Setup sample_setup() {
+  Setup s;
+  s.cells = 2;
+  s.scene_path = "/scenes/bunny.ply";
+  s.tree.root_box = {glm::dvec3(-1.0), glm::dvec3(1.0)};
+  s.tree.nodes = {{0, 0.25, 1, 2, 0}, {-1, 0.0, 0, 0, 0}, {-1, 0.0, 0, 0, 1}};
+  s.tree.cells = {{glm::dvec3(-1.0), glm::dvec3(0.25, 1.0, 1.0)},
+                  {glm::dvec3(0.25, -1.0, -1.0), glm::dvec3(1.0)}};
+  s.origin = {0.5, -0.25, 3.0};
+  s.grid_density = 3.5;
+  s.memory_budget = 123456789;
+  s.traversals = {scene::Traversal::kDda, scene::Traversal::kExtendedAnisotropicChessboard};
+  s.warm = {{scene::Traversal::kDda, gpu::Schedule::kMultiPass}};
+  s.send_parts = true;
+  return s;
+}
+
+scene::Mesh sample_part() {
+  scene::Mesh m;
+  m.positions = {glm::dvec3(0.0), glm::dvec3(1.0, 0.0, 0.0), glm::dvec3(0.0, 1.0, 0.0),
+                 glm::dvec3(0.0, 0.0, 1.0)};
+  m.normals = {glm::vec3(0.0f, 0.0f, 1.0f), glm::vec3(0.0f, 0.0f, 1.0f),
+               glm::vec3(0.0f, 0.0f, 1.0f), glm::vec3(1.0f, 0.0f, 0.0f)};
+  m.triangles = {{0, 1, 2}, {0, 2, 3}};
+  m.triangle_ids = {17, 40};
+  return m;
+}
+
+Command sample_command() {
+  Command c;
+  c.kind = CommandKind::kFrame;
+  c.frame = 42;
+  c.camera.eye = {1.0, 2.0, 3.0};
+  c.camera.width = 640;
+  c.camera.height = 480;
+  c.settings = {scene::Traversal::kProximityClouds, gpu::Schedule::kMultiPass};
+  c.strategy = Strategy::kSortLast;
+  c.overlap = false;
+  return c;
+}
+
+CellReport sample_cell_report() {
+  CellReport r;
+  r.status = WireStatus::of(absl::ResourceExhaustedError("a 4096x4096 frame needs 704 MiB"));
+  r.frame.cast_ms = 12.5;
+  r.frame.rays_in = 1000;
+  r.frame.rays_hit = 600;
+  r.frame.rays_passed = 400;
+  r.frame.rounds = 3;
+  r.idle_ms = 4.0;
+  r.busy_ms = 20.0;
+  r.bytes_sent = 77;
+  r.messages_sent = 2;
+  return r;
+}
+
+FinishedPixels sample_pixels() {
+  FinishedPixels p;
+  p.pixels = {3, 9, 200};
+  p.primid = {5, 6, 7};
+  p.z = {1.0f, 2.0f, 3.0f};
+  p.rgb = {glm::vec3(0.1f), glm::vec3(0.2f), glm::vec3(0.3f)};
+  p.t = {1.5f, 2.5f, 3.5f};
+  return p;
+}
+
+// Every proper prefix of `bytes` (a message cut short on the wire) decodes to DATA_LOSS, and so
+// do the bytes with one more byte after them.
+template <typename Decode>
+void expect_truncations_refused(const std::vector<std::byte>& bytes, Decode decode,
+                                const char* what) {
+  for (std::size_t n = 0; n < bytes.size(); ++n) {
+    const auto decoded = decode(std::span<const std::byte>(bytes.data(), n));
+    EXPECT_EQ(decoded.status().code(), absl::StatusCode::kDataLoss) << what << " cut at " << n;
+  }
+  std::vector<std::byte> longer = bytes;
+  longer.push_back(std::byte{0});
+  EXPECT_EQ(decode(longer).status().code(), absl::StatusCode::kDataLoss) << what << " + 1 byte";
+}
+
+// Random byte flips: whatever decodes is a message of its type (or the decode says DATA_LOSS);
+// the sanitizers catch a read past the end or an invalid bool or enum on the way.
+template <typename Decode>
+void expect_corruptions_survived(const std::vector<std::byte>& bytes, Decode decode) {
+  std::mt19937 rng(7);
+  for (int trial = 0; trial < 2000; ++trial) {
+    std::vector<std::byte> spoilt = bytes;
+    const int flips = 1 + trial % 3;
+    for (int f = 0; f < flips; ++f) {
+      spoilt[rng() % spoilt.size()] = static_cast<std::byte>(rng() & 0xff);
+    }
+    const auto decoded = decode(spoilt);
+    if (!decoded.ok()) {
+      EXPECT_EQ(decoded.status().code(), absl::StatusCode::kDataLoss);
+    }
+  }
+}
+
+// The byte offset of the first uint64 count whose value is `count` (a span's length field).
+std::size_t offset_of_count(const std::vector<std::byte>& bytes, std::uint64_t count) {
+  for (std::size_t i = 0; i + sizeof(count) <= bytes.size(); ++i) {
+    std::uint64_t v = 0;
+    std::memcpy(&v, bytes.data() + i, sizeof(v));
+    if (v == count) return i;
+  }
+  ADD_FAILURE() << "no count " << count;
+  return 0;
+}
+
+void set_count(std::vector<std::byte>& bytes, std::size_t offset, std::uint64_t count) {
+  std::memcpy(bytes.data() + offset, &count, sizeof(count));
+}
+
+TEST(Messages, SetupRoundTrips) {
+  const worker::Setup s = sample_setup();
+  absl::StatusOr<worker::Setup> back = decode_setup(encode(s));
+  ASSERT_TRUE(back.ok()) << back.status();
+  EXPECT_EQ(back->cells, s.cells);
+  EXPECT_EQ(back->scene_path, s.scene_path);
+  EXPECT_EQ(back->tree.root_box.hi, s.tree.root_box.hi);
+  ASSERT_EQ(back->tree.nodes.size(), 3u);
+  EXPECT_EQ(back->tree.nodes[0].plane, 0.25);
+  EXPECT_EQ(back->tree.nodes[2].cell, 1u);
+  EXPECT_EQ(back->tree.cells[1].lo, s.tree.cells[1].lo);
+  EXPECT_EQ(back->origin, s.origin);
+  EXPECT_EQ(back->grid_density, s.grid_density);
+  EXPECT_EQ(back->memory_budget, s.memory_budget);
+  EXPECT_EQ(back->traversals, s.traversals);
+  EXPECT_EQ(back->warm, s.warm);
+  EXPECT_TRUE(back->send_parts);
+  // cells == 0: the master's "exit", with no tree.
+  absl::StatusOr<worker::Setup> dismissal = decode_setup(encode(worker::Setup{}));
+  ASSERT_TRUE(dismissal.ok()) << dismissal.status();
+  EXPECT_EQ(dismissal->cells, 0u);
+}
+
+TEST(Messages, EveryOtherMessageRoundTrips) {
+  const scene::Mesh part = sample_part();
+  absl::StatusOr<scene::Mesh> mesh = decode_mesh(encode(part));
+  ASSERT_TRUE(mesh.ok()) << mesh.status();
+  EXPECT_EQ(mesh->positions, part.positions);
+  EXPECT_EQ(mesh->normals, part.normals);
+  EXPECT_EQ(mesh->triangles, part.triangles);
+  EXPECT_EQ(mesh->triangle_ids, part.triangle_ids);
+
+  const Command c = sample_command();
+  absl::StatusOr<Command> command = decode_command(encode(c));
+  ASSERT_TRUE(command.ok()) << command.status();
+  EXPECT_EQ(command->kind, CommandKind::kFrame);
+  EXPECT_EQ(command->frame, 42u);
+  EXPECT_EQ(command->camera.eye, c.camera.eye);
+  EXPECT_EQ(command->camera.width, 640u);
+  EXPECT_EQ(command->settings, c.settings);
+  EXPECT_EQ(command->strategy, Strategy::kSortLast);
+  EXPECT_FALSE(command->overlap);
+
+  WorkerReport w;
+  w.status = WireStatus::of(absl::NotFoundError("no such file"));
+  w.triangles = 3674;
+  w.gpu_bytes = 1 << 20;
+  w.device = "llvmpipe (LLVM 15.0.6, 256 bits)";
+  w.load_ms = 240.5;
+  absl::StatusOr<WorkerReport> worker = decode_worker_report(encode(w));
+  ASSERT_TRUE(worker.ok()) << worker.status();
+  EXPECT_EQ(worker->status.status(), absl::NotFoundError("no such file"));
+  EXPECT_EQ(worker->triangles, 3674u);
+  EXPECT_EQ(worker->device, w.device);
+  EXPECT_EQ(worker->load_ms, 240.5);
+
+  absl::StatusOr<CellReport> cell = decode_cell_report(encode(sample_cell_report()));
+  ASSERT_TRUE(cell.ok()) << cell.status();
+  EXPECT_EQ(cell->status.status().code(), absl::StatusCode::kResourceExhausted);
+  EXPECT_EQ(cell->frame.rays_passed, 400u);
+  EXPECT_EQ(cell->frame.rounds, 3);
+  EXPECT_EQ(cell->bytes_sent, 77u);
+
+  const FinishedPixels p = sample_pixels();
+  absl::StatusOr<FinishedPixels> pixels = decode_finished(encode(p));
+  ASSERT_TRUE(pixels.ok()) << pixels.status();
+  EXPECT_EQ(pixels->pixels, p.pixels);
+  EXPECT_EQ(pixels->primid, p.primid);
+  EXPECT_EQ(pixels->rgb, p.rgb);
+  EXPECT_EQ(pixels->t, p.t);
+
+  const std::vector<std::uint32_t> ids = {1, 5, 6, 4000};
+  absl::StatusOr<std::vector<std::uint32_t>> batch = decode_batch(encode_batch(9, ids), 9, 4096);
+  ASSERT_TRUE(batch.ok()) << batch.status();
+  EXPECT_EQ(*batch, ids);
+}
+
+TEST(Messages, TruncatedOrLongerMessagesAreDataLoss) {
+  expect_truncations_refused(encode(sample_setup()), decode_setup, "setup");
+  expect_truncations_refused(encode(sample_part()), decode_mesh, "mesh part");
+  expect_truncations_refused(encode(sample_command()), decode_command, "command");
+  expect_truncations_refused(encode(sample_cell_report()), decode_cell_report, "cell report");
+  expect_truncations_refused(encode(sample_pixels()), decode_finished, "finished pixels");
+  WorkerReport w;
+  w.device = "llvmpipe";
+  expect_truncations_refused(encode(w), decode_worker_report, "worker report");
+}
+
+TEST(Messages, CorruptMessagesAreDataLossNeverACrash) {
+  expect_corruptions_survived(encode(sample_setup()), decode_setup);
+  expect_corruptions_survived(encode(sample_part()), decode_mesh);
+  expect_corruptions_survived(encode(sample_command()), decode_command);
+  expect_corruptions_survived(encode(sample_cell_report()), decode_cell_report);
+  expect_corruptions_survived(encode(sample_pixels()), decode_finished);
+}
+
+TEST(Messages, ACountBeyondTheBytesAllocatesNothing) {
+  // The pixel count says 2^60: refused before anything of that size is allocated.
+  std::vector<std::byte> bytes = encode(sample_pixels());
+  set_count(bytes, offset_of_count(bytes, 3), std::uint64_t{1} << 60);
+  EXPECT_EQ(decode_finished(bytes).status().code(), absl::StatusCode::kDataLoss);
+  bytes = encode(sample_part());
+  set_count(bytes, offset_of_count(bytes, 4), std::numeric_limits<std::uint64_t>::max());
+  EXPECT_EQ(decode_mesh(bytes).status().code(), absl::StatusCode::kDataLoss);
+}
+
+TEST(Messages, InconsistentFieldsAreDataLoss) {
+  // A part whose triangle names a vertex it does not have.
+  scene::Mesh part = sample_part();
+  part.triangles[1].z = 4;
+  EXPECT_EQ(decode_mesh(encode(part)).status().code(), absl::StatusCode::kDataLoss);
+  // Normals for some vertices only.
+  part = sample_part();
+  part.normals.pop_back();
+  EXPECT_EQ(decode_mesh(encode(part)).status().code(), absl::StatusCode::kDataLoss);
+  // A setup for three cells with two.
+  worker::Setup setup = sample_setup();
+  setup.cells = 3;
+  EXPECT_EQ(decode_setup(encode(setup)).status().code(), absl::StatusCode::kDataLoss);
+  // A tree whose walk loops (a child above its parent) or ends in no cell.
+  setup = sample_setup();
+  setup.tree.nodes[0].right = 0;
+  EXPECT_EQ(decode_setup(encode(setup)).status().code(), absl::StatusCode::kDataLoss);
+  setup = sample_setup();
+  setup.tree.nodes[2].cell = 2;
+  EXPECT_EQ(decode_setup(encode(setup)).status().code(), absl::StatusCode::kDataLoss);
+  // Finished pixels whose arrays disagree.
+  FinishedPixels pixels = sample_pixels();
+  pixels.z.pop_back();
+  EXPECT_EQ(decode_finished(encode(pixels)).status().code(), absl::StatusCode::kDataLoss);
+}
+
+TEST(Messages, BoolsAndEnumsOutsideTheirValuesAreDataLoss) {
+  // The command's last byte is its overlap flag; a 2 there is no bool.
+  std::vector<std::byte> bytes = encode(sample_command());
+  bytes.back() = std::byte{2};
+  EXPECT_EQ(decode_command(bytes).status().code(), absl::StatusCode::kDataLoss);
+  // Its first four bytes are the kind.
+  bytes = encode(sample_command());
+  const std::uint32_t kind = 7;
+  std::memcpy(bytes.data(), &kind, sizeof(kind));
+  EXPECT_EQ(decode_command(bytes).status().code(), absl::StatusCode::kDataLoss);
+  worker::Setup setup = sample_setup();
+  setup.traversals.push_back(static_cast<scene::Traversal>(9));
+  EXPECT_EQ(decode_setup(encode(setup)).status().code(), absl::StatusCode::kDataLoss);
+  Command command = sample_command();
+  command.strategy = static_cast<Strategy>(5);
+  EXPECT_EQ(decode_command(encode(command)).status().code(), absl::StatusCode::kDataLoss);
+}
+
+TEST(Messages, ABatchOfAnotherFrameOrSizeIsRefused) {
+  const std::vector<std::uint32_t> ids = {1, 2, 3};
+  EXPECT_EQ(decode_batch(encode_batch(8, ids), 9, 4096).status().code(),
+            absl::StatusCode::kInternal);
+  EXPECT_EQ(decode_batch(encode_batch(9, ids), 9, 3).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  const std::vector<std::byte> frame_only(4);
+  EXPECT_EQ(decode_batch(frame_only, 9, 4096).status().code(), absl::StatusCode::kDataLoss);
+}
+
+TEST(Messages, StrategyNamesRoundTrip) {
+  for (Strategy s : {Strategy::kRayPassing, Strategy::kSortLast}) {
+    absl::StatusOr<Strategy> parsed = parse_strategy(to_string(s));
+    ASSERT_TRUE(parsed.ok());
+    EXPECT_EQ(*parsed, s);
+  }
+  const absl::StatusOr<Strategy> bogus = parse_strategy("bogus");
+  EXPECT_EQ(bogus.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(bogus.status().message().find("passing or sort-last"), std::string_view::npos);
+}
+
+}  // namespace
+}  // namespace shardcast::worker

@@ -1,0 +1,259 @@
+#include "worker/messages.h"
+
+#include <fmt/format.h>
+
+#include <algorithm>
+
+#include "worker/ray_ids.h"
+
+namespace shardcast::worker {
+namespace {
+
+absl::Status corrupt(std::string_view what) {
+  return absl::DataLossError(fmt::format("a corrupt {} message", what));
+}
+
+// Bools and enums travel as their bytes, and a byte that is no value of theirs must not become
+// one: a bool of 2 is undefined behaviour, an enum beyond its cases a wrong branch.
+void put_bool(ByteWriter& w, bool value) { w.put(static_cast<std::uint8_t>(value ? 1 : 0)); }
+bool get_bool(ByteReader& r, bool& value) {
+  std::uint8_t byte = 0;
+  if (!r.get(byte) || byte > 1) return false;
+  value = byte == 1;
+  return true;
+}
+
+bool valid(scene::Traversal t) {
+  return static_cast<std::uint8_t>(t) <=
+         static_cast<std::uint8_t>(scene::Traversal::kExtendedAnisotropicChessboard);
+}
+bool valid(gpu::Schedule s) {
+  return s == gpu::Schedule::kMultiPass || s == gpu::Schedule::kSinglePass;
+}
+bool valid(const gpu::FrameSettings& f) { return valid(f.traversal) && valid(f.schedule); }
+bool valid(Strategy s) { return s == Strategy::kRayPassing || s == Strategy::kSortLast; }
+bool valid(CommandKind k) {
+  return k == CommandKind::kShutdown || k == CommandKind::kFrame || k == CommandKind::kOpen;
+}
+
+// A tree whose walks end at a leaf naming one of its cells: the nodes are in preorder, so a
+// child's index is above its parent's.
+bool valid(const scene::BspTree& tree) {
+  for (std::size_t i = 0; i < tree.nodes.size(); ++i) {
+    const scene::BspNode& node = tree.nodes[i];
+    if (node.is_leaf()) {
+      if (node.cell >= tree.cells.size()) return false;
+    } else if (node.axis > 2 || node.left <= i || node.right <= i ||
+               node.left >= tree.nodes.size() || node.right >= tree.nodes.size()) {
+      return false;
+    }
+  }
+  return true;
+}
+
+}  // namespace
+
+std::string_view to_string(Strategy strategy) {
+  return strategy == Strategy::kSortLast ? "sort-last" : "passing";
+}
+
+absl::StatusOr<Strategy> parse_strategy(std::string_view name) {
+  for (Strategy s : {Strategy::kRayPassing, Strategy::kSortLast}) {
+    if (name == to_string(s)) return s;
+  }
+  return absl::InvalidArgumentError(
+      fmt::format("unknown strategy \"{}\"; expected passing or sort-last", name));
+}
+
+absl::Status WireStatus::status() const {
+  return absl::Status(static_cast<absl::StatusCode>(code), message);
+}
+
+WireStatus WireStatus::of(const absl::Status& status) {
+  return {static_cast<std::int32_t>(status.code()), std::string(status.message())};
+}
+
+std::vector<std::byte> encode(const Setup& setup) {
+  ByteWriter w;
+  w.put(setup.cells);
+  w.put_string(setup.scene_path);
+  w.put(setup.tree.root_box);
+  w.put_span(std::span<const scene::BspNode>(setup.tree.nodes));
+  w.put_span(std::span<const scene::Bounds3d>(setup.tree.cells));
+  w.put(setup.origin);
+  w.put(setup.grid_density);
+  w.put(setup.memory_budget);
+  w.put_span(std::span<const scene::Traversal>(setup.traversals));
+  w.put_span(std::span<const gpu::FrameSettings>(setup.warm));
+  put_bool(w, setup.send_parts);
+  return std::move(w.bytes());
+}
+
+absl::StatusOr<Setup> decode_setup(std::span<const std::byte> bytes) {
+  ByteReader r(bytes);
+  Setup s;
+  if (!r.get(s.cells) || !r.get_string(s.scene_path) || !r.get(s.tree.root_box) ||
+      !r.get_vector(s.tree.nodes) || !r.get_vector(s.tree.cells) || !r.get(s.origin) ||
+      !r.get(s.grid_density) || !r.get(s.memory_budget) || !r.get_vector(s.traversals) ||
+      !r.get_vector(s.warm) || !get_bool(r, s.send_parts) || !r.done()) {
+    return corrupt("setup");
+  }
+  if (s.cells != 0 && (s.tree.cells.size() != s.cells || s.tree.nodes.empty())) {
+    return corrupt("setup");
+  }
+  if (!valid(s.tree) ||
+      !std::all_of(s.traversals.begin(), s.traversals.end(),
+                   [](scene::Traversal t) { return valid(t); }) ||
+      !std::all_of(s.warm.begin(), s.warm.end(),
+                   [](const gpu::FrameSettings& f) { return valid(f); })) {
+    return corrupt("setup");
+  }
+  return s;
+}
+
+std::vector<std::byte> encode(const scene::Mesh& part) {
+  ByteWriter w;
+  w.put_span(std::span<const glm::dvec3>(part.positions));
+  w.put_span(std::span<const glm::vec3>(part.normals));
+  w.put_span(std::span<const glm::u8vec3>(part.colors));
+  w.put_span(std::span<const glm::uvec3>(part.triangles));
+  w.put_span(std::span<const scene::TriangleId>(part.triangle_ids));
+  return std::move(w.bytes());
+}
+
+absl::StatusOr<scene::Mesh> decode_mesh(std::span<const std::byte> bytes) {
+  ByteReader r(bytes);
+  scene::Mesh m;
+  if (!r.get_vector(m.positions) || !r.get_vector(m.normals) || !r.get_vector(m.colors) ||
+      !r.get_vector(m.triangles) || !r.get_vector(m.triangle_ids) || !r.done()) {
+    return corrupt("mesh part");
+  }
+  // Attributes are per vertex and ids per triangle, where there are any.
+  if ((!m.normals.empty() && m.normals.size() != m.positions.size()) ||
+      (!m.colors.empty() && m.colors.size() != m.positions.size()) ||
+      (!m.triangle_ids.empty() && m.triangle_ids.size() != m.triangles.size())) {
+    return corrupt("mesh part");
+  }
+  for (const glm::uvec3& t : m.triangles) {
+    if (t.x >= m.positions.size() || t.y >= m.positions.size() || t.z >= m.positions.size()) {
+      return corrupt("mesh part");
+    }
+  }
+  return m;
+}
+
+std::vector<std::byte> encode(const Command& command) {
+  ByteWriter w;
+  w.put(command.kind);
+  w.put(command.frame);
+  w.put(command.camera);
+  w.put(command.settings);
+  w.put(command.strategy);
+  put_bool(w, command.overlap);
+  return std::move(w.bytes());
+}
+
+absl::StatusOr<Command> decode_command(std::span<const std::byte> bytes) {
+  ByteReader r(bytes);
+  Command c;
+  if (!r.get(c.kind) || !r.get(c.frame) || !r.get(c.camera) || !r.get(c.settings) ||
+      !r.get(c.strategy) || !get_bool(r, c.overlap) || !r.done() || !valid(c.kind) ||
+      !valid(c.settings) || !valid(c.strategy)) {
+    return corrupt("command");
+  }
+  return c;
+}
+
+namespace {
+void put_status(ByteWriter& w, const WireStatus& s) {
+  w.put(s.code);
+  w.put_string(s.message);
+}
+bool get_status(ByteReader& r, WireStatus& s) { return r.get(s.code) && r.get_string(s.message); }
+}  // namespace
+
+std::vector<std::byte> encode(const WorkerReport& report) {
+  ByteWriter w;
+  put_status(w, report.status);
+  w.put(report.triangles);
+  w.put(report.gpu_bytes);
+  w.put_string(report.device);
+  w.put(report.load_ms);
+  return std::move(w.bytes());
+}
+
+absl::StatusOr<WorkerReport> decode_worker_report(std::span<const std::byte> bytes) {
+  ByteReader r(bytes);
+  WorkerReport report;
+  if (!get_status(r, report.status) || !r.get(report.triangles) || !r.get(report.gpu_bytes) ||
+      !r.get_string(report.device) || !r.get(report.load_ms) || !r.done()) {
+    return corrupt("worker report");
+  }
+  return report;
+}
+
+std::vector<std::byte> encode(const CellReport& report) {
+  ByteWriter w;
+  put_status(w, report.status);
+  w.put(report.frame);
+  w.put(report.idle_ms);
+  w.put(report.busy_ms);
+  w.put(report.bytes_sent);
+  w.put(report.messages_sent);
+  return std::move(w.bytes());
+}
+
+absl::StatusOr<CellReport> decode_cell_report(std::span<const std::byte> bytes) {
+  ByteReader r(bytes);
+  CellReport report;
+  if (!get_status(r, report.status) || !r.get(report.frame) || !r.get(report.idle_ms) ||
+      !r.get(report.busy_ms) || !r.get(report.bytes_sent) || !r.get(report.messages_sent) ||
+      !r.done()) {
+    return corrupt("cell report");
+  }
+  return report;
+}
+
+std::vector<std::byte> encode(const FinishedPixels& pixels) {
+  ByteWriter w;
+  w.put_span(std::span<const std::uint32_t>(pixels.pixels));
+  w.put_span(std::span<const scene::TriangleId>(pixels.primid));
+  w.put_span(std::span<const float>(pixels.z));
+  w.put_span(std::span<const glm::vec3>(pixels.rgb));
+  w.put_span(std::span<const float>(pixels.t));
+  return std::move(w.bytes());
+}
+
+absl::StatusOr<FinishedPixels> decode_finished(std::span<const std::byte> bytes) {
+  ByteReader r(bytes);
+  FinishedPixels p;
+  if (!r.get_vector(p.pixels) || !r.get_vector(p.primid) || !r.get_vector(p.z) ||
+      !r.get_vector(p.rgb) || !r.get_vector(p.t) || !r.done() ||
+      p.primid.size() != p.size() || p.z.size() != p.size() || p.rgb.size() != p.size() ||
+      (!p.t.empty() && p.t.size() != p.size())) {
+    return corrupt("finished pixels");
+  }
+  return p;
+}
+
+std::vector<std::byte> encode_batch(std::uint64_t frame, std::span<const std::uint32_t> ids) {
+  ByteWriter w;
+  w.put(frame);
+  w.put_bytes(encode_ray_ids(ids));
+  return std::move(w.bytes());
+}
+
+absl::StatusOr<std::vector<std::uint32_t>> decode_batch(std::span<const std::byte> bytes,
+                                                        std::uint64_t frame,
+                                                        std::uint32_t pixels) {
+  ByteReader r(bytes);
+  std::uint64_t tag = 0;
+  if (!r.get(tag)) return absl::DataLossError("a ray batch without its frame");
+  if (tag != frame) {
+    return absl::InternalError(
+        fmt::format("a ray batch of frame {} arrived during frame {}", tag, frame));
+  }
+  return decode_ray_ids(r.rest(), pixels);
+}
+
+}  // namespace shardcast::worker

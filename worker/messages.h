@@ -1,0 +1,212 @@
+#pragma once
+// What the master (rank 0) and the workers (ranks 1..N, worker w owning BSP cell w - 1) say to
+// each other, and its byte encoding: plain values, without MPI or GL, so that the service and
+// the clients can carry a frame's figures and the codec is tested on its own. The exchanges
+// (worker/collectives.h) are collectives that every rank enters in the same order, so a rank
+// that fails still takes part and says so (a Status in its report) instead of leaving the
+// others waiting:
+//
+//   setup   master Bcast(Setup) -> Gather(can-read flags) -> master Send(parts) to workers
+//           that cannot read the file -> Gather(WorkerReport)
+//   frame   master Bcast(Command: frame) -> workers' rounds among themselves (batches of ray
+//           ids, encode_batch) -> Gather(CellReport) -> Gather(FinishedPixels)
+//   end     master Bcast(Command: shutdown)
+//
+// Every decode_* checks what it reads: DATA_LOSS for bytes that are truncated, too long or
+// inconsistent (a count beyond the bytes, an index beyond the vertices), never a read past the
+// end or an allocation the bytes cannot back. The encoding is the ranks' own memory layout: a
+// cluster is one architecture.
+
+#include <cstddef>
+#include <cstdint>
+#include <cstring>
+#include <span>
+#include <string>
+#include <string_view>
+#include <type_traits>
+#include <vector>
+
+#include <glm/vec3.hpp>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "gpu/frame_settings.h"
+#include "scene/bsp.h"
+#include "scene/camera.h"
+#include "scene/grid.h"
+#include "scene/mesh.h"
+
+namespace shardcast::worker {
+
+// How a cluster frame is split among the workers (worker/cell_frame.h).
+enum class Strategy : std::uint8_t { kRayPassing, kSortLast };
+std::string_view to_string(Strategy strategy);  // "passing", "sort-last"
+// The inverse of to_string; InvalidArgument names the accepted spellings.
+absl::StatusOr<Strategy> parse_strategy(std::string_view name);
+
+// The pixels a cell finished, compact: its hits, in increasing pixel order per round.
+struct FinishedPixels {
+  std::vector<std::uint32_t> pixels;
+  std::vector<scene::TriangleId> primid;
+  std::vector<float> z;
+  std::vector<glm::vec3> rgb;
+  std::vector<float> t;  // sort-last: the composite's key
+
+  std::size_t size() const { return pixels.size(); }
+};
+
+// The thesis's Figure 4.12 for one rank and one frame.
+struct CellFrameStats {
+  double cast_ms = 0.0;       // the renderer's casts (sources upload, kernels, readback)
+  double routing_ms = 0.0;    // the CPU: first cells, finished hits, next cells
+  double upload_ms = 0.0;     // of cast_ms: uploading the round's ray sources
+  std::uint64_t rays_in = 0;      // started here (round 1) or received
+  std::uint64_t rays_hit = 0;     // ended here at a hit
+  std::uint64_t rays_left = 0;    // ended here leaving the scene
+  std::uint64_t rays_passed = 0;  // sent on to another cell
+  int rounds = 0;                 // rounds with rays to cast
+};
+
+// Byte encoding of plain values, in the machine's own layout.
+class ByteWriter {
+ public:
+  template <typename T>
+  void put(const T& value) {
+    static_assert(std::is_trivially_copyable_v<T>);
+    const auto* p = reinterpret_cast<const std::byte*>(&value);
+    bytes_.insert(bytes_.end(), p, p + sizeof(T));
+  }
+  template <typename T>
+  void put_span(std::span<const T> values) {
+    static_assert(std::is_trivially_copyable_v<T>);
+    put<std::uint64_t>(values.size());
+    const auto* p = reinterpret_cast<const std::byte*>(values.data());
+    bytes_.insert(bytes_.end(), p, p + values.size_bytes());
+  }
+  void put_string(const std::string& s) { put_span(std::span<const char>(s.data(), s.size())); }
+  void put_bytes(std::span<const std::byte> bytes) {
+    bytes_.insert(bytes_.end(), bytes.begin(), bytes.end());
+  }
+  std::vector<std::byte>& bytes() { return bytes_; }
+
+ private:
+  std::vector<std::byte> bytes_;
+};
+
+// The reads of ByteWriter's puts; each returns false, reading nothing, where the bytes left
+// cannot hold what it reads.
+class ByteReader {
+ public:
+  explicit ByteReader(std::span<const std::byte> bytes) : bytes_(bytes) {}
+  template <typename T>
+  bool get(T& value) {
+    static_assert(std::is_trivially_copyable_v<T>);
+    if (bytes_.size() - offset_ < sizeof(T)) return false;
+    std::memcpy(&value, bytes_.data() + offset_, sizeof(T));
+    offset_ += sizeof(T);
+    return true;
+  }
+  template <typename T>
+  bool get_vector(std::vector<T>& values) {
+    static_assert(std::is_trivially_copyable_v<T>);
+    const std::size_t start = offset_;
+    std::uint64_t count = 0;
+    if (!get(count) || count > (bytes_.size() - offset_) / sizeof(T)) {
+      offset_ = start;
+      return false;
+    }
+    values.resize(count);
+    if (count > 0) std::memcpy(values.data(), bytes_.data() + offset_, count * sizeof(T));
+    offset_ += count * sizeof(T);
+    return true;
+  }
+  bool get_string(std::string& s) {
+    std::vector<char> chars;
+    if (!get_vector(chars)) return false;
+    s.assign(chars.begin(), chars.end());
+    return true;
+  }
+  std::span<const std::byte> rest() const { return bytes_.subspan(offset_); }
+  bool done() const { return offset_ == bytes_.size(); }
+
+ private:
+  std::span<const std::byte> bytes_;
+  std::size_t offset_ = 0;
+};
+
+// What every worker needs to load its cell. cells == 0 tells the workers to exit (the master
+// failed before it could start them).
+struct Setup {
+  std::uint32_t cells = 0;
+  std::string scene_path;
+  scene::BspTree tree;
+  glm::dvec3 origin{0.0};           // the re-basing origin of the whole scene
+  double grid_density = scene::GridOptions{}.density;  // cells per triangle in each cell's grid
+  std::uint64_t memory_budget = 0;  // per worker, bytes; 0: none
+  std::vector<scene::Traversal> traversals;
+  std::vector<gpu::FrameSettings> warm;  // kernels to build and JIT before the first frame
+  bool send_parts = false;  // the master sends every part, even to workers that see the file
+};
+std::vector<std::byte> encode(const Setup& setup);
+absl::StatusOr<Setup> decode_setup(std::span<const std::byte> bytes);
+
+// A mesh part sent by the master to a worker that cannot read the file.
+std::vector<std::byte> encode(const scene::Mesh& part);
+absl::StatusOr<scene::Mesh> decode_mesh(std::span<const std::byte> bytes);
+
+// kOpen: a new Setup follows (broadcast), for the worker to load in place of its cell.
+enum class CommandKind : std::uint32_t { kShutdown = 0, kFrame = 1, kOpen = 2 };
+struct Command {
+  CommandKind kind = CommandKind::kShutdown;
+  std::uint64_t frame = 0;
+  scene::Camera camera;
+  gpu::FrameSettings settings;
+  Strategy strategy = Strategy::kRayPassing;
+  bool overlap = true;  // route one band of rays on the CPU while the GPU casts the next
+};
+std::vector<std::byte> encode(const Command& command);
+absl::StatusOr<Command> decode_command(std::span<const std::byte> bytes);
+
+// A status across ranks: code and message.
+struct WireStatus {
+  std::int32_t code = 0;
+  std::string message;
+  absl::Status status() const;
+  static WireStatus of(const absl::Status& status);
+};
+
+// What a worker says after loading its cell.
+struct WorkerReport {
+  WireStatus status;
+  std::uint64_t triangles = 0;
+  std::uint64_t gpu_bytes = 0;
+  std::string device;  // GL renderer
+  double load_ms = 0.0;
+};
+std::vector<std::byte> encode(const WorkerReport& report);
+absl::StatusOr<WorkerReport> decode_worker_report(std::span<const std::byte> bytes);
+
+// What a worker says after a frame: its status, its Figure-4.12 figures and its exchange.
+struct CellReport {
+  WireStatus status;
+  CellFrameStats frame;
+  double idle_ms = 0.0;            // waiting in the round exchanges
+  double busy_ms = 0.0;            // the frame's wall time minus idle_ms
+  std::uint64_t bytes_sent = 0;    // encoded ray ids
+  std::uint64_t messages_sent = 0; // non-empty batches
+};
+std::vector<std::byte> encode(const CellReport& report);
+absl::StatusOr<CellReport> decode_cell_report(std::span<const std::byte> bytes);
+
+std::vector<std::byte> encode(const FinishedPixels& pixels);
+absl::StatusOr<FinishedPixels> decode_finished(std::span<const std::byte> bytes);
+
+// A batch of ray ids passed between workers: the frame it belongs to, then the ids
+// (worker/ray_ids.h). Decoding checks the frame (INTERNAL for a batch of another frame) and
+// every id below `pixels`.
+std::vector<std::byte> encode_batch(std::uint64_t frame, std::span<const std::uint32_t> ids);
+absl::StatusOr<std::vector<std::uint32_t>> decode_batch(std::span<const std::byte> bytes,
+                                                        std::uint64_t frame,
+                                                        std::uint32_t pixels);
+
+}  // namespace shardcast::worker

@@ -7,15 +7,33 @@ if(SHARDCAST_TESTS)
   find_package(GTest CONFIG REQUIRED)
   include(GoogleTest)
 
-  # shardcast_test(NAME SOURCES...): a gtest executable registered with ctest, test by test.
+  # Longer than any limit a test sets its children (at most 600 s): a test that hangs fails
+  # with its own message, not ctest's bare timeout.
+  set(SHARDCAST_TEST_TIMEOUT 900)
+
+  # shardcast_test(NAME [ONE_PROCESS] [COST SECONDS] SOURCES...): a gtest executable registered
+  # with ctest, test by test; with ONE_PROCESS as one test, for a binary whose cases share what
+  # they set up (a cluster they all talk to), which a process per case would set up again for
+  # each. COST, about the seconds of its longest case, has ctest start the long ones first on a
+  # machine that has no timings of its own yet, so that none is left running alone at the end.
   function(shardcast_test name)
-    add_executable(${name} ${ARGN})
+    cmake_parse_arguments(PARSE_ARGV 1 arg "ONE_PROCESS" "COST" "")
+    if(NOT arg_COST)
+      set(arg_COST 0)
+    endif()
+    add_executable(${name} ${arg_UNPARSED_ARGUMENTS})
     target_link_libraries(${name} PRIVATE shardcast::scene GTest::gtest GTest::gmock
                                           GTest::gtest_main)
     target_compile_definitions(${name} PRIVATE
       SHARDCAST_SCENES_DIR="${SHARDCAST_SCENES_DIR}")
     shardcast_target_defaults(${name})
-    gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 300)
+    if(arg_ONE_PROCESS)
+      add_test(NAME ${name} COMMAND ${name})
+      set_tests_properties(${name} PROPERTIES TIMEOUT ${SHARDCAST_TEST_TIMEOUT} COST ${arg_COST})
+    else()
+      gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60
+                           PROPERTIES TIMEOUT ${SHARDCAST_TEST_TIMEOUT} COST ${arg_COST})
+    endif()
   endfunction()
 
   add_subdirectory(scene)

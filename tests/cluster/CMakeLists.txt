@@ -1,5 +1,5 @@
 # The cluster end to end under a real mpiexec on localhost (MPICH's hydra), on llvmpipe.
-shardcast_test(cluster_test cluster_test.cpp)
+shardcast_test(cluster_test COST 30 cluster_test.cpp)
 target_link_libraries(cluster_test PRIVATE nlohmann_json::nlohmann_json fmt::fmt)
 target_compile_definitions(cluster_test PRIVATE
   SHARDCAST_SERVER="$<TARGET_FILE:shardcast-server>"

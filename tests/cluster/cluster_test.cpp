@@ -1,16 +1,16 @@
 // The cluster end to end: real mpiexec on localhost, one master and N workers on llvmpipe.
-// Exactness: for every worker count, strategy, traversal and schedule, each frame's primid and
-// Z digests equal shardcast-render's for the same camera (one worker, the whole scene). Then
-// the refusals and failures: no workers, a bad scene, the memory budget, a worker that fails a
-// frame, a worker that dies; none may hang (every run has a timeout).
+// Exactness over MPI: for every worker count, strategy, traversal and schedule, each frame's
+// primid and Z digests equal shardcast-render's for the same camera (one worker, the whole
+// scene); the hard cases' product of settings is checked in process (tests/worker), their
+// transport here. Then the refusals and failures: no workers, a bad scene, the memory budget, a
+// worker that fails a frame, a worker that dies; none may hang (every run has a timeout).
 
 #include <fmt/format.h>
 #include <gtest/gtest.h>
-#include <sys/wait.h>
+#include <signal.h>
 #include <unistd.h>
 
 #include <chrono>
-#include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <map>
@@ -21,27 +21,38 @@
 
 #include "scene/generators.h"
 #include "scene/ply.h"
-#include "tests/support/run_command.h"
-#include "tests/support/job.h"
+#include "tests/support/process.h"
 
 namespace {
 
-using shardcast::testing::JobRun;
+using shardcast::testing::Process;
+using shardcast::testing::ProcessRun;
 using shardcast::testing::scratch;
-using shardcast::testing::shell;
+using shardcast::testing::words;
+using namespace std::chrono_literals;
 
 const std::filesystem::path kScenesDir = SHARDCAST_SCENES_DIR;
 
-JobRun cluster(int workers, const std::string& arguments, int timeout_s = 600) {
-  return shell(fmt::format("mpiexec -n 1 {} {} : -n {} {}", SHARDCAST_SERVER, arguments,
-                           workers, SHARDCAST_WORKER),
-               timeout_s);
+// mpiexec's command line for a master with `arguments` and `workers` workers.
+std::vector<std::string> cluster_command(int workers, const std::string& arguments) {
+  std::vector<std::string> argv = {"mpiexec", "-n", "1", SHARDCAST_SERVER};
+  for (std::string& word : words(arguments)) argv.push_back(std::move(word));
+  for (const std::string word : {":", "-n"}) argv.push_back(word);
+  argv.push_back(std::to_string(workers));
+  argv.push_back(SHARDCAST_WORKER);
+  return argv;
+}
+
+ProcessRun cluster(int workers, const std::string& arguments, std::chrono::seconds timeout = 600s,
+            std::vector<std::string> env = {}) {
+  return shardcast::testing::run(cluster_command(workers, arguments), timeout, std::move(env));
 }
 
 // shardcast-render's digests per view stem, for one worker holding the whole scene.
 std::map<std::string, std::pair<std::string, std::string>> single_worker(
     const std::string& scene_and_cameras) {
-  const JobRun r = shell(fmt::format("{} {} --json", SHARDCAST_RENDER, scene_and_cameras), 600);
+  const ProcessRun r = shardcast::testing::run(
+      words(fmt::format("{} {} --json", SHARDCAST_RENDER, scene_and_cameras)), 600s);
   EXPECT_EQ(r.exit_code, 0) << r.err;
   std::map<std::string, std::pair<std::string, std::string>> digests;
   for (const nlohmann::json& line : r.lines()) {
@@ -51,17 +62,20 @@ std::map<std::string, std::pair<std::string, std::string>> single_worker(
 }
 
 // Every combination of traversal, schedule and strategy for each worker count.
-void expect_exact(const std::string& scene_and_cameras, std::initializer_list<int> worker_counts) {
+// Every combination of traversal, schedule and strategy (`settings`: the flags that name them)
+// for each worker count.
+constexpr const char* kEveryCombination =
+    "--traversal dda,pc,acd,eacd --schedule single,multipass --strategy passing,sort-last";
+void expect_exact(const std::string& scene_and_cameras, std::initializer_list<int> worker_counts,
+                  const std::string& settings = kEveryCombination, std::size_t combinations = 16) {
   const auto expected = single_worker(scene_and_cameras);
   ASSERT_FALSE(expected.empty());
   for (int workers : worker_counts) {
-    const JobRun r = cluster(workers, fmt::format("--batch {} --json --traversal dda,pc,acd,eacd "
-                                               "--schedule single,multipass "
-                                               "--strategy passing,sort-last",
-                                               scene_and_cameras));
+    const ProcessRun r =
+        cluster(workers, fmt::format("--batch {} --json {}", scene_and_cameras, settings));
     ASSERT_EQ(r.exit_code, 0) << workers << " workers: " << r.err;
     const std::vector<nlohmann::json> lines = r.lines();
-    EXPECT_EQ(lines.size(), expected.size() * 16) << workers << " workers";
+    EXPECT_EQ(lines.size(), expected.size() * combinations) << workers << " workers";
     for (const nlohmann::json& line : lines) {
       const std::string what =
           fmt::format("{} {} {} {} {} with {} workers", scene_and_cameras,
@@ -113,9 +127,9 @@ TEST(Cluster, PartsSentByTheMasterAreExactToo) {
   const std::string scene = fmt::format("{} --view 20 --width 64 --height 64",
                                         (kScenesDir / "bunny.ply").string());
   const auto expected = single_worker(scene);
-  const JobRun r = cluster(3, fmt::format("--batch {} --json --send-parts --strategy "
-                                          "passing,sort-last",
-                                          scene));
+  const ProcessRun r = cluster(3, fmt::format("--batch {} --json --send-parts --strategy "
+                                       "passing,sort-last",
+                                       scene));
   ASSERT_EQ(r.exit_code, 0) << r.err;
   EXPECT_NE(r.err.find("worker 3: sending its"), std::string::npos) << r.err;
   const std::vector<nlohmann::json> lines = r.lines();
@@ -134,20 +148,21 @@ TEST(Cluster, LatticeIsExact) {
 }
 
 // Rays along split planes and box faces (the cube's and the flat grid's own cameras), the
-// stadium's telephoto and inside views.
+// stadium's telephoto and inside views, passed between five ranks: the default settings with
+// both strategies (every traversal and schedule of these cases: LocalCluster.HardCasesAreExact).
 TEST(Cluster, HardCasesAreExact) {
   for (const char* name : {"cube", "grid_flat", "stadium"}) {
     expect_exact(fmt::format("{} --cameras {}",
                              (kScenesDir / "hard" / (std::string(name) + ".ply")).string(),
                              cameras_at(name, 48).string()),
-                 {2, 5});
+                 {5}, "--strategy passing,sort-last", 2);
   }
 }
 
 TEST(Cluster, RefusesToRunWithoutWorkers) {
-  const JobRun r = shell(fmt::format("mpiexec -n 1 {} --batch {}", SHARDCAST_SERVER,
-                                  (kScenesDir / "bunny.ply").string()),
-                      60);
+  const ProcessRun r = shardcast::testing::run(
+      {"mpiexec", "-n", "1", SHARDCAST_SERVER, "--batch", (kScenesDir / "bunny.ply").string()},
+      60s);
   EXPECT_EQ(r.exit_code, 2) << r.err;
   EXPECT_NE(r.err.find("no worker ranks"), std::string::npos) << r.err;
 }
@@ -155,29 +170,28 @@ TEST(Cluster, RefusesToRunWithoutWorkers) {
 // A rejected option or camera: exit code 2 with the problem named, every rank ended.
 TEST(Cluster, RejectsBadOptionsAndCameras) {
   const std::string scene = (kScenesDir / "bunny.ply").string();
-  const JobRun nan = cluster(2, fmt::format("--batch {} --eye nan,0,0 --target 0,0,0", scene), 60);
+  const ProcessRun nan = cluster(2, fmt::format("--batch {} --eye nan,0,0 --target 0,0,0", scene), 60s);
   EXPECT_EQ(nan.exit_code, 2) << nan.err;
   EXPECT_NE(nan.err.find("NaN"), std::string::npos) << nan.err;
-  const JobRun bogus = cluster(2, fmt::format("--batch {} --traversal bogus", scene), 60);
+  const ProcessRun bogus = cluster(2, fmt::format("--batch {} --traversal bogus", scene), 60s);
   EXPECT_EQ(bogus.exit_code, 2) << bogus.err;
   EXPECT_NE(bogus.err.find("unknown traversal \"bogus\""), std::string::npos) << bogus.err;
   // A scene without --batch is neither mode: the service opens scenes under --scene-root.
-  const JobRun service = cluster(2, scene, 60);
+  const ProcessRun service = cluster(2, scene, 60s);
   EXPECT_EQ(service.exit_code, 2) << service.err;
   EXPECT_NE(service.err.find("needs --scene-root DIR and --scene NAME"), std::string::npos)
       << service.err;
-  const JobRun no_scene = cluster(2, "--batch --view 0", 60);
+  const ProcessRun no_scene = cluster(2, "--batch --view 0", 60s);
   EXPECT_EQ(no_scene.exit_code, 2) << no_scene.err;
   EXPECT_NE(no_scene.err.find("--batch needs a SCENE.ply"), std::string::npos) << no_scene.err;
 }
 
 TEST(Cluster, ABadSceneEndsEveryRank) {
-  const JobRun r = cluster(2, fmt::format("--batch {} --view 0",
-                                       (kScenesDir / "bad" / "truncated.ply").string()),
-                        60);
+  const ProcessRun r = cluster(
+      2, fmt::format("--batch {} --view 0", (kScenesDir / "bad" / "truncated.ply").string()), 60s);
   EXPECT_EQ(r.exit_code, 1) << r.err;
   EXPECT_NE(r.err.find("truncated.ply"), std::string::npos) << r.err;
-  const JobRun missing = cluster(2, "--batch /nonexistent/scene.ply --view 0", 60);
+  const ProcessRun missing = cluster(2, "--batch /nonexistent/scene.ply --view 0", 60s);
   EXPECT_EQ(missing.exit_code, 1) << missing.err;
 }
 
@@ -185,79 +199,70 @@ TEST(Cluster, ABadSceneEndsEveryRank) {
 // cluster of that many renders the scene.
 TEST(Cluster, MemoryBudgetSetsTheWorkerCount) {
   const std::string scene = (kScenesDir / "bunny.ply").string();
-  const JobRun refused = cluster(1, fmt::format("--batch {} --view 0 --width 32 --height 32 "
+  const ProcessRun refused = cluster(1, fmt::format("--batch {} --view 0 --width 32 --height 32 "
                                              "--worker-memory 160KiB",
                                              scene),
-                              60);
+                              60s);
   EXPECT_EQ(refused.exit_code, 1) << refused.err;
   const std::size_t at = refused.err.find("needs at least ");
   ASSERT_NE(at, std::string::npos) << refused.err;
   const int needed = std::stoi(refused.err.substr(at + 15));
   EXPECT_GT(needed, 1);
-  const JobRun fits = cluster(needed, fmt::format("--batch {} --view 0 --width 32 --height 32 "
+  const ProcessRun fits = cluster(needed, fmt::format("--batch {} --view 0 --width 32 --height 32 "
                                                "--worker-memory 160KiB --json",
                                                scene),
-                           120);
+                           120s);
   EXPECT_EQ(fits.exit_code, 0) << fits.err;
   EXPECT_EQ(fits.lines().size(), 1u) << fits.err;
   // A frame that no worker count can hold is refused for what it is.
-  const JobRun huge = cluster(2, fmt::format("--batch {} --view 0 --width 8192 --height 8192 "
-                                             "--worker-memory 64MiB",
-                                             scene),
-                              60);
+  const ProcessRun huge = cluster(2, fmt::format("--batch {} --view 0 --width 8192 --height 8192 "
+                                          "--worker-memory 64MiB",
+                                          scene),
+                           60s);
   EXPECT_EQ(huge.exit_code, 1) << huge.err;
   EXPECT_NE(huge.err.find("a 8192x8192 frame needs"), std::string::npos) << huge.err;
 }
 
 // A worker that fails (here: its GL context, pointed at an EGL device that does not exist)
 // reports it; the master names the worker, every rank ends, and the job fails, without a hang.
-JobRun cluster_with_env(const std::string& env, int workers, const std::string& arguments) {
-  return shell(fmt::format("env {} mpiexec -n 1 {} {} : -n {} {}", env, SHARDCAST_SERVER,
-                           arguments, workers, SHARDCAST_WORKER),
-               120);
-}
-
 TEST(Cluster, AWorkerFailureIsReportedNotHung) {
-  const JobRun r = cluster_with_env(
-      "SHARDCAST_EGL_DEVICE=99", 2,
-      fmt::format("--batch {} --view 0 --width 32 --height 32", (kScenesDir / "bunny.ply").string()));
+  const ProcessRun r = cluster(2,
+                        fmt::format("--batch {} --view 0 --width 32 --height 32",
+                                    (kScenesDir / "bunny.ply").string()),
+                        120s, {"SHARDCAST_EGL_DEVICE=99"});
   EXPECT_EQ(r.exit_code, 1) << r.err;
   EXPECT_NE(r.err.find("the cluster did not start: worker 1 (cell 0)"), std::string::npos)
       << r.err;
   EXPECT_NE(r.err.find("99"), std::string::npos) << r.err;
 }
 
-// A worker killed mid-job: mpiexec ends every rank and exits non-zero, within the timeout.
-// Only this job's worker is killed: ctest runs other cluster jobs beside it, so the victim is
-// found under the mpiexec whose command line names this test's own output directory.
+// A worker killed mid-job: mpiexec ends every rank and exits non-zero, within the timeout. The
+// victim is a worker rank below the mpiexec this test started, killed once the job has written
+// its first frame (the workers have loaded and cast).
 TEST(Cluster, AWorkerThatDiesEndsTheJob) {
-  const std::string out = scratch("worker_dies").string();
-  // The shell and mpiexec name `out`; their children include hydra's proxy, whose children
-  // are the ranks.
-  const std::string job = fmt::format("pgrep -d, -f 'mpiexec.*{}'", out);
-  const std::string proxies = fmt::format("pgrep -d, -P \"$({})\"", job);
-  const std::string workers =
-      fmt::format("-P \"$({})\" -f '^{}'", proxies, SHARDCAST_WORKER);
-  std::thread killer([&] {
-    for (int tries = 0; tries < 300; ++tries) {
-      std::this_thread::sleep_for(std::chrono::milliseconds(100));
-      // Kill once the workers have started their frames (loaded, GL up).
-      if (std::system(fmt::format("pgrep {} >/dev/null 2>&1", workers).c_str()) == 0) {
-        std::this_thread::sleep_for(std::chrono::seconds(2));
-        EXPECT_EQ(std::system(fmt::format("pkill -9 -n {}", workers).c_str()), 0);
-        return;
-      }
-    }
-  });
+  const std::filesystem::path out = scratch("worker_dies");
+  Process job({.argv = cluster_command(2, fmt::format("--batch {} --orbit --width 1024 --height "
+                                                      "1024 --schedule multipass --out {}",
+                                                      (kScenesDir / "bunny.ply").string(),
+                                                      out.string())),
+               .stderr_path = out / "job.log"});
+  ASSERT_TRUE(job.started());
   const auto start = std::chrono::steady_clock::now();
-  const JobRun r = cluster(2, fmt::format("--batch {} --orbit --width 1024 --height 1024 "
-                                       "--schedule multipass --out {}",
-                                       (kScenesDir / "bunny.ply").string(), out),
-                        120);
-  killer.join();
-  EXPECT_NE(r.exit_code, 0) << r.err;
-  EXPECT_NE(r.exit_code, 124) << "the job hung until the timeout: " << r.err;
-  EXPECT_LT(std::chrono::steady_clock::now() - start, std::chrono::seconds(110));
+  while (!std::filesystem::exists(out / "view_00.exr") && job.running() &&
+         std::chrono::steady_clock::now() - start < 110s) {
+    std::this_thread::sleep_for(20ms);
+  }
+  ASSERT_TRUE(job.running()) << "the job ended before its first frame";
+  const std::vector<pid_t> workers =
+      shardcast::testing::descendants_running(job.pid(), SHARDCAST_WORKER);
+  ASSERT_EQ(workers.size(), 2u) << "the workers are not below the mpiexec started";
+  ASSERT_EQ(kill(workers.back(), SIGKILL), 0);
+  const auto left = std::chrono::duration_cast<std::chrono::milliseconds>(
+      110s - (std::chrono::steady_clock::now() - start));
+  ASSERT_TRUE(job.wait_for(left))
+      << "the job hung after its worker died: " << shardcast::testing::read_text(out / "job.log");
+  EXPECT_NE(job.exit_code(), 0);
+  EXPECT_FALSE(std::filesystem::exists(out / "view_35.exr")) << "the job went on without it";
 }
 
 }  // namespace

@@ -21,5 +21,5 @@ add_test(NAME ply_fuzz_bounded
       -malloc_limit_mb=512 -timeout=10 -max_len=16384 -print_final_stats=1
       ${CMAKE_CURRENT_BINARY_DIR}/corpus ${SHARDCAST_SCENES_DIR} ${SHARDCAST_SCENES_DIR}/bad
       ${SHARDCAST_SCENES_DIR}/hard)
-set_tests_properties(ply_fuzz_bounded PROPERTIES TIMEOUT 180 LABELS fuzz)
+set_tests_properties(ply_fuzz_bounded PROPERTIES TIMEOUT 180 LABELS fuzz COST 60)
 file(MAKE_DIRECTORY ${CMAKE_CURRENT_BINARY_DIR}/corpus)

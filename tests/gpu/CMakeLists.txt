@@ -1,6 +1,6 @@
 # The GPU caster's tests run on whatever EGL gives (llvmpipe here). Each binary shares one
 # context and one renderer among its tests (a context costs ~75 ms, a kernel's JIT ~120 ms).
-shardcast_test(gpu_caster_test gpu_caster_test.cpp)
+shardcast_test(gpu_caster_test COST 20 gpu_caster_test.cpp)
 target_link_libraries(gpu_caster_test PRIVATE shardcast::gpu)
 
 shardcast_test(render_cli_test render_cli_test.cpp)

@@ -12,26 +12,23 @@
 #include <vector>
 
 #include "scene/image/image_io.h"
-#include "tests/support/run_command.h"
+#include "tests/support/process.h"
 
 namespace {
 
 const std::filesystem::path kScenesDir = SHARDCAST_SCENES_DIR;
 
-struct CliRun {
-  int exit_code = -1;
-  std::string out;  // stdout
-};
+using CliRun = shardcast::testing::ProcessRun;
 
 CliRun run(const std::string& arguments) {
-  const shardcast::testing::CommandOutput output = shardcast::testing::run_command(
-      fmt::format("{} {} 2>/dev/null", SHARDCAST_RENDER_CLI, arguments));
-  return {output.exit_code, output.out};
+  return shardcast::testing::run(
+      shardcast::testing::words(fmt::format("{} {}", SHARDCAST_RENDER_CLI, arguments)),
+      std::chrono::seconds(300));
 }
 
+// A folder for the outputs, which shardcast-render creates.
 std::filesystem::path scratch(const std::string& name) {
-  const std::filesystem::path dir = std::filesystem::temp_directory_path() /
-                                    fmt::format("shardcast_render_cli_{}_{}", getpid(), name);
+  const std::filesystem::path dir = shardcast::testing::scratch(name);
   std::filesystem::remove_all(dir);
   return dir;
 }

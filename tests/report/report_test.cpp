@@ -1,6 +1,7 @@
 // shardcast-bench report --quick end to end: it starts its localhost clusters, renders through
 // the client and writes the report; this checks that every file is there and that the tables
 // agree with each other and with what the system guarantees (not the timings).
+#include <fmt/format.h>
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
@@ -14,14 +15,14 @@
 #include <vector>
 
 #include "scene/timing.h"
-#include "tests/support/job.h"
+#include "tests/support/process.h"
 
 namespace shardcast {
 namespace {
 
-using shardcast::testing::JobRun;
+using shardcast::testing::ProcessRun;
 using shardcast::testing::scratch;
-using shardcast::testing::shell;
+using shardcast::testing::words;
 
 // A CSV file as rows of column name -> value (no quoted commas but in the last column).
 std::vector<std::map<std::string, std::string>> read_csv(const std::filesystem::path& path) {
@@ -57,17 +58,13 @@ std::vector<std::map<std::string, std::string>> read_csv(const std::filesystem::
   return rows;
 }
 
-std::string read_text(const std::filesystem::path& path) {
-  std::ifstream in(path);
-  return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
-}
-
 TEST(BenchReport, QuickReportIsCompleteAndConsistent) {
   const std::filesystem::path dir = scratch("report");
   const std::filesystem::path out = dir / "results";
-  const JobRun run = shell(fmt::format("{} report --quick --repeats 2 --out {} --work {}",
-                                       SHARDCAST_BENCH, out.string(), (dir / "work").string()),
-                           280);
+  const ProcessRun run = shardcast::testing::run(
+      words(fmt::format("{} report --quick --repeats 2 --out {} --work {}", SHARDCAST_BENCH,
+                        out.string(), (dir / "work").string())),
+      std::chrono::seconds(280));
   ASSERT_EQ(run.exit_code, 0) << run.out << run.err;
 
   // Every table and plot, the plots real images.
@@ -84,7 +81,7 @@ TEST(BenchReport, QuickReportIsCompleteAndConsistent) {
   for (const std::string& scene : scene_names) plots.push_back("angle_" + scene + ".png");
   // matplotlib writes RGBA PNGs: the signature and the IHDR chunk's width say it is an image.
   for (const std::string& plot : plots) {
-    const std::string bytes = read_text(out / plot);
+    const std::string bytes = shardcast::testing::read_text(out / plot);
     ASSERT_GT(bytes.size(), 1000u) << plot;
     EXPECT_EQ(bytes.substr(0, 8), std::string("\x89PNG\r\n\x1a\n", 8)) << plot;
     const auto byte = [&](std::size_t i) { return static_cast<std::uint32_t>(static_cast<unsigned char>(bytes[i])); };
@@ -119,7 +116,7 @@ TEST(BenchReport, QuickReportIsCompleteAndConsistent) {
   EXPECT_EQ(ranks.size(), expected_ranks);
 
   // The markdown's tables are the CSV's figures: each angle-table median is there.
-  const std::string md = read_text(out / "report.md");
+  const std::string md = shardcast::testing::read_text(out / "report.md");
   for (const char* heading :
        {"## Machine", "## Scenes and memory per worker", "## Frame time against angle",
         "## Speedup", "## Overhead per rank", "## Strategies, overlap", "## Load imbalance",

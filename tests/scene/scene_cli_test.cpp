@@ -11,34 +11,17 @@
 #include <nlohmann/json.hpp>
 
 #include "scene/image/image_io.h"
+#include "tests/support/process.h"
 
 namespace {
 
 const std::string kScenes = SHARDCAST_SCENES_DIR;
 
-struct CliResult {
-  int exit_code = -1;
-  std::string out;  // stdout
-  std::string err;  // stderr
-};
+using CliResult = shardcast::testing::ProcessRun;
 
 CliResult run_program(const std::string& program, const std::string& arguments) {
-  const std::filesystem::path err_file =
-      std::filesystem::temp_directory_path() / ("scene_cli_test_" + std::to_string(getpid()));
-  const std::string command = program + " " + arguments + " 2>" + err_file.string();
-  CliResult result;
-  FILE* pipe = popen(command.c_str(), "r");
-  if (pipe == nullptr) return result;
-  std::array<char, 4096> buffer;
-  while (std::size_t n = fread(buffer.data(), 1, buffer.size(), pipe)) result.out.append(buffer.data(), n);
-  const int status = pclose(pipe);
-  result.exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-  if (FILE* err = fopen(err_file.c_str(), "r")) {
-    while (std::size_t n = fread(buffer.data(), 1, buffer.size(), err)) result.err.append(buffer.data(), n);
-    fclose(err);
-  }
-  std::filesystem::remove(err_file);
-  return result;
+  return shardcast::testing::run(shardcast::testing::words(program + " " + arguments),
+                                 std::chrono::seconds(300));
 }
 
 CliResult run_cli(const std::string& arguments) { return run_program(SHARDCAST_SCENE_CLI, arguments); }

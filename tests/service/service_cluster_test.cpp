@@ -5,9 +5,11 @@
 // tools; bad requests get their codes; a client killed mid-stream leaves the server serving; and
 // SIGTERM stops every rank.
 
+#include <fmt/format.h>
 #include <gtest/gtest.h>
 #include <grpcpp/grpcpp.h>
 #include <signal.h>
+#include <unistd.h>
 
 #include <chrono>
 #include <filesystem>
@@ -17,17 +19,20 @@
 #include "client/connection.h"
 #include "grpc/reflection/v1alpha/reflection_probe.grpc.pb.h"
 #include "scene/image/image_io.h"
-#include "tests/support/job.h"
+#include "tests/support/process.h"
 
 namespace {
 
-using shardcast::testing::JobRun;
+using shardcast::testing::Process;
+using shardcast::testing::ProcessRun;
 using shardcast::testing::scratch;
-using shardcast::testing::shell;
+using shardcast::testing::words;
+using namespace std::chrono_literals;
 
 const std::filesystem::path kScenesDir = SHARDCAST_SCENES_DIR;
 
-// One server under mpiexec for the whole suite (starting a cluster costs seconds).
+// One server under mpiexec for the whole suite (starting a cluster costs seconds): ctest runs
+// this binary as one test, so every case meets the same cluster, in the order written.
 class ServiceCluster : public ::testing::Test {
  protected:
   static void SetUpTestSuite() {
@@ -37,57 +42,54 @@ class ServiceCluster : public ::testing::Test {
     std::filesystem::copy_file(kScenesDir / "bunny.ply", root_ / "bunny.ply");
     std::filesystem::copy_file(kScenesDir / "hard" / "stadium.ply", root_ / "hard" / "stadium.ply");
     port_file_ = dir_ / "port";
-    const std::string command = fmt::format(
-        "timeout -k 10 600 mpiexec -n 1 {} --listen localhost:0 --port-file {} --scene-root {} "
-        "--scene bunny.ply --max-side 1024 : -n 2 {} >{} 2>&1 &",
-        SHARDCAST_SERVER, port_file_.string(), root_.string(), SHARDCAST_WORKER,
-        (dir_ / "server.log").string());
-    ASSERT_EQ(std::system(command.c_str()), 0);
-    for (int i = 0; i < 600 && !std::filesystem::exists(port_file_); ++i) {
-      std::this_thread::sleep_for(std::chrono::milliseconds(100));
+    cluster_ = new Process({.argv = {"mpiexec", "-n", "1", SHARDCAST_SERVER, "--listen",
+                                     "localhost:0", "--port-file", port_file_.string(),
+                                     "--scene-root", root_.string(), "--scene", "bunny.ply",
+                                     "--max-side", "1024", ":", "-n", "2", SHARDCAST_WORKER},
+                            .stderr_path = dir_ / "server.log"});
+    ASSERT_TRUE(cluster_->started());
+    const auto give_up = std::chrono::steady_clock::now() + 120s;
+    while (port_ == 0) {
+      const std::string text = shardcast::testing::read_text(port_file_);
+      if (text.find('\n') != std::string::npos) port_ = std::stoi(text);
+      ASSERT_TRUE(cluster_->running()) << "the cluster ended before listening: " << log();
+      ASSERT_LT(std::chrono::steady_clock::now(), give_up) << "no port file: " << log();
+      std::this_thread::sleep_for(20ms);
     }
-    std::this_thread::sleep_for(std::chrono::milliseconds(100));
-    std::ifstream(port_file_) >> port_;
-    ASSERT_GT(port_, 0) << log();
-    // ctest runs each test in a process of its own: every one starts once the workers serve.
-    const JobRun ready = client("status --wait 300");
+    const ProcessRun ready = client("status --wait 300");
     ASSERT_EQ(ready.exit_code, 0) << ready.err << log();
   }
-  static void TearDownTestSuite() { stop_server(); }
-
-  // SIGTERM to the server rank: it stops serving, tells the workers to exit, and mpiexec ends.
-  static int stop_server() {
-    if (stopped_) return 0;
-    stopped_ = true;
-    // Only the server's own process: mpiexec's command line names the server and the port file
-    // too, but starts with mpiexec.
-    const JobRun kill = shell(
-        fmt::format("pkill -TERM -f '^{} .*{}'", SHARDCAST_SERVER, port_file_.string()), 10);
-    // mpiexec ends when every rank has: wait for it (and fail on stragglers).
-    const JobRun gone = shell(
-        // "[m]piexec": the pattern must not match this shell's own command line.
-        fmt::format("sh -c 'for i in $(seq 100); do pgrep -f \"[m]piexec.*{}\" >/dev/null || "
-                    "exit 0; sleep 0.2; done; exit 1'",
-                    port_file_.string()),
-        30);
-    return kill.exit_code == 0 && gone.exit_code == 0 ? 0 : 1;
+  static void TearDownTestSuite() {
+    stop_server();
+    delete cluster_;  // ends whatever of the job is left
+    cluster_ = nullptr;
   }
 
-  static std::string log() {
-    std::ifstream in(dir_ / "server.log");
-    return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
+  // SIGTERM to the server rank: it stops serving, tells the workers to exit, and mpiexec ends
+  // with 0 once every rank has.
+  static bool stop_server() {
+    if (cluster_ == nullptr || !cluster_->running()) return false;
+    const std::vector<pid_t> servers =
+        shardcast::testing::descendants_running(cluster_->pid(), SHARDCAST_SERVER);
+    if (servers.size() != 1 || kill(servers[0], SIGTERM) != 0) return false;
+    return cluster_->wait_for(60s) && cluster_->exit_code() == 0 &&
+           shardcast::testing::descendants_running(cluster_->pid(), SHARDCAST_WORKER).empty();
   }
+
+  static std::string log() { return shardcast::testing::read_text(dir_ / "server.log"); }
   // An IP literal, not "localhost": Debian's c-ares 1.18 leaks 10 bytes answering "localhost"
   // from /etc/hosts (c-ares issue 439), which fails the sanitizer build's clients at exit.
   static std::string server() { return fmt::format("127.0.0.1:{}", port_); }
-  static JobRun client(const std::string& arguments, int timeout_s = 300) {
-    return shell(fmt::format("{} --server {} {}", SHARDCAST_CLIENT, server(), arguments),
-                 timeout_s);
+  static std::vector<std::string> client_command(const std::string& arguments) {
+    return words(fmt::format("{} --server {} {}", SHARDCAST_CLIENT, server(), arguments));
+  }
+  static ProcessRun client(const std::string& arguments, std::chrono::seconds timeout = 300s) {
+    return shardcast::testing::run(client_command(arguments), timeout);
   }
 
   static inline std::filesystem::path dir_, root_, port_file_;
   static inline int port_ = 0;
-  static inline bool stopped_ = false;
+  static inline Process* cluster_ = nullptr;
 };
 
 std::vector<std::uint32_t> primids(const std::filesystem::path& exr) {
@@ -97,7 +99,7 @@ std::vector<std::uint32_t> primids(const std::filesystem::path& exr) {
 }
 
 TEST_F(ServiceCluster, ServesWhenTheWorkersHaveLoaded) {
-  const JobRun status = client("status --wait 120");
+  const ProcessRun status = client("status --wait 120");
   ASSERT_EQ(status.exit_code, 0) << status.err << log();
   EXPECT_NE(status.out.find("ranks          3 (a master and 2 workers)"), std::string::npos)
       << status.out;
@@ -108,17 +110,18 @@ TEST_F(ServiceCluster, ServesWhenTheWorkersHaveLoaded) {
 TEST_F(ServiceCluster, AFrameEqualsShardcastRendersForTheSameCamera) {
   ASSERT_EQ(client("status --wait 120").exit_code, 0);
   for (const std::string scene : {"bunny.ply", "hard/stadium.ply", "bunny.ply"}) {
-    const JobRun info = client(fmt::format("info --scene {}", scene));
+    const ProcessRun info = client(fmt::format("info --scene {}", scene));
     ASSERT_EQ(info.exit_code, 0) << info.err;
     EXPECT_NE(info.out.find("| 1 | 2 |"), std::string::npos) << info.out;
     const std::filesystem::path out = scratch("through_service");
     const std::filesystem::path reference = scratch("reference");
     const std::string camera = "--view 7 --width 80 --height 60";
-    const JobRun through = client(fmt::format("render {} --out {}", camera, out.string()));
+    const ProcessRun through = client(fmt::format("render {} --out {}", camera, out.string()));
     ASSERT_EQ(through.exit_code, 0) << through.err;
-    const JobRun alone = shell(fmt::format("{} {} {} --traversal eacd --out {}", SHARDCAST_RENDER,
-                                           (root_ / scene).string(), camera, reference.string()),
-                               300);
+    const ProcessRun alone = shardcast::testing::run(
+        words(fmt::format("{} {} {} --traversal eacd --out {}", SHARDCAST_RENDER,
+                          (root_ / scene).string(), camera, reference.string())),
+        300s);
     ASSERT_EQ(alone.exit_code, 0) << alone.err;
     const std::vector<std::uint32_t> served = primids(out / "view_07.exr");
     ASSERT_EQ(served.size(), 80u * 60u);
@@ -129,7 +132,7 @@ TEST_F(ServiceCluster, AFrameEqualsShardcastRendersForTheSameCamera) {
 
 TEST_F(ServiceCluster, TheOrbitPathWritesNumberedFramesAndTimings) {
   const std::filesystem::path out = scratch("orbit");
-  const JobRun path = client(fmt::format("path --orbit --width 32 --height 32 --out {}", out.string()));
+  const ProcessRun path = client(fmt::format("path --orbit --width 32 --height 32 --out {}", out.string()));
   ASSERT_EQ(path.exit_code, 0) << path.err;
   for (int k = 0; k < 36; ++k) {
     EXPECT_TRUE(std::filesystem::exists(out / fmt::format("view_{:02d}.png", k))) << k;
@@ -170,23 +173,24 @@ TEST_F(ServiceCluster, HealthAndReflectionAnswerGenericTools) {
 }
 
 TEST_F(ServiceCluster, BadRequestsGetTheirCodes) {
-  const JobRun outside = client("info --scene ../../etc/passwd");
+  const ProcessRun outside = client("info --scene ../../etc/passwd");
   EXPECT_EQ(outside.exit_code, 2);
   EXPECT_NE(outside.err.find("NOT_FOUND"), std::string::npos) << outside.err;
-  const JobRun huge = client("render --view 0 --width 2000 --height 100");
+  const ProcessRun huge = client("render --view 0 --width 2000 --height 100");
   EXPECT_EQ(huge.exit_code, 2);
   EXPECT_NE(huge.err.find("INVALID_ARGUMENT"), std::string::npos) << huge.err;
   EXPECT_NE(huge.err.find("cap of 1024"), std::string::npos) << huge.err;
-  const JobRun bad_traversal = client("render --view 0 --width 8 --height 8 --traversal bvh");
+  const ProcessRun bad_traversal = client("render --view 0 --width 8 --height 8 --traversal bvh");
   EXPECT_EQ(bad_traversal.exit_code, 2);
   EXPECT_NE(bad_traversal.err.find("--traversal bvh"), std::string::npos) << bad_traversal.err;
   // A file under the root that is not a scene: the open scene stays open.
   std::ofstream(root_ / "broken.ply") << "ply\nformat ascii 1.0\nelement vertex 3\nend_header\n";
-  const JobRun broken = client("info --scene broken.ply");
+  const ProcessRun broken = client("info --scene broken.ply");
   EXPECT_NE(broken.exit_code, 0);
   EXPECT_NE(broken.err.find("broken.ply"), std::string::npos) << broken.err;
   EXPECT_EQ(client("render --view 1 --width 16 --height 16").exit_code, 0);
-  const JobRun nowhere = shell(fmt::format("{} --server 127.0.0.1:1 status", SHARDCAST_CLIENT), 60);
+  const ProcessRun nowhere =
+      shardcast::testing::run({SHARDCAST_CLIENT, "--server", "127.0.0.1:1", "status"}, 60s);
   EXPECT_EQ(nowhere.exit_code, 1);
   EXPECT_NE(nowhere.err.find("UNAVAILABLE"), std::string::npos) << nowhere.err;
 }
@@ -194,41 +198,51 @@ TEST_F(ServiceCluster, BadRequestsGetTheirCodes) {
 TEST_F(ServiceCluster, AClientKilledMidStreamLeavesTheServerServing) {
   const std::filesystem::path out = scratch("killed");
   // SIGKILL a path client after its first frames, then the server serves the next client.
-  shell(fmt::format("sh -c '{} --server {} path --orbit --width 96 --height 96 --out {} & "
-                    "pid=$!; while [ ! -e {}/view_01.png ]; do sleep 0.05; done; kill -9 $pid'",
-                    SHARDCAST_CLIENT, server(), out.string(), out.string()),
-        120);
+  Process path({.argv = client_command(
+                    fmt::format("path --orbit --width 96 --height 96 --out {}", out.string())),
+                .stderr_path = out / "client.log"});
+  ASSERT_TRUE(path.started());
+  const auto give_up = std::chrono::steady_clock::now() + 120s;
+  while (!std::filesystem::exists(out / "view_01.png") && path.running() &&
+         std::chrono::steady_clock::now() < give_up) {
+    std::this_thread::sleep_for(20ms);
+  }
+  ASSERT_TRUE(path.running()) << "the path ended before it was killed: "
+                              << shardcast::testing::read_text(out / "client.log");
+  path.signal_group(SIGKILL);
+  ASSERT_TRUE(path.wait_for(10s));
   EXPECT_FALSE(std::filesystem::exists(out / "view_35.png"));
-  const JobRun after = client("render --view 2 --width 24 --height 24");
+  const ProcessRun after = client("render --view 2 --width 24 --height 24");
   EXPECT_EQ(after.exit_code, 0) << after.err;
-  JobRun status;
-  for (int i = 0; i < 50; ++i) {
+  // The server sees the client's end when its connection closes: wait for that, not a while.
+  ProcessRun status;
+  for (int i = 0; i < 500; ++i) {
     status = client("status");
     if (status.out.find("active streams 0") != std::string::npos) break;
-    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+    std::this_thread::sleep_for(20ms);
   }
   EXPECT_NE(status.out.find("active streams 0"), std::string::npos) << status.out;
 }
 
 // Last (gtest runs a fixture's tests in order): the server stops on SIGTERM, every rank exits.
 TEST_F(ServiceCluster, SigtermStopsEveryRank) {
-  EXPECT_EQ(stop_server(), 0) << log();
+  EXPECT_TRUE(stop_server()) << log();
   EXPECT_NE(log().find("SIGTERM: stopping"), std::string::npos) << log();
   EXPECT_NE(log().find("stopped"), std::string::npos) << log();
 }
 
 TEST(ServiceRefusals, APublicAddressWithoutTlsIsRefused) {
   const std::filesystem::path dir = scratch("public");
-  const JobRun r = shell(fmt::format("mpiexec -n 1 {} --listen 0.0.0.0:0 --scene-root {} --scene "
-                                     "bunny.ply : -n 1 {}",
-                                     SHARDCAST_SERVER, kScenesDir.string(), SHARDCAST_WORKER),
-                         120);
+  const ProcessRun r = shardcast::testing::run(
+      {"mpiexec", "-n", "1", SHARDCAST_SERVER, "--listen", "0.0.0.0:0", "--scene-root",
+       kScenesDir.string(), "--scene", "bunny.ply", ":", "-n", "1", SHARDCAST_WORKER},
+      120s);
   EXPECT_EQ(r.exit_code, 2);
   EXPECT_NE(r.err.find("localhost only"), std::string::npos) << r.err;
-  const JobRun missing = shell(fmt::format("mpiexec -n 1 {} --scene-root {} --scene nope.ply "
-                                           ": -n 1 {}",
-                                           SHARDCAST_SERVER, kScenesDir.string(), SHARDCAST_WORKER),
-                               120);
+  const ProcessRun missing = shardcast::testing::run(
+      {"mpiexec", "-n", "1", SHARDCAST_SERVER, "--scene-root", kScenesDir.string(), "--scene",
+       "nope.ply", ":", "-n", "1", SHARDCAST_WORKER},
+      120s);
   EXPECT_EQ(missing.exit_code, 2);
   EXPECT_NE(missing.err.find("no scene \"nope.ply\""), std::string::npos) << missing.err;
 }

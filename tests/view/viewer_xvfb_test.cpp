@@ -3,7 +3,7 @@
 // view 0; a drag orbits the camera (and keeps its distance), and the window's screenshot shows
 // the new view; the wheel zooms; a key switches the channel; q quits with 0; SIGTERM ends the
 // server with 0. Every process the test starts is in a process group of its own and killed
-// when the test ends, passed or failed (tests/view/process.h).
+// when the test ends, passed or failed (tests/support/process.h).
 
 #include <fcntl.h>
 #include <fmt/format.h>
@@ -22,8 +22,7 @@
 #include <thread>
 
 #include "scene/image/image_io.h"
-#include "tests/support/run_command.h"
-#include "tests/view/process.h"
+#include "tests/support/process.h"
 
 namespace {
 
@@ -173,9 +172,10 @@ class ViewerXvfb : public ::testing::Test {
 
   // xdotool on our display; its stdout.
   std::string xdotool(const std::string& arguments) {
-    const auto r = shardcast::testing::run_command(
-        fmt::format("DISPLAY={} timeout 30 xdotool {}", display_, arguments));
-    EXPECT_EQ(r.exit_code, 0) << "xdotool " << arguments;
+    std::vector<std::string> argv = shardcast::testing::words(arguments);
+    argv.insert(argv.begin(), "xdotool");
+    const auto r = shardcast::testing::run(argv, 30s, {"DISPLAY=" + display_});
+    EXPECT_EQ(r.exit_code, 0) << "xdotool " << arguments << ": " << r.err;
     return r.out;
   }
 
@@ -238,7 +238,7 @@ TEST_F(ViewerXvfb, DragOrbitsWheelZoomsKeysSwitchAndItAllEndsCleanly) {
   const auto first =
       next_event(180s, [](const nlohmann::json& e) { return e["event"] == "frame"; });
   ASSERT_TRUE(first.has_value()) << "no frame from the viewer";
-  window_ = xdotool("search --sync --name '^shardcast-view'");
+  window_ = xdotool("search --sync --name ^shardcast-view");
   window_ = window_.substr(0, window_.find('\n'));
   ASSERT_FALSE(window_.empty());
   const nlohmann::json before = settle();

@@ -4,5 +4,5 @@ target_link_libraries(ray_ids_test PRIVATE shardcast::worker_messages)
 shardcast_test(messages_test messages_test.cpp)
 target_link_libraries(messages_test PRIVATE shardcast::worker_messages)
 
-shardcast_test(cell_frame_test cell_frame_test.cpp)
+shardcast_test(cell_frame_test COST 30 cell_frame_test.cpp)
 target_link_libraries(cell_frame_test PRIVATE shardcast::worker)

@@ -11,6 +11,8 @@
 #include <filesystem>
 #include <memory>
 #include <string>
+#include <string_view>
+#include <tuple>
 #include <vector>
 
 #include "gpu/renderer.h"
@@ -189,31 +191,46 @@ std::vector<Camera> cameras_file(const std::string& relative, std::uint32_t size
   return cameras;
 }
 
-// Checks every worker count against one worker, for the given traversal/schedule pairs.
-void expect_exact(const Case& c, std::initializer_list<std::uint32_t> worker_counts,
-                  const std::vector<FrameSettings>& settings_list) {
+// How the cluster splits a frame: the strategy, and for ray passing whether the CPU routes
+// beside the GPU (the bands of worker/cell_frame.h) or after each whole round.
+struct Split {
+  Strategy strategy;
+  bool overlap;
+};
+const std::vector<Split> kEverySplit = {
+    {Strategy::kRayPassing, true}, {Strategy::kRayPassing, false}, {Strategy::kSortLast, true}};
+
+// Checks every worker count against one worker, for the given traversal/schedule pairs and
+// splits. One worker's frames are rendered once and compared with every worker count's.
+void expect_exact(const Case& c, const std::vector<std::uint32_t>& worker_counts,
+                  const std::vector<FrameSettings>& settings_list,
+                  const std::vector<Split>& splits = kEverySplit) {
   gpu::SceneUploadOptions whole_options;
   absl::StatusOr<std::unique_ptr<GpuScene>> whole = renderer().upload(c.mesh, whole_options);
   ASSERT_TRUE(whole.ok()) << whole.status();
+  std::vector<std::vector<Frame>> expected(settings_list.size());
+  for (std::size_t s = 0; s < settings_list.size(); ++s) {
+    for (const Camera& camera : c.cameras) {
+      expected[s].push_back(render_whole(**whole, camera, settings_list[s]));
+    }
+  }
   for (std::uint32_t workers : worker_counts) {
     const LocalCluster cluster = make_cluster(c.mesh, workers);
     ASSERT_EQ(cluster.cells.size(), workers);
-    for (const FrameSettings& settings : settings_list) {
+    for (std::size_t s = 0; s < settings_list.size(); ++s) {
+      const FrameSettings& settings = settings_list[s];
       for (std::size_t v = 0; v < c.cameras.size(); ++v) {
-        const Frame expected = render_whole(**whole, c.cameras[v], settings);
-        for (auto [strategy, overlap] : {std::pair{Strategy::kRayPassing, true},
-                                         std::pair{Strategy::kRayPassing, false},
-                                         std::pair{Strategy::kSortLast, true}}) {
+        for (const Split& split : splits) {
           const ClusterFrame got =
-              render_cluster(cluster, c.cameras[v], settings, strategy, overlap);
+              render_cluster(cluster, c.cameras[v], settings, split.strategy, split.overlap);
           const std::string what = fmt::format(
               "{} camera {} with {} workers, {} {} {}{}", c.name, v, workers,
               scene::to_string(settings.traversal), gpu::to_string(settings.schedule),
-              to_string(strategy), overlap ? "" : " without overlap");
-          ASSERT_EQ(got.frame.pixel_count(), expected.pixel_count()) << what;
-          EXPECT_EQ(differing(got.frame.primid, expected.primid), 0u) << what;
-          EXPECT_EQ(differing_bits(got.frame.z, expected.z), 0u) << what;
-          if (strategy == Strategy::kRayPassing) {
+              to_string(split.strategy), split.overlap ? "" : " without overlap");
+          ASSERT_EQ(got.frame.pixel_count(), expected[s][v].pixel_count()) << what;
+          EXPECT_EQ(differing(got.frame.primid, expected[s][v].primid), 0u) << what;
+          EXPECT_EQ(differing_bits(got.frame.z, expected[s][v].z), 0u) << what;
+          if (split.strategy == Strategy::kRayPassing) {
             // Every ray that enters the scene ends exactly once, at a hit or leaving it.
             EXPECT_EQ(got.rays_ended, got.rays_started) << what;
           }
@@ -231,6 +248,14 @@ const std::vector<FrameSettings> kEveryTraversalSinglePass = {
 const std::vector<FrameSettings> kMultiPass = {
     {Traversal::kDda, Schedule::kMultiPass},
     {Traversal::kExtendedAnisotropicChessboard, Schedule::kMultiPass}};
+// Every traversal in both schedules.
+const std::vector<FrameSettings> kEverySetting = [] {
+  std::vector<FrameSettings> every;
+  for (Traversal t : scene::kAllTraversals) {
+    for (Schedule s : {Schedule::kSinglePass, Schedule::kMultiPass}) every.push_back({t, s});
+  }
+  return every;
+}();
 
 TEST(LocalCluster, BunnyOrbitIsExactForAnyWorkerCount) {
   const Mesh bunny = load("bunny.ply");
@@ -250,20 +275,57 @@ TEST(LocalCluster, LatticeIsExact) {
   expect_exact(c, {2, 5, 8}, kEveryTraversalSinglePass);
 }
 
-// Rays exactly along split planes, faces in the box's faces, cameras inside the scene.
-TEST(LocalCluster, HardCasesAreExact) {
-  for (const auto& [ply, cams] :
-       {std::pair{"hard/cube.ply", "hard/cube.cams"},
-        std::pair{"hard/grid_flat.ply", "hard/grid_flat.cams"},
-        std::pair{"hard/grid_tilted.ply", "hard/grid_tilted.cams"},
-        std::pair{"hard/stadium.ply", "hard/stadium.cams"}}) {
-    const Mesh mesh = load(ply);
-    const Case c{ply, mesh, cameras_file(cams, 48)};
-    expect_exact(c, {2, 3, 4}, {{Traversal::kDda, Schedule::kSinglePass},
-                                {Traversal::kExtendedAnisotropicChessboard,
-                                 Schedule::kSinglePass}});
-  }
+// Rays exactly along split planes, faces in the box's faces, cameras inside the scene. Each
+// hard scene with its own cameras: at 2 to 4 workers the default and the fastest traversals
+// with every split; and, for all but the tilted grid, at 2 and 5 workers every traversal in
+// both schedules with both strategies (tests/cluster checks these cases' transport over MPI).
+// A test per scene and check, so that ctest spreads them over the cores.
+struct HardCase {
+  const char* name;  // the scene
+  const char* ply;
+  const char* cams;
+  std::vector<std::uint32_t> workers;
+  std::vector<FrameSettings> settings;
+  std::vector<Split> splits;
+};
+
+// The case as test names give it: "stadium_every_setting".
+std::string name_of(const HardCase& h) {
+  return fmt::format("{}_{}", h.name, h.settings.size() > 2 ? "every_setting" : "fastest");
 }
+void PrintTo(const HardCase& h, std::ostream* out) { *out << name_of(h); }
+
+class HardCase_ : public ::testing::TestWithParam<HardCase> {};
+
+TEST_P(HardCase_, IsExact) {
+  const HardCase& h = GetParam();
+  const Mesh mesh = load(h.ply);
+  const Case c{h.ply, mesh, cameras_file(h.cams, 48)};
+  expect_exact(c, h.workers, h.settings, h.splits);
+}
+
+std::vector<HardCase> hard_cases() {
+  const std::vector<FrameSettings> fastest = {
+      {Traversal::kDda, Schedule::kSinglePass},
+      {Traversal::kExtendedAnisotropicChessboard, Schedule::kSinglePass}};
+  const std::vector<Split> both_strategies = {{Strategy::kRayPassing, true},
+                                              {Strategy::kSortLast, true}};
+  std::vector<HardCase> cases;
+  for (const auto& [name, ply, cams] :
+       {std::tuple{"cube", "hard/cube.ply", "hard/cube.cams"},
+        std::tuple{"grid_flat", "hard/grid_flat.ply", "hard/grid_flat.cams"},
+        std::tuple{"grid_tilted", "hard/grid_tilted.ply", "hard/grid_tilted.cams"},
+        std::tuple{"stadium", "hard/stadium.ply", "hard/stadium.cams"}}) {
+    cases.push_back({name, ply, cams, {2, 3, 4}, fastest, kEverySplit});
+    if (std::string_view(name) != "grid_tilted") {
+      cases.push_back({name, ply, cams, {2, 5}, kEverySetting, both_strategies});
+    }
+  }
+  return cases;
+}
+
+// ctest names each case by its PrintTo: LocalCluster/HardCase_.IsExact/stadium_every_setting.
+INSTANTIATE_TEST_SUITE_P(LocalCluster, HardCase_, ::testing::ValuesIn(hard_cases()));
 
 // A camera whose eye is inside a cell, and one looking along the first split plane.
 TEST(LocalCluster, EyeInsideACellAndRaysAlongASplitPlane) {

@@ -13,6 +13,16 @@ endif()
 # Link only the shared libraries a binary really uses: OpenImageIO alone drags in ~280 (codecs,
 # OpenCV, ffmpeg), which costs every program that never writes an image 0.5 s at start-up.
 target_link_options(shardcast_options INTERFACE -Wl,--as-needed)
+# lld links the ASan binaries 6x faster than GNU ld (shardcast-server: 2.2 -> 0.36 s), about
+# a tenth of the test command's build.
+option(SHARDCAST_LLD "Link with lld (Debian's lld) where the compiler can" ON)
+if(SHARDCAST_LLD)
+  include(CheckLinkerFlag)
+  check_linker_flag(CXX -fuse-ld=lld SHARDCAST_HAVE_LLD)
+  if(SHARDCAST_HAVE_LLD)
+    target_link_options(shardcast_options INTERFACE -fuse-ld=lld)
+  endif()
+endif()
 if(SHARDCAST_WERROR)
   target_compile_options(shardcast_options INTERFACE -Werror)
 endif()

@@ -1,28 +1,32 @@
 #!/usr/bin/env bash
-# The test command: installs what is missing and builds Release (deploy/setup.sh), then builds
-# the ASan+UBSan configuration with clang (where the libFuzzer target lives too) and runs every
-# test there with ctest, the bounded fuzz run included.
+# The test command: installs what is missing (deploy/install.sh), builds the ASan+UBSan
+# configuration with clang (the `asan` presets of CMakePresets.json: every test and the
+# libFuzzer target, nothing the tests do not run) and runs every test there with ctest, the
+# bounded 60 s fuzz run included.
+#
+# ctest runs one test more than there are cores: the tests wait on their child processes and
+# sockets for about a fifth of their time, so the cores stay busy (on the 2-core VM, 329 s of
+# tests at 2 at a time, 264 s at 3, 287 s at 4).
+#
+# The test preset's environment (JSON holds no comments, so the reasons are here):
+#  - fast_unwind_on_malloc=1: the slow unwinder takes libgcc's unwind lock inside malloc, which
+#    deadlocks against llvmpipe's JIT registering its frames under that same lock.
+#  - intercept_tls_get_addr=0: clang 14's runtime takes a thread's dynamic TLS block that glibc
+#    (2.25 and later: Debian 12 has 2.36) mallocs 16 bytes into a page for glibc 2.19's, reads
+#    the 16 bytes before it as that block's bounds, and LeakSanitizer's tracer then scans that
+#    garbage at exit and dies ("Tracer caught signal 11", exit 1): a worker rank now and then,
+#    as the order of its threads' allocations varies (LLVM 17 fixed the guess). The blocks are
+#    malloc'd, so LeakSanitizer still finds what they hold through the threads' vectors.
+#  - HWLOC_COMPONENTS=-pci,-gl: MPICH asks hwloc for the machine's topology at MPI_Init, and the
+#    ranks, all on one machine, need neither plugin: pci leaks what it allocates there (reported
+#    from the plugin's unloaded frames, which no suppression can name); gl opens every X display
+#    to look for NVIDIA GPUs, so a rank started beside a viewer test's Xvfb connected to it and
+#    was ended when that Xvfb went away.
 set -euo pipefail
 
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-"$root/deploy/setup.sh"
-
-asan_dir="${SHARDCAST_ASAN_BUILD_DIR:-$root/build-asan}"
-CC=clang CXX=clang++ cmake -S "$root" -B "$asan_dir" -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo \
-  -DSHARDCAST_WERROR=ON -DSHARDCAST_SANITIZE=ON -DSHARDCAST_FUZZ=ON -DSHARDCAST_BENCHMARKS=OFF \
-  >/dev/null
-cmake --build "$asan_dir" --parallel "$(nproc)"
-
-# fast_unwind_on_malloc: the slow unwinder takes libgcc's unwind lock inside malloc, which
-# deadlocks against llvmpipe's JIT registering its frames under that same lock.
-export ASAN_OPTIONS="detect_leaks=1:abort_on_error=1:strict_string_checks=1:fast_unwind_on_malloc=1"
-export UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1"
-# MPICH asks hwloc for the machine's topology at MPI_Init, and the cluster tests' ranks, all on
-# one machine, need neither of these two of its plugins:
-#  - pci leaks what it allocates there (LeakSanitizer reports it at exit from the plugin's
-#    unloaded frames, so no suppression can name it);
-#  - gl opens every X display :0 to :N to look for NVIDIA GPUs, so a rank starting while a
-#    viewer test's Xvfb runs connects to it, and Xlib ends that rank when the Xvfb goes away
-#    ("X connection to :1 broken"): a cluster that then never served hung the report test.
-export HWLOC_COMPONENTS=-pci,-gl
-ctest --test-dir "$asan_dir" --output-on-failure --parallel "$(nproc)" --timeout 600
+"$root/deploy/install.sh"
+cd "$root"
+cmake --preset asan >/dev/null
+cmake --build --preset asan --parallel "$(nproc)"
+ctest --preset asan --parallel "$(($(nproc) + 1))"

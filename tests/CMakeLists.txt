@@ -12,10 +12,12 @@ if(SHARDCAST_TESTS)
   set(SHARDCAST_TEST_TIMEOUT 900)
 
   # shardcast_test(NAME [ONE_PROCESS] [COST SECONDS] SOURCES...): a gtest executable registered
-  # with ctest, test by test; with ONE_PROCESS as one test, for a binary whose cases share what
-  # they set up (a cluster they all talk to), which a process per case would set up again for
-  # each. COST, about the seconds of its longest case, has ctest start the long ones first on a
-  # machine that has no timings of its own yet, so that none is left running alone at the end.
+  # with ctest, test by test; with ONE_PROCESS as one test (its cases: NAME --gtest_filter=...),
+  # for a binary whose cases share what they set up (a cluster they all talk to), or whose cases
+  # take less than the sanitizers' start-up of a process each: the unit tests' 192 cases take
+  # 62 s as processes of their own, 18.6 s as their 13 binaries. COST, about the seconds of its
+  # longest case, has ctest start the long ones first on a machine that has no timings of its
+  # own yet, so that none is left running alone at the end.
   function(shardcast_test name)
     cmake_parse_arguments(PARSE_ARGV 1 arg "ONE_PROCESS" "COST" "")
     if(NOT arg_COST)

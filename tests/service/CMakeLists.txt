@@ -1,10 +1,10 @@
 # The service: the wire's conversions (wire_test), in-process over a fake cluster
 # (service_test), and end to end under a real mpiexec cluster through the shardcast client
 # (service_cluster_test).
-shardcast_test(wire_test wire_test.cpp)
+shardcast_test(wire_test ONE_PROCESS wire_test.cpp)
 target_link_libraries(wire_test PRIVATE shardcast::wire)
 
-shardcast_test(service_test service_test.cpp)
+shardcast_test(service_test ONE_PROCESS service_test.cpp)
 target_link_libraries(service_test PRIVATE shardcast::service shardcast::client shardcast::image)
 
 include(ShardcastProto)

@@ -1,5 +1,5 @@
 # The viewer: its camera control (unit tests) and the window end to end under Xvfb.
-shardcast_test(orbit_control_test orbit_control_test.cpp)
+shardcast_test(orbit_control_test ONE_PROCESS orbit_control_test.cpp)
 target_link_libraries(orbit_control_test PRIVATE shardcast::view_control)
 
 if(NOT SHARDCAST_VIEWER)

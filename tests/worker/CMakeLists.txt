@@ -1,7 +1,7 @@
-shardcast_test(ray_ids_test ray_ids_test.cpp)
+shardcast_test(ray_ids_test ONE_PROCESS ray_ids_test.cpp)
 target_link_libraries(ray_ids_test PRIVATE shardcast::worker_messages)
 
-shardcast_test(messages_test messages_test.cpp)
+shardcast_test(messages_test ONE_PROCESS messages_test.cpp)
 target_link_libraries(messages_test PRIVATE shardcast::worker_messages)
 
 shardcast_test(cell_frame_test COST 30 cell_frame_test.cpp)

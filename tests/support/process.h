@@ -36,10 +36,10 @@ namespace shardcast::testing {
 class Process {
  public:
   struct Spawn {
-    std::vector<std::string> argv;
-    std::vector<std::string> env;       // NAME=VALUE, added to (or replacing) ours
-    std::filesystem::path stdout_path;  // where stdout goes when not piped; empty: inherit
-    std::filesystem::path stderr_path;  // where stderr goes when not piped; empty: inherit
+    std::vector<std::string> argv = {};
+    std::vector<std::string> env = {};       // NAME=VALUE, added to (or replacing) ours
+    std::filesystem::path stdout_path = {};  // where stdout goes when not piped; empty: inherit
+    std::filesystem::path stderr_path = {};  // where stderr goes when not piped; empty: inherit
     bool pipe_stdout = false;           // read with read_line() or read_all()
     bool pipe_stderr = false;           // read with read_all()
     int extra_fd = -1;                  // inherited by the child as fd 3 (Xvfb -displayfd)

@@ -298,9 +298,9 @@ int run(Options o) {
 }  // namespace shardcast
 
 int main(int argc, char** argv) {
-  // SIGINT and SIGTERM are blocked before MPI_Init so that no thread it starts takes them: the
-  // service waits for them on a thread of its own (server/serve.cpp); batch mode unblocks them
-  // again on this thread below, keeping their default action.
+  // SIGINT and SIGTERM are blocked before MPI_Init_thread so that no thread it starts takes
+  // them: the service waits for them on a thread of its own (server/serve.cpp); batch mode
+  // unblocks them again on this thread below, keeping their default action.
   sigset_t stop_signals;
   sigemptyset(&stop_signals);
   sigaddset(&stop_signals, SIGINT);

@@ -31,7 +31,7 @@ constexpr auto kShutdownGrace = std::chrono::seconds(2);
 
 int serve(const ServeOptions& options, Cluster& cluster) {
   // Signals are taken by one thread (sigwait). They must be blocked in every thread, MPI's
-  // included: main() blocks them before MPI_Init, and threads started from here inherit that.
+  // included: main() blocks them before MPI starts, and threads started from here inherit that.
   sigset_t stop_signals;
   sigemptyset(&stop_signals);
   sigaddset(&stop_signals, SIGINT);

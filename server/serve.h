@@ -1,8 +1,9 @@
 #pragma once
 // shardcast-server's service mode: the gRPC front end on rank 0. It listens (NOT_SERVING on
 // grpc.health.v1 until the workers have loaded the first scene), then drives the cluster from
-// this thread until SIGINT or SIGTERM, when it stops taking calls, shuts the cluster down and
-// returns. It knows the cluster only by its interface (server/cluster.h): no MPI here.
+// this thread until SIGINT or SIGTERM, when it stops taking calls and returns, for its caller to
+// shut the cluster down. It knows the cluster only by its interface (server/cluster.h): no MPI
+// here.
 
 #include <cstdint>
 #include <filesystem>

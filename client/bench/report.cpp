@@ -517,6 +517,8 @@ absl::Status Report::run() {
   if (absl::Status prepared = prepare_scenes(); !prepared.ok()) return prepared;
   const std::uint32_t most = plan_.workers.back();
   const Variant base = base_variant();
+  // The most workers' cluster with the default flags, kept for the default density's row.
+  std::unique_ptr<LocalCluster> most_default;
   for (std::uint32_t n : plan_.workers) {
     // Every cluster starts on the smallest scene, then opens the others in turn.
     absl::StatusOr<std::unique_ptr<LocalCluster>> cluster =
@@ -569,9 +571,11 @@ absl::Status Report::run() {
       absl::StatusOr<v1::SceneInfo> far =
           add_error_row(**cluster, "bunny_far_double", "coordinates", "re-based", kFarNote);
       if (!far.ok()) return far.status();
+      most_default = *std::move(cluster);
     }
   }
-  // Grid density and float (world) coordinates need clusters of their own.
+  // Grid density and float (world) coordinates need clusters of their own, but for the
+  // default density, which is the default cluster's.
   const std::uint32_t n = most;
   std::vector<double> densities = plan_.densities;
   densities.push_back(scene::GridOptions{}.density);
@@ -579,8 +583,10 @@ absl::Status Report::run() {
   for (double density : densities) {
     const bool is_default = density == scene::GridOptions{}.density;
     absl::StatusOr<std::unique_ptr<LocalCluster>> cluster =
-        start_cluster(n, plan_.primary, {"--grid-density", fmt::format("{}", density)},
-                      fmt::format("density_{}", density));
+        is_default && most_default != nullptr
+            ? std::move(most_default)
+            : start_cluster(n, plan_.primary, {"--grid-density", fmt::format("{}", density)},
+                            fmt::format("density_{}", density));
     if (!cluster.ok()) return cluster.status();
     absl::StatusOr<v1::SceneInfo> info =
         add_error_row(**cluster, plan_.primary, "grid density",

@@ -4,6 +4,7 @@
 // traversal and schedule, the primid and Z buffers equal one worker's, bit for bit.
 
 #include <fmt/format.h>
+#include <fmt/ranges.h>
 #include <gtest/gtest.h>
 
 #include <cstring>
@@ -289,9 +290,10 @@ struct HardCase {
   std::vector<Split> splits;
 };
 
-// The case as test names give it: "stadium_every_setting".
+// The case as test names give it: "stadium_every_setting_5" (the worker counts last).
 std::string name_of(const HardCase& h) {
-  return fmt::format("{}_{}", h.name, h.settings.size() > 2 ? "every_setting" : "fastest");
+  return fmt::format("{}_{}_{}", h.name, h.settings.size() > 2 ? "every_setting" : "fastest",
+                     fmt::join(h.workers, "_"));
 }
 void PrintTo(const HardCase& h, std::ostream* out) { *out << name_of(h); }
 
@@ -318,13 +320,15 @@ std::vector<HardCase> hard_cases() {
         std::tuple{"stadium", "hard/stadium.ply", "hard/stadium.cams"}}) {
     cases.push_back({name, ply, cams, {2, 3, 4}, fastest, kEverySplit});
     if (std::string_view(name) != "grid_tilted") {
-      cases.push_back({name, ply, cams, {2, 5}, kEverySetting, both_strategies});
+      for (std::uint32_t workers : {2u, 5u}) {
+        cases.push_back({name, ply, cams, {workers}, kEverySetting, both_strategies});
+      }
     }
   }
   return cases;
 }
 
-// ctest names each case by its PrintTo: LocalCluster/HardCase_.IsExact/stadium_every_setting.
+// ctest names each case by its PrintTo: LocalCluster/HardCase_.IsExact/stadium_every_setting_5.
 INSTANTIATE_TEST_SUITE_P(LocalCluster, HardCase_, ::testing::ValuesIn(hard_cases()));
 
 // A camera whose eye is inside a cell, and one looking along the first split plane.

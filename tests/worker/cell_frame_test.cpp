@@ -90,6 +90,10 @@ struct ClusterFrame {
   Frame frame;
   std::uint64_t rays_started = 0;  // rays that enter the scene
   std::uint64_t rays_ended = 0;    // hits and rays leaving the scene, over the cells
+  // Over the cells, the rays each took in and what became of them (hit, left, passed on): the
+  // per-rank figures a cluster reports must add up.
+  std::uint64_t rays_in = 0;
+  std::uint64_t rays_out = 0;
   int rounds = 0;
 };
 
@@ -133,7 +137,10 @@ ClusterFrame render_cluster(const LocalCluster& cluster, const Camera& camera,
   std::vector<FinishedPixels> finished;
   for (const auto& frame : frames) {
     finished.push_back(frame->finished());
-    result.rays_ended += frame->stats().rays_hit + frame->stats().rays_left;
+    const CellFrameStats& stats = frame->stats();
+    result.rays_ended += stats.rays_hit + stats.rays_left;
+    result.rays_in += stats.rays_in;
+    result.rays_out += stats.rays_hit + stats.rays_left + stats.rays_passed;
   }
   const absl::Status composited =
       composite(strategy, finished, camera.width, camera.height, result.frame);
@@ -231,6 +238,7 @@ void expect_exact(const Case& c, const std::vector<std::uint32_t>& worker_counts
           ASSERT_EQ(got.frame.pixel_count(), expected[s][v].pixel_count()) << what;
           EXPECT_EQ(differing(got.frame.primid, expected[s][v].primid), 0u) << what;
           EXPECT_EQ(differing_bits(got.frame.z, expected[s][v].z), 0u) << what;
+          EXPECT_EQ(got.rays_in, got.rays_out) << what;
           if (split.strategy == Strategy::kRayPassing) {
             // Every ray that enters the scene ends exactly once, at a hit or leaving it.
             EXPECT_EQ(got.rays_ended, got.rays_started) << what;

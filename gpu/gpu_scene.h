@@ -103,6 +103,9 @@ class GpuScene {
   const std::vector<GpuAllocation>& allocations() const { return allocations_; }
   std::uint64_t uploaded_bytes() const { return uploaded_bytes_; }
   std::uint64_t memory_budget() const { return memory_budget_; }
+  // What this scene and a frame may take together: a worker holding several cells gives each
+  // its budget less the others' uploads, so that a frame's targets are checked against them all.
+  void set_memory_budget(std::uint64_t budget) { memory_budget_ = budget; }
   double build_ms() const { return build_ms_; }    // grid and maps, on the CPU
   double upload_ms() const { return upload_ms_; }  // buffer creation and transfer, finished
 

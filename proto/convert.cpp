@@ -133,12 +133,13 @@ absl::StatusOr<worker::Strategy> from_proto(v1::Strategy strategy) {
 }
 
 v1::RenderSettings to_proto(const gpu::FrameSettings& frame, worker::Strategy strategy,
-                            bool overlap) {
+                            bool overlap, bool balance) {
   v1::RenderSettings out;
   out.set_traversal(to_proto(frame.traversal));
   out.set_schedule(to_proto(frame.schedule));
   out.set_strategy(to_proto(strategy));
   out.set_no_overlap(!overlap);
+  out.set_balance(balance);
   return out;
 }
 

@@ -33,9 +33,9 @@ v1::Strategy to_proto(worker::Strategy strategy);
 absl::StatusOr<scene::Traversal> from_proto(v1::Traversal traversal);
 absl::StatusOr<gpu::Schedule> from_proto(v1::Schedule schedule);
 absl::StatusOr<worker::Strategy> from_proto(v1::Strategy strategy);
-// Every setting specified (no_overlap included).
+// Every setting specified (no_overlap and balance included).
 v1::RenderSettings to_proto(const gpu::FrameSettings& frame, worker::Strategy strategy,
-                            bool overlap);
+                            bool overlap, bool balance);
 
 // A client's --traversal/--schedule/--strategy flag: empty is UNSPECIFIED (the scene's
 // default), anything else the value of that name; INVALID_ARGUMENT names the accepted ones.

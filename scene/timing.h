@@ -1,5 +1,9 @@
 #pragma once
-// Wall-clock timing for the figures programs report (steady, so never negative).
+// Wall-clock timing for the figures programs report (steady, so never negative), and the
+// process's CPU time, which on an oversubscribed machine says what a rank's work took where
+// its wall time also counts the others'.
+
+#include <time.h>
 
 #include <algorithm>
 #include <chrono>
@@ -11,6 +15,13 @@ using Clock = std::chrono::steady_clock;
 
 inline double milliseconds_since(Clock::time_point start) {
   return std::chrono::duration<double, std::milli>(Clock::now() - start).count();
+}
+
+// The CPU time of the whole process so far, every thread's (a GL driver's included), in ms.
+inline double process_cpu_ms() {
+  timespec now{};
+  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &now);
+  return static_cast<double>(now.tv_sec) * 1e3 + static_cast<double>(now.tv_nsec) * 1e-6;
 }
 
 // The p-quantile (0..1) of timing samples, the nearest sample's value; 0 for none.

@@ -50,6 +50,13 @@ struct ClusterFrameStats {
   double max_busy_ms = 0.0;
   double mean_busy_ms = 0.0;
   double imbalance() const { return mean_busy_ms > 0.0 ? max_busy_ms / mean_busy_ms : 1.0; }
+  // The ranks' CPU time over the frame: on a machine with fewer cores than ranks the balance is
+  // judged on this, as busy time also counts the time slices other ranks took.
+  double max_cpu_ms = 0.0;
+  double mean_cpu_ms = 0.0;
+  double imbalance_cpu() const { return mean_cpu_ms > 0.0 ? max_cpu_ms / mean_cpu_ms : 1.0; }
+  bool balanced = false;  // the rays were split among the cells' holders
+  double plan_ms = 0.0;   // the master's split of the frame, before the workers start
 };
 
 struct CellSummary {
@@ -58,6 +65,9 @@ struct CellSummary {
   std::uint64_t gpu_bytes = 0;
   std::string device;  // GL renderer
   double load_ms = 0.0;
+  // The replicas worker k holds beside cell k (worker/balance.h), and their uploads' bytes.
+  std::vector<std::uint32_t> replicas;
+  std::uint64_t replica_bytes = 0;
 };
 
 struct SceneSummary {
@@ -73,10 +83,12 @@ class Cluster {
   virtual std::uint32_t world_size() const = 0;  // the master and its workers
   // Opens `scene` on every worker in place of the open one (a no-op for the open scene).
   virtual absl::StatusOr<SceneSummary> open(const std::filesystem::path& scene) = 0;
+  // `balance`: split each cell's rays among the workers holding it (worker/balance.h);
+  // otherwise every cell's rays are its own worker's.
   virtual absl::StatusOr<ClusterFrameStats> render(const scene::Camera& camera,
                                                    const gpu::FrameSettings& settings,
                                                    worker::Strategy strategy, bool overlap,
-                                                   scene::Frame& frame) = 0;
+                                                   bool balance, scene::Frame& frame) = 0;
 };
 
 }  // namespace shardcast::server

@@ -26,6 +26,7 @@
 #include <string>
 #include <vector>
 
+#include "gpu/upload_plan.h"
 #include "proto/convert.h"
 #include "scene/cli/camera_flags.h"
 #include "scene/image/image_io.h"
@@ -49,6 +50,7 @@ struct Options {
   std::vector<std::string> traversals;
   std::vector<std::string> schedules;
   std::vector<std::string> strategies;
+  std::vector<std::string> balance;  // "on", "off"
   server::ServeOptions serve;
   std::filesystem::path out;
   bool json = false;
@@ -68,7 +70,8 @@ int fail(int code, std::string_view message) {
 struct Combination {
   gpu::FrameSettings settings;
   worker::Strategy strategy;
-  std::string name;  // "dda-single-passing"
+  bool balance = true;
+  std::string name;  // "dda-single-passing", "dda-single-passing-unbalanced"
 };
 
 nlohmann::json frame_json(const cli::NamedView& view, const Combination& c, bool overlap,
@@ -76,19 +79,25 @@ nlohmann::json frame_json(const cli::NamedView& view, const Combination& c, bool
   nlohmann::json ranks = nlohmann::json::array();
   for (std::size_t cell = 0; cell < stats.cells.size(); ++cell) {
     const worker::CellReport& r = stats.cells[cell];
+    nlohmann::json cells = nlohmann::json::array();
+    for (const worker::CellWork& w : r.work) {
+      cells.push_back({{"cell", w.cell}, {"rays_in", w.rays_in}, {"cpu_ms", w.cpu_ms}});
+    }
     ranks.push_back({{"rank", cell + 1},
                      {"cast_ms", r.frame.cast_ms},
                      {"idle_ms", r.idle_ms},
                      {"routing_ms", r.frame.routing_ms},
                      {"upload_ms", r.frame.upload_ms},
                      {"busy_ms", r.busy_ms},
+                     {"cpu_ms", r.cpu_ms},
                      {"rays_in", r.frame.rays_in},
                      {"rays_hit", r.frame.rays_hit},
                      {"rays_left", r.frame.rays_left},
                      {"rays_passed", r.frame.rays_passed},
                      {"bytes_sent", r.bytes_sent},
                      {"messages_sent", r.messages_sent},
-                     {"rounds", r.frame.rounds}});
+                     {"rounds", r.frame.rounds},
+                     {"cells", cells}});
   }
   return {{"view", view.stem},
           {"width", view.camera.width},
@@ -97,8 +106,11 @@ nlohmann::json frame_json(const cli::NamedView& view, const Combination& c, bool
           {"schedule", gpu::to_string(c.settings.schedule)},
           {"strategy", worker::to_string(c.strategy)},
           {"overlap", overlap},
+          {"balance", c.balance},
+          {"balanced", stats.balanced},
           {"workers", stats.cells.size()},
           {"frame_ms", stats.frame_ms},
+          {"plan_ms", stats.plan_ms},
           {"composite_ms", stats.composite_ms},
           {"rounds", stats.rounds},
           {"rays_started", stats.rays_started},
@@ -106,9 +118,31 @@ nlohmann::json frame_json(const cli::NamedView& view, const Combination& c, bool
           {"max_busy_ms", stats.max_busy_ms},
           {"mean_busy_ms", stats.mean_busy_ms},
           {"imbalance", stats.imbalance()},
+          {"max_cpu_ms", stats.max_cpu_ms},
+          {"mean_cpu_ms", stats.mean_cpu_ms},
+          {"imbalance_cpu", stats.imbalance_cpu()},
           {"primid_digest", scene::digest_hex(scene::primid_digest(frame))},
           {"z_digest", scene::digest_hex(scene::z_digest(frame))},
           {"ranks", ranks}};
+}
+
+// Who holds which cells, for --json: one line before the frames.
+nlohmann::json placement_json(const server::Master& master) {
+  nlohmann::json workers = nlohmann::json::array();
+  for (std::uint32_t w = 0; w < master.worker_count(); ++w) {
+    const worker::WorkerReport& r = master.worker_reports()[w];
+    nlohmann::json replicas = nlohmann::json::array();
+    for (const worker::ReplicaReport& replica : r.replicas) {
+      replicas.push_back(
+          {{"cell", replica.cell}, {"gpu_bytes", replica.gpu_bytes}, {"triangles", replica.triangles}});
+    }
+    workers.push_back({{"rank", w + 1},
+                       {"cell", w},
+                       {"gpu_bytes", r.gpu_bytes},
+                       {"held_bytes", r.held_bytes()},
+                       {"replicas", replicas}});
+  }
+  return {{"placement", workers}, {"replicas", master.placement().replica_count()}};
 }
 
 double median(std::vector<double> values) {
@@ -118,36 +152,108 @@ double median(std::vector<double> values) {
 }
 
 // The benchmark's row for one combination over its views (medians), with each rank's median
-// busy time: on an oversubscribed machine the wall time says little, the busy times say what a
-// cluster with a core (or GPU) per rank would see.
-void print_summary_row(const Combination& c, bool overlap,
-                       const std::vector<server::ClusterFrameStats>& frames) {
-  std::vector<double> frame_ms, max_busy, mean_busy, imbalance, kib_passed, rays_passed, rounds;
-  std::vector<std::vector<double>> rank_busy;
-  for (const server::ClusterFrameStats& f : frames) {
+// CPU time: on an oversubscribed machine the wall time says little; CPU time says what each
+// rank's work took. The balance figures leave out the path's first frame (no history).
+struct SummaryRow {
+  double frame_median = 0.0, frame_spread = 1.0, imbalance_cpu_median = 1.0,
+         imbalance_cpu_worst = 1.0, total_cpu_ms = 0.0;
+  // Over the views, max / min of the busiest rank's CPU time: the frame time's spread on a
+  // cluster with a core per rank, which the wall time of an oversubscribed machine hides.
+  double max_cpu_spread = 1.0;
+};
+
+SummaryRow print_summary_row(const Combination& c, bool overlap,
+                             const std::vector<server::ClusterFrameStats>& frames) {
+  std::vector<double> frame_ms, max_busy, mean_busy, imbalance, imbalance_cpu, kib_passed,
+      rays_passed, rounds, max_cpu;
+  std::vector<std::vector<double>> rank_cpu;
+  SummaryRow row;
+  for (std::size_t k = 0; k < frames.size(); ++k) {
+    const server::ClusterFrameStats& f = frames[k];
     frame_ms.push_back(f.frame_ms);
     max_busy.push_back(f.max_busy_ms);
     mean_busy.push_back(f.mean_busy_ms);
     imbalance.push_back(f.imbalance());
+    if (k > 0 || frames.size() == 1) imbalance_cpu.push_back(f.imbalance_cpu());
+    max_cpu.push_back(f.max_cpu_ms);
     double bytes = 0.0, passed = 0.0;
-    rank_busy.resize(f.cells.size());
+    rank_cpu.resize(f.cells.size());
     for (std::size_t r = 0; r < f.cells.size(); ++r) {
       bytes += static_cast<double>(f.cells[r].bytes_sent);
       passed += static_cast<double>(f.cells[r].frame.rays_passed);
-      rank_busy[r].push_back(f.cells[r].busy_ms);
+      rank_cpu[r].push_back(f.cells[r].cpu_ms);
+      row.total_cpu_ms += f.cells[r].cpu_ms;
     }
     kib_passed.push_back(bytes / 1024.0);
     rays_passed.push_back(passed);
     rounds.push_back(f.rounds);
   }
   std::string ranks;
-  for (const auto& busy : rank_busy) {
-    ranks += fmt::format("{}{:.0f}", ranks.empty() ? "" : " / ", median(busy));
+  for (const auto& cpu : rank_cpu) {
+    ranks += fmt::format("{}{:.0f}", ranks.empty() ? "" : " / ", median(cpu));
   }
-  fmt::print("| {} | {} | {} | {:.1f} | {:.1f} | {:.1f} | {:.2f} | {:.0f} | {:.1f} | {:.0f} | {} |\n",
-             c.name, overlap ? "on" : "off", rank_busy.size(), median(frame_ms),
-             median(max_busy), median(mean_busy), median(imbalance), median(rays_passed),
-             median(kib_passed), median(rounds), ranks);
+  row.frame_median = median(frame_ms);
+  if (!frame_ms.empty()) {
+    const auto [low, high] = std::minmax_element(frame_ms.begin(), frame_ms.end());
+    row.frame_spread = *low > 0.0 ? *high / *low : 1.0;
+  }
+  if (!max_cpu.empty()) {
+    const auto [low, high] = std::minmax_element(max_cpu.begin(), max_cpu.end());
+    row.max_cpu_spread = *low > 0.0 ? *high / *low : 1.0;
+  }
+  row.imbalance_cpu_median = median(imbalance_cpu);
+  if (!imbalance_cpu.empty()) {
+    row.imbalance_cpu_worst = *std::max_element(imbalance_cpu.begin(), imbalance_cpu.end());
+  }
+  fmt::print("| {} | {} | {} | {} | {:.1f} | {:.2f} | {:.1f} | {:.1f} | {:.2f} | {:.2f} | {:.2f} "
+             "| {:.0f} | {:.0f} | {:.1f} | {:.0f} | {} |\n",
+             c.name, overlap ? "on" : "off", c.balance ? "on" : "off", rank_cpu.size(),
+             row.frame_median, row.frame_spread, median(max_busy), median(mean_busy),
+             median(imbalance), row.imbalance_cpu_median, row.imbalance_cpu_worst,
+             row.total_cpu_ms, median(rays_passed), median(kib_passed), median(rounds), ranks);
+  return row;
+}
+
+// Balance on against off for each combination run both ways: the goals of the balance work
+// (docs/results.md) as one line each, and the replicas it had to work with.
+void print_balance_comparison(const std::vector<std::pair<Combination, SummaryRow>>& rows,
+                              const server::Master& master) {
+  std::uint64_t replica_bytes = 0, budget_used = 0;
+  for (const worker::WorkerReport& r : master.worker_reports()) {
+    replica_bytes += r.held_bytes() - r.gpu_bytes;
+    budget_used = std::max(budget_used, r.held_bytes());
+  }
+  fmt::print("\nreplicas: {} over {} workers, {} in all; the fullest worker holds {}\n",
+             master.placement().replica_count(), master.worker_count(),
+             gpu::format_bytes(replica_bytes), gpu::format_bytes(budget_used));
+  // Each balanced row against the nearest unbalanced row of the same settings after it (or
+  // before it), each row used once: `--balance on,off,on,off` interleaves the two.
+  std::vector<bool> used(rows.size(), false);
+  const auto same = [](const Combination& a, const Combination& b) {
+    return a.settings.traversal == b.settings.traversal &&
+           a.settings.schedule == b.settings.schedule && a.strategy == b.strategy;
+  };
+  for (std::size_t i = 0; i < rows.size(); ++i) {
+    if (!rows[i].first.balance) continue;
+    std::size_t match = rows.size();
+    for (std::size_t j = i + 1; j < rows.size() && match == rows.size(); ++j) {
+      if (!used[j] && !rows[j].first.balance && same(rows[i].first, rows[j].first)) match = j;
+    }
+    for (std::size_t j = i; j-- > 0 && match == rows.size();) {
+      if (!used[j] && !rows[j].first.balance && same(rows[i].first, rows[j].first)) match = j;
+    }
+    if (match == rows.size()) continue;
+    used[match] = true;
+    const SummaryRow& on = rows[i].second;
+    const SummaryRow& off = rows[match].second;
+    fmt::print("balance {}: imbalance cpu median {:.2f} (off {:.2f}), worst {:.2f} (off {:.2f}); "
+               "total cpu {:+.1f} % against off; busiest rank's cpu max/min over the views "
+               "{:.2f} (off {:.2f}); wall frame max/min {:.2f} (off {:.2f})\n",
+               rows[i].first.name, on.imbalance_cpu_median, off.imbalance_cpu_median,
+               on.imbalance_cpu_worst, off.imbalance_cpu_worst,
+               off.total_cpu_ms > 0.0 ? 100.0 * (on.total_cpu_ms / off.total_cpu_ms - 1.0) : 0.0,
+               on.max_cpu_spread, off.max_cpu_spread, on.frame_spread, off.frame_spread);
+  }
 }
 
 // Everything that can be refused before the cluster starts.
@@ -158,6 +264,15 @@ absl::StatusOr<std::vector<Combination>> combinations(Options& o) {
   or_default(o.traversals, "dda");
   or_default(o.schedules, "single");
   or_default(o.strategies, "passing");
+  or_default(o.balance, "on");
+  std::vector<bool> balances;
+  for (const std::string& b : o.balance) {
+    if (b != "on" && b != "off") {
+      return absl::InvalidArgumentError(
+          fmt::format("--balance \"{}\" is neither on nor off", b));
+    }
+    balances.push_back(b == "on");
+  }
   std::vector<Combination> out;
   for (const std::string& t : o.traversals) {
     absl::StatusOr<scene::Traversal> traversal = scene::parse_traversal(t);
@@ -168,7 +283,12 @@ absl::StatusOr<std::vector<Combination>> combinations(Options& o) {
       for (const std::string& k : o.strategies) {
         absl::StatusOr<worker::Strategy> strategy = worker::parse_strategy(k);
         if (!strategy.ok()) return strategy.status();
-        out.push_back({{*traversal, *schedule}, *strategy, fmt::format("{}-{}-{}", t, s, k)});
+        for (bool balance : balances) {
+          out.push_back({{*traversal, *schedule},
+                         *strategy,
+                         balance,
+                         fmt::format("{}-{}-{}{}", t, s, k, balance ? "" : "-unbalanced")});
+        }
       }
     }
   }
@@ -193,7 +313,8 @@ int serve(Options o, const Combination& defaults, std::uint64_t budget) {
   // if its targets do not fit beside the cell.
   cluster_options.frame_width = std::min<std::uint32_t>(serve.max_side, 1024);
   cluster_options.frame_height = cluster_options.frame_width;
-  serve.defaults = wire::to_proto(defaults.settings, defaults.strategy, !o.no_overlap);
+  serve.defaults =
+      wire::to_proto(defaults.settings, defaults.strategy, !o.no_overlap, defaults.balance);
   server::MpiCluster cluster(cluster_options);  // dismisses the workers on every early return
   const int code = server::serve(serve, cluster);
   cluster.shutdown();
@@ -251,10 +372,13 @@ int run(Options o) {
 
   scene::Frame frame;
   if (o.summary) {
-    fmt::print("| combination | overlap | workers | frame ms | max busy ms | mean busy ms | "
-               "imbalance | rays passed | KiB passed | rounds | busy ms per rank |\n"
-               "|---|---|---|---|---|---|---|---|---|---|---|\n");
+    fmt::print("| combination | overlap | balance | workers | frame ms | frame max/min | max busy "
+               "ms | mean busy ms | imbalance (busy) | imbalance cpu | worst imbalance cpu | "
+               "total cpu ms | rays passed | KiB passed | rounds | cpu ms per rank |\n"
+               "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
   }
+  if (o.json) fmt::print("{}\n", placement_json(**master).dump());
+  std::vector<std::pair<Combination, SummaryRow>> rows;
   for (const Combination& c : *combos) {
     std::vector<server::ClusterFrameStats> frames;
     std::filesystem::path out = o.out;
@@ -266,9 +390,10 @@ int run(Options o) {
         return fail(kExitFailure, fmt::format("cannot create {}: {}", out.string(), error.message()));
       }
     }
+    (*master)->forget_balance_history();  // each combination is a path of its own
     for (const cli::NamedView& view : *views) {
-      absl::StatusOr<server::ClusterFrameStats> stats =
-          (*master)->render(view.camera, c.settings, c.strategy, frame, !o.no_overlap);
+      absl::StatusOr<server::ClusterFrameStats> stats = (*master)->render(
+          view.camera, c.settings, c.strategy, frame, !o.no_overlap, c.balance);
       if (!stats.ok()) {
         return fail(stats.status().code() == absl::StatusCode::kInvalidArgument ? kExitUsage
                                                                                  : kExitFailure,
@@ -284,13 +409,16 @@ int run(Options o) {
       if (o.json) {
         fmt::print("{}\n", frame_json(view, c, !o.no_overlap, *stats, frame).dump());
       } else {
-        spdlog::info("{} {} {}x{}: {:.1f} ms on {} workers, {} rounds, imbalance {:.2f}",
+        spdlog::info("{} {} {}x{}: {:.1f} ms on {} workers, {} rounds, imbalance {:.2f} (cpu "
+                     "{:.2f})",
                      view.stem, c.name, view.camera.width, view.camera.height, stats->frame_ms,
-                     stats->cells.size(), stats->rounds, stats->imbalance());
+                     stats->cells.size(), stats->rounds, stats->imbalance(),
+                     stats->imbalance_cpu());
       }
     }
-    if (o.summary) print_summary_row(c, !o.no_overlap, frames);
+    if (o.summary) rows.emplace_back(c, print_summary_row(c, !o.no_overlap, frames));
   }
+  if (o.summary) print_balance_comparison(rows, **master);
   return 0;
 }
 
@@ -336,6 +464,11 @@ int main(int argc, char** argv) {
   app.add_option("--schedule", o.schedules, "multipass or single (comma-separated: each)")
       ->delimiter(',');
   app.add_option("--strategy", o.strategies, "passing or sort-last (comma-separated: each)")
+      ->delimiter(',');
+  app.add_option("--balance", o.balance,
+                 "on: split each cell's rays among the workers holding it (replicas, where the "
+                 "budget leaves room); off: each cell's rays on its own worker (comma-separated: "
+                 "each; default on)")
       ->delimiter(',');
   app.add_option("--out", o.out, "write NAME.png and NAME.exr here");
   app.add_flag("--json", o.json, "one JSON line per view and combination on stdout");

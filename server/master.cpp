@@ -4,6 +4,7 @@
 #include <spdlog/spdlog.h>
 
 #include <algorithm>
+#include <limits>
 
 #include "gpu/upload_plan.h"
 #include "scene/ply.h"
@@ -41,6 +42,13 @@ gpu::WorkerMemory worker_memory(const ClusterOptions& options) {
   memory.traversals = options.traversals;
   memory.grid.density = options.grid_density;
   return memory;
+}
+
+std::uint64_t planned_frame_bytes(const ClusterOptions& options) {
+  const gpu::WorkerMemory memory = worker_memory(options);
+  return gpu::frame_bytes(memory.frame_width, memory.frame_height,
+                          memory.multi_pass ? gpu::Schedule::kMultiPass
+                                            : gpu::Schedule::kSinglePass);
 }
 
 }  // namespace
@@ -84,12 +92,9 @@ absl::StatusOr<worker::Setup> Master::plan(const ClusterOptions& options, std::u
   return setup;
 }
 
-absl::Status Master::load() {
+void Master::send_parts(const std::vector<std::vector<std::uint32_t>>& cells) {
   const worker::Setup& setup = setup_;
-  const std::uint32_t workers = setup.cells;
-  reports_.clear();
-  worker::broadcast_bytes(MPI_COMM_WORLD, kMasterRank, worker::encode(setup));
-  // Workers that cannot read the file get their part from here.
+  // Workers that cannot read the file get their parts from here.
   std::vector<int> can_read(world_size(), 1);
   int own = 1;
   MPI_Request request = MPI_REQUEST_NULL;
@@ -97,19 +102,33 @@ absl::Status Master::load() {
               &request);
   worker::wait_yielding(request);
   const glm::dvec3 margin(gpu::cell_margin(setup.tree.root_box));
-  for (std::uint32_t cell = 0; cell < workers; ++cell) {
-    if (can_read[cell + 1]) continue;
-    const scene::Bounds3d& box = setup.tree.cells[cell];
-    absl::StatusOr<scene::Mesh> part = scene::read_ply_in_box(
-        setup.scene_path, scene::Bounds3d(box.lo - margin, box.hi + margin));
-    // A part that cannot be read here either still goes, empty: the worker then reports.
-    const std::vector<std::byte> bytes = worker::encode(part.ok() ? *part : scene::Mesh{});
-    spdlog::info("worker {}: sending its {} triangles", cell + 1,
-                 part.ok() ? part->triangle_count() : 0);
-    MPI_Isend(bytes.data(), static_cast<int>(bytes.size()), MPI_BYTE, static_cast<int>(cell + 1),
-              0, MPI_COMM_WORLD, &request);
-    worker::wait_yielding(request);
+  for (std::uint32_t w = 0; w < cells.size(); ++w) {
+    if (can_read[w + 1]) continue;
+    for (std::uint32_t cell : cells[w]) {
+      const scene::Bounds3d& box = setup.tree.cells[cell];
+      absl::StatusOr<scene::Mesh> part = scene::read_ply_in_box(
+          setup.scene_path, scene::Bounds3d(box.lo - margin, box.hi + margin));
+      // A part that cannot be read here either still goes, empty: the worker then reports.
+      const std::vector<std::byte> bytes = worker::encode(part.ok() ? *part : scene::Mesh{});
+      spdlog::info("worker {}: sending cell {}'s {} triangles", w + 1, cell,
+                   part.ok() ? part->triangle_count() : 0);
+      MPI_Isend(bytes.data(), static_cast<int>(bytes.size()), MPI_BYTE,
+                static_cast<int>(w + 1), 0, MPI_COMM_WORLD, &request);
+      worker::wait_yielding(request);
+    }
   }
+}
+
+absl::Status Master::load() {
+  const worker::Setup& setup = setup_;
+  const std::uint32_t workers = setup.cells;
+  reports_.clear();
+  placement_ = worker::Placement::primaries(workers);
+  planner_ = worker::BalancePlanner(workers);
+  worker::broadcast_bytes(MPI_COMM_WORLD, kMasterRank, worker::encode(setup));
+  std::vector<std::vector<std::uint32_t>> own(workers);
+  for (std::uint32_t w = 0; w < workers; ++w) own[w] = {w};
+  send_parts(own);
   const std::vector<std::vector<std::byte>> reports =
       worker::gather_bytes(MPI_COMM_WORLD, kMasterRank, {});
   std::string failures;
@@ -131,6 +150,52 @@ absl::Status Master::load() {
     return absl::FailedPreconditionError(failures);
   }
   scene_open_ = true;
+  return hold_replicas();
+}
+
+absl::Status Master::hold_replicas() {
+  const std::uint32_t workers = setup_.cells;
+  if (workers < 2) return absl::OkStatus();
+  std::vector<std::uint64_t> bytes(workers), room(workers);
+  for (std::uint32_t w = 0; w < workers; ++w) {
+    bytes[w] = reports_[w].gpu_bytes;
+    const std::uint64_t used = reports_[w].gpu_bytes + frame_bytes_;
+    room[w] = setup_.memory_budget == 0 ? std::numeric_limits<std::uint64_t>::max()
+              : setup_.memory_budget > used ? setup_.memory_budget - used
+                                            : 0;
+  }
+  const worker::Placement planned = worker::plan_replicas(bytes, room);
+  if (planned.replica_count() == 0) {
+    spdlog::info("no replicas: the budget leaves no worker room for another cell");
+    return absl::OkStatus();
+  }
+  worker::Command command;
+  command.kind = worker::CommandKind::kHold;
+  command.placement = planned;
+  worker::broadcast_bytes(MPI_COMM_WORLD, kMasterRank, worker::encode(command));
+  std::vector<std::vector<std::uint32_t>> replicas(workers);
+  for (std::uint32_t w = 0; w < workers; ++w) {
+    replicas[w] = planned.cells_of(w);
+    replicas[w].erase(replicas[w].begin());
+  }
+  send_parts(replicas);
+  const std::vector<std::vector<std::byte>> reports =
+      worker::gather_bytes(MPI_COMM_WORLD, kMasterRank, {});
+  // What the workers hold, whatever was planned: a replica that did not load is left out.
+  worker::Placement held = worker::Placement::primaries(workers);
+  for (std::uint32_t w = 0; w < workers; ++w) {
+    absl::StatusOr<worker::WorkerReport> report = worker::decode_worker_report(reports[w + 1]);
+    if (!report.ok()) return report.status();
+    for (const worker::ReplicaReport& r : report->replicas) {
+      if (r.cell < workers && r.cell != w) held.holders[r.cell].push_back(w);
+    }
+    spdlog::info("worker {}: holds {} replicas, {} in all", w + 1, report->replicas.size(),
+                 gpu::format_bytes(report->held_bytes()));
+    reports_[w] = *std::move(report);
+  }
+  for (auto& h : held.holders) std::sort(h.begin() + 1, h.end());
+  placement_ = std::move(held);
+  spdlog::info("{} replicas over {} workers", placement_.replica_count(), workers);
   return absl::OkStatus();
 }
 
@@ -147,6 +212,7 @@ absl::StatusOr<std::unique_ptr<Master>> Master::start(const ClusterOptions& opti
     return setup.status();
   }
   master->setup_ = *std::move(setup);
+  master->frame_bytes_ = planned_frame_bytes(options);
   leave_worker_split();
   master->running_ = true;
   if (absl::Status loaded = master->load(); !loaded.ok()) {
@@ -167,6 +233,7 @@ absl::Status Master::open(const ClusterOptions& options) {
   scene_open_ = false;
   triangle_count_ = triangles;
   setup_ = *std::move(setup);
+  frame_bytes_ = planned_frame_bytes(options);
   if (absl::Status loaded = load(); !loaded.ok()) {
     return absl::FailedPreconditionError(fmt::format("{} did not load: {}", options.scene.string(),
                                                      std::string(loaded.message())));
@@ -185,13 +252,17 @@ void Master::shutdown() {
 absl::StatusOr<ClusterFrameStats> Master::render(const scene::Camera& camera,
                                                  const gpu::FrameSettings& settings,
                                                  worker::Strategy strategy,
-                                                 scene::Frame& frame, bool overlap) {
+                                                 scene::Frame& frame, bool overlap,
+                                                 bool balance) {
   if (absl::Status valid = scene::validate(camera); !valid.ok()) return valid;
   if (!running_) return absl::FailedPreconditionError("the cluster is shut down");
   if (!scene_open_) {
     return absl::FailedPreconditionError("no scene is open: the last one failed to load");
   }
   const Clock::time_point start = Clock::now();
+  absl::StatusOr<scene::RayRouter> router =
+      scene::RayRouter::create(setup_.tree, setup_.origin, camera);
+  if (!router.ok()) return router.status();
   worker::Command command;
   command.kind = worker::CommandKind::kFrame;
   command.frame = ++frames_;
@@ -199,42 +270,50 @@ absl::StatusOr<ClusterFrameStats> Master::render(const scene::Camera& camera,
   command.settings = settings;
   command.strategy = strategy;
   command.overlap = overlap;
+  ClusterFrameStats stats;
+  if (balance) command.split = planner_.plan(*router, placement_, strategy);
+  stats.balanced = std::any_of(command.split.cells.begin(), command.split.cells.end(),
+                               [](const worker::CellSplit& c) { return !c.ends.empty(); });
+  stats.plan_ms = milliseconds_since(start);
   worker::broadcast_bytes(MPI_COMM_WORLD, kMasterRank, worker::encode(command));
 
-  ClusterFrameStats stats;
   // While the workers cast: how many rays enter the scene, for the count check.
-  absl::StatusOr<scene::RayRouter> router =
-      scene::RayRouter::create(setup_.tree, setup_.origin, camera);
-  if (router.ok()) {
-    for (std::uint16_t c : router->first_cells()) stats.rays_started += c != scene::kNoCell;
-  }
+  for (std::uint16_t c : router->first_cells()) stats.rays_started += c != scene::kNoCell;
   const std::vector<std::vector<std::byte>> reports =
       worker::gather_bytes(MPI_COMM_WORLD, kMasterRank, {});
   const std::vector<std::vector<std::byte>> pixels =
       worker::gather_bytes(MPI_COMM_WORLD, kMasterRank, {});
-  if (!router.ok()) return router.status();
 
   std::string failures;
   std::vector<worker::FinishedPixels> finished;
-  for (std::uint32_t cell = 0; cell < worker_count(); ++cell) {
-    absl::StatusOr<worker::CellReport> report = worker::decode_cell_report(reports[cell + 1]);
+  std::vector<worker::CellWork> work;
+  for (std::uint32_t w = 0; w < worker_count(); ++w) {
+    absl::StatusOr<worker::CellReport> report = worker::decode_cell_report(reports[w + 1]);
     if (!report.ok()) return report.status();
     if (const absl::Status status = report->status.status(); !status.ok()) {
-      failures += fmt::format("{}worker {} (cell {}): {}", failures.empty() ? "" : "; ",
-                              cell + 1, cell, std::string(status.message()));
+      failures += fmt::format("{}worker {} (cell {}): {}", failures.empty() ? "" : "; ", w + 1,
+                              w, std::string(status.message()));
     }
-    absl::StatusOr<worker::FinishedPixels> part = worker::decode_finished(pixels[cell + 1]);
+    absl::StatusOr<worker::FinishedPixels> part = worker::decode_finished(pixels[w + 1]);
     if (!part.ok()) return part.status();
     finished.push_back(*std::move(part));
     stats.rays_ended += report->frame.rays_hit + report->frame.rays_left;
     stats.rounds = std::max(stats.rounds, report->frame.rounds);
     stats.max_busy_ms = std::max(stats.max_busy_ms, report->busy_ms);
     stats.mean_busy_ms += report->busy_ms / worker_count();
+    stats.max_cpu_ms = std::max(stats.max_cpu_ms, report->cpu_ms);
+    stats.mean_cpu_ms += report->cpu_ms / worker_count();
+    work.insert(work.end(), report->work.begin(), report->work.end());
     stats.cells.push_back(*std::move(report));
   }
   if (!failures.empty()) {
     return absl::InternalError(fmt::format("frame {} failed: {}", frames_, failures));
   }
+  // Every frame teaches the cost model, balanced or not, so that a frame that asks for balance
+  // after unbalanced ones has a history.
+  std::vector<double> cpu_ms;
+  for (const worker::CellReport& r : stats.cells) cpu_ms.push_back(r.cpu_ms);
+  planner_.record(work, cpu_ms);
   const Clock::time_point composite_start = Clock::now();
   if (absl::Status composited =
           worker::composite(strategy, finished, camera.width, camera.height, frame);

@@ -1,8 +1,10 @@
 #pragma once
 // The master rank (rank 0 of the MPI job): the thesis's master. It builds the BSP from a
-// streaming pass over the scene file, starts the workers (ranks 1..N, one cell each), and for
-// each frame broadcasts the camera, collects every worker's finished pixels and report, and
-// composites the frame. shardcast-server's batch mode drives it, and the service through
+// streaming pass over the scene file, starts the workers (ranks 1..N, one cell each), places
+// replicas of the cells where the workers' budget leaves room (worker/balance.h), and for
+// each frame splits every cell's rays among its holders by their predicted cost, broadcasts the
+// camera and the split, collects every worker's finished pixels and report, and composites the
+// frame. shardcast-server's batch mode drives it, and the service through
 // MpiCluster: everything here happens on the thread that calls it (MPI from one thread).
 //
 //   auto master = Master::start(options);             // workers loaded, or an error
@@ -20,6 +22,7 @@
 #include "scene/camera.h"
 #include "scene/frame.h"
 #include "server/cluster.h"
+#include "worker/balance.h"
 #include "worker/messages.h"
 
 namespace shardcast::server {
@@ -46,17 +49,21 @@ class Master {
 
   std::uint32_t worker_count() const { return setup_.cells; }
   const std::vector<worker::WorkerReport>& worker_reports() const { return reports_; }
+  // Who holds which cells: as the workers reported after loading their replicas.
+  const worker::Placement& placement() const { return placement_; }
+  // The balance's cost model starts over (a new path, or a camera that jumps).
+  void forget_balance_history() { planner_.forget(); }
   const scene::BspTree& tree() const { return setup_.tree; }
   std::uint64_t triangle_count() const { return triangle_count_; }
 
   // One frame on the cluster. Errors: INVALID_ARGUMENT for a camera the conventions reject
   // (checked here, before the workers are asked); a worker's failure, naming the worker (the
   // cluster stays usable); INTERNAL where the composite finds a pixel twice or the ray counts
-  // do not add up.
+  // do not add up. `balance`: the rays of cells with replicas are split among their holders.
   absl::StatusOr<ClusterFrameStats> render(const scene::Camera& camera,
                                            const gpu::FrameSettings& settings,
                                            worker::Strategy strategy, scene::Frame& frame,
-                                           bool overlap = true);
+                                           bool overlap = true, bool balance = true);
 
   void shutdown();
 
@@ -68,9 +75,17 @@ class Master {
   // Sends setup_ to the workers (and parts to those that cannot read the file) and collects
   // their reports.
   absl::Status load();
+  // The workers' replicas, planned from their reported uploads and the budget left beside
+  // each worker's cell and its largest frame; placement_ is what they then report holding.
+  absl::Status hold_replicas();
+  // Sends the parts of `cells[w]` to each worker w that cannot read the file, in order.
+  void send_parts(const std::vector<std::vector<std::uint32_t>>& cells);
 
   worker::Setup setup_;
+  std::uint64_t frame_bytes_ = 0;  // the largest frame's targets, as the budget plans them
   std::vector<worker::WorkerReport> reports_;
+  worker::Placement placement_;
+  worker::BalancePlanner planner_{0};
   std::uint64_t triangle_count_ = 0;
   std::uint64_t frames_ = 0;
   bool running_ = false;

@@ -33,8 +33,17 @@ SceneSummary MpiCluster::summary() const {
   out.bounds = master_->tree().root_box;
   for (std::size_t cell = 0; cell < master_->worker_reports().size(); ++cell) {
     const worker::WorkerReport& r = master_->worker_reports()[cell];
-    out.cells.push_back(
-        {master_->tree().cells[cell], r.triangles, r.gpu_bytes, r.device, r.load_ms});
+    CellSummary summary;
+    summary.box = master_->tree().cells[cell];
+    summary.triangles = r.triangles;
+    summary.gpu_bytes = r.gpu_bytes;
+    summary.device = r.device;
+    summary.load_ms = r.load_ms;
+    for (const worker::ReplicaReport& replica : r.replicas) {
+      summary.replicas.push_back(replica.cell);
+      summary.replica_bytes += replica.gpu_bytes;
+    }
+    out.cells.push_back(std::move(summary));
   }
   return out;
 }
@@ -61,9 +70,9 @@ absl::StatusOr<SceneSummary> MpiCluster::open(const std::filesystem::path& scene
 absl::StatusOr<ClusterFrameStats> MpiCluster::render(const scene::Camera& camera,
                                                      const gpu::FrameSettings& settings,
                                                      worker::Strategy strategy, bool overlap,
-                                                     scene::Frame& frame) {
+                                                     bool balance, scene::Frame& frame) {
   if (!master_) return absl::FailedPreconditionError("no scene is open");
-  return master_->render(camera, settings, strategy, frame, overlap);
+  return master_->render(camera, settings, strategy, frame, overlap, balance);
 }
 
 }  // namespace shardcast::server

@@ -22,7 +22,7 @@ class MpiCluster final : public Cluster {
   absl::StatusOr<ClusterFrameStats> render(const scene::Camera& camera,
                                            const gpu::FrameSettings& settings,
                                            worker::Strategy strategy, bool overlap,
-                                           scene::Frame& frame) override;
+                                           bool balance, scene::Frame& frame) override;
   // Tells the workers to exit; also in the destructor. Workers that were never started (no scene
   // opened) are dismissed.
   void shutdown();

@@ -59,6 +59,7 @@ v1::FrameStats frame_stats(const ClusterFrameStats& cluster, std::uint64_t diges
     rank->set_rays_passed(r.frame.rays_passed);
     rank->set_bytes_sent(r.bytes_sent);
     rank->set_rounds(static_cast<std::uint32_t>(r.frame.rounds));
+    rank->set_cpu_ms(r.cpu_ms);
     cast = std::max(cast, r.frame.cast_ms);
   }
   out.set_cast_ms(cast);
@@ -69,6 +70,11 @@ v1::FrameStats frame_stats(const ClusterFrameStats& cluster, std::uint64_t diges
   out.set_max_busy_ms(cluster.max_busy_ms);
   out.set_mean_busy_ms(cluster.mean_busy_ms);
   out.set_imbalance(cluster.imbalance());
+  out.set_max_cpu_ms(cluster.max_cpu_ms);
+  out.set_mean_cpu_ms(cluster.mean_cpu_ms);
+  out.set_imbalance_cpu(cluster.imbalance_cpu());
+  out.set_balanced(cluster.balanced);
+  out.set_plan_ms(cluster.plan_ms);
   out.set_primid_digest(digest);
   return out;
 }
@@ -148,6 +154,7 @@ absl::StatusOr<ResolvedSettings> RenderService::resolve(const v1::RenderSettings
   if (settings.schedule() != v1::SCHEDULE_UNSPECIFIED) wire.set_schedule(settings.schedule());
   if (settings.strategy() != v1::STRATEGY_UNSPECIFIED) wire.set_strategy(settings.strategy());
   if (settings.has_no_overlap()) wire.set_no_overlap(settings.no_overlap());
+  if (settings.has_balance()) wire.set_balance(settings.balance());
   absl::StatusOr<scene::Traversal> traversal = wire::from_proto(wire.traversal());
   if (!traversal.ok()) return traversal.status();
   absl::StatusOr<gpu::Schedule> schedule = wire::from_proto(wire.schedule());
@@ -158,6 +165,7 @@ absl::StatusOr<ResolvedSettings> RenderService::resolve(const v1::RenderSettings
   out.frame = {*traversal, *schedule};
   out.strategy = *strategy;
   out.overlap = !wire.no_overlap();
+  out.balance = !wire.has_balance() || wire.balance();
   out.wire = wire;
   return out;
 }
@@ -245,7 +253,7 @@ absl::StatusOr<v1::Frame> RenderService::make_frame(grpc::ServerContext& context
       [result, camera, settings, submitted](Cluster& cluster) {
         result->queue_ms = milliseconds_since(submitted);
         result->stats = cluster.render(camera, settings.frame, settings.strategy,
-                                       settings.overlap, result->frame);
+                                       settings.overlap, settings.balance, result->frame);
       },
       cancelled);
   if (absl::Status waited = wait(context, done, cancelled); !waited.ok()) return waited;
@@ -296,6 +304,13 @@ v1::SceneInfo RenderService::scene_info() const {
     out->set_gpu_bytes(c.gpu_bytes);
     out->set_device(c.device);
     out->set_load_ms(c.load_ms);
+    out->add_holders(static_cast<std::uint32_t>(cell + 1));
+    for (std::size_t other = 0; other < scene_->cells.size(); ++other) {
+      const std::vector<std::uint32_t>& replicas = scene_->cells[other].replicas;
+      if (std::find(replicas.begin(), replicas.end(), cell) != replicas.end()) {
+        out->add_holders(static_cast<std::uint32_t>(other + 1));
+      }
+    }
   }
   return info;
 }
@@ -516,6 +531,8 @@ grpc::Status RenderService::GetStatus(grpc::ServerContext* context,
       w->set_device(scene_->cells[cell].device);
       w->set_gpu_bytes(scene_->cells[cell].gpu_bytes);
       w->set_triangles(scene_->cells[cell].triangles);
+      for (std::uint32_t replica : scene_->cells[cell].replicas) w->add_replicas(replica);
+      w->set_replica_bytes(scene_->cells[cell].replica_bytes);
     }
   }
   std::vector<double> cluster_ms;

@@ -32,6 +32,7 @@ struct ResolvedSettings {
   gpu::FrameSettings frame;
   worker::Strategy strategy = worker::Strategy::kRayPassing;
   bool overlap = true;
+  bool balance = true;
   shardcast::v1::RenderSettings wire;
 };
 

@@ -11,7 +11,8 @@ namespace shardcast::worker {
 
 CellFrame::CellFrame(gpu::Renderer& renderer, const gpu::GpuScene* scene, std::uint32_t cell,
                      const scene::RayRouter& router, const gpu::FrameSettings& settings,
-                     Strategy strategy, bool overlap)
+                     Strategy strategy, bool overlap, const RaySplit* split,
+                     std::uint32_t worker)
     : renderer_(renderer),
       scene_(scene),
       cell_(cell),
@@ -19,21 +20,22 @@ CellFrame::CellFrame(gpu::Renderer& renderer, const gpu::GpuScene* scene, std::u
       settings_(settings),
       strategy_(strategy),
       overlap_(overlap),
+      split_(split),
+      worker_(worker),
       sources_(router.pixel_count(), gpu::kRayNotCast) {}
 
-void CellFrame::start() {
+void CellFrame::start(std::span<const std::uint16_t> first) {
   const Clock::time_point start = Clock::now();
   const std::uint32_t width = router_.camera().width;
   if (strategy_ == Strategy::kRayPassing) {
-    const std::vector<std::uint16_t> first = router_.first_cells();
     for (std::size_t i = 0; i < first.size(); ++i) {
-      if (first[i] != cell()) continue;
+      if (first[i] != cell() || !mine(static_cast<std::uint32_t>(i))) continue;
       sources_[i] = gpu::kRayFromEye;
       ++pending_;
     }
   } else {
     for (std::uint32_t i = 0; i < router_.pixel_count(); ++i) {
-      if (!router_.crosses_cell(i % width, i / width, cell())) continue;
+      if (!mine(i) || !router_.crosses_cell(i % width, i / width, cell())) continue;
       sources_[i] = gpu::kRayFromEye;
       ++pending_;
     }
@@ -53,6 +55,11 @@ absl::Status CellFrame::receive(std::span<const std::uint32_t> ids, std::uint32_
       return absl::InternalError(fmt::format(
           "cell {} received ray {} from cell {} while it already had it", cell(), id, from_cell));
     }
+    if (!mine(id)) {
+      return absl::InternalError(fmt::format(
+          "cell {} on worker {} received ray {} from cell {}, which the frame's split gives "
+          "worker {}", cell(), worker_, id, from_cell, split_->worker_of(cell_, id)));
+    }
     sources_[id] = gpu::ray_from_cell(from_cell);
   }
   pending_ += ids.size();
@@ -65,6 +72,12 @@ absl::StatusOr<std::vector<std::vector<std::uint32_t>>> CellFrame::cast_round() 
   std::vector<std::vector<std::uint32_t>> passed(cells);
   if (pending_ == 0) return passed;
   ++stats_.rounds;
+  const double cpu_start = process_cpu_ms();
+  struct CpuSpent {  // however the round returns
+    double start;
+    double& total;
+    ~CpuSpent() { total += process_cpu_ms() - start; }
+  } cpu_spent{cpu_start, stats_.cpu_ms};
   const std::uint32_t width = router_.camera().width;
   const std::uint32_t height = router_.camera().height;
   if (scene_ == nullptr) {
@@ -75,13 +88,14 @@ absl::StatusOr<std::vector<std::vector<std::uint32_t>>> CellFrame::cast_round() 
     pending_ = 0;
     return passed;
   }
-  const std::uint32_t bands = overlap_ ? std::min(kOverlapBands, height) : 1;
+  const std::vector<std::uint32_t> rows = band_rows();
+  const auto bands = static_cast<std::uint32_t>(rows.size() - 1);
   std::vector<std::vector<std::vector<std::uint32_t>>> band_passed(
       bands, std::vector<std::vector<std::uint32_t>>(cells));
   std::future<void> routing;  // the previous band's
   for (std::uint32_t band = 0; band < bands; ++band) {
-    const std::uint32_t first_row = band * height / bands;
-    const std::uint32_t end_row = (band + 1) * height / bands;
+    const std::uint32_t first_row = rows[band];
+    const std::uint32_t end_row = rows[band + 1];
     const auto begin = first_row * width;
     const auto end = end_row * width;
     if (std::all_of(sources_.begin() + begin, sources_.begin() + end,
@@ -116,6 +130,36 @@ absl::StatusOr<std::vector<std::vector<std::uint32_t>>> CellFrame::cast_round() 
     }
   }
   return passed;
+}
+
+std::vector<std::uint32_t> CellFrame::band_rows() const {
+  const std::uint32_t width = router_.camera().width;
+  const std::uint32_t height = router_.camera().height;
+  // The rows that hold the round's rays: a cast's clears, readback and routing are per row.
+  std::vector<std::uint32_t> per_row(height, 0);
+  std::uint32_t first = height, last = 0;
+  for (std::uint32_t y = 0; y < height; ++y) {
+    const auto row = sources_.begin() + std::size_t{y} * width;
+    per_row[y] = static_cast<std::uint32_t>(
+        std::count_if(row, row + width, [](std::uint16_t s) { return s != gpu::kRayNotCast; }));
+    if (per_row[y] == 0) continue;
+    first = std::min(first, y);
+    last = y;
+  }
+  if (first == height) return {0, 0};
+  const auto bands = static_cast<std::uint32_t>(
+      overlap_ ? std::clamp<std::uint64_t>(pending_ / kRaysPerBand, 1,
+                                           std::min(kOverlapBands, last + 1 - first))
+               : 1);
+  // Cut where the pending rays divide evenly, so every band is worth its cast.
+  std::vector<std::uint32_t> rows = {first};
+  std::uint64_t seen = 0;
+  for (std::uint32_t y = first; y < last && rows.size() < bands; ++y) {
+    seen += per_row[y];
+    if (seen * bands >= pending_ * rows.size()) rows.push_back(y + 1);
+  }
+  rows.push_back(last + 1);
+  return rows;
 }
 
 void CellFrame::route(std::uint32_t begin, std::uint32_t end,

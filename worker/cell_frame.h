@@ -7,10 +7,12 @@
 // cell without a hit goes, by id, to the cell it enters next (scene/ray_routing.h), which casts
 // it over its own window in a later round. A ray ends exactly once: at a hit, or where it leaves
 // the scene. Sort-last: one round casts every ray crossing the cell, and the master keeps each
-// pixel's nearest (t, primid).
+// pixel's nearest (t, primid). Where a cell has several holders (worker/balance.h), each holder's
+// CellFrame casts the cell's rays the frame's RaySplit gives it: a ray's answer in a cell does
+// not depend on which other rays are cast with it.
 //
 //   CellFrame frame(renderer, scene, router, settings, Strategy::kRayPassing);
-//   frame.start();
+//   frame.start(router.first_cells());
 //   while (frame.has_rays()) { auto out = frame.cast_round(); ...; frame.receive(ids, from); }
 //   frame.finished();  // this cell's finished pixels, for the master
 
@@ -31,17 +33,24 @@ class CellFrame {
  public:
   // `scene` is cell `cell`'s upload, or null for a cell without triangles (it has nothing to
   // hit and passes every ray on); `router` is the frame's camera over the same tree and origin.
-  // All outlive the CellFrame.
-  // With `overlap`, a round is cast in kOverlapBands bands of rows, and a CPU thread routes
+  // All outlive the CellFrame. `worker` and `split` say which of the cell's rays are this
+  // frame's: those split.worker_of(cell, id) gives to `worker` (without a split, worker ==
+  // cell casts them all).
+  // With `overlap`, a round is cast in up to kOverlapBands bands of rows, and a CPU thread routes
   // each band's finished rays while the GPU casts the next (the thesis's CPU/GPU overlap).
   CellFrame(gpu::Renderer& renderer, const gpu::GpuScene* scene, std::uint32_t cell,
             const scene::RayRouter& router, const gpu::FrameSettings& settings,
-            Strategy strategy, bool overlap = true);
+            Strategy strategy, bool overlap = true, const RaySplit* split = nullptr,
+            std::uint32_t worker = 0);
+  // The bands are cut where the round's rays divide evenly, and a round of fewer than
+  // kOverlapBands * kRaysPerBand rays takes fewer bands: a cast has a fixed cost.
   static constexpr std::uint32_t kOverlapBands = 4;
+  static constexpr std::uint64_t kRaysPerBand = 4096;
 
-  // Names round 1's rays: those entering the scene here (ray passing) or crossing the cell
-  // (sort-last).
-  void start();
+  // Names round 1's rays: those entering the scene here (ray passing: `first_cells` is the
+  // router's first_cells(), computed once for all the cells a worker casts) or crossing the cell
+  // (sort-last, which ignores it), of this holder's share.
+  void start(std::span<const std::uint16_t> first_cells);
   // Rays passed in from `from_cell`, for the next round. Errors: an id outside the frame, or a
   // ray this cell already has pending.
   absl::Status receive(std::span<const std::uint32_t> ids, std::uint32_t from_cell);
@@ -54,6 +63,9 @@ class CellFrame {
   const FinishedPixels& finished() const { return finished_; }
   const CellFrameStats& stats() const { return stats_; }
   std::uint32_t cell() const { return cell_; }
+  bool mine(std::uint32_t pixel) const {
+    return split_ == nullptr || split_->worker_of(cell_, pixel) == worker_;
+  }
 
  private:
   gpu::Renderer& renderer_;
@@ -63,6 +75,8 @@ class CellFrame {
   gpu::FrameSettings settings_;
   Strategy strategy_;
   bool overlap_;
+  const RaySplit* split_;  // null: this frame casts all the cell's rays
+  std::uint32_t worker_;
   std::vector<std::uint16_t> sources_;  // the next round's, per pixel
   std::uint64_t pending_ = 0;
   scene::Frame round_frame_;
@@ -70,6 +84,9 @@ class CellFrame {
   FinishedPixels finished_;
   CellFrameStats stats_;
 
+  // The first row of every band of this round, then the end of the last: the rows from the
+  // first with a ray to the last.
+  std::vector<std::uint32_t> band_rows() const;
   // Keeps the hits of pixels [begin, end) of the round just cast, ends the rays that leave the
   // scene and sorts the others into `passed` by destination.
   void route(std::uint32_t begin, std::uint32_t end,

@@ -33,7 +33,50 @@ bool valid(gpu::Schedule s) {
 bool valid(const gpu::FrameSettings& f) { return valid(f.traversal) && valid(f.schedule); }
 bool valid(Strategy s) { return s == Strategy::kRayPassing || s == Strategy::kSortLast; }
 bool valid(CommandKind k) {
-  return k == CommandKind::kShutdown || k == CommandKind::kFrame || k == CommandKind::kOpen;
+  return k == CommandKind::kShutdown || k == CommandKind::kFrame || k == CommandKind::kOpen ||
+         k == CommandKind::kHold;
+}
+
+// Holders that are workers of the placement, each cell's primary first.
+void put_placement(ByteWriter& w, const Placement& p) {
+  w.put<std::uint64_t>(p.holders.size());
+  for (const auto& h : p.holders) w.put_span(std::span<const std::uint32_t>(h));
+}
+bool get_placement(ByteReader& r, Placement& p) {
+  std::uint64_t cells = 0;
+  if (!r.get(cells) || cells > r.rest().size() / sizeof(std::uint64_t)) return false;
+  p.holders.resize(cells);
+  for (std::uint64_t c = 0; c < cells; ++c) {
+    std::vector<std::uint32_t>& h = p.holders[c];
+    if (!r.get_vector(h) || h.empty() || h[0] != c) return false;
+    if (std::any_of(h.begin(), h.end(), [&](std::uint32_t w) { return w >= cells; })) {
+      return false;
+    }
+  }
+  return true;
+}
+
+// Pieces whose ends increase and whose workers are workers of the split.
+void put_split(ByteWriter& w, const RaySplit& split) {
+  w.put<std::uint64_t>(split.cells.size());
+  for (const CellSplit& c : split.cells) {
+    w.put_span(std::span<const std::uint32_t>(c.ends));
+    w.put_span(std::span<const std::uint32_t>(c.workers));
+  }
+}
+bool get_split(ByteReader& r, RaySplit& split) {
+  std::uint64_t cells = 0;
+  if (!r.get(cells) || cells > r.rest().size() / (2 * sizeof(std::uint64_t))) return false;
+  split.cells.resize(cells);
+  for (CellSplit& c : split.cells) {
+    if (!r.get_vector(c.ends) || !r.get_vector(c.workers) || c.ends.size() != c.workers.size() ||
+        !std::is_sorted(c.ends.begin(), c.ends.end()) ||
+        std::any_of(c.workers.begin(), c.workers.end(),
+                    [&](std::uint32_t w) { return w >= cells; })) {
+      return false;
+    }
+  }
+  return true;
 }
 
 // A tree whose walks end at a leaf naming one of its cells: the nodes are in preorder, so a
@@ -150,6 +193,8 @@ std::vector<std::byte> encode(const Command& command) {
   w.put(command.settings);
   w.put(command.strategy);
   put_bool(w, command.overlap);
+  put_split(w, command.split);
+  put_placement(w, command.placement);
   return std::move(w.bytes());
 }
 
@@ -157,7 +202,8 @@ absl::StatusOr<Command> decode_command(std::span<const std::byte> bytes) {
   ByteReader r(bytes);
   Command c;
   if (!r.get(c.kind) || !r.get(c.frame) || !r.get(c.camera) || !r.get(c.settings) ||
-      !r.get(c.strategy) || !get_bool(r, c.overlap) || !r.done() || !valid(c.kind) ||
+      !r.get(c.strategy) || !get_bool(r, c.overlap) || !get_split(r, c.split) ||
+      !get_placement(r, c.placement) || !r.done() || !valid(c.kind) ||
       !valid(c.settings) || !valid(c.strategy)) {
     return corrupt("command");
   }
@@ -179,14 +225,22 @@ std::vector<std::byte> encode(const WorkerReport& report) {
   w.put(report.gpu_bytes);
   w.put_string(report.device);
   w.put(report.load_ms);
+  w.put_span(std::span<const ReplicaReport>(report.replicas));
   return std::move(w.bytes());
+}
+
+std::uint64_t WorkerReport::held_bytes() const {
+  std::uint64_t bytes = gpu_bytes;
+  for (const ReplicaReport& r : replicas) bytes += r.gpu_bytes;
+  return bytes;
 }
 
 absl::StatusOr<WorkerReport> decode_worker_report(std::span<const std::byte> bytes) {
   ByteReader r(bytes);
   WorkerReport report;
   if (!get_status(r, report.status) || !r.get(report.triangles) || !r.get(report.gpu_bytes) ||
-      !r.get_string(report.device) || !r.get(report.load_ms) || !r.done()) {
+      !r.get_string(report.device) || !r.get(report.load_ms) ||
+      !r.get_vector(report.replicas) || !r.done()) {
     return corrupt("worker report");
   }
   return report;
@@ -198,8 +252,10 @@ std::vector<std::byte> encode(const CellReport& report) {
   w.put(report.frame);
   w.put(report.idle_ms);
   w.put(report.busy_ms);
+  w.put(report.cpu_ms);
   w.put(report.bytes_sent);
   w.put(report.messages_sent);
+  w.put_span(std::span<const CellWork>(report.work));
   return std::move(w.bytes());
 }
 
@@ -207,8 +263,8 @@ absl::StatusOr<CellReport> decode_cell_report(std::span<const std::byte> bytes) 
   ByteReader r(bytes);
   CellReport report;
   if (!get_status(r, report.status) || !r.get(report.frame) || !r.get(report.idle_ms) ||
-      !r.get(report.busy_ms) || !r.get(report.bytes_sent) || !r.get(report.messages_sent) ||
-      !r.done()) {
+      !r.get(report.busy_ms) || !r.get(report.cpu_ms) || !r.get(report.bytes_sent) ||
+      !r.get(report.messages_sent) || !r.get_vector(report.work) || !r.done()) {
     return corrupt("cell report");
   }
   return report;
@@ -236,24 +292,48 @@ absl::StatusOr<FinishedPixels> decode_finished(std::span<const std::byte> bytes)
   return p;
 }
 
-std::vector<std::byte> encode_batch(std::uint64_t frame, std::span<const std::uint32_t> ids) {
+std::vector<std::byte> encode_batches(std::uint64_t frame, std::span<const RayBatch> batches) {
   ByteWriter w;
   w.put(frame);
-  w.put_bytes(encode_ray_ids(ids));
+  w.put<std::uint64_t>(batches.size());
+  for (const RayBatch& b : batches) {
+    w.put(b.to_cell);
+    w.put(b.from_cell);
+    const std::vector<std::byte> ids = encode_ray_ids(b.ids);
+    w.put_span(std::span<const std::byte>(ids));
+  }
   return std::move(w.bytes());
 }
 
-absl::StatusOr<std::vector<std::uint32_t>> decode_batch(std::span<const std::byte> bytes,
-                                                        std::uint64_t frame,
-                                                        std::uint32_t pixels) {
+absl::StatusOr<std::vector<RayBatch>> decode_batches(std::span<const std::byte> bytes,
+                                                     std::uint64_t frame, std::uint32_t pixels,
+                                                     std::uint32_t cells) {
   ByteReader r(bytes);
   std::uint64_t tag = 0;
-  if (!r.get(tag)) return absl::DataLossError("a ray batch without its frame");
+  if (!r.get(tag)) return absl::DataLossError("ray batches without their frame");
   if (tag != frame) {
     return absl::InternalError(
-        fmt::format("a ray batch of frame {} arrived during frame {}", tag, frame));
+        fmt::format("ray batches of frame {} arrived during frame {}", tag, frame));
   }
-  return decode_ray_ids(r.rest(), pixels);
+  std::uint64_t count = 0;
+  // A batch takes at least its two cells and its length.
+  if (!r.get(count) || count > r.rest().size() / 16) return corrupt("ray batches");
+  std::vector<RayBatch> batches(count);
+  for (RayBatch& b : batches) {
+    std::vector<std::byte> ids;
+    if (!r.get(b.to_cell) || !r.get(b.from_cell) || !r.get_vector(ids)) {
+      return corrupt("ray batches");
+    }
+    if (b.to_cell >= cells || b.from_cell >= cells) {
+      return absl::DataLossError(fmt::format("a ray batch from cell {} to cell {} of {} cells",
+                                             b.from_cell, b.to_cell, cells));
+    }
+    absl::StatusOr<std::vector<std::uint32_t>> decoded = decode_ray_ids(ids, pixels);
+    if (!decoded.ok()) return decoded.status();
+    b.ids = *std::move(decoded);
+  }
+  if (!r.done()) return corrupt("ray batches");
+  return batches;
 }
 
 }  // namespace shardcast::worker

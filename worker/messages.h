@@ -8,8 +8,12 @@
 //
 //   setup   master Bcast(Setup) -> Gather(can-read flags) -> master Send(parts) to workers
 //           that cannot read the file -> Gather(WorkerReport)
-//   frame   master Bcast(Command: frame) -> workers' rounds among themselves (batches of ray
-//           ids, encode_batch) -> Gather(CellReport) -> Gather(FinishedPixels)
+//   hold    master Bcast(Command: hold, a Placement) -> the same load of the replicas each
+//           worker is to hold beside its cell (Gather(can-read), Send(parts)) ->
+//           Gather(WorkerReport)
+//   frame   master Bcast(Command: frame, with its RaySplit) -> workers' rounds among
+//           themselves (ray batches by cell, encode_batches) -> Gather(CellReport) ->
+//           Gather(FinishedPixels)
 //   end     master Bcast(Command: shutdown)
 //
 // Every decode_* checks what it reads: DATA_LOSS for bytes that are truncated, too long or
@@ -35,6 +39,7 @@
 #include "scene/camera.h"
 #include "scene/grid.h"
 #include "scene/mesh.h"
+#include "worker/balance.h"
 
 namespace shardcast::worker {
 
@@ -60,6 +65,7 @@ struct CellFrameStats {
   double cast_ms = 0.0;       // the renderer's casts (sources upload, kernels, readback)
   double routing_ms = 0.0;    // the CPU: first cells, finished hits, next cells
   double upload_ms = 0.0;     // of cast_ms: uploading the round's ray sources
+  double cpu_ms = 0.0;        // the process's CPU time over the casts and their routing
   std::uint64_t rays_in = 0;      // started here (round 1) or received
   std::uint64_t rays_hit = 0;     // ended here at a hit
   std::uint64_t rays_left = 0;    // ended here leaving the scene
@@ -155,7 +161,9 @@ std::vector<std::byte> encode(const scene::Mesh& part);
 absl::StatusOr<scene::Mesh> decode_mesh(std::span<const std::byte> bytes);
 
 // kOpen: a new Setup follows (broadcast), for the worker to load in place of its cell.
-enum class CommandKind : std::uint32_t { kShutdown = 0, kFrame = 1, kOpen = 2 };
+// kHold: the placement of replicas; each worker loads the cells it is to hold beside its own
+// (and drops those it no longer is to hold).
+enum class CommandKind : std::uint32_t { kShutdown = 0, kFrame = 1, kOpen = 2, kHold = 3 };
 struct Command {
   CommandKind kind = CommandKind::kShutdown;
   std::uint64_t frame = 0;
@@ -163,6 +171,8 @@ struct Command {
   gpu::FrameSettings settings;
   Strategy strategy = Strategy::kRayPassing;
   bool overlap = true;  // route one band of rays on the CPU while the GPU casts the next
+  RaySplit split;       // kFrame: who casts which rays of each cell (none: the primaries)
+  Placement placement;  // kHold
 };
 std::vector<std::byte> encode(const Command& command);
 absl::StatusOr<Command> decode_command(std::span<const std::byte> bytes);
@@ -175,13 +185,22 @@ struct WireStatus {
   static WireStatus of(const absl::Status& status);
 };
 
-// What a worker says after loading its cell.
-struct WorkerReport {
-  WireStatus status;
+// A cell a worker holds beside its own.
+struct ReplicaReport {
+  std::uint32_t cell = 0;
   std::uint64_t triangles = 0;
   std::uint64_t gpu_bytes = 0;
+};
+
+// What a worker says after loading its cell (and, after a hold, its replicas).
+struct WorkerReport {
+  WireStatus status;
+  std::uint64_t triangles = 0;  // its own cell's
+  std::uint64_t gpu_bytes = 0;  // its own cell's upload
   std::string device;  // GL renderer
   double load_ms = 0.0;
+  std::vector<ReplicaReport> replicas;
+  std::uint64_t held_bytes() const;  // its cell's upload and every replica's
 };
 std::vector<std::byte> encode(const WorkerReport& report);
 absl::StatusOr<WorkerReport> decode_worker_report(std::span<const std::byte> bytes);
@@ -192,8 +211,10 @@ struct CellReport {
   CellFrameStats frame;
   double idle_ms = 0.0;            // waiting in the round exchanges
   double busy_ms = 0.0;            // the frame's wall time minus idle_ms
+  double cpu_ms = 0.0;             // the rank process's CPU time over the frame, all threads
   std::uint64_t bytes_sent = 0;    // encoded ray ids
   std::uint64_t messages_sent = 0; // non-empty batches
+  std::vector<CellWork> work;      // per cell it cast: the planner's measurements
 };
 std::vector<std::byte> encode(const CellReport& report);
 absl::StatusOr<CellReport> decode_cell_report(std::span<const std::byte> bytes);
@@ -201,12 +222,19 @@ absl::StatusOr<CellReport> decode_cell_report(std::span<const std::byte> bytes);
 std::vector<std::byte> encode(const FinishedPixels& pixels);
 absl::StatusOr<FinishedPixels> decode_finished(std::span<const std::byte> bytes);
 
-// A batch of ray ids passed between workers: the frame it belongs to, then the ids
-// (worker/ray_ids.h). Decoding checks the frame (INTERNAL for a batch of another frame) and
-// every id below `pixels`.
-std::vector<std::byte> encode_batch(std::uint64_t frame, std::span<const std::uint32_t> ids);
-absl::StatusOr<std::vector<std::uint32_t>> decode_batch(std::span<const std::byte> bytes,
-                                                        std::uint64_t frame,
-                                                        std::uint32_t pixels);
+// Rays passed from one cell into another, by id: what one worker sends another in a round is
+// a list of these, every batch's ids strictly increasing.
+struct RayBatch {
+  std::uint32_t to_cell = 0;
+  std::uint32_t from_cell = 0;
+  std::vector<std::uint32_t> ids;
+};
+// The frame the batches belong to, their count, then per batch its cells and its ids
+// (worker/ray_ids.h), length-prefixed. Decoding checks the frame (INTERNAL for batches of
+// another frame), every cell below `cells` and every id below `pixels`.
+std::vector<std::byte> encode_batches(std::uint64_t frame, std::span<const RayBatch> batches);
+absl::StatusOr<std::vector<RayBatch>> decode_batches(std::span<const std::byte> bytes,
+                                                     std::uint64_t frame, std::uint32_t pixels,
+                                                     std::uint32_t cells);
 
 }  // namespace shardcast::worker

@@ -18,12 +18,26 @@
 namespace shardcast::worker {
 namespace {
 
+// A cell this worker holds: its own, or a replica of another worker's.
+struct HeldCell {
+  std::uint32_t cell = 0;
+  std::uint64_t triangles = 0;
+  std::unique_ptr<gpu::GpuScene> scene;  // null for a cell without triangles
+};
+
 // The worker's loaded state; what failed to load is a status every frame reports.
 struct LoadedCell {
   absl::Status status;
   std::unique_ptr<gpu::Renderer> renderer;
-  std::unique_ptr<gpu::GpuScene> scene;  // null for a cell without triangles; dies first
+  std::vector<HeldCell> cells;  // its own first; they die before the renderer
   WorkerReport report;
+
+  const HeldCell* find(std::uint32_t cell) const {
+    for (const HeldCell& held : cells) {
+      if (held.cell == cell) return &held;
+    }
+    return nullptr;
+  }
 };
 
 absl::StatusOr<scene::Mesh> receive_part() {
@@ -38,19 +52,71 @@ absl::StatusOr<scene::Mesh> receive_part() {
   return decode_mesh(bytes);
 }
 
-void load(const Setup& setup, std::uint32_t cell, LoadedCell& loaded) {
-  const Clock::time_point start = Clock::now();
-  const scene::Bounds3d& box = setup.tree.cells[cell];
+// The parts of `cells`, read from the file by box or, for a worker that cannot read it (or is
+// told to be sent its parts), received from the master in the same order.
+std::vector<absl::StatusOr<scene::Mesh>> read_parts(const Setup& setup,
+                                                    std::span<const std::uint32_t> cells) {
   const glm::dvec3 margin(gpu::cell_margin(setup.tree.root_box));
   int can_read =
       !setup.send_parts && std::ifstream(setup.scene_path, std::ios::binary).good() ? 1 : 0;
   MPI_Request request = MPI_REQUEST_NULL;
   MPI_Igather(&can_read, 1, MPI_INT, nullptr, 0, MPI_INT, kMasterRank, MPI_COMM_WORLD, &request);
   wait_yielding(request);
-  absl::StatusOr<scene::Mesh> part =
-      can_read ? scene::read_ply_in_box(setup.scene_path,
-                                        scene::Bounds3d(box.lo - margin, box.hi + margin))
-               : receive_part();
+  std::vector<absl::StatusOr<scene::Mesh>> parts;
+  for (std::uint32_t cell : cells) {
+    const scene::Bounds3d& box = setup.tree.cells[cell];
+    parts.push_back(can_read ? scene::read_ply_in_box(
+                                   setup.scene_path,
+                                   scene::Bounds3d(box.lo - margin, box.hi + margin))
+                             : receive_part());
+  }
+  return parts;
+}
+
+// Cell `cell`'s upload (null for no triangles) under `budget`, its kernels warmed.
+absl::StatusOr<std::unique_ptr<gpu::GpuScene>> upload_cell(const Setup& setup,
+                                                          std::uint32_t cell,
+                                                          const scene::Mesh& part,
+                                                          gpu::Renderer& renderer,
+                                                          std::uint64_t budget) {
+  if (part.triangle_count() == 0) return std::unique_ptr<gpu::GpuScene>();
+  gpu::SceneUploadOptions options;
+  options.scene_box = setup.tree.root_box;
+  options.cluster_cells = setup.tree.cells;
+  options.cluster_cell = cell;
+  options.origin = setup.origin;
+  options.grid.density = setup.grid_density;
+  options.traversals = setup.traversals;
+  options.memory_budget = budget;
+  absl::StatusOr<std::unique_ptr<gpu::GpuScene>> scene = renderer.upload(part, options);
+  if (!scene.ok()) {
+    return absl::Status(scene.status().code(),
+                        fmt::format("cell {} ({} triangles): {}", cell, part.triangle_count(),
+                                    std::string(scene.status().message())));
+  }
+  for (const gpu::FrameSettings& settings : setup.warm) {
+    if (absl::Status warmed = renderer.warm(**scene, settings); !warmed.ok()) return warmed;
+  }
+  return scene;
+}
+
+// Every held scene's budget less the other held scenes' uploads, so that a frame's targets are
+// checked against all of them.
+void share_budget(const Setup& setup, LoadedCell& loaded) {
+  if (setup.memory_budget == 0) return;
+  std::uint64_t held = 0;
+  for (const HeldCell& c : loaded.cells) held += c.scene ? c.scene->uploaded_bytes() : 0;
+  for (HeldCell& c : loaded.cells) {
+    if (!c.scene) continue;
+    const std::uint64_t others = held - c.scene->uploaded_bytes();
+    c.scene->set_memory_budget(setup.memory_budget > others ? setup.memory_budget - others : 1);
+  }
+}
+
+void load(const Setup& setup, std::uint32_t cell, LoadedCell& loaded) {
+  const Clock::time_point start = Clock::now();
+  const std::uint32_t own[] = {cell};
+  absl::StatusOr<scene::Mesh> part = std::move(read_parts(setup, own).front());
   if (!part.ok()) {
     loaded.status = part.status();
     return;
@@ -63,78 +129,130 @@ void load(const Setup& setup, std::uint32_t cell, LoadedCell& loaded) {
   }
   loaded.renderer = *std::move(renderer);
   loaded.report.device = loaded.renderer->device().renderer;
-  if (part->triangle_count() > 0) {
-    gpu::SceneUploadOptions options;
-    options.scene_box = setup.tree.root_box;
-    options.cluster_cells = setup.tree.cells;
-    options.cluster_cell = cell;
-    options.origin = setup.origin;
-    options.grid.density = setup.grid_density;
-    options.traversals = setup.traversals;
-    options.memory_budget = setup.memory_budget;
-    absl::StatusOr<std::unique_ptr<gpu::GpuScene>> scene =
-        loaded.renderer->upload(*part, options);
-    if (!scene.ok()) {
-      loaded.status = absl::Status(scene.status().code(),
-                                   fmt::format("cell {} ({} triangles): {}", cell,
-                                               part->triangle_count(),
-                                               std::string(scene.status().message())));
-      return;
-    }
-    loaded.scene = *std::move(scene);
-    loaded.report.gpu_bytes = loaded.scene->uploaded_bytes();
-    for (const gpu::FrameSettings& settings : setup.warm) {
-      if (absl::Status warmed = loaded.renderer->warm(*loaded.scene, settings); !warmed.ok()) {
-        loaded.status = warmed;
-        return;
-      }
-    }
+  absl::StatusOr<std::unique_ptr<gpu::GpuScene>> scene =
+      upload_cell(setup, cell, *part, *loaded.renderer, setup.memory_budget);
+  if (!scene.ok()) {
+    loaded.status = scene.status();
+    return;
   }
+  loaded.report.gpu_bytes = *scene ? (*scene)->uploaded_bytes() : 0;
+  loaded.cells.push_back({cell, part->triangle_count(), *std::move(scene)});
   loaded.report.load_ms = milliseconds_since(start);
+}
+
+// The replicas `placement` gives this worker, in place of those it held. A replica that does
+// not load (over the budget, a part that cannot be read) is left out and logged: the master
+// plans by what the workers report they hold.
+void hold(const Setup& setup, const Placement& placement, std::uint32_t cell,
+          LoadedCell& loaded) {
+  const Clock::time_point start = Clock::now();
+  if (loaded.cells.size() > 1) loaded.cells.resize(1);  // the old replicas' memory goes first
+  loaded.report.replicas.clear();
+  std::vector<std::uint32_t> wanted = placement.cells_of(cell);
+  if (!wanted.empty()) wanted.erase(wanted.begin());
+  std::vector<absl::StatusOr<scene::Mesh>> parts = read_parts(setup, wanted);
+  if (!loaded.status.ok() || loaded.cells.empty()) return;
+  for (std::size_t k = 0; k < wanted.size(); ++k) {
+    const std::uint32_t replica = wanted[k];
+    const std::uint64_t held = loaded.report.held_bytes();
+    absl::StatusOr<std::unique_ptr<gpu::GpuScene>> scene =
+        absl::ResourceExhaustedError("the budget is spent");
+    if (!parts[k].ok()) {
+      scene = parts[k].status();
+    } else if (setup.memory_budget == 0 || held < setup.memory_budget) {
+      scene = upload_cell(setup, replica, *parts[k], *loaded.renderer,
+                          setup.memory_budget == 0 ? 0 : setup.memory_budget - held);
+    }
+    if (!scene.ok()) {
+      spdlog::warn("worker {}: no replica of cell {}: {}", cell + 1, replica,
+                   std::string(scene.status().message()));
+      continue;
+    }
+    const std::uint64_t bytes = *scene ? (*scene)->uploaded_bytes() : 0;
+    loaded.report.replicas.push_back({replica, parts[k]->triangle_count(), bytes});
+    loaded.cells.push_back({replica, parts[k]->triangle_count(), *std::move(scene)});
+  }
+  share_budget(setup, loaded);
+  spdlog::info("worker {}: {} replicas ({}) in {:.0f} ms", cell + 1,
+               loaded.report.replicas.size(), gpu::format_bytes(loaded.report.held_bytes() -
+                                                                loaded.report.gpu_bytes),
+               milliseconds_since(start));
 }
 
 // One frame's part; fills `report` and `finished`. Takes part in every round's exchange even
 // after a failure, so the other workers see it and stop too.
-void render_part(const Command& command, const Setup& setup, std::uint32_t cell,
+void render_part(const Command& command, const Setup& setup, std::uint32_t worker,
                  MPI_Comm workers, LoadedCell& loaded, CellReport& report,
                  FinishedPixels& finished) {
   const Clock::time_point start = Clock::now();
+  const double cpu_start = process_cpu_ms();
   absl::Status status = loaded.status;
   std::optional<scene::RayRouter> router;
-  std::unique_ptr<CellFrame> frame;
+  // A frame for every held cell the split has this worker cast rays of.
+  std::vector<std::unique_ptr<CellFrame>> frames;
+  const std::uint32_t cells = setup.cells;
+  std::vector<int> frame_of(cells, -1);
   if (status.ok()) {
     absl::StatusOr<scene::RayRouter> created =
         scene::RayRouter::create(setup.tree, setup.origin, command.camera);
     if (created.ok()) {
       router.emplace(*std::move(created));
-      frame = std::make_unique<CellFrame>(*loaded.renderer, loaded.scene.get(), cell, *router,
-                                          command.settings, command.strategy,
-                                          command.overlap);
-      frame->start();
+      const Clock::time_point first_start = Clock::now();
+      const std::vector<std::uint16_t> first_cells =
+          command.strategy == Strategy::kRayPassing ? router->first_cells()
+                                                    : std::vector<std::uint16_t>();
+      report.frame.routing_ms += milliseconds_since(first_start);
+      for (const HeldCell& held : loaded.cells) {
+        if (!command.split.casts(worker, held.cell)) continue;
+        frame_of[held.cell] = static_cast<int>(frames.size());
+        frames.push_back(std::make_unique<CellFrame>(
+            *loaded.renderer, held.scene.get(), held.cell, *router, command.settings,
+            command.strategy, command.overlap, &command.split, worker));
+        frames.back()->start(first_cells);
+      }
+      for (std::uint32_t c = 0; c < cells && status.ok(); ++c) {
+        if (command.split.casts(worker, c) && frame_of[c] < 0) {
+          status = absl::InternalError(fmt::format(
+              "worker {} is to cast rays of cell {}, which it does not hold", worker + 1, c));
+        }
+      }
     } else {
       status = created.status();
     }
   }
-  const std::uint32_t cells = setup.cells;
   const std::uint32_t pixels = command.camera.width * command.camera.height;
   for (std::uint32_t round = 0;; ++round) {
-    std::vector<std::vector<std::byte>> outgoing(cells);
+    std::vector<std::vector<RayBatch>> batches(cells);  // by destination worker
     std::uint64_t rays_sent = 0;
-    if (status.ok() && frame->has_rays()) {
+    bool cast_any = false;
+    for (auto& frame : frames) {
+      if (!status.ok() || !frame->has_rays()) continue;
+      cast_any = true;
       absl::StatusOr<std::vector<std::vector<std::uint32_t>>> passed = frame->cast_round();
-      if (passed.ok()) {
-        for (std::uint32_t to = 0; to < cells; ++to) {
-          if ((*passed)[to].empty()) continue;
-          outgoing[to] = encode_batch(command.frame, (*passed)[to]);
-          rays_sent += (*passed)[to].size();
-          report.bytes_sent += outgoing[to].size();
-          ++report.messages_sent;
-        }
-      } else {
+      if (!passed.ok()) {
         status = passed.status();
+        break;
+      }
+      for (std::uint32_t to = 0; to < cells; ++to) {
+        for (std::uint32_t id : (*passed)[to]) {
+          std::vector<RayBatch>& out = batches[command.split.worker_of(to, id)];
+          if (out.empty() || out.back().to_cell != to || out.back().from_cell != frame->cell()) {
+            out.push_back({to, frame->cell(), {}});
+          }
+          out.back().ids.push_back(id);
+        }
+        rays_sent += (*passed)[to].size();
       }
     }
+    report.frame.rounds += cast_any ? 1 : 0;
     if (command.strategy == Strategy::kSortLast) break;  // one round, nothing to exchange
+    std::vector<std::vector<std::byte>> outgoing(cells);
+    for (std::uint32_t to = 0; to < cells; ++to) {
+      if (batches[to].empty()) continue;
+      outgoing[to] = encode_batches(command.frame, batches[to]);
+      report.bytes_sent += outgoing[to].size();
+      ++report.messages_sent;
+    }
     const Clock::time_point wait_start = Clock::now();
     const std::vector<std::vector<std::byte>> incoming = all_to_all_bytes(workers, outgoing);
     std::uint64_t totals[2] = {rays_sent, status.ok() ? 0u : 1u};
@@ -144,9 +262,22 @@ void render_part(const Command& command, const Setup& setup, std::uint32_t cell,
     report.idle_ms += milliseconds_since(wait_start);
     for (std::uint32_t from = 0; from < cells && status.ok(); ++from) {
       if (incoming[from].empty()) continue;
-      absl::StatusOr<std::vector<std::uint32_t>> ids =
-          decode_batch(incoming[from], command.frame, pixels);
-      status = ids.ok() ? frame->receive(*ids, from) : ids.status();
+      absl::StatusOr<std::vector<RayBatch>> received =
+          decode_batches(incoming[from], command.frame, pixels, cells);
+      if (!received.ok()) {
+        status = received.status();
+        break;
+      }
+      for (const RayBatch& batch : *received) {
+        if (frame_of[batch.to_cell] < 0) {
+          status = absl::InternalError(fmt::format(
+              "worker {} received rays for cell {} from worker {}, which it does not cast",
+              worker + 1, batch.to_cell, from + 1));
+          break;
+        }
+        status = frames[frame_of[batch.to_cell]]->receive(batch.ids, batch.from_cell);
+        if (!status.ok()) break;
+      }
     }
     // Every rank sees the same totals, so every rank leaves at the same round.
     if (totals[0] == 0 || totals[1] != 0) break;
@@ -156,12 +287,27 @@ void render_part(const Command& command, const Setup& setup, std::uint32_t cell,
           fmt::format("ray passing did not end after {} rounds", round + 1));
     }
   }
-  if (frame) {
-    report.frame = frame->stats();
-    finished = frame->finished();
+  for (const auto& frame : frames) {
+    const CellFrameStats& s = frame->stats();
+    report.frame.cast_ms += s.cast_ms;
+    report.frame.routing_ms += s.routing_ms;
+    report.frame.upload_ms += s.upload_ms;
+    report.frame.cpu_ms += s.cpu_ms;
+    report.frame.rays_in += s.rays_in;
+    report.frame.rays_hit += s.rays_hit;
+    report.frame.rays_left += s.rays_left;
+    report.frame.rays_passed += s.rays_passed;
+    report.work.push_back({frame->cell(), s.rays_in, s.rays_passed, s.cpu_ms});
+    const FinishedPixels& f = frame->finished();
+    finished.pixels.insert(finished.pixels.end(), f.pixels.begin(), f.pixels.end());
+    finished.primid.insert(finished.primid.end(), f.primid.begin(), f.primid.end());
+    finished.z.insert(finished.z.end(), f.z.begin(), f.z.end());
+    finished.rgb.insert(finished.rgb.end(), f.rgb.begin(), f.rgb.end());
+    finished.t.insert(finished.t.end(), f.t.begin(), f.t.end());
   }
   report.status = WireStatus::of(status);
   report.busy_ms = milliseconds_since(start) - report.idle_ms;
+  report.cpu_ms = process_cpu_ms() - cpu_start;
 }
 
 // A setup that does not decode ends the job: the master and this worker disagree on the protocol.
@@ -211,6 +357,12 @@ int run_worker_rank() {
       setup = receive_setup(rank);
       loaded = std::make_unique<LoadedCell>();  // the old cell's GPU memory goes first
       load_and_report(setup, cell, *loaded);
+      continue;
+    }
+    if (command->kind == CommandKind::kHold) {
+      hold(setup, command->placement, cell, *loaded);
+      loaded->report.status = WireStatus::of(loaded->status);
+      gather_bytes(MPI_COMM_WORLD, kMasterRank, encode(loaded->report));
       continue;
     }
     CellReport report;

@@ -49,6 +49,7 @@ int fail(const absl::Status& status) {
 struct Settings {
   std::string traversal, schedule, strategy;
   std::optional<bool> no_overlap;  // unset: the scene's default
+  std::string balance;             // on, off; empty: the scene's default
 };
 
 void add_settings_flags(CLI::App& app, Settings& s) {
@@ -58,6 +59,10 @@ void add_settings_flags(CLI::App& app, Settings& s) {
   app.add_flag("--no-overlap,!--overlap", s.no_overlap,
                "route rays after each round's whole cast, or (--overlap) beside it (default: "
                "the scene's)");
+  app.add_option("--balance", s.balance,
+                 "on: split each cell's rays among the workers holding it; off: each cell's "
+                 "rays on its own worker (default: the scene's)")
+      ->check(CLI::IsMember({"on", "off"}));
 }
 
 absl::StatusOr<v1::RenderSettings> to_wire(const Settings& s) {
@@ -77,6 +82,7 @@ absl::StatusOr<v1::RenderSettings> to_wire(const Settings& s) {
   out.set_schedule(*schedule);
   out.set_strategy(*strategy);
   if (s.no_overlap) out.set_no_overlap(*s.no_overlap);
+  if (!s.balance.empty()) out.set_balance(s.balance == "on");
   return out;
 }
 

@@ -61,7 +61,22 @@ std::map<std::string, std::pair<std::string, std::string>> single_worker(
   return digests;
 }
 
-// Every combination of traversal, schedule and strategy for each worker count.
+// The frames of a batch --json run (its first line says who holds which cells).
+std::vector<nlohmann::json> frames(const ProcessRun& r) {
+  std::vector<nlohmann::json> out;
+  for (nlohmann::json& line : r.lines()) {
+    if (line.contains("view")) out.push_back(std::move(line));
+  }
+  return out;
+}
+nlohmann::json placement(const ProcessRun& r) {
+  for (nlohmann::json& line : r.lines()) {
+    if (line.contains("placement")) return line;
+  }
+  ADD_FAILURE() << "no placement line in " << r.out;
+  return {};
+}
+
 // Every combination of traversal, schedule and strategy (`settings`: the flags that name them)
 // for each worker count.
 constexpr const char* kEveryCombination =
@@ -74,7 +89,7 @@ void expect_exact(const std::string& scene_and_cameras, std::initializer_list<in
     const ProcessRun r =
         cluster(workers, fmt::format("--batch {} --json {}", scene_and_cameras, settings));
     ASSERT_EQ(r.exit_code, 0) << workers << " workers: " << r.err;
-    const std::vector<nlohmann::json> lines = r.lines();
+    const std::vector<nlohmann::json> lines = frames(r);
     EXPECT_EQ(lines.size(), expected.size() * combinations) << workers << " workers";
     for (const nlohmann::json& line : lines) {
       const std::string what =
@@ -131,12 +146,77 @@ TEST(Cluster, PartsSentByTheMasterAreExactToo) {
                                        "passing,sort-last",
                                        scene));
   ASSERT_EQ(r.exit_code, 0) << r.err;
-  EXPECT_NE(r.err.find("worker 3: sending its"), std::string::npos) << r.err;
-  const std::vector<nlohmann::json> lines = r.lines();
+  EXPECT_NE(r.err.find("worker 3: sending cell 2's"), std::string::npos) << r.err;
+  // Its replicas too: with the default budget every worker holds every cell.
+  EXPECT_NE(r.err.find("worker 3: sending cell 0's"), std::string::npos) << r.err;
+  const std::vector<nlohmann::json> lines = frames(r);
   ASSERT_EQ(lines.size(), 2u);
   for (const nlohmann::json& line : lines) {
     EXPECT_EQ(line["primid_digest"], expected.at("view_20").first) << line["strategy"];
     EXPECT_EQ(line["z_digest"], expected.at("view_20").second) << line["strategy"];
+  }
+}
+
+// Balance (worker/balance.h) over a path, where the planner learns from every frame: with the
+// default budget (every worker holds every cell) and with a budget that leaves room for about
+// one replica beside each cell (a chain), on and off, both strategies; every frame equals one
+// worker's, the replicas stay within the budget, and frames with balance on are split.
+TEST(Cluster, BalancedFramesAreExactWithinTheBudget) {
+  const std::string scene =
+      fmt::format("{} --orbit --width 32 --height 32", (kScenesDir / "bunny.ply").string());
+  const auto expected = single_worker(scene);
+  ASSERT_EQ(expected.size(), 36u);
+  constexpr int kWorkers = 4;
+  const auto check = [&](const ProcessRun& r, const std::string& what) {
+    ASSERT_EQ(r.exit_code, 0) << what << ": " << r.err;
+    const std::vector<nlohmann::json> lines = frames(r);
+    EXPECT_EQ(lines.size(), 36u * 4) << what;
+    int balanced = 0;
+    for (const nlohmann::json& line : lines) {
+      const std::string frame = fmt::format("{}: {} {} balance {}", what, line["view"].dump(),
+                                            line["strategy"].dump(), line["balance"].dump());
+      EXPECT_EQ(line["primid_digest"], expected.at(line["view"]).first) << frame;
+      EXPECT_EQ(line["z_digest"], expected.at(line["view"]).second) << frame;
+      std::uint64_t in = 0, out = 0;
+      for (const nlohmann::json& rank : line["ranks"]) {
+        in += rank["rays_in"].get<std::uint64_t>();
+        out += rank["rays_hit"].get<std::uint64_t>() + rank["rays_left"].get<std::uint64_t>() +
+               rank["rays_passed"].get<std::uint64_t>();
+        EXPECT_GT(rank["cpu_ms"].get<double>(), 0.0) << frame;
+      }
+      EXPECT_EQ(in, out) << frame;
+      if (line["strategy"] == "passing") {
+        EXPECT_EQ(line["rays_started"], line["rays_ended"]) << frame;
+      }
+      if (line["balance"] == false) {
+        EXPECT_EQ(line["balanced"], false) << frame;
+      }
+      balanced += line["balanced"].get<bool>();
+    }
+    EXPECT_GT(balanced, 0) << what << ": no frame was split among the cells' holders";
+  };
+  const std::string settings = "--json --strategy passing,sort-last --balance on,off";
+  const ProcessRun full = cluster(kWorkers, fmt::format("--batch {} {}", scene, settings));
+  check(full, "the default budget");
+  const nlohmann::json everywhere = placement(full);
+  EXPECT_EQ(everywhere["replicas"], kWorkers * (kWorkers - 1)) << everywhere.dump();
+  std::uint64_t largest = 0;
+  for (const nlohmann::json& w : everywhere["placement"]) {
+    largest = std::max(largest, w["gpu_bytes"].get<std::uint64_t>());
+  }
+  // Room for 1.6 of the largest cell beside a worker's own and its frame's targets (34 bytes a
+  // pixel single-pass, gpu/upload_plan.cpp): at most one replica each.
+  const std::uint64_t targets = 32 * 32 * 34;
+  const std::uint64_t budget = targets + largest * 26 / 10;
+  const ProcessRun chain = cluster(
+      kWorkers, fmt::format("--batch {} {} --worker-memory {}", scene, settings, budget));
+  check(chain, fmt::format("a budget of {} B", budget));
+  const nlohmann::json chained = placement(chain);
+  EXPECT_GT(chained["replicas"].get<int>(), 0) << chained.dump();
+  EXPECT_LE(chained["replicas"].get<int>(), kWorkers) << chained.dump();
+  for (const nlohmann::json& w : chained["placement"]) {
+    EXPECT_LE(w["held_bytes"].get<std::uint64_t>() + targets, budget) << w.dump();
+    EXPECT_LE(w["replicas"].size(), 1u) << w.dump();
   }
 }
 
@@ -213,7 +293,7 @@ TEST(Cluster, MemoryBudgetSetsTheWorkerCount) {
                                                scene),
                            120s);
   EXPECT_EQ(fits.exit_code, 0) << fits.err;
-  EXPECT_EQ(fits.lines().size(), 1u) << fits.err;
+  EXPECT_EQ(frames(fits).size(), 1u) << fits.err;
   // A frame that no worker count can hold is refused for what it is.
   const ProcessRun huge = cluster(2, fmt::format("--batch {} --view 0 --width 8192 --height 8192 "
                                           "--worker-memory 64MiB",

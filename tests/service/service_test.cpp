@@ -54,13 +54,13 @@ class FakeCluster final : public shardcast::server::Cluster {
     summary.path = scene;
     summary.triangles = 12;
     summary.bounds = {glm::dvec3(-1.0), glm::dvec3(1.0)};
-    summary.cells = {{{glm::dvec3(-1.0), glm::dvec3(0.0, 1.0, 1.0)}, 6, 1000, "fake", 1.0},
-                     {{glm::dvec3(0.0, -1.0, -1.0), glm::dvec3(1.0)}, 6, 1000, "fake", 1.0}};
+    summary.cells = {{{glm::dvec3(-1.0), glm::dvec3(0.0, 1.0, 1.0)}, 6, 1000, "fake", 1.0, {1}, 1000},
+                     {{glm::dvec3(0.0, -1.0, -1.0), glm::dvec3(1.0)}, 6, 1000, "fake", 1.0, {}, 0}};
     return summary;
   }
   absl::StatusOr<shardcast::server::ClusterFrameStats> render(
       const Camera& camera, const shardcast::gpu::FrameSettings& settings,
-      shardcast::worker::Strategy, bool overlap, Frame& frame) override {
+      shardcast::worker::Strategy, bool overlap, bool balance, Frame& frame) override {
     {
       std::unique_lock lock(mutex_);
       ++started_;
@@ -68,6 +68,7 @@ class FakeCluster final : public shardcast::server::Cluster {
       changed_.wait(lock, [&] { return permits_ > 0; });
       --permits_;
       last_overlap_ = overlap;
+      last_balance_ = balance;
       last_settings_ = settings;
     }
     ++renders;
@@ -107,6 +108,10 @@ class FakeCluster final : public shardcast::server::Cluster {
     std::lock_guard lock(mutex_);
     return last_overlap_;
   }
+  bool last_balance() const {
+    std::lock_guard lock(mutex_);
+    return last_balance_;
+  }
   shardcast::gpu::FrameSettings last_settings() const {
     std::lock_guard lock(mutex_);
     return last_settings_;
@@ -120,6 +125,7 @@ class FakeCluster final : public shardcast::server::Cluster {
   long permits_ = std::numeric_limits<long>::max();
   int started_ = 0;
   bool last_overlap_ = true;
+  bool last_balance_ = false;
   shardcast::gpu::FrameSettings last_settings_;
 };
 
@@ -531,6 +537,39 @@ TEST_F(ServiceTest, UnsetSettingsKeepTheScenesDefaults) {
   ASSERT_TRUE(render(request, &frame).ok());
   EXPECT_TRUE(cluster_->last_overlap());
   EXPECT_EQ(cluster_->last_settings().traversal, shardcast::scene::Traversal::kDda);
+}
+
+// Balance is on where neither the server nor the request says otherwise; a request's false
+// turns it off for its frame only, and a server started with it off keeps it off.
+TEST_F(ServiceTest, BalanceIsOnUnlessSaidOtherwise) {
+  start("", v1::RenderSettings());
+  v1::RenderFrameRequest request;
+  *request.mutable_camera() = camera(1.0);
+  v1::Frame frame;
+  ASSERT_TRUE(render(request, &frame).ok());
+  EXPECT_TRUE(cluster_->last_balance());
+  request.mutable_settings()->set_balance(false);
+  ASSERT_TRUE(render(request, &frame).ok());
+  EXPECT_FALSE(cluster_->last_balance());
+  EXPECT_TRUE(frame.settings().has_balance());
+  EXPECT_FALSE(frame.settings().balance());
+  request.clear_settings();
+  ASSERT_TRUE(render(request, &frame).ok());
+  EXPECT_TRUE(cluster_->last_balance()) << "one request's balance = false outlived its frame";
+}
+
+TEST_F(ServiceTest, AServerStartedWithoutBalanceKeepsItOff) {
+  v1::RenderSettings off;
+  off.set_balance(false);
+  start("", off);
+  v1::RenderFrameRequest request;
+  *request.mutable_camera() = camera(1.0);
+  v1::Frame frame;
+  ASSERT_TRUE(render(request, &frame).ok());
+  EXPECT_FALSE(cluster_->last_balance());
+  request.mutable_settings()->set_balance(true);
+  ASSERT_TRUE(render(request, &frame).ok());
+  EXPECT_TRUE(cluster_->last_balance());
 }
 
 TEST_F(ServiceTest, ATokenIsAskedForWhenSet) {

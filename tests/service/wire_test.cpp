@@ -75,12 +75,14 @@ TEST(Wire, FlagsParseToTheWireAndEmptyIsUnspecified) {
 TEST(Wire, SettingsToTheWireSpecifyEverySetting) {
   const v1::RenderSettings s = to_proto(
       {scene::Traversal::kProximityClouds, gpu::Schedule::kMultiPass},
-      worker::Strategy::kSortLast, /*overlap=*/false);
+      worker::Strategy::kSortLast, /*overlap=*/false, /*balance=*/false);
   EXPECT_EQ(s.traversal(), v1::TRAVERSAL_PC);
   EXPECT_EQ(s.schedule(), v1::SCHEDULE_MULTI_PASS);
   EXPECT_EQ(s.strategy(), v1::STRATEGY_SORT_LAST);
   EXPECT_TRUE(s.has_no_overlap());
   EXPECT_TRUE(s.no_overlap());
+  EXPECT_TRUE(s.has_balance());
+  EXPECT_FALSE(s.balance());
 }
 
 TEST(Wire, LoopbackAddressesInEverySpelling) {

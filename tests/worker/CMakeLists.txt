@@ -6,3 +6,6 @@ target_link_libraries(messages_test PRIVATE shardcast::worker_messages)
 
 shardcast_test(cell_frame_test COST 30 cell_frame_test.cpp)
 target_link_libraries(cell_frame_test PRIVATE shardcast::worker)
+
+shardcast_test(balance_test ONE_PROCESS balance_test.cpp)
+target_link_libraries(balance_test PRIVATE shardcast::worker_messages)

@@ -8,6 +8,7 @@
 #include <gtest/gtest.h>
 
 #include <cstring>
+#include <random>
 
 #include <filesystem>
 #include <memory>
@@ -23,6 +24,7 @@
 #include "scene/overlap.h"
 #include "scene/ply.h"
 #include "scene/ray_routing.h"
+#include "worker/balance.h"
 #include "worker/cell_frame.h"
 #include "worker/composite.h"
 #include "tests/support/shared_renderer.h"
@@ -97,8 +99,16 @@ struct ClusterFrame {
   int rounds = 0;
 };
 
+// Who holds which cells and who casts which of their rays (worker/balance.h); without one,
+// every cell's rays are its own worker's.
+struct Assignment {
+  Placement placement;
+  RaySplit split;
+};
+
 ClusterFrame render_cluster(const LocalCluster& cluster, const Camera& camera,
-                            const FrameSettings& settings, Strategy strategy, bool overlap) {
+                            const FrameSettings& settings, Strategy strategy, bool overlap,
+                            const Assignment* assignment = nullptr) {
   ClusterFrame result;
   const glm::dvec3 origin = gpu::rebasing_origin(cluster.tree.root_box);
   absl::StatusOr<scene::RayRouter> router = scene::RayRouter::create(cluster.tree, origin, camera);
@@ -106,11 +116,25 @@ ClusterFrame render_cluster(const LocalCluster& cluster, const Camera& camera,
   if (!router.ok()) return result;
   for (std::uint16_t c : router->first_cells()) result.rays_started += c != scene::kNoCell;
 
+  const auto cells = static_cast<std::uint32_t>(cluster.cells.size());
+  const Placement placement =
+      assignment != nullptr ? assignment->placement : Placement::primaries(cells);
+  const RaySplit* split = assignment != nullptr ? &assignment->split : nullptr;
+  const RaySplit none;
+  const RaySplit& rule = split != nullptr ? *split : none;
+  // frames[k] casts cell cell_of[k]'s rays of worker worker_of[k]; frame_of[w][c] finds it.
   std::vector<std::unique_ptr<CellFrame>> frames;
-  for (std::uint32_t c = 0; c < cluster.cells.size(); ++c) {
-    frames.push_back(std::make_unique<CellFrame>(renderer(), cluster.cells[c].get(), c, *router,
-                                                 settings, strategy, overlap));
-    frames.back()->start();
+  std::vector<std::vector<int>> frame_of(cells, std::vector<int>(cells, -1));
+  const std::vector<std::uint16_t> first_cells = router->first_cells();
+  for (std::uint32_t w = 0; w < cells; ++w) {
+    for (std::uint32_t c : placement.cells_of(w)) {
+      if (!rule.casts(w, c)) continue;
+      frame_of[w][c] = static_cast<int>(frames.size());
+      frames.push_back(std::make_unique<CellFrame>(renderer(), cluster.cells[c].get(), c,
+                                                   *router, settings, strategy, overlap, split,
+                                                   w));
+      frames.back()->start(first_cells);
+    }
   }
   // A ray enters each convex cell at most once: more rounds than cells is a routing loop.
   const int max_rounds = static_cast<int>(cluster.cells.size()) + 1;
@@ -118,19 +142,26 @@ ClusterFrame render_cluster(const LocalCluster& cluster, const Camera& camera,
     EXPECT_LE(result.rounds, max_rounds) << "ray passing does not terminate";
     if (result.rounds > max_rounds) return result;
     std::vector<std::vector<std::vector<std::uint32_t>>> out(frames.size());
-    for (std::size_t c = 0; c < frames.size(); ++c) {
-      absl::StatusOr<std::vector<std::vector<std::uint32_t>>> passed = frames[c]->cast_round();
+    for (std::size_t k = 0; k < frames.size(); ++k) {
+      absl::StatusOr<std::vector<std::vector<std::uint32_t>>> passed = frames[k]->cast_round();
       EXPECT_TRUE(passed.ok()) << passed.status();
-      if (passed.ok()) out[c] = *std::move(passed);
+      if (passed.ok()) out[k] = *std::move(passed);
     }
     any = false;
     for (std::size_t from = 0; from < out.size(); ++from) {
-      for (std::size_t to = 0; to < out[from].size(); ++to) {
-        if (out[from][to].empty()) continue;
-        const absl::Status received =
-            frames[to]->receive(out[from][to], static_cast<std::uint32_t>(from));
-        EXPECT_TRUE(received.ok()) << received;
-        any = true;
+      for (std::uint32_t to = 0; to < out[from].size(); ++to) {
+        // Each id goes to the worker the split gives it, in increasing order per worker.
+        std::vector<std::vector<std::uint32_t>> by_worker(cells);
+        for (std::uint32_t id : out[from][to]) by_worker[rule.worker_of(to, id)].push_back(id);
+        for (std::uint32_t w = 0; w < cells; ++w) {
+          if (by_worker[w].empty()) continue;
+          const int k = frame_of[w][to];
+          EXPECT_GE(k, 0) << "worker " << w << " got rays of cell " << to << " it does not cast";
+          if (k < 0) return result;
+          const absl::Status received = frames[k]->receive(by_worker[w], frames[from]->cell());
+          EXPECT_TRUE(received.ok()) << received;
+          any = true;
+        }
       }
     }
   }
@@ -339,6 +370,174 @@ std::vector<HardCase> hard_cases() {
 // ctest names each case by its PrintTo: LocalCluster/HardCase_.IsExact/stadium_every_setting_5.
 INSTANTIATE_TEST_SUITE_P(LocalCluster, HardCase_, ::testing::ValuesIn(hard_cases()));
 
+// Balance (worker/balance.h): the frame is the same whoever casts a cell's rays. Assignments
+// the planner would not make are planted beside the planner's own, over one worker's frame.
+Placement every_worker_holds_every_cell(std::uint32_t cells) {
+  Placement placement = Placement::primaries(cells);
+  for (std::uint32_t c = 0; c < cells; ++c) {
+    for (std::uint32_t w = 0; w < cells; ++w) {
+      if (w != c) placement.holders[c].push_back(w);
+    }
+  }
+  return placement;
+}
+
+// Pieces of `piece` pixels dealt to `workers` in turn.
+CellSplit dealt(std::uint32_t pixels, std::uint32_t piece, const std::vector<std::uint32_t>& workers) {
+  CellSplit split;
+  for (std::uint32_t end = piece, k = 0; end - piece < pixels; end += piece, ++k) {
+    split.ends.push_back(std::min(end, pixels));
+    split.workers.push_back(workers[k % workers.size()]);
+  }
+  return split;
+}
+
+struct NamedAssignment {
+  std::string name;
+  Assignment assignment;
+};
+
+std::vector<NamedAssignment> planted_assignments(const LocalCluster& cluster, const Camera& camera,
+                                                 Strategy strategy) {
+  const auto cells = static_cast<std::uint32_t>(cluster.cells.size());
+  const std::uint32_t pixels = camera.width * camera.height;
+  std::vector<NamedAssignment> out;
+  {  // Cell 0's rays three ways, in small pieces dealt in turn.
+    Assignment a{Placement::primaries(cells), {}};
+    a.placement.holders[0] = {0, 1, 2};
+    a.split.cells.resize(cells);
+    a.split.cells[0] = dealt(pixels, 37, {2, 0, 1});
+    out.push_back({"cell 0 split three ways", a});
+  }
+  {  // Every ray of cells 0 and 1 on a replica, none on their own workers.
+    Assignment a{Placement::primaries(cells), {}};
+    a.placement.holders[0] = {0, cells - 1};
+    a.placement.holders[1] = {1, 2};
+    a.split.cells.resize(cells);
+    a.split.cells[0] = {{pixels}, {cells - 1}};
+    a.split.cells[1] = {{pixels}, {2}};
+    out.push_back({"cells 0 and 1 all on their replicas", a});
+  }
+  {  // Every cell everywhere, at random.
+    Assignment a{every_worker_holds_every_cell(cells), {}};
+    std::mt19937 rng(cells * 7919 + pixels);
+    a.split.cells.resize(cells);
+    for (CellSplit& split : a.split.cells) {
+      for (std::uint32_t end = 0; end < pixels;) {
+        end = std::min(pixels, end + 1 + static_cast<std::uint32_t>(rng() % 300));
+        split.ends.push_back(end);
+        split.workers.push_back(static_cast<std::uint32_t>(rng() % cells));
+      }
+    }
+    out.push_back({"every cell everywhere at random", a});
+  }
+  absl::StatusOr<scene::RayRouter> router = scene::RayRouter::create(
+      cluster.tree, gpu::rebasing_origin(cluster.tree.root_box), camera);
+  EXPECT_TRUE(router.ok()) << router.status();
+  if (!router.ok()) return out;
+  {  // The planner's, by the ray counts alone and with a cost model where cell 0 is dear.
+    BalancePlanner planner(cells);
+    const Placement full = every_worker_holds_every_cell(cells);
+    out.push_back({"the planner's without history", {full, planner.plan(*router, full, strategy)}});
+    std::vector<CellWork> work;
+    for (std::uint32_t c = 0; c < cells; ++c) work.push_back({c, 1000, 300, c == 0 ? 90.0 : 3.0});
+    planner.record(work, {});
+    out.push_back({"the planner's with history", {full, planner.plan(*router, full, strategy)}});
+    // A chain: cell c on workers c and c + 1.
+    const Placement chain = plan_replicas(std::vector<std::uint64_t>(cells, 10),
+                                          std::vector<std::uint64_t>(cells, 10));
+    out.push_back({"the planner's over a chain", {chain, planner.plan(*router, chain, strategy)}});
+  }
+  return out;
+}
+
+void expect_assignments_exact(const Case& c, std::uint32_t workers,
+                              const std::vector<FrameSettings>& settings_list) {
+  gpu::SceneUploadOptions whole_options;
+  absl::StatusOr<std::unique_ptr<GpuScene>> whole = renderer().upload(c.mesh, whole_options);
+  ASSERT_TRUE(whole.ok()) << whole.status();
+  const LocalCluster cluster = make_cluster(c.mesh, workers);
+  ASSERT_EQ(cluster.cells.size(), workers);
+  for (const FrameSettings& settings : settings_list) {
+    for (std::size_t v = 0; v < c.cameras.size(); ++v) {
+      const Frame expected = render_whole(**whole, c.cameras[v], settings);
+      for (const Split& split : kEverySplit) {
+        for (const NamedAssignment& a :
+             planted_assignments(cluster, c.cameras[v], split.strategy)) {
+          const ClusterFrame got = render_cluster(cluster, c.cameras[v], settings, split.strategy,
+                                                  split.overlap, &a.assignment);
+          const std::string what = fmt::format(
+              "{} camera {} with {} workers, {}, {} {} {}{}", c.name, v, workers, a.name,
+              scene::to_string(settings.traversal), gpu::to_string(settings.schedule),
+              to_string(split.strategy), split.overlap ? "" : " without overlap");
+          ASSERT_EQ(got.frame.pixel_count(), expected.pixel_count()) << what;
+          EXPECT_EQ(differing(got.frame.primid, expected.primid), 0u) << what;
+          EXPECT_EQ(differing_bits(got.frame.z, expected.z), 0u) << what;
+          EXPECT_EQ(got.rays_in, got.rays_out) << what;
+          if (split.strategy == Strategy::kRayPassing) {
+            EXPECT_EQ(got.rays_ended, got.rays_started) << what;
+          }
+        }
+      }
+    }
+  }
+}
+
+TEST(LocalCluster, BalancedAssignmentsAreExact) {
+  const Mesh bunny = load("bunny.ply");
+  const Case c{"bunny", bunny, orbit(bunny, 64, {0, 20})};
+  for (std::uint32_t workers : {3u, 5u}) {
+    expect_assignments_exact(c, workers, kEveryTraversalSinglePass);
+  }
+  expect_assignments_exact(c, 4, kMultiPass);
+}
+
+// The hard scenes with their own cameras, at 4 workers, with the default and the fastest
+// traversals (the stadium, whose crowded cell makes every frame dear, with the default only and
+// two of its cameras: one beside the bunny, the telephoto): a test per scene, so that ctest
+// spreads them.
+struct BalancedHardCase {
+  const char* name;
+  const char* ply;
+  const char* cams;
+  std::vector<FrameSettings> settings;
+  std::vector<std::size_t> views = {};  // of the cameras file's; empty: every one
+};
+void PrintTo(const BalancedHardCase& h, std::ostream* out) { *out << h.name; }
+
+class BalancedHardCase_ : public ::testing::TestWithParam<BalancedHardCase> {};
+
+TEST_P(BalancedHardCase_, IsExact) {
+  const BalancedHardCase& h = GetParam();
+  const Mesh mesh = load(h.ply);
+  std::vector<Camera> cameras = cameras_file(h.cams, 48);
+  if (!h.views.empty()) {
+    std::vector<Camera> chosen;
+    for (std::size_t v : h.views) {
+      ASSERT_LT(v, cameras.size());
+      chosen.push_back(cameras[v]);
+    }
+    cameras = chosen;
+  }
+  const Case c{h.ply, mesh, cameras};
+  expect_assignments_exact(c, 4, h.settings);
+}
+
+const std::vector<FrameSettings> kDefaultAndFastest = {
+    {Traversal::kDda, Schedule::kSinglePass},
+    {Traversal::kExtendedAnisotropicChessboard, Schedule::kSinglePass}};
+
+INSTANTIATE_TEST_SUITE_P(
+    LocalCluster, BalancedHardCase_,
+    ::testing::Values(
+        BalancedHardCase{"cube", "hard/cube.ply", "hard/cube.cams", kDefaultAndFastest},
+        BalancedHardCase{"grid_flat", "hard/grid_flat.ply", "hard/grid_flat.cams",
+                         kDefaultAndFastest},
+        BalancedHardCase{"stadium", "hard/stadium.ply", "hard/stadium.cams",
+                         {{Traversal::kDda, Schedule::kSinglePass}},
+                         {0, 4}}),
+    [](const auto& param) { return std::string(param.param.name); });
+
 // A camera whose eye is inside a cell, and one looking along the first split plane.
 TEST(LocalCluster, EyeInsideACellAndRaysAlongASplitPlane) {
   const Mesh bunny = load("bunny.ply");
@@ -368,7 +567,7 @@ TEST(Composite, APixelFromTwoCellsIsAnError) {
   Frame frame;
   const absl::Status status = composite(Strategy::kRayPassing, cells, 2, 2, frame);
   EXPECT_EQ(status.code(), absl::StatusCode::kInternal);
-  EXPECT_NE(std::string(status.message()).find("pixel (1, 1) came from cells 0 and 1"),
+  EXPECT_NE(std::string(status.message()).find("pixel (1, 1) came from parts 0 and 1"),
             std::string::npos)
       << status;
 }

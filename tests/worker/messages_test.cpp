@@ -52,7 +52,13 @@ Command sample_command() {
   c.settings = {scene::Traversal::kProximityClouds, gpu::Schedule::kMultiPass};
   c.strategy = Strategy::kSortLast;
   c.overlap = false;
+  c.split.cells = {{{1000, 307200}, {1, 0}}, {}};
+  c.placement.holders = {{0, 1}, {1}};
   return c;
+}
+
+std::vector<RayBatch> sample_batches() {
+  return {{1, 0, {1, 5, 6, 4000}}, {0, 1, {7}}};
 }
 
 CellReport sample_cell_report() {
@@ -65,8 +71,10 @@ CellReport sample_cell_report() {
   r.frame.rounds = 3;
   r.idle_ms = 4.0;
   r.busy_ms = 20.0;
+  r.cpu_ms = 31.5;
   r.bytes_sent = 77;
   r.messages_sent = 2;
+  r.work = {{0, 600, 200, 10.5}, {1, 400, 200, 21.0}};
   return r;
 }
 
@@ -169,6 +177,11 @@ TEST(Messages, EveryOtherMessageRoundTrips) {
   EXPECT_EQ(command->settings, c.settings);
   EXPECT_EQ(command->strategy, Strategy::kSortLast);
   EXPECT_FALSE(command->overlap);
+  ASSERT_EQ(command->split.cells.size(), 2u);
+  EXPECT_EQ(command->split.cells[0].ends, c.split.cells[0].ends);
+  EXPECT_EQ(command->split.cells[0].workers, c.split.cells[0].workers);
+  EXPECT_TRUE(command->split.cells[1].ends.empty());
+  EXPECT_EQ(command->placement.holders, c.placement.holders);
 
   WorkerReport w;
   w.status = WireStatus::of(absl::NotFoundError("no such file"));
@@ -176,12 +189,16 @@ TEST(Messages, EveryOtherMessageRoundTrips) {
   w.gpu_bytes = 1 << 20;
   w.device = "llvmpipe (LLVM 15.0.6, 256 bits)";
   w.load_ms = 240.5;
+  w.replicas = {{1, 1800, 1 << 19}};
   absl::StatusOr<WorkerReport> worker = decode_worker_report(encode(w));
   ASSERT_TRUE(worker.ok()) << worker.status();
   EXPECT_EQ(worker->status.status(), absl::NotFoundError("no such file"));
   EXPECT_EQ(worker->triangles, 3674u);
   EXPECT_EQ(worker->device, w.device);
   EXPECT_EQ(worker->load_ms, 240.5);
+  ASSERT_EQ(worker->replicas.size(), 1u);
+  EXPECT_EQ(worker->replicas[0].cell, 1u);
+  EXPECT_EQ(worker->held_bytes(), (1u << 20) + (1u << 19));
 
   absl::StatusOr<CellReport> cell = decode_cell_report(encode(sample_cell_report()));
   ASSERT_TRUE(cell.ok()) << cell.status();
@@ -189,6 +206,10 @@ TEST(Messages, EveryOtherMessageRoundTrips) {
   EXPECT_EQ(cell->frame.rays_passed, 400u);
   EXPECT_EQ(cell->frame.rounds, 3);
   EXPECT_EQ(cell->bytes_sent, 77u);
+  EXPECT_EQ(cell->cpu_ms, 31.5);
+  ASSERT_EQ(cell->work.size(), 2u);
+  EXPECT_EQ(cell->work[1].cell, 1u);
+  EXPECT_EQ(cell->work[1].cpu_ms, 21.0);
 
   const FinishedPixels p = sample_pixels();
   absl::StatusOr<FinishedPixels> pixels = decode_finished(encode(p));
@@ -198,10 +219,14 @@ TEST(Messages, EveryOtherMessageRoundTrips) {
   EXPECT_EQ(pixels->rgb, p.rgb);
   EXPECT_EQ(pixels->t, p.t);
 
-  const std::vector<std::uint32_t> ids = {1, 5, 6, 4000};
-  absl::StatusOr<std::vector<std::uint32_t>> batch = decode_batch(encode_batch(9, ids), 9, 4096);
-  ASSERT_TRUE(batch.ok()) << batch.status();
-  EXPECT_EQ(*batch, ids);
+  const std::vector<RayBatch> sent = sample_batches();
+  absl::StatusOr<std::vector<RayBatch>> batches = decode_batches(encode_batches(9, sent), 9, 4096, 2);
+  ASSERT_TRUE(batches.ok()) << batches.status();
+  ASSERT_EQ(batches->size(), 2u);
+  EXPECT_EQ((*batches)[0].to_cell, 1u);
+  EXPECT_EQ((*batches)[0].from_cell, 0u);
+  EXPECT_EQ((*batches)[0].ids, sent[0].ids);
+  EXPECT_EQ((*batches)[1].ids, sent[1].ids);
 }
 
 TEST(Messages, TruncatedOrLongerMessagesAreDataLoss) {
@@ -212,7 +237,11 @@ TEST(Messages, TruncatedOrLongerMessagesAreDataLoss) {
   expect_truncations_refused(encode(sample_pixels()), decode_finished, "finished pixels");
   WorkerReport w;
   w.device = "llvmpipe";
+  w.replicas = {{1, 2, 3}};
   expect_truncations_refused(encode(w), decode_worker_report, "worker report");
+  expect_truncations_refused(
+      encode_batches(9, sample_batches()),
+      [](std::span<const std::byte> b) { return decode_batches(b, 9, 4096, 2); }, "ray batches");
 }
 
 TEST(Messages, CorruptMessagesAreDataLossNeverACrash) {
@@ -221,6 +250,19 @@ TEST(Messages, CorruptMessagesAreDataLossNeverACrash) {
   expect_corruptions_survived(encode(sample_command()), decode_command);
   expect_corruptions_survived(encode(sample_cell_report()), decode_cell_report);
   expect_corruptions_survived(encode(sample_pixels()), decode_finished);
+  // Spoilt batches may also name another frame (INTERNAL) or a pixel beyond the frame
+  // (INVALID_ARGUMENT); nothing else, and never a crash.
+  std::mt19937 rng(11);
+  const std::vector<std::byte> batches = encode_batches(9, sample_batches());
+  for (int trial = 0; trial < 2000; ++trial) {
+    std::vector<std::byte> spoilt = batches;
+    spoilt[rng() % spoilt.size()] = static_cast<std::byte>(rng() & 0xff);
+    const absl::StatusCode code = decode_batches(spoilt, 9, 4096, 2).status().code();
+    EXPECT_TRUE(code == absl::StatusCode::kOk || code == absl::StatusCode::kDataLoss ||
+                code == absl::StatusCode::kInternal ||
+                code == absl::StatusCode::kInvalidArgument)
+        << code;
+  }
 }
 
 TEST(Messages, ACountBeyondTheBytesAllocatesNothing) {
@@ -260,9 +302,13 @@ TEST(Messages, InconsistentFieldsAreDataLoss) {
 }
 
 TEST(Messages, BoolsAndEnumsOutsideTheirValuesAreDataLoss) {
-  // The command's last byte is its overlap flag; a 2 there is no bool.
-  std::vector<std::byte> bytes = encode(sample_command());
-  bytes.back() = std::byte{2};
+  // Without a split or a placement, the command's overlap flag is followed by their two
+  // counts; a 2 there is no bool.
+  Command plain = sample_command();
+  plain.split = {};
+  plain.placement = {};
+  std::vector<std::byte> bytes = encode(plain);
+  bytes[bytes.size() - 1 - 2 * sizeof(std::uint64_t)] = std::byte{2};
   EXPECT_EQ(decode_command(bytes).status().code(), absl::StatusCode::kDataLoss);
   // Its first four bytes are the kind.
   bytes = encode(sample_command());
@@ -277,14 +323,36 @@ TEST(Messages, BoolsAndEnumsOutsideTheirValuesAreDataLoss) {
   EXPECT_EQ(decode_command(encode(command)).status().code(), absl::StatusCode::kDataLoss);
 }
 
-TEST(Messages, ABatchOfAnotherFrameOrSizeIsRefused) {
-  const std::vector<std::uint32_t> ids = {1, 2, 3};
-  EXPECT_EQ(decode_batch(encode_batch(8, ids), 9, 4096).status().code(),
+TEST(Messages, BatchesOfAnotherFrameSizeOrCellCountAreRefused) {
+  const std::vector<RayBatch> batches = {{1, 0, {1, 2, 3}}};
+  EXPECT_EQ(decode_batches(encode_batches(8, batches), 9, 4096, 2).status().code(),
             absl::StatusCode::kInternal);
-  EXPECT_EQ(decode_batch(encode_batch(9, ids), 9, 3).status().code(),
+  EXPECT_EQ(decode_batches(encode_batches(9, batches), 9, 3, 2).status().code(),
             absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(decode_batches(encode_batches(9, batches), 9, 4096, 1).status().code(),
+            absl::StatusCode::kDataLoss);
   const std::vector<std::byte> frame_only(4);
-  EXPECT_EQ(decode_batch(frame_only, 9, 4096).status().code(), absl::StatusCode::kDataLoss);
+  EXPECT_EQ(decode_batches(frame_only, 9, 4096, 2).status().code(), absl::StatusCode::kDataLoss);
+}
+
+// A split or placement that names a worker the cluster does not have, pieces out of order, or
+// a cell whose first holder is not its own worker, is no message.
+TEST(Messages, InconsistentSplitsAndPlacementsAreDataLoss) {
+  Command c = sample_command();
+  c.split.cells[0].workers = {2, 0};
+  EXPECT_EQ(decode_command(encode(c)).status().code(), absl::StatusCode::kDataLoss);
+  c = sample_command();
+  c.split.cells[0].ends = {307200, 1000};
+  EXPECT_EQ(decode_command(encode(c)).status().code(), absl::StatusCode::kDataLoss);
+  c = sample_command();
+  c.split.cells[0].workers = {1};
+  EXPECT_EQ(decode_command(encode(c)).status().code(), absl::StatusCode::kDataLoss);
+  c = sample_command();
+  c.placement.holders[1] = {0, 1};
+  EXPECT_EQ(decode_command(encode(c)).status().code(), absl::StatusCode::kDataLoss);
+  c = sample_command();
+  c.placement.holders[0] = {0, 5};
+  EXPECT_EQ(decode_command(encode(c)).status().code(), absl::StatusCode::kDataLoss);
 }
 
 TEST(Messages, StrategyNamesRoundTrip) {

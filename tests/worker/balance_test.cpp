@@ -1,0 +1,269 @@
+// The balance's planning (worker/balance.h) on the CPU: where replicas go within the room the
+// budget leaves, how a split names each ray's holder, that the shares even the workers' loads
+// as far as the placement allows, and that the planner's split gives every holder its share of
+// a cell's rays. That the frames stay exact under any split is tests/worker/cell_frame_test's.
+
+#include "worker/balance.h"
+
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <numeric>
+
+#include "gpu/upload_plan.h"
+#include "scene/bsp.h"
+#include "scene/camera.h"
+#include "scene/generators.h"
+#include "worker/messages.h"
+
+namespace shardcast::worker {
+namespace {
+
+TEST(Replicas, ChainedWhereOneCellFits) {
+  const std::vector<std::uint64_t> bytes(4, 10);
+  const Placement placement = plan_replicas(bytes, std::vector<std::uint64_t>(4, 15));
+  // Cell c on its worker and on the next one.
+  for (std::uint32_t c = 0; c < 4; ++c) {
+    EXPECT_EQ(placement.holders[c], (std::vector<std::uint32_t>{c, (c + 1) % 4})) << c;
+  }
+  EXPECT_EQ(placement.replica_count(), 4u);
+  EXPECT_EQ(placement.cells_of(2), (std::vector<std::uint32_t>{2, 1}));
+}
+
+TEST(Replicas, NoneWhereNothingFitsEveryCellWithoutABudget) {
+  const std::vector<std::uint64_t> bytes(5, 10);
+  EXPECT_EQ(plan_replicas(bytes, std::vector<std::uint64_t>(5, 9)).replica_count(), 0u);
+  const Placement full = plan_replicas(
+      bytes, std::vector<std::uint64_t>(5, std::numeric_limits<std::uint64_t>::max()));
+  EXPECT_EQ(full.replica_count(), 20u);
+  for (std::uint32_t w = 0; w < 5; ++w) EXPECT_EQ(full.cells_of(w).size(), 5u);
+}
+
+// The replicas a worker takes never exceed its room, and one that does not fit is skipped for
+// a smaller one further along the chain.
+TEST(Replicas, NeverOverTheRoom) {
+  const std::vector<std::uint64_t> bytes = {30, 5, 40, 8, 12, 25};
+  const std::vector<std::uint64_t> room = {20, 50, 7, 33, 0, 64};
+  const Placement placement = plan_replicas(bytes, room);
+  for (std::uint32_t w = 0; w < bytes.size(); ++w) {
+    std::uint64_t used = 0;
+    const std::vector<std::uint32_t> cells = placement.cells_of(w);
+    ASSERT_EQ(cells.front(), w);
+    for (std::size_t k = 1; k < cells.size(); ++k) used += bytes[cells[k]];
+    EXPECT_LE(used, room[w]) << "worker " << w;
+  }
+  // Worker 0's room of 20 does not take cell 5 (25) but does take cell 4 (12) and cell 3 (8).
+  EXPECT_EQ(placement.cells_of(0), (std::vector<std::uint32_t>{0, 3, 4}));
+  EXPECT_EQ(placement.cells_of(4), (std::vector<std::uint32_t>{4}));
+}
+
+TEST(RaySplit, PiecesNameTheirWorkersAndNoPiecesThePrimary) {
+  RaySplit split;
+  EXPECT_EQ(split.worker_of(3, 17), 3u);
+  EXPECT_TRUE(split.casts(3, 3));
+  EXPECT_FALSE(split.casts(2, 3));
+  split.cells.resize(2);
+  split.cells[0] = {{10, 20, 100}, {1, 0, 1}};
+  EXPECT_EQ(split.worker_of(0, 0), 1u);
+  EXPECT_EQ(split.worker_of(0, 9), 1u);
+  EXPECT_EQ(split.worker_of(0, 10), 0u);
+  EXPECT_EQ(split.worker_of(0, 19), 0u);
+  EXPECT_EQ(split.worker_of(0, 20), 1u);
+  EXPECT_EQ(split.worker_of(0, 99), 1u);
+  EXPECT_EQ(split.worker_of(1, 50), 1u);  // no pieces: its primary
+  EXPECT_TRUE(split.casts(1, 0));
+  EXPECT_TRUE(split.casts(0, 0));
+  EXPECT_FALSE(split.casts(0, 1));
+}
+
+double max_load(const Placement& placement, const std::vector<std::vector<double>>& shares,
+                std::uint32_t workers) {
+  std::vector<double> load(workers, 0.0);
+  for (std::uint32_t c = 0; c < placement.cell_count(); ++c) {
+    for (std::size_t k = 0; k < shares[c].size(); ++k) load[placement.holders[c][k]] += shares[c][k];
+  }
+  return *std::max_element(load.begin(), load.end());
+}
+
+TEST(Shares, EvenWhereEveryWorkerHoldsEveryCell) {
+  const Placement full = plan_replicas(std::vector<std::uint64_t>(4, 1),
+                                       std::vector<std::uint64_t>(4, 100));
+  const std::vector<double> loads = {10.0, 1.0, 0.5, 2.5};
+  const auto shares = balanced_shares(full, loads, 4);
+  EXPECT_NEAR(max_load(full, shares, 4), 14.0 / 4, 1e-6);
+  for (std::uint32_t c = 0; c < 4; ++c) {
+    EXPECT_NEAR(std::accumulate(shares[c].begin(), shares[c].end(), 0.0), loads[c], 1e-9);
+  }
+}
+
+// Work moves only where it evens the loads, so even cells stay whole on their own workers
+// (every holder of a cell casts it with casts of its own).
+TEST(Shares, EvenCellsStayOnTheirOwnWorkers) {
+  const Placement full = plan_replicas(std::vector<std::uint64_t>(4, 1),
+                                       std::vector<std::uint64_t>(4, 100));
+  const auto shares = balanced_shares(full, std::vector<double>{3.0, 3.0, 3.0, 3.0}, 4);
+  for (std::uint32_t c = 0; c < 4; ++c) {
+    EXPECT_DOUBLE_EQ(shares[c][0], 3.0) << c;
+    for (std::size_t k = 1; k < shares[c].size(); ++k) EXPECT_DOUBLE_EQ(shares[c][k], 0.0);
+  }
+  // A worker's own load beside its cells (what the planner learns it takes) moves work away:
+  // worker 0 (4 of its own) gives its cell to the others, to within the sliver a new piece
+  // must be worth (3 % of the mean).
+  const auto based = balanced_shares(full, std::vector<double>{3.0, 3.0, 3.0, 3.0}, 4,
+                                     std::vector<double>{4.0, 0.0, 0.0, 0.0});
+  EXPECT_NEAR(max_load(full, based, 4), 16.0 / 4, 0.03 * 4 + 1e-9);
+  EXPECT_LT(based[0][0], 1.0);
+}
+
+// A hot cell held by two workers of a chain: the best is half of it on each, and the others
+// take the cold cells.
+TEST(Shares, AsEvenAsAChainAllows) {
+  const Placement chain = plan_replicas(std::vector<std::uint64_t>(4, 10),
+                                        std::vector<std::uint64_t>(4, 10));
+  const std::vector<double> loads = {10.0, 1.0, 1.0, 1.0};
+  EXPECT_NEAR(max_load(chain, balanced_shares(chain, loads, 4), 4), 5.0, 0.05);
+  // Without replicas the hot cell's worker has all of it.
+  const Placement alone = Placement::primaries(4);
+  EXPECT_DOUBLE_EQ(max_load(alone, balanced_shares(alone, loads, 4), 4), 10.0);
+}
+
+struct Scene {
+  scene::Mesh mesh = scene::make_lattice(6);
+  scene::BspTree tree;
+  glm::dvec3 origin{0.0};
+};
+
+Scene lattice(std::uint32_t cells) {
+  Scene s;
+  absl::StatusOr<scene::BspTree> tree =
+      scene::build_bsp(scene::representative_points(s.mesh), s.mesh.bounds(), cells);
+  EXPECT_TRUE(tree.ok()) << tree.status();
+  if (tree.ok()) s.tree = *std::move(tree);
+  s.origin = gpu::rebasing_origin(s.tree.root_box);
+  return s;
+}
+
+// Each worker's first-round rays over every cell, by the split.
+std::vector<double> first_round_rays(const scene::RayRouter& router, const RaySplit& split,
+                                     std::uint32_t workers) {
+  std::vector<double> rays(workers, 0.0);
+  const std::vector<std::uint16_t> first = router.first_cells();
+  for (std::uint32_t i = 0; i < first.size(); ++i) {
+    if (first[i] != scene::kNoCell) rays[split.worker_of(first[i], i)] += 1.0;
+  }
+  return rays;
+}
+
+// Without history the planner splits by ray counts: with every cell everywhere, the workers'
+// first-round rays are within a few percent of each other, where without replicas they follow
+// the cells' screen areas.
+TEST(Planner, ByTheCountsAloneTheWorkersGetEvenShares) {
+  const Scene s = lattice(4);
+  const scene::Camera camera = scene::orbit_camera(s.tree.root_box, 5, 256, 256);
+  absl::StatusOr<scene::RayRouter> router = scene::RayRouter::create(s.tree, s.origin, camera);
+  ASSERT_TRUE(router.ok()) << router.status();
+  BalancePlanner planner(4);
+  // Sort-last predicts the crossing rays exactly; a holder's share of them is checked here on
+  // the first cells' rays, which ray passing's prediction counts first.
+  const Placement full = plan_replicas(std::vector<std::uint64_t>(4, 1),
+                                       std::vector<std::uint64_t>(4, 100));
+  const RaySplit split = planner.plan(*router, full, Strategy::kRayPassing);
+  ASSERT_EQ(split.cells.size(), 4u);
+  std::size_t split_cells = 0;
+  for (const CellSplit& cell : split.cells) {
+    if (cell.ends.empty()) continue;  // on its own worker
+    ++split_cells;
+    EXPECT_TRUE(std::is_sorted(cell.ends.begin(), cell.ends.end()));
+    EXPECT_EQ(cell.ends.back(), 256u * 256u);
+  }
+  EXPECT_GT(split_cells, 0u) << "this view's cells are uneven: some must be split";
+  const std::vector<double> rays = first_round_rays(*router, split, 4);
+  const double mean = std::accumulate(rays.begin(), rays.end(), 0.0) / 4;
+  // The prediction also counts the rays passed on (every cell a ray crosses); the first-round
+  // rays alone are even to within the sample's grain.
+  EXPECT_LT(*std::max_element(rays.begin(), rays.end()) / mean, 1.5);
+  // Without replicas the split is empty: every cell's own worker.
+  EXPECT_TRUE(planner.plan(*router, Placement::primaries(4), Strategy::kRayPassing).cells.empty());
+}
+
+// Sort-last's prediction is exact in count (every ray crossing a cell is cast there), so the
+// split evens the crossing rays per worker closely.
+TEST(Planner, SortLastSharesTheCrossingRaysEvenly) {
+  const Scene s = lattice(4);
+  const scene::Camera camera = scene::orbit_camera(s.tree.root_box, 11, 256, 256);
+  absl::StatusOr<scene::RayRouter> router = scene::RayRouter::create(s.tree, s.origin, camera);
+  ASSERT_TRUE(router.ok()) << router.status();
+  const Placement full = plan_replicas(std::vector<std::uint64_t>(4, 1),
+                                       std::vector<std::uint64_t>(4, 100));
+  const RaySplit split = BalancePlanner(4).plan(*router, full, Strategy::kSortLast);
+  std::vector<double> rays(4, 0.0), alone(4, 0.0);
+  for (std::uint32_t y = 0; y < 256; ++y) {
+    for (std::uint32_t x = 0; x < 256; ++x) {
+      for (std::uint32_t c = 0; c < 4; ++c) {
+        if (!router->crosses_cell(x, y, c)) continue;
+        rays[split.worker_of(c, y * 256 + x)] += 1.0;
+        alone[c] += 1.0;
+      }
+    }
+  }
+  const auto imbalance = [](const std::vector<double>& v) {
+    return *std::max_element(v.begin(), v.end()) /
+           (std::accumulate(v.begin(), v.end(), 0.0) / static_cast<double>(v.size()));
+  };
+  EXPECT_LT(imbalance(rays), 1.03);
+  EXPECT_GT(imbalance(alone), imbalance(rays));
+}
+
+// The model learns a cell's cost per ray and pass-on fraction, damped; a cell no ray reached
+// on the first frame takes the measured cells' mean, so the costs share a unit.
+TEST(Planner, LearnsCostsDamped) {
+  BalancePlanner planner(3);
+  EXPECT_FALSE(planner.has_history());
+  planner.record(std::vector<CellWork>{{0, 100, 50, 10.0}, {1, 200, 0, 10.0}}, {});
+  EXPECT_TRUE(planner.has_history());
+  EXPECT_DOUBLE_EQ(planner.cost_per_ray(0), 0.1);
+  EXPECT_DOUBLE_EQ(planner.pass_on(0), 0.5);
+  EXPECT_DOUBLE_EQ(planner.cost_per_ray(1), 0.05);
+  EXPECT_DOUBLE_EQ(planner.cost_per_ray(2), 0.075);
+  // Two holders' work for cell 0 adds up; the new figure is averaged with the old.
+  planner.record(std::vector<CellWork>{{0, 100, 0, 15.0}, {0, 100, 0, 15.0}}, {});
+  EXPECT_DOUBLE_EQ(planner.cost_per_ray(0), (1.0 - BalancePlanner::kDamping) * 0.1 +
+                                                BalancePlanner::kDamping * 0.15);
+  EXPECT_DOUBLE_EQ(planner.pass_on(0), (1.0 - BalancePlanner::kDamping) * 0.5);
+  EXPECT_DOUBLE_EQ(planner.cost_per_ray(1), 0.05);  // not reached: kept
+  planner.forget();
+  EXPECT_FALSE(planner.has_history());
+  EXPECT_DOUBLE_EQ(planner.cost_per_ray(0), 1.0);
+}
+
+// A dear cell gets a larger share of the workers' pieces: with cell 0 costing ten times the
+// others per ray, the workers' predicted loads stay even while their ray counts do not.
+TEST(Planner, ADearCellIsSpreadByCostNotCount) {
+  const Scene s = lattice(2);
+  const scene::Camera camera = scene::orbit_camera(s.tree.root_box, 5, 128, 128);
+  absl::StatusOr<scene::RayRouter> router = scene::RayRouter::create(s.tree, s.origin, camera);
+  ASSERT_TRUE(router.ok()) << router.status();
+  // Worker 1 holds both cells, worker 0 only its own: worker 0 should get most of cell 0
+  // (dear) and worker 1 all of cell 1 and a little of cell 0.
+  Placement placement = Placement::primaries(2);
+  placement.holders[0] = {0, 1};
+  BalancePlanner planner(2);
+  planner.record(std::vector<CellWork>{{0, 1000, 0, 100.0}, {1, 1000, 0, 10.0}}, {});
+  const RaySplit split = planner.plan(*router, placement, Strategy::kSortLast);
+  ASSERT_EQ(split.cells.size(), 2u);
+  EXPECT_TRUE(split.cells[1].ends.empty());  // one holder: its primary
+  std::vector<double> cost(2, 0.0);
+  for (std::uint32_t y = 0; y < 128; ++y) {
+    for (std::uint32_t x = 0; x < 128; ++x) {
+      for (std::uint32_t c = 0; c < 2; ++c) {
+        if (router->crosses_cell(x, y, c)) {
+          cost[split.worker_of(c, y * 128 + x)] += planner.cost_per_ray(c);
+        }
+      }
+    }
+  }
+  EXPECT_LT(std::max(cost[0], cost[1]) / ((cost[0] + cost[1]) / 2), 1.05);
+}
+
+}  // namespace
+}  // namespace shardcast::worker

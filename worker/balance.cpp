@@ -1,0 +1,361 @@
+#include "worker/balance.h"
+
+#include <algorithm>
+#include <cmath>
+#include <numeric>
+
+#include "worker/messages.h"
+
+namespace shardcast::worker {
+
+Placement Placement::primaries(std::uint32_t cells) {
+  Placement placement;
+  placement.holders.resize(cells);
+  for (std::uint32_t c = 0; c < cells; ++c) placement.holders[c] = {c};
+  return placement;
+}
+
+std::vector<std::uint32_t> Placement::cells_of(std::uint32_t worker) const {
+  std::vector<std::uint32_t> cells;
+  if (worker < holders.size()) cells.push_back(worker);
+  for (std::uint32_t c = 0; c < holders.size(); ++c) {
+    if (c != worker && holds(worker, c)) cells.push_back(c);
+  }
+  return cells;
+}
+
+bool Placement::holds(std::uint32_t worker, std::uint32_t cell) const {
+  if (cell >= holders.size()) return false;
+  const std::vector<std::uint32_t>& h = holders[cell];
+  return std::find(h.begin(), h.end(), worker) != h.end();
+}
+
+std::size_t Placement::replica_count() const {
+  std::size_t count = 0;
+  for (const auto& h : holders) count += h.empty() ? 0 : h.size() - 1;
+  return count;
+}
+
+Placement plan_replicas(std::span<const std::uint64_t> cell_bytes,
+                        std::span<const std::uint64_t> room) {
+  const auto n = static_cast<std::uint32_t>(cell_bytes.size());
+  Placement placement = Placement::primaries(n);
+  std::vector<std::uint64_t> left(room.begin(), room.end());
+  left.resize(n, 0);
+  for (std::uint32_t distance = 1; distance < n; ++distance) {
+    for (std::uint32_t w = 0; w < n; ++w) {
+      const std::uint32_t cell = (w + n - distance) % n;
+      if (cell_bytes[cell] > left[w]) continue;
+      left[w] -= cell_bytes[cell];
+      placement.holders[cell].push_back(w);
+    }
+  }
+  for (auto& h : placement.holders) std::sort(h.begin() + 1, h.end());
+  return placement;
+}
+
+std::uint32_t RaySplit::worker_of(std::uint32_t cell, std::uint32_t pixel) const {
+  if (cell >= cells.size() || cells[cell].ends.empty()) return cell;
+  const CellSplit& split = cells[cell];
+  const auto k = static_cast<std::size_t>(
+      std::upper_bound(split.ends.begin(), split.ends.end(), pixel) - split.ends.begin());
+  return split.workers[std::min(k, split.workers.size() - 1)];
+}
+
+bool RaySplit::casts(std::uint32_t worker, std::uint32_t cell) const {
+  if (cell >= cells.size() || cells[cell].ends.empty()) return worker == cell;
+  const std::vector<std::uint32_t>& w = cells[cell].workers;
+  return std::find(w.begin(), w.end(), worker) != w.end();
+}
+
+std::vector<std::vector<double>> balanced_shares(const Placement& placement,
+                                                 std::span<const double> loads,
+                                                 std::uint32_t workers,
+                                                 std::span<const double> base) {
+  const std::uint32_t cells = placement.cell_count();
+  // Every cell starts on its own worker; then, while some worker is busier than another it can
+  // reach, work moves along the shortest chain of holders between them (the busiest worker
+  // gives part of a cell to another holder of it, which may give part of another cell on, and
+  // so on), by as much as evens the two ends. Each step lowers the busiest load or the number
+  // of workers at it, so the loads end as even as the placement allows; and the shortest chains
+  // move the fewest rays, so a cell stays on as few holders as its load needs (every holder of
+  // a cell casts it in bands of its own: fewer holders, fewer casts).
+  std::vector<std::vector<double>> shares(cells);
+  std::vector<double> load(workers, 0.0);
+  for (std::uint32_t w = 0; w < workers && w < base.size(); ++w) load[w] = base[w];
+  for (std::uint32_t c = 0; c < cells; ++c) {
+    shares[c].assign(placement.holders[c].size(), 0.0);
+    shares[c][0] = loads[c];
+    load[placement.holders[c][0]] += loads[c];
+  }
+  const double total = std::accumulate(loads.begin(), loads.end(), 0.0);
+  const double mean = total / std::max<std::uint32_t>(workers, 1);
+  const double enough = 1e-3 * mean;
+  constexpr double kLeastNewPiece = 0.03;
+  // from[v]: how v was reached: the worker before it and the cell passed along.
+  struct Step {
+    std::uint32_t worker = 0;
+    std::uint32_t cell = 0;
+    std::uint32_t giver_slot = 0;     // the giver's index in holders[cell]
+    std::uint32_t receiver_slot = 0;  // the receiver's
+  };
+  constexpr int kMostMoves = 1000;
+  for (int move = 0; move < kMostMoves && total > 0.0; ++move) {
+    std::vector<std::uint32_t> order(workers);
+    std::iota(order.begin(), order.end(), 0u);
+    std::sort(order.begin(), order.end(), [&](std::uint32_t a, std::uint32_t b) {
+      return load[a] > load[b] || (load[a] == load[b] && a < b);
+    });
+    bool moved = false;
+    for (std::uint32_t busiest : order) {
+      std::vector<int> seen(workers, 0);
+      std::vector<Step> from(workers);
+      std::vector<std::uint32_t> queue = {busiest};
+      seen[busiest] = 1;
+      std::uint32_t target = busiest;
+      for (std::size_t q = 0; q < queue.size() && target == busiest; ++q) {
+        const std::uint32_t u = queue[q];
+        for (std::uint32_t c = 0; c < cells && target == busiest; ++c) {
+          const std::vector<std::uint32_t>& h = placement.holders[c];
+          const auto giver = std::find(h.begin(), h.end(), u);
+          if (giver == h.end() || shares[c][giver - h.begin()] <= 0.0) continue;
+          for (std::uint32_t k = 0; k < h.size(); ++k) {
+            const std::uint32_t v = h[k];
+            if (seen[v]) continue;
+            seen[v] = 1;
+            from[v] = {u, c, static_cast<std::uint32_t>(giver - h.begin()), k};
+            queue.push_back(v);
+            if (load[v] < load[busiest] - enough) {
+              target = v;
+              break;
+            }
+          }
+        }
+      }
+      if (target == busiest) continue;
+      // The amount: half the difference of the ends, and no more than any giver has.
+      double amount = 0.5 * (load[busiest] - load[target]);
+      bool new_piece = false;
+      for (std::uint32_t v = target; v != busiest; v = from[v].worker) {
+        amount = std::min(amount, shares[from[v].cell][from[v].giver_slot]);
+        new_piece = new_piece || shares[from[v].cell][from[v].receiver_slot] <= 0.0;
+      }
+      // A holder's first piece of a cell costs a cast of its own: not worth it for a sliver.
+      if (new_piece && amount < kLeastNewPiece * mean) continue;
+      for (std::uint32_t v = target; v != busiest; v = from[v].worker) {
+        shares[from[v].cell][from[v].giver_slot] -= amount;
+        shares[from[v].cell][from[v].receiver_slot] += amount;
+      }
+      load[busiest] -= amount;
+      load[target] += amount;
+      moved = true;
+      break;
+    }
+    if (!moved) break;
+  }
+  return shares;
+}
+
+BalancePlanner::BalancePlanner(std::uint32_t cells)
+    : cost_per_ray_(cells, 1.0), pass_on_(cells, 1.0), overhead_(cells, 0.0) {}
+
+void BalancePlanner::forget() {
+  std::fill(cost_per_ray_.begin(), cost_per_ray_.end(), 1.0);
+  std::fill(pass_on_.begin(), pass_on_.end(), 1.0);
+  std::fill(overhead_.begin(), overhead_.end(), 0.0);
+  predicted_.clear();
+  has_history_ = false;
+  has_overhead_ = false;
+}
+
+void BalancePlanner::record(std::span<const CellWork> work,
+                            std::span<const double> worker_cpu_ms) {
+  // The workers' overheads, against the prediction the last plan made in CPU ms.
+  if (!predicted_.empty() && worker_cpu_ms.size() == predicted_.size()) {
+    const double keep = has_overhead_ ? 1.0 - kDamping : 0.0;
+    for (std::size_t w = 0; w < predicted_.size(); ++w) {
+      overhead_[w] = keep * overhead_[w] + (1.0 - keep) * (worker_cpu_ms[w] - predicted_[w]);
+    }
+    has_overhead_ = true;
+  }
+  predicted_.clear();
+  const std::size_t cells = cost_per_ray_.size();
+  std::vector<double> rays(cells, 0.0), passed(cells, 0.0), cpu(cells, 0.0);
+  for (const CellWork& w : work) {
+    if (w.cell >= cells) continue;
+    rays[w.cell] += static_cast<double>(w.rays_in);
+    passed[w.cell] += static_cast<double>(w.rays_passed);
+    cpu[w.cell] += w.cpu_ms;
+  }
+  // A cell no ray reached keeps what it had; on the first frame that is the mean of the cells
+  // measured, so that the costs are in one unit.
+  double measured_cost = 0.0;
+  int measured = 0;
+  for (std::size_t c = 0; c < cells; ++c) {
+    if (rays[c] <= 0.0) continue;
+    const double cost = std::max(cpu[c], 1e-6) / rays[c];
+    const double on = passed[c] / rays[c];
+    const double keep = has_history_ ? 1.0 - kDamping : 0.0;
+    cost_per_ray_[c] = keep * cost_per_ray_[c] + (1.0 - keep) * cost;
+    pass_on_[c] = keep * pass_on_[c] + (1.0 - keep) * on;
+    measured_cost += cost;
+    ++measured;
+  }
+  if (measured == 0) return;
+  if (!has_history_) {
+    for (std::size_t c = 0; c < cells; ++c) {
+      if (rays[c] <= 0.0) cost_per_ray_[c] = measured_cost / measured;
+    }
+  }
+  has_history_ = true;
+}
+
+namespace {
+
+// The predicted work of every cell over a sampled frame: sample (sx, sy) stands for the
+// stride x stride block of pixels from (sx * stride, sy * stride).
+struct SampledWork {
+  std::uint32_t width = 0, height = 0, stride = 1, columns = 0, rows = 0;
+  std::vector<std::vector<double>> per_ray;  // [cell][sy * columns + sx]: work per pixel
+
+  std::uint32_t block_width(std::uint32_t sx) const {
+    return std::min(stride, width - sx * stride);
+  }
+  // Cell c's work over one pixel row of sample row sy.
+  double row_total(std::uint32_t c, std::uint32_t sy) const {
+    double sum = 0.0;
+    for (std::uint32_t sx = 0; sx < columns; ++sx) {
+      sum += per_ray[c][sy * columns + sx] * block_width(sx);
+    }
+    return sum;
+  }
+};
+
+// The pixel ids where the cell's cumulative work (in pixel-id order) reaches each of `targets`
+// (increasing); the frame's pixel count for a target beyond the total.
+std::vector<std::uint32_t> pixels_at(const SampledWork& s, std::uint32_t c,
+                                     std::span<const double> targets) {
+  std::vector<std::uint32_t> pixels;
+  std::size_t next = 0;
+  double before = 0.0;  // the work of the pixels before row y
+  for (std::uint32_t y = 0; y < s.height && next < targets.size(); ++y) {
+    const std::uint32_t sy = y / s.stride;
+    const double row = s.row_total(c, sy);
+    while (next < targets.size() && targets[next] <= before + row) {
+      double at = before;
+      std::uint32_t x = 0;
+      for (std::uint32_t sx = 0; sx < s.columns; ++sx) {
+        const double density = s.per_ray[c][sy * s.columns + sx];
+        const double segment = density * s.block_width(sx);
+        if (density > 0.0 && at + segment >= targets[next]) {
+          x = sx * s.stride + static_cast<std::uint32_t>((targets[next] - at) / density);
+          x = std::min(x, sx * s.stride + s.block_width(sx) - 1);
+          break;
+        }
+        at += segment;
+        x = std::min(s.width - 1, (sx + 1) * s.stride);
+      }
+      pixels.push_back(y * s.width + x);
+      ++next;
+    }
+    before += row;
+  }
+  while (pixels.size() < targets.size()) pixels.push_back(s.width * s.height);
+  return pixels;
+}
+
+}  // namespace
+
+RaySplit BalancePlanner::plan(const scene::RayRouter& router, const Placement& placement,
+                              Strategy strategy) {
+  const std::uint32_t cells = placement.cell_count();
+  RaySplit split;
+  predicted_.clear();
+  if (placement.replica_count() == 0 || cells != router.tree().cell_count()) return split;
+
+  SampledWork s;
+  s.width = router.camera().width;
+  s.height = router.camera().height;
+  const double pixels = static_cast<double>(s.width) * s.height;
+  s.stride = std::max<std::uint32_t>(
+      1, static_cast<std::uint32_t>(std::ceil(std::sqrt(pixels / kSamples))));
+  s.columns = (s.width + s.stride - 1) / s.stride;
+  s.rows = (s.height + s.stride - 1) / s.stride;
+  s.per_ray.assign(cells, std::vector<double>(std::size_t{s.columns} * s.rows, 0.0));
+  for (std::uint32_t sy = 0; sy < s.rows; ++sy) {
+    const std::uint32_t y = std::min(s.height - 1, sy * s.stride + s.stride / 2);
+    for (std::uint32_t sx = 0; sx < s.columns; ++sx) {
+      const std::uint32_t x = std::min(s.width - 1, sx * s.stride + s.stride / 2);
+      const std::size_t sample = std::size_t{sy} * s.columns + sx;
+      if (strategy == Strategy::kSortLast) {
+        for (std::uint32_t c = 0; c < cells; ++c) {
+          if (router.crosses_cell(x, y, c)) s.per_ray[c][sample] += cost_per_ray_[c];
+        }
+        continue;
+      }
+      std::optional<std::uint32_t> cell = router.first_cell(x, y);
+      double reach = 1.0;
+      for (std::uint32_t step = 0; cell && step <= cells; ++step) {
+        s.per_ray[*cell][sample] += reach * cost_per_ray_[*cell];
+        reach *= pass_on_[*cell];
+        cell = router.next_cell(x, y, *cell);
+      }
+    }
+  }
+
+  std::vector<double> loads(cells, 0.0);
+  for (std::uint32_t c = 0; c < cells; ++c) {
+    for (std::uint32_t sy = 0; sy < s.rows; ++sy) {
+      const std::uint32_t block_height = std::min(s.stride, s.height - sy * s.stride);
+      loads[c] += s.row_total(c, sy) * block_height;
+    }
+  }
+  const std::vector<std::vector<double>> shares = balanced_shares(
+      placement, loads, cells,
+      has_overhead_ ? std::span<const double>(overhead_) : std::span<const double>());
+  if (has_history_) {  // a prediction in CPU ms, for the overheads
+    predicted_.assign(cells, 0.0);
+    for (std::uint32_t c = 0; c < cells; ++c) {
+      for (std::size_t k = 0; k < shares[c].size(); ++k) {
+        predicted_[placement.holders[c][k]] += shares[c][k];
+      }
+    }
+  }
+
+  split.cells.resize(cells);
+  const auto frame_pixels = static_cast<std::uint32_t>(pixels);
+  for (std::uint32_t c = 0; c < cells; ++c) {
+    const std::vector<std::uint32_t>& holders = placement.holders[c];
+    if (holders.size() < 2 || loads[c] <= 0.0) continue;
+    // Chunk j of kChunks holds a kChunks-th of the cell's work; holder k gets the part of every
+    // chunk from its predecessors' cumulative share to its own.
+    std::vector<double> targets;
+    std::vector<std::uint32_t> owners;
+    for (std::uint32_t j = 0; j < kChunks; ++j) {
+      double cumulative = 0.0;
+      for (std::size_t k = 0; k < holders.size(); ++k) {
+        cumulative += shares[c][k] / loads[c];
+        targets.push_back(loads[c] * (j + std::min(cumulative, 1.0)) / kChunks);
+        owners.push_back(holders[k]);
+      }
+    }
+    const std::vector<std::uint32_t> ends = pixels_at(s, c, targets);
+    CellSplit& cell = split.cells[c];
+    std::uint32_t previous = 0;
+    for (std::size_t k = 0; k < ends.size(); ++k) {
+      const std::uint32_t end = k + 1 == ends.size() ? frame_pixels : std::max(ends[k], previous);
+      if (end == previous) continue;  // an empty piece
+      if (!cell.workers.empty() && cell.workers.back() == owners[k]) {
+        cell.ends.back() = end;
+      } else {
+        cell.ends.push_back(end);
+        cell.workers.push_back(owners[k]);
+      }
+      previous = end;
+    }
+    if (cell.workers.size() == 1 && cell.workers[0] == c) cell = {};  // all on its own worker
+  }
+  return split;
+}
+
+}  // namespace shardcast::worker

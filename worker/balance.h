@@ -1,0 +1,135 @@
+#pragma once
+// Load balance that does not depend on the view: which workers hold which cells (replicas
+// within the memory budget), and, per frame, which holder casts each of a cell's rays.
+//
+// Cells stay the BSP's, one per worker (worker w is cell w's primary). Where the budget leaves
+// room a worker also holds copies of other cells, uploaded from the same triangles with the
+// same options, so a ray gets the same answer on any holder and a frame stays bit-identical to
+// one worker's whoever casts what. Per frame the master splits every cell's rays among the
+// cell's holders (RaySplit): a cell's pixel ids are cut into pieces of predicted cost, each
+// piece cast by one holder, and the rule is a pure function of (cell, pixel id) that every rank
+// applies the same way, to a cell's first-round rays and to the rays passed into it alike.
+//
+//   Placement placement = plan_replicas(cell_bytes, room);      // after the primaries load
+//   BalancePlanner planner(cells);
+//   RaySplit split = planner.plan(router, placement, strategy);  // before each frame
+//   ... split.worker_of(cell, pixel) ...                          // on every rank
+//   planner.record(work);                                         // after it: measured cost
+
+#include <cstdint>
+#include <span>
+#include <vector>
+
+#include "scene/ray_routing.h"
+
+namespace shardcast::worker {
+
+enum class Strategy : std::uint8_t;
+
+// holders[c]: the workers that hold cell c, its primary (worker c) first, the others in
+// increasing order.
+struct Placement {
+  std::vector<std::vector<std::uint32_t>> holders;
+
+  // Every cell on its primary alone.
+  static Placement primaries(std::uint32_t cells);
+  std::uint32_t cell_count() const { return static_cast<std::uint32_t>(holders.size()); }
+  // The cells worker w holds, its own first, then the replicas in increasing order.
+  std::vector<std::uint32_t> cells_of(std::uint32_t worker) const;
+  bool holds(std::uint32_t worker, std::uint32_t cell) const;
+  std::size_t replica_count() const;
+};
+
+// The replicas a cluster's memory leaves room for. `cell_bytes[c]` is cell c's upload as its
+// primary reported it (a replica is the same upload); `room[w]` what worker w has left beside
+// its own cell and its largest frame. Chained, as in k-way replication (Samanta et al. 2001):
+// every worker first takes the cell before its own (w - 1 mod n), then, where room is left,
+// the one before that, and so on, the workers taking turns at each distance, so the copies
+// spread evenly and a cell's holders overlap its neighbours'. A worker skips a cell that does
+// not fit and tries the next. A room of UINT64_MAX (no budget) takes every cell.
+Placement plan_replicas(std::span<const std::uint64_t> cell_bytes,
+                        std::span<const std::uint64_t> room);
+
+// One cell's rays among its holders: the pixel ids [ends[k - 1], ends[k]) (from 0) go to
+// workers[k]; the last end is at least the frame's pixel count.
+struct CellSplit {
+  std::vector<std::uint32_t> ends;
+  std::vector<std::uint32_t> workers;
+};
+
+// Every cell's split; a cell without pieces (or a split without cells: balancing off) is cast
+// by its primary alone.
+struct RaySplit {
+  std::vector<CellSplit> cells;
+
+  std::uint32_t worker_of(std::uint32_t cell, std::uint32_t pixel) const;
+  // Whether `worker` casts any of the cell's rays.
+  bool casts(std::uint32_t worker, std::uint32_t cell) const;
+};
+
+// What a worker measured of one cell it holds over one frame.
+struct CellWork {
+  std::uint32_t cell = 0;
+  std::uint64_t rays_in = 0;
+  std::uint64_t rays_passed = 0;
+  double cpu_ms = 0.0;  // the worker process's CPU time over the cell's casts
+};
+
+// The master's planner: a cost model per cell, learned from the frames it has seen, and the
+// split of the next frame by it.
+//
+// A ray's predicted work in a cell is the cell's cost per ray times the chance the ray is
+// still going when it gets there: 1 in the cell it enters first, times each earlier cell's
+// pass-on fraction after. Both come from the last frames, damped (an exponential average), so a
+// moving camera does not make the split oscillate; a planner without history (a path's first
+// frame) takes every cell's cost per ray as 1 and every ray as reaching every cell it crosses,
+// so it splits by the ray counts alone. The rays are walked cell to cell on a sample of the
+// pixels (every `stride`-th row and column, the stride chosen so about kSamples rays are
+// walked), the walk of scene::RayRouter that the workers' own routing follows.
+//
+// The split: every cell's predicted total is shared among its holders so that the busiest
+// worker is as light as the placement allows (proportional shares, scaled per worker until the
+// loads even out), and each holder's share is cut into kChunks pieces spread over the cell's
+// pixels, so every holder gets rays from every part of the cell and an error in the prediction
+// within a cell falls on all of them alike.
+class BalancePlanner {
+ public:
+  static constexpr std::uint32_t kSamples = 32768;
+  static constexpr std::uint32_t kChunks = 1;
+  static constexpr double kDamping = 0.5;  // the weight of the newest frame
+
+  explicit BalancePlanner(std::uint32_t cells);
+
+  RaySplit plan(const scene::RayRouter& router, const Placement& placement, Strategy strategy);
+  // A frame's measured work: every worker's for every cell it cast, and each worker's CPU time
+  // over the frame (empty where not known). What a worker took beyond the model's prediction
+  // for it (the fixed costs of its casts, its exchanges, a slower device) is learnt as that
+  // worker's own load, damped, and the next splits start from it.
+  void record(std::span<const CellWork> work, std::span<const double> worker_cpu_ms);
+  void forget();  // a new scene, or a camera that jumps
+
+  // The model, for reports and tests: CPU ms per ray, and the fraction of a cell's rays that
+  // it passes on.
+  double cost_per_ray(std::uint32_t cell) const { return cost_per_ray_[cell]; }
+  double pass_on(std::uint32_t cell) const { return pass_on_[cell]; }
+  bool has_history() const { return has_history_; }
+  double worker_overhead(std::uint32_t worker) const { return overhead_[worker]; }
+
+ private:
+  std::vector<double> cost_per_ray_;
+  std::vector<double> pass_on_;
+  std::vector<double> overhead_;   // per worker, CPU ms a frame beyond the cells' prediction
+  std::vector<double> predicted_;  // per worker, the last plan's (CPU ms, with history)
+  bool has_history_ = false;
+  bool has_overhead_ = false;
+};
+
+// The shares of each cell's load per holder that even out the workers' loads as far as the
+// placement allows: shares[c][k] for holders[c][k], summing to loads[c] per cell. `base[w]` is
+// worker w's load besides its shares (empty: none). Exposed for the tests.
+std::vector<std::vector<double>> balanced_shares(const Placement& placement,
+                                                 std::span<const double> loads,
+                                                 std::uint32_t workers,
+                                                 std::span<const double> base = {});
+
+}  // namespace shardcast::worker

@@ -37,6 +37,9 @@ struct ClusterOptions {
   // Send every worker its part over MPI, as for workers that cannot read the file (a scene on
   // the master's disk only); by default only those get it.
   bool send_parts = false;
+  // Hold replicas of other cells where the budget leaves room, for balanced frames
+  // (worker/balance.h); off, every worker holds its own cell only and no frame is balanced.
+  bool replicas = true;
 };
 
 // A frame's figures: each worker's report (the thesis's Figure 4.12, per rank) and the frame's.

@@ -307,6 +307,7 @@ int serve(Options o, const Combination& defaults, std::uint64_t budget) {
   cluster_options.worker_memory = budget;
   cluster_options.warm = {defaults.settings};
   cluster_options.send_parts = o.send_parts;
+  cluster_options.replicas = defaults.balance;
   cluster_options.grid_density = o.grid_density;
   cluster_options.rebase = !o.no_rebase;
   // The memory plan assumes frames up to 1024 a side; a larger one is refused at render time
@@ -362,6 +363,8 @@ int run(Options o) {
   }
   options.traversals = traversals;
   options.send_parts = o.send_parts;
+  options.replicas = std::any_of(combos->begin(), combos->end(),
+                                 [](const Combination& c) { return c.balance; });
   options.frame_width = o.camera.width;
   options.frame_height = o.camera.height;
   absl::StatusOr<std::unique_ptr<server::Master>> master = server::Master::start(options);
@@ -467,8 +470,9 @@ int main(int argc, char** argv) {
       ->delimiter(',');
   app.add_option("--balance", o.balance,
                  "on: split each cell's rays among the workers holding it (replicas, where the "
-                 "budget leaves room); off: each cell's rays on its own worker (comma-separated: "
-                 "each; default on)")
+                 "budget leaves room); off: each cell's rays on its own worker, and no replicas "
+                 "held (comma-separated: each; the service takes the first as its default; "
+                 "default on)")
       ->delimiter(',');
   app.add_option("--out", o.out, "write NAME.png and NAME.exr here");
   app.add_flag("--json", o.json, "one JSON line per view and combination on stdout");

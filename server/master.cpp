@@ -155,7 +155,7 @@ absl::Status Master::load() {
 
 absl::Status Master::hold_replicas() {
   const std::uint32_t workers = setup_.cells;
-  if (workers < 2) return absl::OkStatus();
+  if (workers < 2 || !replicas_) return absl::OkStatus();
   std::vector<std::uint64_t> bytes(workers), room(workers);
   for (std::uint32_t w = 0; w < workers; ++w) {
     bytes[w] = reports_[w].gpu_bytes;
@@ -213,6 +213,7 @@ absl::StatusOr<std::unique_ptr<Master>> Master::start(const ClusterOptions& opti
   }
   master->setup_ = *std::move(setup);
   master->frame_bytes_ = planned_frame_bytes(options);
+  master->replicas_ = options.replicas;
   leave_worker_split();
   master->running_ = true;
   if (absl::Status loaded = master->load(); !loaded.ok()) {
@@ -234,6 +235,7 @@ absl::Status Master::open(const ClusterOptions& options) {
   triangle_count_ = triangles;
   setup_ = *std::move(setup);
   frame_bytes_ = planned_frame_bytes(options);
+  replicas_ = options.replicas;
   if (absl::Status loaded = load(); !loaded.ok()) {
     return absl::FailedPreconditionError(fmt::format("{} did not load: {}", options.scene.string(),
                                                      std::string(loaded.message())));

@@ -83,6 +83,7 @@ class Master {
 
   worker::Setup setup_;
   std::uint64_t frame_bytes_ = 0;  // the largest frame's targets, as the budget plans them
+  bool replicas_ = true;           // ClusterOptions::replicas
   std::vector<worker::WorkerReport> reports_;
   worker::Placement placement_;
   worker::BalancePlanner planner_{0};

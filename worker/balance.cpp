@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <numeric>
+#include <optional>
 
 #include "worker/messages.h"
 
@@ -71,27 +72,29 @@ bool RaySplit::casts(std::uint32_t worker, std::uint32_t cell) const {
 std::vector<std::vector<double>> balanced_shares(const Placement& placement,
                                                  std::span<const double> loads,
                                                  std::uint32_t workers,
-                                                 std::span<const double> base) {
+                                                 std::span<const double> base,
+                                                 double piece_cost) {
   const std::uint32_t cells = placement.cell_count();
   // Every cell starts on its own worker; then, while some worker is busier than another it can
   // reach, work moves along the shortest chain of holders between them (the busiest worker
   // gives part of a cell to another holder of it, which may give part of another cell on, and
   // so on), by as much as evens the two ends. Each step lowers the busiest load or the number
   // of workers at it, so the loads end as even as the placement allows; and the shortest chains
-  // move the fewest rays, so a cell stays on as few holders as its load needs (every holder of
-  // a cell casts it in bands of its own: fewer holders, fewer casts).
+  // move the fewest rays, so a cell stays on as few holders as its load needs. A holder's piece
+  // of a cell costs `piece_cost` beside its share (the fixed cost of its casts), so a move that
+  // gives a worker a new piece must be worth it.
   std::vector<std::vector<double>> shares(cells);
   std::vector<double> load(workers, 0.0);
   for (std::uint32_t w = 0; w < workers && w < base.size(); ++w) load[w] = base[w];
   for (std::uint32_t c = 0; c < cells; ++c) {
     shares[c].assign(placement.holders[c].size(), 0.0);
     shares[c][0] = loads[c];
-    load[placement.holders[c][0]] += loads[c];
+    load[placement.holders[c][0]] += loads[c] + (loads[c] > 0.0 ? piece_cost : 0.0);
   }
   const double total = std::accumulate(loads.begin(), loads.end(), 0.0);
   const double mean = total / std::max<std::uint32_t>(workers, 1);
   const double enough = 1e-3 * mean;
-  constexpr double kLeastNewPiece = 0.03;
+  constexpr double kLeastNewPiece = 0.03;  // of the mean load: no slivers
   // from[v]: how v was reached: the worker before it and the cell passed along.
   struct Step {
     std::uint32_t worker = 0;
@@ -113,6 +116,9 @@ std::vector<std::vector<double>> balanced_shares(const Placement& placement,
       std::vector<std::uint32_t> queue = {busiest};
       seen[busiest] = 1;
       std::uint32_t target = busiest;
+      const auto is_new = [&](const Step& step) {
+        return shares[step.cell][step.receiver_slot] <= 0.0;
+      };
       for (std::size_t q = 0; q < queue.size() && target == busiest; ++q) {
         const std::uint32_t u = queue[q];
         for (std::uint32_t c = 0; c < cells && target == busiest; ++c) {
@@ -125,7 +131,8 @@ std::vector<std::vector<double>> balanced_shares(const Placement& placement,
             seen[v] = 1;
             from[v] = {u, c, static_cast<std::uint32_t>(giver - h.begin()), k};
             queue.push_back(v);
-            if (load[v] < load[busiest] - enough) {
+            const double entry = is_new(from[v]) ? piece_cost : 0.0;
+            if (load[v] + entry < load[busiest] - enough) {
               target = v;
               break;
             }
@@ -133,18 +140,28 @@ std::vector<std::vector<double>> balanced_shares(const Placement& placement,
         }
       }
       if (target == busiest) continue;
-      // The amount: half the difference of the ends, and no more than any giver has.
-      double amount = 0.5 * (load[busiest] - load[target]);
+      // The amount: half the difference of the ends (the target's new piece counted), and no
+      // more than any giver has.
+      double amount =
+          0.5 * (load[busiest] - load[target] - (is_new(from[target]) ? piece_cost : 0.0));
       bool new_piece = false;
+      bool worth_it = true;
       for (std::uint32_t v = target; v != busiest; v = from[v].worker) {
         amount = std::min(amount, shares[from[v].cell][from[v].giver_slot]);
-        new_piece = new_piece || shares[from[v].cell][from[v].receiver_slot] <= 0.0;
+        if (is_new(from[v])) {
+          new_piece = true;
+          // A worker between the ends gains a piece's cost: it must stay below the busiest.
+          if (v != target && load[v] + piece_cost >= load[busiest] - enough) worth_it = false;
+        }
       }
       // A holder's first piece of a cell costs a cast of its own: not worth it for a sliver.
-      if (new_piece && amount < kLeastNewPiece * mean) continue;
+      if (!worth_it || amount <= 0.0 || (new_piece && amount < kLeastNewPiece * mean)) continue;
       for (std::uint32_t v = target; v != busiest; v = from[v].worker) {
-        shares[from[v].cell][from[v].giver_slot] -= amount;
-        shares[from[v].cell][from[v].receiver_slot] += amount;
+        const Step& step = from[v];
+        if (is_new(step)) load[v] += piece_cost;
+        shares[step.cell][step.giver_slot] -= amount;
+        shares[step.cell][step.receiver_slot] += amount;
+        if (shares[step.cell][step.giver_slot] <= 0.0) load[step.worker] -= piece_cost;
       }
       load[busiest] -= amount;
       load[target] += amount;
@@ -164,9 +181,43 @@ void BalancePlanner::forget() {
   std::fill(pass_on_.begin(), pass_on_.end(), 1.0);
   std::fill(overhead_.begin(), overhead_.end(), 0.0);
   predicted_.clear();
+  piece_cost_ = 0.0;
   has_history_ = false;
   has_overhead_ = false;
+  has_piece_cost_ = false;
 }
+
+namespace {
+
+// The fixed CPU cost of a holder's piece of a cell, fitted over a frame's work: each entry's
+// CPU time is the piece's cost plus its cell's cost per ray times its rays, least squares over
+// every cell cast by more than one holder (a cell with one holder says nothing of the split);
+// nullopt where no cell was.
+std::optional<double> fit_piece_cost(std::span<const CellWork> work, std::size_t cells) {
+  std::vector<double> a(cells, 0.0), b(cells, 0.0), d(cells, 0.0);
+  for (const CellWork& w : work) {
+    if (w.cell >= cells || w.rays_in == 0) continue;
+    const auto r = static_cast<double>(w.rays_in);
+    a[w.cell] += w.cpu_ms * r;
+    b[w.cell] += r;
+    d[w.cell] += r * r;
+  }
+  // For a given piece cost F, a cell's best cost per ray is (a - F b) / d; an entry's error is
+  // then u - F v with u = cpu - r a / d and v = 1 - r b / d, so the best F is sum(u v) / sum(v^2).
+  double uv = 0.0, vv = 0.0;
+  for (const CellWork& w : work) {
+    if (w.cell >= cells || w.rays_in == 0 || d[w.cell] <= 0.0) continue;
+    const auto r = static_cast<double>(w.rays_in);
+    const double u = w.cpu_ms - r * a[w.cell] / d[w.cell];
+    const double v = 1.0 - r * b[w.cell] / d[w.cell];
+    uv += u * v;
+    vv += v * v;
+  }
+  if (vv < 1e-6) return std::nullopt;
+  return std::max(0.0, uv / vv);
+}
+
+}  // namespace
 
 void BalancePlanner::record(std::span<const CellWork> work,
                             std::span<const double> worker_cpu_ms) {
@@ -180,12 +231,18 @@ void BalancePlanner::record(std::span<const CellWork> work,
   }
   predicted_.clear();
   const std::size_t cells = cost_per_ray_.size();
+  if (const std::optional<double> fitted = fit_piece_cost(work, cells)) {
+    const double keep = has_piece_cost_ ? 1.0 - kDamping : 0.0;
+    piece_cost_ = keep * piece_cost_ + (1.0 - keep) * *fitted;
+    has_piece_cost_ = true;
+  }
   std::vector<double> rays(cells, 0.0), passed(cells, 0.0), cpu(cells, 0.0);
   for (const CellWork& w : work) {
     if (w.cell >= cells) continue;
     rays[w.cell] += static_cast<double>(w.rays_in);
     passed[w.cell] += static_cast<double>(w.rays_passed);
-    cpu[w.cell] += w.cpu_ms;
+    // The cost per ray beside the pieces' fixed costs.
+    cpu[w.cell] += w.rays_in > 0 ? std::max(0.0, w.cpu_ms - piece_cost_) : 0.0;
   }
   // A cell no ray reached keeps what it had; on the first frame that is the mean of the cells
   // measured, so that the costs are in one unit.
@@ -310,14 +367,18 @@ RaySplit BalancePlanner::plan(const scene::RayRouter& router, const Placement& p
       loads[c] += s.row_total(c, sy) * block_height;
     }
   }
+  // Without history the loads are ray counts, and a piece's cost is in another unit: none.
+  const double piece_cost = has_history_ ? piece_cost_ : 0.0;
   const std::vector<std::vector<double>> shares = balanced_shares(
       placement, loads, cells,
-      has_overhead_ ? std::span<const double>(overhead_) : std::span<const double>());
+      has_overhead_ ? std::span<const double>(overhead_) : std::span<const double>(),
+      piece_cost);
   if (has_history_) {  // a prediction in CPU ms, for the overheads
     predicted_.assign(cells, 0.0);
     for (std::uint32_t c = 0; c < cells; ++c) {
       for (std::size_t k = 0; k < shares[c].size(); ++k) {
-        predicted_[placement.holders[c][k]] += shares[c][k];
+        if (shares[c][k] <= 0.0) continue;
+        predicted_[placement.holders[c][k]] += shares[c][k] + piece_cost;
       }
     }
   }

@@ -83,7 +83,8 @@ struct CellWork {
 // pass-on fraction after. Both come from the last frames, damped (an exponential average), so a
 // moving camera does not make the split oscillate; a planner without history (a path's first
 // frame) takes every cell's cost per ray as 1 and every ray as reaching every cell it crosses,
-// so it splits by the ray counts alone. The rays are walked cell to cell on a sample of the
+// so it splits by the ray counts alone. Each holder's piece of a cell also has a fixed cost
+// (fitted from the cells that several holders cast), and each worker an overhead of its own. The rays are walked cell to cell on a sample of the
 // pixels (every `stride`-th row and column, the stride chosen so about kSamples rays are
 // walked), the walk of scene::RayRouter that the workers' own routing follows.
 //
@@ -114,22 +115,29 @@ class BalancePlanner {
   double pass_on(std::uint32_t cell) const { return pass_on_[cell]; }
   bool has_history() const { return has_history_; }
   double worker_overhead(std::uint32_t worker) const { return overhead_[worker]; }
+  // The fixed CPU ms of a holder's piece of a cell (its casts' set-up, clears and readback),
+  // fitted over the cells cast by several holders: the model's cost of splitting a cell.
+  double piece_cost() const { return piece_cost_; }
 
  private:
   std::vector<double> cost_per_ray_;
   std::vector<double> pass_on_;
   std::vector<double> overhead_;   // per worker, CPU ms a frame beyond the cells' prediction
   std::vector<double> predicted_;  // per worker, the last plan's (CPU ms, with history)
+  double piece_cost_ = 0.0;
   bool has_history_ = false;
   bool has_overhead_ = false;
+  bool has_piece_cost_ = false;
 };
 
 // The shares of each cell's load per holder that even out the workers' loads as far as the
 // placement allows: shares[c][k] for holders[c][k], summing to loads[c] per cell. `base[w]` is
-// worker w's load besides its shares (empty: none). Exposed for the tests.
+// worker w's load besides its shares (empty: none); every nonzero share costs its holder
+// `piece_cost` beside it. Exposed for the tests.
 std::vector<std::vector<double>> balanced_shares(const Placement& placement,
                                                  std::span<const double> loads,
                                                  std::uint32_t workers,
-                                                 std::span<const double> base = {});
+                                                 std::span<const double> base = {},
+                                                 double piece_cost = 0.0);
 
 }  // namespace shardcast::worker

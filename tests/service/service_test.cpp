@@ -238,6 +238,10 @@ TEST_F(ServiceTest, OpenSceneFindsOnlyFilesUnderTheRoot) {
   EXPECT_EQ(info.scene(), "inner/other.ply");
   EXPECT_EQ(info.cells_size(), 2);
   EXPECT_EQ(info.cells(1).rank(), 2u);
+  // Who holds what: rank 1 holds a replica of cell 1 (the fake cluster's placement).
+  EXPECT_EQ(std::vector<std::uint32_t>(info.cells(1).holders().begin(), info.cells(1).holders().end()),
+            (std::vector<std::uint32_t>{2, 1}));
+  EXPECT_EQ(info.cells(0).holders_size(), 1);
   EXPECT_EQ(info.max_side(), 512u);
   EXPECT_EQ(info.defaults().traversal(), v1::TRAVERSAL_EACD);
   for (const std::string name :
@@ -500,6 +504,10 @@ TEST_F(ServiceTest, AClientThatLeavesStopsItsWork) {
   EXPECT_GE(status.frames_served(), 2u);
   EXPECT_EQ(status.scene(), "scene.ply");
   EXPECT_EQ(status.workers_size(), 2);
+  ASSERT_EQ(status.workers(0).replicas_size(), 1);
+  EXPECT_EQ(status.workers(0).replicas(0), 1u);
+  EXPECT_EQ(status.workers(0).replica_bytes(), 1000u);
+  EXPECT_EQ(status.workers(1).replicas_size(), 0);
   EXPECT_GT(status.resident_bytes(), 0u);
 }
 

@@ -236,6 +236,33 @@ TEST(Planner, LearnsCostsDamped) {
   EXPECT_DOUBLE_EQ(planner.cost_per_ray(0), 1.0);
 }
 
+// A piece's fixed cost is the intercept of CPU time against rays over the holders of a cell:
+// here 2 ms, with 0.01 ms a ray, from two holders of cell 0; cell 1's one holder says nothing.
+// The cost per ray is then what is left beside it.
+TEST(Planner, FitsTheFixedCostOfAPiece) {
+  BalancePlanner planner(2);
+  planner.record(std::vector<CellWork>{{0, 1000, 0, 12.0}, {0, 200, 0, 4.0}, {1, 500, 0, 9.0}},
+                 {});
+  EXPECT_NEAR(planner.piece_cost(), 2.0, 1e-9);
+  EXPECT_NEAR(planner.cost_per_ray(0), (10.0 + 2.0) / 1200.0, 1e-12);
+  EXPECT_NEAR(planner.cost_per_ray(1), 7.0 / 500.0, 1e-12);
+}
+
+// With a piece's cost in the loads, a cell is split only where evening the loads pays for it.
+TEST(Shares, ASplitMustPayForItsPiece) {
+  const Placement full = plan_replicas(std::vector<std::uint64_t>(4, 1),
+                                       std::vector<std::uint64_t>(4, 100));
+  const std::vector<double> loads = {5.0, 4.0, 4.0, 4.0};
+  const auto pieces = [](const std::vector<std::vector<double>>& shares) {
+    std::size_t n = 0;
+    for (const auto& cell : shares) n += std::count_if(cell.begin(), cell.end(), [](double x) { return x > 0.0; });
+    return n;
+  };
+  EXPECT_GT(pieces(balanced_shares(full, loads, 4)), 4u);  // free pieces: cell 0 is split
+  // A piece costing 1 would leave worker 0 at 5 - x and the receiver at 4 + x + 1: no gain.
+  EXPECT_EQ(pieces(balanced_shares(full, loads, 4, {}, 1.0)), 4u);
+}
+
 // A dear cell gets a larger share of the workers' pieces: with cell 0 costing ten times the
 // others per ray, the workers' predicted loads stay even while their ray counts do not.
 TEST(Planner, ADearCellIsSpreadByCostNotCount) {

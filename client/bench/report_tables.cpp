@@ -87,27 +87,30 @@ absl::Status write_tables(const std::filesystem::path& dir, const Results& resul
   {
     std::ofstream out(dir / "frames.csv");
     out << "scene,workers,size,variant,cluster,view,cluster_ms,cast_ms,passing_ms,composite_ms,"
-           "encode_ms,server_ms,roundtrip_ms,max_busy_ms,mean_busy_ms,imbalance,rounds\n";
+           "encode_ms,server_ms,roundtrip_ms,max_busy_ms,mean_busy_ms,imbalance,rounds,"
+           "max_cpu_ms,mean_cpu_ms,imbalance_cpu\n";
     for (const ViewTiming& t : results.timings) {
       const v1::FrameStats& s = t.stats;
       out << fmt::format("{},{},{},{},{},{},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},"
-                         "{:.3f},{:.3f},{:.4f},{}\n",
+                         "{:.3f},{:.3f},{:.4f},{},{:.3f},{:.3f},{:.4f}\n",
                          t.scene, t.workers, t.size, t.variant, t.cluster, t.view, s.cluster_ms(),
                          s.cast_ms(), s.passing_ms(), s.composite_ms(), s.encode_ms(),
                          s.server_ms(), t.roundtrip_ms, s.max_busy_ms(), s.mean_busy_ms(),
-                         s.imbalance(), s.rounds());
+                         s.imbalance(), s.rounds(), s.max_cpu_ms(), s.mean_cpu_ms(),
+                         s.imbalance_cpu());
     }
   }
   {
     std::ofstream out(dir / "ranks.csv");
     out << "scene,workers,size,variant,cluster,view,rank,busy_ms,cast_ms,idle_ms,routing_ms,"
-           "upload_ms,rays_in,rays_passed,bytes_sent\n";
+           "upload_ms,rays_in,rays_passed,bytes_sent,cpu_ms\n";
     for (const ViewTiming& t : results.timings) {
       for (const v1::RankStats& r : t.stats.ranks()) {
-        out << fmt::format("{},{},{},{},{},{},{},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{},{},{}\n",
-                           t.scene, t.workers, t.size, t.variant, t.cluster, t.view, r.rank(),
-                           r.busy_ms(), r.cast_ms(), r.idle_ms(), r.routing_ms(), r.upload_ms(),
-                           r.rays_in(), r.rays_passed(), r.bytes_sent());
+        out << fmt::format(
+            "{},{},{},{},{},{},{},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{},{},{},{:.3f}\n", t.scene,
+            t.workers, t.size, t.variant, t.cluster, t.view, r.rank(), r.busy_ms(), r.cast_ms(),
+            r.idle_ms(), r.routing_ms(), r.upload_ms(), r.rays_in(), r.rays_passed(),
+            r.bytes_sent(), r.cpu_ms());
       }
     }
   }

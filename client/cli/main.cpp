@@ -10,6 +10,7 @@
 // request the server (or this program) refused as invalid.
 
 #include <fmt/format.h>
+#include <fmt/ranges.h>
 #include <unistd.h>
 
 #include <CLI/CLI.hpp>
@@ -149,10 +150,12 @@ int info(const client::Connection& connection, const std::string& scene, const S
              settings_name(info->defaults().traversal()),
              settings_name(info->defaults().schedule()),
              settings_name(info->defaults().strategy()));
-  fmt::print("| cell | rank | triangles | GPU MiB | load ms | device |\n|---|---|---|---|---|---|\n");
+  fmt::print("| cell | rank | triangles | GPU MiB | load ms | held by ranks | device |\n"
+             "|---|---|---|---|---|---|---|\n");
   for (const v1::CellInfo& c : info->cells()) {
-    fmt::print("| {} | {} | {} | {:.1f} | {:.0f} | {} |\n", c.cell(), c.rank(), c.triangles(),
-               static_cast<double>(c.gpu_bytes()) / (1 << 20), c.load_ms(), c.device());
+    fmt::print("| {} | {} | {} | {:.1f} | {:.0f} | {} | {} |\n", c.cell(), c.rank(),
+               c.triangles(), static_cast<double>(c.gpu_bytes()) / (1 << 20), c.load_ms(),
+               fmt::join(c.holders(), " "), c.device());
   }
   return 0;
 }
@@ -175,10 +178,12 @@ int status(const client::Connection& connection, int wait_s) {
              st.ranks(), st.workers_size(), st.scene(), st.frames_served(), st.active_streams(),
              static_cast<double>(st.resident_bytes()) / (1 << 20), st.recent_size(),
              st.recent_cluster_ms_p50(), st.recent_cluster_ms_p95());
-  fmt::print("| rank | triangles | GPU MiB | device |\n|---|---|---|---|\n");
+  fmt::print("| rank | triangles | GPU MiB | replicas of cells | replicas' MiB | device |\n"
+             "|---|---|---|---|---|---|\n");
   for (const v1::WorkerStatus& w : st.workers()) {
-    fmt::print("| {} | {} | {:.1f} | {} |\n", w.rank(), w.triangles(),
-               static_cast<double>(w.gpu_bytes()) / (1 << 20), w.device());
+    fmt::print("| {} | {} | {:.1f} | {} | {:.1f} | {} |\n", w.rank(), w.triangles(),
+               static_cast<double>(w.gpu_bytes()) / (1 << 20), fmt::join(w.replicas(), " "),
+               static_cast<double>(w.replica_bytes()) / (1 << 20), w.device());
   }
   return 0;
 }
@@ -229,7 +234,8 @@ int render(const client::Connection& connection, const cli::CameraFlags& flags,
 
 // The server's per-frame figures over a run, a sample per frame.
 struct StageSamples {
-  std::vector<double> cluster, cast, passing, composite, encode, queue, server, imbalance;
+  std::vector<double> cluster, cast, passing, composite, encode, queue, server, imbalance,
+      imbalance_cpu;
   void add(const v1::FrameStats& st) {
     cluster.push_back(st.cluster_ms());
     cast.push_back(st.cast_ms());
@@ -239,6 +245,7 @@ struct StageSamples {
     queue.push_back(st.queue_ms());
     server.push_back(st.server_ms());
     imbalance.push_back(st.imbalance());
+    imbalance_cpu.push_back(st.imbalance_cpu());
   }
 };
 
@@ -274,7 +281,8 @@ int path(const client::Connection& connection, bool orbit, const std::filesystem
   if (absl::Status made = make_dir(out); !made.ok()) return fail(made);
   std::ofstream timings(out / "timings.csv");
   timings << "index,name,width,height,received_ms,cluster_ms,cast_ms,passing_ms,composite_ms,"
-             "encode_ms,queue_ms,server_ms,max_busy_ms,mean_busy_ms,imbalance,rounds,bytes\n";
+             "encode_ms,queue_ms,server_ms,max_busy_ms,mean_busy_ms,imbalance,rounds,bytes,"
+             "max_cpu_ms,mean_cpu_ms,imbalance_cpu,balanced\n";
   auto context = connection.context(kCallDeadline);
   std::unique_ptr<grpc::ClientReader<v1::PathFrame>> reader =
       connection.stub().RenderPath(context.get(), request);
@@ -297,12 +305,13 @@ int path(const client::Connection& connection, bool orbit, const std::filesystem
     }
     const v1::FrameStats& st = frame.frame().stats();
     timings << fmt::format("{},{},{},{},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},"
-                           "{:.3f},{:.3f},{:.3f},{},{}\n",
+                           "{:.3f},{:.3f},{:.3f},{},{},{:.3f},{:.3f},{:.3f},{}\n",
                            frame.index(), name, frame.frame().width(), frame.frame().height(),
                            received_ms, st.cluster_ms(), st.cast_ms(), st.passing_ms(),
                            st.composite_ms(), st.encode_ms(), st.queue_ms(), st.server_ms(),
                            st.max_busy_ms(), st.mean_busy_ms(), st.imbalance(), st.rounds(),
-                           frame.frame().data().size());
+                           frame.frame().data().size(), st.max_cpu_ms(), st.mean_cpu_ms(),
+                           st.imbalance_cpu(), st.balanced() ? 1 : 0);
     interval.push_back(received_ms);
     stages.add(st);
     progress(frame.index() + 1, frame.count());
@@ -312,14 +321,15 @@ int path(const client::Connection& connection, bool orbit, const std::filesystem
              (out / "timings.csv").string());
   const double seconds = milliseconds_since(start) / 1000.0;
   fmt::print("\nmedians over the path (ms):\n| frames/s | between frames | cluster | cast | "
-             "passing | composite | encode | server | imbalance |\n"
-             "|---|---|---|---|---|---|---|---|---|\n"
-             "| {:.1f} | {:.1f} | {:.1f} | {:.1f} | {:.1f} | {:.2f} | {:.1f} | {:.1f} | {:.2f} |\n",
+             "passing | composite | encode | server | imbalance (busy) | imbalance (cpu) |\n"
+             "|---|---|---|---|---|---|---|---|---|---|\n"
+             "| {:.1f} | {:.1f} | {:.1f} | {:.1f} | {:.1f} | {:.2f} | {:.1f} | {:.1f} | {:.2f} | "
+             "{:.2f} |\n",
              static_cast<double>(count) / seconds, percentile(interval, 0.5),
              percentile(stages.cluster, 0.5), percentile(stages.cast, 0.5),
              percentile(stages.passing, 0.5), percentile(stages.composite, 0.5),
              percentile(stages.encode, 0.5), percentile(stages.server, 0.5),
-             percentile(stages.imbalance, 0.5));
+             percentile(stages.imbalance, 0.5), percentile(stages.imbalance_cpu, 0.5));
   return 0;
 }
 

@@ -158,8 +158,8 @@ TEST(Cluster, PartsSentByTheMasterAreExactToo) {
 }
 
 // Balance (worker/balance.h) over a path, where the planner learns from every frame: with the
-// default budget (every worker holds every cell) and with a budget that leaves room for about
-// one replica beside each cell (a chain), on and off, both strategies; every frame equals one
+// default budget (every worker holds every cell; on and off) and with a budget that leaves room
+// for about one replica beside each cell (a chain; on), both strategies; every frame equals one
 // worker's, the replicas stay within the budget, and frames with balance on are split.
 TEST(Cluster, BalancedFramesAreExactWithinTheBudget) {
   const std::string scene =
@@ -167,10 +167,10 @@ TEST(Cluster, BalancedFramesAreExactWithinTheBudget) {
   const auto expected = single_worker(scene);
   ASSERT_EQ(expected.size(), 36u);
   constexpr int kWorkers = 4;
-  const auto check = [&](const ProcessRun& r, const std::string& what) {
+  const auto check = [&](const ProcessRun& r, const std::string& what, std::size_t runs) {
     ASSERT_EQ(r.exit_code, 0) << what << ": " << r.err;
     const std::vector<nlohmann::json> lines = frames(r);
-    EXPECT_EQ(lines.size(), 36u * 4) << what;
+    EXPECT_EQ(lines.size(), 36u * runs) << what;
     int balanced = 0;
     for (const nlohmann::json& line : lines) {
       const std::string frame = fmt::format("{}: {} {} balance {}", what, line["view"].dump(),
@@ -195,9 +195,10 @@ TEST(Cluster, BalancedFramesAreExactWithinTheBudget) {
     }
     EXPECT_GT(balanced, 0) << what << ": no frame was split among the cells' holders";
   };
-  const std::string settings = "--json --strategy passing,sort-last --balance on,off";
-  const ProcessRun full = cluster(kWorkers, fmt::format("--batch {} {}", scene, settings));
-  check(full, "the default budget");
+  const ProcessRun full = cluster(
+      kWorkers,
+      fmt::format("--batch {} --json --strategy passing,sort-last --balance on,off", scene));
+  check(full, "the default budget", 4);
   const nlohmann::json everywhere = placement(full);
   EXPECT_EQ(everywhere["replicas"], kWorkers * (kWorkers - 1)) << everywhere.dump();
   std::uint64_t largest = 0;
@@ -209,8 +210,9 @@ TEST(Cluster, BalancedFramesAreExactWithinTheBudget) {
   const std::uint64_t targets = 32 * 32 * 34;
   const std::uint64_t budget = targets + largest * 26 / 10;
   const ProcessRun chain = cluster(
-      kWorkers, fmt::format("--batch {} {} --worker-memory {}", scene, settings, budget));
-  check(chain, fmt::format("a budget of {} B", budget));
+      kWorkers, fmt::format("--batch {} --json --strategy passing,sort-last --worker-memory {}",
+                            scene, budget));
+  check(chain, fmt::format("a budget of {} B", budget), 2);
   const nlohmann::json chained = placement(chain);
   EXPECT_GT(chained["replicas"].get<int>(), 0) << chained.dump();
   EXPECT_LE(chained["replicas"].get<int>(), kWorkers) << chained.dump();

@@ -483,13 +483,17 @@ void expect_assignments_exact(const Case& c, std::uint32_t workers,
   }
 }
 
+// Who casts a ray is the CPU's routing, the same for every kernel: the default and the fastest
+// traversals here, and every traversal of both schedules under balance over MPI
+// (Cluster.BunnyIsExactForEveryWorkerCount runs with replicas).
 TEST(LocalCluster, BalancedAssignmentsAreExact) {
   const Mesh bunny = load("bunny.ply");
   const Case c{"bunny", bunny, orbit(bunny, 64, {0, 20})};
-  for (std::uint32_t workers : {3u, 5u}) {
-    expect_assignments_exact(c, workers, kEveryTraversalSinglePass);
-  }
-  expect_assignments_exact(c, 4, kMultiPass);
+  const std::vector<FrameSettings> fastest = {
+      {Traversal::kDda, Schedule::kSinglePass},
+      {Traversal::kExtendedAnisotropicChessboard, Schedule::kSinglePass}};
+  for (std::uint32_t workers : {3u, 5u}) expect_assignments_exact(c, workers, fastest);
+  expect_assignments_exact(c, 4, {{Traversal::kDda, Schedule::kMultiPass}});
 }
 
 // The hard scenes with their own cameras, at 4 workers, with the default and the fastest

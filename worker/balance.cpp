@@ -388,17 +388,15 @@ RaySplit BalancePlanner::plan(const scene::RayRouter& router, const Placement& p
   for (std::uint32_t c = 0; c < cells; ++c) {
     const std::vector<std::uint32_t>& holders = placement.holders[c];
     if (holders.size() < 2 || loads[c] <= 0.0) continue;
-    // Chunk j of kChunks holds a kChunks-th of the cell's work; holder k gets the part of every
-    // chunk from its predecessors' cumulative share to its own.
+    // Holder k's run ends where the cell's cumulative work reaches its own and its
+    // predecessors' shares.
     std::vector<double> targets;
     std::vector<std::uint32_t> owners;
-    for (std::uint32_t j = 0; j < kChunks; ++j) {
-      double cumulative = 0.0;
-      for (std::size_t k = 0; k < holders.size(); ++k) {
-        cumulative += shares[c][k] / loads[c];
-        targets.push_back(loads[c] * (j + std::min(cumulative, 1.0)) / kChunks);
-        owners.push_back(holders[k]);
-      }
+    double cumulative = 0.0;
+    for (std::size_t k = 0; k < holders.size(); ++k) {
+      cumulative += shares[c][k];
+      targets.push_back(std::min(cumulative, loads[c]));
+      owners.push_back(holders[k]);
     }
     const std::vector<std::uint32_t> ends = pixels_at(s, c, targets);
     CellSplit& cell = split.cells[c];

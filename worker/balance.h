@@ -89,14 +89,13 @@ struct CellWork {
 // walked), the walk of scene::RayRouter that the workers' own routing follows.
 //
 // The split: every cell's predicted total is shared among its holders so that the busiest
-// worker is as light as the placement allows (proportional shares, scaled per worker until the
-// loads even out), and each holder's share is cut into kChunks pieces spread over the cell's
-// pixels, so every holder gets rays from every part of the cell and an error in the prediction
-// within a cell falls on all of them alike.
+// worker is as light as the placement allows (balanced_shares), and each holder's share is one
+// run of the cell's pixel ids, in holder order. (Shares dealt as several runs spread over the
+// cell, so that an error of the prediction within a cell falls on every holder alike, measured
+// no better balance for 10 % more CPU: each run widens its holder's casts.)
 class BalancePlanner {
  public:
   static constexpr std::uint32_t kSamples = 32768;
-  static constexpr std::uint32_t kChunks = 1;
   static constexpr double kDamping = 0.5;  // the weight of the newest frame
 
   explicit BalancePlanner(std::uint32_t cells);

@@ -22,6 +22,7 @@
 #include <CLI/CLI.hpp>
 #include <algorithm>
 #include <filesystem>
+#include <limits>
 #include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
@@ -226,6 +227,18 @@ void print_balance_comparison(const std::vector<std::pair<Combination, SummaryRo
   fmt::print("\nreplicas: {} over {} workers, {} in all; the fullest worker holds {}\n",
              master.placement().replica_count(), master.worker_count(),
              gpu::format_bytes(replica_bytes), gpu::format_bytes(budget_used));
+  if (master.placement().replica_count() == 0 && master.worker_count() > 1) {
+    // Then the imbalance is all the memory's: say by how much a replica misses.
+    std::uint64_t room = 0, smallest = std::numeric_limits<std::uint64_t>::max();
+    for (std::uint32_t w = 0; w < master.worker_count(); ++w) {
+      room = std::max(room, master.replica_room(w));
+      smallest = std::min(smallest, master.worker_reports()[w].gpu_bytes);
+    }
+    fmt::print("no replica fits: the most room a worker's budget leaves beside its cell and its "
+               "frame is {}, the smallest cell takes {}; balance has nothing to split, and the "
+               "imbalance below is the memory's\n",
+               gpu::format_bytes(room), gpu::format_bytes(smallest));
+  }
   // Each balanced row against the nearest unbalanced row of the same settings after it (or
   // before it), each row used once: `--balance on,off,on,off` interleaves the two.
   std::vector<bool> used(rows.size(), false);

@@ -153,16 +153,19 @@ absl::Status Master::load() {
   return hold_replicas();
 }
 
+std::uint64_t Master::replica_room(std::uint32_t worker) const {
+  if (setup_.memory_budget == 0) return std::numeric_limits<std::uint64_t>::max();
+  const std::uint64_t used = reports_[worker].gpu_bytes + frame_bytes_;
+  return setup_.memory_budget > used ? setup_.memory_budget - used : 0;
+}
+
 absl::Status Master::hold_replicas() {
   const std::uint32_t workers = setup_.cells;
   if (workers < 2 || !replicas_) return absl::OkStatus();
   std::vector<std::uint64_t> bytes(workers), room(workers);
   for (std::uint32_t w = 0; w < workers; ++w) {
     bytes[w] = reports_[w].gpu_bytes;
-    const std::uint64_t used = reports_[w].gpu_bytes + frame_bytes_;
-    room[w] = setup_.memory_budget == 0 ? std::numeric_limits<std::uint64_t>::max()
-              : setup_.memory_budget > used ? setup_.memory_budget - used
-                                            : 0;
+    room[w] = replica_room(w);
   }
   const worker::Placement planned = worker::plan_replicas(bytes, room);
   if (planned.replica_count() == 0) {

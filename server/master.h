@@ -51,6 +51,9 @@ class Master {
   const std::vector<worker::WorkerReport>& worker_reports() const { return reports_; }
   // Who holds which cells: as the workers reported after loading their replicas.
   const worker::Placement& placement() const { return placement_; }
+  // What worker w's budget leaves for replicas beside its own cell and its largest frame
+  // (UINT64_MAX without a budget).
+  std::uint64_t replica_room(std::uint32_t worker) const;
   // The balance's cost model starts over (a new path, or a camera that jumps).
   void forget_balance_history() { planner_.forget(); }
   const scene::BspTree& tree() const { return setup_.tree; }

@@ -177,10 +177,7 @@ absl::Status Master::hold_replicas() {
   command.placement = planned;
   worker::broadcast_bytes(MPI_COMM_WORLD, kMasterRank, worker::encode(command));
   std::vector<std::vector<std::uint32_t>> replicas(workers);
-  for (std::uint32_t w = 0; w < workers; ++w) {
-    replicas[w] = planned.cells_of(w);
-    replicas[w].erase(replicas[w].begin());
-  }
+  for (std::uint32_t w = 0; w < workers; ++w) replicas[w] = planned.replicas_of(w);
   send_parts(replicas);
   const std::vector<std::vector<std::byte>> reports =
       worker::gather_bytes(MPI_COMM_WORLD, kMasterRank, {});

@@ -19,6 +19,13 @@ Placement Placement::primaries(std::uint32_t cells) {
 std::vector<std::uint32_t> Placement::cells_of(std::uint32_t worker) const {
   std::vector<std::uint32_t> cells;
   if (worker < holders.size()) cells.push_back(worker);
+  const std::vector<std::uint32_t> replicas = replicas_of(worker);
+  cells.insert(cells.end(), replicas.begin(), replicas.end());
+  return cells;
+}
+
+std::vector<std::uint32_t> Placement::replicas_of(std::uint32_t worker) const {
+  std::vector<std::uint32_t> cells;
   for (std::uint32_t c = 0; c < holders.size(); ++c) {
     if (c != worker && holds(worker, c)) cells.push_back(c);
   }

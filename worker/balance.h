@@ -36,6 +36,8 @@ struct Placement {
   std::uint32_t cell_count() const { return static_cast<std::uint32_t>(holders.size()); }
   // The cells worker w holds, its own first, then the replicas in increasing order.
   std::vector<std::uint32_t> cells_of(std::uint32_t worker) const;
+  // Its replicas alone: cells_of less its own cell.
+  std::vector<std::uint32_t> replicas_of(std::uint32_t worker) const;
   bool holds(std::uint32_t worker, std::uint32_t cell) const;
   std::size_t replica_count() const;
 };

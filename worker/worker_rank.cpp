@@ -141,8 +141,7 @@ void hold(const Setup& setup, const Placement& placement, std::uint32_t cell,
   const Clock::time_point start = Clock::now();
   if (loaded.cells.size() > 1) loaded.cells.resize(1);  // the old replicas' memory goes first
   loaded.report.replicas.clear();
-  std::vector<std::uint32_t> wanted = placement.cells_of(cell);
-  if (!wanted.empty()) wanted.erase(wanted.begin());
+  const std::vector<std::uint32_t> wanted = placement.replicas_of(cell);
   // Every part is read before any is uploaded. Reading and uploading one part at a time (so the
   // host holds one replica's triangles, not all) measured 25-40 % more CPU a frame at 8 workers
   // on llvmpipe, for the same scenes: where the allocator then puts the uploads matters to the

@@ -28,6 +28,7 @@ TEST(Replicas, ChainedWhereOneCellFits) {
   }
   EXPECT_EQ(placement.replica_count(), 4u);
   EXPECT_EQ(placement.cells_of(2), (std::vector<std::uint32_t>{2, 1}));
+  EXPECT_EQ(placement.replicas_of(2), (std::vector<std::uint32_t>{1}));
 }
 
 TEST(Replicas, NoneWhereNothingFitsEveryCellWithoutABudget) {

@@ -22,8 +22,7 @@ namespace shardcast::gpu {
 // A host array on its way to one SSBO, or to a buffer texture where texel_format is set.
 struct detail::PendingBuffer {
   std::string name;
-  int binding;  // SC_SSBO_*, SC_IMAGE_* or SC_TEXTURE_* for a buffer texture, -1 for a map
-  scene::Traversal traversal = scene::Traversal::kDda;
+  int binding;  // SC_SSBO_*, SC_IMAGE_* or SC_TEXTURE_* for a buffer texture
   std::vector<std::uint32_t> words;  // every buffer is 32-bit scalars (see layout.h)
   GLenum texel_format = 0;           // GL_RGBA32F, GL_R32UI, ...: a buffer texture's texels
   std::uint32_t texel_words = 1;     // 32-bit words per texel
@@ -155,7 +154,7 @@ void drop_zero_area_triangles(const scene::Mesh& mesh, scene::UniformGrid& grid)
 PendingBuffer position_texels(const std::vector<glm::vec3>& positions) {
   std::vector<glm::vec4> texels(positions.size());
   for (std::size_t v = 0; v < positions.size(); ++v) texels[v] = glm::vec4(positions[v], 0.0f);
-  return {"positions", SC_IMAGE_POSITIONS, {}, as_words(std::span<const glm::vec4>(texels)),
+  return {"positions", SC_IMAGE_POSITIONS, as_words(std::span<const glm::vec4>(texels)),
           GL_RGBA32F, 4, true};
 }
 
@@ -186,7 +185,7 @@ PendingBuffer list_entry_texels(const scene::Mesh& mesh, const std::vector<glm::
     std::copy_n(texels.begin() + static_cast<std::ptrdiff_t>(4 * grid.cell_triangles[r]), 4,
                 listed.begin() + static_cast<std::ptrdiff_t>(4 * r));
   }
-  return {"grid cell triangles", SC_IMAGE_CELL_TRIANGLES, {}, std::move(listed), GL_RGBA32UI, 4,
+  return {"grid cell triangles", SC_IMAGE_CELL_TRIANGLES, std::move(listed), GL_RGBA32UI, 4,
           true};
 }
 
@@ -196,7 +195,7 @@ PendingBuffer packed_colors(const scene::Mesh& mesh) {
     const glm::u8vec3& c = mesh.colors[v];
     colors[v] = std::uint32_t{c.r} | (std::uint32_t{c.g} << 8) | (std::uint32_t{c.b} << 16);
   }
-  return {"colors", SC_SSBO_COLORS, {}, std::move(colors)};
+  return {"colors", SC_SSBO_COLORS, std::move(colors)};
 }
 
 // Each axis's planes rounded to float once: the kernels and the CPU's split lists see the same.
@@ -207,7 +206,7 @@ PendingBuffer grid_planes(const scene::UniformGrid& grid) {
       planes.push_back(static_cast<float>(grid.plane(k, i)));
     }
   }
-  return {"grid planes", SC_SSBO_PLANES, {}, as_words(std::span<const float>(planes))};
+  return {"grid planes", SC_SSBO_PLANES, as_words(std::span<const float>(planes))};
 }
 
 }  // namespace
@@ -274,11 +273,91 @@ void GpuScene::bind(scene::Traversal traversal) const {
       glBindBufferBase(GL_SHADER_STORAGE_BUFFER, static_cast<GLuint>(b.binding), b.buffer.id());
     }
   }
-  for (const auto& [map_traversal, buffer] : maps_) {
-    if (map_traversal == traversal) {
-      glBindBufferBase(GL_SHADER_STORAGE_BUFFER, SC_SSBO_EMPTY_SPACE, buffer.id());
+  for (const HeldMap& map : maps_) {
+    if (map.traversal == traversal) {
+      glBindBufferBase(GL_SHADER_STORAGE_BUFFER, SC_SSBO_EMPTY_SPACE, map.buffer.id());
     }
   }
+}
+
+std::uint64_t GpuScene::map_bytes(scene::Traversal traversal) const {
+  if (traversal == scene::Traversal::kDda) return 0;
+  // GL refuses zero-sized storage, and the map is uploaded as whole words.
+  const std::uint64_t bytes =
+      occupancy_.cell_count() * scene::EmptySpaceMap::bytes_per_cell(traversal);
+  return std::max<std::uint64_t>((bytes + 3) / 4, 1) * 4;
+}
+
+bool GpuScene::holds_map(scene::Traversal traversal) const {
+  return traversal == scene::Traversal::kDda ||
+         std::any_of(maps_.begin(), maps_.end(),
+                     [&](const HeldMap& m) { return m.traversal == traversal; });
+}
+
+std::optional<GpuScene::MapUse> GpuScene::least_recent_map(scene::Traversal keep) const {
+  std::optional<MapUse> least;
+  for (const HeldMap& m : maps_) {
+    if (m.traversal != keep && (!least || m.last_use < least->last_use)) {
+      least = MapUse{m.traversal, m.bytes, m.last_use};
+    }
+  }
+  return least;
+}
+
+std::uint64_t GpuScene::free_map(scene::Traversal traversal) {
+  const auto held = std::find_if(maps_.begin(), maps_.end(),
+                                 [&](const HeldMap& m) { return m.traversal == traversal; });
+  if (held == maps_.end()) return 0;
+  const std::uint64_t bytes = held->bytes;
+  maps_.erase(held);
+  const std::string name = map_name(traversal);
+  std::erase_if(allocations_, [&](const GpuAllocation& a) { return a.name == name; });
+  uploaded_bytes_ -= bytes;
+  logger().debug("scene: the {} ({}) freed", name, format_bytes(bytes));
+  return bytes;
+}
+
+absl::Status GpuScene::ready_map(scene::Traversal traversal, std::uint64_t use) {
+  if (!supports(traversal)) {
+    return absl::FailedPreconditionError(
+        fmt::format("the scene was uploaded without the {} traversal among its traversals",
+                    scene::to_string(traversal)));
+  }
+  for (HeldMap& m : maps_) {
+    if (m.traversal == traversal) m.last_use = use;
+  }
+  if (holds_map(traversal)) return absl::OkStatus();
+  // The maps held stay within the widest one's bytes, which the upload counted: so every
+  // traversal can run, and the scene never takes more than its footprint.
+  const std::uint64_t needed = map_bytes(traversal);
+  const auto held = [&] {
+    std::uint64_t bytes = 0;
+    for (const HeldMap& m : maps_) bytes += m.bytes;
+    return bytes;
+  };
+  while (held() + needed > map_bytes(widest_traversal())) {
+    const std::optional<MapUse> least = least_recent_map(traversal);
+    if (!least) break;
+    free_map(least->traversal);
+  }
+  const Clock::time_point start = Clock::now();
+  const scene::EmptySpaceMap map = scene::build_empty_space_map(occupancy_, traversal, map_threads_);
+  const std::vector<std::uint32_t> words = bytes_as_words(map.values);
+  GlBuffer buffer = make_buffer();
+  glNamedBufferStorage(buffer.id(), static_cast<GLsizeiptr>(needed), words.data(), 0);
+  if (absl::Status gl = check_gl(fmt::format("uploading the {} ({})", map_name(traversal),
+                                             format_bytes(needed)));
+      !gl.ok()) {
+    return gl;
+  }
+  maps_.push_back({traversal, std::move(buffer), needed, use});
+  allocations_.push_back({map_name(traversal), needed});
+  uploaded_bytes_ += needed;
+  const double ms = milliseconds_since(start);
+  map_ms_ += ms;
+  logger().debug("scene: the {} ({}) built and uploaded in {:.1f} ms", map_name(traversal),
+                 format_bytes(needed), ms);
+  return absl::OkStatus();
 }
 
 absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& mesh,
@@ -313,28 +392,22 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
   pending.push_back(position_texels(positions));
   pending.push_back(list_entry_texels(mesh, positions, grid));
   if (scene->normals_) {
-    pending.push_back({"normals", SC_SSBO_NORMALS, {},
-                       as_words(std::span<const glm::vec3>(mesh.normals))});
+    pending.push_back({"normals", SC_SSBO_NORMALS, as_words(std::span<const glm::vec3>(mesh.normals))});
   }
   if (scene->colors_) pending.push_back(packed_colors(mesh));
   pending.push_back(grid_planes(grid));
   pending.push_back(scene->cluster_cell_boxes(options));
-  for (scene::Traversal t : scene->traversals_) {
-    if (t == scene::Traversal::kDda) continue;
-    const scene::EmptySpaceMap map = scene::build_empty_space_map(grid, t, grid_options.threads);
-    pending.push_back({map_name(t), -1, t, bytes_as_words(map.values)});
-  }
+  scene->occupancy_ = scene::GridOccupancy::of(grid);
+  scene->map_threads_ = grid_options.threads;
   pending.push_back(
-      {"grid cell offsets", SC_IMAGE_CELL_OFFSETS, {}, std::move(grid.cell_offsets), GL_R32UI, 1,
+      {"grid cell offsets", SC_IMAGE_CELL_OFFSETS, std::move(grid.cell_offsets), GL_R32UI, 1,
        true});
   // 4 bytes a cell (1.88M cells, 7.2 MiB, on the 0.94M-triangle bunny) for a third fewer
   // triangle tests a ray.
-  pending.push_back({"grid cell splits", SC_IMAGE_CELL_SPLITS, {}, std::move(splits), GL_R32UI,
+  pending.push_back({"grid cell splits", SC_IMAGE_CELL_SPLITS, std::move(splits), GL_R32UI,
                      1, true});
   pending.push_back({"coverage boxes",
-                     SC_TEXTURE_COVERAGE_BOXES,
-                     {},
-                     as_words(std::span<const glm::vec4>(coverage)),
+                     SC_TEXTURE_COVERAGE_BOXES, as_words(std::span<const glm::vec4>(coverage)),
                      GL_RGBA32F,
                      4});
   scene->build_ms_ = milliseconds_since(build_start);
@@ -429,18 +502,44 @@ detail::PendingBuffer GpuScene::cluster_cell_boxes(const SceneUploadOptions& opt
     cells.push_back(glm::dvec4(c.lo - origin_, 0.0));
     cells.push_back(glm::dvec4(c.hi - origin_, 0.0));
   }
-  return {"cluster cells", SC_SSBO_CELLS, {}, as_words(std::span<const glm::dvec4>(cells))};
+  return {"cluster cells", SC_SSBO_CELLS, as_words(std::span<const glm::dvec4>(cells))};
+}
+
+scene::Traversal GpuScene::widest_traversal() const {
+  scene::Traversal widest = scene::Traversal::kDda;
+  for (scene::Traversal t : traversals_) {
+    if (scene::EmptySpaceMap::bytes_per_cell(t) > scene::EmptySpaceMap::bytes_per_cell(widest)) {
+      widest = t;
+    }
+  }
+  return widest;
+}
+
+std::uint64_t GpuScene::footprint_bytes() const {
+  std::uint64_t maps = 0;
+  for (const HeldMap& m : maps_) maps += m.bytes;
+  return uploaded_bytes_ - maps + map_bytes(widest_traversal());
 }
 
 absl::Status GpuScene::count_allocations(const std::vector<PendingBuffer>& pending,
                                          const DeviceInfo& device) {
-  // Every allocation is checked before anything is uploaded.
+  // Every allocation is checked before anything is uploaded, and beside them the widest map a
+  // frame may ask for: a scene is not loaded where one of its traversals could not run.
   std::uint64_t total = 0;
-  const PendingBuffer* largest = &pending.front();
+  std::string largest_name;
+  std::uint64_t largest_bytes = 0;
+  std::string items;
+  const auto count = [&](const std::string& name, std::uint64_t bytes) {
+    total += bytes;
+    if (bytes > largest_bytes) {
+      largest_name = name;
+      largest_bytes = bytes;
+    }
+    items += fmt::format("{}{} {}", items.empty() ? "" : ", ", name, format_bytes(bytes));
+  };
   for (const PendingBuffer& p : pending) {
     allocations_.push_back({p.name, p.bytes()});
-    total += p.bytes();
-    if (p.bytes() > largest->bytes()) largest = &p;
+    count(p.name, p.bytes());
     if (p.texel_format == 0 &&
         p.bytes() > static_cast<std::uint64_t>(device.max_shader_storage_block_size)) {
       return absl::ResourceExhaustedError(fmt::format(
@@ -456,16 +555,16 @@ absl::Status GpuScene::count_allocations(const std::vector<PendingBuffer>& pendi
                       device.max_texture_buffer_size));
     }
   }
+  const scene::Traversal widest = widest_traversal();
+  if (widest != scene::Traversal::kDda) {
+    count(fmt::format("{} (built on first use)", map_name(widest)), map_bytes(widest));
+  }
   if (memory_budget_ != 0 && total > memory_budget_) {
-    std::string items;
-    for (const GpuAllocation& a : allocations_) {
-      items += fmt::format("{}{} {}", items.empty() ? "" : ", ", a.name, format_bytes(a.bytes));
-    }
     return absl::ResourceExhaustedError(fmt::format(
         "the scene needs {} of GPU memory, over the budget of {}: the {} ({}) would not fit "
         "beside the rest ({}); all items: {}",
-        format_bytes(total), format_bytes(memory_budget_), largest->name,
-        format_bytes(largest->bytes()), format_bytes(total - largest->bytes()), items));
+        format_bytes(total), format_bytes(memory_budget_), largest_name,
+        format_bytes(largest_bytes), format_bytes(total - largest_bytes), items));
   }
   return absl::OkStatus();
 }
@@ -491,12 +590,8 @@ absl::Status GpuScene::upload_buffers(std::vector<PendingBuffer>& pending) {
         return gl;
       }
     }
-    if (p.binding < 0) {
-      maps_.emplace_back(p.traversal, std::move(buffer));
-    } else {
-      common_buffers_.push_back(
-          {p.binding, std::move(buffer), std::move(texture), p.image ? p.texel_format : 0});
-    }
+    common_buffers_.push_back(
+        {p.binding, std::move(buffer), std::move(texture), p.image ? p.texel_format : 0});
     p.words = {};
   }
   glFinish();

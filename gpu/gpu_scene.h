@@ -13,11 +13,17 @@
 // wants); global ids only where they are not the identity; normals and colors only where the
 // file has them; the uniform grid (scene/grid.h) of the cell, built over the float positions
 // the GPU sees, with zero-area triangles dropped from its lists (never hit, as in the
-// reference); its planes rounded to float once; one empty-space map per traversal asked for.
+// reference); its planes rounded to float once.
+//
+// Empty-space maps are built when a frame first asks for their traversal, from the grid's
+// occupancy (a bit a cell, kept on the host), and freed, least recently used first, when the
+// maps held would outgrow the widest one's bytes: the upload counts that one map against the
+// budget, not all four (the EACD map alone is half a cell's bytes), and a scene rendered by
+// one traversal holds none of the others'.
 //
 // Memory. Every byte uploaded is counted, item by item, and the total is checked against the
 // budget before the first byte is uploaded (gpu/upload_plan.h estimates it before the part is
-// read).
+// read); a map is counted when it is built and uncounted when it is freed.
 
 #include <chrono>
 #include <cstdint>
@@ -52,7 +58,8 @@ struct SceneUploadOptions {
   // The re-basing origin; default: the centre of scene_box, computed in double and rounded to
   // the float spacing of the scene's coordinates (see gpu_scene.cpp).
   std::optional<glm::dvec3> origin;
-  // The traversals that frames may use: one empty-space map each (none for DDA).
+  // The traversals that frames may use (their maps are built on first use; none for DDA): the
+  // grid is capped so that the widest of their maps fits one SSBO.
   std::vector<scene::Traversal> traversals = scene::kAllTraversals;
   scene::GridOptions grid;
   // Bytes of GPU memory the scene and a frame's targets may use together; 0: no limit.
@@ -71,7 +78,7 @@ struct PendingBuffer;  // a host array on its way to the GPU (gpu_scene.cpp)
 
 class GpuScene {
  public:
-  // Prepares the arrays (grid, maps, re-based attributes), checks every allocation against the
+  // Prepares the arrays (grid, re-based attributes), checks every allocation against the
   // device's SSBO limit and their total against the budget, then uploads. Errors:
   // INVALID_ARGUMENT for a mesh without triangles or a box that is empty or not finite;
   // RESOURCE_EXHAUSTED naming what would not fit; INTERNAL for a GL failure. Needs the
@@ -101,13 +108,38 @@ class GpuScene {
   KernelVariant variant(scene::Traversal traversal) const;
 
   const std::vector<GpuAllocation>& allocations() const { return allocations_; }
+  // Bytes on the GPU now, the maps held included.
   std::uint64_t uploaded_bytes() const { return uploaded_bytes_; }
+  // Bytes with the widest map of the upload's traversals in place of those held: what the scene
+  // takes whichever traversal a frame asks for, and what the upload checked against the budget.
+  // A cluster plans its memory (and its replicas) with this.
+  std::uint64_t footprint_bytes() const;
   std::uint64_t memory_budget() const { return memory_budget_; }
   // What this scene and a frame may take together: a worker holding several cells gives each
   // its budget less the others' uploads, so that a frame's targets are checked against them all.
   void set_memory_budget(std::uint64_t budget) { memory_budget_ = budget; }
-  double build_ms() const { return build_ms_; }    // grid and maps, on the CPU
+  double build_ms() const { return build_ms_; }    // the grid and the arrays, on the CPU
   double upload_ms() const { return upload_ms_; }  // buffer creation and transfer, finished
+
+  // The empty-space map of `traversal` on the GPU, built now if it is not held, after freeing
+  // the maps of other traversals, least recently used first, while the maps would outgrow the
+  // widest one's bytes (which the upload counted). `use` stamps the map (a renderer's cast
+  // count) for that order. FAILED_PRECONDITION for a traversal not among the upload's;
+  // INTERNAL for a GL failure.
+  absl::Status ready_map(scene::Traversal traversal, std::uint64_t use);
+  // The bytes the map of `traversal` takes (0 for DDA), held or not.
+  std::uint64_t map_bytes(scene::Traversal traversal) const;
+  bool holds_map(scene::Traversal traversal) const;  // true for DDA
+  struct MapUse {
+    scene::Traversal traversal;
+    std::uint64_t bytes;
+    std::uint64_t last_use;
+  };
+  // The held map used least recently, `keep`'s aside; none where no other is held.
+  std::optional<MapUse> least_recent_map(scene::Traversal keep) const;
+  // Frees the map of `traversal`; the bytes it took (0 where none was held).
+  std::uint64_t free_map(scene::Traversal traversal);
+  double map_ms() const { return map_ms_; }  // building and uploading maps, so far
 
   // Binds the buffers a frame of `traversal` reads to their SC_SSBO_* points (the buffer
   // textures to their SC_IMAGE_* or SC_TEXTURE_* unit).
@@ -128,6 +160,7 @@ class GpuScene {
   // The grid's figures and the coverage pass's proxy boxes (re-based texels, lo and hi).
   std::vector<glm::vec4> place_coverage_boxes(const scene::UniformGrid& grid);
   PendingBuffer cluster_cell_boxes(const SceneUploadOptions& options) const;
+  scene::Traversal widest_traversal() const;  // of the upload's, by map bytes
   // Every allocation against the device's limits and the budget, before any is made.
   absl::Status count_allocations(const std::vector<PendingBuffer>& pending,
                                  const DeviceInfo& device);
@@ -154,7 +187,16 @@ class GpuScene {
   bool normals_ = false;
   bool colors_ = false;
   std::vector<Buffer> common_buffers_;  // everything but the maps
-  std::vector<std::pair<scene::Traversal, GlBuffer>> maps_;
+  struct HeldMap {
+    scene::Traversal traversal;
+    GlBuffer buffer;
+    std::uint64_t bytes;
+    std::uint64_t last_use;
+  };
+  std::vector<HeldMap> maps_;
+  scene::GridOccupancy occupancy_;
+  int map_threads_ = 2;
+  double map_ms_ = 0.0;
   std::vector<scene::Traversal> traversals_;
   std::vector<GpuAllocation> allocations_;
   std::uint64_t uploaded_bytes_ = 0;

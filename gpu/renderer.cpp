@@ -207,10 +207,10 @@ absl::Status check_frame_fits(const DeviceInfo& device, const GpuScene& scene,
                     camera.width, camera.height, max_side));
   }
   const std::uint64_t targets = frame_bytes(camera.width, camera.height, settings.schedule);
-  if (scene.memory_budget() != 0 && scene.uploaded_bytes() + targets > scene.memory_budget()) {
+  if (scene.memory_budget() != 0 && scene.footprint_bytes() + targets > scene.memory_budget()) {
     return absl::ResourceExhaustedError(fmt::format(
         "a {}x{} frame needs {} of render targets beside the scene's {}, over the budget of {}",
-        camera.width, camera.height, format_bytes(targets), format_bytes(scene.uploaded_bytes()),
+        camera.width, camera.height, format_bytes(targets), format_bytes(scene.footprint_bytes()),
         format_bytes(scene.memory_budget())));
   }
   return absl::OkStatus();
@@ -356,7 +356,7 @@ absl::StatusOr<std::unique_ptr<GpuScene>> Renderer::upload(const scene::Mesh& me
   return GpuScene::upload(mesh, options, device());
 }
 
-absl::Status Renderer::warm(const GpuScene& scene, const FrameSettings& settings) {
+absl::Status Renderer::warm(GpuScene& scene, const FrameSettings& settings) {
   const auto start = Clock::now();
   absl::StatusOr<RenderResult> result =
       render(scene, scene::orbit_camera(scene.scene_box(), 0, 1, 1), settings);
@@ -409,7 +409,7 @@ absl::Status Renderer::resize_targets(std::uint32_t width, std::uint32_t height)
   return absl::OkStatus();
 }
 
-absl::StatusOr<RenderResult> Renderer::render(const GpuScene& scene, const scene::Camera& camera,
+absl::StatusOr<RenderResult> Renderer::render(GpuScene& scene, const scene::Camera& camera,
                                               const FrameSettings& settings) {
   RenderResult result;
   absl::StatusOr<FrameStats> stats = render(scene, camera, settings, result.frame);
@@ -418,22 +418,17 @@ absl::StatusOr<RenderResult> Renderer::render(const GpuScene& scene, const scene
   return result;
 }
 
-absl::StatusOr<FrameStats> Renderer::render(const GpuScene& scene, const scene::Camera& camera,
+absl::StatusOr<FrameStats> Renderer::render(GpuScene& scene, const scene::Camera& camera,
                                             const FrameSettings& settings, scene::Frame& frame) {
   return cast(scene, camera, settings, CastRequest{}, frame);
 }
 
-absl::StatusOr<FrameStats> Renderer::cast(const GpuScene& scene, const scene::Camera& camera,
+absl::StatusOr<FrameStats> Renderer::cast(GpuScene& scene, const scene::Camera& camera,
                                           const FrameSettings& settings,
                                           const CastRequest& request, scene::Frame& frame,
                                           std::vector<float>* hit_t) {
   const Clock::time_point frame_start = Clock::now();
   if (absl::Status valid = scene::validate(camera); !valid.ok()) return valid;
-  if (!scene.supports(settings.traversal)) {
-    return absl::FailedPreconditionError(
-        fmt::format("the scene was uploaded without the {} traversal's map",
-                    scene::to_string(settings.traversal)));
-  }
   // A band of rows: the clears, the passes and the readback are scissored to it.
   const std::uint32_t first_row = std::min(request.first_row, camera.height);
   const std::uint32_t end_row =
@@ -444,6 +439,9 @@ absl::StatusOr<FrameStats> Renderer::cast(const GpuScene& scene, const scene::Ca
   const PixelRect rect = rays->rect;
   if (absl::Status fits = check_frame_fits(device(), scene, camera, settings); !fits.ok()) {
     return fits;
+  }
+  if (absl::Status ready = scene.ready_map(settings.traversal, ++casts_); !ready.ok()) {
+    return ready;
   }
 
   FrameStats stats;

@@ -77,17 +77,18 @@ class Renderer {
 
   // Builds the kernel of `settings` for `scene` and draws a one-pixel frame with it, so that
   // no later frame pays the compile or the driver's JIT.
-  absl::Status warm(const GpuScene& scene, const FrameSettings& settings);
+  absl::Status warm(GpuScene& scene, const FrameSettings& settings);
 
-  // Errors: INVALID_ARGUMENT for a camera the conventions reject; FAILED_PRECONDITION for a
-  // traversal the scene was uploaded without; RESOURCE_EXHAUSTED for targets beyond the device or the scene's memory budget; INTERNAL
-  // for a GL failure (named).
-  absl::StatusOr<RenderResult> render(const GpuScene& scene, const scene::Camera& camera,
+  // Builds the traversal's empty-space map where the scene does not hold it yet
+  // (GpuScene::ready_map). Errors: INVALID_ARGUMENT for a camera the conventions reject;
+  // FAILED_PRECONDITION for a traversal the scene was uploaded without; RESOURCE_EXHAUSTED for
+  // targets beyond the device or the scene's memory budget; INTERNAL for a GL failure (named).
+  absl::StatusOr<RenderResult> render(GpuScene& scene, const scene::Camera& camera,
                                       const FrameSettings& settings);
   // The same into `frame`, whose arrays are reused when it already has the camera's size: a
   // loop of frames (a service, a benchmark) then touches no fresh memory, whose first-touch
   // page faults cost a 1024x1024 frame ~40 ms on the 2-core VM, a tenth of its cast.
-  absl::StatusOr<FrameStats> render(const GpuScene& scene, const scene::Camera& camera,
+  absl::StatusOr<FrameStats> render(GpuScene& scene, const scene::Camera& camera,
                                     const FrameSettings& settings, scene::Frame& frame);
 
   // The cluster's cast: the rays and windows of `request` into `frame` (pixels not cast, and
@@ -96,7 +97,7 @@ class Renderer {
   // a ray-passing cast leaves a miss either was not cast or goes on to the next cell: the
   // caller knows which (scene/ray_routing.h). Errors as render(), and INVALID_ARGUMENT for
   // sources of the wrong size or naming a cell the scene was uploaded without.
-  absl::StatusOr<FrameStats> cast(const GpuScene& scene, const scene::Camera& camera,
+  absl::StatusOr<FrameStats> cast(GpuScene& scene, const scene::Camera& camera,
                                   const FrameSettings& settings, const CastRequest& request,
                                   scene::Frame& frame, std::vector<float>* hit_t = nullptr);
 
@@ -121,6 +122,7 @@ class Renderer {
   std::vector<float> first_states_;  // staging for depth_target_
   std::uint32_t target_width_ = 0;
   std::uint32_t target_height_ = 0;
+  std::uint64_t casts_ = 0;  // stamps the maps each cast uses (GpuScene::ready_map)
 };
 
 }  // namespace shardcast::gpu

@@ -50,8 +50,14 @@ std::uint64_t estimate_upload_bytes(std::uint64_t triangles, std::uint64_t verti
                                     const scene::GridOptions& grid) {
   const auto cells = static_cast<std::uint64_t>(std::min(
       static_cast<double>(grid.max_cells), grid.density * static_cast<double>(triangles)));
-  std::uint64_t per_cell = 8;  // the offsets and the splits
-  for (scene::Traversal t : traversals) per_cell += scene::EmptySpaceMap::bytes_per_cell(t);
+  // The offsets and the splits, and the widest map: a scene holds no more maps than that one's
+  // bytes (gpu/gpu_scene.h).
+  std::uint64_t per_cell = 8;
+  std::uint64_t widest_map = 0;
+  for (scene::Traversal t : traversals) {
+    widest_map = std::max<std::uint64_t>(widest_map, scene::EmptySpaceMap::bytes_per_cell(t));
+  }
+  per_cell += widest_map;
   const std::uint64_t planes = 3 * 4 * (static_cast<std::uint64_t>(std::cbrt(cells)) + 2);
   // A vertex texel, and a texel (corners and id) per list entry, about two a triangle;
   // at most one coverage box (two texels) a block, and a block per cell or fewer than 31^3

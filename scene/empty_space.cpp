@@ -72,12 +72,12 @@ struct OctantScratch {
   std::array<std::vector<std::uint8_t>, 3> stretch;  // EACD's e_x, e_y, e_z
 };
 
-void load_occupancy(const UniformGrid& grid, const OctantFrame& f, OctantScratch& s) {
+void load_occupancy(const GridOccupancy& grid, const OctantFrame& f, OctantScratch& s) {
   s.occupied.resize(f.cells());
   for (int z = 0; z < f.n.z; ++z)
     for (int y = 0; y < f.n.y; ++y)
       for (int x = 0; x < f.n.x; ++x)
-        s.occupied[f.index(x, y, z)] = grid.cell_empty(f.grid_index(x, y, z)) ? 0 : 1;
+        s.occupied[f.index(x, y, z)] = grid.occupied(f.grid_index(x, y, z)) ? 1 : 0;
 }
 
 // ACD in the frame: r = 0 on non-empty cells, else 1 + the minimum over the 7 cells at
@@ -187,7 +187,7 @@ void sweep_stretch(const OctantFrame& f, int axis, OctantScratch& s) {
   }
 }
 
-void build_octant(const UniformGrid& grid, Traversal traversal, int octant, OctantScratch& scratch,
+void build_octant(const GridOccupancy& grid, Traversal traversal, int octant, OctantScratch& scratch,
                   std::vector<std::uint8_t>& values) {
   const OctantFrame f{grid.resolution, octant};
   load_occupancy(grid, f, scratch);
@@ -230,7 +230,19 @@ void build_octant(const UniformGrid& grid, Traversal traversal, int octant, Octa
 
 }  // namespace
 
-EmptySpaceMap build_empty_space_map(const UniformGrid& grid, Traversal traversal, int threads) {
+GridOccupancy GridOccupancy::of(const UniformGrid& grid) {
+  GridOccupancy occupancy;
+  occupancy.resolution = grid.resolution;
+  const std::size_t cells = grid.cell_count();
+  occupancy.bits.assign((cells + 63) / 64, 0);
+  for (std::size_t c = 0; c < cells; ++c) {
+    if (!grid.cell_empty(c)) occupancy.bits[c >> 6] |= std::uint64_t{1} << (c & 63);
+  }
+  return occupancy;
+}
+
+EmptySpaceMap build_empty_space_map(const GridOccupancy& grid, Traversal traversal,
+                                    int threads) {
   EmptySpaceMap map;
   map.traversal = traversal;
   map.resolution = grid.resolution;

@@ -151,10 +151,30 @@ struct EmptySpaceMap {
   }
 };
 
-// Builds the map of `traversal` for `grid` (an empty map for kDda). O(cells) work per octant
-// (ACD: 8 sweeps of 7 reads; EACD adds per octant and axis a 2D sweep and a monotone-stack
-// sweep); octants are shared among `threads` threads.
-EmptySpaceMap build_empty_space_map(const UniformGrid& grid, Traversal traversal, int threads = 2);
+// Which cells of a grid list a triangle, a bit each: all that the maps are built from. A GPU
+// scene keeps this (1/32 of the grid's offsets) so that it can build a map when a frame first
+// asks for it, after the grid's lists have gone to the GPU.
+struct GridOccupancy {
+  glm::ivec3 resolution{1};
+  std::vector<std::uint64_t> bits;  // bit c % 64 of word c / 64: cell c is non-empty
+
+  static GridOccupancy of(const UniformGrid& grid);
+  bool occupied(std::size_t cell) const { return (bits[cell >> 6] >> (cell & 63)) & 1u; }
+  std::size_t cell_count() const {
+    return static_cast<std::size_t>(resolution.x) * resolution.y * resolution.z;
+  }
+  std::size_t byte_size() const { return bits.size() * sizeof(std::uint64_t); }
+};
+
+// Builds the map of `traversal` for a grid of that occupancy (an empty map for kDda). O(cells)
+// work per octant (ACD: 8 sweeps of 7 reads; EACD adds per octant and axis a 2D sweep and a
+// monotone-stack sweep); octants are shared among `threads` threads.
+EmptySpaceMap build_empty_space_map(const GridOccupancy& occupancy, Traversal traversal,
+                                    int threads = 2);
+inline EmptySpaceMap build_empty_space_map(const UniformGrid& grid, Traversal traversal,
+                                           int threads = 2) {
+  return build_empty_space_map(GridOccupancy::of(grid), traversal, threads);
+}
 
 // What the visitor gets for each non-empty cell, in ray order.
 struct CellVisit {

@@ -9,7 +9,7 @@
 
 namespace shardcast::worker {
 
-CellFrame::CellFrame(gpu::Renderer& renderer, const gpu::GpuScene* scene, std::uint32_t cell,
+CellFrame::CellFrame(gpu::Renderer& renderer, gpu::GpuScene* scene, std::uint32_t cell,
                      const scene::RayRouter& router, const gpu::FrameSettings& settings,
                      Strategy strategy, bool overlap, const RaySplit* split,
                      std::uint32_t worker)

@@ -38,7 +38,7 @@ class CellFrame {
   // cell casts them all).
   // With `overlap`, a round is cast in up to kOverlapBands bands of rows, and a CPU thread routes
   // each band's finished rays while the GPU casts the next (the thesis's CPU/GPU overlap).
-  CellFrame(gpu::Renderer& renderer, const gpu::GpuScene* scene, std::uint32_t cell,
+  CellFrame(gpu::Renderer& renderer, gpu::GpuScene* scene, std::uint32_t cell,
             const scene::RayRouter& router, const gpu::FrameSettings& settings,
             Strategy strategy, bool overlap = true, const RaySplit* split = nullptr,
             std::uint32_t worker = 0);
@@ -69,7 +69,7 @@ class CellFrame {
 
  private:
   gpu::Renderer& renderer_;
-  const gpu::GpuScene* scene_;
+  gpu::GpuScene* scene_;
   std::uint32_t cell_;
   const scene::RayRouter& router_;
   gpu::FrameSettings settings_;

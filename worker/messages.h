@@ -189,14 +189,15 @@ struct WireStatus {
 struct ReplicaReport {
   std::uint32_t cell = 0;
   std::uint64_t triangles = 0;
-  std::uint64_t gpu_bytes = 0;
+  std::uint64_t gpu_bytes = 0;  // its footprint (gpu::GpuScene::footprint_bytes)
 };
 
 // What a worker says after loading its cell (and, after a hold, its replicas).
 struct WorkerReport {
   WireStatus status;
   std::uint64_t triangles = 0;  // its own cell's
-  std::uint64_t gpu_bytes = 0;  // its own cell's upload
+  // Its own cell's footprint: the upload with the widest map it may build (gpu/gpu_scene.h).
+  std::uint64_t gpu_bytes = 0;
   std::string device;  // GL renderer
   double load_ms = 0.0;
   std::vector<ReplicaReport> replicas;

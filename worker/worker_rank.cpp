@@ -93,15 +93,15 @@ absl::StatusOr<std::unique_ptr<gpu::GpuScene>> upload_cell(const Setup& setup,
   return scene;
 }
 
-// Every held scene's budget less the other held scenes' uploads, so that a frame's targets are
-// checked against all of them.
+// Every held scene's budget less the other held scenes' footprints (each holds no more maps
+// than its footprint counts), so that a frame's targets are checked against all of them.
 void share_budget(const Setup& setup, LoadedCell& loaded) {
   if (setup.memory_budget == 0) return;
   std::uint64_t held = 0;
-  for (const HeldCell& c : loaded.cells) held += c.scene ? c.scene->uploaded_bytes() : 0;
+  for (const HeldCell& c : loaded.cells) held += c.scene ? c.scene->footprint_bytes() : 0;
   for (HeldCell& c : loaded.cells) {
     if (!c.scene) continue;
-    const std::uint64_t others = held - c.scene->uploaded_bytes();
+    const std::uint64_t others = held - c.scene->footprint_bytes();
     c.scene->set_memory_budget(setup.memory_budget > others ? setup.memory_budget - others : 1);
   }
 }
@@ -128,7 +128,7 @@ void load(const Setup& setup, std::uint32_t cell, LoadedCell& loaded) {
     loaded.status = scene.status();
     return;
   }
-  loaded.report.gpu_bytes = *scene ? (*scene)->uploaded_bytes() : 0;
+  loaded.report.gpu_bytes = *scene ? (*scene)->footprint_bytes() : 0;
   loaded.cells.push_back({cell, part->triangle_count(), *std::move(scene)});
   loaded.report.load_ms = milliseconds_since(start);
 }
@@ -164,7 +164,7 @@ void hold(const Setup& setup, const Placement& placement, std::uint32_t cell,
                    std::string(scene.status().message()));
       continue;
     }
-    const std::uint64_t bytes = *scene ? (*scene)->uploaded_bytes() : 0;
+    const std::uint64_t bytes = *scene ? (*scene)->footprint_bytes() : 0;
     loaded.report.replicas.push_back({replica, parts[k]->triangle_count(), bytes});
     loaded.cells.push_back({replica, parts[k]->triangle_count(), *std::move(scene)});
   }

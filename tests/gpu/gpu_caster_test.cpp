@@ -56,7 +56,7 @@ std::unique_ptr<GpuScene> upload(const Mesh& mesh, SceneUploadOptions options = 
   return scene.ok() ? *std::move(scene) : nullptr;
 }
 
-Frame render(const GpuScene& scene, const Camera& camera, Traversal traversal,
+Frame render(GpuScene& scene, const Camera& camera, Traversal traversal,
              Schedule schedule = Schedule::kSinglePass) {
   absl::StatusOr<RenderResult> result = renderer().render(scene, camera, {traversal, schedule});
   EXPECT_TRUE(result.ok()) << result.status();
@@ -340,6 +340,78 @@ TEST(Refusals, SceneOverTheMemoryBudget) {
   absl::StatusOr<RenderResult> no_map = renderer().render(
       *fits, scene::orbit_camera(bunny->bounds(), 0, 8, 8), {Traversal::kProximityClouds});
   EXPECT_EQ(no_map.status().code(), absl::StatusCode::kFailedPrecondition) << no_map.status();
+}
+
+// Maps are built when a frame first asks for their traversal and held within the widest one's
+// bytes, the least recently used freed first; the footprint (what the upload checked against
+// the budget) never changes, and every traversal's frame stays the same.
+TEST(Maps, BuiltOnFirstUseWithinTheFootprint) {
+  absl::StatusOr<Mesh> bunny = scene::embedded_bunny();
+  ASSERT_TRUE(bunny.ok());
+  const Camera camera = scene::orbit_camera(bunny->bounds(), 5, 96, 96);
+  SceneUploadOptions options;
+  {
+    // A budget of exactly the footprint and one frame's targets: every traversal runs in it.
+    const std::unique_ptr<GpuScene> probe = upload(*bunny);
+    ASSERT_NE(probe, nullptr);
+    options.memory_budget = probe->footprint_bytes() +
+                            gpu::frame_bytes(camera.width, camera.height, Schedule::kSinglePass);
+  }
+  const std::unique_ptr<GpuScene> gpu_scene = upload(*bunny, options);
+  ASSERT_NE(gpu_scene, nullptr);
+  const auto held_maps = [&] {
+    std::vector<std::string> names;
+    for (const gpu::GpuAllocation& a : gpu_scene->allocations()) {
+      if (a.name.ends_with(" map")) names.push_back(a.name);
+    }
+    return names;
+  };
+  const std::uint64_t base = gpu_scene->uploaded_bytes();
+  const std::uint64_t footprint = gpu_scene->footprint_bytes();
+  EXPECT_TRUE(held_maps().empty());
+  EXPECT_EQ(footprint - base, gpu_scene->map_bytes(Traversal::kExtendedAnisotropicChessboard));
+  EXPECT_EQ(gpu_scene->map_bytes(Traversal::kExtendedAnisotropicChessboard),
+            32 * gpu_scene->map_bytes(Traversal::kProximityClouds));
+
+  const Frame dda = render(*gpu_scene, camera, Traversal::kDda);
+  EXPECT_TRUE(held_maps().empty());
+  const auto expect = [&](Traversal t, std::vector<std::string> maps) {
+    expect_identical_primids(dda, render(*gpu_scene, camera, t), std::string(scene::to_string(t)));
+    EXPECT_EQ(held_maps(), maps) << "after " << scene::to_string(t);
+    std::uint64_t bytes = base;
+    for (Traversal m : scene::kAllTraversals) {
+      if (gpu_scene->holds_map(m)) bytes += gpu_scene->map_bytes(m);
+    }
+    EXPECT_EQ(gpu_scene->uploaded_bytes(), bytes);
+    EXPECT_LE(gpu_scene->uploaded_bytes(), footprint);
+    EXPECT_EQ(gpu_scene->footprint_bytes(), footprint);
+  };
+  expect(Traversal::kProximityClouds, {"pc map"});
+  expect(Traversal::kAnisotropicChessboard, {"pc map", "acd map"});
+  expect(Traversal::kAnisotropicChessboard, {"pc map", "acd map"});
+  // EACD needs all the room: both others go.
+  expect(Traversal::kExtendedAnisotropicChessboard, {"eacd map"});
+  expect(Traversal::kProximityClouds, {"pc map"});
+  expect(Traversal::kAnisotropicChessboard, {"pc map", "acd map"});
+  // DDA needs no map and frees none.
+  expect(Traversal::kDda, {"pc map", "acd map"});
+  EXPECT_GT(gpu_scene->map_ms(), 0.0);
+
+  // Where ACD's map (8 bytes a cell) is the widest, PC's and ACD's together (9) outgrow it: the
+  // one used less recently, PC's, goes.
+  SceneUploadOptions no_eacd = options;
+  no_eacd.traversals = {Traversal::kDda, Traversal::kProximityClouds,
+                        Traversal::kAnisotropicChessboard};
+  const std::unique_ptr<GpuScene> narrower = upload(*bunny, no_eacd);
+  ASSERT_NE(narrower, nullptr);
+  EXPECT_EQ(narrower->footprint_bytes() - narrower->uploaded_bytes(),
+            narrower->map_bytes(Traversal::kAnisotropicChessboard));
+  render(*narrower, camera, Traversal::kProximityClouds);
+  EXPECT_TRUE(narrower->holds_map(Traversal::kProximityClouds));
+  render(*narrower, camera, Traversal::kAnisotropicChessboard);
+  EXPECT_FALSE(narrower->holds_map(Traversal::kProximityClouds));
+  EXPECT_TRUE(narrower->holds_map(Traversal::kAnisotropicChessboard));
+  EXPECT_LE(narrower->uploaded_bytes(), narrower->footprint_bytes());
 }
 
 TEST(Refusals, NanAndDegenerateCameras) {

@@ -179,7 +179,7 @@ ClusterFrame render_cluster(const LocalCluster& cluster, const Camera& camera,
   return result;
 }
 
-Frame render_whole(const GpuScene& scene, const Camera& camera, const FrameSettings& settings) {
+Frame render_whole(GpuScene& scene, const Camera& camera, const FrameSettings& settings) {
   absl::StatusOr<gpu::RenderResult> result = renderer().render(scene, camera, settings);
   EXPECT_TRUE(result.ok()) << result.status();
   return result.ok() ? std::move(result->frame) : Frame(camera.width, camera.height);

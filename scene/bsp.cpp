@@ -1,9 +1,12 @@
 #include "scene/bsp.h"
 
 #include <algorithm>
+#include <limits>
 #include <numeric>
 
 #include <fmt/format.h>
+
+#include <cmath>
 
 #include "scene/overlap.h"
 #include "scene/ply.h"
@@ -15,6 +18,8 @@ struct Builder {
   std::span<const glm::dvec3> points;
   std::vector<std::uint32_t> order;  // point indices, partitioned in place as nodes split
   BspTree tree;
+  std::span<const double> weights;  // empty: every point weighs 1
+  std::uint64_t max_cell_points = std::numeric_limits<std::uint64_t>::max();
 
   // Builds the subtree for order[begin, end) inside `box` with `leaves` leaves; returns its
   // node index.
@@ -50,18 +55,49 @@ struct Builder {
     return index;
   }
 
+  // The division point of a weighted split: the first element of the right part once the
+  // node's points are sorted (which this does), the left's weight within its leaves' share,
+  // kept where both sides' cells can hold their points.
+  std::size_t weighted_division(std::size_t begin, std::size_t end, std::uint32_t left_leaves,
+                                std::uint32_t leaves, const auto& less) {
+    auto first = order.begin() + static_cast<std::ptrdiff_t>(begin);
+    auto last = order.begin() + static_cast<std::ptrdiff_t>(end);
+    std::sort(first, last, less);
+    double total = 0.0;
+    for (auto i = first; i != last; ++i) total += weights[*i];
+    const double share = total * left_leaves / leaves;
+    std::size_t k = 0;
+    double below = 0.0;
+    // The left takes points while it stays within its share: with equal weights, the
+    // unweighted split's floor(count * left_leaves / leaves).
+    while (begin + k < end && below + weights[order[begin + k]] <= share) {
+      below += weights[order[begin + k]];
+      ++k;
+    }
+    const std::uint64_t count = end - begin;
+    // The points the cells of `l` leaves can take, at most all of them (and no overflow).
+    const auto room = [&](std::uint32_t l) {
+      return max_cell_points >= (count + l - 1) / l ? count : max_cell_points * l;
+    };
+    const std::uint64_t lowest = count - room(leaves - left_leaves);
+    const std::uint64_t highest = std::max(lowest, room(left_leaves));
+    return static_cast<std::size_t>(std::clamp<std::uint64_t>(k, lowest, highest));
+  }
+
   double split_plane(std::size_t begin, std::size_t end, const Bounds3d& box, int axis,
                      std::uint32_t left_leaves, std::uint32_t leaves) {
     const std::size_t count = end - begin;
     if (count == 0) return box.center()[axis];  // nothing to balance; halve the box
-    // The division point: the first element of the right part in sorted order.
-    const std::size_t k = static_cast<std::size_t>(
-        (std::uint64_t{count} * left_leaves) / leaves);  // count < 2^32
     auto less = [&](std::uint32_t a, std::uint32_t b) {
       // The index breaks ties so that the selection, and with it the tree, is deterministic.
       return points[a][axis] < points[b][axis] ||
              (points[a][axis] == points[b][axis] && a < b);
     };
+    // The division point: the first element of the right part in sorted order.
+    const std::size_t k =
+        weights.empty()
+            ? static_cast<std::size_t>((std::uint64_t{count} * left_leaves) / leaves)  // < 2^32
+            : weighted_division(begin, end, left_leaves, leaves, less);
     auto first = order.begin() + static_cast<std::ptrdiff_t>(begin);
     double plane;
     if (k == 0) {
@@ -103,6 +139,21 @@ std::uint32_t BspTree::locate(const glm::dvec3& p, const glm::dvec3& direction) 
 
 absl::StatusOr<BspTree> build_bsp(std::span<const glm::dvec3> points, const Bounds3d& root_box,
                                   std::uint32_t cells) {
+  return build_weighted_bsp(points, {}, root_box, cells);
+}
+
+absl::StatusOr<BspTree> build_weighted_bsp(std::span<const glm::dvec3> points,
+                                           std::span<const double> weights,
+                                           const Bounds3d& root_box, std::uint32_t cells,
+                                           std::uint64_t max_cell_points) {
+  if (!weights.empty() && weights.size() != points.size()) {
+    return absl::InvalidArgumentError(
+        fmt::format("{} weights for {} points", weights.size(), points.size()));
+  }
+  if (!std::all_of(weights.begin(), weights.end(),
+                   [](double w) { return std::isfinite(w) && w >= 0.0; })) {
+    return absl::InvalidArgumentError("a BSP weight is negative or not finite");
+  }
   if (cells == 0) return absl::InvalidArgumentError("a BSP needs at least one cell");
   if (cells > points.size()) {
     return absl::InvalidArgumentError(fmt::format(
@@ -110,7 +161,8 @@ absl::StatusOr<BspTree> build_bsp(std::span<const glm::dvec3> points, const Boun
         cells));
   }
   if (root_box.empty()) return absl::InvalidArgumentError("the scene box is empty");
-  Builder builder{points, std::vector<std::uint32_t>(points.size()), {}};
+  Builder builder{points, std::vector<std::uint32_t>(points.size()), {}, weights,
+                  std::max<std::uint64_t>(max_cell_points, 1)};
   std::iota(builder.order.begin(), builder.order.end(), 0u);
   builder.tree.root_box = root_box;
   builder.tree.nodes.reserve(2 * std::size_t{cells} - 1);
@@ -126,8 +178,8 @@ std::vector<glm::dvec3> representative_points(const Mesh& mesh) {
   return points;
 }
 
-absl::StatusOr<StreamedBsp> build_bsp_from_ply(const std::filesystem::path& path,
-                                               std::uint32_t cells, std::uint64_t max_points) {
+absl::StatusOr<PlySample> sample_ply_points(const std::filesystem::path& path,
+                                            std::uint64_t max_points) {
   if (max_points == 0) return absl::InvalidArgumentError("a BSP needs max_points >= 1");
   absl::StatusOr<PlyHeaderInfo> header = read_ply_header(path);
   if (!header.ok()) return header.status();
@@ -138,17 +190,16 @@ absl::StatusOr<StreamedBsp> build_bsp_from_ply(const std::filesystem::path& path
   };
   const std::uint64_t first_stride = stride_for(header->face_count);
 
-  StreamedBsp result;
-  Bounds3d root_box;
-  std::vector<glm::dvec3> points;
+  PlySample sample;
+  std::vector<glm::dvec3>& points = sample.points;
   points.reserve(std::min(max_points, header->face_count / first_stride + 1));
   bool overflowed = false;  // more points at first_stride than max_points: the stride is wrong
   absl::Status visited = visit_ply_triangles(
       path, [&](TriangleId id, const glm::dvec3& a, const glm::dvec3& b, const glm::dvec3& c) {
-        root_box.extend(a);
-        root_box.extend(b);
-        root_box.extend(c);
-        ++result.triangle_count;
+        sample.root_box.extend(a);
+        sample.root_box.extend(b);
+        sample.root_box.extend(c);
+        ++sample.triangle_count;
         if (!overflowed && id % first_stride == 0) {
           if (points.size() == max_points) {
             overflowed = true;
@@ -160,20 +211,31 @@ absl::StatusOr<StreamedBsp> build_bsp_from_ply(const std::filesystem::path& path
         return true;
       });
   if (!visited.ok()) return visited;
+  sample.stride = first_stride;
 
   // The stride is right exactly when its points fit: ceil(T / first_stride) <= max_points.
   if (overflowed) {
-    const std::uint64_t stride = stride_for(result.triangle_count);
-    points.reserve(result.triangle_count / stride + 1);
+    const std::uint64_t stride = stride_for(sample.triangle_count);
+    points.reserve(sample.triangle_count / stride + 1);
     visited = visit_ply_triangles(path, [&](TriangleId id, const glm::dvec3& a,
                                             const glm::dvec3&, const glm::dvec3&) {
       if (id % stride == 0) points.push_back(a);
       return true;
     });
     if (!visited.ok()) return visited;
+    sample.stride = stride;
   }
-  result.points_used = points.size();
-  absl::StatusOr<BspTree> tree = build_bsp(points, root_box, cells);
+  return sample;
+}
+
+absl::StatusOr<StreamedBsp> build_bsp_from_ply(const std::filesystem::path& path,
+                                               std::uint32_t cells, std::uint64_t max_points) {
+  absl::StatusOr<PlySample> sample = sample_ply_points(path, max_points);
+  if (!sample.ok()) return sample.status();
+  StreamedBsp result;
+  result.triangle_count = sample->triangle_count;
+  result.points_used = sample->points.size();
+  absl::StatusOr<BspTree> tree = build_bsp(sample->points, sample->root_box, cells);
   if (!tree.ok()) return tree.status();
   result.tree = *std::move(tree);
   return result;

@@ -23,6 +23,7 @@
 #include <cstddef>
 #include <cstdint>
 #include <filesystem>
+#include <limits>
 #include <span>
 #include <vector>
 
@@ -68,6 +69,16 @@ struct BspTree {
 absl::StatusOr<BspTree> build_bsp(std::span<const glm::dvec3> points, const Bounds3d& root_box,
                                   std::uint32_t cells);
 
+// The same split toward cost (a plane move, server/master.cpp): each plane divides the node's
+// points where their weights (>= 0, finite) divide in proportion to the leaves each side
+// makes, moved only as far as keeps every cell at `max_cell_points` points or fewer where the
+// node's points allow. Equal weights and no cap give build_bsp's tree but for ties. Fails as
+// build_bsp, and for weights that are not one per point, negative or not finite.
+absl::StatusOr<BspTree> build_weighted_bsp(
+    std::span<const glm::dvec3> points, std::span<const double> weights, const Bounds3d& root_box,
+    std::uint32_t cells,
+    std::uint64_t max_cell_points = std::numeric_limits<std::uint64_t>::max());
+
 // The representative point of each triangle of a mesh (its first vertex).
 std::vector<glm::dvec3> representative_points(const Mesh& mesh);
 
@@ -78,7 +89,16 @@ std::vector<glm::dvec3> representative_points(const Mesh& mesh);
 // triangle 0, k = ceil(triangles / max_points), so the sample is deterministic. Memory: the
 // file's vertex positions (24 bytes a vertex, held by the visit) and at most max_points + 1
 // points; the file is streamed once, or twice for a file with polygons (its header counts
-// faces, not the triangles they fan into) whose triangle count changes k.
+// faces, not the triangles they fan into) whose triangle count changes k. sample_ply_points is
+// that pass alone.
+struct PlySample {
+  Bounds3d root_box;
+  std::uint64_t triangle_count = 0;
+  std::uint64_t stride = 1;         // a point every `stride` triangles, from triangle 0
+  std::vector<glm::dvec3> points;   // representative points
+};
+absl::StatusOr<PlySample> sample_ply_points(const std::filesystem::path& path,
+                                            std::uint64_t max_points);
 struct StreamedBsp {
   BspTree tree;
   std::uint64_t triangle_count = 0;

@@ -2,6 +2,7 @@
 
 #include <filesystem>
 #include <fstream>
+#include <limits>
 #include <random>
 #include <unistd.h>
 
@@ -220,6 +221,69 @@ void expect_same_tree(const BspTree& a, const BspTree& b) {
     EXPECT_EQ(a.nodes[n].right, b.nodes[n].right) << "node " << n;
     EXPECT_EQ(a.nodes[n].cell, b.nodes[n].cell) << "node " << n;
   }
+}
+
+// A plane move's cut (build_weighted_bsp): equal weights give build_bsp's tree; weight on one
+// side draws the planes toward it until the weights, not the points, are balanced; a cap on a
+// cell's points holds the planes back where it binds; bad weights are refused.
+TEST(WeightedBsp, PlanesFollowTheWeightsWithinTheCap) {
+  std::mt19937 random(7);
+  std::uniform_real_distribution<double> coordinate(-1.0, 1.0);
+  std::vector<dvec3> points(4000);
+  for (dvec3& p : points) p = {2.0 * coordinate(random), coordinate(random), coordinate(random)};
+  const Bounds3d box(dvec3(-2.0, -1.0, -1.0), dvec3(2.0, 1.0, 1.0));
+  for (std::uint32_t cells : {2u, 3u, 5u}) {
+    absl::StatusOr<BspTree> plain = build_bsp(points, box, cells);
+    absl::StatusOr<BspTree> equal =
+        build_weighted_bsp(points, std::vector<double>(points.size(), 2.5), box, cells);
+    ASSERT_TRUE(plain.ok() && equal.ok());
+    expect_same_tree(*plain, *equal);
+  }
+
+  // Points with x < 0 cost 4 times as much: the plane (on x, the longest axis) moves below 0,
+  // and each side's weight is within a point's of half.
+  std::vector<double> weights(points.size());
+  for (std::size_t i = 0; i < points.size(); ++i) weights[i] = points[i].x < 0.0 ? 4.0 : 1.0;
+  const auto side_weights = [&](const BspTree& tree) {
+    std::vector<double> w(tree.cell_count(), 0.0);
+    std::vector<std::uint64_t> n(tree.cell_count(), 0);
+    for (std::size_t i = 0; i < points.size(); ++i) {
+      w[tree.locate(points[i])] += weights[i];
+      ++n[tree.locate(points[i])];
+    }
+    return std::pair(w, n);
+  };
+  absl::StatusOr<BspTree> moved = build_weighted_bsp(points, weights, box, 2);
+  ASSERT_TRUE(moved.ok()) << moved.status();
+  EXPECT_EQ(moved->nodes[0].axis, 0);
+  EXPECT_LT(moved->nodes[0].plane, -0.5);
+  const auto [w, n] = side_weights(*moved);
+  EXPECT_NEAR(w[0], w[1], 2 * 4.0);
+  EXPECT_LT(n[0], n[1]);
+
+  // A cap of 55 % of the points a cell: the light side takes no more, and the plane stops there.
+  const std::uint64_t cap = points.size() * 55 / 100;
+  absl::StatusOr<BspTree> capped = build_weighted_bsp(points, weights, box, 2, cap);
+  ASSERT_TRUE(capped.ok()) << capped.status();
+  const auto [cw, cn] = side_weights(*capped);
+  EXPECT_EQ(cn[1], cap);
+  EXPECT_GT(cw[0], cw[1] + 4.0) << "the cap did not bind";
+  EXPECT_GT(capped->nodes[0].plane, moved->nodes[0].plane);
+  // And over five cells every cell keeps to it.
+  const std::uint64_t fifth_cap = points.size() / 5 * 13 / 10;
+  absl::StatusOr<BspTree> five = build_weighted_bsp(points, weights, box, 5, fifth_cap);
+  ASSERT_TRUE(five.ok()) << five.status();
+  for (std::uint64_t count : side_weights(*five).second) EXPECT_LE(count, fifth_cap);
+
+  std::vector<double> negative = weights;
+  negative[3] = -1.0;
+  EXPECT_EQ(build_weighted_bsp(points, negative, box, 2).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  negative[3] = std::numeric_limits<double>::quiet_NaN();
+  EXPECT_EQ(build_weighted_bsp(points, negative, box, 2).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(build_weighted_bsp(points, std::vector<double>(3, 1.0), box, 2).status().code(),
+            absl::StatusCode::kInvalidArgument);
 }
 
 TEST(BspFromPly, AllPointsGiveTheTreeOfTheLoadedMesh) {

@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 
 #include <glm/common.hpp>
 #include <glm/geometric.hpp>
@@ -96,6 +97,27 @@ absl::StatusOr<std::uint32_t> workers_needed(std::uint64_t triangles, std::uint6
     }
   }
   return kMostWorkers;
+}
+
+std::uint64_t triangles_that_fit(double vertices_per_triangle, const WorkerMemory& memory) {
+  if (memory.budget == 0) return std::numeric_limits<std::uint64_t>::max();
+  const std::uint64_t frame =
+      frame_bytes(memory.frame_width, memory.frame_height,
+                  memory.multi_pass ? Schedule::kMultiPass : Schedule::kSinglePass);
+  const auto fits = [&](std::uint64_t triangles) {
+    const auto vertices =
+        static_cast<std::uint64_t>(std::ceil(vertices_per_triangle * static_cast<double>(triangles)));
+    return estimate_upload_bytes(triangles, vertices, memory.traversals, memory.grid) + frame <=
+           memory.budget;
+  };
+  // The estimate grows with the triangles; no part of a budget's bytes has more than a
+  // triangle a 32 bytes.
+  std::uint64_t lo = 0, hi = memory.budget / 32 + 1;
+  while (lo + 1 < hi) {
+    const std::uint64_t mid = lo + (hi - lo) / 2;
+    (fits(mid) ? lo : hi) = mid;
+  }
+  return fits(lo) ? lo : 0;
 }
 
 std::string format_bytes(std::uint64_t bytes) {

@@ -60,6 +60,11 @@ struct WorkerMemory {
 absl::StatusOr<std::uint32_t> workers_needed(std::uint64_t triangles, std::uint64_t vertices,
                                              const WorkerMemory& memory);
 
+// The most triangles one worker's part may have (with `vertices_per_triangle` of the scene's
+// vertices each) to fit the budget beside the largest frame: the cap of a plane move. UINT64_MAX
+// without a budget; 0 where the frame alone does not fit.
+std::uint64_t triangles_that_fit(double vertices_per_triangle, const WorkerMemory& memory);
+
 // "12.3 MiB" (binary units), for messages about memory.
 std::string format_bytes(std::uint64_t bytes);
 

@@ -40,6 +40,12 @@ struct ClusterOptions {
   // Hold replicas of other cells where the budget leaves room, for balanced frames
   // (worker/balance.h); off, every worker holds its own cell only and no frame is balanced.
   bool replicas = true;
+  // Where no replica is held, balanced frames move the BSP's planes toward the measured cost:
+  // at the end of every window of this many frames whose mean CPU imbalance is over
+  // `plane_move_above`, the cells are re-cut and the workers re-read their parts by box
+  // (Master::render). 0: never.
+  std::uint32_t plane_move_window = 6;
+  double plane_move_above = 1.10;
 };
 
 // A frame's figures: each worker's report (the thesis's Figure 4.12, per rank) and the frame's.
@@ -60,6 +66,10 @@ struct ClusterFrameStats {
   double imbalance_cpu() const { return mean_cpu_ms > 0.0 ? max_cpu_ms / mean_cpu_ms : 1.0; }
   bool balanced = false;  // the rays were split among the cells' holders
   double plan_ms = 0.0;   // the master's split of the frame, before the workers start
+  // The BSP's planes were moved before this frame (ClusterOptions::plane_move_window), and the
+  // pause that cost: the new cut and every worker's reload, inside frame_ms.
+  bool planes_moved = false;
+  double plane_move_ms = 0.0;
 };
 
 struct CellSummary {

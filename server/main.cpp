@@ -61,6 +61,8 @@ struct Options {
   bool send_parts = false;
   double grid_density = scene::GridOptions{}.density;
   bool no_rebase = false;
+  std::uint32_t plane_move_window = server::ClusterOptions{}.plane_move_window;
+  double plane_move_above = server::ClusterOptions{}.plane_move_above;
 };
 
 int fail(int code, std::string_view message) {
@@ -112,6 +114,8 @@ nlohmann::json frame_json(const cli::NamedView& view, const Combination& c, bool
           {"workers", stats.cells.size()},
           {"frame_ms", stats.frame_ms},
           {"plan_ms", stats.plan_ms},
+          {"planes_moved", stats.planes_moved},
+          {"plane_move_ms", stats.plane_move_ms},
           {"composite_ms", stats.composite_ms},
           {"rounds", stats.rounds},
           {"rays_started", stats.rays_started},
@@ -171,7 +175,7 @@ SummaryRow print_summary_row(const Combination& c, bool overlap,
   SummaryRow row;
   for (std::size_t k = 0; k < frames.size(); ++k) {
     const server::ClusterFrameStats& f = frames[k];
-    frame_ms.push_back(f.frame_ms);
+    frame_ms.push_back(f.frame_ms - f.plane_move_ms);  // a plane move's pause is counted apart
     max_busy.push_back(f.max_busy_ms);
     mean_busy.push_back(f.mean_busy_ms);
     imbalance.push_back(f.imbalance());
@@ -238,6 +242,13 @@ void print_balance_comparison(const std::vector<std::pair<Combination, SummaryRo
                "frame is {}, the smallest cell takes {}; balance has nothing to split, and the "
                "imbalance below is the memory's\n",
                gpu::format_bytes(room), gpu::format_bytes(smallest));
+  }
+  for (const server::Master::PlaneMove& m : master.plane_moves()) {
+    fmt::print("plane move before frame {}: the window's cpu imbalance {:.2f}; the new cut "
+               "predicted {:.2f}, {:.2f} with no cap on a cell's triangles (the budget holds "
+               "back {:.2f}); pause {:.0f} ms\n",
+               m.before_frame, m.window_imbalance, m.predicted, m.predicted_unbounded,
+               m.predicted - m.predicted_unbounded, m.pause_ms);
   }
   // Each balanced row against the nearest unbalanced row of the same settings after it (or
   // before it), each row used once: `--balance on,off,on,off` interleaves the two.
@@ -322,6 +333,8 @@ int serve(Options o, const Combination& defaults, std::uint64_t budget) {
   cluster_options.send_parts = o.send_parts;
   cluster_options.replicas = defaults.balance;
   cluster_options.grid_density = o.grid_density;
+  cluster_options.plane_move_window = o.plane_move_window;
+  cluster_options.plane_move_above = o.plane_move_above;
   cluster_options.rebase = !o.no_rebase;
   // The memory plan assumes frames up to 1024 a side; a larger one is refused at render time
   // if its targets do not fit beside the cell.
@@ -362,6 +375,8 @@ int run(Options o) {
   options.scene = o.scene_path;
   options.worker_memory = *budget;
   options.grid_density = o.grid_density;
+  options.plane_move_window = o.plane_move_window;
+  options.plane_move_above = o.plane_move_above;
   options.rebase = !o.no_rebase;
   std::vector<scene::Traversal> traversals;
   for (const Combination& c : *combos) {
@@ -502,6 +517,15 @@ int main(int argc, char** argv) {
                  "ray, more memory)")
       ->capture_default_str()
       ->check(CLI::Range(0.01, 64.0));
+  app.add_option("--plane-move-window", o.plane_move_window,
+                 "where no replica fits, move the BSP's planes toward the measured cost after "
+                 "every window of this many balanced frames whose mean CPU imbalance is over "
+                 "--plane-move-above (0: never)")
+      ->capture_default_str();
+  app.add_option("--plane-move-above", o.plane_move_above,
+                 "the CPU imbalance (max / mean) over which a window moves the planes")
+      ->capture_default_str()
+      ->check(CLI::Range(1.0, 100.0));
   app.add_flag("--no-rebase", o.no_rebase,
                "keep world coordinates when rounding to float (for measuring what re-basing "
                "gains)");

@@ -125,6 +125,10 @@ absl::Status Master::load() {
   reports_.clear();
   placement_ = worker::Placement::primaries(workers);
   planner_ = worker::BalancePlanner(workers);
+  window_cpu_ms_.assign(workers, 0.0);
+  window_imbalance_ = 0.0;
+  window_frames_ = 0;
+  move_due_ = false;
   worker::broadcast_bytes(MPI_COMM_WORLD, kMasterRank, worker::encode(setup));
   std::vector<std::vector<std::uint32_t>> own(workers);
   for (std::uint32_t w = 0; w < workers; ++w) own[w] = {w};
@@ -212,8 +216,10 @@ absl::StatusOr<std::unique_ptr<Master>> Master::start(const ClusterOptions& opti
     return setup.status();
   }
   master->setup_ = *std::move(setup);
+  master->triangle_cut_ = master->setup_.tree;
   master->frame_bytes_ = planned_frame_bytes(options);
   master->replicas_ = options.replicas;
+  master->keep_plane_move_options(options);
   leave_worker_split();
   master->running_ = true;
   if (absl::Status loaded = master->load(); !loaded.ok()) {
@@ -234,13 +240,24 @@ absl::Status Master::open(const ClusterOptions& options) {
   scene_open_ = false;
   triangle_count_ = triangles;
   setup_ = *std::move(setup);
+  triangle_cut_ = setup_.tree;
+  planes_moved_ = false;
   frame_bytes_ = planned_frame_bytes(options);
   replicas_ = options.replicas;
+  keep_plane_move_options(options);
   if (absl::Status loaded = load(); !loaded.ok()) {
     return absl::FailedPreconditionError(fmt::format("{} did not load: {}", options.scene.string(),
                                                      std::string(loaded.message())));
   }
   return absl::OkStatus();
+}
+
+void Master::keep_plane_move_options(const ClusterOptions& options) {
+  memory_ = worker_memory(options);
+  max_bsp_points_ = options.max_bsp_points;
+  plane_move_window_ = options.plane_move_window;
+  plane_move_above_ = options.plane_move_above;
+  plane_moves_.clear();
 }
 
 Master::~Master() { shutdown(); }
@@ -262,6 +279,19 @@ absl::StatusOr<ClusterFrameStats> Master::render(const scene::Camera& camera,
     return absl::FailedPreconditionError("no scene is open: the last one failed to load");
   }
   const Clock::time_point start = Clock::now();
+  ClusterFrameStats stats;
+  if (move_due_ && balance) {
+    absl::StatusOr<bool> moved = move_planes();
+    if (!moved.ok()) return moved.status();
+    stats.planes_moved = *moved;
+    stats.plane_move_ms = milliseconds_since(start);
+  } else if (!balance && planes_moved_) {
+    // Unbalanced frames are the thesis's: cells balanced by triangle count.
+    if (absl::Status cut = load_cut(triangle_cut_); !cut.ok()) return cut;
+    stats.planes_moved = true;
+    stats.plane_move_ms = milliseconds_since(start);
+  }
+  move_due_ = false;
   absl::StatusOr<scene::RayRouter> router =
       scene::RayRouter::create(setup_.tree, setup_.origin, camera);
   if (!router.ok()) return router.status();
@@ -272,11 +302,10 @@ absl::StatusOr<ClusterFrameStats> Master::render(const scene::Camera& camera,
   command.settings = settings;
   command.strategy = strategy;
   command.overlap = overlap;
-  ClusterFrameStats stats;
   if (balance) command.split = planner_.plan(*router, placement_, strategy);
   stats.balanced = std::any_of(command.split.cells.begin(), command.split.cells.end(),
                                [](const worker::CellSplit& c) { return !c.ends.empty(); });
-  stats.plan_ms = milliseconds_since(start);
+  stats.plan_ms = milliseconds_since(start) - stats.plane_move_ms;
   worker::broadcast_bytes(MPI_COMM_WORLD, kMasterRank, worker::encode(command));
 
   // While the workers cast: how many rays enter the scene, for the count check.
@@ -329,7 +358,141 @@ absl::StatusOr<ClusterFrameStats> Master::render(const scene::Camera& camera,
         stats.rays_ended));
   }
   stats.frame_ms = milliseconds_since(start);
+  if (balance) move_due_ = count_for_plane_move(stats);
   return stats;
+}
+
+void Master::forget_balance_history() {
+  planner_.forget();
+  window_cpu_ms_.assign(worker_count(), 0.0);
+  window_imbalance_ = 0.0;
+  window_frames_ = 0;
+  move_due_ = false;
+}
+
+absl::Status Master::load_cut(scene::BspTree tree) {
+  setup_.tree = std::move(tree);
+  planes_moved_ = !(setup_.tree.nodes.size() == triangle_cut_.nodes.size() &&
+                    std::equal(setup_.tree.cells.begin(), setup_.tree.cells.end(),
+                               triangle_cut_.cells.begin(), triangle_cut_.cells.end(),
+                               [](const scene::Bounds3d& a, const scene::Bounds3d& b) {
+                                 return a.lo == b.lo && a.hi == b.hi;
+                               }));
+  worker::Command command;
+  command.kind = worker::CommandKind::kOpen;
+  worker::broadcast_bytes(MPI_COMM_WORLD, kMasterRank, worker::encode(command));
+  return load();
+}
+
+bool Master::count_for_plane_move(const ClusterFrameStats& stats) {
+  const std::uint32_t workers = worker_count();
+  // Replicas balance each frame; a move is for where none fits.
+  if (plane_move_window_ == 0 || workers < 2 || placement_.replica_count() != 0) return false;
+  for (std::uint32_t w = 0; w < workers; ++w) window_cpu_ms_[w] += stats.cells[w].cpu_ms;
+  window_imbalance_ += stats.imbalance_cpu();
+  if (++window_frames_ < plane_move_window_) return false;
+  const double mean_imbalance = window_imbalance_ / window_frames_;
+  const bool due = mean_imbalance > plane_move_above_;
+  if (!due) {
+    window_cpu_ms_.assign(workers, 0.0);
+    window_imbalance_ = 0.0;
+    window_frames_ = 0;
+  }
+  return due;
+}
+
+namespace {
+
+// The largest cell's weight over the mean, cutting `points` (weighing `weights`) by `tree`.
+double predicted_imbalance(const scene::BspTree& tree, std::span<const glm::dvec3> points,
+                           std::span<const double> weights) {
+  std::vector<double> cost(tree.cell_count(), 0.0);
+  double total = 0.0;
+  for (std::size_t i = 0; i < points.size(); ++i) {
+    cost[tree.locate(points[i])] += weights[i];
+    total += weights[i];
+  }
+  if (!(total > 0.0)) return 1.0;
+  return *std::max_element(cost.begin(), cost.end()) * static_cast<double>(cost.size()) / total;
+}
+
+}  // namespace
+
+absl::StatusOr<bool> Master::move_planes() {
+  const Clock::time_point start = Clock::now();
+  const std::uint32_t workers = worker_count();
+  PlaneMove move;
+  move.before_frame = frames_ + 1;
+  move.window_imbalance = window_imbalance_ / std::max<std::uint32_t>(window_frames_, 1);
+  absl::StatusOr<scene::PlySample> sample =
+      scene::sample_ply_points(setup_.scene_path, max_bsp_points_);
+  if (!sample.ok()) return sample.status();
+  // Each point weighs its cell's CPU time over the cell's points: the window's cost, spread
+  // evenly over the cell's triangles.
+  const scene::BspTree& old_tree = setup_.tree;
+  std::vector<std::uint32_t> cell_of(sample->points.size());
+  std::vector<std::uint64_t> points_in(workers, 0);
+  for (std::size_t i = 0; i < sample->points.size(); ++i) {
+    cell_of[i] = old_tree.locate(sample->points[i]);
+    ++points_in[cell_of[i]];
+  }
+  std::vector<double> weights(sample->points.size());
+  for (std::size_t i = 0; i < weights.size(); ++i) {
+    weights[i] = window_cpu_ms_[cell_of[i]] / static_cast<double>(points_in[cell_of[i]]);
+  }
+  window_cpu_ms_.assign(workers, 0.0);
+  window_imbalance_ = 0.0;
+  window_frames_ = 0;
+  // The cap: what the budget holds, in sample points, less 3 % for the triangles that cross a
+  // plane (held by both sides) and the sample's error; the estimate itself takes 2 grid
+  // references a triangle where 1.8 are measured (gpu/upload_plan.h).
+  absl::StatusOr<scene::PlyHeaderInfo> header = scene::read_ply_header(setup_.scene_path);
+  if (!header.ok()) return header.status();
+  const double vertices_per_triangle =
+      header->face_count > 0
+          ? static_cast<double>(header->vertex_count) / static_cast<double>(header->face_count)
+          : 1.0;
+  const std::uint64_t fit = gpu::triangles_that_fit(vertices_per_triangle, memory_);
+  const std::uint64_t cap = fit == std::numeric_limits<std::uint64_t>::max()
+                                ? fit
+                                : static_cast<std::uint64_t>(0.97 * static_cast<double>(fit) /
+                                                             static_cast<double>(sample->stride));
+  absl::StatusOr<scene::BspTree> tree =
+      scene::build_weighted_bsp(sample->points, weights, sample->root_box, workers, cap);
+  if (!tree.ok()) return tree.status();
+  move.predicted = predicted_imbalance(*tree, sample->points, weights);
+  move.predicted_unbounded = move.predicted;
+  if (cap != std::numeric_limits<std::uint64_t>::max()) {
+    absl::StatusOr<scene::BspTree> unbounded =
+        scene::build_weighted_bsp(sample->points, weights, sample->root_box, workers);
+    if (unbounded.ok()) {
+      move.predicted_unbounded = predicted_imbalance(*unbounded, sample->points, weights);
+    }
+  }
+  const double now = predicted_imbalance(old_tree, sample->points, weights);
+  if (move.predicted > 0.98 * now) {
+    spdlog::info("no plane move before frame {}: the new cut would reach {:.2f} against {:.2f}",
+                 move.before_frame, move.predicted, now);
+    return false;
+  }
+  // Every frame is the same for any cut (the re-basing origin is the whole scene's), so the
+  // cut changes only who casts what.
+  scene::BspTree previous = setup_.tree;
+  if (absl::Status loaded = load_cut(*std::move(tree)); !loaded.ok()) {
+    spdlog::warn("the plane move before frame {} did not load ({}); the cut before it again",
+                 move.before_frame, std::string(loaded.message()));
+    plane_move_window_ = 0;
+    if (absl::Status again = load_cut(std::move(previous)); !again.ok()) return again;
+    return false;
+  }
+  move.pause_ms = milliseconds_since(start);
+  spdlog::info(
+      "planes moved before frame {} in {:.0f} ms: the window's CPU imbalance {:.2f}, the new cut "
+      "{:.2f} predicted ({:.2f} with no cap on a cell's triangles)",
+      move.before_frame, move.pause_ms, move.window_imbalance, move.predicted,
+      move.predicted_unbounded);
+  plane_moves_.push_back(move);
+  return true;
 }
 
 }  // namespace shardcast::server

@@ -18,6 +18,7 @@
 
 #include "absl/status/statusor.h"
 #include "gpu/frame_settings.h"
+#include "gpu/upload_plan.h"
 #include "scene/bsp.h"
 #include "scene/camera.h"
 #include "scene/frame.h"
@@ -54,9 +55,21 @@ class Master {
   // What worker w's budget leaves for replicas beside its own cell and its largest frame
   // (UINT64_MAX without a budget).
   std::uint64_t replica_room(std::uint32_t worker) const;
-  // The balance's cost model starts over (a new path, or a camera that jumps).
-  void forget_balance_history() { planner_.forget(); }
+  // The balance's cost model and the plane-move window start over (a new path, or a camera
+  // that jumps); the cut stays.
+  void forget_balance_history();
   const scene::BspTree& tree() const { return setup_.tree; }
+  // The plane moves so far (ClusterOptions::plane_move_window): each predicted from its window's
+  // cost, the CPU imbalance that window measured, what the new cut should reach, and what it
+  // would reach with no cap on the cells' triangles (the part the budget holds back).
+  struct PlaneMove {
+    std::uint64_t before_frame = 0;
+    double window_imbalance = 1.0;
+    double predicted = 1.0;
+    double predicted_unbounded = 1.0;
+    double pause_ms = 0.0;
+  };
+  const std::vector<PlaneMove>& plane_moves() const { return plane_moves_; }
   std::uint64_t triangle_count() const { return triangle_count_; }
 
   // One frame on the cluster. Errors: INVALID_ARGUMENT for a camera the conventions reject
@@ -83,6 +96,17 @@ class Master {
   absl::Status hold_replicas();
   // Sends the parts of `cells[w]` to each worker w that cannot read the file, in order.
   void send_parts(const std::vector<std::vector<std::uint32_t>>& cells);
+  // A frame's CPU time per worker into the plane-move window; true where the window just
+  // closed over the threshold, so that the next frame moves the planes first.
+  bool count_for_plane_move(const ClusterFrameStats& stats);
+  // Re-cuts the cells toward the window's cost per point (the sample of the file, each point
+  // weighing its cell's CPU time over its points), each cell capped at what the budget holds,
+  // and has every worker re-read its part: whether it moved them (not where the new cut would
+  // gain under 2 %). A cut that does not load is undone, and no plane moves again.
+  absl::StatusOr<bool> move_planes();
+  void keep_plane_move_options(const ClusterOptions& options);
+  // Has the workers load `tree`'s cells in place of theirs (load()).
+  absl::Status load_cut(scene::BspTree tree);
 
   worker::Setup setup_;
   std::uint64_t frame_bytes_ = 0;  // the largest frame's targets, as the budget plans them
@@ -92,6 +116,17 @@ class Master {
   worker::BalancePlanner planner_{0};
   std::uint64_t triangle_count_ = 0;
   std::uint64_t frames_ = 0;
+  gpu::WorkerMemory memory_;            // as planned: the cap of a plane move
+  std::uint64_t max_bsp_points_ = 0;    // ClusterOptions::max_bsp_points
+  std::uint32_t plane_move_window_ = 0;
+  double plane_move_above_ = 0.0;
+  std::vector<double> window_cpu_ms_;   // per worker, over the window's frames
+  double window_imbalance_ = 0.0;       // the window's frames' CPU imbalance, summed
+  std::uint32_t window_frames_ = 0;
+  bool move_due_ = false;
+  scene::BspTree triangle_cut_;  // the cut by triangle count, which unbalanced frames use
+  bool planes_moved_ = false;    // setup_.tree is not triangle_cut_
+  std::vector<PlaneMove> plane_moves_;
   bool running_ = false;
   bool scene_open_ = false;
 };

@@ -75,6 +75,8 @@ v1::FrameStats frame_stats(const ClusterFrameStats& cluster, std::uint64_t diges
   out.set_imbalance_cpu(cluster.imbalance_cpu());
   out.set_balanced(cluster.balanced);
   out.set_plan_ms(cluster.plan_ms);
+  out.set_planes_moved(cluster.planes_moved);
+  out.set_plane_move_ms(cluster.plane_move_ms);
   out.set_primid_digest(digest);
   return out;
 }

@@ -157,6 +157,33 @@ TEST(Cluster, PartsSentByTheMasterAreExactToo) {
   }
 }
 
+// The largest cell's footprint in a placement line; a 32x32 frame's targets (34 bytes a pixel
+// single-pass, gpu/upload_plan.cpp).
+std::uint64_t largest_cell(const nlohmann::json& placement_line) {
+  std::uint64_t largest = 0;
+  for (const nlohmann::json& w : placement_line["placement"]) {
+    largest = std::max(largest, w["gpu_bytes"].get<std::uint64_t>());
+  }
+  return largest;
+}
+constexpr std::uint64_t kTargets32 = 32 * 32 * 34;
+
+// A frame's --json line: rays in = rays out over the ranks, every rank worked, and (ray passing)
+// every ray that entered the scene ended.
+void expect_rays_conserved(const nlohmann::json& line, const std::string& frame) {
+  std::uint64_t in = 0, out = 0;
+  for (const nlohmann::json& rank : line["ranks"]) {
+    in += rank["rays_in"].get<std::uint64_t>();
+    out += rank["rays_hit"].get<std::uint64_t>() + rank["rays_left"].get<std::uint64_t>() +
+           rank["rays_passed"].get<std::uint64_t>();
+    EXPECT_GT(rank["cpu_ms"].get<double>(), 0.0) << frame;
+  }
+  EXPECT_EQ(in, out) << frame;
+  if (line["strategy"] == "passing") {
+    EXPECT_EQ(line["rays_started"], line["rays_ended"]) << frame;
+  }
+}
+
 // Balance (worker/balance.h) over a path, where the planner learns from every frame: with the
 // default budget (every worker holds every cell; on and off) and with a budget that leaves room
 // for about one replica beside each cell (a chain; on), both strategies; every frame equals one
@@ -177,17 +204,7 @@ TEST(Cluster, BalancedFramesAreExactWithinTheBudget) {
                                             line["strategy"].dump(), line["balance"].dump());
       EXPECT_EQ(line["primid_digest"], expected.at(line["view"]).first) << frame;
       EXPECT_EQ(line["z_digest"], expected.at(line["view"]).second) << frame;
-      std::uint64_t in = 0, out = 0;
-      for (const nlohmann::json& rank : line["ranks"]) {
-        in += rank["rays_in"].get<std::uint64_t>();
-        out += rank["rays_hit"].get<std::uint64_t>() + rank["rays_left"].get<std::uint64_t>() +
-               rank["rays_passed"].get<std::uint64_t>();
-        EXPECT_GT(rank["cpu_ms"].get<double>(), 0.0) << frame;
-      }
-      EXPECT_EQ(in, out) << frame;
-      if (line["strategy"] == "passing") {
-        EXPECT_EQ(line["rays_started"], line["rays_ended"]) << frame;
-      }
+      expect_rays_conserved(line, frame);
       if (line["balance"] == false) {
         EXPECT_EQ(line["balanced"], false) << frame;
       }
@@ -201,14 +218,10 @@ TEST(Cluster, BalancedFramesAreExactWithinTheBudget) {
   check(full, "the default budget", 4);
   const nlohmann::json everywhere = placement(full);
   EXPECT_EQ(everywhere["replicas"], kWorkers * (kWorkers - 1)) << everywhere.dump();
-  std::uint64_t largest = 0;
-  for (const nlohmann::json& w : everywhere["placement"]) {
-    largest = std::max(largest, w["gpu_bytes"].get<std::uint64_t>());
-  }
-  // Room for 1.6 of the largest cell beside a worker's own and its frame's targets (34 bytes a
-  // pixel single-pass, gpu/upload_plan.cpp): at most one replica each.
-  const std::uint64_t targets = 32 * 32 * 34;
-  const std::uint64_t budget = targets + largest * 26 / 10;
+  // Room for 1.6 of the largest cell beside a worker's own and its frame's targets: at most one
+  // replica each.
+  const std::uint64_t targets = kTargets32;
+  const std::uint64_t budget = targets + largest_cell(everywhere) * 26 / 10;
   const ProcessRun chain = cluster(
       kWorkers, fmt::format("--batch {} --json --strategy passing,sort-last --worker-memory {}",
                             scene, budget));
@@ -220,6 +233,51 @@ TEST(Cluster, BalancedFramesAreExactWithinTheBudget) {
     EXPECT_LE(w["held_bytes"].get<std::uint64_t>() + targets, budget) << w.dump();
     EXPECT_LE(w["replicas"].size(), 1u) << w.dump();
   }
+}
+
+// Plane moves (server/master.h) where no replica fits: a budget with room for under a third
+// of a cell beside each worker's own, a window of two frames and any imbalance over 1.0 a
+// reason to move. The planes move along the path and back to the cut by triangle count for the
+// unbalanced frames after it; every frame equals one worker's, and each worker's part fits.
+TEST(Cluster, PlaneMovesKeepFramesExact) {
+  const std::string scene =
+      fmt::format("{} --orbit --width 32 --height 32", (kScenesDir / "bunny.ply").string());
+  const auto expected = single_worker(scene);
+  ASSERT_EQ(expected.size(), 36u);
+  constexpr int kWorkers = 3;
+  const ProcessRun probe = cluster(
+      kWorkers, fmt::format("--batch {} --view 0 --width 32 --height 32 --json",
+                            (kScenesDir / "bunny.ply").string()));
+  ASSERT_EQ(probe.exit_code, 0) << probe.err;
+  const std::uint64_t budget = kTargets32 + largest_cell(placement(probe)) * 13 / 10;
+  const ProcessRun r = cluster(
+      kWorkers, fmt::format("--batch {} --json --worker-memory {} --balance on,off "
+                            "--plane-move-window 2 --plane-move-above 1.0",
+                            scene, budget));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_EQ(placement(r)["replicas"], 0) << placement(r).dump();
+  const std::vector<nlohmann::json> lines = frames(r);
+  ASSERT_EQ(lines.size(), 72u);
+  int moves = 0, back = 0;
+  for (std::size_t k = 0; k < lines.size(); ++k) {
+    const nlohmann::json& line = lines[k];
+    const std::string frame = fmt::format("frame {} ({} balance {})", k, line["view"].dump(),
+                                          line["balance"].dump());
+    EXPECT_EQ(line["primid_digest"], expected.at(line["view"]).first) << frame;
+    EXPECT_EQ(line["z_digest"], expected.at(line["view"]).second) << frame;
+    expect_rays_conserved(line, frame);
+    if (line["planes_moved"].get<bool>()) {
+      EXPECT_GT(line["plane_move_ms"].get<double>(), 0.0) << frame;
+      EXPECT_LE(line["plane_move_ms"].get<double>(), line["frame_ms"].get<double>()) << frame;
+      (line["balance"].get<bool>() ? moves : back) += 1;
+    }
+  }
+  EXPECT_GT(moves, 0) << "no plane moved: " << r.err;
+  EXPECT_EQ(back, 1) << "the unbalanced frames did not go back to the cut by triangle count";
+  EXPECT_EQ(lines[36]["planes_moved"], true) << "the first unbalanced frame";
+  EXPECT_NE(r.err.find("planes moved before frame"), std::string::npos) << r.err;
+  // Each moved cut loaded: every worker's part within the budget (a worker checks its upload).
+  EXPECT_EQ(r.err.find("did not load"), std::string::npos) << r.err;
 }
 
 TEST(Cluster, LatticeIsExact) {

@@ -169,16 +169,20 @@ def plot_strategies(folder, frames, sweep, primary):
 def plot_imbalance(folder, frames, sweep):
     rows = default_rows(frames)
     most = max(int(r["workers"]) for r in rows)
-    fig, ax = plt.subplots(figsize=(6.4, 3.8))
-    for scene in sorted({r["scene"] for r in rows}):
-        points = sorted((int(r["view"]) * 10, float(r["imbalance"])) for r in rows
-                        if r["scene"] == scene and int(r["workers"]) == most
-                        and int(r["size"]) == sweep)
-        if points:
-            ax.plot([p[0] for p in points], [p[1] for p in points], marker=".", label=scene)
+    fig, ax = plt.subplots(figsize=(7.2, 4.2))
+    for k, scene in enumerate(sorted({r["scene"] for r in rows})):
+        color = f"C{k}"
+        for variant, style, suffix in ((DEFAULT, "-", "on"), (DEFAULT + " unbalanced", "--", "off")):
+            points = sorted((int(r["view"]) * 10, float(r["imbalance_cpu"])) for r in frames
+                            if r["variant"] == variant and r["cluster"] == "default"
+                            and r["scene"] == scene and int(r["workers"]) == most
+                            and int(r["size"]) == sweep)
+            if points:
+                ax.plot([p[0] for p in points], [p[1] for p in points], style, color=color,
+                        marker="." if suffix == "on" else None, label=f"{scene}, balance {suffix}")
     finish(fig, ax, folder / "imbalance.png",
-           f"load imbalance across the orbit, {most} workers, {sweep}²",
-           "orbit angle (degrees)", "max / mean worker busy time")
+           f"load imbalance across the orbit, {most} workers, {sweep}², balance on and off",
+           "orbit angle (degrees)", "max / mean worker CPU time")
 
 
 def plot_speed_vs_error(folder, errors):

@@ -46,16 +46,17 @@ double milliseconds_since(Clock::time_point start) {
 }
 
 Variant variant(v1::Traversal traversal, v1::Schedule schedule, v1::Strategy strategy,
-                bool overlap) {
+                bool overlap, bool balance = true) {
   Variant v;
   v.settings.set_traversal(traversal);
   v.settings.set_schedule(schedule);
   v.settings.set_strategy(strategy);
   v.settings.set_no_overlap(!overlap);
-  v.label = fmt::format("{} {} {} {}", scene::to_string(*wire::from_proto(traversal)),
+  v.settings.set_balance(balance);
+  v.label = fmt::format("{} {} {} {}{}", scene::to_string(*wire::from_proto(traversal)),
                         gpu::to_string(*wire::from_proto(schedule)),
                         worker::to_string(*wire::from_proto(strategy)),
-                        overlap ? "overlap" : "no-overlap");
+                        overlap ? "overlap" : "no-overlap", balance ? "" : " unbalanced");
   return v;
 }
 
@@ -63,6 +64,12 @@ Variant variant(v1::Traversal traversal, v1::Schedule schedule, v1::Strategy str
 // service's default when the tables were first measured).
 Variant base_variant() {
   return variant(v1::TRAVERSAL_EACD, v1::SCHEDULE_SINGLE_PASS, v1::STRATEGY_RAY_PASSING, true);
+}
+
+// The same settings with balance off (worker/balance.h).
+Variant unbalanced(const Variant& v) {
+  return variant(v.settings.traversal(), v.settings.schedule(), v.settings.strategy(),
+                 !v.settings.no_overlap(), false);
 }
 
 Plan make_plan(const ReportOptions& o) {
@@ -541,6 +548,20 @@ absl::Status Report::run() {
       if (n == most) sizes = plan_.sizes;
       for (std::uint32_t size : sizes) {
         if (absl::Status s = time_orbit(**cluster, *info, n, size, base, plan_.views); !s.ok()) {
+          return s;
+        }
+      }
+      if (n == most) {
+        // Balance off on the same cluster: the thesis's cells, each its own worker's rays.
+        for (const v1::CellInfo& cell : info->cells()) {
+          if (cell.holders_size() > 1) {
+            fit.replicas += static_cast<std::uint32_t>(cell.holders_size() - 1);
+            fit.replica_bytes += static_cast<std::uint64_t>(cell.holders_size() - 1) * cell.gpu_bytes();
+          }
+        }
+        if (absl::Status s = time_orbit(**cluster, *info, n, plan_.sweep_size, unbalanced(base),
+                                        plan_.views);
+            !s.ok()) {
           return s;
         }
       }

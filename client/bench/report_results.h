@@ -66,6 +66,9 @@ struct SceneFit {
   std::uint32_t fewest_workers = 0;                 // under kWorkerBudget (the planner's)
   std::map<std::uint32_t, std::uint64_t> max_gpu_bytes;  // by worker count; absent: did not fit
   std::map<std::uint32_t, double> load_ms;               // slowest worker's load
+  // At the most workers: the replicas the budget left room for, and their bytes.
+  std::uint32_t replicas = 0;
+  std::uint64_t replica_bytes = 0;
 };
 
 struct ErrorRow {

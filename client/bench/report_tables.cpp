@@ -308,24 +308,54 @@ absl::Status write_markdown(const std::filesystem::path& dir, const Results& res
   }
   add("\n![strategies and overlap](strategies.png)\n");
 
-  add(fmt::format("\n## Load imbalance across the orbit\n\nmax / mean worker busy time per view, "
-                  "{} workers, {}² ({}): 1 is perfect balance.\n\n",
-                  most, p.sweep_size, base.label));
-  add("| scene | median | worst view | its max/mean |\n|---|---|---|---|\n");
+  add(fmt::format(
+      "\n## Load imbalance across the orbit\n\nmax / mean of the workers' CPU time per view "
+      "(on {} cores the balance is judged on CPU time: busy time also counts the slices other "
+      "ranks took), {} workers, {}², {}, with balance on (rays split among the holders of each "
+      "cell by predicted cost, worker/balance.h) and off (the thesis's: each cell's rays on its "
+      "own worker). Frame max/min is the cluster frame time's spread over the orbit; total CPU "
+      "is over all ranks and views, on against off. 1 is perfect balance.\n\n",
+      std::thread::hardware_concurrency(), most, p.sweep_size, base.label));
+  add("| scene | replicas (bytes) | median on | median off | worst on | worst off | busy median "
+      "on / off | frame max/min on / off | total CPU on vs off |\n"
+      "|---|---|---|---|---|---|---|---|---|\n");
+  const std::string off_label = base.label + " unbalanced";
   for (const SceneSpec& spec : p.scenes) {
-    std::vector<double> values;
-    std::uint32_t worst_view = 0;
-    double worst = 0.0;
-    for (const ViewTiming* t : results.timings_of(spec.name, most, p.sweep_size, base.label)) {
-      values.push_back(t->stats.imbalance());
-      if (t->stats.imbalance() > worst) {
-        worst = t->stats.imbalance();
-        worst_view = t->view;
+    struct Side {
+      std::vector<double> cpu, busy, ms;
+      double total_cpu = 0.0;
+    };
+    const auto side = [&](const std::string& label) {
+      Side out;
+      for (const ViewTiming* t : results.timings_of(spec.name, most, p.sweep_size, label)) {
+        out.cpu.push_back(t->stats.imbalance_cpu());
+        out.busy.push_back(t->stats.imbalance());
+        out.ms.push_back(t->stats.cluster_ms());
+        for (const v1::RankStats& r : t->stats.ranks()) out.total_cpu += r.cpu_ms();
       }
-    }
-    if (values.empty()) continue;
-    add(fmt::format("| {} | {:.2f} | {} | {:.2f} |\n", spec.name, percentile(values, 0.5),
-                    worst_view, worst));
+      return out;
+    };
+    const Side on = side(base.label), off = side(off_label);
+    if (on.cpu.empty() || off.cpu.empty()) continue;
+    const auto worst = [](const std::vector<double>& v) {
+      return *std::max_element(v.begin(), v.end());
+    };
+    const auto spread = [&](const std::vector<double>& v) {
+      const double low = *std::min_element(v.begin(), v.end());
+      return low > 0.0 ? worst(v) / low : 1.0;
+    };
+    const auto fit = std::find_if(results.fits.begin(), results.fits.end(),
+                                  [&](const SceneFit& f) { return f.scene == spec.name; });
+    const std::uint32_t replicas = fit != results.fits.end() ? fit->replicas : 0;
+    const double replica_mib =
+        fit != results.fits.end() ? static_cast<double>(fit->replica_bytes) / (1 << 20) : 0.0;
+    add(fmt::format("| {} | {} ({:.1f} MiB) | {:.2f} | {:.2f} | {:.2f} | {:.2f} | {:.2f} / {:.2f} "
+                    "| {:.2f} / {:.2f} | {:+.1f} % |\n",
+                    spec.name, replicas, replica_mib, percentile(on.cpu, 0.5),
+                    percentile(off.cpu, 0.5), worst(on.cpu), worst(off.cpu),
+                    percentile(on.busy, 0.5), percentile(off.busy, 0.5), spread(on.ms),
+                    spread(off.ms),
+                    off.total_cpu > 0.0 ? 100.0 * (on.total_cpu / off.total_cpu - 1.0) : 0.0));
   }
   add("\n![load imbalance](imbalance.png)\n");
 

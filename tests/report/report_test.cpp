@@ -109,6 +109,17 @@ TEST(BenchReport, QuickReportIsCompleteAndConsistent) {
     }
     EXPECT_EQ((by_group[{scene, "2", "96"}].size()), 4u) << scene;
   }
+  // Balance off beside it at the most workers and the sweep size, every view of each scene,
+  // and the balanced frames' CPU imbalance the markdown's median.
+  std::map<std::string, std::vector<double>> unbalanced, balanced_cpu;
+  for (const auto& f : frames) {
+    if (f.at("cluster") != "default" || f.at("workers") != "2" || f.at("size") != "64") continue;
+    EXPECT_GE(std::stod(f.at("imbalance_cpu")), 1.0 - 1e-9);
+    if (f.at("variant") == base + " unbalanced") {
+      unbalanced[f.at("scene")].push_back(std::stod(f.at("imbalance_cpu")));
+    }
+    if (f.at("variant") == base) balanced_cpu[f.at("scene")].push_back(std::stod(f.at("imbalance_cpu")));
+  }
   // ranks.csv: one row per worker of each frame.
   const auto ranks = read_csv(out / "ranks.csv");
   std::size_t expected_ranks = 0;
@@ -129,7 +140,12 @@ TEST(BenchReport, QuickReportIsCompleteAndConsistent) {
                                         percentile(by_group[{scene, "2", "96"}], 0.5));
     EXPECT_THAT(md, ::testing::HasSubstr(row));
     EXPECT_THAT(md, ::testing::HasSubstr(fmt::format("(angle_{}.png)", scene)));
+    EXPECT_EQ(unbalanced[scene].size(), 4u) << scene;
+    EXPECT_THAT(md, ::testing::HasSubstr(fmt::format("| {:.2f} | {:.2f} |",
+                                                     percentile(balanced_cpu[scene], 0.5),
+                                                     percentile(unbalanced[scene], 0.5))));
   }
+  EXPECT_THAT(md, ::testing::HasSubstr("| median on | median off |"));
 
   // Speed against error: every knob; the traversals give one frame (the same error), and
   // re-basing is what keeps the far bunny exact.

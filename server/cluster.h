@@ -96,6 +96,9 @@ class Cluster {
   virtual std::uint32_t world_size() const = 0;  // the master and its workers
   // Opens `scene` on every worker in place of the open one (a no-op for the open scene).
   virtual absl::StatusOr<SceneSummary> open(const std::filesystem::path& scene) = 0;
+  // The open scene as it stands now: its cells change with a plane move
+  // (ClusterFrameStats::planes_moved). FAILED_PRECONDITION where none is open.
+  virtual absl::StatusOr<SceneSummary> scene() const = 0;
   // `balance`: split each cell's rays among the workers holding it (worker/balance.h);
   // otherwise every cell's rays are its own worker's.
   virtual absl::StatusOr<ClusterFrameStats> render(const scene::Camera& camera,

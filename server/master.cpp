@@ -285,13 +285,16 @@ absl::StatusOr<ClusterFrameStats> Master::render(const scene::Camera& camera,
     if (!moved.ok()) return moved.status();
     stats.planes_moved = *moved;
     stats.plane_move_ms = milliseconds_since(start);
-  } else if (!balance && planes_moved_) {
-    // Unbalanced frames are the thesis's: cells balanced by triangle count.
+  } else if (!balance && planes_moved_ && path_start_) {
+    // A path of unbalanced frames is the thesis's: cells balanced by triangle count. Only at a
+    // path's start: a service's clients that ask balance on and off in turn must not make every
+    // frame pay a reload.
     if (absl::Status cut = load_cut(triangle_cut_); !cut.ok()) return cut;
     stats.planes_moved = true;
     stats.plane_move_ms = milliseconds_since(start);
   }
   move_due_ = false;
+  path_start_ = false;
   absl::StatusOr<scene::RayRouter> router =
       scene::RayRouter::create(setup_.tree, setup_.origin, camera);
   if (!router.ok()) return router.status();
@@ -363,6 +366,7 @@ absl::StatusOr<ClusterFrameStats> Master::render(const scene::Camera& camera,
 }
 
 void Master::forget_balance_history() {
+  path_start_ = true;
   planner_.forget();
   window_cpu_ms_.assign(worker_count(), 0.0);
   window_imbalance_ = 0.0;

@@ -56,7 +56,8 @@ class Master {
   // (UINT64_MAX without a budget).
   std::uint64_t replica_room(std::uint32_t worker) const;
   // The balance's cost model and the plane-move window start over (a new path, or a camera
-  // that jumps); the cut stays.
+  // that jumps); the cut stays, but for a path whose first frame is unbalanced, which goes back
+  // to the cut by triangle count.
   void forget_balance_history();
   const scene::BspTree& tree() const { return setup_.tree; }
   // The plane moves so far (ClusterOptions::plane_move_window): each predicted from its window's
@@ -126,6 +127,7 @@ class Master {
   bool move_due_ = false;
   scene::BspTree triangle_cut_;  // the cut by triangle count, which unbalanced frames use
   bool planes_moved_ = false;    // setup_.tree is not triangle_cut_
+  bool path_start_ = false;      // no frame since forget_balance_history()
   std::vector<PlaneMove> plane_moves_;
   bool running_ = false;
   bool scene_open_ = false;

@@ -48,6 +48,11 @@ SceneSummary MpiCluster::summary() const {
   return out;
 }
 
+absl::StatusOr<SceneSummary> MpiCluster::scene() const {
+  if (!master_ || !master_->scene_open()) return absl::FailedPreconditionError("no scene is open");
+  return summary();
+}
+
 absl::StatusOr<SceneSummary> MpiCluster::open(const std::filesystem::path& scene) {
   ClusterOptions options = options_;
   options.scene = scene;

@@ -23,6 +23,7 @@ class MpiCluster final : public Cluster {
                                            const gpu::FrameSettings& settings,
                                            worker::Strategy strategy, bool overlap,
                                            bool balance, scene::Frame& frame) override;
+  absl::StatusOr<SceneSummary> scene() const override;
   // Tells the workers to exit; also in the destructor. Workers that were never started (no scene
   // opened) are dismissed.
   void shutdown();

@@ -247,6 +247,7 @@ absl::StatusOr<v1::Frame> RenderService::make_frame(grpc::ServerContext& context
     absl::StatusOr<ClusterFrameStats> stats = absl::UnknownError("not rendered");
     scene::Frame frame;
     double queue_ms = 0.0;
+    std::optional<SceneSummary> moved;  // the scene's new cells after a plane move
   };
   auto result = std::make_shared<Result>();
   auto cancelled = std::make_shared<std::atomic<bool>>(false);
@@ -256,9 +257,15 @@ absl::StatusOr<v1::Frame> RenderService::make_frame(grpc::ServerContext& context
         result->queue_ms = milliseconds_since(submitted);
         result->stats = cluster.render(camera, settings.frame, settings.strategy,
                                        settings.overlap, settings.balance, result->frame);
+        if (result->stats.ok() && result->stats->planes_moved) {
+          if (absl::StatusOr<SceneSummary> scene = cluster.scene(); scene.ok()) {
+            result->moved = *std::move(scene);
+          }
+        }
       },
       cancelled);
   if (absl::Status waited = wait(context, done, cancelled); !waited.ok()) return waited;
+  if (result->moved) set_scene(*result->moved);
   if (!result->stats.ok()) return result->stats.status();
 
   const Clock::time_point encode_start = Clock::now();

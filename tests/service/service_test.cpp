@@ -56,7 +56,19 @@ class FakeCluster final : public shardcast::server::Cluster {
     summary.bounds = {glm::dvec3(-1.0), glm::dvec3(1.0)};
     summary.cells = {{{glm::dvec3(-1.0), glm::dvec3(0.0, 1.0, 1.0)}, 6, 1000, "fake", 1.0, {1}, 1000},
                      {{glm::dvec3(0.0, -1.0, -1.0), glm::dvec3(1.0)}, 6, 1000, "fake", 1.0, {}, 0}};
+    std::lock_guard lock(mutex_);
+    scene_ = summary;
     return summary;
+  }
+  absl::StatusOr<shardcast::server::SceneSummary> scene() const override {
+    std::lock_guard lock(mutex_);
+    if (!scene_) return absl::FailedPreconditionError("no scene is open");
+    return *scene_;
+  }
+  // The next frame moves the plane between the two cells to x = `plane`.
+  void move_planes_to(double plane) {
+    std::lock_guard lock(mutex_);
+    moved_plane_ = plane;
   }
   absl::StatusOr<shardcast::server::ClusterFrameStats> render(
       const Camera& camera, const shardcast::gpu::FrameSettings& settings,
@@ -79,6 +91,18 @@ class FakeCluster final : public shardcast::server::Cluster {
       frame.rgb[i] = glm::vec3(0.25f, 0.5f, static_cast<float>(i % 7) / 7.0f);
     }
     shardcast::server::ClusterFrameStats stats;
+    {
+      std::lock_guard lock(mutex_);
+      if (moved_plane_ && scene_) {
+        scene_->cells[0].box.hi.x = *moved_plane_;
+        scene_->cells[1].box.lo.x = *moved_plane_;
+        scene_->cells[0].triangles = 8;
+        scene_->cells[1].triangles = 4;
+        stats.planes_moved = true;
+        stats.plane_move_ms = 0.5;
+        moved_plane_.reset();
+      }
+    }
     stats.cells.resize(2);
     stats.cells[0].busy_ms = 1.0;
     stats.cells[1].busy_ms = 2.0;
@@ -127,6 +151,8 @@ class FakeCluster final : public shardcast::server::Cluster {
   bool last_overlap_ = true;
   bool last_balance_ = false;
   shardcast::gpu::FrameSettings last_settings_;
+  std::optional<shardcast::server::SceneSummary> scene_;
+  std::optional<double> moved_plane_;
 };
 
 // Resident memory of what is live. Under AddressSanitizer freed blocks stay resident in its
@@ -509,6 +535,27 @@ TEST_F(ServiceTest, AClientThatLeavesStopsItsWork) {
   EXPECT_EQ(status.workers(0).replica_bytes(), 1000u);
   EXPECT_EQ(status.workers(1).replicas_size(), 0);
   EXPECT_GT(status.resident_bytes(), 0u);
+}
+
+// A frame that moved the BSP's planes says so, and the service's scene (GetStatus: what each
+// worker holds) is the cluster's new one from then on.
+TEST_F(ServiceTest, APlaneMoveReachesTheFrameAndTheStatus) {
+  start();
+  cluster_->move_planes_to(0.25);
+  v1::RenderFrameRequest request;
+  *request.mutable_camera() = camera(1.0);
+  v1::Frame frame;
+  ASSERT_TRUE(render(request, &frame).ok());
+  EXPECT_TRUE(frame.stats().planes_moved());
+  EXPECT_EQ(frame.stats().plane_move_ms(), 0.5);
+  grpc::ClientContext context;
+  v1::ServerStatus status;
+  ASSERT_TRUE(stub_->GetStatus(&context, {}, &status).ok());
+  ASSERT_EQ(status.workers_size(), 2);
+  EXPECT_EQ(status.workers(0).triangles(), 8u);
+  EXPECT_EQ(status.workers(1).triangles(), 4u);
+  ASSERT_TRUE(render(request, &frame).ok());
+  EXPECT_FALSE(frame.stats().planes_moved());
 }
 
 // A request leaves no_overlap unset unless it says otherwise: the scene's default holds, from

@@ -330,12 +330,7 @@ absl::Status GpuScene::ready_map(scene::Traversal traversal, std::uint64_t use) 
   // The maps held stay within the widest one's bytes, which the upload counted: so every
   // traversal can run, and the scene never takes more than its footprint.
   const std::uint64_t needed = map_bytes(traversal);
-  const auto held = [&] {
-    std::uint64_t bytes = 0;
-    for (const HeldMap& m : maps_) bytes += m.bytes;
-    return bytes;
-  };
-  while (held() + needed > map_bytes(widest_traversal())) {
+  while (held_map_bytes() + needed > map_bytes(widest_traversal())) {
     const std::optional<MapUse> least = least_recent_map(traversal);
     if (!least) break;
     free_map(least->traversal);
@@ -515,10 +510,14 @@ scene::Traversal GpuScene::widest_traversal() const {
   return widest;
 }
 
+std::uint64_t GpuScene::held_map_bytes() const {
+  std::uint64_t bytes = 0;
+  for (const HeldMap& m : maps_) bytes += m.bytes;
+  return bytes;
+}
+
 std::uint64_t GpuScene::footprint_bytes() const {
-  std::uint64_t maps = 0;
-  for (const HeldMap& m : maps_) maps += m.bytes;
-  return uploaded_bytes_ - maps + map_bytes(widest_traversal());
+  return uploaded_bytes_ - held_map_bytes() + map_bytes(widest_traversal());
 }
 
 absl::Status GpuScene::count_allocations(const std::vector<PendingBuffer>& pending,

@@ -161,6 +161,7 @@ class GpuScene {
   std::vector<glm::vec4> place_coverage_boxes(const scene::UniformGrid& grid);
   PendingBuffer cluster_cell_boxes(const SceneUploadOptions& options) const;
   scene::Traversal widest_traversal() const;  // of the upload's, by map bytes
+  std::uint64_t held_map_bytes() const;
   // Every allocation against the device's limits and the budget, before any is made.
   absl::Status count_allocations(const std::vector<PendingBuffer>& pending,
                                  const DeviceInfo& device);

@@ -41,9 +41,9 @@ struct ClusterOptions {
   // (worker/balance.h); off, every worker holds its own cell only and no frame is balanced.
   bool replicas = true;
   // Where no replica is held, balanced frames move the BSP's planes toward the measured cost:
-  // at the end of every window of this many frames whose mean CPU imbalance is over
-  // `plane_move_above`, the cells are re-cut and the workers re-read their parts by box
-  // (Master::render). 0: never.
+  // at the end of every window of this many frames whose CPU time summed per worker has a
+  // max / mean over `plane_move_above`, the cells are re-cut and the workers re-read their
+  // parts by box (Master::render). 0: never.
   std::uint32_t plane_move_window = 6;
   double plane_move_above = 1.10;
 };

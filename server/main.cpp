@@ -244,11 +244,11 @@ void print_balance_comparison(const std::vector<std::pair<Combination, SummaryRo
                gpu::format_bytes(room), gpu::format_bytes(smallest));
   }
   for (const server::Master::PlaneMove& m : master.plane_moves()) {
-    fmt::print("plane move before frame {}: the window's cpu imbalance {:.2f}; the new cut "
-               "predicted {:.2f}, {:.2f} with no cap on a cell's triangles (the budget holds "
-               "back {:.2f}); pause {:.0f} ms\n",
-               m.before_frame, m.window_imbalance, m.predicted, m.predicted_unbounded,
-               m.predicted - m.predicted_unbounded, m.pause_ms);
+    fmt::print("plane move before frame {}: the window's cpu imbalance {:.2f} (its frames' "
+               "{:.2f}); the new cut predicted {:.2f}, {:.2f} with no cap on a cell's triangles "
+               "(the budget holds back {:.2f}); pause {:.0f} ms\n",
+               m.before_frame, m.window_sum_imbalance, m.window_imbalance, m.predicted,
+               m.predicted_unbounded, m.predicted - m.predicted_unbounded, m.pause_ms);
   }
   // Each balanced row against the nearest unbalanced row of the same settings after it (or
   // before it), each row used once: `--balance on,off,on,off` interleaves the two.
@@ -519,8 +519,8 @@ int main(int argc, char** argv) {
       ->check(CLI::Range(0.01, 64.0));
   app.add_option("--plane-move-window", o.plane_move_window,
                  "where no replica fits, move the BSP's planes toward the measured cost after "
-                 "every window of this many balanced frames whose mean CPU imbalance is over "
-                 "--plane-move-above (0: never)")
+                 "every window of this many balanced frames whose CPU time summed per worker is "
+                 "imbalanced over --plane-move-above (0: never)")
       ->capture_default_str();
   app.add_option("--plane-move-above", o.plane_move_above,
                  "the CPU imbalance (max / mean) over which a window moves the planes")

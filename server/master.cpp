@@ -5,6 +5,7 @@
 
 #include <algorithm>
 #include <limits>
+#include <numeric>
 
 #include "gpu/upload_plan.h"
 #include "scene/ply.h"
@@ -125,9 +126,7 @@ absl::Status Master::load() {
   reports_.clear();
   placement_ = worker::Placement::primaries(workers);
   planner_ = worker::BalancePlanner(workers);
-  window_cpu_ms_.assign(workers, 0.0);
-  window_imbalance_ = 0.0;
-  window_frames_ = 0;
+  reset_plane_move_window();
   move_due_ = false;
   worker::broadcast_bytes(MPI_COMM_WORLD, kMasterRank, worker::encode(setup));
   std::vector<std::vector<std::uint32_t>> own(workers);
@@ -241,7 +240,6 @@ absl::Status Master::open(const ClusterOptions& options) {
   triangle_count_ = triangles;
   setup_ = *std::move(setup);
   triangle_cut_ = setup_.tree;
-  planes_moved_ = false;
   frame_bytes_ = planned_frame_bytes(options);
   replicas_ = options.replicas;
   keep_plane_move_options(options);
@@ -285,7 +283,7 @@ absl::StatusOr<ClusterFrameStats> Master::render(const scene::Camera& camera,
     if (!moved.ok()) return moved.status();
     stats.planes_moved = *moved;
     stats.plane_move_ms = milliseconds_since(start);
-  } else if (!balance && planes_moved_ && path_start_) {
+  } else if (!balance && setup_.tree.cells != triangle_cut_.cells && path_start_) {
     // A path of unbalanced frames is the thesis's: cells balanced by triangle count. Only at a
     // path's start: a service's clients that ask balance on and off in turn must not make every
     // frame pay a reload.
@@ -368,20 +366,12 @@ absl::StatusOr<ClusterFrameStats> Master::render(const scene::Camera& camera,
 void Master::forget_balance_history() {
   path_start_ = true;
   planner_.forget();
-  window_cpu_ms_.assign(worker_count(), 0.0);
-  window_imbalance_ = 0.0;
-  window_frames_ = 0;
+  reset_plane_move_window();
   move_due_ = false;
 }
 
 absl::Status Master::load_cut(scene::BspTree tree) {
   setup_.tree = std::move(tree);
-  planes_moved_ = !(setup_.tree.nodes.size() == triangle_cut_.nodes.size() &&
-                    std::equal(setup_.tree.cells.begin(), setup_.tree.cells.end(),
-                               triangle_cut_.cells.begin(), triangle_cut_.cells.end(),
-                               [](const scene::Bounds3d& a, const scene::Bounds3d& b) {
-                                 return a.lo == b.lo && a.hi == b.hi;
-                               }));
   worker::Command command;
   command.kind = worker::CommandKind::kOpen;
   worker::broadcast_bytes(MPI_COMM_WORLD, kMasterRank, worker::encode(command));
@@ -395,14 +385,21 @@ bool Master::count_for_plane_move(const ClusterFrameStats& stats) {
   for (std::uint32_t w = 0; w < workers; ++w) window_cpu_ms_[w] += stats.cells[w].cpu_ms;
   window_imbalance_ += stats.imbalance_cpu();
   if (++window_frames_ < plane_move_window_) return false;
-  const double mean_imbalance = window_imbalance_ / window_frames_;
-  const bool due = mean_imbalance > plane_move_above_;
-  if (!due) {
-    window_cpu_ms_.assign(workers, 0.0);
-    window_imbalance_ = 0.0;
-    window_frames_ = 0;
-  }
+  // The trigger is the imbalance of the window's sums, not of its frames: a cut can only take
+  // what persists over the window; a camera that turns moves the busiest rank from frame to
+  // frame, and no cut follows that.
+  const double mean = std::accumulate(window_cpu_ms_.begin(), window_cpu_ms_.end(), 0.0) / workers;
+  const bool due =
+      mean > 0.0 &&
+      *std::max_element(window_cpu_ms_.begin(), window_cpu_ms_.end()) / mean > plane_move_above_;
+  if (!due) reset_plane_move_window();
   return due;
+}
+
+void Master::reset_plane_move_window() {
+  window_cpu_ms_.assign(worker_count(), 0.0);
+  window_imbalance_ = 0.0;
+  window_frames_ = 0;
 }
 
 namespace {
@@ -432,7 +429,10 @@ absl::StatusOr<bool> Master::move_planes() {
       scene::sample_ply_points(setup_.scene_path, max_bsp_points_);
   if (!sample.ok()) return sample.status();
   // Each point weighs its cell's CPU time over the cell's points: the window's cost, spread
-  // evenly over the cell's triangles.
+  // evenly over the cell's triangles. Spreading three quarters of it by where the rays hit
+  // instead (the frames' primids, by sample point) measured no better on the bunny at 1.25
+  // cells a worker (median 1.36-1.41 against 1.37-1.40; off 1.35-1.39): on a turning camera
+  // the next window's cost is elsewhere whatever the model.
   const scene::BspTree& old_tree = setup_.tree;
   std::vector<std::uint32_t> cell_of(sample->points.size());
   std::vector<std::uint64_t> points_in(workers, 0);
@@ -444,9 +444,7 @@ absl::StatusOr<bool> Master::move_planes() {
   for (std::size_t i = 0; i < weights.size(); ++i) {
     weights[i] = window_cpu_ms_[cell_of[i]] / static_cast<double>(points_in[cell_of[i]]);
   }
-  window_cpu_ms_.assign(workers, 0.0);
-  window_imbalance_ = 0.0;
-  window_frames_ = 0;
+  reset_plane_move_window();
   // The cap: what the budget holds, in sample points, less 3 % for the triangles that cross a
   // plane (held by both sides) and the sample's error; the estimate itself takes 2 grid
   // references a triangle where 1.8 are measured (gpu/upload_plan.h).
@@ -473,10 +471,11 @@ absl::StatusOr<bool> Master::move_planes() {
       move.predicted_unbounded = predicted_imbalance(*unbounded, sample->points, weights);
     }
   }
-  const double now = predicted_imbalance(old_tree, sample->points, weights);
-  if (move.predicted > 0.98 * now) {
+  // The pause (every worker re-reads its part) is paid only for a cut that halves the excess.
+  move.window_sum_imbalance = predicted_imbalance(old_tree, sample->points, weights);
+  if (move.predicted - 1.0 > 0.5 * (move.window_sum_imbalance - 1.0)) {
     spdlog::info("no plane move before frame {}: the new cut would reach {:.2f} against {:.2f}",
-                 move.before_frame, move.predicted, now);
+                 move.before_frame, move.predicted, move.window_sum_imbalance);
     return false;
   }
   // Every frame is the same for any cut (the re-basing origin is the whole scene's), so the
@@ -491,10 +490,10 @@ absl::StatusOr<bool> Master::move_planes() {
   }
   move.pause_ms = milliseconds_since(start);
   spdlog::info(
-      "planes moved before frame {} in {:.0f} ms: the window's CPU imbalance {:.2f}, the new cut "
-      "{:.2f} predicted ({:.2f} with no cap on a cell's triangles)",
-      move.before_frame, move.pause_ms, move.window_imbalance, move.predicted,
-      move.predicted_unbounded);
+      "planes moved before frame {} in {:.0f} ms: the window's CPU imbalance {:.2f} (its frames' "
+      "{:.2f}), the new cut {:.2f} predicted ({:.2f} with no cap on a cell's triangles)",
+      move.before_frame, move.pause_ms, move.window_sum_imbalance, move.window_imbalance,
+      move.predicted, move.predicted_unbounded);
   plane_moves_.push_back(move);
   return true;
 }

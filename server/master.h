@@ -61,10 +61,12 @@ class Master {
   void forget_balance_history();
   const scene::BspTree& tree() const { return setup_.tree; }
   // The plane moves so far (ClusterOptions::plane_move_window): each predicted from its window's
-  // cost, the CPU imbalance that window measured, what the new cut should reach, and what it
-  // would reach with no cap on the cells' triangles (the part the budget holds back).
+  // cost, the CPU imbalance of the window's sums per worker (what a cut can take) and the mean
+  // of its frames', what the new cut should reach, and what it would reach with no cap on the
+  // cells' triangles (the part the budget holds back).
   struct PlaneMove {
     std::uint64_t before_frame = 0;
+    double window_sum_imbalance = 1.0;
     double window_imbalance = 1.0;
     double predicted = 1.0;
     double predicted_unbounded = 1.0;
@@ -98,12 +100,15 @@ class Master {
   // Sends the parts of `cells[w]` to each worker w that cannot read the file, in order.
   void send_parts(const std::vector<std::vector<std::uint32_t>>& cells);
   // A frame's CPU time per worker into the plane-move window; true where the window just
-  // closed over the threshold, so that the next frame moves the planes first.
+  // closed with its sums per worker over the threshold, so that the next frame moves the
+  // planes first.
   bool count_for_plane_move(const ClusterFrameStats& stats);
+  void reset_plane_move_window();
   // Re-cuts the cells toward the window's cost per point (the sample of the file, each point
   // weighing its cell's CPU time over its points), each cell capped at what the budget holds,
   // and has every worker re-read its part: whether it moved them (not where the new cut would
-  // gain under 2 %). A cut that does not load is undone, and no plane moves again.
+  // not halve the window's excess over 1). A cut that does not load is undone, and no plane
+  // moves again.
   absl::StatusOr<bool> move_planes();
   void keep_plane_move_options(const ClusterOptions& options);
   // Has the workers load `tree`'s cells in place of theirs (load()).
@@ -126,7 +131,6 @@ class Master {
   std::uint32_t window_frames_ = 0;
   bool move_due_ = false;
   scene::BspTree triangle_cut_;  // the cut by triangle count, which unbalanced frames use
-  bool planes_moved_ = false;    // setup_.tree is not triangle_cut_
   bool path_start_ = false;      // no frame since forget_balance_history()
   std::vector<PlaneMove> plane_moves_;
   bool running_ = false;

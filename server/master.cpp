@@ -254,6 +254,7 @@ void Master::keep_plane_move_options(const ClusterOptions& options) {
   memory_ = worker_memory(options);
   max_bsp_points_ = options.max_bsp_points;
   plane_move_window_ = options.plane_move_window;
+  excess_before_move_ = 0.0;
   plane_move_above_ = options.plane_move_above;
   plane_moves_.clear();
 }
@@ -389,9 +390,20 @@ bool Master::count_for_plane_move(const ClusterFrameStats& stats) {
   // what persists over the window; a camera that turns moves the busiest rank from frame to
   // frame, and no cut follows that.
   const double mean = std::accumulate(window_cpu_ms_.begin(), window_cpu_ms_.end(), 0.0) / workers;
-  const bool due =
-      mean > 0.0 &&
-      *std::max_element(window_cpu_ms_.begin(), window_cpu_ms_.end()) / mean > plane_move_above_;
+  const double imbalance =
+      mean > 0.0 ? *std::max_element(window_cpu_ms_.begin(), window_cpu_ms_.end()) / mean : 1.0;
+  // A move that did not take a quarter of the excess off the window after it did not pay for
+  // its pause (a camera that turns faster than the windows): the windows double, so such a
+  // path pays a few pauses, not one a window.
+  if (excess_before_move_ > 0.0) {
+    if (imbalance - 1.0 > 0.75 * excess_before_move_) {
+      plane_move_window_ = std::min(2 * plane_move_window_, kLongestPlaneMoveWindow);
+      spdlog::info("the last plane move did not pay ({:.2f} after it): windows of {} frames now",
+                   imbalance, plane_move_window_);
+    }
+    excess_before_move_ = 0.0;
+  }
+  const bool due = imbalance > plane_move_above_;
   if (!due) reset_plane_move_window();
   return due;
 }
@@ -489,6 +501,7 @@ absl::StatusOr<bool> Master::move_planes() {
     return false;
   }
   move.pause_ms = milliseconds_since(start);
+  excess_before_move_ = move.window_sum_imbalance - 1.0;
   spdlog::info(
       "planes moved before frame {} in {:.0f} ms: the window's CPU imbalance {:.2f} (its frames' "
       "{:.2f}), the new cut {:.2f} predicted ({:.2f} with no cap on a cell's triangles)",

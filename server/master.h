@@ -130,6 +130,8 @@ class Master {
   double window_imbalance_ = 0.0;       // the window's frames' CPU imbalance, summed
   std::uint32_t window_frames_ = 0;
   bool move_due_ = false;
+  double excess_before_move_ = 0.0;  // the last move's window imbalance less 1, until judged
+  static constexpr std::uint32_t kLongestPlaneMoveWindow = 1024;
   scene::BspTree triangle_cut_;  // the cut by triangle count, which unbalanced frames use
   bool path_start_ = false;      // no frame since forget_balance_history()
   std::vector<PlaneMove> plane_moves_;

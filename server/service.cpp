@@ -247,25 +247,24 @@ absl::StatusOr<v1::Frame> RenderService::make_frame(grpc::ServerContext& context
     absl::StatusOr<ClusterFrameStats> stats = absl::UnknownError("not rendered");
     scene::Frame frame;
     double queue_ms = 0.0;
-    std::optional<SceneSummary> moved;  // the scene's new cells after a plane move
   };
   auto result = std::make_shared<Result>();
   auto cancelled = std::make_shared<std::atomic<bool>>(false);
   const Clock::time_point submitted = Clock::now();
   std::future<bool> done = queue_.submit(
-      [result, camera, settings, submitted](Cluster& cluster) {
+      // Jobs run inside RenderQueue::run, which returns before the service is destroyed
+      // (server/serve.cpp), so the job may update the scene itself: also when its client
+      // has gone by the time a plane move ends.
+      [this, result, camera, settings, submitted](Cluster& cluster) {
         result->queue_ms = milliseconds_since(submitted);
         result->stats = cluster.render(camera, settings.frame, settings.strategy,
                                        settings.overlap, settings.balance, result->frame);
         if (result->stats.ok() && result->stats->planes_moved) {
-          if (absl::StatusOr<SceneSummary> scene = cluster.scene(); scene.ok()) {
-            result->moved = *std::move(scene);
-          }
+          if (absl::StatusOr<SceneSummary> scene = cluster.scene(); scene.ok()) set_scene(*scene);
         }
       },
       cancelled);
   if (absl::Status waited = wait(context, done, cancelled); !waited.ok()) return waited;
-  if (result->moved) set_scene(*result->moved);
   if (!result->stats.ok()) return result->stats.status();
 
   const Clock::time_point encode_start = Clock::now();

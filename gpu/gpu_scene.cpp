@@ -294,27 +294,22 @@ bool GpuScene::holds_map(scene::Traversal traversal) const {
                      [&](const HeldMap& m) { return m.traversal == traversal; });
 }
 
-std::optional<GpuScene::MapUse> GpuScene::least_recent_map(scene::Traversal keep) const {
-  std::optional<MapUse> least;
-  for (const HeldMap& m : maps_) {
-    if (m.traversal != keep && (!least || m.last_use < least->last_use)) {
-      least = MapUse{m.traversal, m.bytes, m.last_use};
-    }
-  }
-  return least;
-}
-
-std::uint64_t GpuScene::free_map(scene::Traversal traversal) {
-  const auto held = std::find_if(maps_.begin(), maps_.end(),
-                                 [&](const HeldMap& m) { return m.traversal == traversal; });
-  if (held == maps_.end()) return 0;
-  const std::uint64_t bytes = held->bytes;
-  maps_.erase(held);
-  const std::string name = map_name(traversal);
+bool GpuScene::free_least_recent_map(scene::Traversal keep) {
+  const auto least = std::min_element(maps_.begin(), maps_.end(),
+                                      [&](const HeldMap& a, const HeldMap& b) {
+                                        // `keep`'s map sorts last, so it is never the least.
+                                        if ((a.traversal == keep) != (b.traversal == keep)) {
+                                          return b.traversal == keep;
+                                        }
+                                        return a.last_use < b.last_use;
+                                      });
+  if (least == maps_.end() || least->traversal == keep) return false;
+  const std::string name = map_name(least->traversal);
   std::erase_if(allocations_, [&](const GpuAllocation& a) { return a.name == name; });
-  uploaded_bytes_ -= bytes;
-  logger().debug("scene: the {} ({}) freed", name, format_bytes(bytes));
-  return bytes;
+  uploaded_bytes_ -= least->bytes;
+  logger().debug("scene: the {} ({}) freed", name, format_bytes(least->bytes));
+  maps_.erase(least);
+  return true;
 }
 
 absl::Status GpuScene::ready_map(scene::Traversal traversal, std::uint64_t use) {
@@ -330,10 +325,8 @@ absl::Status GpuScene::ready_map(scene::Traversal traversal, std::uint64_t use) 
   // The maps held stay within the widest one's bytes, which the upload counted: so every
   // traversal can run, and the scene never takes more than its footprint.
   const std::uint64_t needed = map_bytes(traversal);
-  while (held_map_bytes() + needed > map_bytes(widest_traversal())) {
-    const std::optional<MapUse> least = least_recent_map(traversal);
-    if (!least) break;
-    free_map(least->traversal);
+  while (held_map_bytes() + needed > map_bytes(widest_traversal()) &&
+         free_least_recent_map(traversal)) {
   }
   const Clock::time_point start = Clock::now();
   const scene::EmptySpaceMap map = scene::build_empty_space_map(occupancy_, traversal, map_threads_);

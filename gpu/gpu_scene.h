@@ -130,15 +130,6 @@ class GpuScene {
   // The bytes the map of `traversal` takes (0 for DDA), held or not.
   std::uint64_t map_bytes(scene::Traversal traversal) const;
   bool holds_map(scene::Traversal traversal) const;  // true for DDA
-  struct MapUse {
-    scene::Traversal traversal;
-    std::uint64_t bytes;
-    std::uint64_t last_use;
-  };
-  // The held map used least recently, `keep`'s aside; none where no other is held.
-  std::optional<MapUse> least_recent_map(scene::Traversal keep) const;
-  // Frees the map of `traversal`; the bytes it took (0 where none was held).
-  std::uint64_t free_map(scene::Traversal traversal);
   double map_ms() const { return map_ms_; }  // building and uploading maps, so far
 
   // Binds the buffers a frame of `traversal` reads to their SC_SSBO_* points (the buffer
@@ -162,6 +153,8 @@ class GpuScene {
   PendingBuffer cluster_cell_boxes(const SceneUploadOptions& options) const;
   scene::Traversal widest_traversal() const;  // of the upload's, by map bytes
   std::uint64_t held_map_bytes() const;
+  // Frees the held map used least recently, `keep`'s aside; false where no other is held.
+  bool free_least_recent_map(scene::Traversal keep);
   // Every allocation against the device's limits and the budget, before any is made.
   absl::Status count_allocations(const std::vector<PendingBuffer>& pending,
                                  const DeviceInfo& device);

@@ -45,6 +45,14 @@ gpu::WorkerMemory worker_memory(const ClusterOptions& options) {
   return memory;
 }
 
+// Max / mean of per-worker (or per-cell) costs; 1 where they sum to nothing.
+double max_over_mean(std::span<const double> values) {
+  const double total = std::accumulate(values.begin(), values.end(), 0.0);
+  if (values.empty() || !(total > 0.0)) return 1.0;
+  return *std::max_element(values.begin(), values.end()) * static_cast<double>(values.size()) /
+         total;
+}
+
 std::uint64_t planned_frame_bytes(const ClusterOptions& options) {
   const gpu::WorkerMemory memory = worker_memory(options);
   return gpu::frame_bytes(memory.frame_width, memory.frame_height,
@@ -389,9 +397,7 @@ bool Master::count_for_plane_move(const ClusterFrameStats& stats) {
   // The trigger is the imbalance of the window's sums, not of its frames: a cut can only take
   // what persists over the window; a camera that turns moves the busiest rank from frame to
   // frame, and no cut follows that.
-  const double mean = std::accumulate(window_cpu_ms_.begin(), window_cpu_ms_.end(), 0.0) / workers;
-  const double imbalance =
-      mean > 0.0 ? *std::max_element(window_cpu_ms_.begin(), window_cpu_ms_.end()) / mean : 1.0;
+  const double imbalance = max_over_mean(window_cpu_ms_);
   // A move that did not take a quarter of the excess off the window after it did not pay for
   // its pause (a camera that turns faster than the windows): the windows double, so such a
   // path pays a few pauses, not one a window.
@@ -420,13 +426,8 @@ namespace {
 double predicted_imbalance(const scene::BspTree& tree, std::span<const glm::dvec3> points,
                            std::span<const double> weights) {
   std::vector<double> cost(tree.cell_count(), 0.0);
-  double total = 0.0;
-  for (std::size_t i = 0; i < points.size(); ++i) {
-    cost[tree.locate(points[i])] += weights[i];
-    total += weights[i];
-  }
-  if (!(total > 0.0)) return 1.0;
-  return *std::max_element(cost.begin(), cost.end()) * static_cast<double>(cost.size()) / total;
+  for (std::size_t i = 0; i < points.size(); ++i) cost[tree.locate(points[i])] += weights[i];
+  return max_over_mean(cost);
 }
 
 }  // namespace
@@ -456,6 +457,7 @@ absl::StatusOr<bool> Master::move_planes() {
   for (std::size_t i = 0; i < weights.size(); ++i) {
     weights[i] = window_cpu_ms_[cell_of[i]] / static_cast<double>(points_in[cell_of[i]]);
   }
+  move.window_sum_imbalance = max_over_mean(window_cpu_ms_);
   reset_plane_move_window();
   // The cap: what the budget holds, in sample points, less 3 % for the triangles that cross a
   // plane (held by both sides) and the sample's error; the estimate itself takes 2 grid
@@ -484,7 +486,6 @@ absl::StatusOr<bool> Master::move_planes() {
     }
   }
   // The pause (every worker re-reads its part) is paid only for a cut that halves the excess.
-  move.window_sum_imbalance = predicted_imbalance(old_tree, sample->points, weights);
   if (move.predicted - 1.0 > 0.5 * (move.window_sum_imbalance - 1.0)) {
     spdlog::info("no plane move before frame {}: the new cut would reach {:.2f} against {:.2f}",
                  move.before_frame, move.predicted, move.window_sum_imbalance);

@@ -76,32 +76,49 @@ bool RaySplit::casts(std::uint32_t worker, std::uint32_t cell) const {
   return std::find(w.begin(), w.end(), worker) != w.end();
 }
 
-std::vector<std::vector<double>> balanced_shares(const Placement& placement,
-                                                 std::span<const double> loads,
-                                                 std::uint32_t workers,
-                                                 std::span<const double> base,
-                                                 double piece_cost) {
+std::vector<std::vector<double>> balanced_shares(
+    const Placement& placement, std::span<const double> loads, std::uint32_t workers,
+    std::span<const double> base, double piece_cost, std::span<const std::vector<double>> start) {
   const std::uint32_t cells = placement.cell_count();
-  // Every cell starts on its own worker; then, while some worker is busier than another it can
-  // reach, work moves along the shortest chain of holders between them (the busiest worker
-  // gives part of a cell to another holder of it, which may give part of another cell on, and
-  // so on), by as much as evens the two ends. Each step lowers the busiest load or the number
+  // Every cell starts where the last frame had it (or on its own worker); then, while some
+  // worker is busier than another it can reach, work moves along the shortest chain of holders
+  // between them (the busiest worker gives part of a cell to another holder of it, which may
+  // give part of another cell on, and so on), by as much as evens the two ends. Each step lowers the busiest load or the number
   // of workers at it, so the loads end as even as the placement allows; and the shortest chains
   // move the fewest rays, so a cell stays on as few holders as its load needs. A holder's piece
   // of a cell costs `piece_cost` beside its share (the fixed cost of its casts), so a move that
   // gives a worker a new piece must be worth it.
-  std::vector<std::vector<double>> shares(cells);
-  std::vector<double> load(workers, 0.0);
-  for (std::uint32_t w = 0; w < workers && w < base.size(); ++w) load[w] = base[w];
-  for (std::uint32_t c = 0; c < cells; ++c) {
-    shares[c].assign(placement.holders[c].size(), 0.0);
-    shares[c][0] = loads[c];
-    load[placement.holders[c][0]] += loads[c] + (loads[c] > 0.0 ? piece_cost : 0.0);
-  }
   const double total = std::accumulate(loads.begin(), loads.end(), 0.0);
   const double mean = total / std::max<std::uint32_t>(workers, 1);
   const double enough = 1e-3 * mean;
   constexpr double kLeastNewPiece = 0.03;  // of the mean load: no slivers
+  std::vector<std::vector<double>> shares(cells);
+  std::vector<double> load(workers, 0.0);
+  for (std::uint32_t w = 0; w < workers && w < base.size(); ++w) load[w] = base[w];
+  for (std::uint32_t c = 0; c < cells; ++c) {
+    const std::size_t holders = placement.holders[c].size();
+    shares[c].assign(holders, 0.0);
+    if (c < start.size() && start[c].size() == holders) {
+      // A start share that has become a sliver goes to the cell's largest, so that pieces do
+      // not pile up over a path.
+      std::size_t largest = 0;
+      for (std::size_t k = 0; k < holders; ++k) {
+        shares[c][k] = start[c][k] * loads[c];
+        if (shares[c][k] > shares[c][largest]) largest = k;
+      }
+      for (std::size_t k = 0; k < holders; ++k) {
+        if (k == largest || shares[c][k] >= kLeastNewPiece * mean) continue;
+        shares[c][largest] += shares[c][k];
+        shares[c][k] = 0.0;
+      }
+      if (shares[c][largest] <= 0.0) shares[c][0] = loads[c];  // a start with nothing
+    } else {
+      shares[c][0] = loads[c];
+    }
+    for (std::size_t k = 0; k < holders; ++k) {
+      if (shares[c][k] > 0.0) load[placement.holders[c][k]] += shares[c][k] + piece_cost;
+    }
+  }
   // from[v]: how v was reached: the worker before it and the cell passed along.
   struct Step {
     std::uint32_t worker = 0;
@@ -188,6 +205,8 @@ void BalancePlanner::forget() {
   std::fill(pass_on_.begin(), pass_on_.end(), 1.0);
   std::fill(overhead_.begin(), overhead_.end(), 0.0);
   predicted_.clear();
+  fractions_.clear();
+  fractions_holders_.clear();
   piece_cost_ = 0.0;
   has_history_ = false;
   has_overhead_ = false;
@@ -376,10 +395,19 @@ RaySplit BalancePlanner::plan(const scene::RayRouter& router, const Placement& p
   }
   // Without history the loads are ray counts, and a piece's cost is in another unit: none.
   const double piece_cost = has_history_ ? piece_cost_ : 0.0;
+  if (fractions_holders_ != placement.holders) fractions_.clear();  // a new placement
   const std::vector<std::vector<double>> shares = balanced_shares(
       placement, loads, cells,
       has_overhead_ ? std::span<const double>(overhead_) : std::span<const double>(),
-      piece_cost);
+      piece_cost, fractions_);
+  fractions_holders_ = placement.holders;
+  fractions_.assign(cells, {});
+  // A split by the counts alone is no start for one by cost: the next plans afresh.
+  for (std::uint32_t c = 0; c < cells && has_history_; ++c) {
+    if (loads[c] <= 0.0) continue;  // nothing to learn from: the next starts on the primary
+    fractions_[c].resize(shares[c].size());
+    for (std::size_t k = 0; k < shares[c].size(); ++k) fractions_[c][k] = shares[c][k] / loads[c];
+  }
   if (has_history_) {  // a prediction in CPU ms, for the overheads
     predicted_.assign(cells, 0.0);
     for (std::uint32_t c = 0; c < cells; ++c) {

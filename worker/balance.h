@@ -86,13 +86,20 @@ struct CellWork {
 // moving camera does not make the split oscillate; a planner without history (a path's first
 // frame) takes every cell's cost per ray as 1 and every ray as reaching every cell it crosses,
 // so it splits by the ray counts alone. Each holder's piece of a cell also has a fixed cost
-// (fitted from the cells that several holders cast), and each worker an overhead of its own. The rays are walked cell to cell on a sample of the
-// pixels (every `stride`-th row and column, the stride chosen so about kSamples rays are
-// walked), the walk of scene::RayRouter that the workers' own routing follows.
+// (fitted from the cells that several holders cast), and each worker an overhead of its own.
+// The rays are walked cell to cell on a sample of the pixels (every `stride`-th row and column,
+// the stride chosen so about kSamples rays are walked), the walk of scene::RayRouter that the
+// workers' own routing follows.
 //
 // The split: every cell's predicted total is shared among its holders so that the busiest
 // worker is as light as the placement allows (balanced_shares), and each holder's share is one
-// run of the cell's pixel ids, in holder order. (Shares dealt as several runs spread over the
+// run of the cell's pixel ids, in holder order. A split must stay put while the loads do:
+// where many splits are equally even, one planned from scratch each frame flips between them,
+// and a holder's new run of a cell costs what the cell's mean cost per ray does not say (a run
+// over the silhouette against one over the middle). Kept, a run's error is learnt as its
+// worker's overhead and corrected the next frame. So the shares start from the last frame's
+// fractions (McNaughton's wrap-around, the cells cut end to end where every worker holds every
+// cell, is as stable and splits fewer cells, but measured no better). (Shares dealt as several runs spread over the
 // cell, so that an error of the prediction within a cell falls on every holder alike, measured
 // no better balance for 10 % more CPU: each run widens its holder's casts.)
 class BalancePlanner {
@@ -125,6 +132,10 @@ class BalancePlanner {
   std::vector<double> pass_on_;
   std::vector<double> overhead_;   // per worker, CPU ms a frame beyond the cells' prediction
   std::vector<double> predicted_;  // per worker, the last plan's (CPU ms, with history)
+  // The last plan's shares as fractions of each cell's load, per holder, and the placement
+  // they were for: the next plan starts from them.
+  std::vector<std::vector<double>> fractions_;
+  std::vector<std::vector<std::uint32_t>> fractions_holders_;
   double piece_cost_ = 0.0;
   bool has_history_ = false;
   bool has_overhead_ = false;
@@ -134,11 +145,12 @@ class BalancePlanner {
 // The shares of each cell's load per holder that even out the workers' loads as far as the
 // placement allows: shares[c][k] for holders[c][k], summing to loads[c] per cell. `base[w]` is
 // worker w's load besides its shares (empty: none); every nonzero share costs its holder
-// `piece_cost` beside it. Exposed for the tests.
-std::vector<std::vector<double>> balanced_shares(const Placement& placement,
-                                                 std::span<const double> loads,
-                                                 std::uint32_t workers,
-                                                 std::span<const double> base = {},
-                                                 double piece_cost = 0.0);
+// `piece_cost` beside it. `start[c][k]`, where given, is the fraction of cell c's load that
+// holder k had in the last frame: the moves start from there instead of every cell on its own
+// worker. Exposed for the tests.
+std::vector<std::vector<double>> balanced_shares(
+    const Placement& placement, std::span<const double> loads, std::uint32_t workers,
+    std::span<const double> base = {}, double piece_cost = 0.0,
+    std::span<const std::vector<double>> start = {});
 
 }  // namespace shardcast::worker

@@ -77,6 +77,12 @@ TEST(RaySplit, PiecesNameTheirWorkersAndNoPiecesThePrimary) {
   EXPECT_FALSE(split.casts(0, 1));
 }
 
+// Every cell on every one of `workers` workers.
+Placement full_replication(std::uint32_t workers) {
+  return plan_replicas(std::vector<std::uint64_t>(workers, 1),
+                       std::vector<std::uint64_t>(workers, 100));
+}
+
 double max_load(const Placement& placement, const std::vector<std::vector<double>>& shares,
                 std::uint32_t workers) {
   std::vector<double> load(workers, 0.0);
@@ -87,8 +93,7 @@ double max_load(const Placement& placement, const std::vector<std::vector<double
 }
 
 TEST(Shares, EvenWhereEveryWorkerHoldsEveryCell) {
-  const Placement full = plan_replicas(std::vector<std::uint64_t>(4, 1),
-                                       std::vector<std::uint64_t>(4, 100));
+  const Placement full = full_replication(4);
   const std::vector<double> loads = {10.0, 1.0, 0.5, 2.5};
   const auto shares = balanced_shares(full, loads, 4);
   EXPECT_NEAR(max_load(full, shares, 4), 14.0 / 4, 1e-6);
@@ -100,8 +105,7 @@ TEST(Shares, EvenWhereEveryWorkerHoldsEveryCell) {
 // Work moves only where it evens the loads, so even cells stay whole on their own workers
 // (every holder of a cell casts it with casts of its own).
 TEST(Shares, EvenCellsStayOnTheirOwnWorkers) {
-  const Placement full = plan_replicas(std::vector<std::uint64_t>(4, 1),
-                                       std::vector<std::uint64_t>(4, 100));
+  const Placement full = full_replication(4);
   const auto shares = balanced_shares(full, std::vector<double>{3.0, 3.0, 3.0, 3.0}, 4);
   for (std::uint32_t c = 0; c < 4; ++c) {
     EXPECT_DOUBLE_EQ(shares[c][0], 3.0) << c;
@@ -128,6 +132,35 @@ TEST(Shares, AsEvenAsAChainAllows) {
   EXPECT_DOUBLE_EQ(max_load(alone, balanced_shares(alone, loads, 4), 4), 10.0);
 }
 
+// A start that is already even is kept: the moves begin where the last frame's shares were,
+// not from every cell on its own worker (which would split these loads another way).
+TEST(Shares, StartWhereTheLastFrameWas) {
+  // Every cell on three of the four workers.
+  Placement three;
+  three.holders = {{0, 1, 2}, {1, 0, 3}, {2, 0, 3}, {3, 1, 2}};
+  const std::vector<double> loads = {6.0, 2.0, 2.0, 6.0};
+  // The last frame gave a third of cell 0 to worker 2 and of cell 3 to worker 1.
+  const std::vector<std::vector<double>> start = {
+      {2.0 / 3, 0.0, 1.0 / 3}, {1.0, 0.0, 0.0}, {1.0, 0.0, 0.0}, {2.0 / 3, 1.0 / 3, 0.0}};
+  const auto kept = balanced_shares(three, loads, 4, {}, 0.0, start);
+  EXPECT_NEAR(max_load(three, kept, 4), 4.0, 1e-9);
+  EXPECT_DOUBLE_EQ(kept[0][1], 0.0);
+  EXPECT_NEAR(kept[0][2], 2.0, 1e-9);
+  EXPECT_NEAR(kept[3][1], 2.0, 1e-9);
+  // From scratch the same loads are evened another way: worker 1, the first holder after cell
+  // 0's own, takes part of it.
+  const auto fresh = balanced_shares(three, loads, 4);
+  EXPECT_NEAR(max_load(three, fresh, 4), 4.0, 0.01);  // to within the moves' grain
+  EXPECT_GT(fresh[0][1], 0.0);
+  // A start share that has become a sliver (under 3 % of the mean) goes to the cell's largest.
+  const std::vector<std::vector<double>> sliver = {
+      {0.98, 0.02, 0.0}, {1.0, 0.0, 0.0}, {1.0, 0.0, 0.0}, {1.0, 0.0, 0.0}};
+  const auto merged =
+      balanced_shares(three, std::vector<double>{4.0, 4.0, 4.0, 4.0}, 4, {}, 0.0, sliver);
+  EXPECT_DOUBLE_EQ(merged[0][0], 4.0);
+  EXPECT_DOUBLE_EQ(merged[0][1], 0.0);
+}
+
 struct Scene {
   scene::Mesh mesh = scene::make_lattice(6);
   scene::BspTree tree;
@@ -142,6 +175,12 @@ Scene lattice(std::uint32_t cells) {
   if (tree.ok()) s.tree = *std::move(tree);
   s.origin = gpu::rebasing_origin(s.tree.root_box);
   return s;
+}
+
+// The router of orbit view `view` of the scene at size x size pixels.
+absl::StatusOr<scene::RayRouter> orbit_router(const Scene& s, int view, std::uint32_t size) {
+  return scene::RayRouter::create(s.tree, s.origin,
+                                  scene::orbit_camera(s.tree.root_box, view, size, size));
 }
 
 // Each worker's first-round rays over every cell, by the split.
@@ -160,14 +199,12 @@ std::vector<double> first_round_rays(const scene::RayRouter& router, const RaySp
 // the cells' screen areas.
 TEST(Planner, ByTheCountsAloneTheWorkersGetEvenShares) {
   const Scene s = lattice(4);
-  const scene::Camera camera = scene::orbit_camera(s.tree.root_box, 5, 256, 256);
-  absl::StatusOr<scene::RayRouter> router = scene::RayRouter::create(s.tree, s.origin, camera);
+  absl::StatusOr<scene::RayRouter> router = orbit_router(s, 5, 256);
   ASSERT_TRUE(router.ok()) << router.status();
   BalancePlanner planner(4);
   // Sort-last predicts the crossing rays exactly; a holder's share of them is checked here on
   // the first cells' rays, which ray passing's prediction counts first.
-  const Placement full = plan_replicas(std::vector<std::uint64_t>(4, 1),
-                                       std::vector<std::uint64_t>(4, 100));
+  const Placement full = full_replication(4);
   const RaySplit split = planner.plan(*router, full, Strategy::kRayPassing);
   ASSERT_EQ(split.cells.size(), 4u);
   std::size_t split_cells = 0;
@@ -191,11 +228,9 @@ TEST(Planner, ByTheCountsAloneTheWorkersGetEvenShares) {
 // split evens the crossing rays per worker closely.
 TEST(Planner, SortLastSharesTheCrossingRaysEvenly) {
   const Scene s = lattice(4);
-  const scene::Camera camera = scene::orbit_camera(s.tree.root_box, 11, 256, 256);
-  absl::StatusOr<scene::RayRouter> router = scene::RayRouter::create(s.tree, s.origin, camera);
+  absl::StatusOr<scene::RayRouter> router = orbit_router(s, 11, 256);
   ASSERT_TRUE(router.ok()) << router.status();
-  const Placement full = plan_replicas(std::vector<std::uint64_t>(4, 1),
-                                       std::vector<std::uint64_t>(4, 100));
+  const Placement full = full_replication(4);
   const RaySplit split = BalancePlanner(4).plan(*router, full, Strategy::kSortLast);
   std::vector<double> rays(4, 0.0), alone(4, 0.0);
   for (std::uint32_t y = 0; y < 256; ++y) {
@@ -251,8 +286,7 @@ TEST(Planner, FitsTheFixedCostOfAPiece) {
 
 // With a piece's cost in the loads, a cell is split only where evening the loads pays for it.
 TEST(Shares, ASplitMustPayForItsPiece) {
-  const Placement full = plan_replicas(std::vector<std::uint64_t>(4, 1),
-                                       std::vector<std::uint64_t>(4, 100));
+  const Placement full = full_replication(4);
   const std::vector<double> loads = {5.0, 4.0, 4.0, 4.0};
   const auto pieces = [](const std::vector<std::vector<double>>& shares) {
     std::size_t n = 0;
@@ -264,12 +298,57 @@ TEST(Shares, ASplitMustPayForItsPiece) {
   EXPECT_EQ(pieces(balanced_shares(full, loads, 4, {}, 1.0)), 4u);
 }
 
+// Frame after frame of the same view with measurements that differ by a little (what a
+// time-shared machine gives), the split stays where it was: few rays change holder. Planned
+// from scratch, every cell on every worker leaves many equally even splits to flip between.
+TEST(Planner, TheSplitStaysPutUnderSmallChanges) {
+  const Scene s = lattice(4);
+  absl::StatusOr<scene::RayRouter> router = orbit_router(s, 5, 256);
+  ASSERT_TRUE(router.ok()) << router.status();
+  const Placement full = full_replication(4);
+  BalancePlanner planner(4);
+  std::vector<std::uint32_t> last;
+  double moved_most = 0.0;
+  for (int frame = 0; frame < 8; ++frame) {
+    const RaySplit split = planner.plan(*router, full, Strategy::kRayPassing);
+    // Which worker casts each pixel's first-round ray, and what each worker was given.
+    std::vector<std::uint32_t> holder;
+    std::vector<CellWork> work;
+    std::vector<double> cpu(4, 0.0);
+    const std::vector<std::uint16_t> first = router->first_cells();
+    std::vector<std::vector<std::uint64_t>> rays(4, std::vector<std::uint64_t>(4, 0));
+    for (std::uint32_t i = 0; i < first.size(); ++i) {
+      if (first[i] == scene::kNoCell) continue;
+      const std::uint32_t w = split.worker_of(first[i], i);
+      holder.push_back(w);
+      ++rays[w][first[i]];
+    }
+    // Every cell costs 0.01 ms a ray; each worker's frame is 2 % off, alternating.
+    for (std::uint32_t w = 0; w < 4; ++w) {
+      for (std::uint32_t c = 0; c < 4; ++c) {
+        if (rays[w][c] == 0) continue;
+        const double ms = 0.01 * static_cast<double>(rays[w][c]);
+        work.push_back({c, rays[w][c], 0, ms});
+        cpu[w] += ms;
+      }
+      cpu[w] *= 1.0 + 0.02 * (((w + frame) % 2) == 0 ? 1.0 : -1.0);
+    }
+    planner.record(work, cpu);
+    if (frame >= 2) {  // after the history has settled
+      std::size_t changed = 0;
+      for (std::size_t i = 0; i < holder.size(); ++i) changed += holder[i] != last[i];
+      moved_most = std::max(moved_most, static_cast<double>(changed) / static_cast<double>(holder.size()));
+    }
+    last = holder;
+  }
+  EXPECT_LT(moved_most, 0.05) << "the share of rays that changed holder between frames";
+}
+
 // A dear cell gets a larger share of the workers' pieces: with cell 0 costing ten times the
 // others per ray, the workers' predicted loads stay even while their ray counts do not.
 TEST(Planner, ADearCellIsSpreadByCostNotCount) {
   const Scene s = lattice(2);
-  const scene::Camera camera = scene::orbit_camera(s.tree.root_box, 5, 128, 128);
-  absl::StatusOr<scene::RayRouter> router = scene::RayRouter::create(s.tree, s.origin, camera);
+  absl::StatusOr<scene::RayRouter> router = orbit_router(s, 5, 128);
   ASSERT_TRUE(router.ok()) << router.status();
   // Worker 1 holds both cells, worker 0 only its own: worker 0 should get most of cell 0
   // (dear) and worker 1 all of cell 1 and a little of cell 0.

@@ -270,12 +270,20 @@ void BalancePlanner::record(std::span<const CellWork> work,
     // The cost per ray beside the pieces' fixed costs.
     cpu[w.cell] += w.rays_in > 0 ? std::max(0.0, w.cpu_ms - piece_cost_) : 0.0;
   }
-  // A cell no ray reached keeps what it had; on the first frame that is the mean of the cells
+  // A cell no ray reached keeps what it had, and so does one that few rays reached: over a
+  // handful of rays its casts' fixed cost (beyond the fitted piece cost) reads as a cost per
+  // ray thousands of times the others' (at 8 workers, 5.5 ms over 2 rays), which the next
+  // frames' loads follow until the damping wears it off: one worker was given nearly every
+  // cell's rays for six views. On the first frame such a cell takes the mean of the cells
   // measured, so that the costs are in one unit.
+  const double frame_rays = std::accumulate(rays.begin(), rays.end(), 0.0);
+  const auto learns = [&](std::size_t c) {
+    return rays[c] > 0.0 && rays[c] >= kLeastRaysToLearn * frame_rays;
+  };
   double measured_cost = 0.0;
   int measured = 0;
   for (std::size_t c = 0; c < cells; ++c) {
-    if (rays[c] <= 0.0) continue;
+    if (!learns(c)) continue;
     const double cost = std::max(cpu[c], 1e-6) / rays[c];
     const double on = passed[c] / rays[c];
     const double keep = has_history_ ? 1.0 - kDamping : 0.0;
@@ -287,7 +295,7 @@ void BalancePlanner::record(std::span<const CellWork> work,
   if (measured == 0) return;
   if (!has_history_) {
     for (std::size_t c = 0; c < cells; ++c) {
-      if (rays[c] <= 0.0) cost_per_ray_[c] = measured_cost / measured;
+      if (!learns(c)) cost_per_ray_[c] = measured_cost / measured;
     }
   }
   has_history_ = true;

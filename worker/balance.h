@@ -106,6 +106,8 @@ class BalancePlanner {
  public:
   static constexpr std::uint32_t kSamples = 32768;
   static constexpr double kDamping = 0.5;  // the weight of the newest frame
+  // A cell's cost is learnt from a frame where it had at least this share of the frame's rays.
+  static constexpr double kLeastRaysToLearn = 0.01;
 
   explicit BalancePlanner(std::uint32_t cells);
 

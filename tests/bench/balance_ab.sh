@@ -5,15 +5,21 @@
 # path's first (max / mean of the ranks' CPU time), as the load-balance goals state them.
 #
 #   tests/bench/balance_ab.sh OLD_SERVER NEW_SERVER WORKERS SCENE.ply...
-#   (the workers are build/worker/shardcast-worker; ROUNDS=2 by default)
+#   (the workers are build/worker/shardcast-worker; ROUNDS=2 by default; KEEP=DIR keeps every
+#   run's --json lines there)
 set -euo pipefail
 
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 old="$1" new="$2" workers="$3"
 shift 3
 worker="${WORKER:-$root/build/worker/shardcast-worker}"
-work="$(mktemp -d)"
-trap 'rm -rf "$work"' EXIT
+if [[ -n "${KEEP:-}" ]]; then
+  work="$KEEP"
+  mkdir -p "$work"
+else
+  work="$(mktemp -d)"
+  trap 'rm -rf "$work"' EXIT
+fi
 
 run() {  # SERVER SCENE BALANCE OUT
   mpiexec -n 1 "$1" --batch "$2" --orbit --width 512 --height 512 --balance "$3" --json \
@@ -35,7 +41,7 @@ work, workers = sys.argv[1], sys.argv[2]
 print("| scene | workers | build | round | imbalance cpu, median | worst | total CPU ms | vs off |")
 print("|---|---|---|---|---|---|---|---|")
 runs = {}
-for path in sorted(glob.glob(os.path.join(work, "*.json"))):
+for path in sorted(glob.glob(os.path.join(work, "*.*.*.json"))):
     name, build, rnd, _ = os.path.basename(path).rsplit(".", 3)
     frames = [json.loads(l) for l in open(path) if '"imbalance_cpu"' in l][1:]
     imbalance = [f["imbalance_cpu"] for f in frames]

@@ -272,6 +272,24 @@ TEST(Planner, LearnsCostsDamped) {
   EXPECT_DOUBLE_EQ(planner.cost_per_ray(0), 1.0);
 }
 
+// A cell that few of a frame's rays reached keeps its cost: over 2 rays its casts' fixed cost
+// would read as 2.5 ms a ray, against 0.001 for the others.
+TEST(Planner, AFewRaysTeachNoCost) {
+  BalancePlanner planner(3);
+  planner.record(std::vector<CellWork>{{0, 10000, 0, 10.0}, {1, 10000, 0, 10.0},
+                                       {2, 5000, 0, 5.0}},
+                 {});
+  planner.record(std::vector<CellWork>{{0, 10000, 0, 10.0}, {1, 10000, 0, 10.0},
+                                       {2, 2, 0, 5.0}},
+                 {});
+  EXPECT_DOUBLE_EQ(planner.cost_per_ray(2), 0.001);
+  // On the first frame it takes the mean of the cells measured.
+  BalancePlanner first(3);
+  first.record(std::vector<CellWork>{{0, 10000, 0, 10.0}, {1, 10000, 0, 30.0}, {2, 2, 0, 5.0}},
+               {});
+  EXPECT_DOUBLE_EQ(first.cost_per_ray(2), 0.002);
+}
+
 // A piece's fixed cost is the intercept of CPU time against rays over the holders of a cell:
 // here 2 ms, with 0.01 ms a ray, from two holders of cell 0; cell 1's one holder says nothing.
 // The cost per ray is then what is left beside it.

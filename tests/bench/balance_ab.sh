@@ -1,18 +1,16 @@
 #!/usr/bin/env bash
-# A/B of two builds of the master's balance: for each scene, the 36-view orbit at 512² with
-# balance on, OLD and NEW shardcast-server taking turns (ROUNDS times each), then one pass with
+# A/B of two builds of the cluster (master and workers): for each scene, the 36-view orbit at
+# 512² with balance on, the OLD and NEW builds taking turns (ROUNDS times each), then one pass with
 # balance off for the CPU figure; one table row per run, imbalance over the views after the
 # path's first (max / mean of the ranks' CPU time), as the load-balance goals state them.
 #
-#   tests/bench/balance_ab.sh OLD_SERVER NEW_SERVER WORKERS SCENE.ply...
-#   (the workers are build/worker/shardcast-worker; ROUNDS=2 by default; KEEP=DIR keeps every
-#   run's --json lines there)
+#   tests/bench/balance_ab.sh OLD_BUILD NEW_BUILD WORKERS SCENE.ply...
+#   (a build is a folder with server/shardcast-server and worker/shardcast-worker, as build/;
+#   ROUNDS=2 by default; KEEP=DIR keeps every run's --json lines there)
 set -euo pipefail
 
-root="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 old="$1" new="$2" workers="$3"
 shift 3
-worker="${WORKER:-$root/build/worker/shardcast-worker}"
 if [[ -n "${KEEP:-}" ]]; then
   work="$KEEP"
   mkdir -p "$work"
@@ -21,9 +19,10 @@ else
   trap 'rm -rf "$work"' EXIT
 fi
 
-run() {  # SERVER SCENE BALANCE OUT
-  mpiexec -n 1 "$1" --batch "$2" --orbit --width 512 --height 512 --balance "$3" --json \
-    : -n "$workers" "$worker" >"$4" 2>"$work/log" || { cat "$work/log" >&2; exit 1; }
+run() {  # BUILD SCENE BALANCE OUT
+  mpiexec -n 1 "$1/server/shardcast-server" --batch "$2" --orbit --width 512 --height 512 \
+    --balance "$3" --json : -n "$workers" "$1/worker/shardcast-worker" >"$4" 2>"$work/log" ||
+    { cat "$work/log" >&2; exit 1; }
 }
 
 for scene in "$@"; do

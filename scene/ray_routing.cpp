@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <atomic>
 #include <cmath>
+#include <limits>
 #include <thread>
 
 #include <fmt/format.h>
@@ -158,6 +159,14 @@ glm::dvec3 RayRouter::on_exit_faces(const glm::dvec3& d, std::uint32_t cell,
     if (std::max(a, b) == cell_exit) point[k] = d[k] > 0.0 ? world.hi[k] : world.lo[k];
   }
   return point;
+}
+
+double RayRouter::entry_distance(std::uint32_t x, std::uint32_t y, std::uint32_t cell) const {
+  double t0 = 0.0, t1 = 0.0;
+  if (cell >= rebased_cells_.size() || !clip_to_cell(direction(x, y), cell, t0, t1)) {
+    return std::numeric_limits<double>::infinity();
+  }
+  return t0;
 }
 
 bool RayRouter::crosses_cell(std::uint32_t x, std::uint32_t y, std::uint32_t cell) const {

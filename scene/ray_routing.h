@@ -77,6 +77,10 @@ class RayRouter {
   std::optional<std::uint32_t> next_cell(std::uint32_t x, std::uint32_t y,
                                          std::uint32_t cell) const;
 
+  // The distance along the pixel's unit ray from the eye to where it enters the box of `cell`
+  // (0 with the eye inside), comparable with scene::Frame::z; +inf where it misses the box.
+  double entry_distance(std::uint32_t x, std::uint32_t y, std::uint32_t cell) const;
+
   // Whether the ray's segment inside the scene box meets the closed box of `cell` at all (the
   // sort-last strategy, where every worker casts every ray crossing its cell).
   bool crosses_cell(std::uint32_t x, std::uint32_t y, std::uint32_t cell) const;

@@ -134,6 +134,7 @@ absl::Status Master::load() {
   reports_.clear();
   placement_ = worker::Placement::primaries(workers);
   planner_ = worker::BalancePlanner(workers);
+  last_depth_.clear();
   reset_plane_move_window();
   move_due_ = false;
   worker::broadcast_bytes(MPI_COMM_WORLD, kMasterRank, worker::encode(setup));
@@ -312,7 +313,7 @@ absl::StatusOr<ClusterFrameStats> Master::render(const scene::Camera& camera,
   command.settings = settings;
   command.strategy = strategy;
   command.overlap = overlap;
-  if (balance) command.split = planner_.plan(*router, placement_, strategy);
+  if (balance) command.split = planner_.plan(*router, placement_, strategy, last_depth_);
   stats.balanced = std::any_of(command.split.cells.begin(), command.split.cells.end(),
                                [](const worker::CellSplit& c) { return !c.ends.empty(); });
   stats.plan_ms = milliseconds_since(start) - stats.plane_move_ms;
@@ -362,6 +363,7 @@ absl::StatusOr<ClusterFrameStats> Master::render(const scene::Camera& camera,
     return composited;
   }
   stats.composite_ms = milliseconds_since(composite_start);
+  last_depth_ = frame.z;  // how far each ray went, for the next frame's split
   if (strategy == worker::Strategy::kRayPassing && stats.rays_ended != stats.rays_started) {
     return absl::InternalError(fmt::format(
         "frame {}: {} rays entered the scene but {} ended", frames_, stats.rays_started,
@@ -375,6 +377,7 @@ absl::StatusOr<ClusterFrameStats> Master::render(const scene::Camera& camera,
 void Master::forget_balance_history() {
   path_start_ = true;
   planner_.forget();
+  last_depth_.clear();
   reset_plane_move_window();
   move_due_ = false;
 }

@@ -120,6 +120,7 @@ class Master {
   std::vector<worker::WorkerReport> reports_;
   worker::Placement placement_;
   worker::BalancePlanner planner_{0};
+  std::vector<float> last_depth_;  // the last frame's Z: how far each pixel's ray went
   std::uint64_t triangle_count_ = 0;
   std::uint64_t frames_ = 0;
   gpu::WorkerMemory memory_;            // as planned: the cap of a plane move

@@ -358,7 +358,7 @@ std::vector<std::uint32_t> pixels_at(const SampledWork& s, std::uint32_t c,
 }  // namespace
 
 RaySplit BalancePlanner::plan(const scene::RayRouter& router, const Placement& placement,
-                              Strategy strategy) {
+                              Strategy strategy, std::span<const float> last_depth) {
   const std::uint32_t cells = placement.cell_count();
   RaySplit split;
   predicted_.clear();
@@ -373,6 +373,7 @@ RaySplit BalancePlanner::plan(const scene::RayRouter& router, const Placement& p
   s.columns = (s.width + s.stride - 1) / s.stride;
   s.rows = (s.height + s.stride - 1) / s.stride;
   s.per_ray.assign(cells, std::vector<double>(std::size_t{s.columns} * s.rows, 0.0));
+  const bool depth_known = last_depth.size() == router.pixel_count();
   for (std::uint32_t sy = 0; sy < s.rows; ++sy) {
     const std::uint32_t y = std::min(s.height - 1, sy * s.stride + s.stride / 2);
     for (std::uint32_t sx = 0; sx < s.columns; ++sx) {
@@ -385,8 +386,14 @@ RaySplit BalancePlanner::plan(const scene::RayRouter& router, const Placement& p
         continue;
       }
       std::optional<std::uint32_t> cell = router.first_cell(x, y);
+      const double went = depth_known ? last_depth[std::size_t{y} * s.width + x] : 0.0;
       double reach = 1.0;
       for (std::uint32_t step = 0; cell && step <= cells; ++step) {
+        // The first cell casts the ray whatever the last frame's depth.
+        if (depth_known && step > 0) {
+          reach = router.entry_distance(x, y, *cell) <= went ? 1.0 : 0.0;
+        }
+        if (depth_known && reach == 0.0) break;
         s.per_ray[*cell][sample] += reach * cost_per_ray_[*cell];
         reach *= pass_on_[*cell];
         cell = router.next_cell(x, y, *cell);

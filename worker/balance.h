@@ -82,7 +82,11 @@ struct CellWork {
 //
 // A ray's predicted work in a cell is the cell's cost per ray times the chance the ray is
 // still going when it gets there: 1 in the cell it enters first, times each earlier cell's
-// pass-on fraction after. Both come from the last frames, damped (an exponential average), so a
+// pass-on fraction after; or, where the last frame's depth is given, 1 in every cell the ray
+// enters before the distance at which the same pixel's ray hit last frame, and 0 after. (A
+// pass-on fraction spreads a cell's passed rays over all its pixels, where they are the few
+// that graze the surface: at 8 workers a cell behind another was predicted to get few rays,
+// given whole to one holder, and got 26k.) Both come from the last frames, damped (an exponential average), so a
 // moving camera does not make the split oscillate; a planner without history (a path's first
 // frame) takes every cell's cost per ray as 1 and every ray as reaching every cell it crosses,
 // so it splits by the ray counts alone. Each holder's piece of a cell also has a fixed cost
@@ -111,7 +115,11 @@ class BalancePlanner {
 
   explicit BalancePlanner(std::uint32_t cells);
 
-  RaySplit plan(const scene::RayRouter& router, const Placement& placement, Strategy strategy);
+  // `last_depth`, where given (the last frame's scene::Frame::z at this frame's size), says how
+  // far each ray went: a ray is taken to reach the cells it enters before that distance, and
+  // no further, in place of the cells' pass-on fractions (ray passing).
+  RaySplit plan(const scene::RayRouter& router, const Placement& placement, Strategy strategy,
+                std::span<const float> last_depth = {});
   // A frame's measured work: every worker's for every cell it cast, and each worker's CPU time
   // over the frame (empty where not known). What a worker took beyond the model's prediction
   // for it (the fixed costs of its casts, its exchanges, a slower device) is learnt as that

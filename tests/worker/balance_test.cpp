@@ -8,6 +8,7 @@
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <limits>
 #include <numeric>
 
 #include "gpu/upload_plan.h"
@@ -360,6 +361,47 @@ TEST(Planner, TheSplitStaysPutUnderSmallChanges) {
     last = holder;
   }
   EXPECT_LT(moved_most, 0.05) << "the share of rays that changed holder between frames";
+}
+
+// With the last frame's depth the walk stops where the same pixel's ray hit: at depth 0 every
+// ray counts in its first cell alone (as if no cell passed anything on), at +inf in every cell
+// it crosses (as if every cell passed all on), whatever the learnt pass-on fractions say.
+TEST(Planner, TheLastDepthSaysHowFarEachRayGoes) {
+  const Scene s = lattice(4);
+  absl::StatusOr<scene::RayRouter> router = orbit_router(s, 3, 128);
+  ASSERT_TRUE(router.ok()) << router.status();
+  const Placement full = full_replication(4);
+  // Each cell 1000 rays at 0.01 ms; `passed` of them passed on.
+  const auto learnt = [](std::uint64_t passed) {
+    BalancePlanner planner(4);
+    std::vector<CellWork> work;
+    for (std::uint32_t c = 0; c < 4; ++c) work.push_back({c, 1000, passed, 10.0 + c});
+    planner.record(work, {});
+    return planner;
+  };
+  const auto same = [](const RaySplit& a, const RaySplit& b) {
+    if (a.cells.size() != b.cells.size()) return false;
+    for (std::size_t c = 0; c < a.cells.size(); ++c) {
+      if (a.cells[c].ends != b.cells[c].ends || a.cells[c].workers != b.cells[c].workers) {
+        return false;
+      }
+    }
+    return true;
+  };
+  const std::vector<float> hit_at_once(128 * 128, 0.0f);
+  const std::vector<float> missed(128 * 128, std::numeric_limits<float>::infinity());
+  BalancePlanner passes_all = learnt(1000), passes_none = learnt(0);
+  const RaySplit first_cells_only = passes_none.plan(*router, full, Strategy::kRayPassing);
+  const RaySplit every_cell = passes_all.plan(*router, full, Strategy::kRayPassing);
+  ASSERT_FALSE(same(first_cells_only, every_cell)) << "the view must pass rays between cells";
+  BalancePlanner a = learnt(1000), b = learnt(0);
+  EXPECT_TRUE(same(a.plan(*router, full, Strategy::kRayPassing, hit_at_once), first_cells_only));
+  EXPECT_TRUE(same(b.plan(*router, full, Strategy::kRayPassing, missed), every_cell));
+  // A depth of another frame size is not this frame's: ignored.
+  BalancePlanner c = learnt(1000);
+  EXPECT_TRUE(same(c.plan(*router, full, Strategy::kRayPassing,
+                          std::vector<float>(64 * 64, 0.0f)),
+                   every_cell));
 }
 
 // A dear cell gets a larger share of the workers' pieces: with cell 0 costing ten times the

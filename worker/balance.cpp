@@ -83,11 +83,11 @@ std::vector<std::vector<double>> balanced_shares(
   // Every cell starts where the last frame had it (or on its own worker); then, while some
   // worker is busier than another it can reach, work moves along the shortest chain of holders
   // between them (the busiest worker gives part of a cell to another holder of it, which may
-  // give part of another cell on, and so on), by as much as evens the two ends. Each step lowers the busiest load or the number
-  // of workers at it, so the loads end as even as the placement allows; and the shortest chains
-  // move the fewest rays, so a cell stays on as few holders as its load needs. A holder's piece
-  // of a cell costs `piece_cost` beside its share (the fixed cost of its casts), so a move that
-  // gives a worker a new piece must be worth it.
+  // give part of another cell on, and so on), by as much as evens the two ends. Each step
+  // lowers the busiest load or the number of workers at it, so the loads end as even as the
+  // placement allows; and the shortest chains move the fewest rays, so a cell stays on as few
+  // holders as its load needs. A holder's piece of a cell costs `piece_cost` beside its share
+  // (the fixed cost of its casts), so a move that gives a worker a new piece must be worth it.
   const double total = std::accumulate(loads.begin(), loads.end(), 0.0);
   const double mean = total / std::max<std::uint32_t>(workers, 1);
   const double enough = 1e-3 * mean;
@@ -389,13 +389,10 @@ RaySplit BalancePlanner::plan(const scene::RayRouter& router, const Placement& p
       const double went = depth_known ? last_depth[std::size_t{y} * s.width + x] : 0.0;
       double reach = 1.0;
       for (std::uint32_t step = 0; cell && step <= cells; ++step) {
-        // The first cell casts the ray whatever the last frame's depth.
-        if (depth_known && step > 0) {
-          reach = router.entry_distance(x, y, *cell) <= went ? 1.0 : 0.0;
-        }
-        if (depth_known && reach == 0.0) break;
+        // Last frame's ray hit before this cell (the first casts it whatever the depth).
+        if (depth_known && step > 0 && router.entry_distance(x, y, *cell) > went) break;
         s.per_ray[*cell][sample] += reach * cost_per_ray_[*cell];
-        reach *= pass_on_[*cell];
+        if (!depth_known) reach *= pass_on_[*cell];
         cell = router.next_cell(x, y, *cell);
       }
     }

@@ -86,14 +86,14 @@ struct CellWork {
 // enters before the distance at which the same pixel's ray hit last frame, and 0 after. (A
 // pass-on fraction spreads a cell's passed rays over all its pixels, where they are the few
 // that graze the surface: at 8 workers a cell behind another was predicted to get few rays,
-// given whole to one holder, and got 26k.) Both come from the last frames, damped (an exponential average), so a
-// moving camera does not make the split oscillate; a planner without history (a path's first
-// frame) takes every cell's cost per ray as 1 and every ray as reaching every cell it crosses,
-// so it splits by the ray counts alone. Each holder's piece of a cell also has a fixed cost
-// (fitted from the cells that several holders cast), and each worker an overhead of its own.
-// The rays are walked cell to cell on a sample of the pixels (every `stride`-th row and column,
-// the stride chosen so about kSamples rays are walked), the walk of scene::RayRouter that the
-// workers' own routing follows.
+// given whole to one holder, and got 26k.) Costs and fractions come from the last frames,
+// damped (an exponential average), so a moving camera does not make the split oscillate; a
+// planner without history (a path's first frame) takes every cell's cost per ray as 1 and
+// every ray as reaching every cell it crosses, so it splits by the ray counts alone. Each
+// holder's piece of a cell also has a fixed cost (fitted from the cells that several holders
+// cast), and each worker an overhead of its own. The rays are walked cell to cell on a sample
+// of the pixels (every `stride`-th row and column, the stride chosen so about kSamples rays
+// are walked), the walk of scene::RayRouter that the workers' own routing follows.
 //
 // The split: every cell's predicted total is shared among its holders so that the busiest
 // worker is as light as the placement allows (balanced_shares), and each holder's share is one
@@ -102,10 +102,11 @@ struct CellWork {
 // and a holder's new run of a cell costs what the cell's mean cost per ray does not say (a run
 // over the silhouette against one over the middle). Kept, a run's error is learnt as its
 // worker's overhead and corrected the next frame. So the shares start from the last frame's
-// fractions (McNaughton's wrap-around, the cells cut end to end where every worker holds every
-// cell, is as stable and splits fewer cells, but measured no better). (Shares dealt as several runs spread over the
-// cell, so that an error of the prediction within a cell falls on every holder alike, measured
-// no better balance for 10 % more CPU: each run widens its holder's casts.)
+// fractions. (McNaughton's wrap-around, the cells cut end to end where every worker holds
+// every cell, is as stable and splits fewer cells, but measured no better. Shares dealt as
+// several runs spread over the cell, so that an error of the prediction within a cell falls
+// on every holder alike, measured no better balance for 10 % more CPU: each run widens its
+// holder's casts.)
 class BalancePlanner {
  public:
   static constexpr std::uint32_t kSamples = 32768;

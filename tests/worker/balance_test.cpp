@@ -356,7 +356,8 @@ TEST(Planner, TheSplitStaysPutUnderSmallChanges) {
     if (frame >= 2) {  // after the history has settled
       std::size_t changed = 0;
       for (std::size_t i = 0; i < holder.size(); ++i) changed += holder[i] != last[i];
-      moved_most = std::max(moved_most, static_cast<double>(changed) / static_cast<double>(holder.size()));
+      moved_most = std::max(moved_most,
+                            static_cast<double>(changed) / static_cast<double>(holder.size()));
     }
     last = holder;
   }

@@ -363,7 +363,8 @@ absl::StatusOr<ClusterFrameStats> Master::render(const scene::Camera& camera,
     return composited;
   }
   stats.composite_ms = milliseconds_since(composite_start);
-  last_depth_ = frame.z;  // how far each ray went, for the next frame's split
+  // How far each ray went, for the next frame's split: only a placement with replicas splits.
+  if (placement_.replica_count() > 0) last_depth_ = frame.z;
   if (strategy == worker::Strategy::kRayPassing && stats.rays_ended != stats.rays_started) {
     return absl::InternalError(fmt::format(
         "frame {}: {} rays entered the scene but {} ended", frames_, stats.rays_started,

@@ -5,7 +5,7 @@ add_library(shardcast::master ALIAS shardcast_master)
 target_include_directories(shardcast_master PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(shardcast_master
   PUBLIC shardcast::worker_messages shardcast::gpu_plan shardcast::scene
-  PRIVATE shardcast::collectives fmt::fmt spdlog::spdlog)
+  PRIVATE shardcast::transport fmt::fmt spdlog::spdlog)
 shardcast_target_defaults(shardcast_master)
 
 # The service without MPI or GL in it: the cluster interface, the queue of the cluster thread,
@@ -19,7 +19,7 @@ shardcast_target_defaults(shardcast_service)
 
 add_executable(shardcast-server main.cpp)
 target_link_libraries(shardcast-server PRIVATE shardcast::service shardcast::master
-                                               shardcast::collectives shardcast::cli
+                                               shardcast::transport shardcast::cli
                                                shardcast::image spdlog::spdlog fmt::fmt
                                                CLI11::CLI11 nlohmann_json::nlohmann_json)
 shardcast_target_defaults(shardcast-server)

@@ -6,6 +6,7 @@
 
 #include <cstdint>
 #include <filesystem>
+#include <functional>
 #include <string>
 #include <vector>
 
@@ -46,6 +47,28 @@ struct ClusterOptions {
   // parts by box (Master::render). 0: never.
   std::uint32_t plane_move_window = 6;
   double plane_move_above = 1.10;
+  // The floor of every deadline the master gives a worker, seconds: a frame's adds a per-ray
+  // allowance, a load's a per-triangle one (Master). A worker that misses one is dropped, and
+  // the cells are re-planned over the rest.
+  double worker_timeout_s = 2.0;
+};
+
+// How the master sees a worker rank: answering in time, late (it answered after half its
+// deadline), or lost (it missed a deadline, or MPI reports it gone: it was dropped).
+enum class RankState : std::uint8_t { kOk, kLate, kLost };
+struct RankHealth {
+  std::uint32_t rank = 0;
+  RankState state = RankState::kOk;
+  std::int32_t cell = -1;  // the cell it holds; -1 for a lost rank
+  std::string detail;      // why it is late or lost
+};
+// The cluster's health, readable from any thread (Cluster::health). `serving` is false while
+// the cluster recovers from a lost worker, and after a loss it cannot recover from (`problem`
+// says why: every frame is then refused with it).
+struct ClusterHealth {
+  std::vector<RankHealth> ranks;  // every worker rank of the job, in rank order
+  bool serving = true;
+  std::string problem;
 };
 
 // A frame's figures: each worker's report (the thesis's Figure 4.12, per rank) and the frame's.
@@ -70,12 +93,17 @@ struct ClusterFrameStats {
   // pause that cost: the new cut and every worker's reload, inside frame_ms.
   bool planes_moved = false;
   double plane_move_ms = 0.0;
+  // A worker was lost during the frame: the cells were re-planned over the others (every
+  // frame is the same for any worker count) and the frame cast again, inside frame_ms.
+  bool recovered = false;
+  double recovery_ms = 0.0;
 };
 
 struct CellSummary {
   scene::Bounds3d box;
   std::uint64_t triangles = 0;
   std::uint64_t gpu_bytes = 0;
+  std::uint32_t rank = 0;  // the MPI rank holding it (not cell + 1 once a worker was lost)
   std::string device;  // GL renderer
   double load_ms = 0.0;
   // The replicas worker k holds beside cell k (worker/balance.h), and their uploads' bytes.
@@ -87,7 +115,7 @@ struct SceneSummary {
   std::filesystem::path path;  // as opened (absolute)
   std::uint64_t triangles = 0;
   scene::Bounds3d bounds;
-  std::vector<CellSummary> cells;  // cell k is rank k + 1's
+  std::vector<CellSummary> cells;
 };
 
 class Cluster {
@@ -105,6 +133,13 @@ class Cluster {
                                                    const gpu::FrameSettings& settings,
                                                    worker::Strategy strategy, bool overlap,
                                                    bool balance, scene::Frame& frame) = 0;
+  // Called on the cluster's thread when it has nothing to do (about once a second): a real
+  // cluster tells its workers the master is alive.
+  virtual void idle() {}
+  // Thread-safe.
+  virtual ClusterHealth health() const = 0;
+  // Called, on the cluster's thread, whenever health() changes.
+  virtual void on_health_change(std::function<void(const ClusterHealth&)> listener) = 0;
 };
 
 }  // namespace shardcast::server

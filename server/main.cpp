@@ -21,6 +21,7 @@
 
 #include <CLI/CLI.hpp>
 #include <algorithm>
+#include <cstdlib>
 #include <filesystem>
 #include <limits>
 #include <nlohmann/json.hpp>
@@ -34,7 +35,7 @@
 #include "server/master.h"
 #include "server/mpi_cluster.h"
 #include "server/serve.h"
-#include "worker/collectives.h"
+#include "worker/transport.h"
 
 namespace shardcast {
 namespace {
@@ -63,6 +64,7 @@ struct Options {
   bool no_rebase = false;
   std::uint32_t plane_move_window = server::ClusterOptions{}.plane_move_window;
   double plane_move_above = server::ClusterOptions{}.plane_move_above;
+  double worker_timeout = server::ClusterOptions{}.worker_timeout_s;
 };
 
 int fail(int code, std::string_view message) {
@@ -319,6 +321,12 @@ absl::StatusOr<std::vector<Combination>> combinations(Options& o) {
   return out;
 }
 
+// Whether every rank of the job is still in it at the end (MPI_Finalize waits for all).
+bool& world_intact() {
+  static bool intact = true;
+  return intact;
+}
+
 // The service: every traversal can be asked for; the default settings' kernels are built and
 // JIT-compiled at start, the others on first use.
 int serve(Options o, const Combination& defaults, std::uint64_t budget) {
@@ -335,6 +343,7 @@ int serve(Options o, const Combination& defaults, std::uint64_t budget) {
   cluster_options.grid_density = o.grid_density;
   cluster_options.plane_move_window = o.plane_move_window;
   cluster_options.plane_move_above = o.plane_move_above;
+  cluster_options.worker_timeout_s = o.worker_timeout;
   cluster_options.rebase = !o.no_rebase;
   // The memory plan assumes frames up to 1024 a side; a larger one is refused at render time
   // if its targets do not fit beside the cell.
@@ -345,6 +354,7 @@ int serve(Options o, const Combination& defaults, std::uint64_t budget) {
   server::MpiCluster cluster(cluster_options);  // dismisses the workers on every early return
   const int code = server::serve(serve, cluster);
   cluster.shutdown();
+  world_intact() = cluster.world_intact();
   return code;
 }
 
@@ -377,6 +387,7 @@ int run(Options o) {
   options.grid_density = o.grid_density;
   options.plane_move_window = o.plane_move_window;
   options.plane_move_above = o.plane_move_above;
+  options.worker_timeout_s = o.worker_timeout;
   options.rebase = !o.no_rebase;
   std::vector<scene::Traversal> traversals;
   for (const Combination& c : *combos) {
@@ -397,6 +408,10 @@ int run(Options o) {
   options.frame_height = o.camera.height;
   absl::StatusOr<std::unique_ptr<server::Master>> master = server::Master::start(options);
   if (!master.ok()) return fail(kExitFailure, std::string(master.status().message()));
+  struct KeepWorldIntact {
+    const server::Master& master;
+    ~KeepWorldIntact() { world_intact() = master.world_intact(); }
+  } keep_world_intact{**master};
   absl::StatusOr<std::vector<cli::NamedView>> views =
       cli::resolve_views(o.camera, (*master)->tree().root_box);
   if (!views.ok()) return fail(kExitUsage, std::string(views.status().message()));
@@ -526,6 +541,12 @@ int main(int argc, char** argv) {
                  "the CPU imbalance (max / mean) over which a window moves the planes")
       ->capture_default_str()
       ->check(CLI::Range(1.0, 100.0));
+  app.add_option("--worker-timeout", o.worker_timeout,
+                 "seconds: the floor of every deadline a worker is given (a frame's adds an "
+                 "allowance per ray, a load's per triangle); a worker that misses one is "
+                 "dropped and the cells re-planned over the others")
+      ->capture_default_str()
+      ->check(CLI::Range(0.1, 3600.0));
   app.add_flag("--no-rebase", o.no_rebase,
                "keep world coordinates when rounding to float (for measuring what re-basing "
                "gains)");
@@ -545,6 +566,12 @@ int main(int argc, char** argv) {
   } catch (const CLI::ParseError& e) {
     shardcast::server::Master::dismiss_workers();
     code = shardcast::fail(shardcast::kExitUsage, e.what());
+  }
+  if (!shardcast::world_intact()) {
+    // A worker rank was lost: MPI_Finalize would wait for it forever.
+    spdlog::warn("a worker rank was lost: exiting without MPI_Finalize");
+    spdlog::shutdown();
+    std::_Exit(code);
   }
   MPI_Finalize();
   return code;

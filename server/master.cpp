@@ -11,13 +11,11 @@
 #include "scene/ply.h"
 #include "scene/ray_routing.h"
 #include "scene/timing.h"
-#include "worker/collectives.h"
+#include "worker/transport.h"
 #include "worker/composite.h"
 
 namespace shardcast::server {
 namespace {
-
-using worker::kMasterRank;
 
 int world_size() {
   int size = 0;
@@ -25,10 +23,26 @@ int world_size() {
   return size;
 }
 
-// The master takes no part in the workers' communicator, but the split is collective.
-void leave_worker_split() {
-  MPI_Comm none = MPI_COMM_NULL;
-  MPI_Comm_split(MPI_COMM_WORLD, MPI_UNDEFINED, kMasterRank, &none);
+// Every worker rank of the job: 1..N.
+std::vector<int> all_worker_ranks() {
+  std::vector<int> ranks;
+  for (int r = 1; r < world_size(); ++r) ranks.push_back(r);
+  return ranks;
+}
+
+// A reply after this share of its deadline marks the rank late.
+constexpr double kLateShare = 0.5;
+// A frame's allowance per ray before frames of its kernels were measured: the first frame
+// builds and JITs them (seconds on llvmpipe, more under ASan).
+constexpr double kFirstFrameMsPerPixel = 0.02;
+// Past that, a frame may take this many times the slowest measured per ray.
+constexpr double kFrameSlack = 4.0;
+// A load's allowance per triangle of a worker's part (reading by box, the grid, the upload).
+constexpr double kLoadMsPerTriangle = 0.02;
+
+std::uint32_t kernel_key(const gpu::FrameSettings& settings) {
+  return static_cast<std::uint32_t>(settings.traversal) << 8 |
+         static_cast<std::uint32_t>(settings.schedule);
 }
 
 gpu::WorkerMemory worker_memory(const ClusterOptions& options) {
@@ -63,8 +77,11 @@ std::uint64_t planned_frame_bytes(const ClusterOptions& options) {
 }  // namespace
 
 void Master::dismiss_workers() {
-  leave_worker_split();
-  worker::broadcast_bytes(MPI_COMM_WORLD, kMasterRank, worker::encode(worker::Setup{}));
+  const std::vector<int> ranks = all_worker_ranks();
+  worker::Outbox outbox;
+  const std::vector<std::byte> bytes = worker::encode(worker::Command{});
+  for (int rank : ranks) outbox.send(rank, worker::Tag::kCommand, bytes);
+  outbox.wait(Clock::now() + std::chrono::seconds(2));
 }
 
 absl::StatusOr<worker::Setup> Master::plan(const ClusterOptions& options, std::uint32_t workers,
@@ -101,62 +118,250 @@ absl::StatusOr<worker::Setup> Master::plan(const ClusterOptions& options, std::u
   return setup;
 }
 
-void Master::send_parts(const std::vector<std::vector<std::uint32_t>>& cells) {
-  const worker::Setup& setup = setup_;
-  // Workers that cannot read the file get their parts from here.
-  std::vector<int> can_read(world_size(), 1);
-  int own = 1;
-  MPI_Request request = MPI_REQUEST_NULL;
-  MPI_Igather(&own, 1, MPI_INT, can_read.data(), 1, MPI_INT, kMasterRank, MPI_COMM_WORLD,
-              &request);
-  worker::wait_yielding(request);
-  const glm::dvec3 margin(gpu::cell_margin(setup.tree.root_box));
-  for (std::uint32_t w = 0; w < cells.size(); ++w) {
-    if (can_read[w + 1]) continue;
-    for (std::uint32_t cell : cells[w]) {
-      const scene::Bounds3d& box = setup.tree.cells[cell];
-      absl::StatusOr<scene::Mesh> part = scene::read_ply_in_box(
-          setup.scene_path, scene::Bounds3d(box.lo - margin, box.hi + margin));
-      // A part that cannot be read here either still goes, empty: the worker then reports.
-      const std::vector<std::byte> bytes = worker::encode(part.ok() ? *part : scene::Mesh{});
-      spdlog::info("worker {}: sending cell {}'s {} triangles", w + 1, cell,
-                   part.ok() ? part->triangle_count() : 0);
-      MPI_Isend(bytes.data(), static_cast<int>(bytes.size()), MPI_BYTE,
-                static_cast<int>(w + 1), 0, MPI_COMM_WORLD, &request);
-      worker::wait_yielding(request);
+ClusterHealth Master::health() const {
+  ClusterHealth out;
+  out.ranks = health_;
+  out.serving = running_ && !recovering_ && problem_.empty() && scene_open_;
+  out.problem = problem_;
+  return out;
+}
+
+void Master::on_health_change(std::function<void(const ClusterHealth&)> listener) {
+  on_health_ = std::move(listener);
+  publish_health();
+}
+
+void Master::publish_health() {
+  for (RankHealth& h : health_) {
+    if (h.state == RankState::kLost) continue;
+    const auto w = std::find(workers_.begin(), workers_.end(), static_cast<int>(h.rank));
+    h.cell = w == workers_.end() ? -1 : static_cast<std::int32_t>(w - workers_.begin());
+  }
+  if (on_health_) on_health_(health());
+}
+
+void Master::heartbeat() { worker::send_heartbeats(workers_); }
+
+double Master::frame_seconds(const gpu::FrameSettings& settings, std::uint64_t pixels) const {
+  const auto recent = ms_per_pixel_.find(kernel_key(settings));
+  const double ms_per_pixel =
+      recent != ms_per_pixel_.end() ? kFrameSlack * recent->second : kFirstFrameMsPerPixel;
+  return options_.worker_timeout_s + static_cast<double>(pixels) * ms_per_pixel / 1000.0;
+}
+
+double Master::load_seconds() const {
+  // Four floors: a load also builds the kernels it warms.
+  const double per_worker =
+      static_cast<double>(triangle_count_) / static_cast<double>(std::max<std::size_t>(workers_.size(), 1));
+  return 4.0 * options_.worker_timeout_s + per_worker * kLoadMsPerTriangle / 1000.0;
+}
+
+absl::Status Master::send_command(worker::Command command, std::vector<std::byte> then) {
+  command.sequence = ++sequence_;
+  const std::vector<std::byte> bytes = worker::encode(command);
+  worker::Outbox outbox;
+  for (int rank : workers_) {
+    outbox.send(rank, worker::Tag::kCommand, bytes);
+    if (!then.empty()) outbox.send(rank, worker::Tag::kCommand, then);
+  }
+  const std::vector<int> unsent = outbox.wait(
+      Clock::now() + std::chrono::duration_cast<Clock::duration>(
+                         std::chrono::duration<double>(options_.worker_timeout_s)),
+      [this] { heartbeat(); });
+  if (!unsent.empty()) return drop(unsent, "taking a command");
+  return absl::OkStatus();
+}
+
+absl::StatusOr<std::vector<std::vector<std::vector<std::byte>>>> Master::collect(
+    int per_rank, double seconds, std::string_view what) {
+  const Clock::time_point start = Clock::now();
+  const auto after = [&](double s) {
+    return start + std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(s));
+  };
+  worker::Replies replies = worker::collect_replies(workers_, sequence_, per_rank,
+                                                    after(kLateShare * seconds), after(seconds),
+                                                    [this] { heartbeat(); });
+  bool changed = false;
+  for (RankHealth& h : health_) {
+    if (h.state == RankState::kLost) continue;
+    const bool late = std::find(replies.late.begin(), replies.late.end(),
+                                static_cast<int>(h.rank)) != replies.late.end();
+    const RankState state = late ? RankState::kLate : RankState::kOk;
+    if (late) {
+      h.detail = fmt::format("answered {} after more than {:.1f} s (its deadline: {:.1f} s)",
+                             what, kLateShare * seconds, seconds);
+      spdlog::warn("rank {}: {}", h.rank, h.detail);
     }
+    changed = changed || state != h.state;
+    h.state = state;
+    if (!late) h.detail.clear();
+  }
+  if (changed) publish_health();
+  if (replies.complete()) return std::move(replies.payloads);
+  // A worker waiting on a lost peer misses the deadline too: those that answer a query are
+  // still there, and only the others are dropped.
+  const std::string missed = fmt::format("{} (a deadline of {:.1f} s)", what, seconds);
+  const std::vector<int> silent = unanswering(replies.missing);
+  if (!silent.empty()) return drop(silent, missed);
+  std::string named;
+  for (int rank : replies.missing) named += fmt::format("{}rank {}", named.empty() ? "" : ", ", rank);
+  return absl::DeadlineExceededError(
+      fmt::format("{} missed the deadline of {} but answered after it: the work was given up",
+                  named, missed));
+}
+
+std::vector<int> Master::unanswering(std::span<const int> ranks) {
+  worker::Command query;
+  query.kind = worker::CommandKind::kQuery;
+  query.sequence = ++sequence_;
+  worker::Outbox outbox;
+  for (int rank : ranks) outbox.send(rank, worker::Tag::kCommand, worker::encode(query));
+  // A worker still there answers within milliseconds, from the wait it is in; one in the middle
+  // of a cast, at its end.
+  const double seconds = std::max(0.5, 0.25 * options_.worker_timeout_s);
+  const Clock::time_point deadline =
+      Clock::now() +
+      std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(seconds));
+  return worker::collect_replies(ranks, sequence_, 1, deadline, deadline,
+                                 [this] { heartbeat(); })
+      .missing;
+}
+
+absl::Status Master::drop(std::span<const int> ranks, std::string_view what) {
+  std::string named;
+  worker::Command drop_command;
+  drop_command.kind = worker::CommandKind::kDrop;
+  worker::Outbox outbox;
+  const std::vector<int> before = workers_;
+  for (int rank : ranks) {
+    const auto w = std::find(before.begin(), before.end(), rank);
+    const std::string cell =
+        w == before.end() ? std::string() : fmt::format(" (cell {})", w - before.begin());
+    named += fmt::format("{}rank {}{}", named.empty() ? "" : ", ", rank, cell);
+    RankHealth& h = health_[static_cast<std::size_t>(rank - 1)];
+    h.state = RankState::kLost;
+    h.cell = -1;
+    h.detail = fmt::format("missed the deadline of {}", what);
+    spdlog::error("rank {}{} is lost: it {}", rank, cell, h.detail);
+    ++lost_;
+    // Never waited for: a stalled rank reads it when it comes back, and exits.
+    outbox.send(rank, worker::Tag::kCommand, worker::encode(drop_command));
+    std::erase(workers_, rank);
+  }
+  scene_open_ = false;
+  recovering_ = true;
+  publish_health();
+  return absl::UnavailableError(fmt::format("{} missed the deadline of {}; the cells are "
+                                            "re-planned over the {} workers left",
+                                            named, what, workers_.size()));
+}
+
+absl::Status Master::recover() {
+  int late_loads = 0;
+  for (;;) {
+    if (workers_.empty()) {
+      problem_ = "every worker rank was lost: no frame can be cast";
+      recovering_ = false;
+      publish_health();
+      return absl::FailedPreconditionError(problem_);
+    }
+    const Clock::time_point start = Clock::now();
+    std::uint64_t triangles = 0;
+    absl::StatusOr<worker::Setup> setup =
+        plan(options_, static_cast<std::uint32_t>(workers_.size()), triangles);
+    if (!setup.ok()) {
+      problem_ = fmt::format("after losing {} worker rank(s): {}", lost_,
+                             std::string(setup.status().message()));
+      recovering_ = false;
+      publish_health();
+      spdlog::error("{}", problem_);
+      return absl::FailedPreconditionError(problem_);
+    }
+    setup_ = *std::move(setup);
+    triangle_cut_ = setup_.tree;
+    absl::Status loaded = load();
+    if (loaded.ok()) {
+      recovering_ = false;
+      publish_health();
+      spdlog::info("recovered on {} workers in {:.0f} ms", workers_.size(),
+                   milliseconds_since(start));
+      return absl::OkStatus();
+    }
+    // A load given up on a late worker is tried again, a few times.
+    if (loaded.code() == absl::StatusCode::kDeadlineExceeded && ++late_loads < 3) continue;
+    if (loaded.code() != absl::StatusCode::kUnavailable) return loaded;  // not a loss
   }
 }
 
+absl::StatusOr<std::vector<worker::WorkerReport>> Master::load_parts(
+    const std::vector<std::vector<std::uint32_t>>& cells) {
+  absl::StatusOr<std::vector<std::vector<std::vector<std::byte>>>> can_read =
+      collect(1, options_.worker_timeout_s + load_seconds(), "saying whether it reads the file");
+  if (!can_read.ok()) return can_read.status();
+  const glm::dvec3 margin(gpu::cell_margin(setup_.tree.root_box));
+  worker::Outbox parts;
+  for (std::uint32_t w = 0; w < cells.size(); ++w) {
+    const std::vector<std::byte>& flag = (*can_read)[w][0];
+    if (flag.size() == 1 && flag[0] == std::byte{1}) continue;
+    for (std::uint32_t cell : cells[w]) {
+      const scene::Bounds3d& box = setup_.tree.cells[cell];
+      absl::StatusOr<scene::Mesh> part = scene::read_ply_in_box(
+          setup_.scene_path, scene::Bounds3d(box.lo - margin, box.hi + margin));
+      // A part that cannot be read here either still goes, empty: the worker then reports.
+      spdlog::info("rank {}: sending cell {}'s {} triangles", workers_[w], cell,
+                   part.ok() ? part->triangle_count() : 0);
+      parts.send(workers_[w], worker::Tag::kPart,
+                 worker::encode(part.ok() ? *part : scene::Mesh{}));
+    }
+  }
+  const std::vector<int> unsent = parts.wait(
+      Clock::now() + std::chrono::duration_cast<Clock::duration>(
+                         std::chrono::duration<double>(load_seconds())),
+      [this] { heartbeat(); });
+  if (!unsent.empty()) return drop(unsent, "receiving its parts");
+  absl::StatusOr<std::vector<std::vector<std::vector<std::byte>>>> replies =
+      collect(1, load_seconds(), "loading its cells");
+  if (!replies.ok()) return replies.status();
+  std::vector<worker::WorkerReport> reports;
+  for (std::uint32_t w = 0; w < cells.size(); ++w) {
+    absl::StatusOr<worker::WorkerReport> report =
+        worker::decode_worker_report((*replies)[w][0]);
+    if (!report.ok()) return report.status();
+    reports.push_back(*std::move(report));
+  }
+  return reports;
+}
+
 absl::Status Master::load() {
-  const worker::Setup& setup = setup_;
-  const std::uint32_t workers = setup.cells;
+  const std::uint32_t workers = static_cast<std::uint32_t>(workers_.size());
+  setup_.ranks.assign(workers_.begin(), workers_.end());
+  setup_.master_silence_s = std::max(60.0, 20.0 * options_.worker_timeout_s);
   reports_.clear();
+  scene_open_ = false;
   placement_ = worker::Placement::primaries(workers);
   planner_ = worker::BalancePlanner(workers);
   last_depth_.clear();
   reset_plane_move_window();
   move_due_ = false;
-  worker::broadcast_bytes(MPI_COMM_WORLD, kMasterRank, worker::encode(setup));
+  worker::Command open;
+  open.kind = worker::CommandKind::kOpen;
+  if (absl::Status sent = send_command(open, worker::encode(setup_)); !sent.ok()) return sent;
   std::vector<std::vector<std::uint32_t>> own(workers);
   for (std::uint32_t w = 0; w < workers; ++w) own[w] = {w};
-  send_parts(own);
-  const std::vector<std::vector<std::byte>> reports =
-      worker::gather_bytes(MPI_COMM_WORLD, kMasterRank, {});
+  absl::StatusOr<std::vector<worker::WorkerReport>> reports = load_parts(own);
+  if (!reports.ok()) return reports.status();
   std::string failures;
   for (std::uint32_t cell = 0; cell < workers; ++cell) {
-    absl::StatusOr<worker::WorkerReport> report =
-        worker::decode_worker_report(reports[cell + 1]);
-    if (!report.ok()) return report.status();
-    const absl::Status status = report->status.status();
+    worker::WorkerReport& report = (*reports)[cell];
+    const absl::Status status = report.status.status();
     if (!status.ok()) {
-      failures += fmt::format("{}worker {} (cell {}): {}", failures.empty() ? "" : "; ",
-                              cell + 1, cell, std::string(status.message()));
+      failures += fmt::format("{}rank {} (cell {}): {}", failures.empty() ? "" : "; ",
+                              workers_[cell], cell, std::string(status.message()));
     }
-    spdlog::info("worker {}: cell {} with {} triangles, {} on {} (loaded in {:.0f} ms)",
-                 cell + 1, cell, report->triangles, gpu::format_bytes(report->gpu_bytes),
-                 report->device, report->load_ms);
-    reports_.push_back(*std::move(report));
+    spdlog::info("rank {}: cell {} with {} triangles, {} on {} (loaded in {:.0f} ms)",
+                 workers_[cell], cell, report.triangles, gpu::format_bytes(report.gpu_bytes),
+                 report.device, report.load_ms);
+    reports_.push_back(std::move(report));
   }
   if (!failures.empty()) {
     return absl::FailedPreconditionError(failures);
@@ -187,23 +392,21 @@ absl::Status Master::hold_replicas() {
   worker::Command command;
   command.kind = worker::CommandKind::kHold;
   command.placement = planned;
-  worker::broadcast_bytes(MPI_COMM_WORLD, kMasterRank, worker::encode(command));
+  if (absl::Status sent = send_command(command); !sent.ok()) return sent;
   std::vector<std::vector<std::uint32_t>> replicas(workers);
   for (std::uint32_t w = 0; w < workers; ++w) replicas[w] = planned.replicas_of(w);
-  send_parts(replicas);
-  const std::vector<std::vector<std::byte>> reports =
-      worker::gather_bytes(MPI_COMM_WORLD, kMasterRank, {});
+  absl::StatusOr<std::vector<worker::WorkerReport>> reports = load_parts(replicas);
+  if (!reports.ok()) return reports.status();
   // What the workers hold, whatever was planned: a replica that did not load is left out.
   worker::Placement held = worker::Placement::primaries(workers);
   for (std::uint32_t w = 0; w < workers; ++w) {
-    absl::StatusOr<worker::WorkerReport> report = worker::decode_worker_report(reports[w + 1]);
-    if (!report.ok()) return report.status();
-    for (const worker::ReplicaReport& r : report->replicas) {
+    worker::WorkerReport& report = (*reports)[w];
+    for (const worker::ReplicaReport& r : report.replicas) {
       if (r.cell < workers && r.cell != w) held.holders[r.cell].push_back(w);
     }
-    spdlog::info("worker {}: holds {} replicas, {} in all", w + 1, report->replicas.size(),
-                 gpu::format_bytes(report->held_bytes()));
-    reports_[w] = *std::move(report);
+    spdlog::info("rank {}: holds {} replicas, {} in all", workers_[w], report.replicas.size(),
+                 gpu::format_bytes(report.held_bytes()));
+    reports_[w] = std::move(report);
   }
   for (auto& h : held.holders) std::sort(h.begin() + 1, h.end());
   placement_ = std::move(held);
@@ -213,11 +416,13 @@ absl::Status Master::hold_replicas() {
 
 absl::StatusOr<std::unique_ptr<Master>> Master::start(const ClusterOptions& options) {
   const auto workers = static_cast<std::uint32_t>(world_size() - 1);
-  if (workers == 0) {
-    leave_worker_split();
-    return absl::FailedPreconditionError("the MPI job has no worker ranks");
-  }
+  if (workers == 0) return absl::FailedPreconditionError("the MPI job has no worker ranks");
   std::unique_ptr<Master> master(new Master());
+  master->options_ = options;
+  master->workers_ = all_worker_ranks();
+  for (int rank : master->workers_) {
+    master->health_.push_back({static_cast<std::uint32_t>(rank), RankState::kOk, -1, {}});
+  }
   absl::StatusOr<worker::Setup> setup = plan(options, workers, master->triangle_count_);
   if (!setup.ok()) {
     dismiss_workers();
@@ -228,9 +433,10 @@ absl::StatusOr<std::unique_ptr<Master>> Master::start(const ClusterOptions& opti
   master->frame_bytes_ = planned_frame_bytes(options);
   master->replicas_ = options.replicas;
   master->keep_plane_move_options(options);
-  leave_worker_split();
   master->running_ = true;
-  if (absl::Status loaded = master->load(); !loaded.ok()) {
+  absl::Status loaded = master->load();
+  if (loaded.code() == absl::StatusCode::kUnavailable) loaded = master->recover();
+  if (!loaded.ok()) {
     return absl::FailedPreconditionError(
         fmt::format("the cluster did not start: {}", std::string(loaded.message())));
   }
@@ -240,22 +446,25 @@ absl::StatusOr<std::unique_ptr<Master>> Master::start(const ClusterOptions& opti
 absl::Status Master::open(const ClusterOptions& options) {
   if (!running_) return absl::FailedPreconditionError("the cluster is shut down");
   std::uint64_t triangles = 0;
-  absl::StatusOr<worker::Setup> setup = plan(options, worker_count(), triangles);
+  absl::StatusOr<worker::Setup> setup =
+      plan(options, static_cast<std::uint32_t>(workers_.size()), triangles);
   if (!setup.ok()) return setup.status();
-  worker::Command command;
-  command.kind = worker::CommandKind::kOpen;
-  worker::broadcast_bytes(MPI_COMM_WORLD, kMasterRank, worker::encode(command));
   scene_open_ = false;
+  problem_.clear();
+  options_ = options;
   triangle_count_ = triangles;
   setup_ = *std::move(setup);
   triangle_cut_ = setup_.tree;
   frame_bytes_ = planned_frame_bytes(options);
   replicas_ = options.replicas;
   keep_plane_move_options(options);
-  if (absl::Status loaded = load(); !loaded.ok()) {
+  absl::Status loaded = load();
+  if (loaded.code() == absl::StatusCode::kUnavailable) loaded = recover();
+  if (!loaded.ok()) {
     return absl::FailedPreconditionError(fmt::format("{} did not load: {}", options.scene.string(),
                                                      std::string(loaded.message())));
   }
+  publish_health();
   return absl::OkStatus();
 }
 
@@ -273,7 +482,14 @@ Master::~Master() { shutdown(); }
 void Master::shutdown() {
   if (!running_) return;
   running_ = false;
-  worker::broadcast_bytes(MPI_COMM_WORLD, kMasterRank, worker::encode(worker::Command{}));
+  // A worker that does not take it in time is left to its own silence limit.
+  worker::Command shutdown;
+  shutdown.sequence = ++sequence_;
+  worker::Outbox outbox;
+  for (int rank : workers_) outbox.send(rank, worker::Tag::kCommand, worker::encode(shutdown));
+  outbox.wait(Clock::now() + std::chrono::duration_cast<Clock::duration>(
+                                 std::chrono::duration<double>(options_.worker_timeout_s)));
+  publish_health();
 }
 
 absl::StatusOr<ClusterFrameStats> Master::render(const scene::Camera& camera,
@@ -283,9 +499,42 @@ absl::StatusOr<ClusterFrameStats> Master::render(const scene::Camera& camera,
                                                  bool balance) {
   if (absl::Status valid = scene::validate(camera); !valid.ok()) return valid;
   if (!running_) return absl::FailedPreconditionError("the cluster is shut down");
+  if (!problem_.empty()) return absl::FailedPreconditionError(problem_);
+  const Clock::time_point start = Clock::now();
+  if (recovering_) {
+    // A loss the last call could not recover from in time (a load that lost another worker).
+    if (absl::Status recovered = recover(); !recovered.ok()) return recovered;
+  }
   if (!scene_open_) {
     return absl::FailedPreconditionError("no scene is open: the last one failed to load");
   }
+  absl::StatusOr<ClusterFrameStats> stats =
+      render_once(camera, settings, strategy, frame, overlap, balance);
+  const absl::StatusCode code = stats.ok() ? absl::StatusCode::kOk : stats.status().code();
+  if (code != absl::StatusCode::kUnavailable && code != absl::StatusCode::kDeadlineExceeded) {
+    return stats;
+  }
+  // A worker was lost (or the frame given up on a late one): the frame is cast again, once,
+  // on the workers left.
+  spdlog::warn("frame {}: {}", frames_, std::string(stats.status().message()));
+  const Clock::time_point recovery_start = Clock::now();
+  if (code == absl::StatusCode::kUnavailable) {
+    if (absl::Status recovered = recover(); !recovered.ok()) return recovered;
+  }
+  const double recovery_ms = milliseconds_since(recovery_start);
+  stats = render_once(camera, settings, strategy, frame, overlap, balance);
+  if (!stats.ok()) return stats.status();
+  stats->recovered = true;
+  stats->recovery_ms = recovery_ms;
+  stats->frame_ms = milliseconds_since(start);
+  return stats;
+}
+
+absl::StatusOr<ClusterFrameStats> Master::render_once(const scene::Camera& camera,
+                                                      const gpu::FrameSettings& settings,
+                                                      worker::Strategy strategy,
+                                                      scene::Frame& frame, bool overlap,
+                                                      bool balance) {
   const Clock::time_point start = Clock::now();
   ClusterFrameStats stats;
   if (move_due_ && balance) {
@@ -317,26 +566,26 @@ absl::StatusOr<ClusterFrameStats> Master::render(const scene::Camera& camera,
   stats.balanced = std::any_of(command.split.cells.begin(), command.split.cells.end(),
                                [](const worker::CellSplit& c) { return !c.ends.empty(); });
   stats.plan_ms = milliseconds_since(start) - stats.plane_move_ms;
-  worker::broadcast_bytes(MPI_COMM_WORLD, kMasterRank, worker::encode(command));
+  if (absl::Status sent = send_command(command); !sent.ok()) return sent;
 
   // While the workers cast: how many rays enter the scene, for the count check.
   for (std::uint16_t c : router->first_cells()) stats.rays_started += c != scene::kNoCell;
-  const std::vector<std::vector<std::byte>> reports =
-      worker::gather_bytes(MPI_COMM_WORLD, kMasterRank, {});
-  const std::vector<std::vector<std::byte>> pixels =
-      worker::gather_bytes(MPI_COMM_WORLD, kMasterRank, {});
+  const std::uint64_t pixel_count = std::uint64_t{camera.width} * camera.height;
+  absl::StatusOr<std::vector<std::vector<std::vector<std::byte>>>> replies =
+      collect(2, frame_seconds(settings, pixel_count), fmt::format("frame {}", frames_));
+  if (!replies.ok()) return replies.status();
 
   std::string failures;
   std::vector<worker::FinishedPixels> finished;
   std::vector<worker::CellWork> work;
   for (std::uint32_t w = 0; w < worker_count(); ++w) {
-    absl::StatusOr<worker::CellReport> report = worker::decode_cell_report(reports[w + 1]);
+    absl::StatusOr<worker::CellReport> report = worker::decode_cell_report((*replies)[w][0]);
     if (!report.ok()) return report.status();
     if (const absl::Status status = report->status.status(); !status.ok()) {
-      failures += fmt::format("{}worker {} (cell {}): {}", failures.empty() ? "" : "; ", w + 1,
-                              w, std::string(status.message()));
+      failures += fmt::format("{}rank {} (cell {}): {}", failures.empty() ? "" : "; ",
+                              workers_[w], w, std::string(status.message()));
     }
-    absl::StatusOr<worker::FinishedPixels> part = worker::decode_finished(pixels[w + 1]);
+    absl::StatusOr<worker::FinishedPixels> part = worker::decode_finished((*replies)[w][1]);
     if (!part.ok()) return part.status();
     finished.push_back(*std::move(part));
     stats.rays_ended += report->frame.rays_hit + report->frame.rays_left;
@@ -371,6 +620,11 @@ absl::StatusOr<ClusterFrameStats> Master::render(const scene::Camera& camera,
         stats.rays_ended));
   }
   stats.frame_ms = milliseconds_since(start);
+  // The next frame's deadline follows the recent frames of these kernels: a slower frame
+  // raises it at once, a faster one lowers it by half the difference.
+  double& recent = ms_per_pixel_[kernel_key(settings)];
+  const double ms_per_pixel = stats.frame_ms / static_cast<double>(pixel_count);
+  recent = std::max(ms_per_pixel, 0.5 * (recent + ms_per_pixel));
   if (balance) move_due_ = count_for_plane_move(stats);
   return stats;
 }
@@ -385,9 +639,6 @@ void Master::forget_balance_history() {
 
 absl::Status Master::load_cut(scene::BspTree tree) {
   setup_.tree = std::move(tree);
-  worker::Command command;
-  command.kind = worker::CommandKind::kOpen;
-  worker::broadcast_bytes(MPI_COMM_WORLD, kMasterRank, worker::encode(command));
   return load();
 }
 

@@ -7,12 +7,23 @@
 // frame. shardcast-server's batch mode drives it, and the service through
 // MpiCluster: everything here happens on the thread that calls it (MPI from one thread).
 //
+// Every wait on a worker has a deadline (ClusterOptions::worker_timeout_s and an allowance for
+// the work asked). A worker that misses one is dropped (told to exit, should it ever read it):
+// the master re-plans the cells over the workers left, within the budget, has them re-read
+// their parts, and casts the frame in flight again, so the frame comes late but the same
+// (every frame is bit-identical for any worker count). Where the scene no longer fits the
+// workers left, every frame is FAILED_PRECONDITION, saying how many workers it needs.
+//
 //   auto master = Master::start(options);             // workers loaded, or an error
 //   auto stats = (*master)->render(camera, settings, Strategy::kRayPassing, frame);
 //   (*master)->shutdown();                            // also in the destructor
 
 #include <cstdint>
 #include <filesystem>
+#include <functional>
+#include <map>
+#include <span>
+#include <string_view>
 #include <memory>
 #include <vector>
 
@@ -49,6 +60,16 @@ class Master {
   const std::string& scene_path() const { return setup_.scene_path; }
 
   std::uint32_t worker_count() const { return setup_.cells; }
+  // The MPI rank of worker w (the holder of cell w).
+  int rank_of(std::uint32_t worker) const { return workers_[worker]; }
+  // Each worker rank's state, and whether the cluster serves (server/cluster.h).
+  ClusterHealth health() const;
+  // Called whenever health() changes, on this thread.
+  void on_health_change(std::function<void(const ClusterHealth&)> listener);
+  // False once a rank was lost: MPI_Finalize would then wait for it forever.
+  bool world_intact() const { return lost_ == 0; }
+  // Tells the workers the master is alive, for a master with nothing to ask of them.
+  void heartbeat();
   const std::vector<worker::WorkerReport>& worker_reports() const { return reports_; }
   // Who holds which cells: as the workers reported after loading their replicas.
   const worker::Placement& placement() const { return placement_; }
@@ -88,6 +109,33 @@ class Master {
 
  private:
   Master() = default;
+  absl::StatusOr<ClusterFrameStats> render_once(const scene::Camera& camera,
+                                                const gpu::FrameSettings& settings,
+                                                worker::Strategy strategy, scene::Frame& frame,
+                                                bool overlap, bool balance);
+  // Sends `command` (and `then`, the setup of a kOpen) to every worker, with a new sequence.
+  // UNAVAILABLE where a worker could not be sent it in time (it is then dropped).
+  absl::Status send_command(worker::Command command, std::vector<std::byte> then = {});
+  // The workers' `per_rank` replies to the last command, by `seconds` from now. Where some did
+  // not reply in time: UNAVAILABLE, naming those that do not answer a query either (they are
+  // dropped), or DEADLINE_EXCEEDED where all did (the work was given up, nobody lost).
+  absl::StatusOr<std::vector<std::vector<std::vector<std::byte>>>> collect(int per_rank,
+                                                                           double seconds,
+                                                                           std::string_view what);
+  // Of `ranks`, those that do not answer a query within a quarter of the deadlines' floor
+  // (half a second at least).
+  std::vector<int> unanswering(std::span<const int> ranks);
+  // Drops `ranks` (they missed the deadline of `what`): marked lost, told to exit, and left
+  // out of every later setup. The UNAVAILABLE status that names them and their cells.
+  absl::Status drop(std::span<const int> ranks, std::string_view what);
+  // Re-plans the open scene's cells over the workers left and loads them, until a load
+  // succeeds, the scene no longer fits (FAILED_PRECONDITION, kept: every frame says it) or no
+  // worker is left.
+  absl::Status recover();
+  void publish_health();
+  // The deadline of a frame of `pixels` rays and of loading `triangles` per worker, seconds.
+  double frame_seconds(const gpu::FrameSettings& settings, std::uint64_t pixels) const;
+  double load_seconds() const;
   // The setup for `options` over `workers` cells: the header, the budget and the BSP.
   static absl::StatusOr<worker::Setup> plan(const ClusterOptions& options, std::uint32_t workers,
                                             std::uint64_t& triangle_count);
@@ -97,8 +145,10 @@ class Master {
   // The workers' replicas, planned from their reported uploads and the budget left beside
   // each worker's cell and its largest frame; placement_ is what they then report holding.
   absl::Status hold_replicas();
-  // Sends the parts of `cells[w]` to each worker w that cannot read the file, in order.
-  void send_parts(const std::vector<std::vector<std::uint32_t>>& cells);
+  // Has the workers read the parts of `cells[w]` (the last command's): collects who can read
+  // the file, sends the parts to those that cannot, and returns every worker's report.
+  absl::StatusOr<std::vector<worker::WorkerReport>> load_parts(
+      const std::vector<std::vector<std::uint32_t>>& cells);
   // A frame's CPU time per worker into the plane-move window; true where the window just
   // closed with its sums per worker over the threshold, so that the next frame moves the
   // planes first.
@@ -115,6 +165,16 @@ class Master {
   absl::Status load_cut(scene::BspTree tree);
 
   worker::Setup setup_;
+  ClusterOptions options_;        // the open scene's, for a re-plan over fewer workers
+  std::vector<int> workers_;      // the MPI ranks of the workers left, worker w holds cell w
+  std::vector<RankHealth> health_;  // every worker rank of the job, rank r at r - 1
+  std::string problem_;           // why the cluster cannot serve, after a loss
+  bool recovering_ = false;
+  std::uint32_t lost_ = 0;
+  std::function<void(const ClusterHealth&)> on_health_;
+  std::uint64_t sequence_ = 0;    // the last command's
+  // The recent frames' time per ray, by kernel (traversal and schedule): the frame deadline.
+  std::map<std::uint32_t, double> ms_per_pixel_;
   std::uint64_t frame_bytes_ = 0;  // the largest frame's targets, as the budget plans them
   bool replicas_ = true;           // ClusterOptions::replicas
   std::vector<worker::WorkerReport> reports_;

@@ -13,6 +13,7 @@ MpiCluster::~MpiCluster() { shutdown(); }
 void MpiCluster::shutdown() {
   if (master_) {
     master_->shutdown();
+    world_intact_ = master_->world_intact();
     master_.reset();
   } else if (!started_) {
     Master::dismiss_workers();
@@ -35,6 +36,7 @@ SceneSummary MpiCluster::summary() const {
     const worker::WorkerReport& r = master_->worker_reports()[cell];
     CellSummary summary;
     summary.box = master_->tree().cells[cell];
+    summary.rank = static_cast<std::uint32_t>(master_->rank_of(static_cast<std::uint32_t>(cell)));
     summary.triangles = r.triangles;
     summary.gpu_bytes = r.gpu_bytes;
     summary.device = r.device;
@@ -62,6 +64,7 @@ absl::StatusOr<SceneSummary> MpiCluster::open(const std::filesystem::path& scene
     absl::StatusOr<std::unique_ptr<Master>> master = Master::start(options);
     if (!master.ok()) return master.status();
     master_ = *std::move(master);
+    master_->on_health_change([this](const ClusterHealth& h) { keep_health(h); });
     return summary();
   }
   if (master_->scene_open() &&
@@ -78,6 +81,34 @@ absl::StatusOr<ClusterFrameStats> MpiCluster::render(const scene::Camera& camera
                                                      bool balance, scene::Frame& frame) {
   if (!master_) return absl::FailedPreconditionError("no scene is open");
   return master_->render(camera, settings, strategy, frame, overlap, balance);
+}
+
+void MpiCluster::idle() {
+  if (master_) master_->heartbeat();
+}
+
+ClusterHealth MpiCluster::health() const {
+  std::lock_guard lock(health_mutex_);
+  return health_;
+}
+
+void MpiCluster::on_health_change(std::function<void(const ClusterHealth&)> listener) {
+  std::lock_guard lock(health_mutex_);
+  listener_ = std::move(listener);
+}
+
+void MpiCluster::keep_health(const ClusterHealth& health) {
+  std::function<void(const ClusterHealth&)> listener;
+  {
+    std::lock_guard lock(health_mutex_);
+    health_ = health;
+    listener = listener_;
+  }
+  if (listener) listener(health);
+}
+
+bool MpiCluster::world_intact() const {
+  return master_ ? master_->world_intact() : world_intact_;
 }
 
 }  // namespace shardcast::server

@@ -3,7 +3,9 @@
 
 #include <cstdint>
 #include <filesystem>
+#include <functional>
 #include <memory>
+#include <mutex>
 
 #include "absl/status/statusor.h"
 #include "server/cluster.h"
@@ -24,6 +26,11 @@ class MpiCluster final : public Cluster {
                                            worker::Strategy strategy, bool overlap,
                                            bool balance, scene::Frame& frame) override;
   absl::StatusOr<SceneSummary> scene() const override;
+  void idle() override;
+  ClusterHealth health() const override;
+  void on_health_change(std::function<void(const ClusterHealth&)> listener) override;
+  // False once a rank was lost: MPI_Finalize would wait for it forever.
+  bool world_intact() const;
   // Tells the workers to exit; also in the destructor. Workers that were never started (no scene
   // opened) are dismissed.
   void shutdown();
@@ -31,8 +38,14 @@ class MpiCluster final : public Cluster {
  private:
   SceneSummary summary() const;
 
+  void keep_health(const ClusterHealth& health);
+
   ClusterOptions options_;
   std::unique_ptr<Master> master_;
+  mutable std::mutex health_mutex_;
+  ClusterHealth health_;  // the master's, as it last changed
+  std::function<void(const ClusterHealth&)> listener_;
+  bool world_intact_ = true;
   bool started_ = false;  // Master::start was tried: the workers have had their setup
 };
 

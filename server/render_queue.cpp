@@ -23,7 +23,13 @@ void RenderQueue::run(Cluster& cluster) {
     Entry entry;
     {
       std::unique_lock lock(mutex_);
-      wake_.wait(lock, [&] { return stopped_ || !entries_.empty(); });
+      // Woken once a second with nothing to do, the cluster tells its workers it is alive.
+      while (!wake_.wait_for(lock, std::chrono::seconds(1),
+                             [&] { return stopped_ || !entries_.empty(); })) {
+        lock.unlock();
+        cluster.idle();
+        lock.lock();
+      }
       if (stopped_) return;
       entry = std::move(entries_.front());
       entries_.pop_front();

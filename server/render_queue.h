@@ -31,7 +31,8 @@ class RenderQueue {
   // `cancelled` was set by then (the job is then skipped, never run late).
   std::future<bool> submit(Job job, std::shared_ptr<const std::atomic<bool>> cancelled = nullptr);
 
-  // Runs jobs on the calling thread, in order, until stop().
+  // Runs jobs on the calling thread, in order, until stop(); with none queued, calls
+  // cluster.idle() about once a second.
   void run(Cluster& cluster);
   // run() returns after the job it is running; the jobs still queued are dropped (their futures
   // false), and so is every later submit.

@@ -76,6 +76,7 @@ int serve(const ServeOptions& options, Cluster& cluster) {
   RenderQueue queue;
   RenderService service(queue, service_options);
   service.set_world_size(cluster.world_size());
+  service.set_health_source([&cluster] { return cluster.health(); });
   absl::StatusOr<std::filesystem::path> first_scene = service.resolve_scene(options.scene);
   if (!first_scene.ok()) return refuse(std::string(first_scene.status().message()));
 
@@ -128,9 +129,13 @@ int serve(const ServeOptions& options, Cluster& cluster) {
   }
   service.set_scene(*opened);
   health->SetServingStatus(true);
+  // NOT_SERVING while the cluster recovers from a lost worker, or where it cannot.
+  cluster.on_health_change(
+      [health](const ClusterHealth& h) { health->SetServingStatus(h.serving); });
   spdlog::info("serving {} ({} triangles) on {} workers", options.scene, opened->triangles,
                opened->cells.size());
   queue.run(cluster);
+  cluster.on_health_change({});  // the health service goes with the server
   signals.join();
   server->Wait();
   spdlog::info("stopped");

@@ -43,6 +43,8 @@ std::uint64_t resident_bytes() {
 v1::FrameStats frame_stats(const ClusterFrameStats& cluster, std::uint64_t digest) {
   v1::FrameStats out;
   out.set_cluster_ms(cluster.frame_ms);
+  out.set_recovered(cluster.recovered);
+  out.set_recovery_ms(cluster.recovery_ms);
   double cast = 0.0;
   for (std::size_t cell = 0; cell < cluster.cells.size(); ++cell) {
     const worker::CellReport& r = cluster.cells[cell];
@@ -259,7 +261,7 @@ absl::StatusOr<v1::Frame> RenderService::make_frame(grpc::ServerContext& context
         result->queue_ms = milliseconds_since(submitted);
         result->stats = cluster.render(camera, settings.frame, settings.strategy,
                                        settings.overlap, settings.balance, result->frame);
-        if (result->stats.ok() && result->stats->planes_moved) {
+        if (result->stats.ok() && (result->stats->planes_moved || result->stats->recovered)) {
           if (absl::StatusOr<SceneSummary> scene = cluster.scene(); scene.ok()) set_scene(*scene);
         }
       },
@@ -535,13 +537,27 @@ grpc::Status RenderService::GetStatus(grpc::ServerContext* context,
     reply->set_scene(scene_name_);
     for (std::size_t cell = 0; cell < scene_->cells.size(); ++cell) {
       v1::WorkerStatus* w = reply->add_workers();
-      w->set_rank(static_cast<std::uint32_t>(cell + 1));
+      w->set_rank(scene_->cells[cell].rank);
       w->set_device(scene_->cells[cell].device);
       w->set_gpu_bytes(scene_->cells[cell].gpu_bytes);
       w->set_triangles(scene_->cells[cell].triangles);
       for (std::uint32_t replica : scene_->cells[cell].replicas) w->add_replicas(replica);
       w->set_replica_bytes(scene_->cells[cell].replica_bytes);
     }
+  }
+  if (health_) {
+    const ClusterHealth health = health_();
+    for (const RankHealth& h : health.ranks) {
+      v1::RankHealth* r = reply->add_rank_health();
+      r->set_rank(h.rank);
+      r->set_state(h.state == RankState::kOk     ? v1::RankHealth::OK
+                   : h.state == RankState::kLate ? v1::RankHealth::LATE
+                                                 : v1::RankHealth::LOST);
+      r->set_cell(h.cell);
+      r->set_detail(h.detail);
+    }
+    reply->set_serving(health.serving);
+    reply->set_problem(health.problem);
   }
   std::vector<double> cluster_ms;
   for (const v1::FrameStats& stats : recent_) {

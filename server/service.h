@@ -7,6 +7,7 @@
 #include <cstdint>
 #include <deque>
 #include <filesystem>
+#include <functional>
 #include <mutex>
 #include <optional>
 #include <string>
@@ -50,6 +51,8 @@ class RenderService final : public shardcast::v1::Render::Service {
   // The scene the server opened at start (so the first calls need no OpenScene).
   void set_scene(const SceneSummary& scene);
   void set_world_size(std::uint32_t ranks) { world_size_ = ranks; }
+  // Where GetStatus reads the cluster's health (thread-safe, as Cluster::health is).
+  void set_health_source(std::function<ClusterHealth()> source) { health_ = std::move(source); }
   // The scene root's path for `name`: NOT_FOUND for a name that is empty, leaves the root or is
   // not a regular file.
   absl::StatusOr<std::filesystem::path> resolve_scene(const std::string& name) const;
@@ -110,6 +113,7 @@ class RenderService final : public shardcast::v1::Render::Service {
   std::atomic<std::uint64_t> frame_sequence_{0};
   std::atomic<std::uint32_t> active_streams_{0};
   std::atomic<std::uint32_t> world_size_{0};
+  std::function<ClusterHealth()> health_;
 };
 
 // An absl::Status as a gRPC status: the same code and message.

@@ -19,17 +19,17 @@ target_link_libraries(shardcast_worker
   PRIVATE fmt::fmt)
 shardcast_target_defaults(shardcast_worker)
 
-# shardcast_collectives: the messages' bytes between ranks over MPI. No GL: the master links it.
+# shardcast_transport: the messages between ranks over MPI, every wait bounded. No GL: the master links it.
 find_package(MPI REQUIRED COMPONENTS CXX)
-add_library(shardcast_collectives collectives.cpp)
-add_library(shardcast::collectives ALIAS shardcast_collectives)
-target_include_directories(shardcast_collectives PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(shardcast_collectives PUBLIC MPI::MPI_CXX absl::status PRIVATE fmt::fmt)
-shardcast_target_defaults(shardcast_collectives)
+add_library(shardcast_transport transport.cpp)
+add_library(shardcast::transport ALIAS shardcast_transport)
+target_include_directories(shardcast_transport PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(shardcast_transport PUBLIC MPI::MPI_CXX absl::status PRIVATE fmt::fmt spdlog::spdlog)
+shardcast_target_defaults(shardcast_transport)
 
 # shardcast-worker: a worker rank's life (worker_rank.h).
 add_executable(shardcast-worker worker_main.cpp worker_rank.cpp)
-target_link_libraries(shardcast-worker PRIVATE shardcast::worker shardcast::collectives
+target_link_libraries(shardcast-worker PRIVATE shardcast::worker shardcast::transport
                                                spdlog::spdlog fmt::fmt)
 shardcast_target_defaults(shardcast-worker)
 install(TARGETS shardcast-worker)

@@ -34,7 +34,8 @@ bool valid(const gpu::FrameSettings& f) { return valid(f.traversal) && valid(f.s
 bool valid(Strategy s) { return s == Strategy::kRayPassing || s == Strategy::kSortLast; }
 bool valid(CommandKind k) {
   return k == CommandKind::kShutdown || k == CommandKind::kFrame || k == CommandKind::kOpen ||
-         k == CommandKind::kHold;
+         k == CommandKind::kHold || k == CommandKind::kDrop ||
+         k == CommandKind::kQuery;
 }
 
 // Holders that are workers of the placement, each cell's primary first.
@@ -119,6 +120,8 @@ WireStatus WireStatus::of(const absl::Status& status) {
 std::vector<std::byte> encode(const Setup& setup) {
   ByteWriter w;
   w.put(setup.cells);
+  w.put_span(std::span<const std::int32_t>(setup.ranks));
+  w.put(setup.master_silence_s);
   w.put_string(setup.scene_path);
   w.put(setup.tree.root_box);
   w.put_span(std::span<const scene::BspNode>(setup.tree.nodes));
@@ -135,13 +138,15 @@ std::vector<std::byte> encode(const Setup& setup) {
 absl::StatusOr<Setup> decode_setup(std::span<const std::byte> bytes) {
   ByteReader r(bytes);
   Setup s;
-  if (!r.get(s.cells) || !r.get_string(s.scene_path) || !r.get(s.tree.root_box) ||
+  if (!r.get(s.cells) || !r.get_vector(s.ranks) || !r.get(s.master_silence_s) ||
+      !r.get_string(s.scene_path) || !r.get(s.tree.root_box) ||
       !r.get_vector(s.tree.nodes) || !r.get_vector(s.tree.cells) || !r.get(s.origin) ||
       !r.get(s.grid_density) || !r.get(s.memory_budget) || !r.get_vector(s.traversals) ||
       !r.get_vector(s.warm) || !get_bool(r, s.send_parts) || !r.done()) {
     return corrupt("setup");
   }
-  if (s.cells != 0 && (s.tree.cells.size() != s.cells || s.tree.nodes.empty())) {
+  if (s.cells != 0 && (s.tree.cells.size() != s.cells || s.tree.nodes.empty() ||
+                       s.ranks.size() != s.cells)) {
     return corrupt("setup");
   }
   if (!valid(s.tree) ||
@@ -188,6 +193,7 @@ absl::StatusOr<scene::Mesh> decode_mesh(std::span<const std::byte> bytes) {
 std::vector<std::byte> encode(const Command& command) {
   ByteWriter w;
   w.put(command.kind);
+  w.put(command.sequence);
   w.put(command.frame);
   w.put(command.camera);
   w.put(command.settings);
@@ -201,7 +207,7 @@ std::vector<std::byte> encode(const Command& command) {
 absl::StatusOr<Command> decode_command(std::span<const std::byte> bytes) {
   ByteReader r(bytes);
   Command c;
-  if (!r.get(c.kind) || !r.get(c.frame) || !r.get(c.camera) || !r.get(c.settings) ||
+  if (!r.get(c.kind) || !r.get(c.sequence) || !r.get(c.frame) || !r.get(c.camera) || !r.get(c.settings) ||
       !r.get(c.strategy) || !get_bool(r, c.overlap) || !get_split(r, c.split) ||
       !get_placement(r, c.placement) || !r.done() || !valid(c.kind) ||
       !valid(c.settings) || !valid(c.strategy)) {

@@ -1,20 +1,25 @@
 #pragma once
 // What the master (rank 0) and the workers (ranks 1..N, worker w owning BSP cell w - 1) say to
 // each other, and its byte encoding: plain values, without MPI or GL, so that the service and
-// the clients can carry a frame's figures and the codec is tested on its own. The exchanges
-// (worker/collectives.h) are collectives that every rank enters in the same order, so a rank
-// that fails still takes part and says so (a Status in its report) instead of leaving the
-// others waiting:
+// the clients can carry a frame's figures and the codec is tested on its own. The exchanges go
+// point to point (worker/transport.h): the master sends each of its live workers a command
+// and collects every worker's replies by a deadline, each reply carrying the command's
+// sequence; a worker that fails still replies and says so (a Status in its report) instead of
+// leaving the others waiting, and one that does not reply in time is dropped:
 //
-//   setup   master Bcast(Setup) -> Gather(can-read flags) -> master Send(parts) to workers
-//           that cannot read the file -> Gather(WorkerReport)
-//   hold    master Bcast(Command: hold, a Placement) -> the same load of the replicas each
-//           worker is to hold beside its cell (Gather(can-read), Send(parts)) ->
-//           Gather(WorkerReport)
-//   frame   master Bcast(Command: frame, with its RaySplit) -> workers' rounds among
-//           themselves (ray batches by cell, encode_batches) -> Gather(CellReport) ->
-//           Gather(FinishedPixels)
-//   end     master Bcast(Command: shutdown)
+//   setup   master Send(Setup) -> Reply(can-read flag) -> master Send(parts) to workers that
+//           cannot read the file -> Reply(WorkerReport)
+//   hold    master Send(Command: hold, a Placement) -> the same load of the replicas each
+//           worker is to hold beside its cell (Reply(can-read), Send(parts)) ->
+//           Reply(WorkerReport)
+//   frame   master Send(Command: frame, with its RaySplit) -> workers' rounds among
+//           themselves (ray batches by cell, encode_batches, and each round's totals) ->
+//           Reply(CellReport), Reply(FinishedPixels)
+//   open    master Send(Command: open) -> the setup above, on the workers the Setup names
+//   query   master Send(Command: query) to the workers that missed a deadline -> Reply(empty)
+//           from those still there (those waiting on a lost peer give up the frame to answer)
+//   drop    master Send(Command: drop) to a worker it gave up on: it exits, if it ever reads it
+//   end     master Send(Command: shutdown)
 //
 // Every decode_* checks what it reads: DATA_LOSS for bytes that are truncated, too long or
 // inconsistent (a count beyond the bytes, an index beyond the vertices), never a read past the
@@ -144,6 +149,12 @@ class ByteReader {
 // failed before it could start them).
 struct Setup {
   std::uint32_t cells = 0;
+  // The MPI rank of worker w (who holds cell w), one per cell: the workers still in the job.
+  // A worker not named here has been dropped.
+  std::vector<std::int32_t> ranks;
+  // How long a worker goes on without a word from the master before it takes it for gone and
+  // exits (worker/transport.h), seconds.
+  double master_silence_s = 60.0;
   std::string scene_path;
   scene::BspTree tree;
   glm::dvec3 origin{0.0};           // the re-basing origin of the whole scene
@@ -160,12 +171,23 @@ absl::StatusOr<Setup> decode_setup(std::span<const std::byte> bytes);
 std::vector<std::byte> encode(const scene::Mesh& part);
 absl::StatusOr<scene::Mesh> decode_mesh(std::span<const std::byte> bytes);
 
-// kOpen: a new Setup follows (broadcast), for the worker to load in place of its cell.
+// kOpen: a new Setup follows, for the worker to load in place of its cell.
 // kHold: the placement of replicas; each worker loads the cells it is to hold beside its own
 // (and drops those it no longer is to hold).
-enum class CommandKind : std::uint32_t { kShutdown = 0, kFrame = 1, kOpen = 2, kHold = 3 };
+// kDrop: the master gave up on this worker (it missed a deadline); it exits without a word.
+// kQuery: the master's "are you there?" to a worker that missed a deadline, answered at once
+// (an empty reply): one that waits on a lost peer answers, a stalled or dead one does not.
+enum class CommandKind : std::uint32_t {
+  kShutdown = 0,
+  kFrame = 1,
+  kOpen = 2,
+  kHold = 3,
+  kDrop = 4,
+  kQuery = 5
+};
 struct Command {
   CommandKind kind = CommandKind::kShutdown;
+  std::uint64_t sequence = 0;  // every command's own, echoed by its replies
   std::uint64_t frame = 0;
   scene::Camera camera;
   gpu::FrameSettings settings;

@@ -3,10 +3,12 @@
 
 #include <mpi.h>
 
+#include <cstdlib>
+
 #include <spdlog/sinks/stdout_color_sinks.h>
 #include <spdlog/spdlog.h>
 
-#include "worker/collectives.h"
+#include "worker/transport.h"
 #include "worker/worker_rank.h"
 
 int main(int argc, char** argv) {
@@ -21,7 +23,12 @@ int main(int argc, char** argv) {
     spdlog::error("{}", std::string(mpi.message()));
     MPI_Abort(MPI_COMM_WORLD, 1);
   }
-  const int code = shardcast::worker::run_worker_rank();
+  const shardcast::worker::WorkerExit exit = shardcast::worker::run_worker_rank();
+  if (!exit.finalize) {
+    // A rank of the job was lost: MPI_Finalize would wait for it. The process ends as it is.
+    spdlog::shutdown();
+    std::_Exit(exit.code);
+  }
   MPI_Finalize();
-  return code;
+  return exit.code;
 }

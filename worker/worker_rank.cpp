@@ -5,6 +5,8 @@
 
 #include <fstream>
 #include <memory>
+#include <algorithm>
+#include <cstdlib>
 #include <optional>
 
 #include "gpu/renderer.h"
@@ -12,7 +14,7 @@
 #include "scene/ray_routing.h"
 #include "scene/timing.h"
 #include "worker/cell_frame.h"
-#include "worker/collectives.h"
+#include "worker/transport.h"
 #include "worker/messages.h"
 
 namespace shardcast::worker {
@@ -33,35 +35,28 @@ struct LoadedCell {
   WorkerReport report;
 };
 
-absl::StatusOr<scene::Mesh> receive_part() {
-  MPI_Status probe;
-  MPI_Probe(kMasterRank, 0, MPI_COMM_WORLD, &probe);
-  int count = 0;
-  MPI_Get_count(&probe, MPI_BYTE, &count);
-  std::vector<std::byte> bytes(static_cast<std::size_t>(count));
-  MPI_Request request = MPI_REQUEST_NULL;
-  MPI_Irecv(bytes.data(), count, MPI_BYTE, kMasterRank, 0, MPI_COMM_WORLD, &request);
-  wait_yielding(request);
-  return decode_mesh(bytes);
-}
-
 // The parts of `cells`, read from the file by box or, for a worker that cannot read it (or is
-// told to be sent its parts), received from the master in the same order.
-std::vector<absl::StatusOr<scene::Mesh>> read_parts(const Setup& setup,
-                                                    std::span<const std::uint32_t> cells) {
+// told to be sent its parts), received from the master in the same order. The worker first
+// tells the master (a reply to command `sequence`) which it is. nullopt where the master moved
+// on meanwhile (a command is waiting).
+std::optional<std::vector<absl::StatusOr<scene::Mesh>>> read_parts(
+    const Setup& setup, std::uint64_t sequence, std::span<const std::uint32_t> cells) {
   const glm::dvec3 margin(gpu::cell_margin(setup.tree.root_box));
-  int can_read =
-      !setup.send_parts && std::ifstream(setup.scene_path, std::ios::binary).good() ? 1 : 0;
-  MPI_Request request = MPI_REQUEST_NULL;
-  MPI_Igather(&can_read, 1, MPI_INT, nullptr, 0, MPI_INT, kMasterRank, MPI_COMM_WORLD, &request);
-  wait_yielding(request);
+  const bool readable =
+      !setup.send_parts && std::ifstream(setup.scene_path, std::ios::binary).good();
+  const std::byte can_read = readable ? std::byte{1} : std::byte{0};
+  if (send_reply(sequence, std::span(&can_read, 1)) == WaitEnd::kGivenUp) return std::nullopt;
   std::vector<absl::StatusOr<scene::Mesh>> parts;
   for (std::uint32_t cell : cells) {
     const scene::Bounds3d& box = setup.tree.cells[cell];
-    parts.push_back(can_read ? scene::read_ply_in_box(
-                                   setup.scene_path,
-                                   scene::Bounds3d(box.lo - margin, box.hi + margin))
-                             : receive_part());
+    if (can_read == std::byte{1}) {
+      parts.push_back(scene::read_ply_in_box(
+          setup.scene_path, scene::Bounds3d(box.lo - margin, box.hi + margin)));
+      continue;
+    }
+    std::optional<std::vector<std::byte>> bytes = receive_part();
+    if (!bytes) return std::nullopt;
+    parts.push_back(decode_mesh(*bytes));
   }
   return parts;
 }
@@ -106,19 +101,23 @@ void share_budget(const Setup& setup, LoadedCell& loaded) {
   }
 }
 
-void load(const Setup& setup, std::uint32_t cell, LoadedCell& loaded) {
+// False where the master moved on before the part came.
+bool load(const Setup& setup, std::uint64_t sequence, std::uint32_t cell, LoadedCell& loaded) {
   const Clock::time_point start = Clock::now();
   const std::uint32_t own[] = {cell};
-  absl::StatusOr<scene::Mesh> part = std::move(read_parts(setup, own).front());
+  std::optional<std::vector<absl::StatusOr<scene::Mesh>>> parts =
+      read_parts(setup, sequence, own);
+  if (!parts) return false;
+  absl::StatusOr<scene::Mesh> part = std::move(parts->front());
   if (!part.ok()) {
     loaded.status = part.status();
-    return;
+    return true;
   }
   loaded.report.triangles = part->triangle_count();
   absl::StatusOr<std::unique_ptr<gpu::Renderer>> renderer = gpu::Renderer::create();
   if (!renderer.ok()) {
     loaded.status = renderer.status();
-    return;
+    return true;
   }
   loaded.renderer = *std::move(renderer);
   loaded.report.device = loaded.renderer->device().renderer;
@@ -126,18 +125,19 @@ void load(const Setup& setup, std::uint32_t cell, LoadedCell& loaded) {
       upload_cell(setup, cell, *part, *loaded.renderer, setup.memory_budget);
   if (!scene.ok()) {
     loaded.status = scene.status();
-    return;
+    return true;
   }
   loaded.report.gpu_bytes = *scene ? (*scene)->footprint_bytes() : 0;
   loaded.cells.push_back({cell, part->triangle_count(), *std::move(scene)});
   loaded.report.load_ms = milliseconds_since(start);
+  return true;
 }
 
 // The replicas `placement` gives this worker, in place of those it held. A replica that does
 // not load (over the budget, a part that cannot be read) is left out and logged: the master
-// plans by what the workers report they hold.
-void hold(const Setup& setup, const Placement& placement, std::uint32_t cell,
-          LoadedCell& loaded) {
+// plans by what the workers report they hold. False where the master moved on meanwhile.
+bool hold(const Setup& setup, std::uint64_t sequence, const Placement& placement,
+          std::uint32_t cell, LoadedCell& loaded) {
   const Clock::time_point start = Clock::now();
   if (loaded.cells.size() > 1) loaded.cells.resize(1);  // the old replicas' memory goes first
   loaded.report.replicas.clear();
@@ -146,8 +146,11 @@ void hold(const Setup& setup, const Placement& placement, std::uint32_t cell,
   // host holds one replica's triangles, not all) measured 25-40 % more CPU a frame at 8 workers
   // on llvmpipe, for the same scenes: where the allocator then puts the uploads matters to the
   // casts. The parts go when the replicas are up.
-  std::vector<absl::StatusOr<scene::Mesh>> parts = read_parts(setup, wanted);
-  if (!loaded.status.ok() || loaded.cells.empty()) return;
+  std::optional<std::vector<absl::StatusOr<scene::Mesh>>> read =
+      read_parts(setup, sequence, wanted);
+  if (!read) return false;
+  std::vector<absl::StatusOr<scene::Mesh>>& parts = *read;
+  if (!loaded.status.ok() || loaded.cells.empty()) return true;
   for (std::size_t k = 0; k < wanted.size(); ++k) {
     const std::uint32_t replica = wanted[k];
     const std::uint64_t held = loaded.report.held_bytes();
@@ -173,13 +176,14 @@ void hold(const Setup& setup, const Placement& placement, std::uint32_t cell,
                loaded.report.replicas.size(), gpu::format_bytes(loaded.report.held_bytes() -
                                                                 loaded.report.gpu_bytes),
                milliseconds_since(start));
+  return true;
 }
 
 // One frame's part; fills `report` and `finished`. Takes part in every round's exchange even
-// after a failure, so the other workers see it and stop too.
-void render_part(const Command& command, const Setup& setup, std::uint32_t worker,
-                 MPI_Comm workers, LoadedCell& loaded, CellReport& report,
-                 FinishedPixels& finished) {
+// after a failure, so the other workers see it and stop too. False where the frame was given
+// up (the master sent a command meanwhile): nothing is to be reported.
+bool render_part(const Command& command, const Setup& setup, std::uint32_t worker,
+                 LoadedCell& loaded, CellReport& report, FinishedPixels& finished) {
   const Clock::time_point start = Clock::now();
   const double cpu_start = process_cpu_ms();
   absl::Status status = loaded.status;
@@ -242,19 +246,41 @@ void render_part(const Command& command, const Setup& setup, std::uint32_t worke
     }
     report.frame.rounds += cast_any ? 1 : 0;
     if (command.strategy == Strategy::kSortLast) break;  // one round, nothing to exchange
+    // Each worker's message of the round carries its rays sent and whether it failed: every
+    // worker sums the same totals, so every worker leaves at the same round.
     std::vector<std::vector<std::byte>> outgoing(cells);
+    const std::uint64_t failed = status.ok() ? 0u : 1u;
     for (std::uint32_t to = 0; to < cells; ++to) {
-      if (batches[to].empty()) continue;
-      outgoing[to] = encode_batches(command.frame, batches[to]);
-      report.bytes_sent += outgoing[to].size();
-      ++report.messages_sent;
+      ByteWriter w;
+      w.put(rays_sent);
+      w.put(failed);
+      if (!batches[to].empty()) {
+        std::vector<std::byte> encoded = encode_batches(command.frame, batches[to]);
+        report.bytes_sent += encoded.size();
+        ++report.messages_sent;
+        w.put_bytes(encoded);
+      }
+      outgoing[to] = std::move(w.bytes());
     }
     const Clock::time_point wait_start = Clock::now();
-    const std::vector<std::vector<std::byte>> incoming = all_to_all_bytes(workers, outgoing);
-    std::uint64_t totals[2] = {rays_sent, status.ok() ? 0u : 1u};
-    MPI_Request request = MPI_REQUEST_NULL;
-    MPI_Iallreduce(MPI_IN_PLACE, totals, 2, MPI_UINT64_T, MPI_SUM, workers, &request);
-    wait_yielding(request);
+    std::optional<std::vector<std::vector<std::byte>>> exchanged =
+        exchange_round(setup.ranks, worker, command.frame, round, std::move(outgoing));
+    if (!exchanged) return false;
+    std::vector<std::vector<std::byte>>& incoming = *exchanged;
+    std::uint64_t totals[2] = {0, 0};
+    for (std::uint32_t from = 0; from < cells; ++from) {
+      ByteReader r(incoming[from]);
+      std::uint64_t their[2] = {0, 0};
+      if (!r.get(their[0]) || !r.get(their[1])) {
+        their[1] = 1;  // a message without its totals: the frame fails everywhere
+        status.Update(absl::InternalError(
+            fmt::format("worker {} sent a round message without its totals", from + 1)));
+      }
+      totals[0] += their[0];
+      totals[1] += their[1];
+      std::vector<std::byte> rest(r.rest().begin(), r.rest().end());
+      incoming[from] = std::move(rest);
+    }
     report.idle_ms += milliseconds_since(wait_start);
     for (std::uint32_t from = 0; from < cells && status.ok(); ++from) {
       if (incoming[from].empty()) continue;
@@ -304,71 +330,93 @@ void render_part(const Command& command, const Setup& setup, std::uint32_t worke
   report.status = WireStatus::of(status);
   report.busy_ms = milliseconds_since(start) - report.idle_ms;
   report.cpu_ms = process_cpu_ms() - cpu_start;
+  return true;
 }
 
-// A setup that does not decode ends the job: the master and this worker disagree on the protocol.
-Setup receive_setup(int rank) {
-  const std::vector<std::byte> setup_bytes = broadcast_bytes(MPI_COMM_WORLD, kMasterRank, {});
-  absl::StatusOr<Setup> setup = decode_setup(setup_bytes);
-  if (!setup.ok()) {
-    spdlog::error("worker {}: {}", rank, std::string(setup.status().message()));
-    MPI_Abort(MPI_COMM_WORLD, 1);
-  }
-  return *std::move(setup);
+// A message that does not decode ends the job: the master and this worker disagree on the
+// protocol.
+[[noreturn]] void protocol_error(int rank, const absl::Status& status) {
+  spdlog::error("worker {}: {}", rank, std::string(status.message()));
+  MPI_Abort(MPI_COMM_WORLD, 1);
+  std::abort();
 }
 
-void load_and_report(const Setup& setup, std::uint32_t cell, LoadedCell& loaded) {
-  load(setup, cell, loaded);
+// Loads this worker's cell and replies with its report; false where the master moved on.
+bool load_and_report(const Setup& setup, std::uint64_t sequence, std::uint32_t cell,
+                     LoadedCell& loaded) {
+  if (!load(setup, sequence, cell, loaded)) return false;
   loaded.report.status = WireStatus::of(loaded.status);
-  gather_bytes(MPI_COMM_WORLD, kMasterRank, encode(loaded.report));
+  return send_reply(sequence, encode(loaded.report)) == WaitEnd::kDone;
 }
 
 }  // namespace
 
-int run_worker_rank() {
+WorkerExit run_worker_rank() {
   int rank = 0;
+  int world = 0;
   MPI_Comm_rank(MPI_COMM_WORLD, &rank);
-  MPI_Comm workers = MPI_COMM_NULL;
-  MPI_Comm_split(MPI_COMM_WORLD, 1, rank, &workers);
-
-  Setup setup = receive_setup(rank);
-  if (setup.cells == 0) {  // the master gave up before starting the workers
-    MPI_Comm_free(&workers);
-    return 0;
-  }
-  const auto cell = static_cast<std::uint32_t>(rank - 1);
+  MPI_Comm_size(MPI_COMM_WORLD, &world);
+  Setup setup;
+  std::uint32_t cell = 0;
   auto loaded = std::make_unique<LoadedCell>();
-  load_and_report(setup, cell, *loaded);
-
+  // Where a rank was lost, MPI_Finalize would wait for it forever.
+  const auto leave = [&](int code) {
+    return WorkerExit{code, setup.cells == 0 || setup.ranks.size() + 1 ==
+                                                    static_cast<std::size_t>(world)};
+  };
   for (;;) {
-    const std::vector<std::byte> command_bytes =
-        broadcast_bytes(MPI_COMM_WORLD, kMasterRank, {});
-    absl::StatusOr<Command> command = decode_command(command_bytes);
-    if (!command.ok()) {
-      spdlog::error("worker {}: {}", rank, std::string(command.status().message()));
-      MPI_Abort(MPI_COMM_WORLD, 1);
+    std::optional<std::vector<std::byte>> bytes = receive_command();
+    if (!bytes) {
+      spdlog::error("worker {}: the master has been silent for {:.0f} s: it is gone; exiting",
+                    rank, setup.master_silence_s);
+      return {kExitMasterGone, false};
     }
-    if (command->kind == CommandKind::kShutdown) break;
-    if (command->kind == CommandKind::kOpen) {
-      setup = receive_setup(rank);
-      loaded = std::make_unique<LoadedCell>();  // the old cell's GPU memory goes first
-      load_and_report(setup, cell, *loaded);
-      continue;
+    absl::StatusOr<Command> command = decode_command(*bytes);
+    if (!command.ok()) protocol_error(rank, command.status());
+    switch (command->kind) {
+      case CommandKind::kShutdown:
+        return leave(0);
+      case CommandKind::kQuery:
+        send_reply(command->sequence, {});
+        continue;
+      case CommandKind::kDrop:
+        spdlog::warn("worker {}: dropped by the master (it missed a deadline); exiting", rank);
+        return {kExitDropped, false};
+      case CommandKind::kOpen: {
+        std::optional<std::vector<std::byte>> setup_bytes = receive_command();
+        if (!setup_bytes) continue;
+        absl::StatusOr<Setup> next = decode_setup(*setup_bytes);
+        if (!next.ok()) protocol_error(rank, next.status());
+        setup = *std::move(next);
+        if (setup.cells == 0) return leave(0);  // the master gave up before any scene loaded
+        const auto self = std::find(setup.ranks.begin(), setup.ranks.end(), rank);
+        if (self == setup.ranks.end()) {
+          spdlog::warn("worker {}: not among the master's workers any more; exiting", rank);
+          return {kExitDropped, false};
+        }
+        cell = static_cast<std::uint32_t>(self - setup.ranks.begin());
+        set_master_silence_limit(std::chrono::duration<double>(setup.master_silence_s));
+        loaded = std::make_unique<LoadedCell>();  // the old cell's GPU memory goes first
+        load_and_report(setup, command->sequence, cell, *loaded);
+        continue;
+      }
+      case CommandKind::kHold:
+        if (hold(setup, command->sequence, command->placement, cell, *loaded)) {
+          loaded->report.status = WireStatus::of(loaded->status);
+          send_reply(command->sequence, encode(loaded->report));
+        }
+        continue;
+      case CommandKind::kFrame: {
+        CellReport report;
+        FinishedPixels finished;
+        if (render_part(*command, setup, cell, *loaded, report, finished) &&
+            send_reply(command->sequence, encode(report)) == WaitEnd::kDone) {
+          send_reply(command->sequence, encode(finished));
+        }
+        continue;
+      }
     }
-    if (command->kind == CommandKind::kHold) {
-      hold(setup, command->placement, cell, *loaded);
-      loaded->report.status = WireStatus::of(loaded->status);
-      gather_bytes(MPI_COMM_WORLD, kMasterRank, encode(loaded->report));
-      continue;
-    }
-    CellReport report;
-    FinishedPixels finished;
-    render_part(*command, setup, cell, workers, *loaded, report, finished);
-    gather_bytes(MPI_COMM_WORLD, kMasterRank, encode(report));
-    gather_bytes(MPI_COMM_WORLD, kMasterRank, encode(finished));
   }
-  MPI_Comm_free(&workers);
-  return 0;
 }
 
 }  // namespace shardcast::worker

@@ -146,9 +146,9 @@ TEST(Cluster, PartsSentByTheMasterAreExactToo) {
                                        "passing,sort-last",
                                        scene));
   ASSERT_EQ(r.exit_code, 0) << r.err;
-  EXPECT_NE(r.err.find("worker 3: sending cell 2's"), std::string::npos) << r.err;
+  EXPECT_NE(r.err.find("rank 3: sending cell 2's"), std::string::npos) << r.err;
   // Its replicas too: with the default budget every worker holds every cell.
-  EXPECT_NE(r.err.find("worker 3: sending cell 0's"), std::string::npos) << r.err;
+  EXPECT_NE(r.err.find("rank 3: sending cell 0's"), std::string::npos) << r.err;
   const std::vector<nlohmann::json> lines = frames(r);
   ASSERT_EQ(lines.size(), 2u);
   for (const nlohmann::json& line : lines) {
@@ -371,7 +371,7 @@ TEST(Cluster, AWorkerFailureIsReportedNotHung) {
                                     (kScenesDir / "bunny.ply").string()),
                         120s, {"SHARDCAST_EGL_DEVICE=99"});
   EXPECT_EQ(r.exit_code, 1) << r.err;
-  EXPECT_NE(r.err.find("the cluster did not start: worker 1 (cell 0)"), std::string::npos)
+  EXPECT_NE(r.err.find("the cluster did not start: rank 1 (cell 0)"), std::string::npos)
       << r.err;
   EXPECT_NE(r.err.find("99"), std::string::npos) << r.err;
 }

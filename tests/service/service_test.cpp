@@ -45,6 +45,9 @@ using shardcast::scene::Frame;
 class FakeCluster final : public shardcast::server::Cluster {
  public:
   std::uint32_t world_size() const override { return 3; }
+  shardcast::server::ClusterHealth health() const override { return {}; }
+  void on_health_change(
+      std::function<void(const shardcast::server::ClusterHealth&)> /*listener*/) override {}
   absl::StatusOr<shardcast::server::SceneSummary> open(
       const std::filesystem::path& scene) override {
     if (scene.extension() != ".ply") {
@@ -54,8 +57,8 @@ class FakeCluster final : public shardcast::server::Cluster {
     summary.path = scene;
     summary.triangles = 12;
     summary.bounds = {glm::dvec3(-1.0), glm::dvec3(1.0)};
-    summary.cells = {{{glm::dvec3(-1.0), glm::dvec3(0.0, 1.0, 1.0)}, 6, 1000, "fake", 1.0, {1}, 1000},
-                     {{glm::dvec3(0.0, -1.0, -1.0), glm::dvec3(1.0)}, 6, 1000, "fake", 1.0, {}, 0}};
+    summary.cells = {{{glm::dvec3(-1.0), glm::dvec3(0.0, 1.0, 1.0)}, 6, 1000, 1, "fake", 1.0, {1}, 1000},
+                     {{glm::dvec3(0.0, -1.0, -1.0), glm::dvec3(1.0)}, 6, 1000, 2, "fake", 1.0, {}, 0}};
     std::lock_guard lock(mutex_);
     scene_ = summary;
     return summary;

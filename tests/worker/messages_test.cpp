@@ -17,6 +17,8 @@ namespace {
 Setup sample_setup() {
   Setup s;
   s.cells = 2;
+  s.ranks = {1, 3};  // rank 2 was dropped
+  s.master_silence_s = 12.5;
   s.scene_path = "/scenes/bunny.ply";
   s.tree.root_box = {glm::dvec3(-1.0), glm::dvec3(1.0)};
   s.tree.nodes = {{0, 0.25, 1, 2, 0}, {-1, 0.0, 0, 0, 0}, {-1, 0.0, 0, 0, 1}};
@@ -45,6 +47,7 @@ scene::Mesh sample_part() {
 Command sample_command() {
   Command c;
   c.kind = CommandKind::kFrame;
+  c.sequence = 7;
   c.frame = 42;
   c.camera.eye = {1.0, 2.0, 3.0};
   c.camera.width = 640;
@@ -140,6 +143,8 @@ TEST(Messages, SetupRoundTrips) {
   absl::StatusOr<worker::Setup> back = decode_setup(encode(s));
   ASSERT_TRUE(back.ok()) << back.status();
   EXPECT_EQ(back->cells, s.cells);
+  EXPECT_EQ(back->ranks, s.ranks);
+  EXPECT_EQ(back->master_silence_s, s.master_silence_s);
   EXPECT_EQ(back->scene_path, s.scene_path);
   EXPECT_EQ(back->tree.root_box.hi, s.tree.root_box.hi);
   ASSERT_EQ(back->tree.nodes.size(), 3u);
@@ -171,6 +176,7 @@ TEST(Messages, EveryOtherMessageRoundTrips) {
   absl::StatusOr<Command> command = decode_command(encode(c));
   ASSERT_TRUE(command.ok()) << command.status();
   EXPECT_EQ(command->kind, CommandKind::kFrame);
+  EXPECT_EQ(command->sequence, 7u);
   EXPECT_EQ(command->frame, 42u);
   EXPECT_EQ(command->camera.eye, c.camera.eye);
   EXPECT_EQ(command->camera.width, 640u);
@@ -287,6 +293,10 @@ TEST(Messages, InconsistentFieldsAreDataLoss) {
   // A setup for three cells with two.
   worker::Setup setup = sample_setup();
   setup.cells = 3;
+  EXPECT_EQ(decode_setup(encode(setup)).status().code(), absl::StatusCode::kDataLoss);
+  // A setup whose workers are not one a cell.
+  setup = sample_setup();
+  setup.ranks.pop_back();
   EXPECT_EQ(decode_setup(encode(setup)).status().code(), absl::StatusCode::kDataLoss);
   // A tree whose walk loops (a child above its parent) or ends in no cell.
   setup = sample_setup();

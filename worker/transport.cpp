@@ -1,0 +1,418 @@
+#include "worker/transport.h"
+
+#include <spdlog/spdlog.h>
+
+#include "absl/status/statusor.h"
+
+#include <algorithm>
+#include <cstring>
+#include <limits>
+#include <string_view>
+#include <thread>
+
+#include <fmt/format.h>
+
+namespace shardcast::worker {
+namespace {
+
+using SteadyClock = std::chrono::steady_clock;
+
+int as_count(std::size_t size) {
+  if (size > static_cast<std::size_t>(std::numeric_limits<int>::max())) {
+    // MPI counts are ints; no message of this protocol comes near 2 GiB (a frame's pixels
+    // are 28 bytes each, a 16384^2 frame 7.5 GiB: such frames are refused by the camera cap).
+    MPI_Abort(MPI_COMM_WORLD, 1);
+  }
+  return static_cast<int>(size);
+}
+
+std::string_view thread_level_name(int level) {
+  switch (level) {
+    case MPI_THREAD_SINGLE:
+      return "MPI_THREAD_SINGLE";
+    case MPI_THREAD_FUNNELED:
+      return "MPI_THREAD_FUNNELED";
+    case MPI_THREAD_SERIALIZED:
+      return "MPI_THREAD_SERIALIZED";
+    case MPI_THREAD_MULTIPLE:
+      return "MPI_THREAD_MULTIPLE";
+    default:
+      return "an unknown level";
+  }
+}
+
+// Requests given up on with their buffers: MPI may still write or read the buffer (a stalled
+// rank that comes back), so it lives until the request completes. Bounded by the failures seen.
+struct Abandoned {
+  MPI_Request request = MPI_REQUEST_NULL;
+  std::vector<std::byte> bytes;
+};
+std::vector<Abandoned>& abandoned() {
+  static std::vector<Abandoned> requests;
+  return requests;
+}
+
+void abandon(MPI_Request request, std::vector<std::byte> bytes) {
+  if (request != MPI_REQUEST_NULL) abandoned().push_back({request, std::move(bytes)});
+}
+
+void reap_abandoned() {
+  std::erase_if(abandoned(), [](Abandoned& a) {
+    int done = 0;
+    return MPI_Test(&a.request, &done, MPI_STATUS_IGNORE) != MPI_SUCCESS || done != 0;
+  });
+}
+
+// Sleeps between polls: 10 us doubling to 200 us.
+class Backoff {
+ public:
+  void sleep() {
+    std::this_thread::sleep_for(sleep_);
+    sleep_ = std::min(2 * sleep_, std::chrono::microseconds(200));
+  }
+
+ private:
+  std::chrono::microseconds sleep_{10};
+};
+
+// Calls `f` about once a second.
+class EverySecond {
+ public:
+  explicit EverySecond(const std::function<void()>& f) : f_(f) {}
+  void tick() {
+    if (!f_) return;
+    const SteadyClock::time_point now = SteadyClock::now();
+    if (now - last_ >= std::chrono::seconds(1)) {
+      last_ = now;
+      f_();
+    }
+  }
+
+ private:
+  const std::function<void()>& f_;
+  SteadyClock::time_point last_ = SteadyClock::now();
+};
+
+constexpr std::size_t kSequenceBytes = sizeof(std::uint64_t);
+
+std::uint64_t sequence_of(std::span<const std::byte> bytes) {
+  std::uint64_t sequence = 0;
+  if (bytes.size() >= kSequenceBytes) std::memcpy(&sequence, bytes.data(), kSequenceBytes);
+  return sequence;
+}
+
+// A message being received from one rank: probed, then received without blocking.
+class Receiver {
+ public:
+  Receiver(int rank, Tag tag) : rank_(rank), tag_(tag) {}
+  ~Receiver() { abandon(request_, std::move(bytes_)); }
+  Receiver(const Receiver&) = delete;
+  Receiver& operator=(const Receiver&) = delete;
+  Receiver(Receiver&& other) noexcept
+      : rank_(other.rank_), tag_(other.tag_), request_(other.request_),
+        bytes_(std::move(other.bytes_)) {
+    other.request_ = MPI_REQUEST_NULL;
+  }
+
+  // A whole message once it has arrived; an error where MPI reports one for the rank.
+  absl::StatusOr<std::optional<std::vector<std::byte>>> poll() {
+    if (request_ == MPI_REQUEST_NULL) {
+      int found = 0;
+      MPI_Message message = MPI_MESSAGE_NULL;
+      MPI_Status status;
+      if (MPI_Improbe(rank_, static_cast<int>(tag_), MPI_COMM_WORLD, &found, &message,
+                      &status) != MPI_SUCCESS) {
+        return absl::UnavailableError(fmt::format("rank {} cannot be reached", rank_));
+      }
+      if (!found) return std::nullopt;
+      int count = 0;
+      MPI_Get_count(&status, MPI_BYTE, &count);
+      bytes_.resize(static_cast<std::size_t>(count));
+      if (MPI_Imrecv(bytes_.data(), count, MPI_BYTE, &message, &request_) != MPI_SUCCESS) {
+        return absl::UnavailableError(fmt::format("rank {} cannot be reached", rank_));
+      }
+    }
+    int done = 0;
+    if (MPI_Test(&request_, &done, MPI_STATUS_IGNORE) != MPI_SUCCESS) {
+      request_ = MPI_REQUEST_NULL;
+      return absl::UnavailableError(fmt::format("the message from rank {} failed", rank_));
+    }
+    if (!done) return std::nullopt;
+    request_ = MPI_REQUEST_NULL;
+    return std::move(bytes_);
+  }
+
+ private:
+  int rank_;
+  Tag tag_;
+  MPI_Request request_ = MPI_REQUEST_NULL;
+  std::vector<std::byte> bytes_;
+};
+
+// The worker's view of the master.
+struct MasterContact {
+  std::chrono::duration<double> silence_limit{300.0};  // until a setup sets the job's
+  SteadyClock::time_point last_heard = SteadyClock::now();
+};
+MasterContact& master_contact() {
+  static MasterContact contact;
+  return contact;
+}
+
+// Drops the heartbeats that arrived, and notes the master was heard; true where a command is
+// waiting.
+bool command_waiting() {
+  MasterContact& contact = master_contact();
+  for (;;) {
+    int found = 0;
+    MPI_Status status;
+    MPI_Iprobe(kMasterRank, static_cast<int>(Tag::kHeartbeat), MPI_COMM_WORLD, &found, &status);
+    if (!found) break;
+    std::byte beat[8];
+    MPI_Recv(beat, sizeof beat, MPI_BYTE, kMasterRank, static_cast<int>(Tag::kHeartbeat),
+             MPI_COMM_WORLD, MPI_STATUS_IGNORE);
+    contact.last_heard = SteadyClock::now();
+  }
+  int found = 0;
+  MPI_Iprobe(kMasterRank, static_cast<int>(Tag::kCommand), MPI_COMM_WORLD, &found,
+             MPI_STATUS_IGNORE);
+  if (found) contact.last_heard = SteadyClock::now();
+  return found != 0;
+}
+
+bool given_up() { return command_waiting() || master_silent_too_long(); }
+
+}  // namespace
+
+absl::Status init_mpi(int& argc, char**& argv) {
+  int provided = MPI_THREAD_SINGLE;
+  MPI_Init_thread(&argc, &argv, kThreadSupport, &provided);
+  MPI_Comm_set_errhandler(MPI_COMM_WORLD, MPI_ERRORS_RETURN);
+  if (provided < kThreadSupport) {
+    return absl::FailedPreconditionError(
+        fmt::format("the MPI library provides {} where shardcast needs {}: MPI is called from "
+                    "one thread beside others that never call it",
+                    thread_level_name(provided), thread_level_name(kThreadSupport)));
+  }
+  return absl::OkStatus();
+}
+
+Outbox::~Outbox() {
+  for (Pending& p : pending_) abandon(p.request, std::move(p.bytes));
+}
+
+void Outbox::send(int rank, Tag tag, std::vector<std::byte> bytes) {
+  Pending p{rank, MPI_REQUEST_NULL, std::move(bytes), false};
+  p.failed = MPI_Isend(p.bytes.data(), as_count(p.bytes.size()), MPI_BYTE, rank,
+                       static_cast<int>(tag), MPI_COMM_WORLD, &p.request) != MPI_SUCCESS;
+  pending_.push_back(std::move(p));
+}
+
+std::vector<int> Outbox::wait(Deadline deadline, const std::function<void()>& while_waiting) {
+  EverySecond beat(while_waiting);
+  Backoff backoff;
+  for (;;) {
+    std::erase_if(pending_, [](Pending& p) {
+      if (p.failed || p.request == MPI_REQUEST_NULL) return p.request == MPI_REQUEST_NULL;
+      int done = 0;
+      if (MPI_Test(&p.request, &done, MPI_STATUS_IGNORE) != MPI_SUCCESS) {
+        p.failed = true;
+        return false;
+      }
+      return done != 0;
+    });
+    const bool all_failed = std::all_of(pending_.begin(), pending_.end(),
+                                        [](const Pending& p) { return p.failed; });
+    if (all_failed || SteadyClock::now() >= deadline) break;
+    beat.tick();
+    backoff.sleep();
+  }
+  std::vector<int> ranks;
+  for (const Pending& p : pending_) ranks.push_back(p.rank);
+  std::sort(ranks.begin(), ranks.end());
+  ranks.erase(std::unique(ranks.begin(), ranks.end()), ranks.end());
+  return ranks;
+}
+
+Replies collect_replies(std::span<const int> ranks, std::uint64_t sequence, int per_rank,
+                        Deadline late_after, Deadline deadline,
+                        const std::function<void()>& while_waiting) {
+  Replies out;
+  out.payloads.resize(ranks.size());
+  std::vector<Receiver> receivers;
+  std::vector<bool> failed(ranks.size(), false);
+  for (int rank : ranks) receivers.emplace_back(rank, Tag::kReply);
+  EverySecond beat(while_waiting);
+  Backoff backoff;
+  for (;;) {
+    bool all_done = true;
+    for (std::size_t i = 0; i < ranks.size(); ++i) {
+      while (!failed[i] && out.payloads[i].size() < static_cast<std::size_t>(per_rank)) {
+        absl::StatusOr<std::optional<std::vector<std::byte>>> got = receivers[i].poll();
+        if (!got.ok()) {
+          spdlog::warn("{}", std::string(got.status().message()));
+          failed[i] = true;
+          break;
+        }
+        if (!got->has_value()) break;
+        std::vector<std::byte>& bytes = **got;
+        if (bytes.size() < kSequenceBytes || sequence_of(bytes) != sequence) continue;  // stale
+        out.payloads[i].emplace_back(bytes.begin() + kSequenceBytes, bytes.end());
+        if (out.payloads[i].size() == static_cast<std::size_t>(per_rank) &&
+            SteadyClock::now() > late_after) {
+          out.late.push_back(ranks[i]);
+        }
+      }
+      all_done = all_done &&
+                 (failed[i] || out.payloads[i].size() == static_cast<std::size_t>(per_rank));
+    }
+    if (all_done || SteadyClock::now() >= deadline) break;
+    beat.tick();
+    backoff.sleep();
+  }
+  for (std::size_t i = 0; i < ranks.size(); ++i) {
+    if (out.payloads[i].size() < static_cast<std::size_t>(per_rank)) out.missing.push_back(ranks[i]);
+  }
+  reap_abandoned();
+  return out;
+}
+
+void send_heartbeats(std::span<const int> ranks) {
+  static const std::byte beat[8] = {};
+  for (int rank : ranks) {
+    MPI_Request request = MPI_REQUEST_NULL;
+    if (MPI_Isend(beat, sizeof beat, MPI_BYTE, rank, static_cast<int>(Tag::kHeartbeat),
+                  MPI_COMM_WORLD, &request) == MPI_SUCCESS) {
+      MPI_Request_free(&request);  // the buffer is static: nothing to keep
+    }
+  }
+}
+
+std::vector<std::byte> with_sequence(std::uint64_t sequence, std::span<const std::byte> payload) {
+  std::vector<std::byte> bytes(kSequenceBytes + payload.size());
+  std::memcpy(bytes.data(), &sequence, kSequenceBytes);
+  if (!payload.empty()) std::memcpy(bytes.data() + kSequenceBytes, payload.data(), payload.size());
+  return bytes;
+}
+
+void set_master_silence_limit(std::chrono::duration<double> limit) {
+  master_contact().silence_limit = limit;
+  master_contact().last_heard = SteadyClock::now();
+}
+
+bool master_silent_too_long() {
+  const MasterContact& contact = master_contact();
+  return SteadyClock::now() - contact.last_heard > contact.silence_limit;
+}
+
+WaitEnd wait_for_request(MPI_Request& request, std::vector<std::byte> buffer) {
+  Backoff backoff;
+  for (int polls = 0;; ++polls) {
+    int done = 0;
+    if (MPI_Test(&request, &done, MPI_STATUS_IGNORE) != MPI_SUCCESS) done = 0;
+    if (done) return WaitEnd::kDone;
+    // Probing the master costs more than a test: every 16th poll (a few ms apart at most).
+    if (polls % 16 == 15 && given_up()) {
+      abandon(request, std::move(buffer));
+      request = MPI_REQUEST_NULL;
+      return WaitEnd::kGivenUp;
+    }
+    backoff.sleep();
+  }
+}
+
+std::optional<std::vector<std::byte>> receive_command() {
+  reap_abandoned();
+  Receiver receiver(kMasterRank, Tag::kCommand);
+  Backoff backoff;
+  for (;;) {
+    absl::StatusOr<std::optional<std::vector<std::byte>>> got = receiver.poll();
+    if (got.ok() && got->has_value()) {
+      master_contact().last_heard = SteadyClock::now();
+      return std::move(**got);
+    }
+    command_waiting();  // the heartbeats
+    if (!got.ok() || master_silent_too_long()) return std::nullopt;
+    backoff.sleep();
+  }
+}
+
+std::optional<std::vector<std::byte>> receive_part() {
+  Receiver receiver(kMasterRank, Tag::kPart);
+  Backoff backoff;
+  for (int polls = 0;; ++polls) {
+    absl::StatusOr<std::optional<std::vector<std::byte>>> got = receiver.poll();
+    if (got.ok() && got->has_value()) return std::move(**got);
+    if (!got.ok() || (polls % 16 == 15 && given_up())) return std::nullopt;
+    backoff.sleep();
+  }
+}
+
+WaitEnd send_reply(std::uint64_t sequence, std::span<const std::byte> payload) {
+  std::vector<std::byte> bytes = with_sequence(sequence, payload);
+  MPI_Request request = MPI_REQUEST_NULL;
+  if (MPI_Isend(bytes.data(), as_count(bytes.size()), MPI_BYTE, kMasterRank,
+                static_cast<int>(Tag::kReply), MPI_COMM_WORLD, &request) != MPI_SUCCESS) {
+    return WaitEnd::kGivenUp;
+  }
+  return wait_for_request(request, std::move(bytes));
+}
+
+std::optional<std::vector<std::vector<std::byte>>> exchange_round(
+    std::span<const int> ranks, std::size_t self, std::uint64_t frame, std::uint32_t round,
+    std::vector<std::vector<std::byte>> outgoing) {
+  constexpr std::size_t kHeader = sizeof(std::uint64_t) + sizeof(std::uint32_t);
+  reap_abandoned();
+  Outbox sends;
+  for (std::size_t w = 0; w < ranks.size(); ++w) {
+    if (w == self) continue;
+    std::vector<std::byte> bytes(kHeader + outgoing[w].size());
+    std::memcpy(bytes.data(), &frame, sizeof frame);
+    std::memcpy(bytes.data() + sizeof frame, &round, sizeof round);
+    if (!outgoing[w].empty()) {
+      std::memcpy(bytes.data() + kHeader, outgoing[w].data(), outgoing[w].size());
+    }
+    sends.send(ranks[w], Tag::kExchange, std::move(bytes));
+  }
+  std::vector<std::vector<std::byte>> incoming(ranks.size());
+  incoming[self] = std::move(outgoing[self]);  // rays between cells this worker both holds
+  std::vector<bool> received(ranks.size(), false);
+  received[self] = true;
+  std::vector<Receiver> receivers;
+  for (int rank : ranks) receivers.emplace_back(rank, Tag::kExchange);
+  Backoff backoff;
+  for (int polls = 0;; ++polls) {
+    bool all = true;
+    for (std::size_t w = 0; w < ranks.size(); ++w) {
+      while (!received[w]) {
+        absl::StatusOr<std::optional<std::vector<std::byte>>> got = receivers[w].poll();
+        // A peer that cannot be reached is the master's to find; this worker waits to be told.
+        if (!got.ok() || !got->has_value()) break;
+        std::vector<std::byte>& bytes = **got;
+        std::uint64_t their_frame = 0;
+        std::uint32_t their_round = 0;
+        if (bytes.size() < kHeader) continue;
+        std::memcpy(&their_frame, bytes.data(), sizeof their_frame);
+        std::memcpy(&their_round, bytes.data() + sizeof their_frame, sizeof their_round);
+        if (their_frame < frame || (their_frame == frame && their_round < round)) continue;
+        if (their_frame != frame || their_round != round) {
+          // Messages between a pair arrive in order, so a later round cannot come first.
+          spdlog::error("rank {} sent round {} of frame {} during round {} of frame {}",
+                        ranks[w], their_round, their_frame, round, frame);
+          return std::nullopt;
+        }
+        incoming[w].assign(bytes.begin() + kHeader, bytes.end());
+        received[w] = true;
+      }
+      all = all && received[w];
+    }
+    if (all) break;
+    if (polls % 16 == 15 && given_up()) return std::nullopt;
+    backoff.sleep();
+  }
+  // Sends a peer has not matched yet go on in the background: the Outbox hands them, with their
+  // buffers, to the abandoned requests, reaped as they complete.
+  return incoming;
+}
+
+}  // namespace shardcast::worker

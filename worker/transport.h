@@ -1,0 +1,126 @@
+#pragma once
+// How the ranks talk: point-to-point messages on MPI_COMM_WORLD, every wait bounded. There are
+// no collectives: a collective waits for every rank, so one stalled rank would hang the others
+// and no rank could say which one it waits for. The master's waits end at a deadline and name
+// the ranks that missed it (server/master.h drops them and re-plans on the rest); a worker's
+// waits end when the master has sent it a command meanwhile (the frame it waits in was given
+// up) or has been silent for too long (the master is gone).
+//
+// What survives a lost rank is MPICH's: with `mpiexec -disable-auto-cleanup` and each rank
+// under its own hydra proxy, the others go on and point-to-point between them keeps working
+// (README, "Failures"). Errors are returned, not fatal (init_mpi sets MPI_ERRORS_RETURN).
+
+#include <mpi.h>
+
+#include <chrono>
+#include <cstddef>
+#include <cstdint>
+#include <functional>
+#include <optional>
+#include <span>
+#include <vector>
+
+#include "absl/status/status.h"
+
+namespace shardcast::worker {
+
+inline constexpr int kMasterRank = 0;
+
+// The thread support every shardcast rank asks MPI_Init_thread for: MPI is called from one
+// thread only (the master's cluster thread, a worker's main thread), beside threads of its own
+// (gRPC's, the routing thread, the GL driver's) that never call it.
+inline constexpr int kThreadSupport = MPI_THREAD_FUNNELED;
+
+// MPI_Init_thread asking for kThreadSupport, and errors returned on MPI_COMM_WORLD. 
+// FAILED_PRECONDITION naming both levels where the MPI library provides less; MPI is
+// initialised either way, and must be finalised.
+absl::Status init_mpi(int& argc, char**& argv);
+
+// The kinds of message, as MPI tags. Between a pair of ranks, messages of one tag arrive in the
+// order they were sent (MPI's non-overtaking rule), which the protocol relies on.
+enum class Tag : int {
+  kCommand = 1,    // master -> worker: a command, or the setup that follows kOpen
+  kReply = 2,      // worker -> master: what a command asked for, after the command's sequence
+  kPart = 3,       // master -> worker: a mesh part, for a worker that cannot read the file
+  kExchange = 4,   // worker -> worker: a round's passed rays
+  kHeartbeat = 5,  // master -> worker: the master is alive, though it has nothing to send
+};
+
+using Deadline = std::chrono::steady_clock::time_point;
+
+// Sends in flight, each buffer kept until its send completes. A send given up on (its receiver
+// stopped) stays pending here rather than leave MPI a freed buffer.
+class Outbox {
+ public:
+  Outbox() = default;
+  Outbox(const Outbox&) = delete;
+  Outbox& operator=(const Outbox&) = delete;
+  ~Outbox();  // what is still pending is handed to the process's abandoned requests
+
+  void send(int rank, Tag tag, std::vector<std::byte> bytes);
+  // Waits until every send has completed or `deadline` passed, calling `while_waiting` about
+  // once a second; the ranks of the sends still pending (each once), or whose send failed.
+  std::vector<int> wait(Deadline deadline, const std::function<void()>& while_waiting = {});
+
+ private:
+  struct Pending {
+    int rank = 0;
+    MPI_Request request = MPI_REQUEST_NULL;
+    std::vector<std::byte> bytes;
+    bool failed = false;
+  };
+  std::vector<Pending> pending_;
+};
+
+// The replies of the master's `ranks` to command `sequence`: `per_rank` messages each (Tag::kReply,
+// each starting with the sequence; older ones are dropped). Those that did not reply in full by
+// `deadline`, or whose receive failed, are `missing`; those whose last reply came after
+// `late_after` are `late`.
+struct Replies {
+  std::vector<std::vector<std::vector<std::byte>>> payloads;  // by position in `ranks`
+  std::vector<int> missing;
+  std::vector<int> late;
+  bool complete() const { return missing.empty(); }
+};
+Replies collect_replies(std::span<const int> ranks, std::uint64_t sequence, int per_rank,
+                        Deadline late_after, Deadline deadline,
+                        const std::function<void()>& while_waiting = {});
+
+// A heartbeat to each of `ranks`: small, never waited for.
+void send_heartbeats(std::span<const int> ranks);
+
+// The message a command reply carries: the command's sequence, then `payload`.
+std::vector<std::byte> with_sequence(std::uint64_t sequence, std::span<const std::byte> payload);
+
+// --- The worker's side. ---
+
+// How a worker's wait ended: done, or given up because the master has a command waiting for
+// this worker (or has been silent longer than the limit set by set_master_silence_limit).
+enum class WaitEnd { kDone, kGivenUp };
+
+// How long a worker waits without a word from the master (a command or a heartbeat) before it
+// takes the master for gone.
+void set_master_silence_limit(std::chrono::duration<double> limit);
+bool master_silent_too_long();
+
+// Waits for a worker's request without spinning: MPICH's blocking calls busy-poll, and with more
+// ranks than cores a waiting rank's polling takes the core a casting rank needs; polling with
+// sleeps of 10 to 200 us gives it back, for at most ~0.2 ms of added latency per wait.
+WaitEnd wait_for_request(MPI_Request& request, std::vector<std::byte> buffer = {});
+
+// The master's next Tag::kCommand message for this worker; nullopt when the master has been
+// silent too long.
+std::optional<std::vector<std::byte>> receive_command();
+// A Tag::kPart message from the master; nullopt where the wait was given up.
+std::optional<std::vector<std::byte>> receive_part();
+// Sends a reply to the master; kGivenUp where the master moved on first.
+WaitEnd send_reply(std::uint64_t sequence, std::span<const std::byte> payload);
+
+// One round of frame `frame` between the workers `ranks` (this one is ranks[self]): outgoing[w]
+// to worker w, and what each sent this one (outgoing[self] as it is). Messages of earlier rounds and
+// frames, left over from a frame given up, are dropped. nullopt where the wait was given up.
+std::optional<std::vector<std::vector<std::byte>>> exchange_round(
+    std::span<const int> ranks, std::size_t self, std::uint64_t frame, std::uint32_t round,
+    std::vector<std::vector<std::byte>> outgoing);
+
+}  // namespace shardcast::worker

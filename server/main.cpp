@@ -118,6 +118,8 @@ nlohmann::json frame_json(const cli::NamedView& view, const Combination& c, bool
           {"plan_ms", stats.plan_ms},
           {"planes_moved", stats.planes_moved},
           {"plane_move_ms", stats.plane_move_ms},
+          {"recovered", stats.recovered},
+          {"recovery_ms", stats.recovery_ms},
           {"composite_ms", stats.composite_ms},
           {"rounds", stats.rounds},
           {"rays_started", stats.rays_started},

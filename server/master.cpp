@@ -267,8 +267,8 @@ absl::Status Master::recover() {
     }
     const Clock::time_point start = Clock::now();
     std::uint64_t triangles = 0;
-    absl::StatusOr<worker::Setup> setup =
-        plan(options_, static_cast<std::uint32_t>(workers_.size()), triangles);
+    absl::StatusOr<worker::Setup> setup = beating(
+        [&] { return plan(options_, static_cast<std::uint32_t>(workers_.size()), triangles); });
     if (!setup.ok()) {
       problem_ = fmt::format("after losing {} worker rank(s): {}", lost_,
                              std::string(setup.status().message()));
@@ -335,7 +335,7 @@ absl::StatusOr<std::vector<worker::WorkerReport>> Master::load_parts(
 absl::Status Master::load() {
   const std::uint32_t workers = static_cast<std::uint32_t>(workers_.size());
   setup_.ranks.assign(workers_.begin(), workers_.end());
-  setup_.master_silence_s = std::max(60.0, 20.0 * options_.worker_timeout_s);
+  setup_.master_silence_s = std::max(10.0, 5.0 * options_.worker_timeout_s);
   reports_.clear();
   scene_open_ = false;
   placement_ = worker::Placement::primaries(workers);
@@ -423,7 +423,8 @@ absl::StatusOr<std::unique_ptr<Master>> Master::start(const ClusterOptions& opti
   for (int rank : master->workers_) {
     master->health_.push_back({static_cast<std::uint32_t>(rank), RankState::kOk, -1, {}});
   }
-  absl::StatusOr<worker::Setup> setup = plan(options, workers, master->triangle_count_);
+  absl::StatusOr<worker::Setup> setup = master->beating(
+      [&] { return plan(options, workers, master->triangle_count_); });
   if (!setup.ok()) {
     dismiss_workers();
     return setup.status();
@@ -446,8 +447,8 @@ absl::StatusOr<std::unique_ptr<Master>> Master::start(const ClusterOptions& opti
 absl::Status Master::open(const ClusterOptions& options) {
   if (!running_) return absl::FailedPreconditionError("the cluster is shut down");
   std::uint64_t triangles = 0;
-  absl::StatusOr<worker::Setup> setup =
-      plan(options, static_cast<std::uint32_t>(workers_.size()), triangles);
+  absl::StatusOr<worker::Setup> setup = beating(
+      [&] { return plan(options, static_cast<std::uint32_t>(workers_.size()), triangles); });
   if (!setup.ok()) return setup.status();
   scene_open_ = false;
   problem_.clear();
@@ -485,6 +486,7 @@ void Master::shutdown() {
   // A worker that does not take it in time is left to its own silence limit.
   worker::Command shutdown;
   shutdown.sequence = ++sequence_;
+  shutdown.world_intact = world_intact();
   worker::Outbox outbox;
   for (int rank : workers_) outbox.send(rank, worker::Tag::kCommand, worker::encode(shutdown));
   outbox.wait(Clock::now() + std::chrono::duration_cast<Clock::duration>(
@@ -694,7 +696,7 @@ absl::StatusOr<bool> Master::move_planes() {
   move.before_frame = frames_ + 1;
   move.window_imbalance = window_imbalance_ / std::max<std::uint32_t>(window_frames_, 1);
   absl::StatusOr<scene::PlySample> sample =
-      scene::sample_ply_points(setup_.scene_path, max_bsp_points_);
+      beating([&] { return scene::sample_ply_points(setup_.scene_path, max_bsp_points_); });
   if (!sample.ok()) return sample.status();
   // Each point weighs its cell's CPU time over the cell's points: the window's cost, spread
   // evenly over the cell's triangles. Spreading three quarters of it by where the rays hit

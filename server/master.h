@@ -20,7 +20,10 @@
 
 #include <cstdint>
 #include <filesystem>
+#include <chrono>
 #include <functional>
+#include <future>
+#include <type_traits>
 #include <map>
 #include <span>
 #include <string_view>
@@ -133,6 +136,14 @@ class Master {
   // worker is left.
   absl::Status recover();
   void publish_health();
+  // f() on a thread of its own (it must not call MPI) while this one sends the workers
+  // heartbeats: a scan of a large scene takes longer than a worker waits for a word.
+  template <typename F>
+  auto beating(F&& f) {
+    std::future<std::invoke_result_t<F>> done = std::async(std::launch::async, std::forward<F>(f));
+    while (done.wait_for(std::chrono::seconds(1)) != std::future_status::ready) heartbeat();
+    return done.get();
+  }
   // The deadline of a frame of `pixels` rays and of loading `triangles` per worker, seconds.
   double frame_seconds(const gpu::FrameSettings& settings, std::uint64_t pixels) const;
   double load_seconds() const;

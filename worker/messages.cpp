@@ -194,6 +194,7 @@ std::vector<std::byte> encode(const Command& command) {
   ByteWriter w;
   w.put(command.kind);
   w.put(command.sequence);
+  put_bool(w, command.world_intact);
   w.put(command.frame);
   w.put(command.camera);
   w.put(command.settings);
@@ -207,7 +208,8 @@ std::vector<std::byte> encode(const Command& command) {
 absl::StatusOr<Command> decode_command(std::span<const std::byte> bytes) {
   ByteReader r(bytes);
   Command c;
-  if (!r.get(c.kind) || !r.get(c.sequence) || !r.get(c.frame) || !r.get(c.camera) || !r.get(c.settings) ||
+  if (!r.get(c.kind) || !r.get(c.sequence) || !get_bool(r, c.world_intact) ||
+      !r.get(c.frame) || !r.get(c.camera) || !r.get(c.settings) ||
       !r.get(c.strategy) || !get_bool(r, c.overlap) || !get_split(r, c.split) ||
       !get_placement(r, c.placement) || !r.done() || !valid(c.kind) ||
       !valid(c.settings) || !valid(c.strategy)) {

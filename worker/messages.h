@@ -188,6 +188,9 @@ enum class CommandKind : std::uint32_t {
 struct Command {
   CommandKind kind = CommandKind::kShutdown;
   std::uint64_t sequence = 0;  // every command's own, echoed by its replies
+  // kShutdown: every rank of the job is still in it, so MPI_Finalize may be called (it would
+  // wait forever for a lost one).
+  bool world_intact = true;
   std::uint64_t frame = 0;
   scene::Camera camera;
   gpu::FrameSettings settings;

@@ -360,9 +360,9 @@ WorkerExit run_worker_rank() {
   std::uint32_t cell = 0;
   auto loaded = std::make_unique<LoadedCell>();
   // Where a rank was lost, MPI_Finalize would wait for it forever.
-  const auto leave = [&](int code) {
-    return WorkerExit{code, setup.cells == 0 || setup.ranks.size() + 1 ==
-                                                    static_cast<std::size_t>(world)};
+  const auto leave = [&](int code, bool world_intact) {
+    return WorkerExit{code, world_intact && (setup.cells == 0 || setup.ranks.size() + 1 ==
+                                                                     static_cast<std::size_t>(world))};
   };
   for (;;) {
     std::optional<std::vector<std::byte>> bytes = receive_command();
@@ -375,7 +375,7 @@ WorkerExit run_worker_rank() {
     if (!command.ok()) protocol_error(rank, command.status());
     switch (command->kind) {
       case CommandKind::kShutdown:
-        return leave(0);
+        return leave(0, command->world_intact);
       case CommandKind::kQuery:
         send_reply(command->sequence, {});
         continue;
@@ -388,7 +388,7 @@ WorkerExit run_worker_rank() {
         absl::StatusOr<Setup> next = decode_setup(*setup_bytes);
         if (!next.ok()) protocol_error(rank, next.status());
         setup = *std::move(next);
-        if (setup.cells == 0) return leave(0);  // the master gave up before any scene loaded
+        if (setup.cells == 0) return leave(0, true);  // the master gave up before any scene loaded
         const auto self = std::find(setup.ranks.begin(), setup.ranks.end(), rank);
         if (self == setup.ranks.end()) {
           spdlog::warn("worker {}: not among the master's workers any more; exiting", rank);

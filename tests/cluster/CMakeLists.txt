@@ -6,3 +6,13 @@ target_compile_definitions(cluster_test PRIVATE
   SHARDCAST_WORKER="$<TARGET_FILE:shardcast-worker>"
   SHARDCAST_RENDER="$<TARGET_FILE:shardcast-render>")
 add_dependencies(cluster_test shardcast-server shardcast-worker shardcast-render)
+
+# Workers that die or stall under a failover launch (each rank under its own hydra proxy,
+# -disable-auto-cleanup): the job goes on on the others, every frame exact.
+shardcast_test(failover_test COST 60 failover_test.cpp)
+target_link_libraries(failover_test PRIVATE nlohmann_json::nlohmann_json fmt::fmt)
+target_compile_definitions(failover_test PRIVATE
+  SHARDCAST_SERVER="$<TARGET_FILE:shardcast-server>"
+  SHARDCAST_WORKER="$<TARGET_FILE:shardcast-worker>"
+  SHARDCAST_RENDER="$<TARGET_FILE:shardcast-render>")
+add_dependencies(failover_test shardcast-server shardcast-worker shardcast-render)

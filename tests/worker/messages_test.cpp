@@ -48,6 +48,7 @@ Command sample_command() {
   Command c;
   c.kind = CommandKind::kFrame;
   c.sequence = 7;
+  c.world_intact = false;
   c.frame = 42;
   c.camera.eye = {1.0, 2.0, 3.0};
   c.camera.width = 640;
@@ -177,6 +178,7 @@ TEST(Messages, EveryOtherMessageRoundTrips) {
   ASSERT_TRUE(command.ok()) << command.status();
   EXPECT_EQ(command->kind, CommandKind::kFrame);
   EXPECT_EQ(command->sequence, 7u);
+  EXPECT_FALSE(command->world_intact);
   EXPECT_EQ(command->frame, 42u);
   EXPECT_EQ(command->camera.eye, c.camera.eye);
   EXPECT_EQ(command->camera.width, 640u);

@@ -1,0 +1,285 @@
+// Workers that die or stall, on a real localhost cluster launched for failover: every rank
+// under its own hydra proxy (`-launcher fork -hosts` with a name a rank) and
+// `-disable-auto-cleanup`, as the README's launch lines do. A worker SIGKILLed or SIGSTOPped
+// mid-orbit, in ray passing and sort-last, or during the load, is dropped; the cells are
+// re-planned over the others and every frame's digests still equal shardcast-render's (one
+// worker, the whole scene). Two workers lost in turn; the scene too big for the workers left;
+// the master killed. No rank is left behind: every rank of a job carries a tag in its
+// environment, and none may be running after the job.
+
+#include <fmt/format.h>
+#include <gtest/gtest.h>
+#include <signal.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <nlohmann/json.hpp>
+#include <sstream>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "tests/support/process.h"
+
+namespace {
+
+using shardcast::testing::Process;
+using shardcast::testing::ProcessRun;
+using shardcast::testing::scratch;
+using shardcast::testing::words;
+using namespace std::chrono_literals;
+
+const std::filesystem::path kScenesDir = SHARDCAST_SCENES_DIR;
+// The floor of the workers' deadlines: generous beside these frames (tens of ms, more under
+// the sanitizers), so that only the victims miss them.
+constexpr const char* kTimeout = "--worker-timeout 3";
+
+std::vector<std::string> failover_command(int workers, const std::string& arguments) {
+  std::string hosts;
+  for (int r = 0; r <= workers; ++r) hosts += fmt::format("{}rank{}", r ? "," : "", r);
+  std::vector<std::string> argv = {"mpiexec", "-launcher", "fork", "-disable-auto-cleanup",
+                                   "-hosts",  hosts,       "-n",   "1",
+                                   SHARDCAST_SERVER};
+  for (std::string& word : words(arguments)) argv.push_back(std::move(word));
+  for (const std::string word : {":", "-n"}) argv.push_back(word);
+  argv.push_back(std::to_string(workers));
+  argv.push_back(SHARDCAST_WORKER);
+  return argv;
+}
+
+// The processes whose environment holds `tag` (every rank of a job started with it).
+std::vector<pid_t> tagged_processes(const std::string& tag) {
+  std::vector<pid_t> out;
+  for (const auto& entry : std::filesystem::directory_iterator("/proc")) {
+    const std::string name = entry.path().filename().string();
+    if (name.find_first_not_of("0123456789") != std::string::npos) continue;
+    std::ifstream environ(entry.path() / "environ", std::ios::binary);
+    std::string variable;
+    while (std::getline(environ, variable, '\0')) {
+      if (variable == tag) {
+        out.push_back(std::stoi(name));
+        break;
+      }
+    }
+  }
+  return out;
+}
+
+// shardcast-render's digests per view stem.
+std::map<std::string, std::pair<std::string, std::string>> single_worker(
+    const std::string& scene_and_cameras) {
+  const ProcessRun r = shardcast::testing::run(
+      words(fmt::format("{} {} --json", SHARDCAST_RENDER, scene_and_cameras)), 600s);
+  EXPECT_EQ(r.exit_code, 0) << r.err;
+  std::map<std::string, std::pair<std::string, std::string>> digests;
+  for (const nlohmann::json& line : r.lines()) {
+    digests[line["view"]] = {line["primid_digest"], line["z_digest"]};
+  }
+  return digests;
+}
+
+// A batch job under a failover launch, its stdout (the --json frames) and stderr in `dir`.
+class Job {
+ public:
+  Job(const std::string& name, int workers, const std::string& arguments)
+      : dir_(scratch(name)), tag_("SHARDCAST_TEST_JOB=" + dir_.string()) {
+    process_ = Process({.argv = failover_command(workers, arguments),
+                        .env = {tag_},
+                        .stdout_path = dir_ / "frames.json",
+                        .stderr_path = dir_ / "job.log"});
+  }
+  ~Job() {
+    // A rank stopped by a test, or left behind, must not outlive it.
+    for (pid_t pid : tagged_processes(tag_)) kill(pid, SIGKILL);
+  }
+
+  const std::filesystem::path& dir() const { return dir_; }
+  Process& process() { return process_; }
+  std::string log() const { return shardcast::testing::read_text(dir_ / "job.log"); }
+  std::vector<nlohmann::json> frames() const {
+    std::vector<nlohmann::json> out;
+    std::istringstream lines(shardcast::testing::read_text(dir_ / "frames.json"));
+    for (std::string line; std::getline(lines, line);) {
+      nlohmann::json j = nlohmann::json::parse(line, nullptr, false);
+      if (j.is_object() && j.contains("view")) out.push_back(std::move(j));
+    }
+    return out;
+  }
+  // Waits until `frames` frames are written (or the job ends, or `timeout`).
+  bool wait_for_frames(std::size_t frames, std::chrono::seconds timeout = 300s) {
+    const auto give_up = std::chrono::steady_clock::now() + timeout;
+    while (std::chrono::steady_clock::now() < give_up) {
+      if (this->frames().size() >= frames) return true;
+      if (!process_.running()) return false;
+      std::this_thread::sleep_for(20ms);
+    }
+    return false;
+  }
+  bool wait_for_log(const std::string& text, std::chrono::seconds timeout = 300s) {
+    const auto give_up = std::chrono::steady_clock::now() + timeout;
+    while (std::chrono::steady_clock::now() < give_up) {
+      if (log().find(text) != std::string::npos) return true;
+      if (!process_.running()) return false;
+      std::this_thread::sleep_for(10ms);
+    }
+    return false;
+  }
+  std::vector<pid_t> workers() const {
+    return shardcast::testing::descendants_running(process_.pid(), SHARDCAST_WORKER);
+  }
+  std::vector<pid_t> servers() const {
+    return shardcast::testing::descendants_running(process_.pid(), SHARDCAST_SERVER);
+  }
+  std::vector<pid_t> ranks_left() const { return tagged_processes(tag_); }
+
+ private:
+  std::filesystem::path dir_;
+  std::string tag_;
+  Process process_;
+};
+
+// Every view of `expected` once in `frames`, with its digests.
+void expect_exact(const std::vector<nlohmann::json>& frames,
+                  const std::map<std::string, std::pair<std::string, std::string>>& expected) {
+  ASSERT_EQ(frames.size(), expected.size());
+  for (const nlohmann::json& f : frames) {
+    const auto want = expected.find(f["view"]);
+    ASSERT_NE(want, expected.end()) << f["view"];
+    EXPECT_EQ(f["primid_digest"], want->second.first) << f["view"] << " on " << f["workers"];
+    EXPECT_EQ(f["z_digest"], want->second.second) << f["view"] << " on " << f["workers"];
+  }
+}
+
+int recovered_frames(const std::vector<nlohmann::json>& frames) {
+  int n = 0;
+  for (const nlohmann::json& f : frames) n += f["recovered"].get<bool>() ? 1 : 0;
+  return n;
+}
+
+const std::string kOrbit =
+    fmt::format("{} --orbit --width 96 --height 96", (kScenesDir / "bunny.ply").string());
+
+// A worker SIGKILLed mid-orbit (ray passing): the frame in flight is cast again on the other
+// three, and the orbit goes on there, every frame exact.
+TEST(Failover, AWorkerKilledMidOrbitLeavesEveryFrameExact) {
+  const auto expected = single_worker(kOrbit);
+  Job job("killed", 4, fmt::format("--batch {} --json {}", kOrbit, kTimeout));
+  ASSERT_TRUE(job.wait_for_frames(5)) << job.log();
+  const std::vector<pid_t> workers = job.workers();
+  ASSERT_EQ(workers.size(), 4u);
+  ASSERT_EQ(kill(workers[2], SIGKILL), 0);
+  ASSERT_TRUE(job.process().wait_for(300s)) << job.log();
+  const std::vector<nlohmann::json> frames = job.frames();
+  expect_exact(frames, expected);
+  EXPECT_EQ(recovered_frames(frames), 1) << job.log();
+  EXPECT_EQ(frames.back()["workers"], 3) << job.log();
+  EXPECT_NE(job.log().find("is lost: it missed the deadline"), std::string::npos) << job.log();
+  EXPECT_NE(job.log().find("recovered on 3 workers"), std::string::npos) << job.log();
+  EXPECT_TRUE(job.ranks_left().empty());
+}
+
+// A worker SIGSTOPped mid-orbit (sort-last) is dropped at its deadline and the orbit ends on
+// the others; resumed, it reads that it was dropped and exits, and so does the job.
+TEST(Failover, AStalledWorkerIsDroppedAndExitsWhenItComesBack) {
+  const auto expected = single_worker(kOrbit);
+  Job job("stalled", 3,
+          fmt::format("--batch {} --strategy sort-last --json {}", kOrbit, kTimeout));
+  ASSERT_TRUE(job.wait_for_frames(5)) << job.log();
+  const std::vector<pid_t> workers = job.workers();
+  ASSERT_EQ(workers.size(), 3u);
+  ASSERT_EQ(kill(workers[0], SIGSTOP), 0);
+  // mpiexec waits for every rank: the master ends, the stopped worker holds the job.
+  ASSERT_TRUE(job.wait_for_log("exiting without MPI_Finalize")) << job.log();
+  const std::vector<nlohmann::json> frames = job.frames();
+  expect_exact(frames, expected);
+  EXPECT_EQ(recovered_frames(frames), 1) << job.log();
+  EXPECT_EQ(frames.back()["workers"], 2) << job.log();
+  ASSERT_EQ(kill(workers[0], SIGCONT), 0);
+  ASSERT_TRUE(job.process().wait_for(60s)) << job.log();
+  EXPECT_NE(job.log().find("dropped by the master"), std::string::npos) << job.log();
+  EXPECT_TRUE(job.ranks_left().empty());
+}
+
+// A worker killed while the cells load (after the BSP, before the first frame): the cluster
+// starts on the others.
+TEST(Failover, AWorkerKilledAtLoadIsDroppedBeforeTheFirstFrame) {
+  const auto expected = single_worker(kOrbit);
+  Job job("killed_at_load", 3, fmt::format("--batch {} --json {}", kOrbit, kTimeout));
+  ASSERT_TRUE(job.wait_for_log("BSP of 3 cells")) << job.log();
+  const std::vector<pid_t> workers = job.workers();
+  ASSERT_EQ(workers.size(), 3u);
+  ASSERT_EQ(kill(workers[1], SIGKILL), 0);
+  ASSERT_TRUE(job.process().wait_for(300s)) << job.log();
+  const std::vector<nlohmann::json> frames = job.frames();
+  expect_exact(frames, expected);
+  for (const nlohmann::json& f : frames) EXPECT_EQ(f["workers"], 2) << f["view"];
+  EXPECT_NE(job.log().find("recovered on 2 workers"), std::string::npos) << job.log();
+  EXPECT_TRUE(job.ranks_left().empty());
+}
+
+// Two workers lost in turn, one killed and one stopped: each loss re-plans over the rest.
+TEST(Failover, TwoWorkersLostInTurn) {
+  const auto expected = single_worker(kOrbit);
+  Job job("two_lost", 4, fmt::format("--batch {} --json {}", kOrbit, kTimeout));
+  ASSERT_TRUE(job.wait_for_frames(3)) << job.log();
+  std::vector<pid_t> workers = job.workers();
+  ASSERT_EQ(workers.size(), 4u);
+  ASSERT_EQ(kill(workers[3], SIGKILL), 0);
+  ASSERT_TRUE(job.wait_for_log("recovered on 3 workers")) << job.log();
+  ASSERT_TRUE(job.wait_for_frames(job.frames().size() + 3)) << job.log();
+  ASSERT_EQ(kill(workers[1], SIGKILL), 0);
+  ASSERT_TRUE(job.process().wait_for(300s)) << job.log();
+  const std::vector<nlohmann::json> frames = job.frames();
+  expect_exact(frames, expected);
+  EXPECT_EQ(recovered_frames(frames), 2) << job.log();
+  EXPECT_EQ(frames.back()["workers"], 2) << job.log();
+  EXPECT_TRUE(job.ranks_left().empty());
+}
+
+// Under a budget that needs every worker, losing one leaves a scene that does not fit: the job
+// fails saying how many workers the scene needs, and ends.
+TEST(Failover, ASceneTooBigForTheWorkersLeftSaysHowManyItNeeds) {
+  const std::string scene = (kScenesDir / "bunny.ply").string();
+  const ProcessRun refused = shardcast::testing::run(
+      failover_command(1, fmt::format("--batch {} --view 0 --width 32 --height 32 "
+                                      "--worker-memory 160KiB",
+                                      scene)),
+      120s);
+  const std::size_t at = refused.err.find("needs at least ");
+  ASSERT_NE(at, std::string::npos) << refused.err;
+  const int needed = std::stoi(refused.err.substr(at + 15));
+  ASSERT_GT(needed, 1);
+  Job job("too_big", needed,
+          fmt::format("--batch {} --orbit --width 32 --height 32 --worker-memory 160KiB --json {}",
+                      scene, kTimeout));
+  ASSERT_TRUE(job.wait_for_frames(3)) << job.log();
+  const std::vector<pid_t> workers = job.workers();
+  ASSERT_EQ(workers.size(), static_cast<std::size_t>(needed));
+  ASSERT_EQ(kill(workers[0], SIGKILL), 0);
+  ASSERT_TRUE(job.process().wait_for(300s)) << job.log();
+  EXPECT_NE(job.process().exit_code(), 0);
+  EXPECT_NE(job.log().find(fmt::format("needs at least {} workers", needed)), std::string::npos)
+      << job.log();
+  EXPECT_LT(job.frames().size(), 36u);
+  EXPECT_TRUE(job.ranks_left().empty());
+}
+
+// The master killed: the workers hear nothing more, take it for gone and exit, and so does
+// mpiexec, non-zero.
+TEST(Failover, TheMasterKilledEndsEveryRank) {
+  Job job("master_killed", 2, fmt::format("--batch {} --json {}", kOrbit, kTimeout));
+  ASSERT_TRUE(job.wait_for_frames(2)) << job.log();
+  const std::vector<pid_t> servers = job.servers();
+  ASSERT_EQ(servers.size(), 1u);
+  ASSERT_EQ(kill(servers[0], SIGKILL), 0);
+  // The workers' limit is 5 floors of the deadlines (at least 10 s).
+  ASSERT_TRUE(job.process().wait_for(90s)) << job.log();
+  EXPECT_NE(job.process().exit_code(), 0);
+  EXPECT_NE(job.log().find("the master has been silent"), std::string::npos) << job.log();
+  EXPECT_TRUE(job.ranks_left().empty());
+}
+
+}  // namespace

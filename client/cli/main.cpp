@@ -185,6 +185,19 @@ int status(const client::Connection& connection, int wait_s) {
                static_cast<double>(w.gpu_bytes()) / (1 << 20), fmt::join(w.replicas(), " "),
                static_cast<double>(w.replica_bytes()) / (1 << 20), w.device());
   }
+  if (st.rank_health_size() > 0) {
+    fmt::print("\ncluster        {}{}\n| rank | state | cell | detail |\n|---|---|---|---|\n",
+               st.serving() ? "serving" : "not serving",
+               st.problem().empty() ? "" : ": " + st.problem());
+    for (const v1::RankHealth& h : st.rank_health()) {
+      const std::string state = h.state() == v1::RankHealth::OK     ? "ok"
+                                : h.state() == v1::RankHealth::LATE ? "late"
+                                : h.state() == v1::RankHealth::LOST ? "lost"
+                                                                     : "unknown";
+      fmt::print("| {} | {} | {} | {} |\n", h.rank(), state,
+                 h.cell() < 0 ? std::string("-") : std::to_string(h.cell()), h.detail());
+    }
+  }
   return 0;
 }
 
@@ -257,75 +270,132 @@ void progress(std::uint32_t done, std::uint32_t count) {
   if (done == count) fmt::print(stderr, "\n");
 }
 
+// Codes a path is asked again for, from its first frame not written: the server went away or
+// was recovering from a lost worker.
+bool worth_retrying(absl::StatusCode code) {
+  return code == absl::StatusCode::kUnavailable || code == absl::StatusCode::kDeadlineExceeded ||
+         code == absl::StatusCode::kAborted;
+}
+
 int path(const client::Connection& connection, bool orbit, const std::filesystem::path& file,
          std::uint32_t width, std::uint32_t height, const Settings& s,
-         const std::filesystem::path& out) {
+         const std::filesystem::path& out, bool resume, int retries) {
   absl::StatusOr<v1::RenderSettings> settings = to_wire(s);
   if (!settings.ok()) return fail(settings.status());
   if (orbit == !file.empty()) {
     return fail(absl::InvalidArgumentError("give one of --orbit and --file"));
   }
-  v1::RenderPathRequest request;
-  *request.mutable_settings() = *settings;
-  request.mutable_format()->set_encoding(v1::ENCODING_EXR);
-  if (orbit) {
-    request.mutable_orbit()->set_width(width);
-    request.mutable_orbit()->set_height(height);
-  } else {
-    absl::StatusOr<std::vector<scene::Camera>> cameras = client::read_camera_path(file);
-    if (!cameras.ok()) return fail(cameras.status());
-    for (const scene::Camera& c : *cameras) {
-      *request.mutable_cameras()->add_cameras() = wire::to_proto(c);
-    }
+  std::vector<scene::Camera> cameras;
+  if (!orbit) {
+    absl::StatusOr<std::vector<scene::Camera>> read = client::read_camera_path(file);
+    if (!read.ok()) return fail(read.status());
+    cameras = *std::move(read);
   }
+  const std::uint32_t count =
+      orbit ? static_cast<std::uint32_t>(scene::kOrbitViews) : static_cast<std::uint32_t>(cameras.size());
+  const auto name_of = [&](std::uint32_t index) {
+    return orbit ? fmt::format("view_{:02d}", index) : fmt::format("frame_{:04d}", index);
+  };
   if (absl::Status made = make_dir(out); !made.ok()) return fail(made);
-  std::ofstream timings(out / "timings.csv");
-  timings << "index,name,width,height,received_ms,cluster_ms,cast_ms,passing_ms,composite_ms,"
-             "encode_ms,queue_ms,server_ms,max_busy_ms,mean_busy_ms,imbalance,rounds,bytes,"
-             "max_cpu_ms,mean_cpu_ms,imbalance_cpu,balanced\n";
-  auto context = connection.context(kCallDeadline);
-  std::unique_ptr<grpc::ClientReader<v1::PathFrame>> reader =
-      connection.stub().RenderPath(context.get(), request);
-  v1::PathFrame frame;
+  // The frames still to write: with --resume, those whose EXR is not there yet.
+  std::vector<std::uint32_t> todo;
+  for (std::uint32_t i = 0; i < count; ++i) {
+    if (!resume || !std::filesystem::exists(out / (name_of(i) + ".exr"))) todo.push_back(i);
+  }
+  const bool append = resume && std::filesystem::exists(out / "timings.csv");
+  std::ofstream timings(out / "timings.csv", append ? std::ios::app : std::ios::trunc);
+  if (!append) {
+    timings << "index,name,width,height,received_ms,cluster_ms,cast_ms,passing_ms,composite_ms,"
+               "encode_ms,queue_ms,server_ms,max_busy_ms,mean_busy_ms,imbalance,rounds,bytes,"
+               "max_cpu_ms,mean_cpu_ms,imbalance_cpu,balanced\n";
+  }
+  if (todo.size() < count) {
+    fmt::print(stderr, "resuming: {} of {} frames are in {} already\n", count - todo.size(),
+               count, out.string());
+  }
   const Clock::time_point start = Clock::now();
   Clock::time_point last = start;
-  std::uint32_t count = 0;
   std::vector<double> interval;
   StageSamples stages;
-  while (reader->Read(&frame)) {
-    const double received_ms = milliseconds_since(last);
-    last = Clock::now();
-    count = frame.count();
-    const std::string name = orbit ? fmt::format("view_{:02d}", frame.index())
-                                   : fmt::format("frame_{:04d}", frame.index());
-    if (absl::Status written = write_frame(out, name, frame.frame()); !written.ok()) {
-      context->TryCancel();
-      reader->Finish();
-      return fail(written);
+  std::uint32_t written_now = 0;
+  int failed_calls = 0;
+  for (auto backoff = std::chrono::seconds(1); !todo.empty();) {
+    v1::RenderPathRequest request;
+    *request.mutable_settings() = *settings;
+    request.mutable_format()->set_encoding(v1::ENCODING_EXR);
+    if (orbit) {
+      request.mutable_orbit()->set_width(width);
+      request.mutable_orbit()->set_height(height);
+      for (std::uint32_t i : todo) request.mutable_orbit()->add_views(i);
+    } else {
+      for (std::uint32_t i : todo) *request.mutable_cameras()->add_cameras() = wire::to_proto(cameras[i]);
     }
-    const v1::FrameStats& st = frame.frame().stats();
-    timings << fmt::format("{},{},{},{},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},"
-                           "{:.3f},{:.3f},{:.3f},{},{},{:.3f},{:.3f},{:.3f},{}\n",
-                           frame.index(), name, frame.frame().width(), frame.frame().height(),
-                           received_ms, st.cluster_ms(), st.cast_ms(), st.passing_ms(),
-                           st.composite_ms(), st.encode_ms(), st.queue_ms(), st.server_ms(),
-                           st.max_busy_ms(), st.mean_busy_ms(), st.imbalance(), st.rounds(),
-                           frame.frame().data().size(), st.max_cpu_ms(), st.mean_cpu_ms(),
-                           st.imbalance_cpu(), st.balanced() ? 1 : 0);
-    interval.push_back(received_ms);
-    stages.add(st);
-    progress(frame.index() + 1, frame.count());
+    auto context = connection.context(kCallDeadline);
+    std::unique_ptr<grpc::ClientReader<v1::PathFrame>> reader =
+        connection.stub().RenderPath(context.get(), request);
+    v1::PathFrame frame;
+    std::vector<bool> done(todo.size(), false);
+    while (reader->Read(&frame)) {
+      if (frame.index() >= todo.size()) continue;  // not a frame this call asked for
+      const std::uint32_t index = todo[frame.index()];
+      const double received_ms = milliseconds_since(last);
+      last = Clock::now();
+      const std::string name = name_of(index);
+      if (absl::Status written = write_frame(out, name, frame.frame()); !written.ok()) {
+        context->TryCancel();
+        reader->Finish();
+        return fail(written);
+      }
+      done[frame.index()] = true;
+      ++written_now;
+      const v1::FrameStats& st = frame.frame().stats();
+      timings << fmt::format("{},{},{},{},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},"
+                             "{:.3f},{:.3f},{:.3f},{},{},{:.3f},{:.3f},{:.3f},{}\n",
+                             index, name, frame.frame().width(), frame.frame().height(),
+                             received_ms, st.cluster_ms(), st.cast_ms(), st.passing_ms(),
+                             st.composite_ms(), st.encode_ms(), st.queue_ms(), st.server_ms(),
+                             st.max_busy_ms(), st.mean_busy_ms(), st.imbalance(), st.rounds(),
+                             frame.frame().data().size(), st.max_cpu_ms(), st.mean_cpu_ms(),
+                             st.imbalance_cpu(), st.balanced() ? 1 : 0);
+      timings.flush();
+      interval.push_back(received_ms);
+      stages.add(st);
+      progress(count - static_cast<std::uint32_t>(todo.size()) + written_now, count);
+    }
+    const absl::Status finished = client::to_status(reader->Finish());
+    std::vector<std::uint32_t> left;
+    for (std::size_t k = 0; k < todo.size(); ++k) {
+      if (!done[k]) left.push_back(todo[k]);
+    }
+    if (finished.ok() && left.empty()) break;
+    const absl::Status failure =
+        finished.ok() ? absl::DataLossError(fmt::format("the server ended the path with {} "
+                                                        "frames unsent", left.size()))
+                      : finished;
+    if (!worth_retrying(failure.code()) || failed_calls >= retries) {
+      fmt::print(stderr, "\n{} frame{} not written (the first: {}); --resume goes on from there\n",
+                 left.size(), left.size() == 1 ? "" : "s", name_of(left.front()));
+      return fail(failure);
+    }
+    ++failed_calls;
+    fmt::print(stderr, "\n{} failed: {}; asking again in {} s for the {} frames left\n",
+               name_of(left.front()), std::string(failure.message()), backoff.count(),
+               left.size());
+    std::this_thread::sleep_for(backoff);
+    backoff = std::min(2 * backoff, std::chrono::seconds(16));
+    todo = std::move(left);
   }
-  if (grpc::Status st = reader->Finish(); !st.ok()) return fail(client::to_status(st));
-  fmt::print("{} frames written to {} (timings in {})\n", count, out.string(),
-             (out / "timings.csv").string());
+  fmt::print("{} frames written to {} (timings in {}){}\n", written_now, out.string(),
+             (out / "timings.csv").string(),
+             failed_calls > 0 ? fmt::format("; {} calls failed and were retried", failed_calls)
+                              : std::string());
   const double seconds = milliseconds_since(start) / 1000.0;
   fmt::print("\nmedians over the path (ms):\n| frames/s | between frames | cluster | cast | "
              "passing | composite | encode | server | imbalance (busy) | imbalance (cpu) |\n"
              "|---|---|---|---|---|---|---|---|---|---|\n"
              "| {:.1f} | {:.1f} | {:.1f} | {:.1f} | {:.1f} | {:.2f} | {:.1f} | {:.1f} | {:.2f} | "
              "{:.2f} |\n",
-             static_cast<double>(count) / seconds, percentile(interval, 0.5),
+             static_cast<double>(written_now) / seconds, percentile(interval, 0.5),
              percentile(stages.cluster, 0.5), percentile(stages.cast, 0.5),
              percentile(stages.passing, 0.5), percentile(stages.composite, 0.5),
              percentile(stages.encode, 0.5), percentile(stages.server, 0.5),
@@ -358,6 +428,23 @@ int bench(const client::Connection& connection, const BenchOptions& b, const Set
 
   auto context = connection.context();
   auto stream = connection.stub().Interact(context.get());
+  // A stream that fails (the server lost a worker and could not recover in time, or went away)
+  // counts its frame as failed and is opened again, a few times.
+  int failed_frames = 0;
+  int recovered_frames = 0;
+  constexpr int kMostFailedFrames = 5;
+  const auto reopen = [&]() -> absl::Status {
+    const absl::Status why = client::to_status(stream->Finish());
+    ++failed_frames;
+    fmt::print(stderr, "a frame failed: {}\n", why.ok() ? "the stream ended" : why.ToString());
+    if (failed_frames > kMostFailedFrames || (!why.ok() && !worth_retrying(why.code()))) {
+      return why.ok() ? absl::InternalError("the stream ended early") : why;
+    }
+    std::this_thread::sleep_for(std::chrono::seconds(1));
+    context = connection.context();
+    stream = connection.stub().Interact(context.get());
+    return absl::OkStatus();
+  };
   const auto camera_at = [&](std::uint64_t k) {
     // Between orbit views: a degree a frame, so every frame is a new view.
     scene::Camera c = scene::orbit_camera(box, 0, b.width, b.height);
@@ -381,7 +468,11 @@ int bench(const client::Connection& connection, const BenchOptions& b, const Set
     *update.mutable_settings() = *settings;
     update.mutable_format()->set_encoding(*encoding);
     const Clock::time_point sent = Clock::now();
-    if (!stream->Write(update) || !stream->Read(&frame)) break;
+    if (!stream->Write(update) || !stream->Read(&frame)) {
+      if (absl::Status reopened = reopen(); !reopened.ok()) return fail(reopened);
+      continue;
+    }
+    recovered_frames += frame.stats().recovered() ? 1 : 0;
     const Clock::time_point decode_start = Clock::now();
     absl::StatusOr<std::vector<std::uint8_t>> rgba = client::decode_rgba8(frame);
     if (!rgba.ok()) return fail(rgba.status());
@@ -396,7 +487,7 @@ int bench(const client::Connection& connection, const BenchOptions& b, const Set
   const double elapsed_s = milliseconds_since(timed_start) / 1000.0;
   std::uint64_t burst_last = 0, burst_frames = 0;
   double rss_before = 0.0, rss_after = 0.0;
-  if (b.burst > 0 && static_cast<int>(latency.size()) == b.frames) {
+  if (b.burst > 0 && failed_frames == 0) {
     const auto rss = [&] {
       v1::ServerStatus st;
       auto c = connection.context(kCallDeadline);
@@ -428,10 +519,8 @@ int bench(const client::Connection& connection, const BenchOptions& b, const Set
     }
   }
   if (grpc::Status st = stream->Finish(); !st.ok()) return fail(client::to_status(st));
-  if (static_cast<int>(latency.size()) != b.frames) {
-    return fail(absl::InternalError("the stream ended early"));
-  }
-  const double fps = static_cast<double>(b.frames) / elapsed_s;
+  if (latency.empty()) return fail(absl::InternalError("no frame was timed"));
+  const double fps = static_cast<double>(latency.size()) / elapsed_s;
   const double p50 = percentile(latency, 0.5);
   const auto share = [&](const std::vector<double>& stage) {
     return fmt::format("{:.1f} ({:.0f}%)", percentile(stage, 0.5),
@@ -442,7 +531,10 @@ int bench(const client::Connection& connection, const BenchOptions& b, const Set
                nlohmann::json{{"width", b.width},
                               {"height", b.height},
                               {"workers", info->cells_size()},
-                              {"frames", b.frames},
+                              {"frames", latency.size()},
+                              {"failed_frames", failed_frames},
+                              {"recovered_frames", recovered_frames},
+                              {"latency_max_ms", percentile(latency, 1.0)},
                               {"encoding", b.encoding},
                               {"fps", fps},
                               {"latency_p50_ms", p50},
@@ -470,6 +562,11 @@ int bench(const client::Connection& connection, const BenchOptions& b, const Set
              b.width, b.height, info->cells_size(), b.encoding, fps, p50,
              percentile(latency, 0.95), share(stages.cast), share(stages.passing), share(stages.composite),
              share(stages.encode), share(stages.queue), share(transport), share(decode));
+  if (failed_frames > 0 || recovered_frames > 0) {
+    fmt::print("{} frames failed (their streams opened again); {} came late from a cluster that "
+               "lost a worker and recovered; the slowest took {:.0f} ms\n",
+               failed_frames, recovered_frames, percentile(latency, 1.0));
+  }
   if (b.burst > 0) {
     fmt::print("burst of {} updates: {} frames, the last for camera {} (sent {}); server memory "
                "{:.1f} -> {:.1f} MiB\n",
@@ -516,6 +613,15 @@ int main(int argc, char** argv) {
   path_cmd->add_option("--width", width, "orbit frame width")->capture_default_str();
   path_cmd->add_option("--height", height, "orbit frame height")->capture_default_str();
   path_cmd->add_option("--out", out, "output folder")->required();
+  bool resume = false;
+  int retries = 5;
+  path_cmd->add_flag("--resume", resume,
+                     "keep the frames already in --out and render only the others");
+  path_cmd->add_option("--retries", retries,
+                       "times a failed call is asked again (the server gone or recovering), from "
+                       "the first frame not written, waiting 1, 2, 4... s between")
+      ->capture_default_str()
+      ->check(CLI::Range(0, 100));
   add_settings_flags(*path_cmd, settings);
 
   BenchOptions b;
@@ -537,6 +643,6 @@ int main(int argc, char** argv) {
   if (info_cmd->parsed()) return info(*connection, scene, settings);
   if (status_cmd->parsed()) return status(*connection, wait_s);
   if (render_cmd->parsed()) return render(*connection, camera, settings, out, json);
-  if (path_cmd->parsed()) return path(*connection, orbit, file, width, height, settings, out);
+  if (path_cmd->parsed()) return path(*connection, orbit, file, width, height, settings, out, resume, retries);
   return bench(*connection, b, settings);
 }

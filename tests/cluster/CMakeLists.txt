@@ -14,5 +14,6 @@ target_link_libraries(failover_test PRIVATE nlohmann_json::nlohmann_json fmt::fm
 target_compile_definitions(failover_test PRIVATE
   SHARDCAST_SERVER="$<TARGET_FILE:shardcast-server>"
   SHARDCAST_WORKER="$<TARGET_FILE:shardcast-worker>"
+  SHARDCAST_CLIENT="$<TARGET_FILE:shardcast>"
   SHARDCAST_RENDER="$<TARGET_FILE:shardcast-render>")
-add_dependencies(failover_test shardcast-server shardcast-worker shardcast-render)
+add_dependencies(failover_test shardcast-server shardcast-worker shardcast shardcast-render)

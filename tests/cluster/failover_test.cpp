@@ -17,6 +17,7 @@
 #include <fstream>
 #include <map>
 #include <nlohmann/json.hpp>
+#include <optional>
 #include <sstream>
 #include <string>
 #include <thread>
@@ -279,6 +280,92 @@ TEST(Failover, TheMasterKilledEndsEveryRank) {
   ASSERT_TRUE(job.process().wait_for(90s)) << job.log();
   EXPECT_NE(job.process().exit_code(), 0);
   EXPECT_NE(job.log().find("the master has been silent"), std::string::npos) << job.log();
+  EXPECT_TRUE(job.ranks_left().empty());
+}
+
+// The service under a worker SIGKILLed mid-stream: an Interact client (shardcast bench) sees a
+// late frame, never an error; GetStatus names the lost rank; a path the client asks for
+// during a loss completes, and --resume renders only the frames missing; frames after the loss
+// are exact; SIGTERM ends every rank.
+TEST(Failover, TheServiceOutlivesAWorkerAndItsClientsSeeNoError) {
+  const std::filesystem::path root = scratch("failover_service_scenes");
+  std::filesystem::copy_file(kScenesDir / "bunny.ply", root / "bunny.ply");
+  Job job("service", 3,
+          fmt::format("--listen localhost:0 --scene-root {} --scene bunny.ply {}", root.string(),
+                      kTimeout));
+  ASSERT_TRUE(job.wait_for_log("listening on")) << job.log();
+  const std::string log = job.log();
+  const std::size_t at = log.find("(port ");
+  ASSERT_NE(at, std::string::npos) << log;
+  const int port = std::stoi(log.substr(at + 6));
+  const auto client = [&](const std::string& arguments, std::chrono::seconds timeout = 300s) {
+    return shardcast::testing::run(
+        words(fmt::format("{} --server localhost:{} {}", SHARDCAST_CLIENT, port, arguments)),
+        timeout);
+  };
+  ASSERT_EQ(client("status --wait 300").exit_code, 0) << job.log();
+
+  Process bench({.argv = words(fmt::format("{} --server localhost:{} bench --frames 600 "
+                                           "--warmup 2 --width 96 --height 96 --json",
+                                           SHARDCAST_CLIENT, port)),
+                 .pipe_stdout = true,
+                 .pipe_stderr = true});
+  // The stream is under way: the server counts it, and a second later it is casting.
+  for (int i = 0; i < 3000 && client("status").out.find("active streams 1") == std::string::npos;
+       ++i) {
+    std::this_thread::sleep_for(10ms);
+  }
+  std::this_thread::sleep_for(1s);
+  const std::vector<pid_t> workers = job.workers();
+  ASSERT_EQ(workers.size(), 3u);
+  ASSERT_EQ(kill(workers[1], SIGKILL), 0);
+  std::optional<std::string> line = bench.read_line(300s);
+  ASSERT_TRUE(line.has_value()) << job.log();
+  const nlohmann::json result = nlohmann::json::parse(*line);
+  EXPECT_EQ(result["failed_frames"], 0) << *line;
+  EXPECT_EQ(result["recovered_frames"], 1) << *line;
+  ASSERT_TRUE(bench.wait_for(60s));
+  EXPECT_EQ(bench.exit_code(), 0);
+
+  const ProcessRun status = client("status");
+  EXPECT_EQ(status.exit_code, 0) << status.err;
+  EXPECT_NE(status.out.find("cluster        serving"), std::string::npos) << status.out;
+  EXPECT_NE(status.out.find("| lost | - | missed the deadline of"), std::string::npos)
+      << status.out;
+
+  // Frames after the loss are the single worker's.
+  const auto expected = single_worker(kOrbit);
+  const std::filesystem::path out = scratch("failover_service_path");
+  const ProcessRun path = client(fmt::format("path --orbit --width 96 --height 96 --out {}",
+                                             out.string()));
+  ASSERT_EQ(path.exit_code, 0) << path.err;
+  const ProcessRun rendered = client("render --orbit --width 96 --height 96 --json");
+  ASSERT_EQ(rendered.exit_code, 0) << rendered.err;
+  std::size_t compared = 0;
+  for (const nlohmann::json& f : rendered.lines()) {
+    const auto want = expected.find(f["view"]);
+    ASSERT_NE(want, expected.end());
+    EXPECT_EQ(f["primid_digest"], want->second.first) << f["view"];
+    ++compared;
+  }
+  EXPECT_EQ(compared, 36u);
+  // --resume renders what is missing only.
+  for (const char* view : {"view_04", "view_17", "view_35"}) {
+    ASSERT_TRUE(std::filesystem::remove(out / (std::string(view) + ".exr")));
+  }
+  const ProcessRun resumed = client(fmt::format(
+      "path --orbit --width 96 --height 96 --resume --out {}", out.string()));
+  ASSERT_EQ(resumed.exit_code, 0) << resumed.err;
+  EXPECT_NE(resumed.err.find("resuming: 33 of 36 frames"), std::string::npos) << resumed.err;
+  EXPECT_NE(resumed.out.find("3 frames written"), std::string::npos) << resumed.out;
+  for (const char* view : {"view_04", "view_17", "view_35"}) {
+    EXPECT_TRUE(std::filesystem::exists(out / (std::string(view) + ".exr"))) << view;
+  }
+
+  const std::vector<pid_t> servers = job.servers();
+  ASSERT_EQ(servers.size(), 1u);
+  ASSERT_EQ(kill(servers[0], SIGTERM), 0);
+  ASSERT_TRUE(job.process().wait_for(60s)) << job.log();
   EXPECT_TRUE(job.ranks_left().empty());
 }
 

@@ -80,10 +80,77 @@ bool Session::track(grpc::ClientContext* context) {
   return !stopping_;
 }
 
+namespace {
+
+// A server gone or not serving (restarting, or its cluster recovering): worth connecting again.
+bool worth_reconnecting(absl::StatusCode code) {
+  return code == absl::StatusCode::kUnavailable || code == absl::StatusCode::kDeadlineExceeded ||
+         code == absl::StatusCode::kAborted;
+}
+
+}  // namespace
+
 void Session::run() {
-  absl::Status status = connect();
-  if (status.ok()) status = stream();
-  finish(std::move(status));
+  bool connected_once = false;
+  std::optional<Clock::time_point> lost_at;
+  std::chrono::milliseconds backoff{500};
+  for (int attempt = 1;; ++attempt) {
+    absl::Status status = connect();
+    if (status.ok()) {
+      connected_once = true;
+      lost_at.reset();
+      backoff = std::chrono::milliseconds(500);
+      attempt = 1;
+      set_state("");
+      status = stream();
+    }
+    const bool stopped = !track(nullptr);
+    // The first connection's failure is the user's to see at once (a wrong address).
+    if (stopped || !connected_once || !worth_reconnecting(status.code())) {
+      finish(std::move(status));
+      return;
+    }
+    if (!lost_at) lost_at = Clock::now();
+    if (Clock::now() - *lost_at > options_.reconnect_for) {
+      finish(absl::Status(status.code(),
+                          fmt::format("{} (gone for more than {} s)", std::string(status.message()),
+                                      options_.reconnect_for.count() / 1000)));
+      return;
+    }
+    set_state(fmt::format("reconnecting to {} (attempt {}, in {:.1f} s): {}",
+                          options_.connect.server, attempt,
+                          static_cast<double>(backoff.count()) / 1000.0, std::string(status.message())));
+    if (!pause(backoff)) {
+      finish(absl::OkStatus());
+      return;
+    }
+    backoff = std::min(2 * backoff, std::chrono::milliseconds(8000));
+    std::lock_guard lock(mutex_);
+    stream_over_ = false;
+    posted_at_.clear();
+    if (!pending_ && last_written_) {
+      pending_ = last_written_;  // the view the window shows, on the new stream
+      pending_posted_at_ = Clock::now();
+    }
+  }
+}
+
+void Session::set_state(std::string state) {
+  {
+    std::lock_guard lock(mutex_);
+    state_ = std::move(state);
+  }
+  wake_();
+}
+
+std::string Session::state() const {
+  std::lock_guard lock(mutex_);
+  return state_;
+}
+
+bool Session::pause(std::chrono::milliseconds time) {
+  std::unique_lock lock(mutex_);
+  return !changed_.wait_for(lock, time, [&] { return stopping_; });
 }
 
 void Session::finish(absl::Status status) {
@@ -101,7 +168,9 @@ absl::Status Session::connect() {
   if (!connection.ok()) return connection.status();
   connection_ = std::move(*connection);
 
-  const Clock::time_point give_up = Clock::now() + options_.connect_timeout;
+  const Clock::time_point give_up =
+      Clock::now() + (scene_ ? std::min(options_.connect_timeout, options_.reconnect_for)
+                             : options_.connect_timeout);
   for (;;) {
     if (!track(nullptr)) return absl::CancelledError("stopped");
     const auto left = std::chrono::duration_cast<std::chrono::milliseconds>(give_up - Clock::now());
@@ -198,6 +267,7 @@ absl::Status Session::stream() {
       if (stopping_ || stream_over_) break;
       request = std::move(*pending_);
       pending_.reset();
+      last_written_ = request;
       request.set_camera_id(next_camera_id_++);
       posted_at_[request.camera_id()] = pending_posted_at_;
     }

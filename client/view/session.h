@@ -10,8 +10,11 @@
 // or PNG is decoded.
 //
 // Ending: stop() cancels whatever call is in flight (ClientContext::TryCancel), so no blocking
-// gRPC call outlives it and the destructor's joins return promptly. A server error or a lost
-// server ends the session with that status (error()); a stop() ends it with OK.
+// gRPC call outlives it and the destructor's joins return promptly. A server that goes away
+// (or is not serving while its cluster recovers from a lost worker) is connected to again,
+// after 0.5, 1, 2... 8 s, its scene reopened and the last camera sent again; state() says so
+// meanwhile. A server error, or a server gone for longer than `reconnect_for`, ends the session
+// with that status (error()); a stop() ends it with OK.
 
 #include <chrono>
 #include <condition_variable>
@@ -35,6 +38,8 @@ struct SessionOptions {
   client::ConnectOptions connect;
   std::string scene;                                 // empty: the scene the server has open
   std::chrono::milliseconds connect_timeout{60000};  // until the server is SERVING
+  // How long a server that went away is tried again before the session ends with its error.
+  std::chrono::milliseconds reconnect_for{300000};
 };
 
 // A decoded frame for the window.
@@ -65,6 +70,8 @@ class Session {
   // Whether the session has ended, and how: OK after stop(), the error otherwise.
   bool ended() const;
   absl::Status error() const;
+  // Empty while streaming; otherwise what the session is doing ("reconnecting in 2 s: ...").
+  std::string state() const;
 
  private:
   void run();
@@ -73,6 +80,9 @@ class Session {
   // Makes `context` the call stop() cancels; false when stop() came first.
   bool track(grpc::ClientContext* context);
   void finish(absl::Status status);
+  void set_state(std::string state);
+  // Sleeps `time`, or less when stop() comes first; false then.
+  bool pause(std::chrono::milliseconds time);
 
   const SessionOptions options_;
   const std::function<void()> wake_;
@@ -87,6 +97,8 @@ class Session {
   grpc::ClientContext* active_call_ = nullptr;  // under mutex_
   std::optional<shardcast::v1::SceneInfo> scene_;
   std::optional<shardcast::v1::InteractRequest> pending_;  // posted, not yet written
+  std::optional<shardcast::v1::InteractRequest> last_written_;  // sent again on a new stream
+  std::string state_;
   bool stream_over_ = false;                               // the reader saw the end
   std::uint64_t next_camera_id_ = 1;
   // When each written camera was posted, for the latency of its frame.

@@ -439,7 +439,15 @@ class Viewer {
     if (now - titled_at_ < std::chrono::milliseconds(250)) return;
     titled_at_ = now;
     std::string title;
-    if (!has_frame_) {
+    if (const std::string state = session_.state(); !state.empty()) {
+      title = "shardcast-view | " + state;
+      if (state != shown_state_) {
+        // For scripts (and the tests): the state changes on stdout with the frames.
+        fmt::print("{}\n", nlohmann::json{{"event", "reconnecting"}, {"state", state}}.dump());
+        std::fflush(stdout);
+      }
+      shown_state_ = state;
+    } else if (!has_frame_) {
       title = fmt::format("shardcast-view | {} {}",
                           orbit_ ? "waiting for a frame from" : "connecting to",
                           options_.session.connect.server);
@@ -486,6 +494,7 @@ class Viewer {
   std::deque<Clock::time_point> shown_at_;  // the last second's frames, for frames/s
   double latency_ms_ = 0.0;
   Clock::time_point titled_at_{};
+  std::string shown_state_;
 };
 
 // Sanitizer builds only: keeps every shared object loaded now (Mesa's DRI driver and its LLVM,
@@ -597,6 +606,12 @@ int main(int argc, char** argv) {
                  "seconds to wait for the server to be serving")
       ->check(CLI::PositiveNumber)
       ->capture_default_str();
+  double reconnect_for_s = 300.0;
+  app.add_option("--reconnect-for", reconnect_for_s,
+                 "seconds a server that went away is connected to again (with backoff) before "
+                 "the viewer gives up")
+      ->check(CLI::NonNegativeNumber)
+      ->capture_default_str();
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -604,6 +619,8 @@ int main(int argc, char** argv) {
   }
   options.session.connect_timeout =
       std::chrono::milliseconds(static_cast<long long>(options.connect_timeout_s * 1000.0));
+  options.session.reconnect_for =
+      std::chrono::milliseconds(static_cast<long long>(reconnect_for_s * 1000.0));
   // Logs go to stderr: stdout carries the JSON lines.
   spdlog::set_default_logger(spdlog::stderr_color_mt("view"));
   return shardcast::view::run(options);

@@ -116,15 +116,18 @@ class ViewerXvfb : public ::testing::Test {
   }
 
   // The server as rank 0 and two workers; returns once the port file names the port.
-  void start_cluster() {
+  // On `port` (0: any free one, written to the port file).
+  void start_cluster(int port = 0) {
     const fs::path port_file = dir_ / "port";
+    fs::remove(port_file);
+    const std::string listen = fmt::format("localhost:{}", port);
     Process::Spawn spawn;
     spawn.argv = {"mpiexec",
                   "-n",
                   "1",
                   SHARDCAST_SERVER,
                   "--listen",
-                  "localhost:0",
+                  listen,
                   "--port-file",
                   port_file.string(),
                   "--scene-root",
@@ -152,7 +155,7 @@ class ViewerXvfb : public ::testing::Test {
     }
   }
 
-  void start_viewer() {
+  void start_viewer(const std::vector<std::string>& extra = {}) {
     std::vector<std::string> env = {"DISPLAY=" + display_};
     // Under LeakSanitizer the known leaks of libraries the viewer uses (c-ares, Mesa: listed in
     // lsan_viewer.supp) are suppressed, for the viewer alone; its own code is never listed.
@@ -160,10 +163,13 @@ class ViewerXvfb : public ::testing::Test {
     env.push_back(fmt::format("LSAN_OPTIONS={}{}suppressions={}:print_suppressions=0",
                               lsan != nullptr ? lsan : "", lsan != nullptr ? ":" : "",
                               SHARDCAST_VIEW_LSAN_SUPPRESSIONS));
+    std::vector<std::string> argv = {SHARDCAST_VIEW, "--server", fmt::format("localhost:{}", port_),
+                                     "--width", "640", "--height", "480", "--screenshot",
+                                     (dir_ / "shot.png").string(), "--print-camera",
+                                     "--connect-timeout", "120"};
+    argv.insert(argv.end(), extra.begin(), extra.end());
     viewer_ =
-        Process({.argv = {SHARDCAST_VIEW, "--server", fmt::format("localhost:{}", port_), "--width",
-                          "640", "--height", "480", "--screenshot", (dir_ / "shot.png").string(),
-                          "--print-camera", "--connect-timeout", "120"},
+        Process({.argv = argv,
                  .env = env,
                  .stderr_path = dir_ / "viewer.log",
                  .pipe_stdout = true});
@@ -309,11 +315,12 @@ TEST_F(ViewerXvfb, DragOrbitsWheelZoomsKeysSwitchAndItAllEndsCleanly) {
   EXPECT_TRUE(shardcast::testing::descendants_running(cluster_.pid(), SHARDCAST_WORKER).empty());
 }
 
-// A server that goes away mid-stream ends the viewer with an error (exit 1), not a hang.
+// A server that goes away mid-stream and does not come back within --reconnect-for ends the
+// viewer with an error (exit 1), not a hang.
 TEST_F(ViewerXvfb, LosingTheServerIsAnError) {
   ASSERT_NO_FATAL_FAILURE(start_xvfb());
   ASSERT_NO_FATAL_FAILURE(start_cluster());
-  ASSERT_NO_FATAL_FAILURE(start_viewer());
+  ASSERT_NO_FATAL_FAILURE(start_viewer({"--reconnect-for", "3"}));
   ASSERT_TRUE(next_event(180s, [](const nlohmann::json& e) { return e["event"] == "frame"; }))
       << "no frame from the viewer";
   const std::vector<pid_t> servers =
@@ -325,6 +332,37 @@ TEST_F(ViewerXvfb, LosingTheServerIsAnError) {
   EXPECT_NE(shardcast::testing::read_text(dir_ / "viewer.log").find("shardcast-view: "),
             std::string::npos);
   EXPECT_TRUE(cluster_.wait_for(60s));
+}
+
+// A server that goes away and comes back on its port: the viewer says it is reconnecting (its
+// title, and a line on stdout), connects again, reopens the scene and shows frames again.
+TEST_F(ViewerXvfb, TheViewerReconnectsWhenItsServerComesBack) {
+  ASSERT_NO_FATAL_FAILURE(start_xvfb());
+  ASSERT_NO_FATAL_FAILURE(start_cluster());
+  ASSERT_NO_FATAL_FAILURE(start_viewer());
+  ASSERT_TRUE(next_event(180s, [](const nlohmann::json& e) { return e["event"] == "frame"; }))
+      << "no frame from the viewer";
+  const int port = port_;
+  const std::vector<pid_t> servers =
+      shardcast::testing::descendants_running(cluster_.pid(), SHARDCAST_SERVER);
+  ASSERT_EQ(servers.size(), 1u);
+  ASSERT_EQ(kill(servers[0], SIGTERM), 0);
+  ASSERT_TRUE(cluster_.wait_for(60s));
+  const auto reconnecting = next_event(60s, [](const nlohmann::json& e) {
+    return e["event"] == "reconnecting";
+  });
+  ASSERT_TRUE(reconnecting.has_value()) << "the viewer did not say it reconnects";
+  EXPECT_NE((*reconnecting)["state"].get<std::string>().find("reconnecting to"),
+            std::string::npos);
+  ASSERT_NO_FATAL_FAILURE(start_cluster(port));
+  ASSERT_TRUE(next_event(180s, [](const nlohmann::json& e) { return e["event"] == "frame"; }))
+      << "no frame after the server came back";
+  window_ = xdotool("search --sync --name ^shardcast-view");
+  window_ = window_.substr(0, window_.find('\n'));
+  ASSERT_FALSE(window_.empty());
+  xdotool(fmt::format("key --window {} q", window_));
+  ASSERT_TRUE(viewer_.wait_for(20s)) << "the viewer did not quit after q";
+  EXPECT_EQ(viewer_.exit_code(), 0);
 }
 
 // Without a server the viewer reports the failure and exits non-zero instead of hanging.

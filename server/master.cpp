@@ -3,6 +3,8 @@
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
 
+#include <malloc.h>
+
 #include <algorithm>
 #include <limits>
 #include <numeric>
@@ -190,7 +192,7 @@ absl::StatusOr<std::vector<std::vector<std::vector<std::byte>>>> Master::collect
     if (late) {
       h.detail = fmt::format("answered {} after more than {:.1f} s (its deadline: {:.1f} s)",
                              what, kLateShare * seconds, seconds);
-      spdlog::warn("rank {}: {}", h.rank, h.detail);
+      spdlog::info("rank {}: {}", h.rank, h.detail);
     }
     changed = changed || state != h.state;
     h.state = state;
@@ -280,6 +282,10 @@ absl::Status Master::recover() {
     setup_ = *std::move(setup);
     triangle_cut_ = setup_.tree;
     absl::Status loaded = load();
+    // The re-plan's buffers (the BSP's sample of the file, tens of MiB for millions of
+    // triangles) were freed; glibc keeps such memory unless asked: a soak grew the master by
+    // 32 MiB a recovery without this.
+    malloc_trim(0);
     if (loaded.ok()) {
       recovering_ = false;
       publish_health();
@@ -598,6 +604,22 @@ absl::StatusOr<ClusterFrameStats> Master::render_once(const scene::Camera& camer
     stats.mean_cpu_ms += report->cpu_ms / worker_count();
     work.insert(work.end(), report->work.begin(), report->work.end());
     stats.cells.push_back(*std::move(report));
+  }
+  // A late frame makes every worker late: those that spent most of it waiting for the others'
+  // rays were not the cause, and are not reported.
+  bool cleared = false;
+  for (std::uint32_t w = 0; w < worker_count(); ++w) {
+    RankHealth& h = health_[static_cast<std::size_t>(workers_[w] - 1)];
+    const worker::CellReport& r = stats.cells[w];
+    if (h.state == RankState::kLate && r.idle_ms > r.busy_ms) {
+      h.state = RankState::kOk;
+      h.detail.clear();
+      cleared = true;
+    }
+  }
+  if (cleared) publish_health();
+  for (const RankHealth& h : health_) {
+    if (h.state == RankState::kLate) spdlog::warn("rank {} is late: it {}", h.rank, h.detail);
   }
   if (!failures.empty()) {
     return absl::InternalError(fmt::format("frame {} failed: {}", frames_, failures));

@@ -20,6 +20,7 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <map>
 #include <nlohmann/json.hpp>
 #include <thread>
 
@@ -410,6 +411,12 @@ struct BenchOptions {
   std::string encoding = "jpeg";
   int burst = 0;
   bool json = false;
+  // Camera k is the standard orbit's view k mod 36 rather than a degree a frame.
+  bool orbit_views = false;
+  double seconds = 0.0;  // > 0: the timed frames end after this long, whatever --frames says
+  // shardcast-render --orbit --json lines for the same size: every frame's primid digest is
+  // checked against its view's.
+  std::filesystem::path check;
 };
 
 // Closed loop over one Interact stream: camera k is sent when frame k-1 has been decoded, the
@@ -445,7 +452,23 @@ int bench(const client::Connection& connection, const BenchOptions& b, const Set
     stream = connection.stub().Interact(context.get());
     return absl::OkStatus();
   };
+  std::map<std::string, std::string> expected_digest;  // by view stem
+  if (!b.check.empty()) {
+    std::ifstream lines(b.check);
+    if (!lines) return fail(absl::NotFoundError(fmt::format("cannot read {}", b.check.string())));
+    for (std::string line; std::getline(lines, line);) {
+      const nlohmann::json j = nlohmann::json::parse(line, nullptr, false);
+      if (j.is_object() && j.contains("view") && j.contains("primid_digest")) {
+        expected_digest[j["view"]] = j["primid_digest"];
+      }
+    }
+  }
+  int wrong_frames = 0;
   const auto camera_at = [&](std::uint64_t k) {
+    if (b.orbit_views) {
+      return scene::orbit_camera(box, static_cast<int>(k % scene::kOrbitViews), b.width,
+                                 b.height);
+    }
     // Between orbit views: a degree a frame, so every frame is a new view.
     scene::Camera c = scene::orbit_camera(box, 0, b.width, b.height);
     const glm::dvec3 centre = 0.5 * (box.lo + box.hi);
@@ -462,6 +485,9 @@ int bench(const client::Connection& connection, const BenchOptions& b, const Set
   Clock::time_point timed_start = Clock::now();
   for (int k = 1; k <= total; ++k) {
     if (k == b.warmup + 1) timed_start = Clock::now();
+    if (b.seconds > 0.0 && k > b.warmup && milliseconds_since(timed_start) > 1000.0 * b.seconds) {
+      break;
+    }
     v1::InteractRequest update;
     update.set_camera_id(static_cast<std::uint64_t>(k));
     *update.mutable_camera() = wire::to_proto(camera_at(static_cast<std::uint64_t>(k)));
@@ -473,6 +499,19 @@ int bench(const client::Connection& connection, const BenchOptions& b, const Set
       continue;
     }
     recovered_frames += frame.stats().recovered() ? 1 : 0;
+    if (b.orbit_views && !expected_digest.empty()) {
+      const std::string view =
+          fmt::format("view_{:02d}", static_cast<std::uint64_t>(k) % scene::kOrbitViews);
+      const auto want = expected_digest.find(view);
+      if (want == expected_digest.end() ||
+          scene::digest_hex(frame.stats().primid_digest()) != want->second) {
+        if (wrong_frames++ == 0) {
+          fmt::print(stderr, "frame {} ({}): primid digest {} where {} was expected\n", k, view,
+                     scene::digest_hex(frame.stats().primid_digest()),
+                     want == expected_digest.end() ? "none" : want->second);
+        }
+      }
+    }
     const Clock::time_point decode_start = Clock::now();
     absl::StatusOr<std::vector<std::uint8_t>> rgba = client::decode_rgba8(frame);
     if (!rgba.ok()) return fail(rgba.status());
@@ -533,6 +572,8 @@ int bench(const client::Connection& connection, const BenchOptions& b, const Set
                               {"workers", info->cells_size()},
                               {"frames", latency.size()},
                               {"failed_frames", failed_frames},
+                              {"wrong_frames", wrong_frames},
+                              {"checked", !expected_digest.empty()},
                               {"recovered_frames", recovered_frames},
                               {"latency_max_ms", percentile(latency, 1.0)},
                               {"encoding", b.encoding},
@@ -553,7 +594,7 @@ int bench(const client::Connection& connection, const BenchOptions& b, const Set
                               {"server_rss_before_mib", rss_before},
                               {"server_rss_after_mib", rss_after}}
                    .dump());
-    return 0;
+    return wrong_frames > 0 ? 1 : 0;
   }
   fmt::print("| size | workers | encoding | frames/s | latency p50 ms | p95 ms | cast | passing "
              "| composite | encode | queue | transport | decode |\n"
@@ -562,6 +603,9 @@ int bench(const client::Connection& connection, const BenchOptions& b, const Set
              b.width, b.height, info->cells_size(), b.encoding, fps, p50,
              percentile(latency, 0.95), share(stages.cast), share(stages.passing), share(stages.composite),
              share(stages.encode), share(stages.queue), share(transport), share(decode));
+  if (wrong_frames > 0) {
+    fmt::print("{} frames differ from the offline render of their cameras\n", wrong_frames);
+  }
   if (failed_frames > 0 || recovered_frames > 0) {
     fmt::print("{} frames failed (their streams opened again); {} came late from a cluster that "
                "lost a worker and recovered; the slowest took {:.0f} ms\n",
@@ -572,7 +616,7 @@ int bench(const client::Connection& connection, const BenchOptions& b, const Set
                "{:.1f} -> {:.1f} MiB\n",
                b.burst, burst_frames, burst_last, total + b.burst, rss_before, rss_after);
   }
-  return 0;
+  return wrong_frames > 0 ? 1 : 0;
 }
 
 }  // namespace
@@ -635,6 +679,14 @@ int main(int argc, char** argv) {
   bench_cmd->add_option("--burst", b.burst,
                         "then send this many updates at once and report server memory");
   bench_cmd->add_flag("--json", b.json, "one JSON line instead of the table");
+  bench_cmd->add_option("--seconds", b.seconds,
+                        "end the timed frames after this many seconds (0: after --frames)")
+      ->check(CLI::NonNegativeNumber);
+  bench_cmd->add_flag("--orbit-views", b.orbit_views,
+                      "camera k is the standard orbit's view k mod 36 (default: a degree a frame)");
+  bench_cmd->add_option("--check", b.check,
+                        "with --orbit-views: shardcast-render --orbit --json lines of the same "
+                        "size; every frame's primid digest is checked against its view's");
   add_settings_flags(*bench_cmd, settings);
 
   CLI11_PARSE(app, argc, argv);

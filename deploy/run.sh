@@ -17,7 +17,11 @@ echo "scene written to $out/scenes/bunny_sub4.ply"
 
 port_file="$out/server.port"
 rm -f "$port_file"
-mpiexec -n 1 "$bin/server/shardcast-server" --listen localhost:0 --port-file "$port_file" \
+# The failover launch (README, "Failures"): every rank under a hydra proxy of its own (a host
+# name a rank, started by fork) and -disable-auto-cleanup, so that a worker that dies or
+# stalls is dropped and the others go on serving.
+mpiexec -launcher fork -disable-auto-cleanup -hosts rank0,rank1,rank2,rank3,rank4 \
+  -n 1 "$bin/server/shardcast-server" --listen localhost:0 --port-file "$port_file" \
   --scene-root "$out/scenes" --scene bunny_sub4.ply \
   : -n 4 "$bin/worker/shardcast-worker" >"$out/server.log" 2>&1 &
 cluster=$!

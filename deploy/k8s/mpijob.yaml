@@ -5,6 +5,10 @@
 #   docker build -f deploy/docker/Dockerfile -t REGISTRY/shardcast:latest . && docker push ...
 #   kubectl apply -f deploy/k8s/mpijob.yaml
 #   shardcast --server shardcast.NAMESPACE.svc:50051 --tls-ca ca.pem --token-file token status
+# Failures: a worker pod's rank that dies or stalls is dropped and the server goes on with the
+# others (mpiexec -disable-auto-cleanup); when the server itself dies the workers exit within
+# their silence limit, mpiexec fails, and the launcher restarts the whole job (restartPolicy
+# OnFailure, up to backoffLimit times): clients reconnect by themselves.
 apiVersion: kubeflow.org/v2beta1
 kind: MPIJob
 metadata:
@@ -16,6 +20,7 @@ spec:
   sshAuthMountPath: /root/.ssh
   runPolicy:
     cleanPodPolicy: Running
+    backoffLimit: 20
   mpiReplicaSpecs:
     Launcher:
       replicas: 1
@@ -24,11 +29,13 @@ spec:
           labels:
             app: shardcast-server
         spec:
+          restartPolicy: OnFailure
           containers:
             - name: server
               image: REGISTRY/shardcast:latest
               command:
                 - mpiexec
+                - -disable-auto-cleanup
                 - -n
                 - "1"
                 - shardcast-server

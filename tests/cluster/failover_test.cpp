@@ -286,7 +286,8 @@ TEST(Failover, TheMasterKilledEndsEveryRank) {
 // The service under a worker SIGKILLed mid-stream: an Interact client (shardcast bench) sees a
 // late frame, never an error; GetStatus names the lost rank; a path the client asks for
 // during a loss completes, and --resume renders only the frames missing; frames after the loss
-// are exact; SIGTERM ends every rank.
+// are exact; SIGTERM ends every rank. (The clients dial 127.0.0.1: a name would take them through
+// c-ares, whose resolver leaks a few bytes that LeakSanitizer reports.)
 TEST(Failover, TheServiceOutlivesAWorkerAndItsClientsSeeNoError) {
   const std::filesystem::path root = scratch("failover_service_scenes");
   std::filesystem::copy_file(kScenesDir / "bunny.ply", root / "bunny.ply");
@@ -300,12 +301,12 @@ TEST(Failover, TheServiceOutlivesAWorkerAndItsClientsSeeNoError) {
   const int port = std::stoi(log.substr(at + 6));
   const auto client = [&](const std::string& arguments, std::chrono::seconds timeout = 300s) {
     return shardcast::testing::run(
-        words(fmt::format("{} --server localhost:{} {}", SHARDCAST_CLIENT, port, arguments)),
+        words(fmt::format("{} --server 127.0.0.1:{} {}", SHARDCAST_CLIENT, port, arguments)),
         timeout);
   };
   ASSERT_EQ(client("status --wait 300").exit_code, 0) << job.log();
 
-  Process bench({.argv = words(fmt::format("{} --server localhost:{} bench --frames 600 "
+  Process bench({.argv = words(fmt::format("{} --server 127.0.0.1:{} bench --frames 600 "
                                            "--warmup 2 --width 96 --height 96 --json",
                                            SHARDCAST_CLIENT, port)),
                  .pipe_stdout = true,

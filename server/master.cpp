@@ -311,8 +311,10 @@ absl::StatusOr<std::vector<worker::WorkerReport>> Master::load_parts(
     if (flag.size() == 1 && flag[0] == std::byte{1}) continue;
     for (std::uint32_t cell : cells[w]) {
       const scene::Bounds3d& box = setup_.tree.cells[cell];
-      absl::StatusOr<scene::Mesh> part = scene::read_ply_in_box(
-          setup_.scene_path, scene::Bounds3d(box.lo - margin, box.hi + margin));
+      absl::StatusOr<scene::Mesh> part = beating([&] {
+        return scene::read_ply_in_box(setup_.scene_path,
+                                      scene::Bounds3d(box.lo - margin, box.hi + margin));
+      });
       // A part that cannot be read here either still goes, empty: the worker then reports.
       spdlog::info("rank {}: sending cell {}'s {} triangles", workers_[w], cell,
                    part.ok() ? part->triangle_count() : 0);
@@ -752,14 +754,16 @@ absl::StatusOr<bool> Master::move_planes() {
                                 ? fit
                                 : static_cast<std::uint64_t>(0.97 * static_cast<double>(fit) /
                                                              static_cast<double>(sample->stride));
-  absl::StatusOr<scene::BspTree> tree =
-      scene::build_weighted_bsp(sample->points, weights, sample->root_box, workers, cap);
+  absl::StatusOr<scene::BspTree> tree = beating([&] {
+    return scene::build_weighted_bsp(sample->points, weights, sample->root_box, workers, cap);
+  });
   if (!tree.ok()) return tree.status();
   move.predicted = predicted_imbalance(*tree, sample->points, weights);
   move.predicted_unbounded = move.predicted;
   if (cap != std::numeric_limits<std::uint64_t>::max()) {
-    absl::StatusOr<scene::BspTree> unbounded =
-        scene::build_weighted_bsp(sample->points, weights, sample->root_box, workers);
+    absl::StatusOr<scene::BspTree> unbounded = beating([&] {
+      return scene::build_weighted_bsp(sample->points, weights, sample->root_box, workers);
+    });
     if (unbounded.ok()) {
       move.predicted_unbounded = predicted_imbalance(*unbounded, sample->points, weights);
     }

@@ -4,6 +4,8 @@
 
 #include "absl/status/statusor.h"
 
+#include <stdlib.h>
+
 #include <algorithm>
 #include <cstring>
 #include <limits>
@@ -185,6 +187,12 @@ bool given_up() { return command_waiting() || master_silent_too_long(); }
 }  // namespace
 
 absl::Status init_mpi(int& argc, char**& argv) {
+  // MPICH 4.0.2's UCX endpoints have no peer error handling: a zero-copy transfer (UCX's
+  // rendezvous, by CMA between processes of one host) with a rank that has died is a fatal
+  // error in the survivor (the master died so in a soak, reading a dropped worker's reply once
+  // that worker had exited). Eager messages only go through shared-memory queues, whatever
+  // becomes of the peer. The user's own setting wins.
+  setenv("UCX_RNDV_THRESH", "inf", /*overwrite=*/0);
   int provided = MPI_THREAD_SINGLE;
   MPI_Init_thread(&argc, &argv, kThreadSupport, &provided);
   MPI_Comm_set_errhandler(MPI_COMM_WORLD, MPI_ERRORS_RETURN);

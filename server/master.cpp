@@ -95,8 +95,8 @@ absl::StatusOr<worker::Setup> Master::plan(const ClusterOptions& options, std::u
   if (!needed.ok()) return needed.status();
   if (*needed > workers) {
     return absl::ResourceExhaustedError(fmt::format(
-        "{} ({} triangles) needs at least {} workers under a budget of {} per worker; {} were "
-        "started",
+        "{} ({} triangles) needs at least {} workers under a budget of {} per worker; the "
+        "cluster has {}",
         options.scene.string(), header->face_count, *needed,
         gpu::format_bytes(options.worker_memory), workers));
   }
@@ -457,6 +457,12 @@ absl::Status Master::open(const ClusterOptions& options) {
   std::uint64_t triangles = 0;
   absl::StatusOr<worker::Setup> setup = beating(
       [&] { return plan(options, static_cast<std::uint32_t>(workers_.size()), triangles); });
+  if (!setup.ok() && lost_ > 0 &&
+      setup.status().code() == absl::StatusCode::kResourceExhausted) {
+    // Not the request's fault: the cluster has lost the workers it would need.
+    return absl::FailedPreconditionError(fmt::format(
+        "after losing {} worker rank(s): {}", lost_, std::string(setup.status().message())));
+  }
   if (!setup.ok()) return setup.status();
   scene_open_ = false;
   problem_.clear();
@@ -608,18 +614,27 @@ absl::StatusOr<ClusterFrameStats> Master::render_once(const scene::Camera& camer
     stats.cells.push_back(*std::move(report));
   }
   // A late frame makes every worker late: those that spent most of it waiting for the others'
-  // rays were not the cause, and are not reported.
-  bool cleared = false;
+  // rays were not the cause, and are not reported, unless that leaves none (a rank stopped
+  // while it waited itself looks the same as the others).
+  std::vector<std::uint32_t> waited;
+  bool any_late = false;
   for (std::uint32_t w = 0; w < worker_count(); ++w) {
-    RankHealth& h = health_[static_cast<std::size_t>(workers_[w] - 1)];
-    const worker::CellReport& r = stats.cells[w];
-    if (h.state == RankState::kLate && r.idle_ms > r.busy_ms) {
+    const RankHealth& h = health_[static_cast<std::size_t>(workers_[w] - 1)];
+    if (h.state != RankState::kLate) continue;
+    any_late = true;
+    if (stats.cells[w].idle_ms > stats.cells[w].busy_ms) waited.push_back(w);
+  }
+  if (any_late && waited.size() < static_cast<std::size_t>(std::count_if(
+                                       health_.begin(), health_.end(), [](const RankHealth& h) {
+                                         return h.state == RankState::kLate;
+                                       }))) {
+    for (std::uint32_t w : waited) {
+      RankHealth& h = health_[static_cast<std::size_t>(workers_[w] - 1)];
       h.state = RankState::kOk;
       h.detail.clear();
-      cleared = true;
     }
+    if (!waited.empty()) publish_health();
   }
-  if (cleared) publish_health();
   for (const RankHealth& h : health_) {
     if (h.state == RankState::kLate) spdlog::warn("rank {} is late: it {}", h.rank, h.detail);
   }

@@ -221,6 +221,49 @@ TEST(Failover, AWorkerKilledAtLoadIsDroppedBeforeTheFirstFrame) {
   EXPECT_TRUE(job.ranks_left().empty());
 }
 
+// A worker stalled while the cells load: it misses the load's deadline, is dropped, and the
+// cluster starts on the others; resumed, it exits.
+TEST(Failover, AWorkerStalledAtLoadIsDroppedAndExitsWhenItComesBack) {
+  const auto expected = single_worker(kOrbit);
+  Job job("stalled_at_load", 3,
+          fmt::format("--batch {} --strategy sort-last --json {}", kOrbit, kTimeout));
+  ASSERT_TRUE(job.wait_for_log("BSP of 3 cells")) << job.log();
+  const std::vector<pid_t> workers = job.workers();
+  ASSERT_EQ(workers.size(), 3u);
+  ASSERT_EQ(kill(workers[2], SIGSTOP), 0);
+  ASSERT_TRUE(job.wait_for_log("exiting without MPI_Finalize")) << job.log();
+  const std::vector<nlohmann::json> frames = job.frames();
+  expect_exact(frames, expected);
+  for (const nlohmann::json& f : frames) EXPECT_EQ(f["workers"], 2) << f["view"];
+  ASSERT_EQ(kill(workers[2], SIGCONT), 0);
+  ASSERT_TRUE(job.process().wait_for(60s)) << job.log();
+  EXPECT_NE(job.log().find("dropped by the master"), std::string::npos) << job.log();
+  EXPECT_TRUE(job.ranks_left().empty());
+}
+
+// A stall shorter than the deadline: the worker is reported late, not dropped, and the orbit
+// ends on every worker.
+TEST(Failover, AWorkerLateWithinItsDeadlineIsOnlyReported) {
+  const auto expected = single_worker(kOrbit);
+  // A floor of 4 s: the reply after a 3 s stall comes past half the deadline, within it.
+  Job job("late", 3, fmt::format("--batch {} --json --worker-timeout 4", kOrbit));
+  ASSERT_TRUE(job.wait_for_frames(5)) << job.log();
+  const std::vector<pid_t> workers = job.workers();
+  ASSERT_EQ(workers.size(), 3u);
+  ASSERT_EQ(kill(workers[1], SIGSTOP), 0);
+  std::this_thread::sleep_for(3s);
+  ASSERT_EQ(kill(workers[1], SIGCONT), 0);
+  ASSERT_TRUE(job.process().wait_for(300s)) << job.log();
+  EXPECT_EQ(job.process().exit_code(), 0) << job.log();
+  const std::vector<nlohmann::json> frames = job.frames();
+  expect_exact(frames, expected);
+  EXPECT_EQ(recovered_frames(frames), 0) << job.log();
+  EXPECT_EQ(frames.back()["workers"], 3) << job.log();
+  EXPECT_NE(job.log().find("is late: it answered frame"), std::string::npos) << job.log();
+  EXPECT_EQ(job.log().find("is lost"), std::string::npos) << job.log();
+  EXPECT_TRUE(job.ranks_left().empty());
+}
+
 // Two workers lost in turn, one killed and one stopped: each loss re-plans over the rest.
 TEST(Failover, TwoWorkersLostInTurn) {
   const auto expected = single_worker(kOrbit);
@@ -265,6 +308,54 @@ TEST(Failover, ASceneTooBigForTheWorkersLeftSaysHowManyItNeeds) {
   EXPECT_NE(job.log().find(fmt::format("needs at least {} workers", needed)), std::string::npos)
       << job.log();
   EXPECT_LT(job.frames().size(), 36u);
+  EXPECT_TRUE(job.ranks_left().empty());
+}
+
+// The service with too few workers left for its scene: every frame is FAILED_PRECONDITION
+// saying how many workers it needs, and the server stays up, NOT_SERVING, for GetStatus.
+TEST(Failover, TheServiceWithTooFewWorkersLeftRefusesFramesAndStaysUp) {
+  const std::filesystem::path root = scratch("failover_too_few_scenes");
+  std::filesystem::copy_file(kScenesDir / "bunny.ply", root / "bunny.ply");
+  // The service plans for every traversal's map: it says how many workers that takes.
+  const std::string service = fmt::format(
+      "--listen localhost:0 --scene-root {} --scene bunny.ply --max-side 32 "
+      "--worker-memory 160KiB {}",
+      root.string(), kTimeout);
+  const ProcessRun refused = shardcast::testing::run(failover_command(1, service), 120s);
+  const std::size_t needs = refused.err.find("needs at least ");
+  ASSERT_NE(needs, std::string::npos) << refused.err;
+  const int needed = std::stoi(refused.err.substr(needs + 15));
+  Job job("too_few", needed, service);
+  ASSERT_TRUE(job.wait_for_log("listening on")) << job.log();
+  const std::string log = job.log();
+  const int port = std::stoi(log.substr(log.find("(port ") + 6));
+  const auto client = [&](const std::string& arguments) {
+    return shardcast::testing::run(
+        words(fmt::format("{} --server 127.0.0.1:{} {}", SHARDCAST_CLIENT, port, arguments)),
+        300s);
+  };
+  ASSERT_EQ(client("status --wait 300").exit_code, 0) << job.log();
+  ASSERT_EQ(client("render --view 1 --width 32 --height 32").exit_code, 0) << job.log();
+  const std::vector<pid_t> workers = job.workers();
+  ASSERT_EQ(workers.size(), static_cast<std::size_t>(needed));
+  ASSERT_EQ(kill(workers[0], SIGKILL), 0);
+  const ProcessRun render = client("render --view 2 --width 32 --height 32");
+  EXPECT_NE(render.exit_code, 0);
+  EXPECT_NE(render.err.find("FAILED_PRECONDITION"), std::string::npos) << render.err;
+  EXPECT_NE(render.err.find(fmt::format("needs at least {} workers", needed)), std::string::npos)
+      << render.err;
+  const ProcessRun again = client("render --view 3 --width 32 --height 32");
+  EXPECT_NE(again.err.find("FAILED_PRECONDITION"), std::string::npos) << again.err;
+  const ProcessRun status = client("status");
+  EXPECT_EQ(status.exit_code, 0) << status.err;
+  EXPECT_NE(status.out.find("cluster        not serving: after losing 1 worker rank(s)"),
+            std::string::npos)
+      << status.out;
+  EXPECT_NE(client("status --wait 2").exit_code, 0) << "health should be NOT_SERVING";
+  const std::vector<pid_t> servers = job.servers();
+  ASSERT_EQ(servers.size(), 1u);
+  ASSERT_EQ(kill(servers[0], SIGTERM), 0);
+  ASSERT_TRUE(job.process().wait_for(60s)) << job.log();
   EXPECT_TRUE(job.ranks_left().empty());
 }
 

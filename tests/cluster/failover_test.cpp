@@ -397,8 +397,8 @@ TEST(Failover, TheServiceOutlivesAWorkerAndItsClientsSeeNoError) {
   };
   ASSERT_EQ(client("status --wait 300").exit_code, 0) << job.log();
 
-  Process bench({.argv = words(fmt::format("{} --server 127.0.0.1:{} bench --frames 600 "
-                                           "--warmup 2 --width 96 --height 96 --json",
+  Process bench({.argv = words(fmt::format("{} --server 127.0.0.1:{} bench --frames 1000000 "
+                                           "--seconds 12 --warmup 2 --width 96 --height 96 --json",
                                            SHARDCAST_CLIENT, port)),
                  .pipe_stdout = true,
                  .pipe_stderr = true});

@@ -21,6 +21,7 @@
 
 #include "scene/generators.h"
 #include "scene/ply.h"
+#include "tests/cluster/single_worker.h"
 #include "tests/support/process.h"
 
 namespace {
@@ -28,6 +29,7 @@ namespace {
 using shardcast::testing::Process;
 using shardcast::testing::ProcessRun;
 using shardcast::testing::scratch;
+using shardcast::testing::single_worker;
 using shardcast::testing::words;
 using namespace std::chrono_literals;
 
@@ -46,19 +48,6 @@ std::vector<std::string> cluster_command(int workers, const std::string& argumen
 ProcessRun cluster(int workers, const std::string& arguments, std::chrono::seconds timeout = 600s,
             std::vector<std::string> env = {}) {
   return shardcast::testing::run(cluster_command(workers, arguments), timeout, std::move(env));
-}
-
-// shardcast-render's digests per view stem, for one worker holding the whole scene.
-std::map<std::string, std::pair<std::string, std::string>> single_worker(
-    const std::string& scene_and_cameras) {
-  const ProcessRun r = shardcast::testing::run(
-      words(fmt::format("{} {} --json", SHARDCAST_RENDER, scene_and_cameras)), 600s);
-  EXPECT_EQ(r.exit_code, 0) << r.err;
-  std::map<std::string, std::pair<std::string, std::string>> digests;
-  for (const nlohmann::json& line : r.lines()) {
-    digests[line["view"]] = {line["primid_digest"], line["z_digest"]};
-  }
-  return digests;
 }
 
 // The frames of a batch --json run (its first line says who holds which cells).

@@ -23,6 +23,7 @@
 #include <thread>
 #include <vector>
 
+#include "tests/cluster/single_worker.h"
 #include "tests/support/process.h"
 
 namespace {
@@ -30,6 +31,7 @@ namespace {
 using shardcast::testing::Process;
 using shardcast::testing::ProcessRun;
 using shardcast::testing::scratch;
+using shardcast::testing::single_worker;
 using shardcast::testing::words;
 using namespace std::chrono_literals;
 
@@ -67,19 +69,6 @@ std::vector<pid_t> tagged_processes(const std::string& tag) {
     }
   }
   return out;
-}
-
-// shardcast-render's digests per view stem.
-std::map<std::string, std::pair<std::string, std::string>> single_worker(
-    const std::string& scene_and_cameras) {
-  const ProcessRun r = shardcast::testing::run(
-      words(fmt::format("{} {} --json", SHARDCAST_RENDER, scene_and_cameras)), 600s);
-  EXPECT_EQ(r.exit_code, 0) << r.err;
-  std::map<std::string, std::pair<std::string, std::string>> digests;
-  for (const nlohmann::json& line : r.lines()) {
-    digests[line["view"]] = {line["primid_digest"], line["z_digest"]};
-  }
-  return digests;
 }
 
 // A batch job under a failover launch, its stdout (the --json frames) and stderr in `dir`.

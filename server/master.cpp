@@ -32,6 +32,11 @@ std::vector<int> all_worker_ranks() {
   return ranks;
 }
 
+// `seconds` after `from`.
+Clock::time_point after(Clock::time_point from, double seconds) {
+  return from + std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(seconds));
+}
+
 // A reply after this share of its deadline marks the rank late.
 constexpr double kLateShare = 0.5;
 // A frame's allowance per ray before frames of its kernels were measured: the first frame
@@ -153,8 +158,8 @@ double Master::frame_seconds(const gpu::FrameSettings& settings, std::uint64_t p
 
 double Master::load_seconds() const {
   // Four floors: a load also builds the kernels it warms.
-  const double per_worker =
-      static_cast<double>(triangle_count_) / static_cast<double>(std::max<std::size_t>(workers_.size(), 1));
+  const double per_worker = static_cast<double>(triangle_count_) /
+                            static_cast<double>(std::max<std::size_t>(workers_.size(), 1));
   return 4.0 * options_.worker_timeout_s + per_worker * kLoadMsPerTriangle / 1000.0;
 }
 
@@ -166,10 +171,8 @@ absl::Status Master::send_command(worker::Command command, std::vector<std::byte
     outbox.send(rank, worker::Tag::kCommand, bytes);
     if (!then.empty()) outbox.send(rank, worker::Tag::kCommand, then);
   }
-  const std::vector<int> unsent = outbox.wait(
-      Clock::now() + std::chrono::duration_cast<Clock::duration>(
-                         std::chrono::duration<double>(options_.worker_timeout_s)),
-      [this] { heartbeat(); });
+  const std::vector<int> unsent =
+      outbox.wait(after(Clock::now(), options_.worker_timeout_s), [this] { heartbeat(); });
   if (!unsent.empty()) return drop(unsent, "taking a command");
   return absl::OkStatus();
 }
@@ -177,12 +180,9 @@ absl::Status Master::send_command(worker::Command command, std::vector<std::byte
 absl::StatusOr<std::vector<std::vector<std::vector<std::byte>>>> Master::collect(
     int per_rank, double seconds, std::string_view what) {
   const Clock::time_point start = Clock::now();
-  const auto after = [&](double s) {
-    return start + std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(s));
-  };
-  worker::Replies replies = worker::collect_replies(workers_, sequence_, per_rank,
-                                                    after(kLateShare * seconds), after(seconds),
-                                                    [this] { heartbeat(); });
+  worker::Replies replies = worker::collect_replies(
+      workers_, sequence_, per_rank, after(start, kLateShare * seconds), after(start, seconds),
+      [this] { heartbeat(); });
   bool changed = false;
   for (RankHealth& h : health_) {
     if (h.state == RankState::kLost) continue;
@@ -220,10 +220,8 @@ std::vector<int> Master::unanswering(std::span<const int> ranks) {
   for (int rank : ranks) outbox.send(rank, worker::Tag::kCommand, worker::encode(query));
   // A worker still there answers within milliseconds, from the wait it is in; one in the middle
   // of a cast, at its end.
-  const double seconds = std::max(0.5, 0.25 * options_.worker_timeout_s);
   const Clock::time_point deadline =
-      Clock::now() +
-      std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(seconds));
+      after(Clock::now(), std::max(0.5, 0.25 * options_.worker_timeout_s));
   return worker::collect_replies(ranks, sequence_, 1, deadline, deadline,
                                  [this] { heartbeat(); })
       .missing;
@@ -322,10 +320,8 @@ absl::StatusOr<std::vector<worker::WorkerReport>> Master::load_parts(
                  worker::encode(part.ok() ? *part : scene::Mesh{}));
     }
   }
-  const std::vector<int> unsent = parts.wait(
-      Clock::now() + std::chrono::duration_cast<Clock::duration>(
-                         std::chrono::duration<double>(load_seconds())),
-      [this] { heartbeat(); });
+  const std::vector<int> unsent =
+      parts.wait(after(Clock::now(), load_seconds()), [this] { heartbeat(); });
   if (!unsent.empty()) return drop(unsent, "receiving its parts");
   absl::StatusOr<std::vector<std::vector<std::vector<std::byte>>>> replies =
       collect(1, load_seconds(), "loading its cells");
@@ -503,8 +499,7 @@ void Master::shutdown() {
   shutdown.world_intact = world_intact();
   worker::Outbox outbox;
   for (int rank : workers_) outbox.send(rank, worker::Tag::kCommand, worker::encode(shutdown));
-  outbox.wait(Clock::now() + std::chrono::duration_cast<Clock::duration>(
-                                 std::chrono::duration<double>(options_.worker_timeout_s)));
+  outbox.wait(after(Clock::now(), options_.worker_timeout_s));
   publish_health();
 }
 

@@ -151,6 +151,9 @@ int recovered_frames(const std::vector<nlohmann::json>& frames) {
 
 const std::string kOrbit =
     fmt::format("{} --orbit --width 96 --height 96", (kScenesDir / "bunny.ply").string());
+// For a stalled worker resumed while the master still renders: frames that take a while.
+const std::string kLongerOrbit =
+    fmt::format("{} --orbit --width 320 --height 320", (kScenesDir / "bunny.ply").string());
 
 // A worker SIGKILLed mid-orbit (ray passing): the frame in flight is cast again on the other
 // three, and the orbit goes on there, every frame exact.
@@ -174,22 +177,23 @@ TEST(Failover, AWorkerKilledMidOrbitLeavesEveryFrameExact) {
 // A worker SIGSTOPped mid-orbit (sort-last) is dropped at its deadline and the orbit ends on
 // the others; resumed, it reads that it was dropped and exits, and so does the job.
 TEST(Failover, AStalledWorkerIsDroppedAndExitsWhenItComesBack) {
-  const auto expected = single_worker(kOrbit);
+  const auto expected = single_worker(kLongerOrbit);
   Job job("stalled", 3,
-          fmt::format("--batch {} --strategy sort-last --json {}", kOrbit, kTimeout));
+          fmt::format("--batch {} --strategy sort-last --json {}", kLongerOrbit, kTimeout));
   ASSERT_TRUE(job.wait_for_frames(5)) << job.log();
   const std::vector<pid_t> workers = job.workers();
   ASSERT_EQ(workers.size(), 3u);
   ASSERT_EQ(kill(workers[0], SIGSTOP), 0);
-  // mpiexec waits for every rank: the master ends, the stopped worker holds the job.
-  ASSERT_TRUE(job.wait_for_log("exiting without MPI_Finalize")) << job.log();
+  // Resumed while the master still renders (once the master is gone, hydra ends the job and
+  // the stopped rank with it).
+  ASSERT_TRUE(job.wait_for_log("recovered on 2 workers")) << job.log();
+  ASSERT_EQ(kill(workers[0], SIGCONT), 0);
+  ASSERT_TRUE(job.process().wait_for(300s)) << job.log();
+  EXPECT_NE(job.log().find("dropped by the master"), std::string::npos) << job.log();
   const std::vector<nlohmann::json> frames = job.frames();
   expect_exact(frames, expected);
   EXPECT_EQ(recovered_frames(frames), 1) << job.log();
   EXPECT_EQ(frames.back()["workers"], 2) << job.log();
-  ASSERT_EQ(kill(workers[0], SIGCONT), 0);
-  ASSERT_TRUE(job.process().wait_for(60s)) << job.log();
-  EXPECT_NE(job.log().find("dropped by the master"), std::string::npos) << job.log();
   EXPECT_TRUE(job.ranks_left().empty());
 }
 
@@ -213,20 +217,20 @@ TEST(Failover, AWorkerKilledAtLoadIsDroppedBeforeTheFirstFrame) {
 // A worker stalled while the cells load: it misses the load's deadline, is dropped, and the
 // cluster starts on the others; resumed, it exits.
 TEST(Failover, AWorkerStalledAtLoadIsDroppedAndExitsWhenItComesBack) {
-  const auto expected = single_worker(kOrbit);
+  const auto expected = single_worker(kLongerOrbit);
   Job job("stalled_at_load", 3,
-          fmt::format("--batch {} --strategy sort-last --json {}", kOrbit, kTimeout));
+          fmt::format("--batch {} --strategy sort-last --json {}", kLongerOrbit, kTimeout));
   ASSERT_TRUE(job.wait_for_log("BSP of 3 cells")) << job.log();
   const std::vector<pid_t> workers = job.workers();
   ASSERT_EQ(workers.size(), 3u);
   ASSERT_EQ(kill(workers[2], SIGSTOP), 0);
-  ASSERT_TRUE(job.wait_for_log("exiting without MPI_Finalize")) << job.log();
+  ASSERT_TRUE(job.wait_for_log("recovered on 2 workers")) << job.log();
+  ASSERT_EQ(kill(workers[2], SIGCONT), 0);
+  ASSERT_TRUE(job.process().wait_for(300s)) << job.log();
+  EXPECT_NE(job.log().find("dropped by the master"), std::string::npos) << job.log();
   const std::vector<nlohmann::json> frames = job.frames();
   expect_exact(frames, expected);
   for (const nlohmann::json& f : frames) EXPECT_EQ(f["workers"], 2) << f["view"];
-  ASSERT_EQ(kill(workers[2], SIGCONT), 0);
-  ASSERT_TRUE(job.process().wait_for(60s)) << job.log();
-  EXPECT_NE(job.log().find("dropped by the master"), std::string::npos) << job.log();
   EXPECT_TRUE(job.ranks_left().empty());
 }
 

@@ -221,7 +221,8 @@ std::vector<int> Outbox::wait(Deadline deadline, const std::function<void()>& wh
   Backoff backoff;
   for (;;) {
     std::erase_if(pending_, [](Pending& p) {
-      if (p.failed || p.request == MPI_REQUEST_NULL) return p.request == MPI_REQUEST_NULL;
+      if (p.failed) return false;  // reported below
+      if (p.request == MPI_REQUEST_NULL) return true;
       int done = 0;
       if (MPI_Test(&p.request, &done, MPI_STATUS_IGNORE) != MPI_SUCCESS) {
         p.failed = true;

@@ -184,6 +184,10 @@ bool command_waiting() {
 
 bool given_up() { return command_waiting() || master_silent_too_long(); }
 
+// Whether a worker's wait, at its `polls`-th poll, ends: probing the master costs more than a
+// test, so every 16th poll (a few ms apart at most).
+bool give_up_at(int polls) { return polls % 16 == 15 && given_up(); }
+
 }  // namespace
 
 absl::Status init_mpi(int& argc, char**& argv) {
@@ -320,8 +324,7 @@ WaitEnd wait_for_request(MPI_Request& request, std::vector<std::byte> buffer) {
     int done = 0;
     if (MPI_Test(&request, &done, MPI_STATUS_IGNORE) != MPI_SUCCESS) done = 0;
     if (done) return WaitEnd::kDone;
-    // Probing the master costs more than a test: every 16th poll (a few ms apart at most).
-    if (polls % 16 == 15 && given_up()) {
+    if (give_up_at(polls)) {
       abandon(request, std::move(buffer));
       request = MPI_REQUEST_NULL;
       return WaitEnd::kGivenUp;
@@ -352,7 +355,7 @@ std::optional<std::vector<std::byte>> receive_part() {
   for (int polls = 0;; ++polls) {
     absl::StatusOr<std::optional<std::vector<std::byte>>> got = receiver.poll();
     if (got.ok() && got->has_value()) return std::move(**got);
-    if (!got.ok() || (polls % 16 == 15 && given_up())) return std::nullopt;
+    if (!got.ok() || give_up_at(polls)) return std::nullopt;
     backoff.sleep();
   }
 }
@@ -416,7 +419,7 @@ std::optional<std::vector<std::vector<std::byte>>> exchange_round(
       all = all && received[w];
     }
     if (all) break;
-    if (polls % 16 == 15 && given_up()) return std::nullopt;
+    if (give_up_at(polls)) return std::nullopt;
     backoff.sleep();
   }
   // Sends a peer has not matched yet go on in the background: the Outbox hands them, with their

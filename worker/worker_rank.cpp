@@ -3,10 +3,10 @@
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
 
-#include <fstream>
-#include <memory>
 #include <algorithm>
 #include <cstdlib>
+#include <fstream>
+#include <memory>
 #include <optional>
 
 #include "gpu/renderer.h"

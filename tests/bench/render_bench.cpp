@@ -15,6 +15,7 @@
 #include <filesystem>
 #include <optional>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include <CLI/CLI.hpp>
@@ -92,6 +93,8 @@ int main(int argc, char** argv) {
   int view_count = scene::kOrbitViews;
   int repeats = 1;
   bool json = false;
+  unsigned threads = std::max(1u, std::thread::hardware_concurrency());
+  bool embree_single = false;
   std::vector<std::string> traversal_names = {"dda", "pc", "acd", "eacd"};
   std::vector<std::string> schedule_names = {"single", "multipass"};
   app.add_option("scene", scene_path, "A PLY file (default: the embedded bunny, subdivided)");
@@ -102,6 +105,10 @@ int main(int argc, char** argv) {
   app.add_option("--repeats", repeats, "Frames per view; the best is kept")->check(CLI::Range(1, 100));
   app.add_option("--traversals", traversal_names, "Traversals to run")->delimiter(',');
   app.add_option("--schedules", schedule_names, "Schedules to run")->delimiter(',');
+  app.add_option("--threads", threads, "Embree's threads (default: every core)")
+      ->check(CLI::Range(1u, 1024u));
+  app.add_flag("--embree-single", embree_single,
+               "Also time Embree one ray at a time (rtcIntersect1), a weaker second row");
   app.add_flag("--json", json, "One JSON object per row instead of the table");
   CLI11_PARSE(app, argc, argv);
 
@@ -184,11 +191,22 @@ int main(int argc, char** argv) {
       }
     }
 #ifdef SHARDCAST_HAVE_EMBREE
-    std::optional<RowBuilder> embree_row;
+    // The baseline (packets, coherent) and, named as such, the single-ray use of it.
+    struct EmbreeRow {
+      bench::EmbreeRays rays;
+      RowBuilder builder;
+    };
+    std::vector<EmbreeRow> embree_rows;
     if (embree.ok()) {
-      embree_row.emplace(Row{"embree", "bvh", "rtcIntersect1", size});
-      // Warmed like the kernels: one frame untimed.
-      (*embree)->render(scene::orbit_camera(box, views.front(), size, size), 2, frame);
+      for (bench::EmbreeRays rays : {bench::EmbreeRays::kPacket, bench::EmbreeRays::kSingle}) {
+        if (rays == bench::EmbreeRays::kSingle && !embree_single) continue;
+        embree_rows.push_back(
+            {rays, RowBuilder(Row{rays == bench::EmbreeRays::kPacket ? "embree" : "embree-single",
+                                  "bvh", std::string((*embree)->method(rays)), size})});
+        // Warmed like the kernels: one frame untimed.
+        (*embree)->render(scene::orbit_camera(box, views.front(), size, size), threads, rays,
+                          frame);
+      }
     }
 #endif
     for (std::size_t v = 0; v < views.size(); ++v) {
@@ -205,20 +223,20 @@ int main(int argc, char** argv) {
         caster.builder.add_view(best, frame, references[v]);
       }
 #ifdef SHARDCAST_HAVE_EMBREE
-      if (embree_row) {
+      for (EmbreeRow& e : embree_rows) {
         double best = 1e300;
         for (int r = 0; r < repeats; ++r) {
           const auto start = Clock::now();
-          (*embree)->render(camera, 2, frame);
+          (*embree)->render(camera, threads, e.rays, frame);
           best = std::min(best, std::chrono::duration<double, std::milli>(Clock::now() - start).count());
         }
-        embree_row->add_view(best, frame, references[v]);
+        e.builder.add_view(best, frame, references[v]);
       }
 #endif
     }
     for (GpuCaster& caster : casters) rows.push_back(caster.builder.finish(pixels));
 #ifdef SHARDCAST_HAVE_EMBREE
-    if (embree_row) rows.push_back(embree_row->finish(pixels));
+    for (EmbreeRow& e : embree_rows) rows.push_back(e.builder.finish(pixels));
 #endif
   }
 

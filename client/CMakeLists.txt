@@ -9,7 +9,7 @@ shardcast_target_defaults(shardcast_client)
 
 add_subdirectory(view)  # the camera control (no GL); the window with SHARDCAST_VIEWER
 
-add_executable(shardcast cli/main.cpp cli/camera_path.cpp)
+add_executable(shardcast cli/main.cpp cli/camera_path.cpp cli/motion_bench.cpp)
 target_link_libraries(shardcast PRIVATE shardcast::client shardcast::cli shardcast::image
                                         absl::strings nlohmann_json::nlohmann_json fmt::fmt)
 shardcast_target_defaults(shardcast)

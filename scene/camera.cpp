@@ -107,6 +107,16 @@ glm::dvec3 ray_direction(const CameraBasis& b, const Camera& c, std::uint32_t x,
   return unit(b.f + px * b.r + py * b.u);
 }
 
+Camera reduced_camera(const Camera& camera, double reduction) {
+  Camera out = camera;
+  const auto side = [&](std::uint32_t n) {
+    return std::max<std::uint32_t>(1, static_cast<std::uint32_t>(std::lround(n / reduction)));
+  };
+  out.width = side(camera.width);
+  out.height = side(camera.height);
+  return out;
+}
+
 Camera orbit_camera(const Bounds3d& box, int view, std::uint32_t width, std::uint32_t height) {
   const glm::dvec3 c = box.center();
   const double radius = 0.5 * glm::length(box.extent());

@@ -44,6 +44,11 @@ CameraBasis basis(const Camera& camera);
 glm::dvec3 ray_direction(const CameraBasis& basis, const Camera& camera, std::uint32_t x,
                          std::uint32_t y);
 
+// `camera` at a reduction (>= 1): the same eye, target, up and field of view, its width and
+// height divided by the reduction and rounded (at least 1 pixel each). What an interactive
+// stream renders while the camera moves (server/interaction.h).
+Camera reduced_camera(const Camera& camera, double reduction);
+
 // The standard orbit: view k of 36 around +Y through the box's centre.
 inline constexpr int kOrbitViews = 36;
 Camera orbit_camera(const Bounds3d& scene_box, int view, std::uint32_t width,

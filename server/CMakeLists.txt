@@ -10,7 +10,7 @@ shardcast_target_defaults(shardcast_master)
 
 # The service without MPI or GL in it: the cluster interface, the queue of the cluster thread,
 # the gRPC handlers and the serving loop (the service tests drive them with a fake cluster).
-add_library(shardcast_service render_queue.cpp service.cpp serve.cpp)
+add_library(shardcast_service interaction.cpp render_queue.cpp service.cpp serve.cpp)
 add_library(shardcast::service ALIAS shardcast_service)
 target_link_libraries(shardcast_service
   PUBLIC shardcast::wire shardcast::worker_messages shardcast::gpu_plan

@@ -11,6 +11,7 @@
 #include "proto/convert.h"
 #include "scene/image/image_io.h"
 #include "scene/timing.h"
+#include "server/interaction.h"
 
 namespace shardcast::server {
 namespace {
@@ -279,6 +280,7 @@ absl::StatusOr<v1::Frame> RenderService::make_frame(grpc::ServerContext& context
   *frame.mutable_camera() = wire::to_proto(camera);
   frame.set_width(camera.width);
   frame.set_height(camera.height);
+  frame.set_reduction(1.0);
   *frame.mutable_format() = format;
   *frame.mutable_settings() = settings.wire;
   frame.set_data(bytes->data(), bytes->size());
@@ -382,6 +384,7 @@ grpc::Status RenderService::Interact(
   struct Pending {
     std::uint64_t camera_id = 0;
     CheckedRequest checked;
+    InteractionOptions interaction;
     Clock::time_point received;
   };
   std::mutex mutex;
@@ -404,13 +407,15 @@ grpc::Status RenderService::Interact(
       absl::StatusOr<CheckedRequest> checked =
           check_request(request.camera(), request.settings(), request.format());
       if (status.ok() && !checked.ok()) status = checked.status();
+      absl::StatusOr<InteractionOptions> interaction = interaction_options(request);
+      if (status.ok() && !interaction.ok()) status = interaction.status();
       std::lock_guard lock(mutex);
       if (!status.ok()) {
         refused = absl::Status(status.code(), fmt::format("camera {}: {}", request.camera_id(),
                                                           std::string(status.message())));
         break;
       }
-      latest = Pending{request.camera_id(), *std::move(checked), received};
+      latest = Pending{request.camera_id(), *std::move(checked), *interaction, received};
       last_id = request.camera_id();
       first = false;
       changed.notify_one();
@@ -422,32 +427,62 @@ grpc::Status RenderService::Interact(
 
   std::uint64_t sequence = 0;
   absl::Status result;
+  ReductionGovernor governor{InteractionOptions{}};
+  // An update rendered reduced: its full frame is owed once the camera has rested (or the
+  // client has sent its last update).
+  std::optional<Pending> owed;
   for (;;) {
     Pending next;
+    bool full = true;
     {
       std::unique_lock lock(mutex);
-      changed.wait_for(lock, kPollInterval, [&] { return latest || reads_done; });
+      const auto news = [&] { return latest || reads_done || !refused.ok(); };
+      if (owed) {
+        changed.wait_until(lock, owed->received + owed->interaction.rest, news);
+      } else {
+        changed.wait_for(lock, kPollInterval, news);
+      }
       if (!refused.ok()) {
         result = refused;
         break;
       }
-      if (!latest) {
+      if (latest) {
+        next = *std::move(latest);
+        latest.reset();
+        owed.reset();
+        full = false;
+      } else if (owed && (reads_done || Clock::now() >= owed->received + owed->interaction.rest)) {
+        next = *std::move(owed);
+        owed.reset();
+      } else {
         if (reads_done || context->IsCancelled()) break;
         continue;
       }
-      next = *std::move(latest);
-      latest.reset();
     }
+    const scene::Camera& camera = next.checked.camera;
+    double reduction = 1.0;
+    if (!full) {
+      governor.set_options(next.interaction);
+      reduction = governor.next(std::uint64_t{camera.width} * camera.height);
+    }
+    const scene::Camera rendered = reduction > 1.0 ? scene::reduced_camera(camera, reduction) : camera;
+    const Clock::time_point started = Clock::now();
     absl::StatusOr<v1::Frame> frame =
-        make_frame(*context, next.checked.camera, next.checked.settings, next.checked.format,
-                   next.received);
+        make_frame(*context, rendered, next.checked.settings, next.checked.format, next.received);
     if (!frame.ok()) {
       if (frame.status().code() != absl::StatusCode::kCancelled) result = frame.status();
       break;
     }
+    if (reduction > 1.0) owed = next;
     frame->set_sequence(++sequence);
     frame->set_camera_id(next.camera_id);
+    *frame->mutable_camera() = wire::to_proto(camera);
+    frame->set_reduction(reduction);
     if (!stream->Write(*frame)) break;  // the client left
+    // The frame's whole cost to this stream (waiting behind other clients' frames, the
+    // cluster, encoding, the write): what the client's frame rate is made of.
+    governor.observe(std::uint64_t{rendered.width} * rendered.height,
+                     milliseconds_since(started));
   }
   // The reader may still be blocked in Read (a client that keeps its stream open after an
   // error of ours): give it a moment to see the client's end, then cancel the call.

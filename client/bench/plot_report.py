@@ -192,13 +192,15 @@ def plot_speed_vs_error(folder, errors):
         rows = [r for r in errors if r["knob"] == knob]
         xs = [float(r["frame_ms"]) for r in rows]
         ys = [float(r["psnr_db"]) for r in rows]
-        ax.plot(xs, ys, marker="o", linestyle="-" if knob in ("resolution", "jpeg quality") else "")
+        ordered = knob in ("resolution", "jpeg quality", "interactive reduction")
+        ax.plot(xs, ys, marker="o", linestyle="-" if ordered else "")
         for r, x, y in zip(rows, xs, ys):
             ax.annotate(r["value"].replace(" (default)", "*"), (x, y), fontsize=7,
                         textcoords="offset points", xytext=(3, 3))
         ax.set_title(knob, fontsize=9)
         ax.set_xlabel("frame time (ms)", fontsize=8)
-        ax.set_ylabel("PSNR against the float64 reference (dB)", fontsize=8)
+        against = "the full frame" if knob == "interactive reduction" else "the float64 reference"
+        ax.set_ylabel(f"PSNR against {against} (dB)", fontsize=8)
         ax.grid(True, alpha=0.3)
     save(fig, folder / "speed_vs_error.png")
 

@@ -29,6 +29,7 @@
 #include "scene/frame.h"
 #include "scene/generators.h"
 #include "scene/image/image_io.h"
+#include "scene/image/image_ops.h"
 #include "scene/ply.h"
 #include "scene/reference_caster.h"
 #include "scene/timing.h"
@@ -98,6 +99,7 @@ Plan make_plan(const ReportOptions& o) {
     p.error_views = {0, 18};
     p.densities = {1.0};
     p.jpeg_qualities = {50, 90};
+    p.reductions = {2.0, 4.0};
     p.load_timeout = std::chrono::seconds(90);
   } else {
     p.scenes = {
@@ -121,6 +123,7 @@ Plan make_plan(const ReportOptions& o) {
     p.error_views = {0, 9, 18, 27};
     p.densities = {1.0, 4.0};
     p.jpeg_qualities = {30, 50, 70, 90, 100};
+    p.reductions = {1.5, 2.0, 3.0, 4.0, 8.0};
   }
   if (!o.workers.empty()) p.workers = o.workers;
   std::sort(p.workers.begin(), p.workers.end());
@@ -138,46 +141,6 @@ std::uint64_t largest_cell_bytes(const v1::SceneInfo& info) {
   std::uint64_t bytes = 0;
   for (const v1::CellInfo& cell : info.cells()) bytes = std::max(bytes, cell.gpu_bytes());
   return bytes;
-}
-
-// PSNR of two images of the same size (INTERNAL otherwise: a bug of the caller).
-absl::StatusOr<double> psnr(const scene::Rgb8Image& a, const scene::Rgb8Image& b) {
-  if (a.width != b.width || a.height != b.height) {
-    return absl::InternalError(fmt::format("PSNR of a {}x{} and a {}x{} image", a.width, a.height,
-                                           b.width, b.height));
-  }
-  double sum = 0.0;
-  for (std::size_t i = 0; i < a.rgb.size(); ++i) {
-    const double d = static_cast<double>(a.rgb[i]) - static_cast<double>(b.rgb[i]);
-    sum += d * d;
-  }
-  const double mse = sum / static_cast<double>(std::max<std::size_t>(a.rgb.size(), 1));
-  // Identical images: capped, so tables and plots stay finite.
-  return mse == 0.0 ? 99.0 : 10.0 * std::log10(255.0 * 255.0 / mse);
-}
-
-// Box-filters an image down by an integer factor.
-scene::Rgb8Image downsample(const scene::Rgb8Image& image, std::uint32_t factor) {
-  scene::Rgb8Image out;
-  out.width = image.width / factor;
-  out.height = image.height / factor;
-  out.rgb.resize(std::size_t{out.width} * out.height * 3);
-  for (std::uint32_t y = 0; y < out.height; ++y) {
-    for (std::uint32_t x = 0; x < out.width; ++x) {
-      for (int c = 0; c < 3; ++c) {
-        std::uint32_t sum = 0;
-        for (std::uint32_t j = 0; j < factor; ++j) {
-          for (std::uint32_t i = 0; i < factor; ++i) {
-            sum += image.rgb[(std::size_t{y * factor + j} * image.width + x * factor + i) * 3 +
-                             static_cast<std::size_t>(c)];
-          }
-        }
-        out.rgb[(std::size_t{y} * out.width + x) * 3 + static_cast<std::size_t>(c)] =
-            static_cast<std::uint8_t>((sum + factor * factor / 2) / (factor * factor));
-      }
-    }
-  }
-  return out;
 }
 
 // The run: clusters, scenes, references, and every row measured so far.
@@ -405,7 +368,7 @@ absl::StatusOr<ErrorRow> Report::errors(const LocalCluster& cluster, const v1::S
     mismatch.push_back(static_cast<double>(d.primid_mismatches) / static_cast<double>(d.pixels));
     holes.push_back(static_cast<double>(d.hit_miss_mismatches));
     z99.push_back(d.z_relative_error_p99);
-    absl::StatusOr<double> db = psnr(scene::to_srgb8(*decoded), scene::to_srgb8(**ref));
+    absl::StatusOr<double> db = scene::psnr(scene::to_srgb8(*decoded), scene::to_srgb8(**ref));
     if (!db.ok()) return db.status();
     psnrs.push_back(*db);
   }
@@ -451,8 +414,8 @@ absl::Status Report::speed_against_error(const LocalCluster& cluster, const v1::
       const scene::Camera fine = scene::orbit_camera(box, static_cast<int>(view), largest, largest);
       absl::StatusOr<const scene::Frame*> ref = reference(scene, fine, static_cast<int>(view));
       if (!ref.ok()) return ref.status();
-      absl::StatusOr<double> db = psnr(downsample(scene::to_srgb8(*decoded), size / common),
-                                       downsample(scene::to_srgb8(**ref), largest / common));
+      absl::StatusOr<double> db = scene::psnr(scene::downsample(scene::to_srgb8(*decoded), size / common),
+                                       scene::downsample(scene::to_srgb8(**ref), largest / common));
       if (!db.ok()) return db.status();
       psnrs.push_back(*db);
     }
@@ -487,7 +450,7 @@ absl::Status Report::speed_against_error(const LocalCluster& cluster, const v1::
       absl::StatusOr<const scene::Frame*> ref = reference(scene, camera, static_cast<int>(view));
       if (!ref.ok()) return ref.status();
       roundtrips.push_back(best);
-      absl::StatusOr<double> db = psnr(*image, scene::to_srgb8(**ref));
+      absl::StatusOr<double> db = scene::psnr(*image, scene::to_srgb8(**ref));
       if (!db.ok()) return db.status();
       psnrs.push_back(*db);
       sizes.push_back(static_cast<double>(kept->data().size()) / 1024.0);
@@ -498,6 +461,50 @@ absl::Status Report::speed_against_error(const LocalCluster& cluster, const v1::
     row.frame_ms = percentile(roundtrips, 0.5);
     row.psnr_db = *std::min_element(psnrs.begin(), psnrs.end());
     row.note = fmt::format("client round trip; {:.1f} KiB a frame", percentile(sizes, 0.5));
+    results_.errors.push_back(row);
+  }
+  // An interactive stream's reduction while the camera moves: the frame at 1/r per side,
+  // stretched bilinearly as shardcast-view shows it, against the full frame of the same camera
+  // (the one that follows at rest).
+  for (double reduction : plan_.reductions) {
+    std::vector<double> times, psnrs;
+    for (std::uint32_t view : plan_.error_views) {
+      const scene::Camera camera =
+          scene::orbit_camera(box, static_cast<int>(view), plan_.sweep_size, plan_.sweep_size);
+      const scene::Camera reduced = scene::reduced_camera(camera, reduction);
+      double best = 0.0;
+      std::optional<scene::Frame> frame;
+      for (int r = 0; r < plan_.repeats; ++r) {
+        double roundtrip = 0.0;
+        absl::StatusOr<v1::Frame> encoded =
+            render(cluster, reduced, base_variant().settings, exr(), roundtrip);
+        if (!encoded.ok()) return encoded.status();
+        if (r == 0 || encoded->stats().cluster_ms() < best) {
+          best = encoded->stats().cluster_ms();
+          const auto* bytes = reinterpret_cast<const std::uint8_t*>(encoded->data().data());
+          absl::StatusOr<scene::Frame> decoded = scene::decode_exr({bytes, encoded->data().size()});
+          if (!decoded.ok()) return decoded.status();
+          frame = *std::move(decoded);
+        }
+      }
+      absl::StatusOr<scene::Frame> full = render_exr(cluster, camera, base_variant().settings);
+      if (!full.ok()) return full.status();
+      absl::StatusOr<double> db = scene::psnr(
+          scene::resize_bilinear(scene::to_srgb8(*frame), camera.width, camera.height),
+          scene::to_srgb8(*full));
+      if (!db.ok()) return db.status();
+      times.push_back(best);
+      psnrs.push_back(*db);
+    }
+    const scene::Camera reduced = scene::reduced_camera(
+        scene::orbit_camera(box, 0, plan_.sweep_size, plan_.sweep_size), reduction);
+    ErrorRow row;
+    row.knob = "interactive reduction";
+    row.value = fmt::format("1/{:g}", reduction);
+    row.frame_ms = percentile(times, 0.5);
+    row.psnr_db = *std::min_element(psnrs.begin(), psnrs.end());
+    row.note = fmt::format("{}x{}, stretched bilinearly; PSNR against the full frame", reduced.width,
+                           reduced.height);
     results_.errors.push_back(row);
   }
   return absl::OkStatus();

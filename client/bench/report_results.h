@@ -40,6 +40,7 @@ struct Plan {
   std::vector<std::uint32_t> error_views;  // compared with the reference
   std::vector<double> densities;           // besides the default 2
   std::vector<int> jpeg_qualities;
+  std::vector<double> reductions;          // an interactive stream's, while the camera moves
   int repeats = 10;
   // A cluster that has not loaded its scene by then is an error carrying the server's log. The
   // quick run's scenes load in seconds even under the sanitizers, so it gives up well before a

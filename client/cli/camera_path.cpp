@@ -2,7 +2,9 @@
 
 #include <fmt/format.h>
 
+#include <cmath>
 #include <fstream>
+#include <glm/trigonometric.hpp>
 #include <nlohmann/json.hpp>
 #include <sstream>
 
@@ -132,6 +134,17 @@ absl::StatusOr<std::vector<scene::Camera>> read_camera_path(const std::filesyste
     }
   }
   return cameras;
+}
+
+scene::Camera turned_camera(const scene::Bounds3d& box, double degrees, std::uint32_t width,
+                            std::uint32_t height) {
+  scene::Camera c = scene::orbit_camera(box, 0, width, height);
+  const glm::dvec3 centre = 0.5 * (box.lo + box.hi);
+  const double a = glm::radians(degrees);
+  const glm::dvec3 d = c.eye - centre;
+  c.eye = centre + glm::dvec3(d.x * std::cos(a) + d.z * std::sin(a), d.y,
+                              -d.x * std::sin(a) + d.z * std::cos(a));
+  return c;
 }
 
 }  // namespace shardcast::client

@@ -18,4 +18,9 @@ namespace shardcast::client {
 
 absl::StatusOr<std::vector<scene::Camera>> read_camera_path(const std::filesystem::path& path);
 
+// The standard orbit's view 0 turned `degrees` about the vertical axis through the box's
+// centre: the benchmarks' moving camera, a new view for every fraction of a degree.
+scene::Camera turned_camera(const scene::Bounds3d& box, double degrees, std::uint32_t width,
+                            std::uint32_t height);
+
 }  // namespace shardcast::client

@@ -14,7 +14,6 @@
 #include <unistd.h>
 
 #include <CLI/CLI.hpp>
-#include <glm/trigonometric.hpp>
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -25,6 +24,7 @@
 #include <thread>
 
 #include "client/cli/camera_path.h"
+#include "client/cli/motion_bench.h"
 #include "client/connection.h"
 #include "proto/convert.h"
 #include "scene/cli/camera_flags.h"
@@ -470,13 +470,7 @@ int bench(const client::Connection& connection, const BenchOptions& b, const Set
                                  b.height);
     }
     // Between orbit views: a degree a frame, so every frame is a new view.
-    scene::Camera c = scene::orbit_camera(box, 0, b.width, b.height);
-    const glm::dvec3 centre = 0.5 * (box.lo + box.hi);
-    const double a = glm::radians(static_cast<double>(k));
-    const glm::dvec3 d = c.eye - centre;
-    c.eye = centre + glm::dvec3(d.x * std::cos(a) + d.z * std::sin(a), d.y,
-                                -d.x * std::sin(a) + d.z * std::cos(a));
-    return c;
+    return client::turned_camera(box, static_cast<double>(k), b.width, b.height);
   };
   std::vector<double> latency, transport, decode;
   StageSamples stages;
@@ -493,6 +487,8 @@ int bench(const client::Connection& connection, const BenchOptions& b, const Set
     *update.mutable_camera() = wire::to_proto(camera_at(static_cast<std::uint64_t>(k)));
     *update.mutable_settings() = *settings;
     update.mutable_format()->set_encoding(*encoding);
+    // Every frame full: the frames this bench times and checks are those of RenderFrame.
+    update.set_max_reduction(1.0);
     const Clock::time_point sent = Clock::now();
     if (!stream->Write(update) || !stream->Read(&frame)) {
       if (absl::Status reopened = reopen(); !reopened.ok()) return fail(reopened);
@@ -547,6 +543,7 @@ int bench(const client::Connection& connection, const BenchOptions& b, const Set
       *update.mutable_camera() = wire::to_proto(camera_at(static_cast<std::uint64_t>(total + i)));
       *update.mutable_settings() = *settings;
       update.mutable_format()->set_encoding(*encoding);
+      update.set_max_reduction(1.0);
       if (!stream->Write(update)) break;
     }
     stream->WritesDone();
@@ -687,6 +684,31 @@ int main(int argc, char** argv) {
   bench_cmd->add_option("--check", b.check,
                         "with --orbit-views: shardcast-render --orbit --json lines of the same "
                         "size; every frame's primid digest is checked against its view's");
+  bool motion = false;
+  client::MotionOptions motion_options;
+  bench_cmd->add_flag("--motion", motion,
+                      "interactive quality instead: the camera moves at --rate updates a second "
+                      "for --move-s, then rests, --moves times; frames are reduced while it "
+                      "moves (--width/--height default 640x480, --encoding raw)");
+  bench_cmd->add_option("--rate", motion_options.updates_per_s, "--motion: updates a second")
+      ->capture_default_str()
+      ->check(CLI::Range(1.0, 1000.0));
+  bench_cmd->add_option("--move-s", motion_options.move_s, "--motion: seconds a movement lasts")
+      ->capture_default_str()
+      ->check(CLI::Range(0.1, 600.0));
+  bench_cmd->add_option("--moves", motion_options.moves, "--motion: movements, each then resting")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 1000));
+  bench_cmd->add_option("--target-ms", motion_options.target_frame_ms,
+                        "--motion: the frame time asked for while moving (0: the server's, 50)");
+  bench_cmd->add_option("--max-reduction", motion_options.max_reduction,
+                        "--motion: the coarsest reduction allowed (0: the server's, 8)");
+  bench_cmd->add_option("--rest-ms", motion_options.rest_ms,
+                        "--motion: the rest before the full frame (0: the server's, 100)");
+  bench_cmd->add_option("--psnr-samples", motion_options.psnr_samples,
+                        "--motion: reduced frames compared with their full frames")
+      ->capture_default_str()
+      ->check(CLI::Range(0, 1000));
   add_settings_flags(*bench_cmd, settings);
 
   CLI11_PARSE(app, argc, argv);
@@ -696,5 +718,16 @@ int main(int argc, char** argv) {
   if (status_cmd->parsed()) return status(*connection, wait_s);
   if (render_cmd->parsed()) return render(*connection, camera, settings, out, json);
   if (path_cmd->parsed()) return path(*connection, orbit, file, width, height, settings, out, resume, retries);
+  if (motion) {
+    absl::StatusOr<v1::RenderSettings> wire_settings = to_wire(settings);
+    if (!wire_settings.ok()) return fail(wire_settings.status());
+    absl::StatusOr<v1::SceneInfo> info = scene_info(*connection, "");
+    if (!info.ok()) return fail(info.status());
+    if (!bench_cmd->get_option("--width")->empty()) motion_options.width = b.width;
+    if (!bench_cmd->get_option("--height")->empty()) motion_options.height = b.height;
+    if (!bench_cmd->get_option("--encoding")->empty()) motion_options.encoding = b.encoding;
+    motion_options.json = b.json;
+    return client::motion_bench(*connection, *info, motion_options, *wire_settings);
+  }
   return bench(*connection, b, settings);
 }

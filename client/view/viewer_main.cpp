@@ -3,14 +3,18 @@
 //
 //   shardcast-view --server HOST:PORT [--scene NAME] [--width 640 --height 480]
 //                  [--encoding auto|raw|png|jpeg] [--screenshot FILE] [--print-camera]
+//                  [--target-ms 50] [--max-reduction 8] [--rest-ms 100]
+//
+// While the camera moves the server renders reduced frames (fewer pixels) to meet --target-ms,
+// and the full frame once the camera has rested; the window stretches whatever comes over it.
 //
 // Keys: 1-4 traversal DDA / PC / ACD / EACD; c, d, p channel colour / depth / primid; + and -
 // the resolution scale (25% steps of the window); r back to orbit view 0; s a screenshot of the
 // window (PNG, to --screenshot); q or Esc quits.
 //
 // The window shows a checkerboard until the first frame. The title carries the numbers (frames
-// per second, latency from camera posted to frame decoded, traversal, channel, size, every
-// rank's busy time); the bars along the bottom are the ranks' busy times as a share of the
+// per second, latency from camera posted to frame decoded, traversal, channel, size, the
+// reduction of a reduced frame, every rank's busy time); the bars along the bottom are the ranks' busy times as a share of the
 // cluster's frame time. The GL is OpenGL 2.1's fixed function on purpose: a textured quad and
 // a few rectangles need no shaders and no GL loader, and every Mesa driver (llvmpipe under
 // Xvfb included) has it.
@@ -68,6 +72,10 @@ struct Options {
   bool print_camera = false;
   std::uint64_t exit_after_frames = 0;  // 0: run until quit
   double connect_timeout_s = 60.0;
+  // The InteractRequest's interaction fields; 0: the server's defaults (50 ms, 8, 100 ms).
+  double target_ms = 0.0;
+  double max_reduction = 0.0;
+  double rest_ms = 0.0;
 };
 
 v1::Traversal traversal_for_key(unsigned int key) {
@@ -216,6 +224,9 @@ class Viewer {
                                       static_cast<std::uint32_t>(std::max(height, 0)), max_side_));
     *request.mutable_settings() = settings_;
     *request.mutable_format() = format_;
+    request.set_target_frame_ms(options_.target_ms);
+    request.set_max_reduction(options_.max_reduction);
+    request.set_rest_ms(options_.rest_ms);
     std::string bytes = request.SerializeAsString();
     if (bytes == last_posted_) return;
     last_posted_ = std::move(bytes);
@@ -261,6 +272,7 @@ class Viewer {
           {"fov_y_deg", camera.fov_y_deg()},
           {"width", frame.width()},
           {"height", frame.height()},
+          {"reduction", frame.reduction()},
           {"traversal", v1::Traversal_Name(frame.settings().traversal())},
           {"channel", v1::Channel_Name(frame.format().channel())},
           {"latency_ms", shown.latency_ms},
@@ -459,11 +471,15 @@ class Viewer {
         if (span > 0.0) fps = static_cast<double>(shown_at_.size() - 1) / span;
       }
       if (now - shown_at_.back() > std::chrono::seconds(1)) fps = 0.0;  // idle: nothing moves
+      // While the camera moves the server reduces its frames; the title says by how much.
+      const std::string reduced =
+          last_.reduction() > 1.0 ? fmt::format(" reduced 1/{:.1f}", last_.reduction()) : "";
       title = fmt::format(
-          "shardcast-view {} | {:.1f} fps | {:.0f} ms | {} {} {}x{} ({:.0f}%) | busy", scene_name_,
-          fps, latency_ms_, short_name(v1::Traversal_Name(last_.settings().traversal())),
+          "shardcast-view {} | {:.1f} fps | {:.0f} ms | {} {} {}x{} ({:.0f}%){} | busy",
+          scene_name_, fps, latency_ms_,
+          short_name(v1::Traversal_Name(last_.settings().traversal())),
           short_name(v1::Channel_Name(last_.format().channel())), last_.width(), last_.height(),
-          orbit_ ? 100.0 * orbit_->scale() : 100.0);
+          orbit_ ? 100.0 * orbit_->scale() : 100.0, reduced);
       for (const v1::RankStats& r : last_.stats().ranks()) {
         title += fmt::format(" r{} {:.1f}", r.rank(), r.busy_ms());
       }
@@ -606,6 +622,17 @@ int main(int argc, char** argv) {
                  "seconds to wait for the server to be serving")
       ->check(CLI::PositiveNumber)
       ->capture_default_str();
+  app.add_option("--target-ms", options.target_ms,
+                 "frame time asked for while the camera moves; the server reduces frames to "
+                 "meet it (0: the server's default, 50 ms)")
+      ->check(CLI::NonNegativeNumber);
+  app.add_option("--max-reduction", options.max_reduction,
+                 "the coarsest reduction allowed while moving (1: always full resolution; 0: "
+                 "the server's default, 8)")
+      ->check(CLI::NonNegativeNumber);
+  app.add_option("--rest-ms", options.rest_ms,
+                 "how long the camera rests before the full frame (0: the server's, 100 ms)")
+      ->check(CLI::NonNegativeNumber);
   double reconnect_for_s = 300.0;
   app.add_option("--reconnect-for", reconnect_for_s,
                  "seconds a server that went away is connected to again (with backoff) before "

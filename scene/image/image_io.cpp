@@ -6,6 +6,7 @@
 
 #include <algorithm>
 #include <array>
+#include <bit>
 #include <cmath>
 #include <limits>
 #include <glm/vec3.hpp>
@@ -88,10 +89,52 @@ std::uint8_t encode_srgb8(float linear) {
   return static_cast<std::uint8_t>(std::clamp(std::floor(255.0 * s + 0.5), 0.0, 255.0));
 }
 
+namespace {
+
+// encode_srgb8 by table, bit for bit: its pow in double cost ~7 ms for a 640x480 frame, the
+// largest part of an interactive frame's encode. encode_srgb8 is monotonic in its argument, so
+// it is fixed by the 255 smallest floats at which it reaches 1..255; a float in [0, 1) is
+// looked up by its top bits (positive floats order as their bits) for the value at its bucket's
+// start, then stepped past the at most few thresholds inside the bucket.
+class Srgb8Table {
+ public:
+  Srgb8Table() {
+    for (int b = 1; b <= 255; ++b) {
+      std::uint32_t lo = 0, hi = kOneBits;  // encode(lo) < b <= encode(hi)
+      while (hi - lo > 1) {
+        const std::uint32_t mid = lo + (hi - lo) / 2;
+        (encode_srgb8(std::bit_cast<float>(mid)) >= b ? hi : lo) = mid;
+      }
+      threshold_[b] = std::bit_cast<float>(hi);
+    }
+    threshold_[0] = 0.0f;
+    for (std::uint32_t key = 0; key < kBuckets; ++key) {
+      start_[key] = encode_srgb8(std::bit_cast<float>(key << kShift));
+    }
+  }
+  std::uint8_t operator()(float linear) const {
+    if (!(linear > 0.0f)) return 0;  // NaN, negatives and zeros
+    if (linear >= 1.0f) return 255;
+    int b = start_[std::bit_cast<std::uint32_t>(linear) >> kShift];
+    while (b < 255 && linear >= threshold_[b + 1]) ++b;
+    return static_cast<std::uint8_t>(b);
+  }
+
+ private:
+  static constexpr std::uint32_t kOneBits = 0x3F800000u;  // 1.0f
+  static constexpr int kShift = 15;
+  static constexpr std::uint32_t kBuckets = kOneBits >> kShift;
+  std::array<float, 256> threshold_{};
+  std::array<std::uint8_t, kBuckets> start_{};
+};
+
+}  // namespace
+
 Rgb8Image to_srgb8(const Frame& frame) {
+  static const Srgb8Table encode;
   Rgb8Image image{frame.width, frame.height, std::vector<std::uint8_t>(3 * frame.pixel_count())};
   for (std::size_t i = 0; i < frame.pixel_count(); ++i) {
-    for (int k = 0; k < 3; ++k) image.rgb[3 * i + k] = encode_srgb8(frame.rgb[i][k]);
+    for (int k = 0; k < 3; ++k) image.rgb[3 * i + k] = encode(frame.rgb[i][k]);
   }
   return image;
 }

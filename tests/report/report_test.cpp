@@ -157,6 +157,11 @@ TEST(BenchReport, QuickReportIsCompleteAndConsistent) {
   EXPECT_EQ(knobs["jpeg quality"].size(), 2u);
   EXPECT_EQ(knobs["grid density"].size(), 2u);
   ASSERT_EQ(knobs["coordinates"].size(), 2u);
+  // The interactive reductions: coarser loses more against the full frame.
+  ASSERT_EQ(knobs["interactive reduction"].size(), 2u);
+  EXPECT_GT(std::stod(knobs["interactive reduction"][0].at("psnr_db")),
+            std::stod(knobs["interactive reduction"][1].at("psnr_db")));
+  EXPECT_LT(std::stod(knobs["interactive reduction"][0].at("psnr_db")), 99.0);
   for (const auto& t : knobs["traversal"]) {
     EXPECT_EQ(t.at("primid_mismatch"), knobs["traversal"][0].at("primid_mismatch"));
     EXPECT_LT(std::stod(t.at("primid_mismatch")), 1e-3);

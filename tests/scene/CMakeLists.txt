@@ -14,3 +14,6 @@ target_compile_definitions(scene_cli_test PRIVATE
   SHARDCAST_SCENE_CLI="$<TARGET_FILE:shardcast-scene>"
   SHARDCAST_REFERENCE_CLI="$<TARGET_FILE:shardcast-reference>")
 add_dependencies(scene_cli_test shardcast-scene shardcast-reference)
+
+shardcast_test(image_test ONE_PROCESS image_test.cpp)
+target_link_libraries(image_test PRIVATE shardcast::image)

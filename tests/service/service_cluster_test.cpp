@@ -14,6 +14,7 @@
 #include <chrono>
 #include <filesystem>
 #include <fstream>
+#include <nlohmann/json.hpp>
 #include <thread>
 
 #include "client/connection.h"
@@ -143,6 +144,27 @@ TEST_F(ServiceCluster, TheOrbitPathWritesNumberedFramesAndTimings) {
   for (std::string line; std::getline(timings, line);) ++lines;
   EXPECT_EQ(lines, 37);
   EXPECT_NE(path.err.find("36/36"), std::string::npos) << "no progress bar";
+}
+
+// `shardcast bench --motion`: with a frame-time target no frame meets, the moving camera's
+// frames come reduced, each rest brings the full frame of the last update, and the reduced
+// frames, stretched, resemble the full ones without being them.
+TEST_F(ServiceCluster, TheMotionBenchSeesReducedFramesWhileMovingAndTheFullOneAtRest) {
+  const ProcessRun run = client(
+      "bench --motion --width 160 --height 120 --moves 2 --move-s 1 --rate 30 --target-ms 1 "
+      "--psnr-samples 3 --json");
+  ASSERT_EQ(run.exit_code, 0) << run.err << log();
+  const nlohmann::json result = nlohmann::json::parse(run.out, nullptr, false);
+  ASSERT_FALSE(result.is_discarded()) << run.out;
+  EXPECT_EQ(result["moves"], 2);
+  EXPECT_EQ(result["full_frames"], 2) << "a rest without its full frame";
+  EXPECT_GT(result["full_after_last_p50_ms"].get<double>(), 0.0);
+  EXPECT_GT(result["moving_frames"].get<double>(), 2.0);
+  EXPECT_GT(result["reduction_p50"].get<double>(), 1.0) << run.out;
+  EXPECT_LE(result["reduction_max"].get<double>(), 8.0) << run.out;
+  EXPECT_EQ(result["psnr_samples"], 3);
+  EXPECT_GT(result["psnr_min_db"].get<double>(), 10.0) << run.out;
+  EXPECT_LT(result["psnr_p50_db"].get<double>(), 99.0) << "reduced frames equal to full ones";
 }
 
 TEST_F(ServiceCluster, HealthAndReflectionAnswerGenericTools) {

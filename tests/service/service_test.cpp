@@ -20,6 +20,7 @@
 #include <condition_variable>
 #include <filesystem>
 #include <fstream>
+#include <functional>
 #include <limits>
 #include <mutex>
 #include <thread>
@@ -87,6 +88,9 @@ class FakeCluster final : public shardcast::server::Cluster {
       last_settings_ = settings;
     }
     ++renders;
+    if (const double ms = ms_per_pixel.load() * camera.width * camera.height; ms > 0.0) {
+      std::this_thread::sleep_for(std::chrono::duration<double, std::milli>(ms));
+    }
     frame = Frame(camera.width, camera.height);
     for (std::size_t i = 0; i < frame.pixel_count(); ++i) {
       frame.primid[i] = static_cast<std::uint32_t>(std::lround(camera.eye.x));
@@ -109,7 +113,7 @@ class FakeCluster final : public shardcast::server::Cluster {
     stats.cells.resize(2);
     stats.cells[0].busy_ms = 1.0;
     stats.cells[1].busy_ms = 2.0;
-    stats.frame_ms = 1.0;
+    stats.frame_ms = std::max(1.0, ms_per_pixel.load() * static_cast<double>(frame.pixel_count()));
     stats.max_busy_ms = 2.0;
     stats.mean_busy_ms = 1.5;
     return stats;
@@ -145,6 +149,9 @@ class FakeCluster final : public shardcast::server::Cluster {
   }
 
   std::atomic<int> renders{0};
+  // How long a frame takes, per pixel (also reported as its cluster time, at least 1 ms): what
+  // the reduction of a moving camera is chosen from.
+  std::atomic<double> ms_per_pixel{0.0};
 
  private:
   mutable std::mutex mutex_;
@@ -409,6 +416,9 @@ TEST_F(ServiceTest, InteractCoalescesABurstOfCameraUpdates) {
     v1::InteractRequest update;
     update.set_camera_id(id);
     *update.mutable_camera() = camera(static_cast<double>(id % 50), 64);
+    // Full frames only: one frame per camera taken (the frame held at the gate would make the
+    // next ones reduced, each with its full frame after; InteractReduces... checks that).
+    update.set_max_reduction(1.0);
     ASSERT_TRUE(stream->Write(update));
   }
   stream->WritesDone();
@@ -426,6 +436,134 @@ TEST_F(ServiceTest, InteractCoalescesABurstOfCameraUpdates) {
   // Ten thousand 64x64 frames would be ~800 MiB of pixels; the burst must leave the process
   // where it was, give or take allocator slack.
   EXPECT_LT(after, before + (32u << 20)) << before << " -> " << after;
+}
+
+// A moving camera's frames come reduced, their cost near the target; once it rests, the full
+// frame of the last update follows, once. Frames here take 1 us a pixel (262 ms at 512^2).
+TEST_F(ServiceTest, InteractReducesWhileTheCameraMovesAndSendsTheFullFrameAtRest) {
+  start();
+  cluster_->ms_per_pixel = 1e-3;
+  constexpr double kTargetMs = 50.0;
+  grpc::ClientContext context;
+  auto stream = stub_->Interact(&context);
+  v1::Frame frame;
+  constexpr int kMoves = 10;
+  double last_cost_ms = 0.0;
+  for (int k = 1; k <= kMoves; ++k) {
+    v1::InteractRequest update;
+    update.set_camera_id(static_cast<std::uint64_t>(k));
+    *update.mutable_camera() = camera(static_cast<double>(k), 512);
+    update.mutable_format()->set_encoding(v1::ENCODING_RAW_RGBA8);
+    update.set_target_frame_ms(kTargetMs);
+    update.set_rest_ms(2000.0);  // the updates of this loop come far faster: always moving
+    ASSERT_TRUE(stream->Write(update));
+    ASSERT_TRUE(stream->Read(&frame));
+    ASSERT_EQ(frame.camera_id(), static_cast<std::uint64_t>(k));
+    EXPECT_EQ(frame.camera().width(), 512u) << "the frame names the camera as asked";
+    EXPECT_DOUBLE_EQ(frame.camera().eye().x(), static_cast<double>(k));
+    if (k == 1) {
+      EXPECT_EQ(frame.reduction(), 1.0) << "nothing is known of the cost before a frame";
+      EXPECT_EQ(frame.width(), 512u);
+      continue;
+    }
+    EXPECT_GT(frame.reduction(), 1.0) << "frame " << k;
+    EXPECT_LE(frame.reduction(), 8.0) << "frame " << k;
+    EXPECT_EQ(frame.width(), static_cast<std::uint32_t>(std::lround(512.0 / frame.reduction())));
+    EXPECT_EQ(frame.height(), frame.width());
+    last_cost_ms = 1e-3 * frame.width() * frame.height();
+  }
+  // Damped, the reduction has come most of the way to the one that meets the target.
+  EXPECT_GT(last_cost_ms, 0.5 * kTargetMs);
+  EXPECT_LT(last_cost_ms, 1.5 * kTargetMs);
+  // The camera rests: the last update's full frame follows, then nothing more.
+  stream->WritesDone();
+  ASSERT_TRUE(stream->Read(&frame));
+  EXPECT_EQ(frame.camera_id(), static_cast<std::uint64_t>(kMoves));
+  EXPECT_EQ(frame.reduction(), 1.0);
+  EXPECT_EQ(frame.width(), 512u);
+  EXPECT_EQ(frame.height(), 512u);
+  EXPECT_FALSE(stream->Read(&frame)) << "one full frame, not more";
+  EXPECT_TRUE(stream->Finish().ok());
+}
+
+// With a short rest the full frame comes while the stream stays open; max_reduction 1 makes
+// every frame full, one per update.
+TEST_F(ServiceTest, InteractSendsTheFullFrameAfterTheRestAndNeverReducesAtOne) {
+  start();
+  cluster_->ms_per_pixel = 1e-3;
+  {
+    grpc::ClientContext context;
+    auto stream = stub_->Interact(&context);
+    v1::Frame frame;
+    for (int k = 1; k <= 3; ++k) {
+      v1::InteractRequest update;
+      update.set_camera_id(static_cast<std::uint64_t>(k));
+      *update.mutable_camera() = camera(static_cast<double>(k), 512);
+      update.mutable_format()->set_encoding(v1::ENCODING_RAW_RGBA8);
+      update.set_rest_ms(50.0);
+      ASSERT_TRUE(stream->Write(update));
+      ASSERT_TRUE(stream->Read(&frame));
+      ASSERT_EQ(frame.camera_id(), static_cast<std::uint64_t>(k));
+      if (frame.reduction() == 1.0) continue;  // the first; or a full frame after a slow read
+      // The camera rests (nothing written): its full frame comes without WritesDone.
+      ASSERT_TRUE(stream->Read(&frame));
+      EXPECT_EQ(frame.camera_id(), static_cast<std::uint64_t>(k));
+      EXPECT_EQ(frame.reduction(), 1.0);
+      EXPECT_EQ(frame.width(), 512u);
+    }
+    stream->WritesDone();
+    while (stream->Read(&frame)) {
+    }
+    EXPECT_TRUE(stream->Finish().ok());
+  }
+  grpc::ClientContext context;
+  auto stream = stub_->Interact(&context);
+  v1::Frame frame;
+  for (int k = 1; k <= 4; ++k) {
+    v1::InteractRequest update;
+    update.set_camera_id(static_cast<std::uint64_t>(k));
+    *update.mutable_camera() = camera(static_cast<double>(k), 512);
+    update.mutable_format()->set_encoding(v1::ENCODING_RAW_RGBA8);
+    update.set_max_reduction(1.0);
+    ASSERT_TRUE(stream->Write(update));
+    ASSERT_TRUE(stream->Read(&frame));
+    EXPECT_EQ(frame.camera_id(), static_cast<std::uint64_t>(k));
+    EXPECT_EQ(frame.reduction(), 1.0);
+    EXPECT_EQ(frame.width(), 512u);
+  }
+  stream->WritesDone();
+  EXPECT_FALSE(stream->Read(&frame)) << "max_reduction 1: one frame an update";
+  EXPECT_TRUE(stream->Finish().ok());
+}
+
+TEST_F(ServiceTest, InteractRefusesBadInteractionOptionsByName) {
+  start();
+  const auto refused = [&](const std::function<void(v1::InteractRequest&)>& spoil) {
+    grpc::ClientContext context;
+    auto stream = stub_->Interact(&context);
+    v1::InteractRequest update;
+    update.set_camera_id(1);
+    *update.mutable_camera() = camera(1.0);
+    spoil(update);
+    stream->Write(update);
+    stream->WritesDone();
+    v1::Frame frame;
+    EXPECT_FALSE(stream->Read(&frame));
+    return stream->Finish();
+  };
+  const grpc::Status target =
+      refused([](v1::InteractRequest& u) { u.set_target_frame_ms(-5.0); });
+  EXPECT_EQ(target.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_NE(target.error_message().find("target_frame_ms"), std::string::npos)
+      << target.error_message();
+  const grpc::Status reduction = refused(
+      [](v1::InteractRequest& u) { u.set_max_reduction(std::numeric_limits<double>::quiet_NaN()); });
+  EXPECT_EQ(reduction.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_NE(reduction.error_message().find("max_reduction"), std::string::npos)
+      << reduction.error_message();
+  const grpc::Status rest = refused([](v1::InteractRequest& u) { u.set_rest_ms(1e9); });
+  EXPECT_EQ(rest.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_NE(rest.error_message().find("rest_ms"), std::string::npos) << rest.error_message();
 }
 
 TEST_F(ServiceTest, InteractRefusesABadUpdateWithItsMessage) {

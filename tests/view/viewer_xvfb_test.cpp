@@ -1,8 +1,8 @@
 // shardcast-view end to end, under Xvfb against a real localhost cluster (mpiexec: the server
 // and two workers on llvmpipe). Synthetic input through xdotool: the first frame is the orbit's
-// view 0; a drag orbits the camera (and keeps its distance), and the window's screenshot shows
-// the new view; the wheel zooms; a key switches the channel; q quits with 0; SIGTERM ends the
-// server with 0. Every process the test starts is in a process group of its own and killed
+// view 0; a drag orbits the camera (and keeps its distance) in reduced frames, the full frame
+// follows at rest, and the window's screenshot shows the new view; the wheel zooms; a key
+// switches the channel; q quits with 0; SIGTERM ends the server with 0. Every process the test starts is in a process group of its own and killed
 // when the test ends, passed or failed (tests/support/process.h).
 
 #include <fcntl.h>
@@ -11,6 +11,7 @@
 #include <poll.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdlib>
@@ -20,6 +21,7 @@
 #include <optional>
 #include <string>
 #include <thread>
+#include <vector>
 
 #include "scene/image/image_io.h"
 #include "tests/support/process.h"
@@ -238,7 +240,9 @@ class ViewerXvfb : public ::testing::Test {
 TEST_F(ViewerXvfb, DragOrbitsWheelZoomsKeysSwitchAndItAllEndsCleanly) {
   ASSERT_NO_FATAL_FAILURE(start_xvfb());
   ASSERT_NO_FATAL_FAILURE(start_cluster());
-  ASSERT_NO_FATAL_FAILURE(start_viewer());
+  // A frame-time target no frame here meets: every frame of a moving camera comes reduced
+  // (the server's choice of how much depends on this machine's speed; that it reduces does not).
+  ASSERT_NO_FATAL_FAILURE(start_viewer({"--target-ms", "2"}));
 
   // The first frame: the standard orbit's view 0, looking along -Z at the centre.
   const auto first =
@@ -267,7 +271,23 @@ TEST_F(ViewerXvfb, DragOrbitsWheelZoomsKeysSwitchAndItAllEndsCleanly) {
     return e["event"] == "frame" && (Vec::of(e["eye"]) - eye0).length() > 1e-6 * distance0;
   });
   ASSERT_TRUE(moved.has_value()) << "no frame with a new camera after the drag";
-  const nlohmann::json after = settle();
+  // While the camera moved, frames came reduced; at rest, the full frame of the last camera.
+  std::vector<nlohmann::json> during = {*moved};
+  while (auto next = next_event(1500ms, [](const nlohmann::json& e) { return e["event"] == "frame"; })) {
+    during.push_back(*next);
+  }
+  const nlohmann::json after = during.back();
+  const auto reduced = std::find_if(during.begin(), during.end(), [](const nlohmann::json& e) {
+    return e["reduction"].get<double>() > 1.0;
+  });
+  ASSERT_NE(reduced, during.end()) << "no reduced frame while the camera moved: " << moved->dump();
+  EXPECT_LT((*reduced)["width"].get<int>(), 640) << reduced->dump();
+  EXPECT_LT((*reduced)["height"].get<int>(), 480) << reduced->dump();
+  EXPECT_EQ(after["reduction"], 1.0) << "the last frame at rest is not the full one: "
+                                     << after.dump();
+  EXPECT_EQ(after["width"], 640);
+  EXPECT_EQ(after["height"], 480);
+  EXPECT_GE(after["camera_id"].get<int>(), (*reduced)["camera_id"].get<int>());
   const Vec eye1 = Vec::of(after["eye"]);
   EXPECT_LT(eye1.x, target.x - 0.5 * distance0) << after.dump();  // 50 degrees of yaw
   EXPECT_GT(eye1.y, target.y) << after.dump();                    // 10 degrees of pitch

@@ -1,0 +1,255 @@
+#include "client/cli/motion_bench.h"
+
+#include <fmt/format.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <condition_variable>
+#include <map>
+#include <mutex>
+#include <optional>
+#include <thread>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+#include "client/cli/camera_path.h"
+#include "proto/convert.h"
+#include "scene/camera.h"
+#include "scene/image/image_ops.h"
+#include "scene/timing.h"
+
+namespace shardcast::client {
+namespace {
+
+namespace v1 = shardcast::v1;
+using Clock = std::chrono::steady_clock;
+
+constexpr auto kFullFrameWait = std::chrono::seconds(30);
+
+double ms_between(Clock::time_point a, Clock::time_point b) {
+  return std::chrono::duration<double, std::milli>(b - a).count();
+}
+
+scene::Rgb8Image rgb_of(const std::vector<std::uint8_t>& rgba, std::uint32_t w, std::uint32_t h) {
+  scene::Rgb8Image image{w, h, {}};
+  image.rgb.resize(std::size_t{w} * h * 3);
+  for (std::size_t i = 0; i < std::size_t{w} * h; ++i) {
+    for (int c = 0; c < 3; ++c) image.rgb[3 * i + c] = rgba[4 * i + c];
+  }
+  return image;
+}
+
+struct Received {
+  std::uint64_t camera_id = 0;
+  double reduction = 1.0;
+  Clock::time_point at;
+  double server_ms = 0.0, encode_ms = 0.0;
+};
+
+struct Sample {
+  scene::Camera camera;
+  double reduction = 1.0;
+  scene::Rgb8Image image;
+};
+
+}  // namespace
+
+int motion_bench(const Connection& connection, const v1::SceneInfo& info,
+                 const MotionOptions& m, const v1::RenderSettings& settings) {
+  const auto fail = [](const absl::Status& status) {
+    fmt::print(stderr, "shardcast bench --motion: {}\n", describe(status));
+    return 1;
+  };
+  absl::StatusOr<v1::Encoding> encoding = wire::parse_encoding(m.encoding);
+  if (!encoding.ok() || *encoding == v1::ENCODING_EXR) {
+    return fail(absl::InvalidArgumentError(
+        fmt::format("--encoding {}: not png, jpeg or raw", m.encoding)));
+  }
+  const scene::Bounds3d box = wire::from_proto(info.bounds());
+
+  auto context = connection.context();
+  auto stream = connection.stub().Interact(context.get());
+  std::mutex mutex;
+  std::condition_variable arrived;
+  std::vector<Received> frames;
+  std::map<std::uint64_t, Clock::time_point> sent;
+  std::map<std::uint64_t, scene::Camera> cameras;
+  std::vector<Sample> samples;
+  absl::Status read_error;
+  const int total_updates =
+      std::max(1, static_cast<int>(std::lround(m.move_s * m.updates_per_s))) * m.moves;
+  const int sample_every = std::max(1, total_updates / std::max(1, m.psnr_samples));
+  std::thread reader([&] {
+    v1::Frame frame;
+    int reduced_seen = 0;
+    while (stream->Read(&frame)) {
+      const Clock::time_point at = Clock::now();
+      absl::StatusOr<std::vector<std::uint8_t>> rgba = decode_rgba8(frame);
+      std::lock_guard lock(mutex);
+      if (!rgba.ok()) {
+        read_error = rgba.status();
+        break;
+      }
+      frames.push_back({frame.camera_id(), frame.reduction(), at, frame.stats().server_ms(),
+                        frame.stats().encode_ms()});
+      if (frame.reduction() > 1.0 && reduced_seen++ % sample_every == 0 &&
+          static_cast<int>(samples.size()) < m.psnr_samples) {
+        samples.push_back({cameras[frame.camera_id()], frame.reduction(),
+                           rgb_of(*rgba, frame.width(), frame.height())});
+      }
+      arrived.notify_all();
+    }
+    std::lock_guard lock(mutex);
+    arrived.notify_all();
+  });
+
+  // The moves: updates at a steady rate, then a rest until the last update's full frame.
+  struct Move {
+    Clock::time_point start, last_sent;
+    std::uint64_t first_id = 0, last_id = 0;
+    double full_after_ms = -1.0;
+  };
+  std::vector<Move> moves;
+  std::uint64_t id = 0;
+  double degrees = 0.0;
+  const auto period = std::chrono::duration<double>(1.0 / m.updates_per_s);
+  bool writing = true;
+  for (int k = 0; k < m.moves && writing; ++k) {
+    Move move;
+    move.start = Clock::now();
+    move.first_id = id + 1;
+    const int updates = std::max(1, static_cast<int>(std::lround(m.move_s * m.updates_per_s)));
+    for (int i = 0; i < updates; ++i) {
+      std::this_thread::sleep_until(move.start +
+                                    std::chrono::duration_cast<Clock::duration>(period * i));
+      degrees += m.degrees_per_s / m.updates_per_s;
+      v1::InteractRequest update;
+      update.set_camera_id(++id);
+      const scene::Camera camera = turned_camera(box, degrees, m.width, m.height);
+      *update.mutable_camera() = wire::to_proto(camera);
+      *update.mutable_settings() = settings;
+      update.mutable_format()->set_encoding(*encoding);
+      update.set_target_frame_ms(m.target_frame_ms);
+      update.set_max_reduction(m.max_reduction);
+      update.set_rest_ms(m.rest_ms);
+      {
+        std::lock_guard lock(mutex);
+        sent[id] = Clock::now();
+        cameras[id] = camera;
+      }
+      if (!stream->Write(update)) {
+        writing = false;
+        break;
+      }
+    }
+    move.last_id = id;
+    {
+      std::unique_lock lock(mutex);
+      move.last_sent = sent[id];
+      const bool full = arrived.wait_for(lock, kFullFrameWait, [&] {
+        return !frames.empty() && frames.back().camera_id == move.last_id &&
+               frames.back().reduction == 1.0;
+      });
+      if (full) move.full_after_ms = ms_between(move.last_sent, frames.back().at);
+    }
+    moves.push_back(move);
+    std::this_thread::sleep_for(std::chrono::milliseconds(500));  // resting
+  }
+  stream->WritesDone();
+  reader.join();
+  if (absl::Status s = to_status(stream->Finish()); !s.ok()) return fail(s);
+  if (!read_error.ok()) return fail(read_error);
+
+  // Moving: the frames that arrived between a move's first update and its last.
+  std::vector<double> latency, reductions, full_after, full_costs;
+  double moving_frames = 0.0, moving_s = 0.0;
+  for (const Move& move : moves) {
+    moving_s += ms_between(move.start, move.last_sent) / 1000.0;
+    if (move.full_after_ms >= 0.0) full_after.push_back(move.full_after_ms);
+    for (const Received& f : frames) {
+      if (f.camera_id < move.first_id || f.camera_id > move.last_id) continue;
+      if (f.reduction == 1.0 && f.camera_id == move.last_id && f.at > move.last_sent) {
+        // The full frame at rest: its encode, and its transport (the round trip less the
+        // server's own time, which counts from the update's arrival).
+        full_costs.push_back(f.encode_ms +
+                             std::max(0.0, ms_between(sent[f.camera_id], f.at) - f.server_ms));
+        continue;
+      }
+      if (f.at > move.last_sent) continue;
+      moving_frames += 1.0;
+      latency.push_back(ms_between(sent[f.camera_id], f.at));
+      reductions.push_back(f.reduction);
+    }
+  }
+  // PSNR of the reduced frames, stretched to the full size bilinearly, against the full frames
+  // of the same cameras.
+  std::vector<double> psnrs;
+  for (const Sample& s : samples) {
+    v1::RenderFrameRequest request;
+    *request.mutable_camera() = wire::to_proto(s.camera);
+    *request.mutable_settings() = settings;
+    request.mutable_format()->set_encoding(v1::ENCODING_RAW_RGBA8);
+    v1::Frame full;
+    auto c = connection.context(std::chrono::seconds(60));
+    if (absl::Status st = to_status(connection.stub().RenderFrame(c.get(), request, &full));
+        !st.ok()) {
+      return fail(st);
+    }
+    absl::StatusOr<std::vector<std::uint8_t>> rgba = decode_rgba8(full);
+    if (!rgba.ok()) return fail(rgba.status());
+    absl::StatusOr<double> db =
+        scene::psnr(scene::resize_bilinear(s.image, full.width(), full.height()),
+                    rgb_of(*rgba, full.width(), full.height()));
+    if (!db.ok()) return fail(db.status());
+    psnrs.push_back(*db);
+  }
+  if (latency.empty()) return fail(absl::InternalError("no frame arrived while moving"));
+  const double fps = moving_frames / std::max(moving_s, 1e-9);
+  const auto p = [](const std::vector<double>& v, double q) {
+    return v.empty() ? -1.0 : percentile(v, q);
+  };
+  if (m.json) {
+    fmt::print("{}\n", nlohmann::json{{"width", m.width},
+                                      {"height", m.height},
+                                      {"workers", info.cells_size()},
+                                      {"encoding", m.encoding},
+                                      {"updates_per_s", m.updates_per_s},
+                                      {"moves", moves.size()},
+                                      {"moving_fps", fps},
+                                      {"moving_frames", moving_frames},
+                                      {"latency_p50_ms", p(latency, 0.5)},
+                                      {"latency_p95_ms", p(latency, 0.95)},
+                                      {"reduction_p50", p(reductions, 0.5)},
+                                      {"reduction_min", p(reductions, 0.0)},
+                                      {"reduction_max", p(reductions, 1.0)},
+                                      {"full_after_last_p50_ms", p(full_after, 0.5)},
+                                      {"full_after_last_max_ms", p(full_after, 1.0)},
+                                      {"full_frames", full_after.size()},
+                                      {"full_encode_transport_p50_ms", p(full_costs, 0.5)},
+                                      {"psnr_p50_db", p(psnrs, 0.5)},
+                                      {"psnr_min_db", p(psnrs, 0.0)},
+                                      {"psnr_samples", psnrs.size()}}
+                           .dump());
+  } else {
+    fmt::print("| size | workers | encoding | moving frames/s | latency p50 ms | p95 ms | "
+               "reduction p50 (min-max) | full frame after the last update p50 / max ms | "
+               "full frame encode + transport ms | reduced frames' PSNR p50 (min) dB |\n"
+               "|---|---|---|---|---|---|---|---|---|---|\n");
+    fmt::print("| {}x{} | {} | {} | {:.1f} | {:.1f} | {:.1f} | {:.2f} ({:.2f}-{:.2f}) | {:.0f} / "
+               "{:.0f} | {:.1f} | {:.1f} ({:.1f}) |\n",
+               m.width, m.height, info.cells_size(), m.encoding, fps, p(latency, 0.5),
+               p(latency, 0.95), p(reductions, 0.5), p(reductions, 0.0), p(reductions, 1.0),
+               p(full_after, 0.5), p(full_after, 1.0), p(full_costs, 0.5), p(psnrs, 0.5),
+               p(psnrs, 0.0));
+  }
+  if (full_after.size() != moves.size()) {
+    fmt::print(stderr, "{} of {} rests brought no full frame within {} s\n",
+               moves.size() - full_after.size(), moves.size(), kFullFrameWait.count());
+    return 1;
+  }
+  return 0;
+}
+
+}  // namespace shardcast::client

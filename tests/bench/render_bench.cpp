@@ -1,13 +1,17 @@
 // render_bench: the GPU caster against the float64 reference (accuracy) and against Embree
 // (speed), on the standard orbit, per size, traversal and schedule.
 //
-//   render_bench [SCENE.ply] [--levels L] [--sizes 256,512,1024] [--views N] [--json]
+//   render_bench [SCENE.ply] [--levels L] [--sizes 256,512,1024] [--views N] [--repeats R]
+//                [--traversals dda,pc,acd,eacd] [--schedules single,multipass] [--threads T]
+//                [--embree-single] [--json]
 //
 // Without a scene it renders the embedded bunny subdivided `--levels` times (default 4:
 // 940,544 triangles, the floor scene). Kernels are warmed before timing, so no frame
-// pays a shader JIT. Each view is rendered by every caster in turn before the next view.
-// Each row: median over the views of each view's frame time (best of --repeats), Mrays/s at
-// that median, passes, and the primid mismatch over all views' pixels.
+// pays a shader JIT. One traversal at a time, each view is rendered by its schedules and by
+// Embree in turn before the next view. Each row: median over the views of each view's frame
+// time (best of --repeats; Embree's over its samples of every traversal's turn), Mrays/s at
+// that median, passes, and the primid mismatch over all views' pixels; the last column is the
+// ratio to Embree's packets (the strongest ordinary use of it for primary rays).
 
 #include <algorithm>
 #include <chrono>
@@ -170,9 +174,14 @@ int main(int argc, char** argv) {
       references.push_back(*std::move(reference));
     }
     const double pixels = static_cast<double>(size) * size;
-    // Every caster renders a view before the next view starts, so that the machine's drift (on
-    // this VM, times move by tens of percent within minutes) meets every row alike, Embree's
-    // included: the ratio is of renders made at the same time.
+    // One traversal at a time, its schedules and Embree rendering each view in turn before the
+    // next view starts, so that the machine's drift (on this VM, times move by tens of percent
+    // within minutes) meets the rows of a traversal and Embree alike: the ratio is of renders
+    // made in the same minutes, and Embree's row gathers a sample of every view for each
+    // traversal. Traversals do not alternate view by view: llvmpipe keeps at most 2M LLVM
+    // instructions of fragment shaders a context, about two single-pass kernels, and a third
+    // evicted one, to be compiled again at its next draw (EACD's single pass read 657-815 ms a
+    // frame at 256-1024² that way, against ~180 ms alone).
     struct GpuCaster {
       gpu::FrameSettings settings;
       RowBuilder builder;
@@ -180,14 +189,9 @@ int main(int argc, char** argv) {
     std::vector<GpuCaster> casters;
     for (scene::Traversal traversal : traversals) {
       for (gpu::Schedule schedule : schedules) {
-        const gpu::FrameSettings settings{traversal, schedule};
-        if (absl::Status warm = (*renderer)->warm(**gpu_scene, settings); !warm.ok()) {
-          spdlog::warn("{} {}: {}", scene::to_string(traversal), gpu::to_string(schedule),
-                       std::string(warm.message()));
-          continue;
-        }
-        casters.push_back({settings, RowBuilder(Row{"gpu", std::string(scene::to_string(traversal)),
-                                                    std::string(gpu::to_string(schedule)), size})});
+        casters.push_back({gpu::FrameSettings{traversal, schedule},
+                           RowBuilder(Row{"gpu", std::string(scene::to_string(traversal)),
+                                          std::string(gpu::to_string(schedule)), size})});
       }
     }
 #ifdef SHARDCAST_HAVE_EMBREE
@@ -209,32 +213,48 @@ int main(int argc, char** argv) {
       }
     }
 #endif
-    for (std::size_t v = 0; v < views.size(); ++v) {
-      const scene::Camera camera = scene::orbit_camera(box, views[v], size, size);
-      for (GpuCaster& caster : casters) {
-        double best = 1e300;
-        for (int r = 0; r < repeats; ++r) {
-          absl::StatusOr<gpu::FrameStats> stats =
-              (*renderer)->render(**gpu_scene, camera, caster.settings, frame);
-          if (!stats.ok()) return fail(1, stats.status());
-          best = std::min(best, stats->frame_ms);
-          caster.builder.row.passes = std::max(caster.builder.row.passes, stats->passes);
+    std::vector<bool> usable(casters.size(), true);
+    for (scene::Traversal traversal : traversals) {
+      for (std::size_t c = 0; c < casters.size(); ++c) {
+        if (casters[c].settings.traversal != traversal) continue;
+        if (absl::Status warm = (*renderer)->warm(**gpu_scene, casters[c].settings); !warm.ok()) {
+          spdlog::warn("{} {}: {}", scene::to_string(traversal),
+                       gpu::to_string(casters[c].settings.schedule), std::string(warm.message()));
+          usable[c] = false;
         }
-        caster.builder.add_view(best, frame, references[v]);
       }
+      for (std::size_t v = 0; v < views.size(); ++v) {
+        const scene::Camera camera = scene::orbit_camera(box, views[v], size, size);
+        for (std::size_t c = 0; c < casters.size(); ++c) {
+          if (casters[c].settings.traversal != traversal || !usable[c]) continue;
+          GpuCaster& caster = casters[c];
+          double best = 1e300;
+          for (int r = 0; r < repeats; ++r) {
+            absl::StatusOr<gpu::FrameStats> stats =
+                (*renderer)->render(**gpu_scene, camera, caster.settings, frame);
+            if (!stats.ok()) return fail(1, stats.status());
+            best = std::min(best, stats->frame_ms);
+            caster.builder.row.passes = std::max(caster.builder.row.passes, stats->passes);
+          }
+          caster.builder.add_view(best, frame, references[v]);
+        }
 #ifdef SHARDCAST_HAVE_EMBREE
-      for (EmbreeRow& e : embree_rows) {
-        double best = 1e300;
-        for (int r = 0; r < repeats; ++r) {
-          const auto start = Clock::now();
-          (*embree)->render(camera, threads, e.rays, frame);
-          best = std::min(best, std::chrono::duration<double, std::milli>(Clock::now() - start).count());
+        for (EmbreeRow& e : embree_rows) {
+          double best = 1e300;
+          for (int r = 0; r < repeats; ++r) {
+            const auto start = Clock::now();
+            (*embree)->render(camera, threads, e.rays, frame);
+            best = std::min(best,
+                            std::chrono::duration<double, std::milli>(Clock::now() - start).count());
+          }
+          e.builder.add_view(best, frame, references[v]);
         }
-        e.builder.add_view(best, frame, references[v]);
-      }
 #endif
+      }
     }
-    for (GpuCaster& caster : casters) rows.push_back(caster.builder.finish(pixels));
+    for (std::size_t c = 0; c < casters.size(); ++c) {
+      if (usable[c]) rows.push_back(casters[c].builder.finish(pixels));
+    }
 #ifdef SHARDCAST_HAVE_EMBREE
     for (EmbreeRow& e : embree_rows) rows.push_back(e.builder.finish(pixels));
 #endif

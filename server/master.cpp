@@ -788,6 +788,14 @@ absl::StatusOr<bool> Master::move_planes() {
   // cut changes only who casts what.
   scene::BspTree previous = setup_.tree;
   if (absl::Status loaded = load_cut(*std::move(tree)); !loaded.ok()) {
+    // A worker lost during the move leaves the cut before it unloadable too (it has a cell for
+    // a worker that is gone): the frame's recovery re-plans over the workers left instead (and
+    // its load() starts the move window again for them).
+    if (loaded.code() == absl::StatusCode::kUnavailable) {
+      spdlog::warn("the plane move before frame {} lost a worker: {}", move.before_frame,
+                   std::string(loaded.message()));
+      return loaded;
+    }
     spdlog::warn("the plane move before frame {} did not load ({}); the cut before it again",
                  move.before_frame, std::string(loaded.message()));
     plane_move_window_ = 0;

@@ -304,6 +304,38 @@ TEST(Failover, ASceneTooBigForTheWorkersLeftSaysHowManyItNeeds) {
   EXPECT_TRUE(job.ranks_left().empty());
 }
 
+// The same with the planes moved toward the cost before every frame: a worker killed right
+// after a frame is written is lost while the next move loads (when the window asks for one) or
+// in the frame after it, and either way the job says how many workers the scene needs and
+// ends. (A loss during a move once reloaded the cut before it, which had a cell for the lost
+// worker: the survivors read a corrupt setup and aborted, and ranks were left.)
+TEST(Failover, AWorkerLostWhileThePlanesMoveIsALossLikeAnyOther) {
+  const std::string scene = (kScenesDir / "bunny.ply").string();
+  const ProcessRun refused = shardcast::testing::run(
+      failover_command(1, fmt::format("--batch {} --view 0 --width 32 --height 32 "
+                                      "--worker-memory 160KiB",
+                                      scene)),
+      120s);
+  const std::size_t at = refused.err.find("needs at least ");
+  ASSERT_NE(at, std::string::npos) << refused.err;
+  const int needed = std::stoi(refused.err.substr(at + 15));
+  ASSERT_GT(needed, 1);
+  Job job("moving_loss", needed,
+          fmt::format("--batch {} --orbit --width 32 --height 32 --worker-memory 160KiB "
+                      "--plane-move-window 1 --plane-move-above 1.0 --json {}",
+                      scene, kTimeout));
+  ASSERT_TRUE(job.wait_for_frames(3)) << job.log();
+  const std::vector<pid_t> workers = job.workers();
+  ASSERT_EQ(workers.size(), static_cast<std::size_t>(needed));
+  ASSERT_EQ(kill(workers.back(), SIGKILL), 0);
+  ASSERT_TRUE(job.process().wait_for(300s)) << job.log();
+  EXPECT_NE(job.process().exit_code(), 0);
+  EXPECT_NE(job.log().find(fmt::format("needs at least {} workers", needed)), std::string::npos)
+      << job.log();
+  EXPECT_EQ(job.log().find("corrupt"), std::string::npos) << job.log();
+  EXPECT_TRUE(job.ranks_left().empty());
+}
+
 // The service with too few workers left for its scene: every frame is FAILED_PRECONDITION
 // saying how many workers it needs, and the server stays up, NOT_SERVING, for GetStatus.
 TEST(Failover, TheServiceWithTooFewWorkersLeftRefusesFramesAndStaysUp) {

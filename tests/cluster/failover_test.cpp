@@ -276,18 +276,24 @@ TEST(Failover, TwoWorkersLostInTurn) {
   EXPECT_TRUE(job.ranks_left().empty());
 }
 
-// Under a budget that needs every worker, losing one leaves a scene that does not fit: the job
-// fails saying how many workers the scene needs, and ends.
-TEST(Failover, ASceneTooBigForTheWorkersLeftSaysHowManyItNeeds) {
-  const std::string scene = (kScenesDir / "bunny.ply").string();
+// How many workers the bunny needs under a budget of 160 KiB a worker, as a job with one
+// worker refuses it saying so (0 where it does not).
+int workers_the_bunny_needs(const std::string& scene) {
   const ProcessRun refused = shardcast::testing::run(
       failover_command(1, fmt::format("--batch {} --view 0 --width 32 --height 32 "
                                       "--worker-memory 160KiB",
                                       scene)),
       120s);
   const std::size_t at = refused.err.find("needs at least ");
-  ASSERT_NE(at, std::string::npos) << refused.err;
-  const int needed = std::stoi(refused.err.substr(at + 15));
+  EXPECT_NE(at, std::string::npos) << refused.err;
+  return at == std::string::npos ? 0 : std::stoi(refused.err.substr(at + 15));
+}
+
+// Under a budget that needs every worker, losing one leaves a scene that does not fit: the job
+// fails saying how many workers the scene needs, and ends.
+TEST(Failover, ASceneTooBigForTheWorkersLeftSaysHowManyItNeeds) {
+  const std::string scene = (kScenesDir / "bunny.ply").string();
+  const int needed = workers_the_bunny_needs(scene);
   ASSERT_GT(needed, 1);
   Job job("too_big", needed,
           fmt::format("--batch {} --orbit --width 32 --height 32 --worker-memory 160KiB --json {}",
@@ -311,14 +317,7 @@ TEST(Failover, ASceneTooBigForTheWorkersLeftSaysHowManyItNeeds) {
 // worker: the survivors read a corrupt setup and aborted, and ranks were left.)
 TEST(Failover, AWorkerLostWhileThePlanesMoveIsALossLikeAnyOther) {
   const std::string scene = (kScenesDir / "bunny.ply").string();
-  const ProcessRun refused = shardcast::testing::run(
-      failover_command(1, fmt::format("--batch {} --view 0 --width 32 --height 32 "
-                                      "--worker-memory 160KiB",
-                                      scene)),
-      120s);
-  const std::size_t at = refused.err.find("needs at least ");
-  ASSERT_NE(at, std::string::npos) << refused.err;
-  const int needed = std::stoi(refused.err.substr(at + 15));
+  const int needed = workers_the_bunny_needs(scene);
   ASSERT_GT(needed, 1);
   Job job("moving_loss", needed,
           fmt::format("--batch {} --orbit --width 32 --height 32 --worker-memory 160KiB "
@@ -333,6 +332,12 @@ TEST(Failover, AWorkerLostWhileThePlanesMoveIsALossLikeAnyOther) {
   EXPECT_NE(job.log().find(fmt::format("needs at least {} workers", needed)), std::string::npos)
       << job.log();
   EXPECT_EQ(job.log().find("corrupt"), std::string::npos) << job.log();
+  // mpiexec may end before the last survivor does (hydra ends with a rank's SIGPIPE, 141, in
+  // some runs): every rank ends by itself within its master-silence limit (10 s).
+  const auto give_up = std::chrono::steady_clock::now() + 30s;
+  while (!job.ranks_left().empty() && std::chrono::steady_clock::now() < give_up) {
+    std::this_thread::sleep_for(100ms);
+  }
   EXPECT_TRUE(job.ranks_left().empty());
 }
 

@@ -286,41 +286,71 @@ absl::StatusOr<Mesh> subdivide(const Mesh& input, int levels) {
   return mesh;
 }
 
-Mesh make_manuscript(std::uint32_t cells) {
-  // A 2 x 2.8 page in the xz-plane, relief along +y: a gentle curl of the sheet plus glyphs
-  // engraved 0.004 deep, 40 lines of 56 glyphs, each glyph a 5 x 7 bitmap from a hash.
+namespace {
+
+// Vertex (i, j) of the manuscript of `cells` x `cells`: a 2 x 2.8 page in the xz-plane, relief
+// along +y: a gentle curl of the sheet plus glyphs engraved 0.004 deep, 40 lines of 56 glyphs,
+// each glyph a 5 x 7 bitmap from a hash. A function of (i, j) alone, so that the page can be
+// written row by row.
+dvec3 manuscript_vertex(std::uint32_t i, std::uint32_t j, std::uint32_t cells) {
   constexpr double kWidth = 2.0, kHeight = 2.8, kDepth = 0.004;
   constexpr int kLines = 40, kGlyphsPerLine = 56;
-  auto relief = [&](double x, double z) {
-    const double u = x / kWidth + 0.5, v = z / kHeight + 0.5;  // page coordinates in [0, 1]
-    double y = 0.03 * std::sin(std::numbers::pi * u) + 0.01 * std::cos(3.0 * v);
-    const double margin = 0.08;
-    if (u > margin && u < 1 - margin && v > margin && v < 1 - margin) {
-      const double lu = (u - margin) / (1 - 2 * margin) * kGlyphsPerLine;
-      const double lv = (v - margin) / (1 - 2 * margin) * kLines;
-      const auto column = static_cast<std::uint32_t>(lu), line = static_cast<std::uint32_t>(lv);
-      // A glyph takes 5 x 7 of a 6 x 9 slot: spacing between glyphs and between lines.
-      const auto gx = static_cast<int>((lu - column) * 6), gy = static_cast<int>((lv - line) * 9);
-      if (gx < 5 && gy < 7) {
-        const std::uint64_t bits = (std::uint64_t{hash32(line * 977u + column)} << 32) |
-                                   hash32(column * 131u + line + 7u);
-        if ((bits >> (gy * 5 + gx)) & 1u) y -= kDepth;
-      }
+  const double x = kWidth * (static_cast<double>(i) / cells - 0.5);
+  const double z = kHeight * (static_cast<double>(j) / cells - 0.5);
+  const double u = x / kWidth + 0.5, v = z / kHeight + 0.5;  // page coordinates in [0, 1]
+  double y = 0.03 * std::sin(std::numbers::pi * u) + 0.01 * std::cos(3.0 * v);
+  const double margin = 0.08;
+  if (u > margin && u < 1 - margin && v > margin && v < 1 - margin) {
+    const double lu = (u - margin) / (1 - 2 * margin) * kGlyphsPerLine;
+    const double lv = (v - margin) / (1 - 2 * margin) * kLines;
+    const auto column = static_cast<std::uint32_t>(lu), line = static_cast<std::uint32_t>(lv);
+    // A glyph takes 5 x 7 of a 6 x 9 slot: spacing between glyphs and between lines.
+    const auto gx = static_cast<int>((lu - column) * 6), gy = static_cast<int>((lv - line) * 9);
+    if (gx < 5 && gy < 7) {
+      const std::uint64_t bits = (std::uint64_t{hash32(line * 977u + column)} << 32) |
+                                 hash32(column * 131u + line + 7u);
+      if ((bits >> (gy * 5 + gx)) & 1u) y -= kDepth;
     }
-    return y;
-  };
+  }
+  return {x, y, z};
+}
+
+}  // namespace
+
+Mesh make_manuscript(std::uint32_t cells) {
   Mesh mesh;
   const std::uint32_t side = cells + 1;
   mesh.positions.reserve(std::size_t{side} * side);
   for (std::uint32_t j = 0; j < side; ++j) {
-    for (std::uint32_t i = 0; i < side; ++i) {
-      const double x = kWidth * (static_cast<double>(i) / cells - 0.5);
-      const double z = kHeight * (static_cast<double>(j) / cells - 0.5);
-      mesh.positions.emplace_back(x, relief(x, z), z);
-    }
+    for (std::uint32_t i = 0; i < side; ++i) mesh.positions.push_back(manuscript_vertex(i, j, cells));
   }
   append_grid_triangles(mesh, cells);
   return mesh;
+}
+
+absl::Status write_manuscript(std::uint32_t cells, const std::filesystem::path& path,
+                              const PlyWriteOptions& options) {
+  const std::uint64_t side = std::uint64_t{cells} + 1;
+  absl::StatusOr<std::unique_ptr<PlyStreamWriter>> writer =
+      PlyStreamWriter::create(path, {side * side, 2 * std::uint64_t{cells} * cells}, options);
+  if (!writer.ok()) return writer.status();
+  for (std::uint32_t j = 0; j < side; ++j) {
+    for (std::uint32_t i = 0; i < side; ++i) {
+      if (absl::Status s = (*writer)->add_vertex(manuscript_vertex(i, j, cells)); !s.ok()) return s;
+    }
+  }
+  // The faces of append_grid_triangles, in its order.
+  const std::uint32_t stride = cells + 1;
+  for (std::uint32_t j = 0; j < cells; ++j) {
+    for (std::uint32_t i = 0; i < cells; ++i) {
+      const std::uint32_t v0 = i + j * stride;
+      if (absl::Status s = (*writer)->add_face({v0, v0 + stride, v0 + stride + 1}); !s.ok()) {
+        return s;
+      }
+      if (absl::Status s = (*writer)->add_face({v0, v0 + stride + 1, v0 + 1}); !s.ok()) return s;
+    }
+  }
+  return (*writer)->finish();
 }
 
 absl::StatusOr<Mesh> embedded_bunny() { return parse_ply(embedded::bunny_ply(), "bunny.ply"); }

@@ -4,9 +4,11 @@
 // generated on one machine equals the one generated on another, bit for bit.
 
 #include <cstdint>
+#include <filesystem>
 
 #include "absl/status/statusor.h"
 #include "scene/mesh.h"
+#include "scene/ply.h"
 
 namespace shardcast::scene {
 
@@ -33,6 +35,10 @@ absl::StatusOr<Mesh> subdivide(const Mesh& mesh, int levels);
 // the scanned manuscript the thesis used (not available here): a near-flat, very dense surface
 // seen mostly face-on, which is what loads a BSP and a grid the way the scan did.
 Mesh make_manuscript(std::uint32_t cells);
+// The same scene written to `path` as write_ply(make_manuscript(cells), options) writes it, byte for
+// byte, streaming: a 100M-triangle page (cells 7072) holds the writer's buffer, not the mesh.
+absl::Status write_manuscript(std::uint32_t cells, const std::filesystem::path& path,
+                              const PlyWriteOptions& options = {});
 
 // A "turbine": a cylindrical hub along +Z (the orbit sees it face-on at view 0) with 24 twisted, cambered blades, each a closed thin
 // shell (upper and lower skin, leading and trailing edges, root and tip caps) of about

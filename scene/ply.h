@@ -19,6 +19,7 @@
 #include <cstdint>
 #include <filesystem>
 #include <functional>
+#include <memory>
 #include <optional>
 #include <span>
 #include <string>
@@ -107,5 +108,40 @@ struct PlyWriteOptions {
 // (triangle_ids set) is written in its own order; ids are not stored in PLY.
 absl::Status write_ply(const std::filesystem::path& path, const Mesh& mesh,
                        const PlyWriteOptions& options = {});
+
+// The same file written record by record, for scenes too large to hold (a generator streaming
+// a 100M-triangle scene holds a row of it): the counts and attributes first, then exactly that
+// many vertices (with a normal and a colour each where the layout has them) and faces.
+// finish() renames the file into place; a writer that fails, or is destroyed before finish(),
+// leaves nothing under the name. A count that `int` indices cannot name is INVALID_ARGUMENT.
+struct PlyLayout {
+  std::uint64_t vertices = 0;
+  std::uint64_t faces = 0;
+  bool normals = false;
+  bool colors = false;
+};
+class PlyStreamWriter {
+ public:
+  static absl::StatusOr<std::unique_ptr<PlyStreamWriter>> create(
+      const std::filesystem::path& path, const PlyLayout& layout,
+      const PlyWriteOptions& options = {});
+  ~PlyStreamWriter();
+  PlyStreamWriter(const PlyStreamWriter&) = delete;
+  PlyStreamWriter& operator=(const PlyStreamWriter&) = delete;
+
+  // INVALID_ARGUMENT for a position that is not finite in float (when writing floats), or a
+  // vertex past the count.
+  absl::Status add_vertex(const glm::dvec3& position, const glm::vec3& normal = {},
+                          const glm::u8vec3& color = {});
+  // INVALID_ARGUMENT for an index >= the vertex count, or a face past the count.
+  absl::Status add_face(const glm::uvec3& corners);
+  // FAILED_PRECONDITION where fewer records were added than the layout said.
+  absl::Status finish();
+
+ private:
+  struct State;
+  explicit PlyStreamWriter(std::unique_ptr<State> state);
+  std::unique_ptr<State> state_;
+};
 
 }  // namespace shardcast::scene

@@ -94,8 +94,8 @@ class BufferedFile {
   std::size_t used_ = 0;
 };
 
-// The mesh must be one that a reader could have made: attributes per vertex, indices in range,
-// and a vertex count that `int` indices can name.
+// The mesh must be one that a reader could have made: attributes per vertex (the writer checks
+// the indices and the counts).
 absl::Status check_mesh(const Mesh& mesh, const std::string& name) {
   const std::size_t n = mesh.positions.size();
   if (mesh.has_normals() && mesh.normals.size() != n) {
@@ -106,95 +106,152 @@ absl::Status check_mesh(const Mesh& mesh, const std::string& name) {
     return absl::InvalidArgumentError(
         fmt::format("{}: the mesh has {} colors for {} vertices", name, mesh.colors.size(), n));
   }
-  if (n > static_cast<std::size_t>(std::numeric_limits<std::int32_t>::max())) {
-    return absl::InvalidArgumentError(
-        fmt::format("{}: {} vertices are more than int indices can name", name, n));
-  }
-  for (std::size_t t = 0; t < mesh.triangles.size(); ++t) {
-    const glm::uvec3& tri = mesh.triangles[t];
-    if (tri.x >= n || tri.y >= n || tri.z >= n) {
-      return absl::InvalidArgumentError(
-          fmt::format("{}: triangle {} references a vertex >= {}", name, t, n));
-    }
-  }
   return absl::OkStatus();
 }
 
-std::string make_header(const Mesh& mesh, const PlyWriteOptions& options) {
+std::string make_header(const PlyLayout& layout, const PlyWriteOptions& options) {
   const char* position_type = options.position_type == PlyPositionType::kDouble ? "double" : "float";
   std::string header = fmt::format(
       "ply\nformat binary_little_endian 1.0\ncomment written by shardcast\n"
       "element vertex {}\nproperty {} x\nproperty {} y\nproperty {} z\n",
-      mesh.positions.size(), position_type, position_type, position_type);
-  if (mesh.has_normals()) header += "property float nx\nproperty float ny\nproperty float nz\n";
-  if (mesh.has_colors()) {
-    header += "property uchar red\nproperty uchar green\nproperty uchar blue\n";
-  }
+      layout.vertices, position_type, position_type, position_type);
+  if (layout.normals) header += "property float nx\nproperty float ny\nproperty float nz\n";
+  if (layout.colors) header += "property uchar red\nproperty uchar green\nproperty uchar blue\n";
   header += fmt::format("element face {}\nproperty list uchar int vertex_indices\nend_header\n",
-                        mesh.triangles.size());
+                        layout.faces);
   return header;
 }
 
 }  // namespace
 
-// Writes the whole file to `path`; messages name the file as `name`.
-absl::Status write_file(const std::filesystem::path& path, const std::string& name,
-                        const Mesh& mesh, const PlyWriteOptions& options) {
-  const bool doubles = options.position_type == PlyPositionType::kDouble;
-  if (!doubles) {
-    for (std::size_t v = 0; v < mesh.positions.size(); ++v) {
-      const glm::vec3 p(mesh.positions[v]);
-      if (!std::isfinite(p.x) || !std::isfinite(p.y) || !std::isfinite(p.z)) {
-        return absl::InvalidArgumentError(
-            fmt::format("{}: vertex {} is not finite in float; write doubles", name, v));
-      }
-    }
+struct PlyStreamWriter::State {
+  State(std::filesystem::path target, std::string display_name, const PlyLayout& l,
+        const PlyWriteOptions& o)
+      : path(std::move(target)), name(std::move(display_name)), file(name), layout(l), options(o) {
+    partial = path;
+    partial += ".partial";
   }
+  // Written beside the target and renamed into place, so a failed or interrupted write never
+  // leaves a truncated scene under the real name (or destroys the file it would replace).
+  std::filesystem::path path, partial;
+  std::string name;
+  BufferedFile file;
+  PlyLayout layout;
+  PlyWriteOptions options;
+  std::uint64_t vertices = 0, faces = 0;
+  bool open = false;
+  bool failed = false;
 
-  BufferedFile file(name);
-  if (absl::Status status = file.open(path); !status.ok()) return status;
-  const std::string header = make_header(mesh, options);
-  file.append(header.data(), header.size());
+  absl::Status fail(absl::Status status) {
+    failed = true;
+    return status;
+  }
+};
 
-  for (std::size_t v = 0; v < mesh.positions.size(); ++v) {
-    const glm::dvec3& p = mesh.positions[v];
-    for (int k = 0; k < 3; ++k) {
-      if (doubles) {
-        file.append_le(p[k]);
-      } else {
-        file.append_le(static_cast<float>(p[k]));
-      }
-    }
-    if (mesh.has_normals()) {
-      for (int k = 0; k < 3; ++k) file.append_le(mesh.normals[v][k]);
-    }
-    if (mesh.has_colors()) file.append(&mesh.colors[v], 3);
-    if (absl::Status status = file.flush_if_full(); !status.ok()) return status;
+PlyStreamWriter::PlyStreamWriter(std::unique_ptr<State> state) : state_(std::move(state)) {}
+
+PlyStreamWriter::~PlyStreamWriter() {
+  if (state_ && state_->open) {
+    state_->file.close().IgnoreError();  // the partial file is removed either way
+    ::unlink(state_->partial.c_str());
   }
-  for (const glm::uvec3& t : mesh.triangles) {
-    file.append_le(std::uint8_t{3});
-    file.append_le(static_cast<std::int32_t>(t.x));
-    file.append_le(static_cast<std::int32_t>(t.y));
-    file.append_le(static_cast<std::int32_t>(t.z));
-    if (absl::Status status = file.flush_if_full(); !status.ok()) return status;
-  }
-  return file.close();
 }
 
+absl::StatusOr<std::unique_ptr<PlyStreamWriter>> PlyStreamWriter::create(
+    const std::filesystem::path& path, const PlyLayout& layout, const PlyWriteOptions& options) {
+  const std::string name = path.string();
+  if (layout.vertices > static_cast<std::uint64_t>(std::numeric_limits<std::int32_t>::max())) {
+    return absl::InvalidArgumentError(
+        fmt::format("{}: {} vertices are more than int indices can name", name, layout.vertices));
+  }
+  auto state = std::make_unique<State>(path, name, layout, options);
+  if (absl::Status status = state->file.open(state->partial); !status.ok()) return status;
+  state->open = true;
+  const std::string header = make_header(layout, options);
+  state->file.append(header.data(), header.size());
+  return std::unique_ptr<PlyStreamWriter>(new PlyStreamWriter(std::move(state)));
+}
+
+absl::Status PlyStreamWriter::add_vertex(const glm::dvec3& p, const glm::vec3& normal,
+                                         const glm::u8vec3& color) {
+  State& s = *state_;
+  if (s.vertices == s.layout.vertices) {
+    return s.fail(absl::InvalidArgumentError(
+        fmt::format("{}: more than the {} vertices of its header", s.name, s.layout.vertices)));
+  }
+  if (s.options.position_type == PlyPositionType::kDouble) {
+    for (int k = 0; k < 3; ++k) s.file.append_le(p[k]);
+  } else {
+    const glm::vec3 f(p);
+    if (!std::isfinite(f.x) || !std::isfinite(f.y) || !std::isfinite(f.z)) {
+      return s.fail(absl::InvalidArgumentError(
+          fmt::format("{}: vertex {} is not finite in float; write doubles", s.name, s.vertices)));
+    }
+    for (int k = 0; k < 3; ++k) s.file.append_le(f[k]);
+  }
+  if (s.layout.normals) {
+    for (int k = 0; k < 3; ++k) s.file.append_le(normal[k]);
+  }
+  if (s.layout.colors) s.file.append(&color, 3);
+  ++s.vertices;
+  if (absl::Status status = s.file.flush_if_full(); !status.ok()) return s.fail(status);
+  return absl::OkStatus();
+}
+
+absl::Status PlyStreamWriter::add_face(const glm::uvec3& t) {
+  State& s = *state_;
+  if (s.faces == s.layout.faces) {
+    return s.fail(absl::InvalidArgumentError(
+        fmt::format("{}: more than the {} faces of its header", s.name, s.layout.faces)));
+  }
+  if (t.x >= s.layout.vertices || t.y >= s.layout.vertices || t.z >= s.layout.vertices) {
+    return s.fail(absl::InvalidArgumentError(fmt::format(
+        "{}: triangle {} references a vertex >= {}", s.name, s.faces, s.layout.vertices)));
+  }
+  s.file.append_le(std::uint8_t{3});
+  s.file.append_le(static_cast<std::int32_t>(t.x));
+  s.file.append_le(static_cast<std::int32_t>(t.y));
+  s.file.append_le(static_cast<std::int32_t>(t.z));
+  ++s.faces;
+  if (absl::Status status = s.file.flush_if_full(); !status.ok()) return s.fail(status);
+  return absl::OkStatus();
+}
+
+absl::Status PlyStreamWriter::finish() {
+  State& s = *state_;
+  if (s.failed) return absl::FailedPreconditionError(fmt::format("{}: a write failed", s.name));
+  if (s.vertices != s.layout.vertices || s.faces != s.layout.faces) {
+    return absl::FailedPreconditionError(
+        fmt::format("{}: {} vertices and {} faces written of {} and {}", s.name, s.vertices,
+                    s.faces, s.layout.vertices, s.layout.faces));
+  }
+  absl::Status status = s.file.close();
+  s.open = false;
+  if (status.ok() && ::rename(s.partial.c_str(), s.path.c_str()) != 0) {
+    status = io_error(errno, fmt::format("{}: cannot rename {} into place", s.name,
+                                         s.partial.string()));
+  }
+  if (!status.ok()) ::unlink(s.partial.c_str());
+  return status;
+}
 
 absl::Status write_ply(const std::filesystem::path& path, const Mesh& mesh,
                        const PlyWriteOptions& options) {
-  const std::string name = path.string();
-  if (absl::Status status = check_mesh(mesh, name); !status.ok()) return status;
-  // Written beside the target and renamed into place, so a failed or interrupted write never
-  // leaves a truncated scene under the real name (or destroys the file it would replace).
-  std::filesystem::path partial = path;
-  partial += ".partial";
-  absl::Status status = write_file(partial, name, mesh, options);
-  if (status.ok() && ::rename(partial.c_str(), path.c_str()) != 0)
-    status = io_error(errno, fmt::format("{}: cannot rename {} into place", name, partial.string()));
-  if (!status.ok()) ::unlink(partial.c_str());
-  return status;
+  if (absl::Status status = check_mesh(mesh, path.string()); !status.ok()) return status;
+  absl::StatusOr<std::unique_ptr<PlyStreamWriter>> writer = PlyStreamWriter::create(
+      path, {mesh.positions.size(), mesh.triangles.size(), mesh.has_normals(), mesh.has_colors()},
+      options);
+  if (!writer.ok()) return writer.status();
+  for (std::size_t v = 0; v < mesh.positions.size(); ++v) {
+    absl::Status added =
+        (*writer)->add_vertex(mesh.positions[v], mesh.has_normals() ? mesh.normals[v] : glm::vec3(),
+                              mesh.has_colors() ? mesh.colors[v] : glm::u8vec3());
+    if (!added.ok()) return added;
+  }
+  for (const glm::uvec3& t : mesh.triangles) {
+    if (absl::Status added = (*writer)->add_face(t); !added.ok()) return added;
+  }
+  return (*writer)->finish();
 }
 
 }  // namespace shardcast::scene

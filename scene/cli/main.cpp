@@ -10,6 +10,8 @@
 #include <string>
 #include <vector>
 
+#include <sys/resource.h>
+
 #include <CLI/CLI.hpp>
 #include <fmt/format.h>
 #include <nlohmann/json.hpp>
@@ -59,7 +61,6 @@ absl::StatusOr<Mesh> generate(const GenOptions& o) {
   const std::string& k = o.kind;
   if (k == "sphere") return make_sphere(o.triangles, o.normals);
   if (k == "lattice") return make_lattice(o.nodes);
-  if (k == "manuscript") return make_manuscript(o.cells);
   if (k == "turbine") return make_turbine(o.triangles);
   if (k == "cube") return make_cube();
   if (k == "degenerate") return make_degenerate();
@@ -74,22 +75,43 @@ absl::StatusOr<Mesh> generate(const GenOptions& o) {
   return absl::InvalidArgumentError(fmt::format("unknown scene kind '{}'", k));
 }
 
+// Peak resident memory of this process, MiB.
+double peak_rss_mib() {
+  rusage usage{};
+  getrusage(RUSAGE_SELF, &usage);
+  return static_cast<double>(usage.ru_maxrss) / 1024.0;  // KiB on Linux
+}
+
 int run_gen(const GenOptions& options) {
   const auto start = Clock::now();
+  PlyWriteOptions write;
+  if (options.double_positions || options.kind == "bunny-far-double")
+    write.position_type = PlyPositionType::kDouble;
+  if (options.kind == "manuscript") {
+    // Streamed: a page of any size holds the writer's buffer, never the mesh.
+    if (absl::Status written = write_manuscript(options.cells, options.output, write);
+        !written.ok()) {
+      fmt::print(stderr, "shardcast-scene: {}\n", std::string(written.message()));
+      return kExitLoadFailure;
+    }
+    const std::uint64_t side = std::uint64_t{options.cells} + 1;
+    spdlog::info("wrote {} ({} triangles, {} vertices) in {:.2f} s, streaming; peak memory {:.1f} MiB",
+                 options.output.string(), 2 * std::uint64_t{options.cells} * options.cells,
+                 side * side, seconds_since(start), peak_rss_mib());
+    return 0;
+  }
   absl::StatusOr<Mesh> mesh = generate(options);
   if (!mesh.ok()) {
     fmt::print(stderr, "shardcast-scene: {}\n", std::string(mesh.status().message()));
     return kExitLoadFailure;
   }
-  PlyWriteOptions write;
-  if (options.double_positions || options.kind == "bunny-far-double")
-    write.position_type = PlyPositionType::kDouble;
   if (absl::Status written = write_ply(options.output, *mesh, write); !written.ok()) {
     fmt::print(stderr, "shardcast-scene: {}\n", std::string(written.message()));
     return kExitLoadFailure;
   }
-  spdlog::info("wrote {} ({} triangles, {} vertices) in {:.2f} s", options.output.string(),
-               mesh->triangle_count(), mesh->vertex_count(), seconds_since(start));
+  spdlog::info("wrote {} ({} triangles, {} vertices) in {:.2f} s; peak memory {:.1f} MiB",
+               options.output.string(), mesh->triangle_count(), mesh->vertex_count(),
+               seconds_since(start), peak_rss_mib());
   return 0;
 }
 

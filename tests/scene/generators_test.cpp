@@ -1,6 +1,12 @@
 #include "scene/generators.h"
 
+#include <unistd.h>
+
+#include <filesystem>
+#include <fstream>
+#include <iterator>
 #include <map>
+#include <string>
 
 #include <glm/geometric.hpp>
 #include <gtest/gtest.h>
@@ -127,6 +133,27 @@ TEST(Generators, ManuscriptIsAHeightField) {
   for (std::size_t v = 1; v < page.vertex_count(); ++v)
     engraved += page.positions[v].y < page.positions[v - 1].y - 0.003;
   EXPECT_GT(engraved, 100u);
+}
+
+// The streamed page is the file of the page in memory, byte for byte, in float and double.
+TEST(Generators, TheManuscriptStreamsTheFileItsMeshWrites) {
+  const std::filesystem::path dir = std::filesystem::temp_directory_path() /
+                                    ("manuscript_stream_" + std::to_string(getpid()));
+  std::filesystem::create_directories(dir);
+  const auto bytes = [](const std::filesystem::path& path) {
+    std::ifstream in(path, std::ios::binary);
+    return std::string(std::istreambuf_iterator<char>(in), {});
+  };
+  for (PlyPositionType type : {PlyPositionType::kFloat, PlyPositionType::kDouble}) {
+    PlyWriteOptions options;
+    options.position_type = type;
+    ASSERT_TRUE(write_manuscript(37, dir / "streamed.ply", options).ok());
+    ASSERT_TRUE(write_ply(dir / "held.ply", make_manuscript(37), options).ok());
+    const std::string streamed = bytes(dir / "streamed.ply");
+    EXPECT_GT(streamed.size(), 2u * 37 * 37 * 13);
+    EXPECT_EQ(streamed, bytes(dir / "held.ply"));
+  }
+  std::filesystem::remove_all(dir);
 }
 
 TEST(Generators, TurbineIsNearItsSizeAndClosedOnceCoincidentVerticesAreWelded) {

@@ -977,5 +977,47 @@ TEST_F(PlyTest, WriteErrors) {
   EXPECT_EQ(write_ply(dir_ / "b.ply", broken).code(), absl::StatusCode::kInvalidArgument);
 }
 
+// The streaming writer holds its counts to the header: too few records is FAILED_PRECONDITION,
+// one too many or a bad index INVALID_ARGUMENT, and neither leaves a file (nor does a writer
+// dropped before finish()).
+TEST_F(PlyTest, StreamWriterKeepsToItsCountsAndLeavesNothingOnFailure) {
+  const fs::path path = dir_ / "stream.ply";
+  {
+    auto writer = PlyStreamWriter::create(path, {3, 1});
+    ASSERT_TRUE(writer.ok()) << writer.status();
+    for (int v = 0; v < 3; ++v) ASSERT_TRUE((*writer)->add_vertex(glm::dvec3(v, 0, 1)).ok());
+    EXPECT_EQ((*writer)->add_vertex(glm::dvec3(0.0)).code(), absl::StatusCode::kInvalidArgument);
+    EXPECT_EQ((*writer)->finish().code(), absl::StatusCode::kFailedPrecondition);
+  }
+  EXPECT_FALSE(fs::exists(path));
+  EXPECT_FALSE(fs::exists(dir_ / "stream.ply.partial"));
+  {
+    auto writer = PlyStreamWriter::create(path, {3, 1});
+    ASSERT_TRUE(writer.ok());
+    for (int v = 0; v < 3; ++v) ASSERT_TRUE((*writer)->add_vertex(glm::dvec3(v, 0, 1)).ok());
+    EXPECT_EQ((*writer)->add_face({0, 1, 3}).code(), absl::StatusCode::kInvalidArgument);
+  }
+  EXPECT_FALSE(fs::exists(path));
+  {
+    auto writer = PlyStreamWriter::create(path, {3, 1});
+    ASSERT_TRUE(writer.ok());
+    ASSERT_TRUE((*writer)->add_vertex(glm::dvec3(0.0)).ok());  // dropped before finish()
+  }
+  EXPECT_FALSE(fs::exists(path));
+  EXPECT_FALSE(fs::exists(dir_ / "stream.ply.partial"));
+  EXPECT_EQ(PlyStreamWriter::create(path, {std::uint64_t{1} << 31, 1}).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  // Complete, it reads back as written.
+  auto writer = PlyStreamWriter::create(path, {3, 1});
+  ASSERT_TRUE(writer.ok());
+  for (int v = 0; v < 3; ++v) ASSERT_TRUE((*writer)->add_vertex(glm::dvec3(v, 0, 1)).ok());
+  ASSERT_TRUE((*writer)->add_face({0, 1, 2}).ok());
+  ASSERT_TRUE((*writer)->finish().ok());
+  const absl::StatusOr<Mesh> read = read_ply(path);
+  ASSERT_TRUE(read.ok()) << read.status();
+  EXPECT_EQ(read->triangle_count(), 1u);
+  EXPECT_EQ(read->positions[2], glm::dvec3(2, 0, 1));
+}
+
 }  // namespace
 }  // namespace shardcast::scene

@@ -72,6 +72,23 @@ TEST_F(SceneCli, SubdividedBunnyHasTheReadmeCount) {
   EXPECT_EQ(j["triangles"], 14696);
 }
 
+// A large page is written streaming: 12.5M triangles (a 237 MB file, whose mesh would hold
+// ~300 MB) in a small fraction of that.
+TEST_F(SceneCli, TheManuscriptIsWrittenInBoundedMemory) {
+  const std::string file = (dir_ / "page.ply").string();
+  const CliResult gen = run_cli("gen manuscript --cells 2500 -o " + file);
+  ASSERT_EQ(gen.exit_code, 0) << gen.err;
+  const std::string said = gen.out + gen.err;
+  const std::size_t at = said.find("peak memory ");
+  ASSERT_NE(at, std::string::npos) << said;
+  const double peak_mib = std::stod(said.substr(at + 12));
+  EXPECT_LT(peak_mib, 96.0) << said;
+  EXPECT_EQ(std::filesystem::file_size(file), 237'560'223u);
+  const nlohmann::json j = nlohmann::json::parse(run_cli("info " + file + " --json").out);
+  EXPECT_EQ(j["triangles"], 12'500'000);
+  EXPECT_EQ(j["vertices"], 6'255'001);
+}
+
 TEST_F(SceneCli, EveryBadFileIsOneLineAndExitCodeOne) {
   for (const auto& entry : std::filesystem::directory_iterator(kScenes + "/bad")) {
     const CliResult info = run_cli("info " + entry.path().string());

@@ -334,21 +334,22 @@ absl::Status write_manuscript(std::uint32_t cells, const std::filesystem::path& 
   absl::StatusOr<std::unique_ptr<PlyStreamWriter>> writer =
       PlyStreamWriter::create(path, {side * side, 2 * std::uint64_t{cells} * cells}, options);
   if (!writer.ok()) return writer.status();
+  // A row at a time: the writer's buffer and one row are all that is held.
+  std::vector<dvec3> row(side);
   for (std::uint32_t j = 0; j < side; ++j) {
-    for (std::uint32_t i = 0; i < side; ++i) {
-      if (absl::Status s = (*writer)->add_vertex(manuscript_vertex(i, j, cells)); !s.ok()) return s;
-    }
+    for (std::uint32_t i = 0; i < side; ++i) row[i] = manuscript_vertex(i, j, cells);
+    if (absl::Status s = (*writer)->add_vertices(row); !s.ok()) return s;
   }
   // The faces of append_grid_triangles, in its order.
   const std::uint32_t stride = cells + 1;
+  std::vector<glm::uvec3> faces(2 * std::size_t{cells});
   for (std::uint32_t j = 0; j < cells; ++j) {
     for (std::uint32_t i = 0; i < cells; ++i) {
       const std::uint32_t v0 = i + j * stride;
-      if (absl::Status s = (*writer)->add_face({v0, v0 + stride, v0 + stride + 1}); !s.ok()) {
-        return s;
-      }
-      if (absl::Status s = (*writer)->add_face({v0, v0 + stride + 1, v0 + 1}); !s.ok()) return s;
+      faces[2 * i] = {v0, v0 + stride, v0 + stride + 1};
+      faces[2 * i + 1] = {v0, v0 + stride + 1, v0 + 1};
     }
+    if (absl::Status s = (*writer)->add_faces(faces); !s.ok()) return s;
   }
   return (*writer)->finish();
 }

@@ -129,12 +129,15 @@ class PlyStreamWriter {
   PlyStreamWriter(const PlyStreamWriter&) = delete;
   PlyStreamWriter& operator=(const PlyStreamWriter&) = delete;
 
-  // INVALID_ARGUMENT for a position that is not finite in float (when writing floats), or a
-  // vertex past the count.
-  absl::Status add_vertex(const glm::dvec3& position, const glm::vec3& normal = {},
-                          const glm::u8vec3& color = {});
-  // INVALID_ARGUMENT for an index >= the vertex count, or a face past the count.
-  absl::Status add_face(const glm::uvec3& corners);
+  // The next vertices, with their normals and colours where the layout has them (as many as
+  // positions; ignored otherwise). INVALID_ARGUMENT for a position not finite in float (when
+  // writing floats), attributes of another count, or vertices past the count. Records go in
+  // spans so that the per-record work stays in one loop (a mesh's write costs what it did).
+  absl::Status add_vertices(std::span<const glm::dvec3> positions,
+                            std::span<const glm::vec3> normals = {},
+                            std::span<const glm::u8vec3> colors = {});
+  // INVALID_ARGUMENT for an index >= the vertex count, or faces past the count.
+  absl::Status add_faces(std::span<const glm::uvec3> faces);
   // FAILED_PRECONDITION where fewer records were added than the layout said.
   absl::Status finish();
 

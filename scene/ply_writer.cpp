@@ -8,6 +8,7 @@
 #include <cmath>
 #include <cstring>
 #include <limits>
+#include <span>
 #include <utility>
 #include <vector>
 
@@ -172,48 +173,63 @@ absl::StatusOr<std::unique_ptr<PlyStreamWriter>> PlyStreamWriter::create(
   return std::unique_ptr<PlyStreamWriter>(new PlyStreamWriter(std::move(state)));
 }
 
-absl::Status PlyStreamWriter::add_vertex(const glm::dvec3& p, const glm::vec3& normal,
-                                         const glm::u8vec3& color) {
+absl::Status PlyStreamWriter::add_vertices(std::span<const glm::dvec3> positions,
+                                           std::span<const glm::vec3> normals,
+                                           std::span<const glm::u8vec3> colors) {
   State& s = *state_;
-  if (s.vertices == s.layout.vertices) {
+  if (positions.size() > s.layout.vertices - s.vertices) {
     return s.fail(absl::InvalidArgumentError(
         fmt::format("{}: more than the {} vertices of its header", s.name, s.layout.vertices)));
   }
-  if (s.options.position_type == PlyPositionType::kDouble) {
-    for (int k = 0; k < 3; ++k) s.file.append_le(p[k]);
-  } else {
-    const glm::vec3 f(p);
-    if (!std::isfinite(f.x) || !std::isfinite(f.y) || !std::isfinite(f.z)) {
-      return s.fail(absl::InvalidArgumentError(
-          fmt::format("{}: vertex {} is not finite in float; write doubles", s.name, s.vertices)));
+  if ((s.layout.normals && normals.size() != positions.size()) ||
+      (s.layout.colors && colors.size() != positions.size())) {
+    return s.fail(absl::InvalidArgumentError(fmt::format(
+        "{}: {} normals and {} colors for {} vertices", s.name, normals.size(), colors.size(),
+        positions.size())));
+  }
+  const bool doubles = s.options.position_type == PlyPositionType::kDouble;
+  for (std::size_t v = 0; v < positions.size(); ++v) {
+    const glm::dvec3& p = positions[v];
+    if (doubles) {
+      for (int k = 0; k < 3; ++k) s.file.append_le(p[k]);
+    } else {
+      const glm::vec3 f(p);
+      if (!std::isfinite(f.x) || !std::isfinite(f.y) || !std::isfinite(f.z)) {
+        return s.fail(absl::InvalidArgumentError(fmt::format(
+            "{}: vertex {} is not finite in float; write doubles", s.name, s.vertices + v)));
+      }
+      for (int k = 0; k < 3; ++k) s.file.append_le(f[k]);
     }
-    for (int k = 0; k < 3; ++k) s.file.append_le(f[k]);
+    if (s.layout.normals) {
+      for (int k = 0; k < 3; ++k) s.file.append_le(normals[v][k]);
+    }
+    if (s.layout.colors) s.file.append(&colors[v], 3);
+    if (absl::Status status = s.file.flush_if_full(); !status.ok()) return s.fail(status);
   }
-  if (s.layout.normals) {
-    for (int k = 0; k < 3; ++k) s.file.append_le(normal[k]);
-  }
-  if (s.layout.colors) s.file.append(&color, 3);
-  ++s.vertices;
-  if (absl::Status status = s.file.flush_if_full(); !status.ok()) return s.fail(status);
+  s.vertices += positions.size();
   return absl::OkStatus();
 }
 
-absl::Status PlyStreamWriter::add_face(const glm::uvec3& t) {
+absl::Status PlyStreamWriter::add_faces(std::span<const glm::uvec3> faces) {
   State& s = *state_;
-  if (s.faces == s.layout.faces) {
+  if (faces.size() > s.layout.faces - s.faces) {
     return s.fail(absl::InvalidArgumentError(
         fmt::format("{}: more than the {} faces of its header", s.name, s.layout.faces)));
   }
-  if (t.x >= s.layout.vertices || t.y >= s.layout.vertices || t.z >= s.layout.vertices) {
-    return s.fail(absl::InvalidArgumentError(fmt::format(
-        "{}: triangle {} references a vertex >= {}", s.name, s.faces, s.layout.vertices)));
+  const std::uint64_t n = s.layout.vertices;
+  for (std::size_t f = 0; f < faces.size(); ++f) {
+    const glm::uvec3& t = faces[f];
+    if (t.x >= n || t.y >= n || t.z >= n) {
+      return s.fail(absl::InvalidArgumentError(
+          fmt::format("{}: triangle {} references a vertex >= {}", s.name, s.faces + f, n)));
+    }
+    s.file.append_le(std::uint8_t{3});
+    s.file.append_le(static_cast<std::int32_t>(t.x));
+    s.file.append_le(static_cast<std::int32_t>(t.y));
+    s.file.append_le(static_cast<std::int32_t>(t.z));
+    if (absl::Status status = s.file.flush_if_full(); !status.ok()) return s.fail(status);
   }
-  s.file.append_le(std::uint8_t{3});
-  s.file.append_le(static_cast<std::int32_t>(t.x));
-  s.file.append_le(static_cast<std::int32_t>(t.y));
-  s.file.append_le(static_cast<std::int32_t>(t.z));
-  ++s.faces;
-  if (absl::Status status = s.file.flush_if_full(); !status.ok()) return s.fail(status);
+  s.faces += faces.size();
   return absl::OkStatus();
 }
 
@@ -242,15 +258,11 @@ absl::Status write_ply(const std::filesystem::path& path, const Mesh& mesh,
       path, {mesh.positions.size(), mesh.triangles.size(), mesh.has_normals(), mesh.has_colors()},
       options);
   if (!writer.ok()) return writer.status();
-  for (std::size_t v = 0; v < mesh.positions.size(); ++v) {
-    absl::Status added =
-        (*writer)->add_vertex(mesh.positions[v], mesh.has_normals() ? mesh.normals[v] : glm::vec3(),
-                              mesh.has_colors() ? mesh.colors[v] : glm::u8vec3());
-    if (!added.ok()) return added;
+  if (absl::Status added = (*writer)->add_vertices(mesh.positions, mesh.normals, mesh.colors);
+      !added.ok()) {
+    return added;
   }
-  for (const glm::uvec3& t : mesh.triangles) {
-    if (absl::Status added = (*writer)->add_face(t); !added.ok()) return added;
-  }
+  if (absl::Status added = (*writer)->add_faces(mesh.triangles); !added.ok()) return added;
   return (*writer)->finish();
 }
 

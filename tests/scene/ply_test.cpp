@@ -982,11 +982,13 @@ TEST_F(PlyTest, WriteErrors) {
 // dropped before finish()).
 TEST_F(PlyTest, StreamWriterKeepsToItsCountsAndLeavesNothingOnFailure) {
   const fs::path path = dir_ / "stream.ply";
+  const std::vector<glm::dvec3> kTriangle = {{0, 0, 1}, {1, 0, 1}, {2, 0, 1}};
   {
     auto writer = PlyStreamWriter::create(path, {3, 1});
     ASSERT_TRUE(writer.ok()) << writer.status();
-    for (int v = 0; v < 3; ++v) ASSERT_TRUE((*writer)->add_vertex(glm::dvec3(v, 0, 1)).ok());
-    EXPECT_EQ((*writer)->add_vertex(glm::dvec3(0.0)).code(), absl::StatusCode::kInvalidArgument);
+    ASSERT_TRUE((*writer)->add_vertices(kTriangle).ok());
+    const glm::dvec3 extra(0.0);
+    EXPECT_EQ((*writer)->add_vertices({&extra, 1}).code(), absl::StatusCode::kInvalidArgument);
     EXPECT_EQ((*writer)->finish().code(), absl::StatusCode::kFailedPrecondition);
   }
   EXPECT_FALSE(fs::exists(path));
@@ -994,14 +996,15 @@ TEST_F(PlyTest, StreamWriterKeepsToItsCountsAndLeavesNothingOnFailure) {
   {
     auto writer = PlyStreamWriter::create(path, {3, 1});
     ASSERT_TRUE(writer.ok());
-    for (int v = 0; v < 3; ++v) ASSERT_TRUE((*writer)->add_vertex(glm::dvec3(v, 0, 1)).ok());
-    EXPECT_EQ((*writer)->add_face({0, 1, 3}).code(), absl::StatusCode::kInvalidArgument);
+    ASSERT_TRUE((*writer)->add_vertices(kTriangle).ok());
+    const glm::uvec3 bad(0, 1, 3);
+    EXPECT_EQ((*writer)->add_faces({&bad, 1}).code(), absl::StatusCode::kInvalidArgument);
   }
   EXPECT_FALSE(fs::exists(path));
   {
     auto writer = PlyStreamWriter::create(path, {3, 1});
     ASSERT_TRUE(writer.ok());
-    ASSERT_TRUE((*writer)->add_vertex(glm::dvec3(0.0)).ok());  // dropped before finish()
+    ASSERT_TRUE((*writer)->add_vertices({kTriangle.data(), 1}).ok());  // dropped before finish()
   }
   EXPECT_FALSE(fs::exists(path));
   EXPECT_FALSE(fs::exists(dir_ / "stream.ply.partial"));
@@ -1010,8 +1013,9 @@ TEST_F(PlyTest, StreamWriterKeepsToItsCountsAndLeavesNothingOnFailure) {
   // Complete, it reads back as written.
   auto writer = PlyStreamWriter::create(path, {3, 1});
   ASSERT_TRUE(writer.ok());
-  for (int v = 0; v < 3; ++v) ASSERT_TRUE((*writer)->add_vertex(glm::dvec3(v, 0, 1)).ok());
-  ASSERT_TRUE((*writer)->add_face({0, 1, 2}).ok());
+  ASSERT_TRUE((*writer)->add_vertices(kTriangle).ok());
+  const glm::uvec3 face(0, 1, 2);
+  ASSERT_TRUE((*writer)->add_faces({&face, 1}).ok());
   ASSERT_TRUE((*writer)->finish().ok());
   const absl::StatusOr<Mesh> read = read_ply(path);
   ASSERT_TRUE(read.ok()) << read.status();

@@ -9,6 +9,7 @@
 #include <map>
 #include <mutex>
 #include <optional>
+#include <random>
 #include <thread>
 #include <vector>
 
@@ -78,11 +79,11 @@ int motion_bench(const Connection& connection, const v1::SceneInfo& info,
   std::map<std::uint64_t, scene::Camera> cameras;
   std::vector<Sample> samples;
   absl::Status read_error;
-  const int total_updates =
-      std::max(1, static_cast<int>(std::lround(m.move_s * m.updates_per_s))) * m.moves;
-  const int sample_every = std::max(1, total_updates / std::max(1, m.psnr_samples));
   std::thread reader([&] {
     v1::Frame frame;
+    // The PSNR samples: a uniform choice among the reduced frames, however many arrive
+    // (reservoir sampling; a fixed seed, so that a run's choice can be repeated).
+    std::mt19937 pick(1);
     int reduced_seen = 0;
     while (stream->Read(&frame)) {
       const Clock::time_point at = Clock::now();
@@ -94,10 +95,20 @@ int motion_bench(const Connection& connection, const v1::SceneInfo& info,
       }
       frames.push_back({frame.camera_id(), frame.reduction(), at, frame.stats().server_ms(),
                         frame.stats().encode_ms()});
-      if (frame.reduction() > 1.0 && reduced_seen++ % sample_every == 0 &&
-          static_cast<int>(samples.size()) < m.psnr_samples) {
-        samples.push_back({cameras[frame.camera_id()], frame.reduction(),
-                           rgb_of(*rgba, frame.width(), frame.height())});
+      if (frame.reduction() > 1.0 && m.psnr_samples > 0) {
+        const bool filling = static_cast<int>(samples.size()) < m.psnr_samples;
+        const int slot =
+            filling ? 0 : std::uniform_int_distribution<int>(0, reduced_seen)(pick);
+        ++reduced_seen;
+        if (filling || slot < m.psnr_samples) {
+          Sample sample{cameras[frame.camera_id()], frame.reduction(),
+                        rgb_of(*rgba, frame.width(), frame.height())};
+          if (filling) {
+            samples.push_back(std::move(sample));
+          } else {
+            samples[static_cast<std::size_t>(slot)] = std::move(sample);
+          }
+        }
       }
       arrived.notify_all();
     }

@@ -26,7 +26,7 @@ struct MotionOptions {
   double target_frame_ms = 0.0;
   double max_reduction = 0.0;
   double rest_ms = 0.0;
-  int psnr_samples = 8;  // reduced frames compared with their cameras' full frames
+  int psnr_samples = 8;  // reduced frames (a uniform choice) compared with their full frames
   bool json = false;
 };
 

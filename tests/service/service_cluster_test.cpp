@@ -162,7 +162,10 @@ TEST_F(ServiceCluster, TheMotionBenchSeesReducedFramesWhileMovingAndTheFullOneAt
   EXPECT_GT(result["moving_frames"].get<double>(), 2.0);
   EXPECT_GT(result["reduction_p50"].get<double>(), 1.0) << run.out;
   EXPECT_LE(result["reduction_max"].get<double>(), 8.0) << run.out;
-  EXPECT_EQ(result["psnr_samples"], 3);
+  // A uniform choice of 3 among the reduced frames (fewer only where fewer came: under the
+  // sanitizers a second of moving brings a few).
+  EXPECT_GE(result["psnr_samples"].get<int>(), 1);
+  EXPECT_LE(result["psnr_samples"].get<int>(), 3);
   EXPECT_GT(result["psnr_min_db"].get<double>(), 10.0) << run.out;
   EXPECT_LT(result["psnr_p50_db"].get<double>(), 99.0) << "reduced frames equal to full ones";
 }

@@ -322,17 +322,20 @@ Mesh make_manuscript(std::uint32_t cells) {
   const std::uint32_t side = cells + 1;
   mesh.positions.reserve(std::size_t{side} * side);
   for (std::uint32_t j = 0; j < side; ++j) {
-    for (std::uint32_t i = 0; i < side; ++i) mesh.positions.push_back(manuscript_vertex(i, j, cells));
+    for (std::uint32_t i = 0; i < side; ++i) {
+      mesh.positions.push_back(manuscript_vertex(i, j, cells));
+    }
   }
   append_grid_triangles(mesh, cells);
   return mesh;
 }
 
-absl::Status write_manuscript(std::uint32_t cells, const std::filesystem::path& path,
-                              const PlyWriteOptions& options) {
+absl::StatusOr<PlyLayout> write_manuscript(std::uint32_t cells, const std::filesystem::path& path,
+                                           const PlyWriteOptions& options) {
   const std::uint64_t side = std::uint64_t{cells} + 1;
+  const PlyLayout layout{side * side, 2 * std::uint64_t{cells} * cells};
   absl::StatusOr<std::unique_ptr<PlyStreamWriter>> writer =
-      PlyStreamWriter::create(path, {side * side, 2 * std::uint64_t{cells} * cells}, options);
+      PlyStreamWriter::create(path, layout, options);
   if (!writer.ok()) return writer.status();
   // A row at a time: the writer's buffer and one row are all that is held.
   std::vector<dvec3> row(side);
@@ -351,7 +354,8 @@ absl::Status write_manuscript(std::uint32_t cells, const std::filesystem::path& 
     }
     if (absl::Status s = (*writer)->add_faces(faces); !s.ok()) return s;
   }
-  return (*writer)->finish();
+  if (absl::Status finished = (*writer)->finish(); !finished.ok()) return finished;
+  return layout;
 }
 
 absl::StatusOr<Mesh> embedded_bunny() { return parse_ply(embedded::bunny_ply(), "bunny.ply"); }

@@ -37,8 +37,9 @@ absl::StatusOr<Mesh> subdivide(const Mesh& mesh, int levels);
 Mesh make_manuscript(std::uint32_t cells);
 // The same scene written to `path` as write_ply(make_manuscript(cells), options) writes it, byte for
 // byte, streaming: a 100M-triangle page (cells 7072) holds the writer's buffer, not the mesh.
-absl::Status write_manuscript(std::uint32_t cells, const std::filesystem::path& path,
-                              const PlyWriteOptions& options = {});
+// Returns the file's counts.
+absl::StatusOr<PlyLayout> write_manuscript(std::uint32_t cells, const std::filesystem::path& path,
+                                           const PlyWriteOptions& options = {});
 
 // A "turbine": a cylindrical hub along +Z (the orbit sees it face-on at view 0) with 24 twisted, cambered blades, each a closed thin
 // shell (upper and lower skin, leading and trailing edges, root and tip caps) of about

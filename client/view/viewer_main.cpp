@@ -14,10 +14,10 @@
 //
 // The window shows a checkerboard until the first frame. The title carries the numbers (frames
 // per second, latency from camera posted to frame decoded, traversal, channel, size, the
-// reduction of a reduced frame, every rank's busy time); the bars along the bottom are the ranks' busy times as a share of the
-// cluster's frame time. The GL is OpenGL 2.1's fixed function on purpose: a textured quad and
-// a few rectangles need no shaders and no GL loader, and every Mesa driver (llvmpipe under
-// Xvfb included) has it.
+// reduction of a reduced frame, every rank's busy time); the bars along the bottom are the
+// ranks' busy times as a share of the cluster's frame time. The GL is OpenGL 2.1's fixed
+// function on purpose: a textured quad and a few rectangles need no shaders and no GL loader,
+// and every Mesa driver (llvmpipe under Xvfb included) has it.
 //
 // Standard output is for programs (tests): with --print-camera one JSON line per frame shown
 // with its resolved camera, and one JSON line per screenshot written. Exit codes: 0 quit by the

@@ -89,15 +89,15 @@ int run_gen(const GenOptions& options) {
     write.position_type = PlyPositionType::kDouble;
   if (options.kind == "manuscript") {
     // Streamed: a page of any size holds the writer's buffer, never the mesh.
-    if (absl::Status written = write_manuscript(options.cells, options.output, write);
-        !written.ok()) {
-      fmt::print(stderr, "shardcast-scene: {}\n", std::string(written.message()));
+    absl::StatusOr<PlyLayout> written = write_manuscript(options.cells, options.output, write);
+    if (!written.ok()) {
+      fmt::print(stderr, "shardcast-scene: {}\n", std::string(written.status().message()));
       return kExitLoadFailure;
     }
-    const std::uint64_t side = std::uint64_t{options.cells} + 1;
-    spdlog::info("wrote {} ({} triangles, {} vertices) in {:.2f} s, streaming; peak memory {:.1f} MiB",
-                 options.output.string(), 2 * std::uint64_t{options.cells} * options.cells,
-                 side * side, seconds_since(start), peak_rss_mib());
+    spdlog::info(
+        "wrote {} ({} triangles, {} vertices) in {:.2f} s, streaming; peak memory {:.1f} MiB",
+        options.output.string(), written->faces, written->vertices, seconds_since(start),
+        peak_rss_mib());
     return 0;
   }
   absl::StatusOr<Mesh> mesh = generate(options);

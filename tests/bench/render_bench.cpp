@@ -185,6 +185,7 @@ int main(int argc, char** argv) {
     struct GpuCaster {
       gpu::FrameSettings settings;
       RowBuilder builder;
+      bool usable = true;  // its kernels built
     };
     std::vector<GpuCaster> casters;
     for (scene::Traversal traversal : traversals) {
@@ -213,20 +214,19 @@ int main(int argc, char** argv) {
       }
     }
 #endif
-    std::vector<bool> usable(casters.size(), true);
     for (scene::Traversal traversal : traversals) {
       for (std::size_t c = 0; c < casters.size(); ++c) {
         if (casters[c].settings.traversal != traversal) continue;
         if (absl::Status warm = (*renderer)->warm(**gpu_scene, casters[c].settings); !warm.ok()) {
           spdlog::warn("{} {}: {}", scene::to_string(traversal),
                        gpu::to_string(casters[c].settings.schedule), std::string(warm.message()));
-          usable[c] = false;
+          casters[c].usable = false;
         }
       }
       for (std::size_t v = 0; v < views.size(); ++v) {
         const scene::Camera camera = scene::orbit_camera(box, views[v], size, size);
         for (std::size_t c = 0; c < casters.size(); ++c) {
-          if (casters[c].settings.traversal != traversal || !usable[c]) continue;
+          if (casters[c].settings.traversal != traversal || !casters[c].usable) continue;
           GpuCaster& caster = casters[c];
           double best = 1e300;
           for (int r = 0; r < repeats; ++r) {
@@ -252,8 +252,8 @@ int main(int argc, char** argv) {
 #endif
       }
     }
-    for (std::size_t c = 0; c < casters.size(); ++c) {
-      if (usable[c]) rows.push_back(casters[c].builder.finish(pixels));
+    for (GpuCaster& caster : casters) {
+      if (caster.usable) rows.push_back(caster.builder.finish(pixels));
     }
 #ifdef SHARDCAST_HAVE_EMBREE
     for (EmbreeRow& e : embree_rows) rows.push_back(e.builder.finish(pixels));

@@ -570,11 +570,7 @@ int main(int argc, char** argv) {
     code = shardcast::fail(shardcast::kExitUsage, e.what());
   }
   if (!shardcast::world_intact()) {
-    // A worker rank was lost: MPI_Finalize would wait for it forever.
-    spdlog::warn("a worker rank was lost: exiting without MPI_Finalize");
-    spdlog::shutdown();
-    std::_Exit(code);
+    spdlog::warn("a worker rank was lost: exiting without MPI_Finalize, which would wait for it");
   }
-  MPI_Finalize();
-  return code;
+  shardcast::worker::end_process(code, shardcast::world_intact());
 }

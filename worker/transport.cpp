@@ -1,18 +1,34 @@
 #include "worker/transport.h"
 
+#include <fmt/format.h>
 #include <spdlog/spdlog.h>
-
-#include "absl/status/statusor.h"
-
 #include <stdlib.h>
+#include <unistd.h>
 
 #include <algorithm>
+#include <cerrno>
+#include <cstdio>
+#include <cstdlib>
 #include <cstring>
 #include <limits>
+#include <optional>
+#include <string>
 #include <string_view>
 #include <thread>
 
-#include <fmt/format.h>
+#include "absl/status/statusor.h"
+
+#if defined(__has_feature)
+#if __has_feature(address_sanitizer)
+#define SHARDCAST_LEAK_CHECK 1
+#endif
+#endif
+#if defined(__SANITIZE_ADDRESS__)
+#define SHARDCAST_LEAK_CHECK 1
+#endif
+#ifdef SHARDCAST_LEAK_CHECK
+#include <sanitizer/lsan_interface.h>
+#endif
 
 namespace shardcast::worker {
 namespace {
@@ -188,7 +204,82 @@ bool given_up() { return command_waiting() || master_silent_too_long(); }
 // test, so every 16th poll (a few ms apart at most).
 bool give_up_at(int polls) { return polls % 16 == 15 && given_up(); }
 
+// Whether this MPI library's MPI_Finalize waits in a PMI barrier after closing its UCX
+// endpoints (transport.h, end_process): MPICH's ch4:ucx device before 4.2.
+bool finalize_waits_after_closing() {
+  char version[MPI_MAX_LIBRARY_VERSION_STRING] = {};
+  int length = 0;
+  if (MPI_Get_library_version(version, &length) != MPI_SUCCESS) return false;
+  const std::string_view text(version, static_cast<std::size_t>(std::max(length, 0)));
+  if (text.find("ch4:ucx") == std::string_view::npos) return false;
+  constexpr std::string_view kVersionField = "MPICH Version:";
+  const std::size_t field = text.find(kVersionField);
+  if (field == std::string_view::npos) return false;
+  int major = 0;
+  int minor = 0;
+  if (std::sscanf(version + field + kVersionField.size(), " %d.%d", &major, &minor) != 2) {
+    return false;
+  }
+  return major < 4 || (major == 4 && minor < 2);
+}
+
+// One request of PMI-1's wire protocol on hydra's PMI_FD ("cmd=NAME\n") and its answer, a line
+// that must begin with `answer`.
+bool pmi_request(int fd, std::string_view request, std::string_view answer) {
+  for (std::size_t sent = 0; sent < request.size();) {
+    const ssize_t n = ::write(fd, request.data() + sent, request.size() - sent);
+    if (n < 0 && errno == EINTR) continue;
+    if (n <= 0) return false;
+    sent += static_cast<std::size_t>(n);
+  }
+  std::string line;
+  for (;;) {
+    char c = 0;
+    const ssize_t n = ::read(fd, &c, 1);
+    if (n < 0 && errno == EINTR) continue;
+    if (n <= 0 || line.size() > 1024) return false;
+    if (c == '\n') break;
+    line.push_back(c);
+  }
+  return line.starts_with(answer);
+}
+
+// The process manager's PMI socket, which MPICH's PMI-1 client was given (hydra; Slurm's pmi2
+// plugin serves PMI-1 requests on it too); nullopt where it reached it otherwise (PMI_PORT).
+std::optional<int> simple_pmi_fd() {
+  const char* fd = std::getenv("PMI_FD");
+  if (fd == nullptr) return std::nullopt;
+  char* end = nullptr;
+  const long value = std::strtol(fd, &end, 10);
+  if (end == fd || *end != '\0' || value < 0 || value > std::numeric_limits<int>::max()) {
+    return std::nullopt;
+  }
+  return static_cast<int>(value);
+}
+
 }  // namespace
+
+void end_process(int code, bool world_intact) {
+  if (world_intact) {
+    const std::optional<int> pmi = simple_pmi_fd();
+    if (pmi && finalize_waits_after_closing()) {
+      if (!pmi_request(*pmi, "cmd=barrier_in\n", "cmd=barrier_out") ||
+          !pmi_request(*pmi, "cmd=finalize\n", "cmd=finalize_ack")) {
+        spdlog::warn("the process manager did not answer PMI's barrier and finalize on fd {}",
+                     *pmi);
+      }
+    } else {
+      MPI_Finalize();
+    }
+  }
+  spdlog::shutdown();
+  std::fflush(nullptr);
+#ifdef SHARDCAST_LEAK_CHECK
+  // _Exit skips the sanitizer's own check at exit.
+  if (world_intact) __lsan_do_leak_check();
+#endif
+  std::_Exit(code);
+}
 
 absl::Status init_mpi(int& argc, char**& argv) {
   // MPICH 4.0.2's UCX endpoints have no peer error handling: a zero-copy transfer (UCX's

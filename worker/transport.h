@@ -31,10 +31,26 @@ inline constexpr int kMasterRank = 0;
 // (gRPC's, the routing thread, the GL driver's) that never call it.
 inline constexpr int kThreadSupport = MPI_THREAD_FUNNELED;
 
-// MPI_Init_thread asking for kThreadSupport, and errors returned on MPI_COMM_WORLD. 
+// MPI_Init_thread asking for kThreadSupport, and errors returned on MPI_COMM_WORLD.
 // FAILED_PRECONDITION naming both levels where the MPI library provides less; MPI is
 // initialised either way, and must be finalised.
 absl::Status init_mpi(int& argc, char**& argv);
+
+// Ends the process with `code`, and with it this rank's part in the job. With `world_intact`
+// (every rank of the job is still in it and ends so too) the ranks end together, as
+// MPI_Finalize would end them; without, the process ends at once, as MPI_Finalize would wait
+// forever for the rank that was lost.
+//
+// MPICH before 4.2 with UCX (Debian 12 has 4.0.2) can hang in MPI_Finalize on any transport
+// that needs the peer to close an endpoint, TCP among them: each rank closes its endpoints,
+// then waits in the PMI barrier, where it no longer answers the closes of ranks still closing
+// theirs (openucx/ucx#8738; MPICH removed that barrier in pmodels/mpich#6596). A hello world
+// over TCP hung in 4 to 7 runs of 10. With that library and PMI-1 on PMI_FD (hydra's), the
+// ranks end through the process manager instead: a PMI barrier, where every rank has stopped
+// sending, then PMI's finalize, so that hydra counts this rank's end as a clean one (a rank
+// gone without it is an abort, and hydra kills the job's others), and no endpoint is closed:
+// the kernel closes the sockets. Elsewhere MPI_Finalize.
+[[noreturn]] void end_process(int code, bool world_intact);
 
 // The kinds of message, as MPI tags. Between a pair of ranks, messages of one tag arrive in the
 // order they were sent (MPI's non-overtaking rule), which the protocol relies on.
@@ -117,8 +133,8 @@ std::optional<std::vector<std::byte>> receive_part();
 WaitEnd send_reply(std::uint64_t sequence, std::span<const std::byte> payload);
 
 // One round of frame `frame` between the workers `ranks` (this one is ranks[self]): outgoing[w]
-// to worker w, and what each sent this one (outgoing[self] as it is). Messages of earlier rounds and
-// frames, left over from a frame given up, are dropped. nullopt where the wait was given up.
+// to worker w, and what each sent this one (outgoing[self] as it is). Messages of earlier rounds
+// and frames, left over from a frame given up, are dropped. nullopt where the wait was given up.
 std::optional<std::vector<std::vector<std::byte>>> exchange_round(
     std::span<const int> ranks, std::size_t self, std::uint64_t frame, std::uint32_t round,
     std::vector<std::vector<std::byte>> outgoing);

@@ -24,11 +24,5 @@ int main(int argc, char** argv) {
     MPI_Abort(MPI_COMM_WORLD, 1);
   }
   const shardcast::worker::WorkerExit exit = shardcast::worker::run_worker_rank();
-  if (!exit.finalize) {
-    // A rank of the job was lost: MPI_Finalize would wait for it. The process ends as it is.
-    spdlog::shutdown();
-    std::_Exit(exit.code);
-  }
-  MPI_Finalize();
-  return exit.code;
+  shardcast::worker::end_process(exit.code, exit.finalize);
 }

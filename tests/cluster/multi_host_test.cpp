@@ -1,0 +1,229 @@
+// Ranks on separate hosts: the cluster across network namespaces this test makes itself, so
+// that the ranks talk TCP between "hosts" that share nothing but a bridge, launched from a
+// hostfile as a user would write one. Hydra enters a namespace where it would ssh to a host
+// (netns_launcher.sh); UCX is held to TCP on each namespace's eth0 (UCX_TLS, UCX_NET_DEVICES),
+// the README's settings for a cluster on Ethernet, as UCX would otherwise use shared memory
+// between processes of one machine whatever their namespaces. Skips, saying why, where
+// namespaces cannot be made (not root, no CAP_NET_ADMIN, no `ip`); removes every namespace and
+// link it made, also when an assertion fails.
+#include <gtest/gtest.h>
+#include <signal.h>
+#include <unistd.h>
+
+#include <cerrno>
+#include <cstdio>
+#include <sstream>
+
+#include <chrono>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <nlohmann/json.hpp>
+#include <optional>
+#include <set>
+#include <string>
+#include <vector>
+
+#include <fmt/format.h>
+
+#include "tests/cluster/single_worker.h"
+#include "tests/support/process.h"
+
+namespace {
+
+using shardcast::testing::ProcessRun;
+using shardcast::testing::run;
+using shardcast::testing::scratch;
+using shardcast::testing::single_worker;
+using shardcast::testing::words;
+using namespace std::chrono_literals;
+
+const std::filesystem::path kScenesDir = SHARDCAST_SCENES_DIR;
+
+// Hosts made of network namespaces: host i is namespace names[i], with eth0 at 10.X.Y.(i + 2)
+// on a bridge of this machine's (10.X.Y.1), which mpiexec's own connections use. Names carry
+// the test's pid, so that two runs of the test do not meet.
+class NamespaceHosts {
+ public:
+  // nullopt, with the reason in `why_not`, where this machine does not let us make them.
+  static std::optional<NamespaceHosts> make(int count, std::string& why_not) {
+    remove_strays();
+    NamespaceHosts hosts;
+    const int id = static_cast<int>(getpid() % 100000);
+    hosts.bridge_ = fmt::format("scb{}", id);
+    hosts.subnet_ = fmt::format("10.231.{}", id % 250);
+    if (!hosts.ip(fmt::format("link add {} type bridge", hosts.bridge_), why_not)) {
+      return std::nullopt;
+    }
+    hosts.made_bridge_ = true;
+    if (!hosts.ip(fmt::format("addr add {}.1/24 dev {}", hosts.subnet_, hosts.bridge_), why_not) ||
+        !hosts.ip(fmt::format("link set {} up", hosts.bridge_), why_not)) {
+      return std::nullopt;
+    }
+    for (int i = 0; i < count; ++i) {
+      const std::string name = fmt::format("sch{}-{}", id, i + 1);
+      const std::string veth = fmt::format("scv{}-{}", id, i + 1);
+      if (!hosts.ip(fmt::format("netns add {}", name), why_not)) return std::nullopt;
+      hosts.names_.push_back(name);
+      if (!hosts.ip(fmt::format("link add {} type veth peer name eth0 netns {}", veth, name),
+                    why_not)) {
+        return std::nullopt;
+      }
+      hosts.veths_.push_back(veth);
+      if (!hosts.ip(fmt::format("link set {} master {} up", veth, hosts.bridge_), why_not) ||
+          !hosts.ip(fmt::format("-n {} addr add {}.{}/24 dev eth0", name, hosts.subnet_, i + 2),
+                    why_not) ||
+          !hosts.ip(fmt::format("-n {} link set eth0 up", name), why_not) ||
+          !hosts.ip(fmt::format("-n {} link set lo up", name), why_not)) {
+        return std::nullopt;
+      }
+    }
+    return hosts;
+  }
+
+  NamespaceHosts(NamespaceHosts&& other) noexcept
+      : bridge_(std::move(other.bridge_)),
+        subnet_(std::move(other.subnet_)),
+        names_(std::move(other.names_)),
+        veths_(std::move(other.veths_)),
+        made_bridge_(std::exchange(other.made_bridge_, false)) {
+    other.names_.clear();
+    other.veths_.clear();
+  }
+  NamespaceHosts& operator=(NamespaceHosts&&) = delete;
+  ~NamespaceHosts() { remove(); }
+
+  const std::vector<std::string>& names() const { return names_; }
+  const std::string& bridge() const { return bridge_; }
+  // Every namespace and link this made, removed; the names it used, to check that they are gone.
+  std::vector<std::string> remove() {
+    std::vector<std::string> made = names_;
+    std::string ignored;
+    for (const std::string& name : names_) ip(fmt::format("netns del {}", name), ignored);
+    for (const std::string& veth : veths_) {
+      ip(fmt::format("link del {}", veth), ignored);  // gone with its peer's namespace, mostly
+      made.push_back(veth);
+    }
+    if (made_bridge_) {
+      ip(fmt::format("link del {}", bridge_), ignored);
+      made.push_back(bridge_);
+    }
+    names_.clear();
+    veths_.clear();
+    made_bridge_ = false;
+    return made;
+  }
+
+ private:
+  NamespaceHosts() = default;
+
+  // What a run killed before its destructor (ctest's timeout) left: the namespaces and bridge
+  // of a test pid that no longer runs.
+  static void remove_strays() {
+    const std::string netns = run({"ip", "netns", "list"}, 30s).out;
+    std::set<int> dead;
+    std::istringstream lines(netns);
+    for (std::string line; std::getline(lines, line);) {
+      int pid = 0;
+      int host = 0;
+      if (std::sscanf(line.c_str(), "sch%d-%d", &pid, &host) != 2 || pid == getpid() % 100000) {
+        continue;
+      }
+      // A pid this test took modulo 100000 may be some other process's now: leave those.
+      if (kill(pid, 0) != 0 && errno == ESRCH) {
+        std::string ignored;
+        ip(fmt::format("netns del {}", line.substr(0, line.find(' '))), ignored);
+        dead.insert(pid);
+      }
+    }
+    std::string ignored;
+    for (int pid : dead) ip(fmt::format("link del scb{}", pid), ignored);
+  }
+
+  static bool ip(const std::string& arguments, std::string& error) {
+    std::vector<std::string> argv = {"ip"};
+    for (std::string& word : words(arguments)) argv.push_back(std::move(word));
+    const ProcessRun r = run(argv, 30s);
+    if (r.exit_code == 0) return true;
+    error = fmt::format("`ip {}` failed ({}): {}", arguments, r.exit_code, r.err);
+    return false;
+  }
+
+  std::string bridge_;
+  std::string subnet_;
+  std::vector<std::string> names_;
+  std::vector<std::string> veths_;
+  bool made_bridge_ = false;
+};
+
+// Whether any network namespace or link is still called one of `names`.
+bool any_left(const std::vector<std::string>& names) {
+  const std::string netns = run({"ip", "netns", "list"}, 30s).out;
+  const std::string links = run({"ip", "-o", "link", "show"}, 30s).out;
+  for (const std::string& name : names) {
+    const std::string word = name + " ";
+    if (netns.find(word) != std::string::npos || netns.find(name + "\n") != std::string::npos ||
+        links.find(" " + name + ":") != std::string::npos ||
+        links.find(" " + name + "@") != std::string::npos) {
+      return true;
+    }
+  }
+  return false;
+}
+
+TEST(MultiHost, FramesAcrossHostsOverTcpEqualOneWorkersAndEveryRunEnds) {
+  std::string why_not;
+  std::optional<NamespaceHosts> hosts = NamespaceHosts::make(3, why_not);
+  if (!hosts) GTEST_SKIP() << "no network namespaces can be made here: " << why_not;
+
+  const std::filesystem::path dir = scratch("multi_host");
+  // The hostfile as a user writes one: the master and a worker on the first host, two workers
+  // on the second, one on the third.
+  const std::filesystem::path hostfile = dir / "hosts";
+  std::ofstream(hostfile) << fmt::format("{}:2\n{}:2\n{}:1\n", hosts->names()[0],
+                                         hosts->names()[1], hosts->names()[2]);
+  const std::filesystem::path launches = dir / "launches";
+  std::filesystem::remove(launches);
+
+  const std::string cameras = fmt::format("{} --view 20 --width 64 --height 64",
+                                          (kScenesDir / "bunny.ply").string());
+  const auto expected = single_worker(cameras);
+  ASSERT_EQ(expected.size(), 1u);
+
+  // The README's launch across hosts, with the namespaces' launcher for ssh.
+  std::vector<std::string> argv = words(fmt::format(
+      "mpiexec -launcher ssh -launcher-exec {} -iface {} -f {} -genv UCX_TLS tcp,self "
+      "-genv UCX_NET_DEVICES eth0 -n 1 {} --batch {} --strategy passing,sort-last --json "
+      ": -n 4 {}",
+      SHARDCAST_NETNS_LAUNCHER, hosts->bridge(), hostfile.string(), SHARDCAST_SERVER, cameras,
+      SHARDCAST_WORKER));
+  // MPI_Finalize of MPICH 4.0.2 over UCX's TCP hung at the end of about half such jobs
+  // (worker/transport.h, end_process): each of these runs must end by itself.
+  for (int attempt = 0; attempt < 3; ++attempt) {
+    SCOPED_TRACE(fmt::format("run {}", attempt + 1));
+    const ProcessRun r =
+        run(argv, 180s, {fmt::format("SHARDCAST_NETNS_LOG={}", launches.string())});
+    ASSERT_FALSE(r.timed_out) << "the job did not end\n" << r.err;
+    ASSERT_EQ(r.exit_code, 0) << r.err;
+    int frames = 0;
+    for (const nlohmann::json& line : r.lines()) {
+      if (!line.contains("view")) continue;
+      ++frames;
+      EXPECT_EQ(line["workers"], 4);
+      const auto& [primid, z] = expected.at(line["view"]);
+      EXPECT_EQ(line["primid_digest"], primid) << line["strategy"];
+      EXPECT_EQ(line["z_digest"], z) << line["strategy"];
+    }
+    EXPECT_EQ(frames, 2) << r.out;
+  }
+  // Hydra entered every host, each once a job.
+  std::map<std::string, int> entered;
+  std::ifstream log(launches);
+  for (std::string host; std::getline(log, host);) ++entered[host];
+  for (const std::string& name : hosts->names()) EXPECT_EQ(entered[name], 3) << name;
+
+  const std::vector<std::string> made = hosts->remove();
+  EXPECT_FALSE(any_left(made)) << "a namespace or link the test made is still there";
+}
+
+}  // namespace

@@ -1,9 +1,13 @@
 #pragma once
-// Wall-clock timing for the figures programs report (steady, so never negative), and the
+// Wall-clock timing for the figures programs report (steady, so never negative), the
 // process's CPU time, which on an oversubscribed machine says what a rank's work took where
-// its wall time also counts the others'.
+// its wall time also counts the others', and its resident memory's peak.
 
+#include <sys/resource.h>
 #include <time.h>
+
+#include <cstdint>
+#include <cstdio>
 
 #include <algorithm>
 #include <chrono>
@@ -22,6 +26,28 @@ inline double process_cpu_ms() {
   timespec now{};
   clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &now);
   return static_cast<double>(now.tv_sec) * 1e3 + static_cast<double>(now.tv_nsec) * 1e-6;
+}
+
+// The most resident memory the process has had so far, in bytes.
+inline std::uint64_t peak_rss_bytes() {
+  rusage usage{};
+  getrusage(RUSAGE_SELF, &usage);
+  return static_cast<std::uint64_t>(usage.ru_maxrss) * 1024;  // KiB on Linux
+}
+
+// The process's private resident memory now (RssAnon of /proc/self/status), in bytes: what it
+// holds beyond mapped files, whose pages are the page cache's and shared with every process
+// that maps them (peak_rss_bytes counts those too). 0 where the kernel does not say.
+inline std::uint64_t anonymous_rss_bytes() {
+  std::FILE* status = std::fopen("/proc/self/status", "r");
+  if (status == nullptr) return 0;
+  char line[256];
+  unsigned long long kib = 0;
+  while (std::fgets(line, sizeof line, status) != nullptr) {
+    if (std::sscanf(line, "RssAnon: %llu kB", &kib) == 1) break;
+  }
+  std::fclose(status);
+  return static_cast<std::uint64_t>(kib) * 1024;
 }
 
 // The p-quantile (0..1) of timing samples, the nearest sample's value; 0 for none.

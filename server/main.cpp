@@ -32,6 +32,7 @@
 #include "proto/convert.h"
 #include "scene/cli/camera_flags.h"
 #include "scene/image/image_io.h"
+#include "scene/timing.h"
 #include "server/master.h"
 #include "server/mpi_cluster.h"
 #include "server/serve.h"
@@ -149,9 +150,21 @@ nlohmann::json placement_json(const server::Master& master) {
                        {"cell", w},
                        {"gpu_bytes", r.gpu_bytes},
                        {"held_bytes", r.held_bytes()},
+                       {"triangles", r.triangles},
+                       {"load_ms", r.load_ms},
+                       {"read_ms", r.read_ms},
+                       {"build_ms", r.build_ms},
+                       {"upload_ms", r.upload_ms},
+                       {"peak_rss_bytes", r.peak_rss_bytes},
+                       {"anonymous_rss_bytes", r.anonymous_rss_bytes},
                        {"replicas", replicas}});
   }
-  return {{"placement", workers}, {"replicas", master.placement().replica_count()}};
+  return {{"placement", workers},
+          {"replicas", master.placement().replica_count()},
+          {"master",
+           {{"bsp_ms", master.bsp_ms()},
+            {"peak_rss_bytes", peak_rss_bytes()},
+            {"anonymous_rss_bytes", anonymous_rss_bytes()}}}};
 }
 
 double median(std::vector<double> values) {

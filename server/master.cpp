@@ -92,7 +92,7 @@ void Master::dismiss_workers() {
 }
 
 absl::StatusOr<worker::Setup> Master::plan(const ClusterOptions& options, std::uint32_t workers,
-                                           std::uint64_t& triangle_count) {
+                                           std::uint64_t& triangle_count, double& bsp_ms) {
   absl::StatusOr<scene::PlyHeaderInfo> header = scene::read_ply_header(options.scene);
   if (!header.ok()) return header.status();
   const absl::StatusOr<std::uint32_t> needed =
@@ -109,8 +109,9 @@ absl::StatusOr<worker::Setup> Master::plan(const ClusterOptions& options, std::u
   absl::StatusOr<scene::StreamedBsp> bsp =
       scene::build_bsp_from_ply(options.scene, workers, options.max_bsp_points);
   if (!bsp.ok()) return bsp.status();
+  bsp_ms = milliseconds_since(bsp_start);
   spdlog::info("BSP of {} cells over {} triangles ({} points) in {:.1f} ms", workers,
-               bsp->triangle_count, bsp->points_used, milliseconds_since(bsp_start));
+               bsp->triangle_count, bsp->points_used, bsp_ms);
   triangle_count = bsp->triangle_count;
   worker::Setup setup;
   setup.cells = workers;
@@ -267,8 +268,9 @@ absl::Status Master::recover() {
     }
     const Clock::time_point start = Clock::now();
     std::uint64_t triangles = 0;
-    absl::StatusOr<worker::Setup> setup = beating(
-        [&] { return plan(options_, static_cast<std::uint32_t>(workers_.size()), triangles); });
+    absl::StatusOr<worker::Setup> setup = beating([&] {
+      return plan(options_, static_cast<std::uint32_t>(workers_.size()), triangles, bsp_ms_);
+    });
     if (!setup.ok()) {
       problem_ = fmt::format("after losing {} worker rank(s): {}", lost_,
                              std::string(setup.status().message()));
@@ -428,7 +430,7 @@ absl::StatusOr<std::unique_ptr<Master>> Master::start(const ClusterOptions& opti
     master->health_.push_back({static_cast<std::uint32_t>(rank), RankState::kOk, -1, {}});
   }
   absl::StatusOr<worker::Setup> setup = master->beating(
-      [&] { return plan(options, workers, master->triangle_count_); });
+      [&] { return plan(options, workers, master->triangle_count_, master->bsp_ms_); });
   if (!setup.ok()) {
     dismiss_workers();
     return setup.status();
@@ -451,8 +453,9 @@ absl::StatusOr<std::unique_ptr<Master>> Master::start(const ClusterOptions& opti
 absl::Status Master::open(const ClusterOptions& options) {
   if (!running_) return absl::FailedPreconditionError("the cluster is shut down");
   std::uint64_t triangles = 0;
-  absl::StatusOr<worker::Setup> setup = beating(
-      [&] { return plan(options, static_cast<std::uint32_t>(workers_.size()), triangles); });
+  absl::StatusOr<worker::Setup> setup = beating([&] {
+    return plan(options, static_cast<std::uint32_t>(workers_.size()), triangles, bsp_ms_);
+  });
   if (!setup.ok() && lost_ > 0 &&
       setup.status().code() == absl::StatusCode::kResourceExhausted) {
     // Not the request's fault: the cluster has lost the workers it would need.

@@ -74,6 +74,8 @@ class Master {
   // Tells the workers the master is alive, for a master with nothing to ask of them.
   void heartbeat();
   const std::vector<worker::WorkerReport>& worker_reports() const { return reports_; }
+  // The BSP of the open scene: its build over the file's sample, in ms.
+  double bsp_ms() const { return bsp_ms_; }
   // Who holds which cells: as the workers reported after loading their replicas.
   const worker::Placement& placement() const { return placement_; }
   // What worker w's budget leaves for replicas beside its own cell and its largest frame
@@ -147,9 +149,10 @@ class Master {
   // The deadline of a frame of `pixels` rays and of loading `triangles` per worker, seconds.
   double frame_seconds(const gpu::FrameSettings& settings, std::uint64_t pixels) const;
   double load_seconds() const;
-  // The setup for `options` over `workers` cells: the header, the budget and the BSP.
+  // The setup for `options` over `workers` cells: the header, the budget and the BSP (built in
+  // bsp_ms).
   static absl::StatusOr<worker::Setup> plan(const ClusterOptions& options, std::uint32_t workers,
-                                            std::uint64_t& triangle_count);
+                                            std::uint64_t& triangle_count, double& bsp_ms);
   // Sends setup_ to the workers (and parts to those that cannot read the file) and collects
   // their reports.
   absl::Status load();
@@ -189,6 +192,7 @@ class Master {
   std::uint64_t frame_bytes_ = 0;  // the largest frame's targets, as the budget plans them
   bool replicas_ = true;           // ClusterOptions::replicas
   std::vector<worker::WorkerReport> reports_;
+  double bsp_ms_ = 0.0;
   worker::Placement placement_;
   worker::BalancePlanner planner_{0};
   std::vector<float> last_depth_;  // the last frame's Z: how far each pixel's ray went

@@ -233,6 +233,11 @@ std::vector<std::byte> encode(const WorkerReport& report) {
   w.put(report.gpu_bytes);
   w.put_string(report.device);
   w.put(report.load_ms);
+  w.put(report.read_ms);
+  w.put(report.build_ms);
+  w.put(report.upload_ms);
+  w.put(report.peak_rss_bytes);
+  w.put(report.anonymous_rss_bytes);
   w.put_span(std::span<const ReplicaReport>(report.replicas));
   return std::move(w.bytes());
 }
@@ -247,8 +252,9 @@ absl::StatusOr<WorkerReport> decode_worker_report(std::span<const std::byte> byt
   ByteReader r(bytes);
   WorkerReport report;
   if (!get_status(r, report.status) || !r.get(report.triangles) || !r.get(report.gpu_bytes) ||
-      !r.get_string(report.device) || !r.get(report.load_ms) ||
-      !r.get_vector(report.replicas) || !r.done()) {
+      !r.get_string(report.device) || !r.get(report.load_ms) || !r.get(report.read_ms) ||
+      !r.get(report.build_ms) || !r.get(report.upload_ms) || !r.get(report.peak_rss_bytes) ||
+      !r.get(report.anonymous_rss_bytes) || !r.get_vector(report.replicas) || !r.done()) {
     return corrupt("worker report");
   }
   return report;

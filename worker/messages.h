@@ -224,7 +224,12 @@ struct WorkerReport {
   // Its own cell's footprint: the upload with the widest map it may build (gpu/gpu_scene.h).
   std::uint64_t gpu_bytes = 0;
   std::string device;  // GL renderer
-  double load_ms = 0.0;
+  double load_ms = 0.0;    // from the setup to the cell ready to cast, everything below included
+  double read_ms = 0.0;    // reading its part of the file (by box), or receiving it
+  double build_ms = 0.0;   // its grid and arrays, on the CPU (gpu::GpuScene::build_ms)
+  double upload_ms = 0.0;  // their buffers' creation and transfer (gpu::GpuScene::upload_ms)
+  std::uint64_t peak_rss_bytes = 0;  // the process's resident peak, mapped file pages included
+  std::uint64_t anonymous_rss_bytes = 0;  // its private resident memory, loaded
   std::vector<ReplicaReport> replicas;
   std::uint64_t held_bytes() const;  // its cell's upload and every replica's
 };

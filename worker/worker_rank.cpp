@@ -108,6 +108,7 @@ bool load(const Setup& setup, std::uint64_t sequence, std::uint32_t cell, Loaded
   std::optional<std::vector<absl::StatusOr<scene::Mesh>>> parts =
       read_parts(setup, sequence, own);
   if (!parts) return false;
+  loaded.report.read_ms = milliseconds_since(start);
   absl::StatusOr<scene::Mesh> part = std::move(parts->front());
   if (!part.ok()) {
     loaded.status = part.status();
@@ -128,8 +129,14 @@ bool load(const Setup& setup, std::uint64_t sequence, std::uint32_t cell, Loaded
     return true;
   }
   loaded.report.gpu_bytes = *scene ? (*scene)->footprint_bytes() : 0;
+  if (*scene) {
+    loaded.report.build_ms = (*scene)->build_ms();
+    loaded.report.upload_ms = (*scene)->upload_ms();
+  }
   loaded.cells.push_back({cell, part->triangle_count(), *std::move(scene)});
   loaded.report.load_ms = milliseconds_since(start);
+  loaded.report.peak_rss_bytes = peak_rss_bytes();
+  loaded.report.anonymous_rss_bytes = anonymous_rss_bytes();
   return true;
 }
 

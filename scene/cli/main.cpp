@@ -10,8 +10,6 @@
 #include <string>
 #include <vector>
 
-#include <sys/resource.h>
-
 #include <CLI/CLI.hpp>
 #include <fmt/format.h>
 #include <nlohmann/json.hpp>
@@ -22,11 +20,13 @@
 #include "scene/generators.h"
 #include "scene/grid.h"
 #include "scene/ply.h"
+#include "scene/timing.h"
 
 namespace {
 
 using namespace shardcast::scene;
-using Clock = std::chrono::steady_clock;
+using shardcast::Clock;
+using shardcast::peak_rss_bytes;
 
 constexpr int kExitLoadFailure = 1;
 constexpr int kExitUsage = 2;
@@ -76,11 +76,7 @@ absl::StatusOr<Mesh> generate(const GenOptions& o) {
 }
 
 // Peak resident memory of this process, MiB.
-double peak_rss_mib() {
-  rusage usage{};
-  getrusage(RUSAGE_SELF, &usage);
-  return static_cast<double>(usage.ru_maxrss) / 1024.0;  // KiB on Linux
-}
+double peak_rss_mib() { return static_cast<double>(peak_rss_bytes()) / (1024.0 * 1024.0); }
 
 int run_gen(const GenOptions& options) {
   const auto start = Clock::now();

@@ -197,6 +197,11 @@ TEST(Messages, EveryOtherMessageRoundTrips) {
   w.gpu_bytes = 1 << 20;
   w.device = "llvmpipe (LLVM 15.0.6, 256 bits)";
   w.load_ms = 240.5;
+  w.read_ms = 61.25;
+  w.build_ms = 120.75;
+  w.upload_ms = 30.5;
+  w.peak_rss_bytes = 7'000'000'000;  // past 32 bits: a 100M-triangle cell's worker
+  w.anonymous_rss_bytes = 5'000'000'000;
   w.replicas = {{1, 1800, 1 << 19}};
   absl::StatusOr<WorkerReport> worker = decode_worker_report(encode(w));
   ASSERT_TRUE(worker.ok()) << worker.status();
@@ -204,6 +209,11 @@ TEST(Messages, EveryOtherMessageRoundTrips) {
   EXPECT_EQ(worker->triangles, 3674u);
   EXPECT_EQ(worker->device, w.device);
   EXPECT_EQ(worker->load_ms, 240.5);
+  EXPECT_EQ(worker->read_ms, 61.25);
+  EXPECT_EQ(worker->build_ms, 120.75);
+  EXPECT_EQ(worker->upload_ms, 30.5);
+  EXPECT_EQ(worker->peak_rss_bytes, 7'000'000'000u);
+  EXPECT_EQ(worker->anonymous_rss_bytes, 5'000'000'000u);
   ASSERT_EQ(worker->replicas.size(), 1u);
   EXPECT_EQ(worker->replicas[0].cell, 1u);
   EXPECT_EQ(worker->held_bytes(), (1u << 20) + (1u << 19));

@@ -86,9 +86,9 @@ std::vector<glm::dvec3> representative_points(const Mesh& mesh);
 // loaded. The root box is that of every triangle corner (a vertex no face uses does not
 // count, where Mesh::bounds() counts it); the points are the triangles' representative points,
 // all of them for a file of at most `max_points` triangles, else every k-th triangle's from
-// triangle 0, k = ceil(triangles / max_points), so the sample is deterministic. Memory: the
-// file's vertex positions (24 bytes a vertex, held by the visit) and at most max_points + 1
-// points; the file is streamed once, or twice for a file with polygons (its header counts
+// triangle 0, k = ceil(triangles / max_points), so the sample is deterministic. Memory: at most
+// max_points + 1 points (24 bytes each) beside the mapped file (visit_ply_triangles holds no
+// positions); the file is streamed once, or twice for a file with polygons (its header counts
 // faces, not the triangles they fan into) whose triangle count changes k. sample_ply_points is
 // that pass alone.
 struct PlySample {

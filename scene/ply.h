@@ -89,7 +89,8 @@ absl::StatusOr<Mesh> read_ply_in_box(const std::filesystem::path& path, const Bo
 
 // Streams every triangle of the file, in id order, without building a mesh: the master's
 // pass for the BSP (it keeps a point per triangle). The callback returns false to stop early.
-// Vertex positions are held (24 bytes a vertex); faces are not.
+// Neither positions nor faces are held: corners are decoded from the mapped file as each face
+// names them; only ascii or variable-size vertex records take an 8-byte offset per vertex.
 using TriangleVisitor =
     std::function<bool(TriangleId id, const glm::dvec3& a, const glm::dvec3& b,
                        const glm::dvec3& c)>;

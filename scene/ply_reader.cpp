@@ -184,28 +184,6 @@ absl::StatusOr<Mesh> read_mesh(Body& body, const Header& header) {
   return mesh;
 }
 
-struct VisitSink {
-  const std::vector<glm::dvec3>& positions;
-  const TriangleVisitor& visit;
-  bool stopped = false;
-  void expect_triangles(std::uint64_t) {}
-  bool triangle(TriangleId id, std::uint32_t a, std::uint32_t b, std::uint32_t c) {
-    stopped = !visit(id, positions[a], positions[b], positions[c]);
-    return !stopped;
-  }
-};
-
-template <class Body>
-absl::Status visit_triangles(Body& body, const Header& header, const TriangleVisitor& visit) {
-  std::vector<glm::dvec3> positions;
-  positions.reserve(header.vertices().count);
-  const auto on_vertex = [&](std::uint64_t, std::size_t, const VertexValues& v) {
-    positions.push_back(v.position);
-  };
-  VisitSink sink{positions, visit};
-  return read_vertices_then_faces(body, header, on_vertex, sink);
-}
-
 // One bit per vertex of the file, with a running count per 64 so that a marked vertex's new
 // index (the marked vertices before it) is found in O(1).
 class VertexMarks {
@@ -309,6 +287,32 @@ absl::StatusOr<Mesh> read_in_box(Body& body, const Header& header, const Bounds3
   });
   for (glm::uvec3& t : part.triangles) t = {marks.rank(t.x), marks.rank(t.y), marks.rank(t.z)};
   return part;
+}
+
+template <class Body>
+struct VisitSink {
+  const Body& body;
+  const VertexRecords& records;
+  const TriangleVisitor& visit;
+  bool stopped = false;
+  void expect_triangles(std::uint64_t) {}
+  bool triangle(TriangleId id, std::uint32_t a, std::uint32_t b, std::uint32_t c) {
+    stopped = !visit(id, body.position_at(records[a]), body.position_at(records[b]),
+                     body.position_at(records[c]));
+    return !stopped;
+  }
+};
+
+// The corners are decoded from the file as the faces name them, not held: the master's BSP pass
+// over a 100M-triangle file held 1.2 GB of positions (24 bytes a vertex) that way.
+template <class Body>
+absl::Status visit_triangles(Body& body, const Header& header, const TriangleVisitor& visit) {
+  VertexRecords records(body.vertex_stride(), header.vertices().count);
+  const auto on_vertex = [&](std::uint64_t i, std::size_t record, const VertexValues&) {
+    records.add(i, record);
+  };
+  VisitSink<Body> sink{body, records, visit};
+  return read_vertices_then_faces(body, header, on_vertex, sink);
 }
 
 // Runs `op(body, header)` with the body reader of the header's format.

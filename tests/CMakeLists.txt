@@ -49,6 +49,7 @@ if(SHARDCAST_TESTS)
   endif()
   if(SHARDCAST_REPORT)
     add_subdirectory(report)
+    add_subdirectory(scale)
   endif()
 endif()
 

@@ -4,6 +4,8 @@
 #include <fstream>
 #include <limits>
 #include <random>
+#include <string>
+#include <cstring>
 #include <unistd.h>
 
 #include <gtest/gtest.h>
@@ -321,6 +323,44 @@ TEST(BspFromPly, SampledPointsAreEveryKthTriangleAndStillTileTheBox) {
     for (const Bounds3d& cell : streamed->tree.cells) total += volume(cell);
     EXPECT_NEAR(total, volume(streamed->tree.root_box), 1e-9 * volume(streamed->tree.root_box));
   }
+}
+
+// The process's resident memory (VmRSS, or VmHWM: its peak since the last reset), in bytes.
+std::uint64_t resident_bytes(const char* field) {
+  std::ifstream status("/proc/self/status");
+  for (std::string line; std::getline(status, line);) {
+    if (line.rfind(field, 0) == 0) return std::stoull(line.substr(std::strlen(field))) * 1024;
+  }
+  return 0;
+}
+
+// The master's pass holds its sample and nothing sized by the file beyond the file's own mapped
+// pages: it held every vertex position (24 bytes each) until the 100M-triangle manuscript made
+// that 1.2 GB of the master's 3.48 GB.
+TEST(BspFromPly, ThePassHoldsItsSampleNotTheVertices) {
+  const std::filesystem::path path = std::filesystem::temp_directory_path() /
+                                     ("shardcast_bsp_" + std::to_string(::getpid()) + "_big.ply");
+  absl::StatusOr<PlyLayout> layout = write_manuscript(1414, path);  // 4M triangles, 2M vertices
+  ASSERT_TRUE(layout.ok()) << layout.status();
+  const std::uint64_t file_bytes = std::filesystem::file_size(path);
+  // "5" resets the peak to the present (Linux 4.0 and later), so that what the pass adds is
+  // read off, whatever the tests before it took.
+  if (!std::ofstream("/proc/self/clear_refs").write("5", 1)) {
+    std::filesystem::remove(path);
+    GTEST_SKIP() << "/proc/self/clear_refs cannot reset the resident peak here";
+  }
+  const std::uint64_t before = resident_bytes("VmRSS:");
+  absl::StatusOr<StreamedBsp> streamed = build_bsp_from_ply(path, 8, 4096);
+  const std::uint64_t peak = resident_bytes("VmHWM:");
+  std::filesystem::remove(path);
+  ASSERT_TRUE(streamed.ok()) << streamed.status();
+  EXPECT_EQ(streamed->triangle_count, layout->faces);
+  EXPECT_GT(before, 0u);
+  // The file's pages are mapped and count as resident; beyond them the sample (98 KiB) and
+  // slack. The vertices' positions would be 48 MB more.
+  const std::uint64_t vertex_positions = layout->vertices * sizeof(dvec3);
+  EXPECT_LT(peak - before, file_bytes + vertex_positions / 3)
+      << "file " << file_bytes << " B, the vertices' positions " << vertex_positions << " B";
 }
 
 TEST(BspFromPly, PolygonsCountAsTheirTriangles) {

@@ -32,8 +32,10 @@ absl::StatusOr<Mesh> subdivide(const Mesh& mesh, int levels);
 
 // A height-field "manuscript": a page of engraved glyph rows, cells x cells quads of two
 // triangles each. 1468 gives ~4.31M triangles, the thesis's manuscript size. It stands in for
-// the scanned manuscript the thesis used (not available here): a near-flat, very dense surface
-// seen mostly face-on, which is what loads a BSP and a grid the way the scan did.
+// the scanned manuscript the thesis used (not available here): a near-flat, very dense surface,
+// which is what loads a BSP and a grid the way the scan did. The page lies in the xz plane, so
+// the standard orbit (about +Y) sees it edge-on, its rays grazing along it; views from above
+// (docs/scale/manuscript_above.cams) see it face-on.
 Mesh make_manuscript(std::uint32_t cells);
 // The same scene written to `path` as write_ply(make_manuscript(cells), options) writes it, byte for
 // byte, streaming: a 100M-triangle page (cells 7072) holds the writer's buffer, not the mesh.

@@ -47,6 +47,11 @@ struct ClusterOptions {
   // parts by box (Master::render). 0: never.
   std::uint32_t plane_move_window = 6;
   double plane_move_above = 1.10;
+  // A move pauses the frames while every worker re-reads its part: it is made only where the
+  // hottest rank's predicted saving repays that pause within this many frames (the pause taken
+  // as the last move's, or the workers' last load). 0: whatever the pause. A 100M-triangle
+  // scene's move paused 106-134 s here to save ~4 ms a frame.
+  std::uint32_t plane_move_payback = 1000;
   // The floor of every deadline the master gives a worker, seconds: a frame's adds a per-ray
   // allowance, a load's a per-triangle one (Master). A worker that misses one is dropped, and
   // the cells are re-planned over the rest.

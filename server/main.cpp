@@ -65,6 +65,7 @@ struct Options {
   bool no_rebase = false;
   std::uint32_t plane_move_window = server::ClusterOptions{}.plane_move_window;
   double plane_move_above = server::ClusterOptions{}.plane_move_above;
+  std::uint32_t plane_move_payback = server::ClusterOptions{}.plane_move_payback;
   double worker_timeout = server::ClusterOptions{}.worker_timeout_s;
 };
 
@@ -358,6 +359,7 @@ int serve(Options o, const Combination& defaults, std::uint64_t budget) {
   cluster_options.grid_density = o.grid_density;
   cluster_options.plane_move_window = o.plane_move_window;
   cluster_options.plane_move_above = o.plane_move_above;
+  cluster_options.plane_move_payback = o.plane_move_payback;
   cluster_options.worker_timeout_s = o.worker_timeout;
   cluster_options.rebase = !o.no_rebase;
   // The memory plan assumes frames up to 1024 a side; a larger one is refused at render time
@@ -402,6 +404,7 @@ int run(Options o) {
   options.grid_density = o.grid_density;
   options.plane_move_window = o.plane_move_window;
   options.plane_move_above = o.plane_move_above;
+  options.plane_move_payback = o.plane_move_payback;
   options.worker_timeout_s = o.worker_timeout;
   options.rebase = !o.no_rebase;
   std::vector<scene::Traversal> traversals;
@@ -556,6 +559,10 @@ int main(int argc, char** argv) {
                  "the CPU imbalance (max / mean) over which a window moves the planes")
       ->capture_default_str()
       ->check(CLI::Range(1.0, 100.0));
+  app.add_option("--plane-move-payback", o.plane_move_payback,
+                 "move the planes only where the predicted saving repays the move's pause (the "
+                 "last move's, or the last load) within this many frames (0: whatever the pause)")
+      ->capture_default_str();
   app.add_option("--worker-timeout", o.worker_timeout,
                  "seconds: the floor of every deadline a worker is given (a frame's adds an "
                  "allowance per ray, a load's per triangle); a worker that misses one is "

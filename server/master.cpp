@@ -488,6 +488,7 @@ void Master::keep_plane_move_options(const ClusterOptions& options) {
   plane_move_window_ = options.plane_move_window;
   excess_before_move_ = 0.0;
   plane_move_above_ = options.plane_move_above;
+  plane_move_payback_ = options.plane_move_payback;
   plane_moves_.clear();
 }
 
@@ -726,12 +727,41 @@ double predicted_imbalance(const scene::BspTree& tree, std::span<const glm::dvec
 
 }  // namespace
 
+bool Master::move_pays(std::span<const double> window_cpu_ms, std::uint32_t frames,
+                       double predicted) const {
+  if (plane_move_payback_ == 0 || frames == 0 || window_cpu_ms.empty()) return true;
+  double pause_ms = 0.0;
+  if (!plane_moves_.empty()) {
+    pause_ms = plane_moves_.back().pause_ms;
+  } else {
+    for (const worker::WorkerReport& r : reports_) pause_ms = std::max(pause_ms, r.load_ms);
+  }
+  double total_ms = 0.0;
+  for (double ms : window_cpu_ms) total_ms += ms;
+  const double mean_ms = total_ms / static_cast<double>(window_cpu_ms.size() * frames);
+  // The hottest rank's CPU ms a frame goes from the window's max / mean to the cut's.
+  const double imbalance = max_over_mean(window_cpu_ms);
+  const double saving_ms = mean_ms * (imbalance - predicted);
+  if (saving_ms * plane_move_payback_ >= pause_ms) return true;
+  spdlog::info(
+      "no plane move before frame {}: it would save {:.2f} ms a frame (the window's {:.2f} to "
+      "{:.2f}) against a pause of about {:.0f} ms, not repaid within {} frames",
+      frames_ + 1, saving_ms, imbalance, predicted, pause_ms, plane_move_payback_);
+  return false;
+}
+
 absl::StatusOr<bool> Master::move_planes() {
   const Clock::time_point start = Clock::now();
   const std::uint32_t workers = worker_count();
   PlaneMove move;
   move.before_frame = frames_ + 1;
   move.window_imbalance = window_imbalance_ / std::max<std::uint32_t>(window_frames_, 1);
+  // Even a perfect cut would not repay the pause: no need to sample the file for one (a pass
+  // over the whole file, 7 s at 100M triangles).
+  if (!move_pays(window_cpu_ms_, window_frames_, 1.0)) {
+    reset_plane_move_window();
+    return false;
+  }
   absl::StatusOr<scene::PlySample> sample =
       beating([&] { return scene::sample_ply_points(setup_.scene_path, max_bsp_points_); });
   if (!sample.ok()) return sample.status();
@@ -752,6 +782,8 @@ absl::StatusOr<bool> Master::move_planes() {
     weights[i] = window_cpu_ms_[cell_of[i]] / static_cast<double>(points_in[cell_of[i]]);
   }
   move.window_sum_imbalance = max_over_mean(window_cpu_ms_);
+  const std::vector<double> window_cpu_ms = window_cpu_ms_;
+  const std::uint32_t window_frames = window_frames_;
   reset_plane_move_window();
   // The cap: what the budget holds, in sample points, less 3 % for the triangles that cross a
   // plane (held by both sides) and the sample's error; the estimate itself takes 2 grid
@@ -781,12 +813,14 @@ absl::StatusOr<bool> Master::move_planes() {
       move.predicted_unbounded = predicted_imbalance(*unbounded, sample->points, weights);
     }
   }
-  // The pause (every worker re-reads its part) is paid only for a cut that halves the excess.
+  // The pause (every worker re-reads its part) is paid only for a cut that halves the excess,
+  // and whose saving repays it.
   if (move.predicted - 1.0 > 0.5 * (move.window_sum_imbalance - 1.0)) {
     spdlog::info("no plane move before frame {}: the new cut would reach {:.2f} against {:.2f}",
                  move.before_frame, move.predicted, move.window_sum_imbalance);
     return false;
   }
+  if (!move_pays(window_cpu_ms, window_frames, move.predicted)) return false;
   // Every frame is the same for any cut (the re-basing origin is the whole scene's), so the
   // cut changes only who casts what.
   scene::BspTree previous = setup_.tree;

@@ -174,6 +174,10 @@ class Master {
   // not halve the window's excess over 1). A cut that does not load is undone, and no plane
   // moves again.
   absl::StatusOr<bool> move_planes();
+  // Whether a move whose cut takes a window's CPU time per worker (over `frames` frames) to
+  // `predicted` (max / mean) repays its pause within plane_move_payback_ frames; logs why not.
+  bool move_pays(std::span<const double> window_cpu_ms, std::uint32_t frames,
+                 double predicted) const;
   void keep_plane_move_options(const ClusterOptions& options);
   // Has the workers load `tree`'s cells in place of theirs (load()).
   absl::Status load_cut(scene::BspTree tree);
@@ -202,6 +206,7 @@ class Master {
   std::uint64_t max_bsp_points_ = 0;    // ClusterOptions::max_bsp_points
   std::uint32_t plane_move_window_ = 0;
   double plane_move_above_ = 0.0;
+  std::uint32_t plane_move_payback_ = 0;
   std::vector<double> window_cpu_ms_;   // per worker, over the window's frames
   double window_imbalance_ = 0.0;       // the window's frames' CPU imbalance, summed
   std::uint32_t window_frames_ = 0;

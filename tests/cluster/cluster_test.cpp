@@ -241,7 +241,7 @@ TEST(Cluster, PlaneMovesKeepFramesExact) {
   const std::uint64_t budget = kTargets32 + largest_cell(placement(probe)) * 13 / 10;
   const ProcessRun r = cluster(
       kWorkers, fmt::format("--batch {} --json --worker-memory {} --balance on,off "
-                            "--plane-move-window 2 --plane-move-above 1.0",
+                            "--plane-move-window 2 --plane-move-above 1.0 --plane-move-payback 0",
                             scene, budget));
   ASSERT_EQ(r.exit_code, 0) << r.err;
   EXPECT_EQ(placement(r)["replicas"], 0) << placement(r).dump();
@@ -267,6 +267,18 @@ TEST(Cluster, PlaneMovesKeepFramesExact) {
   EXPECT_NE(r.err.find("planes moved before frame"), std::string::npos) << r.err;
   // Each moved cut loaded: every worker's part within the budget (a worker checks its upload).
   EXPECT_EQ(r.err.find("did not load"), std::string::npos) << r.err;
+
+  // A move must repay its pause: within one frame, none of these does.
+  const ProcessRun unpaid = cluster(
+      kWorkers, fmt::format("--batch {} --json --worker-memory {} --plane-move-window 2 "
+                            "--plane-move-above 1.0 --plane-move-payback 1",
+                            scene, budget));
+  ASSERT_EQ(unpaid.exit_code, 0) << unpaid.err;
+  for (const nlohmann::json& line : frames(unpaid)) {
+    EXPECT_FALSE(line["planes_moved"].get<bool>()) << line["view"];
+    EXPECT_EQ(line["primid_digest"], expected.at(line["view"]).first) << line["view"];
+  }
+  EXPECT_NE(unpaid.err.find("not repaid within 1 frames"), std::string::npos) << unpaid.err;
 }
 
 TEST(Cluster, LatticeIsExact) {

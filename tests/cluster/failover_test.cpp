@@ -321,7 +321,7 @@ TEST(Failover, AWorkerLostWhileThePlanesMoveIsALossLikeAnyOther) {
   ASSERT_GT(needed, 1);
   Job job("moving_loss", needed,
           fmt::format("--batch {} --orbit --width 32 --height 32 --worker-memory 160KiB "
-                      "--plane-move-window 1 --plane-move-above 1.0 --json {}",
+                      "--plane-move-window 1 --plane-move-above 1.0 --plane-move-payback 0 --json {}",
                       scene, kTimeout));
   ASSERT_TRUE(job.wait_for_frames(3)) << job.log();
   const std::vector<pid_t> workers = job.workers();

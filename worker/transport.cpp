@@ -28,6 +28,14 @@
 #endif
 #ifdef SHARDCAST_LEAK_CHECK
 #include <sanitizer/lsan_interface.h>
+
+// end_process ends a rank without MPI_Finalize where MPI_Finalize would hang (transport.h):
+// UCX's own allocations (its endpoints, memory pools, async handlers) are then still held, by
+// state LeakSanitizer cannot see, and are the library's, not ours. Only allocations made inside
+// UCX's libraries are suppressed; none of ours is made there.
+extern "C" const char* __lsan_default_suppressions() {
+  return "leak:libucs.so\nleak:libuct.so\nleak:libucp.so\nleak:libucm.so\n";
+}
 #endif
 
 namespace shardcast::worker {

@@ -11,6 +11,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <string_view>
 #include <vector>
 
 namespace shardcast {
@@ -35,20 +36,28 @@ inline std::uint64_t peak_rss_bytes() {
   return static_cast<std::uint64_t>(usage.ru_maxrss) * 1024;  // KiB on Linux
 }
 
-// The process's private resident memory now (RssAnon of /proc/self/status), in bytes: what it
-// holds beyond mapped files, whose pages are the page cache's and shared with every process
-// that maps them (peak_rss_bytes counts those too). 0 where the kernel does not say.
-inline std::uint64_t anonymous_rss_bytes() {
+// A "NAME: N kB" field of /proc/self/status (VmRSS, VmHWM, RssAnon, ...), in bytes; 0 where
+// the kernel does not give it.
+inline std::uint64_t proc_status_bytes(std::string_view field) {
   std::FILE* status = std::fopen("/proc/self/status", "r");
   if (status == nullptr) return 0;
   char line[256];
   unsigned long long kib = 0;
   while (std::fgets(line, sizeof line, status) != nullptr) {
-    if (std::sscanf(line, "RssAnon: %llu kB", &kib) == 1) break;
+    const std::string_view text(line);
+    if (text.starts_with(field) && text.size() > field.size() && text[field.size()] == ':') {
+      if (std::sscanf(line + field.size() + 1, " %llu", &kib) != 1) kib = 0;
+      break;
+    }
   }
   std::fclose(status);
   return static_cast<std::uint64_t>(kib) * 1024;
 }
+
+// The process's private resident memory now, in bytes: what it holds beyond mapped files, whose
+// pages are the page cache's and shared with every process that maps them (peak_rss_bytes
+// counts those too).
+inline std::uint64_t anonymous_rss_bytes() { return proc_status_bytes("RssAnon"); }
 
 // The p-quantile (0..1) of timing samples, the nearest sample's value; 0 for none.
 inline double percentile(std::vector<double> values, double p) {

@@ -51,12 +51,21 @@ std::vector<CellGrid> cell_grids(const scene::BspTree& tree,
   return grids;
 }
 
+namespace {
+
+// Grid cell c's index, x fastest.
+std::size_t linear_index(const glm::ivec3& resolution, const glm::ivec3& c) {
+  return static_cast<std::size_t>(c.x) +
+         static_cast<std::size_t>(resolution.x) *
+             (static_cast<std::size_t>(c.y) +
+              static_cast<std::size_t>(resolution.y) * static_cast<std::size_t>(c.z));
+}
+
+}  // namespace
+
 bool CellGrid::is_occupied(const glm::ivec3& c) const {
   if (occupied.empty()) return false;
-  const std::size_t i = static_cast<std::size_t>(c.x) +
-                        static_cast<std::size_t>(resolution.x) *
-                            (static_cast<std::size_t>(c.y) +
-                             static_cast<std::size_t>(resolution.y) * static_cast<std::size_t>(c.z));
+  const std::size_t i = linear_index(resolution, c);
   return (occupied[i / 64] >> (i % 64)) & 1u;
 }
 
@@ -94,10 +103,7 @@ void mark_occupancy(CellGrid& grid, const scene::Mesh& mesh,
     for (int z = a.z; z <= b.z; ++z) {
       for (int y = a.y; y <= b.y; ++y) {
         for (int x = a.x; x <= b.x; ++x) {
-          const std::size_t i = static_cast<std::size_t>(x) +
-                                static_cast<std::size_t>(n.x) *
-                                    (static_cast<std::size_t>(y) +
-                                     static_cast<std::size_t>(n.y) * static_cast<std::size_t>(z));
+          const std::size_t i = linear_index(n, {x, y, z});
           grid.occupied[i / 64] |= std::uint64_t{1} << (i % 64);
         }
       }

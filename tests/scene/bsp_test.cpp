@@ -5,7 +5,6 @@
 #include <limits>
 #include <random>
 #include <string>
-#include <cstring>
 #include <unistd.h>
 
 #include <gtest/gtest.h>
@@ -13,6 +12,7 @@
 #include "scene/generators.h"
 #include "scene/overlap.h"
 #include "scene/ply.h"
+#include "scene/timing.h"
 #include "tests/scene/test_meshes.h"
 
 namespace shardcast::scene {
@@ -325,15 +325,6 @@ TEST(BspFromPly, SampledPointsAreEveryKthTriangleAndStillTileTheBox) {
   }
 }
 
-// The process's resident memory (VmRSS, or VmHWM: its peak since the last reset), in bytes.
-std::uint64_t resident_bytes(const char* field) {
-  std::ifstream status("/proc/self/status");
-  for (std::string line; std::getline(status, line);) {
-    if (line.rfind(field, 0) == 0) return std::stoull(line.substr(std::strlen(field))) * 1024;
-  }
-  return 0;
-}
-
 // The master's pass holds its sample and nothing sized by the file beyond the file's own mapped
 // pages: it held every vertex position (24 bytes each) until the 100M-triangle manuscript made
 // that 1.2 GB of the master's 3.48 GB.
@@ -349,9 +340,9 @@ TEST(BspFromPly, ThePassHoldsItsSampleNotTheVertices) {
     std::filesystem::remove(path);
     GTEST_SKIP() << "/proc/self/clear_refs cannot reset the resident peak here";
   }
-  const std::uint64_t before = resident_bytes("VmRSS:");
+  const std::uint64_t before = proc_status_bytes("VmRSS");
   absl::StatusOr<StreamedBsp> streamed = build_bsp_from_ply(path, 8, 4096);
-  const std::uint64_t peak = resident_bytes("VmHWM:");
+  const std::uint64_t peak = proc_status_bytes("VmHWM");
   std::filesystem::remove(path);
   ASSERT_TRUE(streamed.ok()) << streamed.status();
   EXPECT_EQ(streamed->triangle_count, layout->faces);

@@ -85,6 +85,9 @@ absl::Status write_tables(const std::filesystem::path& dir, const Results& resul
       }
     }
   }
+  // The timings go out at full precision ({} is the shortest text that reads back to the same
+  // double): a median the report rounds must be the median of what the CSV says, and one
+  // rounded at three places can land on the other side of the report's last digit.
   {
     std::ofstream out(dir / "frames.csv");
     out << "scene,workers,size,variant,cluster,view,cluster_ms,cast_ms,passing_ms,composite_ms,"
@@ -92,8 +95,7 @@ absl::Status write_tables(const std::filesystem::path& dir, const Results& resul
            "max_cpu_ms,mean_cpu_ms,imbalance_cpu\n";
     for (const ViewTiming& t : results.timings) {
       const v1::FrameStats& s = t.stats;
-      out << fmt::format("{},{},{},{},{},{},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},"
-                         "{:.3f},{:.3f},{:.4f},{},{:.3f},{:.3f},{:.4f}\n",
+      out << fmt::format("{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
                          t.scene, t.workers, t.size, t.variant, t.cluster, t.view, s.cluster_ms(),
                          s.cast_ms(), s.passing_ms(), s.composite_ms(), s.encode_ms(),
                          s.server_ms(), t.roundtrip_ms, s.max_busy_ms(), s.mean_busy_ms(),
@@ -108,7 +110,7 @@ absl::Status write_tables(const std::filesystem::path& dir, const Results& resul
     for (const ViewTiming& t : results.timings) {
       for (const v1::RankStats& r : t.stats.ranks()) {
         out << fmt::format(
-            "{},{},{},{},{},{},{},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{},{},{},{:.3f}\n", t.scene,
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n", t.scene,
             t.workers, t.size, t.variant, t.cluster, t.view, r.rank(), r.busy_ms(), r.cast_ms(),
             r.idle_ms(), r.routing_ms(), r.upload_ms(), r.rays_in(), r.rays_passed(),
             r.bytes_sent(), r.cpu_ms());

@@ -22,6 +22,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <gtest/gtest.h>
 #include <iterator>
 #include <nlohmann/json.hpp>
 #include <optional>
@@ -251,6 +252,35 @@ inline std::string read_text(const std::filesystem::path& path) {
   return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
 }
 
+// The scratch folders this process made. They go when it ends with every test passed, and stay,
+// named on stderr, after a failure, for whoever looks into it. (gtest's UnitTest is made before
+// main, so it outlives this.)
+class ScratchFolders {
+ public:
+  static ScratchFolders& of_this_process() {
+    static ScratchFolders folders;
+    return folders;
+  }
+  void add(const std::filesystem::path& dir) {
+    if (std::find(dirs_.begin(), dirs_.end(), dir) == dirs_.end()) dirs_.push_back(dir);
+  }
+  ~ScratchFolders() {
+    const bool passed = ::testing::UnitTest::GetInstance()->Passed();
+    for (const std::filesystem::path& dir : dirs_) {
+      std::error_code ec;
+      if (passed) {
+        std::filesystem::remove_all(dir, ec);
+      } else {
+        std::fprintf(stderr, "kept the failed test's folder %s\n", dir.c_str());
+      }
+    }
+  }
+
+ private:
+  ScratchFolders() = default;
+  std::vector<std::filesystem::path> dirs_;
+};
+
 // An empty folder of this process's own under the temporary directory.
 inline std::filesystem::path scratch(const std::string& name) {
   const std::filesystem::path dir =
@@ -258,6 +288,7 @@ inline std::filesystem::path scratch(const std::string& name) {
       ("shardcast_test_" + std::to_string(getpid()) + "_" + name);
   std::filesystem::remove_all(dir);
   std::filesystem::create_directories(dir);
+  ScratchFolders::of_this_process().add(dir);
   return dir;
 }
 

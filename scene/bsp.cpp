@@ -209,7 +209,8 @@ absl::StatusOr<PlySample> sample_ply_points(const std::filesystem::path& path,
           }
         }
         return true;
-      });
+      },
+      &sample.face_index);
   if (!visited.ok()) return visited;
   sample.stride = first_stride;
 
@@ -235,6 +236,7 @@ absl::StatusOr<StreamedBsp> build_bsp_from_ply(const std::filesystem::path& path
   StreamedBsp result;
   result.triangle_count = sample->triangle_count;
   result.points_used = sample->points.size();
+  result.face_index = std::move(sample->face_index);
   absl::StatusOr<BspTree> tree = build_bsp(sample->points, sample->root_box, cells);
   if (!tree.ok()) return tree.status();
   result.tree = *std::move(tree);

@@ -32,6 +32,7 @@
 #include "absl/status/statusor.h"
 #include "scene/bounds.h"
 #include "scene/mesh.h"
+#include "scene/ply.h"
 
 namespace shardcast::scene {
 
@@ -96,6 +97,7 @@ struct PlySample {
   std::uint64_t triangle_count = 0;
   std::uint64_t stride = 1;         // a point every `stride` triangles, from triangle 0
   std::vector<glm::dvec3> points;   // representative points
+  PlyFaceIndex face_index;          // made by the same pass, for the workers' reads by box
 };
 absl::StatusOr<PlySample> sample_ply_points(const std::filesystem::path& path,
                                             std::uint64_t max_points);
@@ -103,6 +105,7 @@ struct StreamedBsp {
   BspTree tree;
   std::uint64_t triangle_count = 0;
   std::uint64_t points_used = 0;
+  PlyFaceIndex face_index;
 };
 absl::StatusOr<StreamedBsp> build_bsp_from_ply(const std::filesystem::path& path,
                                                std::uint32_t cells,

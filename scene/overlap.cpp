@@ -28,6 +28,9 @@ bool triangle_overlaps_box(const glm::dvec3& a, const glm::dvec3& b, const glm::
     if (std::min({a[k], b[k], c[k]}) > box.hi[k]) return false;
     if (std::max({a[k], b[k], c[k]}) < box.lo[k]) return false;
   }
+  // A corner inside the closed box is an overlap, and the common case of a box much larger
+  // than the triangles (a worker's cell, read by box): the axes below could only agree.
+  if (box.contains(a) || box.contains(b) || box.contains(c)) return true;
 
   const glm::dvec3 center = box.center();
   const glm::dvec3 half = 0.5 * box.extent();

@@ -24,6 +24,7 @@
 #include <span>
 #include <string>
 #include <string_view>
+#include <vector>
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
@@ -77,25 +78,50 @@ absl::StatusOr<Mesh> read_ply(const std::filesystem::path& path);
 // the tests use it; read_ply maps the file and calls it.
 absl::StatusOr<Mesh> parse_ply(std::span<const std::byte> bytes, std::string_view name);
 
+// Where the faces of a binary file lie, in runs of consecutive faces, with the box that each
+// run's triangles span. The master's pass over the file makes it (visit_ply_triangles) and
+// sends it to the workers, so that a worker's read by box parses only the runs that meet its
+// box and only their pages come off the disk: a worker of N reads about 1/N of the faces, not
+// the whole file (each of 8 workers streamed all 1.9 GB of a 100M-triangle scene before).
+// Ascii files and vertex records of variable size (their positions cannot be computed) get no
+// runs, and are read whole.
+struct PlyFaceRun {
+  std::uint64_t first_face = 0;
+  std::uint64_t offset = 0;          // the byte where the run's first face record starts
+  std::uint64_t first_triangle = 0;  // the id of its first face's first triangle
+  Bounds3d box;                      // of its triangles' corners
+};
+struct PlyFaceIndex {
+  std::uint64_t file_bytes = 0;     // the size of the file it was made of
+  std::uint64_t vertex_offset = 0;  // the byte where vertex 0's record starts
+  std::vector<PlyFaceRun> runs;     // in face order; the last ends at the header's face count
+};
+
 // Reads only the triangles that overlap `box` (closed; triangle_overlaps_box of overlap.h) and
 // the vertices they use, renumbered. The result's triangle_ids hold the triangles' ids in the
 // file; kept vertices stay in file order (as extract_triangles of mesh.h keeps them). Memory is
-// proportional to that part, not to the file: vertices are streamed twice (mark, then copy)
-// and faces once; the only arrays sized by the whole file are 1.5 bits per vertex (a used
-// mark and a running count for renumbering) and, for ascii or variable-size vertex records,
-// an 8-byte offset per vertex (their positions cannot be computed). The whole file is still
-// validated as it is read.
-absl::StatusOr<Mesh> read_ply_in_box(const std::filesystem::path& path, const Bounds3d& box);
+// proportional to that part, not to the file: the only arrays sized by the whole file are 1.5
+// bits per vertex (a used mark and a running count for renumbering) and, for ascii or
+// variable-size vertex records, an 8-byte offset per vertex.
+//
+// Without an index (or with one that has no runs, or was made of a file of another size), the
+// whole file is streamed and validated: vertices twice (mark, then copy) and faces once. With
+// one, only the runs whose box meets `box` are parsed, and the rest is taken as the pass that
+// made the index validated it; the part is the same either way, triangle for triangle (a
+// triangle outside a run's box cannot overlap a box the run's box misses).
+absl::StatusOr<Mesh> read_ply_in_box(const std::filesystem::path& path, const Bounds3d& box,
+                                     const PlyFaceIndex* index = nullptr);
 
 // Streams every triangle of the file, in id order, without building a mesh: the master's
 // pass for the BSP (it keeps a point per triangle). The callback returns false to stop early.
 // Neither positions nor faces are held: corners are decoded from the mapped file as each face
 // names them; only ascii or variable-size vertex records take an 8-byte offset per vertex.
+// Where `index` is given, it is filled (a pass stopped early leaves it without runs).
 using TriangleVisitor =
     std::function<bool(TriangleId id, const glm::dvec3& a, const glm::dvec3& b,
                        const glm::dvec3& c)>;
 absl::Status visit_ply_triangles(const std::filesystem::path& path,
-                                 const TriangleVisitor& visit);
+                                 const TriangleVisitor& visit, PlyFaceIndex* index = nullptr);
 
 enum class PlyPositionType { kFloat, kDouble };
 

@@ -129,18 +129,45 @@ class BinaryBody {
     counted_ = first_face_triangles > 1;
     sink.expect_triangles(counted_ ? count_triangles(start, 0, faces.count) : faces.count);
 
+    // In runs, each announced to the sink with where it starts (a PlyFaceIndex is made of them):
+    // 2^14 faces or more, at most 2^13 runs, so that an index stays small beside the file.
+    const std::uint64_t run = std::max<std::uint64_t>(std::uint64_t{1} << 14,
+                                                      (faces.count + 8191) / 8192);
+    for (std::uint64_t f = 0; f < faces.count && !sink.stopped; f += run) {
+      sink.begin_run(f, offset_, next_id_);
+      const std::uint64_t end = std::min(faces.count, f + run);
+      if (absl::Status status = read_face_span(f, end, sink); !status.ok()) return status;
+    }
+    return absl::OkStatus();
+  }
+
+  // Faces [run.first_face, end_face) alone, from the run's start: a read by index. The triangle
+  // count is not reserved for (it would take a pass over the rest).
+  template <class Sink>
+  absl::Status read_face_run(const PlyFaceRun& run, std::uint64_t end_face, Sink& sink) {
+    offset_ = run.offset;
+    next_id_ = static_cast<TriangleId>(run.first_triangle);
+    counted_ = true;
+    return read_face_span(run.first_face, end_face, sink);
+  }
+
+ private:
+  // Faces [first, end) from offset_, by the fast path where the layout has one.
+  template <class Sink>
+  absl::Status read_face_span(std::uint64_t first, std::uint64_t end, Sink& sink) {
+    const Element& faces = header_.faces();
     const Property& list = faces.properties.front();
     if (faces.properties.size() == 1 && list.count_type == Scalar::kUint8) {
       if (list.type == Scalar::kInt32) {
-        return swap_ ? read_faces_fast<std::int32_t, true>(sink)
-                     : read_faces_fast<std::int32_t, false>(sink);
+        return swap_ ? read_faces_fast<std::int32_t, true>(first, end, sink)
+                     : read_faces_fast<std::int32_t, false>(first, end, sink);
       }
       if (list.type == Scalar::kUint32) {
-        return swap_ ? read_faces_fast<std::uint32_t, true>(sink)
-                     : read_faces_fast<std::uint32_t, false>(sink);
+        return swap_ ? read_faces_fast<std::uint32_t, true>(first, end, sink)
+                     : read_faces_fast<std::uint32_t, false>(first, end, sink);
       }
     }
-    for (std::uint64_t f = 0; f < faces.count; ++f) {
+    for (std::uint64_t f = first; f < end; ++f) {
       bool stop = false;
       if (absl::Status status = read_face(f, sink, stop); !status.ok()) return status;
       if (stop) return absl::OkStatus();
@@ -148,7 +175,6 @@ class BinaryBody {
     return absl::OkStatus();
   }
 
- private:
   std::string where(std::size_t byte) const { return fmt::format("byte {}", byte); }
 
   absl::Status truncated(const Element& element, std::uint64_t index) const {
@@ -340,15 +366,14 @@ class BinaryBody {
 
   // uchar count + int or uint indices and nothing else: the layout nearly every file has.
   template <typename IndexT, bool kSwap, class Sink>
-  absl::Status read_faces_fast(Sink& sink) {
-    const std::uint64_t count = header_.faces().count;
+  absl::Status read_faces_fast(std::uint64_t first, std::uint64_t end, Sink& sink) {
     // An int index below zero becomes a huge unsigned one, so one compare checks both ends
     // as long as the vertex count is below 2^31; a larger count takes the slow path's check.
     const std::uint64_t vertex_count = header_.vertices().count;
     const std::uint32_t limit = static_cast<std::uint32_t>(std::min<std::uint64_t>(
         vertex_count, std::is_signed_v<IndexT> ? std::uint64_t{INT32_MAX} + 1 : UINT32_MAX));
     constexpr std::size_t kTriangleRecord = 1 + 3 * sizeof(IndexT);
-    for (std::uint64_t f = 0; f < count; ++f) {
+    for (std::uint64_t f = first; f < end; ++f) {
       const std::byte* record = data_ + offset_;
       if (size_ - offset_ >= kTriangleRecord && record[0] == std::byte{3}) {
         const auto a = static_cast<std::uint32_t>(load<IndexT, kSwap>(record + 1));

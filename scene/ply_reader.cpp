@@ -159,6 +159,7 @@ struct MeshSink {
   std::vector<glm::uvec3>& triangles;
   bool stopped = false;
   void expect_triangles(std::uint64_t total) { triangles.reserve(total); }
+  void begin_run(std::uint64_t, std::size_t, TriangleId) {}
   bool triangle(TriangleId, std::uint32_t a, std::uint32_t b, std::uint32_t c) {
     triangles.emplace_back(a, b, c);
     return true;
@@ -249,6 +250,7 @@ struct BoxSink {
   Mesh& part;
   bool stopped = false;
   void expect_triangles(std::uint64_t) {}
+  void begin_run(std::uint64_t, std::size_t, TriangleId) {}
   bool triangle(TriangleId id, std::uint32_t a, std::uint32_t b, std::uint32_t c) {
     if (triangle_overlaps_box(body.position_at(records[a]), body.position_at(records[b]),
                               body.position_at(records[c]), box)) {
@@ -262,19 +264,11 @@ struct BoxSink {
   }
 };
 
+// The kept vertices of a part whose triangles hold file indices, copied in file order, and the
+// triangles renumbered to them.
 template <class Body>
-absl::StatusOr<Mesh> read_in_box(Body& body, const Header& header, const Bounds3d& box) {
-  const std::uint64_t vertex_count = header.vertices().count;
-  VertexRecords records(body.vertex_stride(), vertex_count);
-  VertexMarks marks(vertex_count);
-  Mesh part;
-  const auto on_vertex = [&](std::uint64_t i, std::size_t record, const VertexValues&) {
-    records.add(i, record);
-  };
-  BoxSink<Body> sink{body, records, box, marks, part};
-  if (absl::Status status = read_vertices_then_faces(body, header, on_vertex, sink); !status.ok()) {
-    return status;
-  }
+Mesh finish_part(const Body& body, const Header& header, const VertexRecords& records,
+                 VertexMarks& marks, Mesh part) {
   const std::uint32_t kept = marks.rank_all();
   part.positions.reserve(kept);
   if (header.has_normals) part.normals.reserve(kept);
@@ -290,15 +284,104 @@ absl::StatusOr<Mesh> read_in_box(Body& body, const Header& header, const Bounds3
 }
 
 template <class Body>
+absl::StatusOr<Mesh> read_in_box(Body& body, const Header& header, const Bounds3d& box) {
+  const std::uint64_t vertex_count = header.vertices().count;
+  VertexRecords records(body.vertex_stride(), vertex_count);
+  VertexMarks marks(vertex_count);
+  Mesh part;
+  const auto on_vertex = [&](std::uint64_t i, std::size_t record, const VertexValues&) {
+    records.add(i, record);
+  };
+  BoxSink<Body> sink{body, records, box, marks, part};
+  if (absl::Status status = read_vertices_then_faces(body, header, on_vertex, sink); !status.ok()) {
+    return status;
+  }
+  return finish_part(body, header, records, marks, std::move(part));
+}
+
+// Whether `index` can stand for the file: made of a file of its size, whose vertex records sit
+// at a fixed stride inside it, with runs in face order inside the face count and the file.
+bool index_fits(const PlyFaceIndex& index, const BinaryBody& body, const Header& header,
+                std::size_t file_bytes) {
+  if (index.runs.empty() || index.file_bytes != file_bytes || body.vertex_stride() == 0) {
+    return false;
+  }
+  const std::uint64_t vertices = header.vertices().count;
+  if (index.vertex_offset < header.body_offset || index.vertex_offset > file_bytes ||
+      vertices > (file_bytes - index.vertex_offset) / body.vertex_stride()) {
+    return false;
+  }
+  for (std::size_t r = 0; r < index.runs.size(); ++r) {
+    const PlyFaceRun& run = index.runs[r];
+    if (run.first_face >= header.faces().count || run.offset < header.body_offset ||
+        run.offset >= file_bytes || run.first_triangle > kMaxTriangles) {
+      return false;
+    }
+    if (r > 0 && (run.first_face <= index.runs[r - 1].first_face ||
+                  run.offset <= index.runs[r - 1].offset ||
+                  run.first_triangle < index.runs[r - 1].first_triangle)) {
+      return false;
+    }
+  }
+  return true;
+}
+
+// The read by index: only the runs whose box meets `box`, each from where it starts.
+absl::StatusOr<Mesh> read_runs_in_box(BinaryBody& body, const Header& header,
+                                      const Bounds3d& box, const PlyFaceIndex& index) {
+  const std::uint64_t vertex_count = header.vertices().count;
+  VertexRecords records(body.vertex_stride(), vertex_count);
+  records.add(0, index.vertex_offset);
+  VertexMarks marks(vertex_count);
+  Mesh part;
+  BoxSink<BinaryBody> sink{body, records, box, marks, part};
+  const auto meets = [&](const PlyFaceRun& run) { return run.box.overlaps(box); };
+  // Room for every triangle of the runs read (those of the last run are not known: a guess).
+  std::uint64_t most = 0;
+  for (std::size_t r = 0; r < index.runs.size(); ++r) {
+    if (!meets(index.runs[r])) continue;
+    most += r + 1 < index.runs.size()
+                ? index.runs[r + 1].first_triangle - index.runs[r].first_triangle
+                : header.faces().count - index.runs[r].first_face;
+  }
+  most = std::min<std::uint64_t>(most, index.file_bytes);  // a face index takes a byte or more
+  part.triangles.reserve(most);
+  part.triangle_ids.reserve(most);
+  for (std::size_t r = 0; r < index.runs.size(); ++r) {
+    if (!meets(index.runs[r])) continue;
+    const std::uint64_t end =
+        r + 1 < index.runs.size() ? index.runs[r + 1].first_face : header.faces().count;
+    if (absl::Status status = body.read_face_run(index.runs[r], end, sink); !status.ok()) {
+      return status;
+    }
+  }
+  return finish_part(body, header, records, marks, std::move(part));
+}
+
+template <class Body>
 struct VisitSink {
   const Body& body;
   const VertexRecords& records;
   const TriangleVisitor& visit;
+  std::vector<PlyFaceRun>* runs;  // null: no index is made
   bool stopped = false;
   void expect_triangles(std::uint64_t) {}
+  void begin_run(std::uint64_t face, std::size_t offset, TriangleId first) {
+    if (runs != nullptr) {
+      runs->push_back({.first_face = face, .offset = offset, .first_triangle = first, .box = {}});
+    }
+  }
   bool triangle(TriangleId id, std::uint32_t a, std::uint32_t b, std::uint32_t c) {
-    stopped = !visit(id, body.position_at(records[a]), body.position_at(records[b]),
-                     body.position_at(records[c]));
+    const glm::dvec3 pa = body.position_at(records[a]);
+    const glm::dvec3 pb = body.position_at(records[b]);
+    const glm::dvec3 pc = body.position_at(records[c]);
+    if (runs != nullptr) {
+      Bounds3d& box = runs->back().box;
+      box.extend(pa);
+      box.extend(pb);
+      box.extend(pc);
+    }
+    stopped = !visit(id, pa, pb, pc);
     return !stopped;
   }
 };
@@ -306,13 +389,28 @@ struct VisitSink {
 // The corners are decoded from the file as the faces name them, not held: the master's BSP pass
 // over a 100M-triangle file held 1.2 GB of positions (24 bytes a vertex) that way.
 template <class Body>
-absl::Status visit_triangles(Body& body, const Header& header, const TriangleVisitor& visit) {
+absl::Status visit_triangles(Body& body, const Header& header, const TriangleVisitor& visit,
+                             PlyFaceIndex* index, std::size_t file_bytes) {
   VertexRecords records(body.vertex_stride(), header.vertices().count);
+  std::size_t vertex_offset = 0;
   const auto on_vertex = [&](std::uint64_t i, std::size_t record, const VertexValues&) {
+    if (i == 0) vertex_offset = record;
     records.add(i, record);
   };
-  VisitSink<Body> sink{body, records, visit};
-  return read_vertices_then_faces(body, header, on_vertex, sink);
+  // Only fixed-size binary records can be found again without a pass over the vertices.
+  std::vector<PlyFaceRun> runs;
+  const bool indexed = index != nullptr && body.vertex_stride() != 0;
+  VisitSink<Body> sink{body, records, visit, indexed ? &runs : nullptr};
+  absl::Status status = read_vertices_then_faces(body, header, on_vertex, sink);
+  if (index != nullptr) {
+    *index = {};
+    if (status.ok() && !sink.stopped && indexed) {
+      index->file_bytes = file_bytes;
+      index->vertex_offset = vertex_offset;
+      index->runs = std::move(runs);
+    }
+  }
+  return status;
 }
 
 // Runs `op(body, header)` with the body reader of the header's format.
@@ -358,24 +456,35 @@ absl::StatusOr<Mesh> read_ply(const std::filesystem::path& path) {
   return parse_ply(file->bytes(), path.string());
 }
 
-absl::StatusOr<Mesh> read_ply_in_box(const std::filesystem::path& path, const Bounds3d& box) {
-  absl::StatusOr<MappedFile> file = MappedFile::open(path, /*populate=*/true);
+absl::StatusOr<Mesh> read_ply_in_box(const std::filesystem::path& path, const Bounds3d& box,
+                                     const PlyFaceIndex* index) {
+  // A read by index touches about its share of the pages: the map is not populated, so that
+  // the rest never comes off the disk.
+  const bool by_index = index != nullptr && !index->runs.empty();
+  absl::StatusOr<MappedFile> file = MappedFile::open(path, /*populate=*/!by_index);
   if (!file.ok()) return file.status();
   const std::string name = path.string();
   absl::StatusOr<Header> header = parse_header(file->bytes(), name);
   if (!header.ok()) return header.status();
+  if (by_index && header->format != PlyFormat::kAscii) {
+    BinaryBody body(file->bytes(), name, *header);
+    if (index_fits(*index, body, *header, file->bytes().size())) {
+      return read_runs_in_box(body, *header, box, *index);
+    }
+  }
   return with_body(file->bytes(), name, *header,
                    [&](auto& body, const Header& h) { return read_in_box(body, h, box); });
 }
 
-absl::Status visit_ply_triangles(const std::filesystem::path& path, const TriangleVisitor& visit) {
+absl::Status visit_ply_triangles(const std::filesystem::path& path, const TriangleVisitor& visit,
+                                 PlyFaceIndex* index) {
   absl::StatusOr<MappedFile> file = MappedFile::open(path, /*populate=*/true);
   if (!file.ok()) return file.status();
   const std::string name = path.string();
   absl::StatusOr<Header> header = parse_header(file->bytes(), name);
   if (!header.ok()) return header.status();
   return with_body(file->bytes(), name, *header, [&](auto& body, const Header& h) {
-    return visit_triangles(body, h, visit);
+    return visit_triangles(body, h, visit, index, file->bytes().size());
   });
 }
 

@@ -116,6 +116,7 @@ absl::StatusOr<worker::Setup> Master::plan(const ClusterOptions& options, std::u
   worker::Setup setup;
   setup.cells = workers;
   setup.scene_path = std::filesystem::absolute(options.scene).string();
+  setup.face_index = std::move(bsp->face_index);
   setup.tree = std::move(bsp->tree);
   setup.origin = options.rebase ? gpu::rebasing_origin(setup.tree.root_box) : glm::dvec3(0.0);
   setup.grid_density = options.grid_density;
@@ -313,7 +314,8 @@ absl::StatusOr<std::vector<worker::WorkerReport>> Master::load_parts(
       const scene::Bounds3d& box = setup_.tree.cells[cell];
       absl::StatusOr<scene::Mesh> part = beating([&] {
         return scene::read_ply_in_box(setup_.scene_path,
-                                      scene::Bounds3d(box.lo - margin, box.hi + margin));
+                                      scene::Bounds3d(box.lo - margin, box.hi + margin),
+                                      &setup_.face_index);
       });
       // A part that cannot be read here either still goes, empty: the worker then reports.
       spdlog::info("rank {}: sending cell {}'s {} triangles", workers_[w], cell,

@@ -123,6 +123,9 @@ std::vector<std::byte> encode(const Setup& setup) {
   w.put_span(std::span<const std::int32_t>(setup.ranks));
   w.put(setup.master_silence_s);
   w.put_string(setup.scene_path);
+  w.put(setup.face_index.file_bytes);
+  w.put(setup.face_index.vertex_offset);
+  w.put_span(std::span<const scene::PlyFaceRun>(setup.face_index.runs));
   w.put(setup.tree.root_box);
   w.put_span(std::span<const scene::BspNode>(setup.tree.nodes));
   w.put_span(std::span<const scene::Bounds3d>(setup.tree.cells));
@@ -139,7 +142,9 @@ absl::StatusOr<Setup> decode_setup(std::span<const std::byte> bytes) {
   ByteReader r(bytes);
   Setup s;
   if (!r.get(s.cells) || !r.get_vector(s.ranks) || !r.get(s.master_silence_s) ||
-      !r.get_string(s.scene_path) || !r.get(s.tree.root_box) ||
+      !r.get_string(s.scene_path) || !r.get(s.face_index.file_bytes) ||
+      !r.get(s.face_index.vertex_offset) || !r.get_vector(s.face_index.runs) ||
+      !r.get(s.tree.root_box) ||
       !r.get_vector(s.tree.nodes) || !r.get_vector(s.tree.cells) || !r.get(s.origin) ||
       !r.get(s.grid_density) || !r.get(s.memory_budget) || !r.get_vector(s.traversals) ||
       !r.get_vector(s.warm) || !get_bool(r, s.send_parts) || !r.done()) {

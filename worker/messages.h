@@ -156,6 +156,7 @@ struct Setup {
   // exits (worker/transport.h), seconds.
   double master_silence_s = 60.0;
   std::string scene_path;
+  scene::PlyFaceIndex face_index;  // the master's, so that a read by box reads about its part
   scene::BspTree tree;
   glm::dvec3 origin{0.0};           // the re-basing origin of the whole scene
   double grid_density = scene::GridOptions{}.density;  // cells per triangle in each cell's grid

@@ -50,8 +50,9 @@ std::optional<std::vector<absl::StatusOr<scene::Mesh>>> read_parts(
   for (std::uint32_t cell : cells) {
     const scene::Bounds3d& box = setup.tree.cells[cell];
     if (can_read == std::byte{1}) {
-      parts.push_back(scene::read_ply_in_box(
-          setup.scene_path, scene::Bounds3d(box.lo - margin, box.hi + margin)));
+      parts.push_back(scene::read_ply_in_box(setup.scene_path,
+                                             scene::Bounds3d(box.lo - margin, box.hi + margin),
+                                             &setup.face_index));
       continue;
     }
     std::optional<std::vector<std::byte>> bytes = receive_part();

@@ -846,6 +846,145 @@ TEST_F(PlyTest, ReadInBoxWithFacesBeforeVertices) {
   }
 }
 
+// A sheet of quads and triangle pairs over a jittered 160x160 grid, row by row: 38k faces, so
+// several runs of the face index, each a band of rows.
+Polygons sheet() {
+  constexpr int kSide = 160;
+  Polygons p;
+  for (int y = 0; y < kSide; ++y) {
+    for (int x = 0; x < kSide; ++x) {
+      const double jitter = 0.01 * static_cast<double>((x * 7 + y * 13) % 10);
+      p.positions.emplace_back(x + jitter, y - jitter, 0.1 * std::sin(0.3 * x + 0.2 * y));
+      p.normals.emplace_back(0.0f, 0.0f, 1.0f);
+      p.colors.emplace_back(x % 256, y % 256, (x * y) % 256);
+    }
+  }
+  for (int y = 0; y + 1 < kSide; ++y) {
+    for (int x = 0; x + 1 < kSide; ++x) {
+      const std::int64_t v = y * kSide + x;
+      if (y % 2 == 0) {
+        p.faces.push_back({v, v + 1, v + kSide + 1, v + kSide});
+      } else {
+        p.faces.push_back({v, v + 1, v + kSide + 1});
+        p.faces.push_back({v, v + kSide + 1, v + kSide});
+      }
+    }
+  }
+  return p;
+}
+
+absl::StatusOr<PlyFaceIndex> index_of(const fs::path& path) {
+  PlyFaceIndex index;
+  const absl::Status status = visit_ply_triangles(
+      path, [](TriangleId, const glm::dvec3&, const glm::dvec3&, const glm::dvec3&) { return true; },
+      &index);
+  if (!status.ok()) return status;
+  return index;
+}
+
+TEST_F(PlyTest, ReadInBoxByIndexIsTheWholeReadsPart) {
+  const Polygons p = sheet();
+  struct Case {
+    std::string name;
+    Layout layout;
+    bool runs;  // whether the layout can be indexed
+  };
+  std::vector<Case> cases;
+  Layout attributes;
+  attributes.normals = attributes.colors = true;
+  cases.push_back({"le with attributes", attributes, true});
+  Layout be = attributes;
+  be.format = PlyFormat::kBinaryBigEndian;
+  be.position_type = "double";
+  be.extras = true;  // other elements around, other face properties: the generic face path
+  cases.push_back({"be double extras", be, true});
+  Layout first;
+  first.faces_first = true;
+  first.index_type = "uint";
+  cases.push_back({"faces first, uint", first, true});
+  Layout wide_count;
+  wide_count.count_type = "ushort";
+  cases.push_back({"ushort counts", wide_count, true});
+  Layout ascii;
+  ascii.format = PlyFormat::kAscii;
+  cases.push_back({"ascii", ascii, false});
+  Layout lists;
+  lists.vertex_list = true;
+  cases.push_back({"vertex lists", lists, false});
+
+  const Mesh whole = expected_mesh(attributes, p);
+  std::vector<Bounds3d> boxes = test_boxes(whole);
+  const Bounds3d b = whole.bounds();
+  boxes.emplace_back(b.lo, glm::dvec3(b.hi.x, 0.3 * b.hi.y, b.hi.z));  // the first bands
+  boxes.emplace_back(glm::dvec3(b.lo.x, 0.8 * b.hi.y, b.lo.z), b.hi);  // the last ones
+  for (const Case& c : cases) {
+    SCOPED_TRACE(c.name);
+    const fs::path path = write_file("sheet.ply", emit(c.layout, p));
+    const absl::StatusOr<PlyFaceIndex> index = index_of(path);
+    ASSERT_TRUE(index.ok()) << index.status();
+    if (!c.runs) {
+      EXPECT_TRUE(index->runs.empty());
+    } else {
+      ASSERT_GE(index->runs.size(), 2u);
+      EXPECT_EQ(index->runs.front().first_face, 0u);
+      EXPECT_EQ(index->file_bytes, fs::file_size(path));
+      // The runs' boxes are bands: together the whole, each far less.
+      Bounds3d all;
+      for (const PlyFaceRun& run : index->runs) all.extend(run.box);
+      EXPECT_EQ(all, expected_mesh(c.layout, p).bounds());
+      EXPECT_LT(index->runs.front().box.hi.y, 0.75 * b.hi.y);
+    }
+    for (std::size_t i = 0; i < boxes.size(); ++i) {
+      SCOPED_TRACE(i);
+      const absl::StatusOr<Mesh> by_index = read_ply_in_box(path, boxes[i], &*index);
+      const absl::StatusOr<Mesh> by_scan = read_ply_in_box(path, boxes[i]);
+      ASSERT_TRUE(by_index.ok()) << by_index.status();
+      ASSERT_TRUE(by_scan.ok()) << by_scan.status();
+      expect_same_mesh(*by_index, *by_scan);
+    }
+    EXPECT_GT(read_ply_in_box(path, boxes.back(), &*index)->triangle_count(), 1000u);
+  }
+}
+
+// The read by index parses only the runs that meet its box: a face broken after the index was
+// made fails the reads that reach it, and only those. An index of another file is not used.
+TEST_F(PlyTest, ReadInBoxByIndexParsesOnlyItsRuns) {
+  const fs::path path = write_file("sheet.ply", emit(Layout{}, sheet()));
+  const absl::StatusOr<PlyFaceIndex> index = index_of(path);
+  ASSERT_TRUE(index.ok()) << index.status();
+  ASSERT_GE(index->runs.size(), 2u);
+  const Bounds3d first_run = index->runs.front().box;
+  const absl::StatusOr<Mesh> before = read_ply_in_box(path, first_run, &*index);
+  ASSERT_TRUE(before.ok());
+
+  // The last run's first face (uchar 3 or 4, then int indices) names a vertex past the end.
+  const std::uint64_t vertices = sheet().positions.size();
+  {
+    std::fstream file(path, std::ios::in | std::ios::out | std::ios::binary);
+    file.seekp(static_cast<std::streamoff>(index->runs.back().offset + 1));
+    const std::int32_t bad = static_cast<std::int32_t>(vertices + 5);
+    file.write(reinterpret_cast<const char*>(&bad), sizeof(bad));
+  }
+  const Bounds3d last_run = index->runs.back().box;
+  ASSERT_FALSE(last_run.overlaps(first_run));
+  const absl::StatusOr<Mesh> after = read_ply_in_box(path, first_run, &*index);
+  ASSERT_TRUE(after.ok()) << after.status();
+  expect_same_mesh(*after, *before);
+  EXPECT_EQ(ply_error_kind(read_ply_in_box(path, last_run, &*index).status()),
+            PlyErrorKind::kIndexOutOfRange);
+  EXPECT_EQ(ply_error_kind(read_ply_in_box(path, first_run).status()),
+            PlyErrorKind::kIndexOutOfRange);
+
+  PlyFaceIndex other = *index;
+  other.file_bytes += 1;
+  EXPECT_EQ(ply_error_kind(read_ply_in_box(path, first_run, &other).status()),
+            PlyErrorKind::kIndexOutOfRange);
+  other = *index;
+  other.runs.back().first_face = other.runs.front().first_face;  // out of order
+  EXPECT_EQ(ply_error_kind(read_ply_in_box(path, first_run, &other).status()),
+            PlyErrorKind::kIndexOutOfRange);
+}
+
 TEST_F(PlyTest, VisitMatchesReadPly) {
   for (const fs::path& path :
        {kScenes / "bunny.ply", kScenes / "hard/cube_ascii.ply", kScenes / "hard/cube_be_double.ply",

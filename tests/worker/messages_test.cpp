@@ -20,6 +20,10 @@ Setup sample_setup() {
   s.ranks = {1, 3};  // rank 2 was dropped
   s.master_silence_s = 12.5;
   s.scene_path = "/scenes/bunny.ply";
+  s.face_index.file_bytes = 987654;
+  s.face_index.vertex_offset = 321;
+  s.face_index.runs = {{0, 5000, 0, {glm::dvec3(-1.0), glm::dvec3(0.0)}},
+                       {16384, 70000, 20000, {glm::dvec3(0.0), glm::dvec3(1.0)}}};
   s.tree.root_box = {glm::dvec3(-1.0), glm::dvec3(1.0)};
   s.tree.nodes = {{0, 0.25, 1, 2, 0}, {-1, 0.0, 0, 0, 0}, {-1, 0.0, 0, 0, 1}};
   s.tree.cells = {{glm::dvec3(-1.0), glm::dvec3(0.25, 1.0, 1.0)},
@@ -147,6 +151,13 @@ TEST(Messages, SetupRoundTrips) {
   EXPECT_EQ(back->ranks, s.ranks);
   EXPECT_EQ(back->master_silence_s, s.master_silence_s);
   EXPECT_EQ(back->scene_path, s.scene_path);
+  EXPECT_EQ(back->face_index.file_bytes, s.face_index.file_bytes);
+  EXPECT_EQ(back->face_index.vertex_offset, s.face_index.vertex_offset);
+  ASSERT_EQ(back->face_index.runs.size(), 2u);
+  EXPECT_EQ(back->face_index.runs[1].first_face, 16384u);
+  EXPECT_EQ(back->face_index.runs[1].offset, 70000u);
+  EXPECT_EQ(back->face_index.runs[1].first_triangle, 20000u);
+  EXPECT_EQ(back->face_index.runs[1].box, s.face_index.runs[1].box);
   EXPECT_EQ(back->tree.root_box.hi, s.tree.root_box.hi);
   ASSERT_EQ(back->tree.nodes.size(), 3u);
   EXPECT_EQ(back->tree.nodes[0].plane, 0.25);

@@ -343,9 +343,22 @@ bool& world_intact() {
   return intact;
 }
 
-// The service: every traversal can be asked for; the default settings' kernels are built and
-// JIT-compiled at start, the others on first use.
-int serve(Options o, const Combination& defaults, std::uint64_t budget) {
+// The service: the traversals named by --traversal can be asked for (all four where it names
+// none), the first the default; the default settings' kernels are built and JIT-compiled at
+// start, the others on first use. The workers' budget holds room for the widest map of those
+// served alone: a service of DDA fits where the batch does.
+int serve(Options o, const std::vector<Combination>& combos, bool every_traversal,
+          std::uint64_t budget) {
+  const Combination& defaults = combos.front();
+  std::vector<scene::Traversal> served = scene::kAllTraversals;
+  if (!every_traversal) {
+    served.clear();
+    for (const Combination& c : combos) {
+      if (std::find(served.begin(), served.end(), c.settings.traversal) == served.end()) {
+        served.push_back(c.settings.traversal);
+      }
+    }
+  }
   server::ServeOptions& serve = o.serve;
   if (serve.scene_root.empty() || serve.scene.empty()) {
     server::Master::dismiss_workers();
@@ -353,6 +366,8 @@ int serve(Options o, const Combination& defaults, std::uint64_t budget) {
   }
   server::ClusterOptions cluster_options;
   cluster_options.worker_memory = budget;
+  cluster_options.traversals = served;
+  serve.traversals = served;
   cluster_options.warm = {defaults.settings};
   cluster_options.send_parts = o.send_parts;
   cluster_options.replicas = defaults.balance;
@@ -387,6 +402,7 @@ int run(Options o) {
                 "no worker ranks: launch as mpiexec -n 1 shardcast-server ... : -n N "
                 "shardcast-worker");
   }
+  const bool every_traversal = o.traversals.empty();  // the service's default: serve all four
   absl::StatusOr<std::vector<Combination>> combos = combinations(o);
   if (!combos.ok()) return refuse(kExitUsage, std::string(combos.status().message()));
   const std::optional<std::uint64_t> budget = cli::parse_bytes(o.worker_memory);
@@ -394,7 +410,7 @@ int run(Options o) {
     return refuse(kExitUsage, fmt::format("--worker-memory \"{}\" is not a size (e.g. 256MiB)",
                                           o.worker_memory));
   }
-  if (!o.batch) return serve(o, combos->front(), *budget);
+  if (!o.batch) return serve(o, *combos, every_traversal, *budget);
   if (o.scene_path.empty()) return refuse(kExitUsage, "--batch needs a SCENE.ply");
   // The cameras need the scene's box: the header and a streaming pass would give it, but the
   // views are resolved against the BSP's root box, which the master computes anyway.
@@ -523,7 +539,9 @@ int main(int argc, char** argv) {
       ->capture_default_str()
       ->check(CLI::Range(1u, shardcast::scene::kMaxImageSide));
   shardcast::cli::add_camera_flags(app, o.camera);
-  app.add_option("--traversal", o.traversals, "dda, pc, acd, eacd (comma-separated: each)")
+  app.add_option("--traversal", o.traversals,
+                 "dda, pc, acd, eacd (comma-separated: each in a batch; the service serves "
+                 "those named, the first its default, and all four where none is named)")
       ->delimiter(',');
   app.add_option("--schedule", o.schedules, "multipass or single (comma-separated: each)")
       ->delimiter(',');

@@ -63,6 +63,7 @@ int serve(const ServeOptions& options, Cluster& cluster) {
   ServiceOptions service_options;
   service_options.scene_root = options.scene_root;
   service_options.max_side = options.max_side;
+  service_options.traversals = options.traversals;
   service_options.defaults = options.defaults;
   if (!options.token_file.empty()) {
     absl::StatusOr<std::string> token = read_text_file(options.token_file, "token file");

@@ -8,6 +8,7 @@
 #include <cstdint>
 #include <filesystem>
 #include <string>
+#include <vector>
 
 #include "server/cluster.h"
 #include "shardcast/v1/shardcast.pb.h"
@@ -22,6 +23,7 @@ struct ServeOptions {
   std::filesystem::path tls_cert, tls_key;  // both or neither
   std::filesystem::path token_file;
   std::uint32_t max_side = 2048;
+  std::vector<scene::Traversal> traversals = scene::kAllTraversals;  // those served
   shardcast::v1::RenderSettings defaults;
 };
 

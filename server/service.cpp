@@ -162,6 +162,15 @@ absl::StatusOr<ResolvedSettings> RenderService::resolve(const v1::RenderSettings
   if (settings.has_balance()) wire.set_balance(settings.balance());
   absl::StatusOr<scene::Traversal> traversal = wire::from_proto(wire.traversal());
   if (!traversal.ok()) return traversal.status();
+  const std::vector<scene::Traversal>& served = options_.traversals;
+  if (std::find(served.begin(), served.end(), *traversal) == served.end()) {
+    std::vector<std::string_view> names;
+    for (scene::Traversal t : served) names.push_back(scene::to_string(t));
+    return absl::InvalidArgumentError(fmt::format(
+        "traversal {} is not served here: this server serves {} (its --traversal), and its "
+        "workers' memory holds only their maps",
+        scene::to_string(*traversal), fmt::join(names, ", ")));
+  }
   absl::StatusOr<gpu::Schedule> schedule = wire::from_proto(wire.schedule());
   if (!schedule.ok()) return schedule.status();
   absl::StatusOr<worker::Strategy> strategy = wire::from_proto(wire.strategy());
@@ -301,6 +310,7 @@ v1::SceneInfo RenderService::scene_info() const {
   std::lock_guard lock(mutex_);
   v1::SceneInfo info;
   info.set_max_side(options_.max_side);
+  for (scene::Traversal t : options_.traversals) info.add_traversals(wire::to_proto(t));
   *info.mutable_defaults() = defaults_;
   if (!scene_) return info;
   info.set_scene(scene_name_);

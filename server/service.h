@@ -11,6 +11,7 @@
 #include <mutex>
 #include <optional>
 #include <string>
+#include <vector>
 
 #include "absl/status/statusor.h"
 #include "server/cluster.h"
@@ -24,6 +25,9 @@ struct ServiceOptions {
   std::uint32_t max_side = 2048;     // the resolution cap, pixels per side
   std::string token;                 // non-empty: every call must carry "Bearer <token>"
   std::size_t max_path_cameras = 4096;
+  // The traversals served: those whose empty-space maps the workers' budget holds room for
+  // (a request for another is INVALID_ARGUMENT).
+  std::vector<scene::Traversal> traversals = scene::kAllTraversals;
   // The settings requests leave unspecified, until an OpenScene sets others.
   shardcast::v1::RenderSettings defaults;
 };

@@ -146,6 +146,7 @@ class Viewer {
         orbit_.emplace(wire::from_proto(info->bounds()));
         scene_name_ = info->scene();
         max_side_ = info->max_side();
+        served_.assign(info->traversals().begin(), info->traversals().end());
       }
     }
     post_if_changed();
@@ -164,10 +165,25 @@ class Viewer {
     return *static_cast<Viewer*>(glfwGetWindowUserPointer(window));
   }
 
+  std::string served_names() const {
+    std::string names;
+    for (int t : served_) {
+      names += (names.empty() ? "" : ", ") +
+               short_name(v1::Traversal_Name(static_cast<v1::Traversal>(t)));
+    }
+    return names;
+  }
+
   // Printable commands come as characters, not key codes, so they follow the user's keyboard
   // layout and '+' is '+' whichever key makes it.
   void on_char(unsigned int c) {
     if (const v1::Traversal t = traversal_for_key(c); t != v1::TRAVERSAL_UNSPECIFIED) {
+      // A traversal the server does not serve would end the stream with INVALID_ARGUMENT.
+      if (!served_.empty() && std::find(served_.begin(), served_.end(), t) == served_.end()) {
+        spdlog::warn("{} is not served by this server; it serves {}",
+                     short_name(v1::Traversal_Name(t)), served_names());
+        return;
+      }
       settings_.set_traversal(t);
       return;
     }
@@ -494,6 +510,7 @@ class Viewer {
   std::optional<OrbitControl> orbit_;
   std::string scene_name_;
   std::uint32_t max_side_ = 0;
+  std::vector<int> served_;  // the traversals the scene's server serves (v1::Traversal)
   v1::RenderSettings settings_;
   v1::FrameFormat format_;
   std::string last_posted_;

@@ -191,7 +191,9 @@ v1::Camera camera(double eye_x, std::uint32_t side = 16) {
 
 class ServiceTest : public ::testing::Test {
  protected:
-  void start(std::string token = "", v1::RenderSettings defaults = {}) {
+  void start(std::string token = "", v1::RenderSettings defaults = {},
+             std::vector<shardcast::scene::Traversal> traversals =
+                 shardcast::scene::kAllTraversals) {
     root_ = std::filesystem::temp_directory_path() /
             ("shardcast_service_" + std::to_string(getpid()) + "_" +
              ::testing::UnitTest::GetInstance()->current_test_info()->name());
@@ -208,6 +210,7 @@ class ServiceTest : public ::testing::Test {
     options.scene_root = root_;
     options.max_side = 512;
     options.token = std::move(token);
+    options.traversals = std::move(traversals);
     // As shardcast-server gives them: every setting specified.
     options.defaults.set_traversal(v1::TRAVERSAL_EACD);
     options.defaults.set_schedule(v1::SCHEDULE_SINGLE_PASS);
@@ -280,6 +283,7 @@ TEST_F(ServiceTest, OpenSceneFindsOnlyFilesUnderTheRoot) {
   EXPECT_EQ(info.cells(0).holders_size(), 1);
   EXPECT_EQ(info.max_side(), 512u);
   EXPECT_EQ(info.defaults().traversal(), v1::TRAVERSAL_EACD);
+  EXPECT_EQ(info.traversals_size(), 4);  // every traversal, by default
   for (const std::string name :
        {"", "missing.ply", "../outside.ply", "inner/../../outside.ply", "link.ply", "inner"}) {
     const grpc::Status status = open(name, &info);
@@ -293,6 +297,39 @@ TEST_F(ServiceTest, OpenSceneFindsOnlyFilesUnderTheRoot) {
   const grpc::Status text = open("notes.txt", &info);
   EXPECT_EQ(text.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
   EXPECT_NE(text.error_message().find("not a PLY"), std::string::npos);
+}
+
+// A server of some traversals (shardcast-server --traversal eacd,dda: its workers' memory holds
+// only their maps) refuses the others, by request and as a scene's defaults, naming those served.
+TEST_F(ServiceTest, ATraversalNotServedIsRefusedNamingThoseServed) {
+  using shardcast::scene::Traversal;
+  start("", {}, {Traversal::kExtendedAnisotropicChessboard, Traversal::kDda});
+  v1::RenderFrameRequest request;
+  *request.mutable_camera() = camera(1.0);
+  v1::Frame frame;
+  ASSERT_TRUE(render(request, &frame).ok());  // the default, eacd
+  request.mutable_settings()->set_traversal(v1::TRAVERSAL_DDA);
+  ASSERT_TRUE(render(request, &frame).ok());
+  EXPECT_EQ(cluster_->renders, 2);
+  for (v1::Traversal refused : {v1::TRAVERSAL_PC, v1::TRAVERSAL_ACD}) {
+    request.mutable_settings()->set_traversal(refused);
+    const grpc::Status status = render(request, &frame);
+    EXPECT_EQ(status.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+    EXPECT_NE(status.error_message().find("is not served here: this server serves eacd, dda"),
+              std::string::npos)
+        << status.error_message();
+  }
+  EXPECT_EQ(cluster_->renders, 2) << "a refused request reached the cluster";
+  v1::RenderSettings defaults;
+  defaults.set_traversal(v1::TRAVERSAL_PC);
+  v1::SceneInfo info;
+  const grpc::Status opened = open("inner/other.ply", &info, &defaults);
+  EXPECT_EQ(opened.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_NE(opened.error_message().find("traversal pc is not served"), std::string::npos);
+  ASSERT_TRUE(open("inner/other.ply", &info).ok());
+  EXPECT_EQ(info.defaults().traversal(), v1::TRAVERSAL_EACD);
+  EXPECT_EQ(std::vector<int>(info.traversals().begin(), info.traversals().end()),
+            (std::vector<int>{v1::TRAVERSAL_EACD, v1::TRAVERSAL_DDA}));
 }
 
 TEST_F(ServiceTest, BadRequestsGetInvalidArgumentNamingTheProblem) {

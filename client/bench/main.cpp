@@ -107,6 +107,10 @@ int main(int argc, char** argv) {
       ->delimiter(',')
       ->check(CLI::Range(1u, 16u))
       ->capture_default_str();
+  scale_cmd->add_option("--validate-cameras", scale.validate_cameras,
+                        "validate on the views of this cameras file (each at its own size) in "
+                        "place of the orbit's odd views")
+      ->check(CLI::ExistingFile);
   scale_cmd->add_option("--validate-scene", scale.validate_scene,
                         "the scene validated on (FILE or BIG=COARSE; default: the calibration "
                         "scene); its runs are kept as WORK/measured/STEM_SIZE_wN.jsonl");

@@ -71,7 +71,9 @@ struct MeasuredFrame {
   }
 };
 
-absl::StatusOr<std::vector<MeasuredFrame>> parse_frames(const fs::path& file) {
+// A frame's view: the orbit's number ("view_03"), or, for a cameras file (`by_order`), its place
+// in the file.
+absl::StatusOr<std::vector<MeasuredFrame>> parse_frames(const fs::path& file, bool by_order) {
   std::ifstream in(file);
   if (!in) return absl::NotFoundError(fmt::format("cannot read {}", file.string()));
   std::vector<MeasuredFrame> frames;
@@ -80,8 +82,12 @@ absl::StatusOr<std::vector<MeasuredFrame>> parse_frames(const fs::path& file) {
     const nlohmann::json j = nlohmann::json::parse(line, nullptr, false);
     if (j.is_discarded() || !j.contains("view") || !j.contains("ranks")) continue;
     MeasuredFrame f;
-    const std::string view = j["view"].get<std::string>();  // "view_03"
-    f.view = static_cast<std::uint32_t>(std::stoul(view.substr(view.find('_') + 1)));
+    if (by_order) {
+      f.view = static_cast<std::uint32_t>(frames.size());
+    } else {
+      const std::string view = j["view"].get<std::string>();  // "view_03"
+      f.view = static_cast<std::uint32_t>(std::stoul(view.substr(view.find('_') + 1)));
+    }
     f.rounds = j["rounds"].get<std::uint32_t>();
     f.composite_ms = j["composite_ms"].get<double>();
     for (const nlohmann::json& r : j["ranks"]) {
@@ -105,24 +111,32 @@ absl::StatusOr<std::vector<MeasuredFrame>> parse_frames(const fs::path& file) {
   return frames;
 }
 
-// The orbit of `scene` at `size`² on a localhost cluster of `workers`, every cell on its own
-// worker (--balance off: the thesis's cluster, which the model's pieces describe one to one),
-// without a memory budget (the planner would refuse one worker the 4.3M manuscript).
+// The orbit of `scene` at `size`² (or the views of `cameras`, where named) on a localhost
+// cluster of `workers`, every cell on its own worker (--balance off: the thesis's cluster,
+// which the model's pieces describe one to one), without a memory budget (the planner would
+// refuse one worker the 4.3M manuscript).
 absl::StatusOr<std::vector<MeasuredFrame>> measure(const fs::path& scene, std::uint32_t workers,
-                                                   std::uint32_t size, const ScaleOptions& o) {
+                                                   std::uint32_t size, const ScaleOptions& o,
+                                                   const fs::path& cameras = {}) {
   const fs::path dir = o.work / "measured";
   fs::create_directories(dir);
-  const std::string stem = fmt::format("{}_{}_w{}", scene.stem().string(), size, workers);
+  const std::string stem =
+      cameras.empty()
+          ? fmt::format("{}_{}_w{}", scene.stem().string(), size, workers)
+          : fmt::format("{}_{}_w{}", scene.stem().string(), cameras.stem().string(), workers);
   const fs::path file = dir / (stem + ".jsonl");
-  if (!o.remeasure && fs::exists(file)) return parse_frames(file);
+  const bool by_order = !cameras.empty();
+  if (!o.remeasure && fs::exists(file)) return parse_frames(file, by_order);
   const fs::path partial = dir / (stem + ".partial");
   const fs::path log = dir / (stem + ".log");
+  const std::string views =
+      cameras.empty() ? fmt::format("--orbit --width {} --height {}", size, size)
+                      : fmt::format("--cameras '{}'", cameras.string());
   const std::string command = fmt::format(
-      "mpiexec -n 1 '{}' --batch '{}' --orbit --width {} --height {} --json --balance off "
-      "--worker-memory 0 "
+      "mpiexec -n 1 '{}' --batch '{}' {} --json --balance off --worker-memory 0 "
       ": -n {} '{}' > '{}' 2> '{}'",
       o.server.empty() ? fs::path(SHARDCAST_SERVER_PATH).string() : o.server.string(),
-      scene.string(), size, size, workers,
+      scene.string(), views, workers,
       o.worker.empty() ? fs::path(SHARDCAST_WORKER_PATH).string() : o.worker.string(),
       partial.string(), log.string());
   spdlog::info("measuring: {}", command);
@@ -131,7 +145,7 @@ absl::StatusOr<std::vector<MeasuredFrame>> measure(const fs::path& scene, std::u
         fmt::format("the measured run failed (see {}): {}", log.string(), command));
   }
   fs::rename(partial, file);
-  return parse_frames(file);
+  return parse_frames(file, by_order);
 }
 
 // ---- Scenes as the simulator holds them ---------------------------------------------------
@@ -203,10 +217,14 @@ struct ViewHits {
   std::vector<std::optional<scene::RayHit>> hits;
 };
 
-absl::StatusOr<ViewHits> view_hits(SimScene& s, std::uint32_t view, std::uint32_t size) {
+scene::Camera orbit_view(const SimScene& s, std::uint32_t view, std::uint32_t size) {
+  return scene::orbit_camera(s.sample.root_box, static_cast<int>(view), size, size);
+}
+
+absl::StatusOr<ViewHits> view_hits(SimScene& s, const scene::Camera& camera) {
   if (absl::Status st = prepare_cells(s, 1); !st.ok()) return st;
   ViewHits v;
-  v.camera = scene::orbit_camera(s.sample.root_box, static_cast<int>(view), size, size);
+  v.camera = camera;
   absl::StatusOr<scene::RayRouter> router = scene::RayRouter::create(s.trees[1], s.origin, v.camera);
   if (!router.ok()) return router.status();
   v.z = hit_distances(s.bvh, *router, &v.hits);
@@ -357,7 +375,7 @@ absl::StatusOr<Calibrated> calibrate_on(std::span<const std::unique_ptr<SimScene
         for (const MeasuredFrame& m : *measured) {
           if (m.view % 2 != 0) continue;  // the odd views are the validation's
           if (!hits.contains(m.view)) {
-            absl::StatusOr<ViewHits> v = view_hits(*s, m.view, size);
+            absl::StatusOr<ViewHits> v = view_hits(*s, orbit_view(*s, m.view, size));
             if (!v.ok()) return v.status();
             hits[m.view] = *std::move(v);
           }
@@ -386,6 +404,7 @@ absl::StatusOr<Calibrated> calibrate_on(std::span<const std::unique_ptr<SimScene
 
 struct ValidationRow {
   std::uint32_t workers = 0;
+  std::string size;  // "256x256"
   std::uint32_t views = 0;
   double measured_ms = 0.0, predicted_ms = 0.0;  // median over views of the max rank CPU ms
   double error_pct = 0.0;                        // of the medians
@@ -401,6 +420,13 @@ absl::StatusOr<std::vector<ValidationRow>> validate(SimScene& s, const ScaleOpti
                                                     const CostModel& model,
                                                     std::ofstream& per_view) {
   const fs::path measured_scene = s.bsp_file;
+  // A cameras file's views, every one validated on (the calibration fits orbit views only).
+  std::vector<scene::Camera> cameras;
+  if (!o.validate_cameras.empty()) {
+    absl::StatusOr<std::vector<scene::NamedCamera>> named = scene::read_cameras(o.validate_cameras);
+    if (!named.ok()) return named.status();
+    for (const scene::NamedCamera& n : *named) cameras.push_back(n.camera);
+  }
   std::vector<ValidationRow> rows;
   std::map<std::uint32_t, ViewHits> hits;
   per_view << "workers,view,measured_max_cpu_ms,predicted_max_cpu_ms,error_pct,measured_rounds,"
@@ -413,73 +439,98 @@ absl::StatusOr<std::vector<ValidationRow>> validate(SimScene& s, const ScaleOpti
                "band_casts,band_pixels\n";
   for (std::uint32_t workers : o.validate_workers) {
     absl::StatusOr<std::vector<MeasuredFrame>> measured =
-        measure(measured_scene, workers, o.validation_size, o);
+        measure(measured_scene, workers, o.validation_size, o, o.validate_cameras);
     if (!measured.ok()) return measured.status();
-    ValidationRow row;
-    row.workers = workers;
-    std::vector<double> mm, pm, mr, pr, er, mb, pb;
-    double abs_sum = 0.0;
-    for (const MeasuredFrame& m : *measured) {
-      if (m.view % 2 == 0) continue;  // fitted on
-      if (!hits.contains(m.view)) {
-        absl::StatusOr<ViewHits> v = view_hits(s, m.view, o.validation_size);
-        if (!v.ok()) return v.status();
-        hits[m.view] = *std::move(v);
-      }
-      absl::StatusOr<Simulated> sim = simulate(s, workers, hits[m.view]);
-      if (!sim.ok()) return sim.status();
-      const FramePrediction p = predict(sim->flow, model, none, sim->routing_ms, {});
-      {
-        std::vector<CalibrationSample> pieces;
-        std::vector<RankSample> residuals;
-        pair_pieces(m, *sim, pieces, residuals);
-        for (const CalibrationSample& c : pieces) {
-          per_piece << fmt::format("{},{},{},{},{:.3f},{:.3f},{},{:.0f},{},{},{}\n", workers,
-                                   m.view, c.simulated.worker, c.simulated.cell,
-                                   c.measured_cpu_ms, model.piece_ms(c.simulated),
-                                   c.simulated.rays_in, c.simulated.dda_steps, c.simulated.hits,
-                                   c.simulated.band_casts, c.simulated.band_pixels);
-        }
-        for (std::size_t w = 0; w < residuals.size(); ++w) {
-          per_piece << fmt::format("{},{},{},rank,{:.3f},{:.3f},,,,,\n", workers, m.view, w,
-                                   residuals[w].residual_ms + sim->routing_ms,
-                                   model.overhead_ms(workers, sim->flow.rounds.size(),
-                                                     sim->routing_ms));
-        }
-      }
-      const double err = 100.0 * (p.max_rank_cpu_ms - m.max_cpu_ms()) / m.max_cpu_ms();
-      row.worst_view_pct = std::max(row.worst_view_pct, std::abs(err));
-      abs_sum += std::abs(err);
-      mm.push_back(m.max_cpu_ms());
-      pm.push_back(p.max_rank_cpu_ms);
-      mr.push_back(m.rounds);
-      pr.push_back(static_cast<double>(sim->flow.max_worker_rounds()));
-      er.push_back(static_cast<double>(sim->flow.rounds.size()));
-      mb.push_back(static_cast<double>(m.bytes_sent()));
-      pb.push_back(static_cast<double>(sim->flow.bytes_sent()));
-      for (std::uint32_t w = 0; w < m.ranks.size() && w < sim->flow.per_worker.size(); ++w) {
-        const double a = static_cast<double>(m.ranks[w].rays_in);
-        const double b = static_cast<double>(sim->flow.per_worker[w].rays_in);
-        if (a > 0) row.rays_in_diff_pct = std::max(row.rays_in_diff_pct, 100.0 * std::abs(a - b) / a);
-      }
-      per_view << fmt::format("{},{},{:.3f},{:.3f},{:.2f},{},{},{},{}\n", workers, m.view,
-                              m.max_cpu_ms(), p.max_rank_cpu_ms, err, m.rounds,
-                              sim->flow.max_worker_rounds(), m.bytes_sent(),
-                              sim->flow.bytes_sent());
+    if (!cameras.empty() && measured->size() != cameras.size()) {
+      return absl::DataLossError(fmt::format("{} frames measured of {}'s {} views",
+                                             measured->size(), o.validate_cameras.string(),
+                                             cameras.size()));
     }
-    row.views = static_cast<std::uint32_t>(mm.size());
-    row.measured_ms = median(mm);
-    row.predicted_ms = median(pm);
-    row.error_pct = 100.0 * (row.predicted_ms - row.measured_ms) / row.measured_ms;
-    row.mean_abs_pct = row.views ? abs_sum / row.views : 0.0;
-    row.measured_rounds = median(mr);
-    row.predicted_rounds = median(pr);
-    row.exchanges = median(er);
-    row.measured_bytes = median(mb);
-    row.predicted_bytes = median(pb);
-    rows.push_back(row);
-    spdlog::info("validation at {} workers: measured {:.1f} ms, predicted {:.1f} ms ({:+.1f} %)",
-                 workers, row.measured_ms, row.predicted_ms, row.error_pct);
+    // A row per frame size (a cameras file may mix them; the orbit has one).
+    const auto size_of = [&](const MeasuredFrame& m) {
+      const scene::Camera c =
+          cameras.empty() ? orbit_view(s, m.view, o.validation_size) : cameras[m.view];
+      return fmt::format("{}x{}", c.width, c.height);
+    };
+    std::vector<std::string> sizes;
+    for (const MeasuredFrame& m : *measured) {
+      if (std::find(sizes.begin(), sizes.end(), size_of(m)) == sizes.end()) {
+        sizes.push_back(size_of(m));
+      }
+    }
+    for (const std::string& size : sizes) {
+      ValidationRow row;
+      row.workers = workers;
+      row.size = size;
+      std::vector<double> mm, pm, mr, pr, er, mb, pb;
+      double abs_sum = 0.0;
+      for (const MeasuredFrame& m : *measured) {
+        if (cameras.empty() && m.view % 2 == 0) continue;  // fitted on
+        if (size_of(m) != size) continue;
+        if (!hits.contains(m.view)) {
+          absl::StatusOr<ViewHits> v = view_hits(
+              s, cameras.empty() ? orbit_view(s, m.view, o.validation_size) : cameras[m.view]);
+          if (!v.ok()) return v.status();
+          hits[m.view] = *std::move(v);
+        }
+        absl::StatusOr<Simulated> sim = simulate(s, workers, hits[m.view]);
+        if (!sim.ok()) return sim.status();
+        const FramePrediction p = predict(sim->flow, model, none, sim->routing_ms, {});
+        {
+          std::vector<CalibrationSample> pieces;
+          std::vector<RankSample> residuals;
+          pair_pieces(m, *sim, pieces, residuals);
+          for (const CalibrationSample& c : pieces) {
+            per_piece << fmt::format("{},{},{},{},{:.3f},{:.3f},{},{:.0f},{},{},{}\n", workers,
+                                     m.view, c.simulated.worker, c.simulated.cell,
+                                     c.measured_cpu_ms, model.piece_ms(c.simulated),
+                                     c.simulated.rays_in, c.simulated.dda_steps, c.simulated.hits,
+                                     c.simulated.band_casts, c.simulated.band_pixels);
+          }
+          for (std::size_t w = 0; w < residuals.size(); ++w) {
+            per_piece << fmt::format("{},{},{},rank,{:.3f},{:.3f},,,,,\n", workers, m.view, w,
+                                     residuals[w].residual_ms + sim->routing_ms,
+                                     model.overhead_ms(workers, sim->flow.rounds.size(),
+                                                       sim->routing_ms));
+          }
+        }
+        const double err = 100.0 * (p.max_rank_cpu_ms - m.max_cpu_ms()) / m.max_cpu_ms();
+        row.worst_view_pct = std::max(row.worst_view_pct, std::abs(err));
+        abs_sum += std::abs(err);
+        mm.push_back(m.max_cpu_ms());
+        pm.push_back(p.max_rank_cpu_ms);
+        mr.push_back(m.rounds);
+        pr.push_back(static_cast<double>(sim->flow.max_worker_rounds()));
+        er.push_back(static_cast<double>(sim->flow.rounds.size()));
+        mb.push_back(static_cast<double>(m.bytes_sent()));
+        pb.push_back(static_cast<double>(sim->flow.bytes_sent()));
+        for (std::uint32_t w = 0; w < m.ranks.size() && w < sim->flow.per_worker.size(); ++w) {
+          const double a = static_cast<double>(m.ranks[w].rays_in);
+          const double b = static_cast<double>(sim->flow.per_worker[w].rays_in);
+          if (a > 0) {
+            row.rays_in_diff_pct = std::max(row.rays_in_diff_pct, 100.0 * std::abs(a - b) / a);
+          }
+        }
+        per_view << fmt::format("{},{},{:.3f},{:.3f},{:.2f},{},{},{},{}\n", workers, m.view,
+                                m.max_cpu_ms(), p.max_rank_cpu_ms, err, m.rounds,
+                                sim->flow.max_worker_rounds(), m.bytes_sent(),
+                                sim->flow.bytes_sent());
+      }
+      row.views = static_cast<std::uint32_t>(mm.size());
+      row.measured_ms = median(mm);
+      row.predicted_ms = median(pm);
+      row.error_pct = 100.0 * (row.predicted_ms - row.measured_ms) / row.measured_ms;
+      row.mean_abs_pct = row.views ? abs_sum / row.views : 0.0;
+      row.measured_rounds = median(mr);
+      row.predicted_rounds = median(pr);
+      row.exchanges = median(er);
+      row.measured_bytes = median(mb);
+      row.predicted_bytes = median(pb);
+      rows.push_back(row);
+      spdlog::info(
+          "validation at {} workers, {}: measured {:.1f} ms, predicted {:.1f} ms ({:+.1f} %)",
+          workers, size, row.measured_ms, row.predicted_ms, row.error_pct);
+    }
   }
   return rows;
 }
@@ -538,7 +589,7 @@ absl::Status predict_scene(SimScene& s, const ScaleOptions& o, const CostModel& 
   for (std::uint32_t size : o.sizes) {
     std::vector<ViewHits> views;
     for (std::uint32_t view = 0; view < kOrbitViews; view += std::max(o.view_step, 1u)) {
-      absl::StatusOr<ViewHits> v = view_hits(s, view, size);
+      absl::StatusOr<ViewHits> v = view_hits(s, orbit_view(s, view, size));
       if (!v.ok()) return v.status();
       views.push_back(*std::move(v));
     }
@@ -669,28 +720,36 @@ std::vector<std::string> calibration_names(const ScaleOptions& o) {
 void write_validation(const fs::path& out, const std::vector<ValidationRow>& rows,
                       const Calibrated& cal, const ScaleOptions& o, const std::string& scene) {
   std::ofstream csv(out / "validation.csv");
-  csv << "workers,views,measured_max_cpu_ms,predicted_max_cpu_ms,error_pct,worst_view_pct,"
+  csv << "workers,size,views,measured_max_cpu_ms,predicted_max_cpu_ms,error_pct,worst_view_pct,"
          "mean_abs_pct,measured_rounds,predicted_rounds,predicted_exchanges,measured_bytes,"
          "predicted_bytes,rays_in_diff_pct\n";
   std::ofstream md(out / "validation.md");
+  const std::string views =
+      o.validate_cameras.empty()
+          ? fmt::format("at {}²", o.validation_size)
+          : fmt::format("on the views of {}", o.validate_cameras.filename().string());
+  const std::string validated_on =
+      o.validate_cameras.empty() ? "the odd views" : "every one of those views";
   md << fmt::format(
-      "`{}`: {} at {}², calibrated on {}'s even orbit views at {} worker(s) and {}² ({} "
-      "frames, {} pieces, fit RMS {:.1f} % a piece), validated on the odd views.\n\n"
-      "| workers | views | measured max rank CPU ms (median) | predicted | error % | worst view "
-      "% | mean abs % | rounds measured / predicted (exchanges) | ray-id bytes measured / "
-      "predicted | rays_in, worst rank diff % |\n|---|---|---|---|---|---|---|---|---|---|\n",
-      o.command, scene, o.validation_size, fmt::join(calibration_names(o), ", "),
+      "`{}`: {} {}, calibrated on {}'s even orbit views at {} worker(s) and {}² ({} "
+      "frames, {} pieces, fit RMS {:.1f} % a piece), validated on {}.\n\n"
+      "| workers | size | views | measured max rank CPU ms (median) | predicted | error % | "
+      "worst view % | mean abs % | rounds measured / predicted (exchanges) | ray-id bytes "
+      "measured / predicted | rays_in, worst rank diff % |\n"
+      "|---|---|---|---|---|---|---|---|---|---|---|\n",
+      o.command, scene, views, fmt::join(calibration_names(o), ", "),
       fmt::join(o.calibrate_workers, ","), fmt::join(o.calibration_sizes, "², "), cal.frames, cal.pieces,
-      cal.piece_rms_pct);
+      cal.piece_rms_pct, validated_on);
   for (const ValidationRow& r : rows) {
-    csv << fmt::format("{},{},{:.3f},{:.3f},{:.2f},{:.2f},{:.2f},{},{},{},{:.0f},{:.0f},{:.3f}\n",
-                       r.workers, r.views, r.measured_ms, r.predicted_ms, r.error_pct,
+    csv << fmt::format("{},{},{},{:.3f},{:.3f},{:.2f},{:.2f},{:.2f},{},{},{},{:.0f},{:.0f},"
+                       "{:.3f}\n",
+                       r.workers, r.size, r.views, r.measured_ms, r.predicted_ms, r.error_pct,
                        r.worst_view_pct, r.mean_abs_pct, r.measured_rounds, r.predicted_rounds,
                        r.exchanges, r.measured_bytes, r.predicted_bytes, r.rays_in_diff_pct);
     md << fmt::format(
-        "| {} | {} | {:.2f} | {:.2f} | {:+.1f} | {:.1f} | {:.1f} | {} / {} ({}) | {:.0f} / {:.0f} "
-        "| {:.2f} |\n",
-        r.workers, r.views, r.measured_ms, r.predicted_ms, r.error_pct, r.worst_view_pct,
+        "| {} | {} | {} | {:.2f} | {:.2f} | {:+.1f} | {:.1f} | {:.1f} | {} / {} ({}) | {:.0f} / "
+        "{:.0f} | {:.2f} |\n",
+        r.workers, r.size, r.views, r.measured_ms, r.predicted_ms, r.error_pct, r.worst_view_pct,
         r.mean_abs_pct, r.measured_rounds, r.predicted_rounds, r.exchanges, r.measured_bytes,
         r.predicted_bytes, r.rays_in_diff_pct);
   }

@@ -4,8 +4,9 @@
 //
 //   1. calibration: batch runs (`shardcast-server --batch --orbit --json --balance off`) of the
 //      calibration scene at `calibrate_workers`; the even orbit views fit the per-piece costs;
-//   2. --validate: runs at `validate_workers`; the odd views (never fitted) are predicted and
-//      compared: the hottest rank's CPU ms, rounds and ray-id bytes (validation.csv / .md);
+//   2. --validate: runs at `validate_workers`; the odd views (never fitted), or the views of a
+//      cameras file (--validate-cameras), are predicted and compared: the hottest rank's CPU
+//      ms, rounds and ray-id bytes (validation.csv / .md);
 //   3. the prediction for every scene at `workers` (docs/scale: predictions.csv, scale.md's
 //      tables, the plots of scale_plot.py).
 // Measured runs are kept under `work`/measured as the server's JSON lines and reused unless
@@ -43,6 +44,9 @@ struct ScaleOptions {
   std::vector<std::uint32_t> validate_workers = {1, 2, 3, 4, 6, 8};
   // The scene validated on (a spec as in `scenes`); empty: the calibration scene.
   std::string validate_scene;
+  // Validate on the views of this cameras file (shared/conventions.md; each at its own size) in
+  // place of the orbit's odd views; empty: the orbit's.
+  std::filesystem::path validate_cameras;
   bool remeasure = false;
   // The measured runs' programs; empty: those built beside shardcast-bench.
   std::filesystem::path server;

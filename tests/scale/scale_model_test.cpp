@@ -9,9 +9,11 @@
 #include <cmath>
 #include <cstdlib>
 #include <filesystem>
+#include <fstream>
 #include <string>
 #include <vector>
 
+#include <fmt/format.h>
 #include <nlohmann/json.hpp>
 
 #include "gpu/upload_plan.h"
@@ -199,6 +201,48 @@ TEST(ScaleModel, SimulatedFlowMatchesARealThreeWorkerRun) {
   // The view passes rays (otherwise the comparison above says little about routing).
   EXPECT_GT(passed, 0u);
   EXPECT_EQ(flow.max_worker_rounds(), frame["rounds"].get<std::uint32_t>());
+}
+
+// Validation on a cameras file: every view measured and predicted (none is fitted on, the
+// calibration being the orbit's), a row for each frame size the file holds; a file that is not
+// a cameras file is refused, naming it.
+TEST(ScaleCommand, ValidatesOnACamerasFileWithARowPerSize) {
+  const std::filesystem::path dir = shardcast::testing::scratch("scale_cameras");
+  const std::filesystem::path cams = dir / "views.cams";
+  std::ofstream(cams) << "a 0.0,0.1,0.3 0,0.1,0 0,1,0 45 48x48\n"
+                         "b 0.3,0.1,0.0 0,0.1,0 0,1,0 45 32x40\n"
+                         "c -0.2,0.2,0.2 0,0.1,0 0,1,0 40 48x48\n";
+  const std::string common = fmt::format(
+      "{} scale --validate --calibration-scene {} --calibration-sizes 32,48 --calibrate-workers 1 "
+      "--validate-workers 2 --no-plots --work {}",
+      SHARDCAST_BENCH, (kScenesDir / "bunny.ply").string(), (dir / "work").string());
+  const shardcast::testing::ProcessRun run = shardcast::testing::run(
+      shardcast::testing::words(fmt::format("{} --validate-cameras {} --out {}", common,
+                                            cams.string(), (dir / "out").string())),
+      600s);
+  ASSERT_EQ(run.exit_code, 0) << run.err;
+  std::ifstream csv(dir / "out" / "validation.csv");
+  std::string header, row;
+  ASSERT_TRUE(std::getline(csv, header));
+  EXPECT_EQ(header.rfind("workers,size,views,", 0), 0u) << header;
+  std::vector<std::string> rows;
+  while (std::getline(csv, row)) {
+    std::size_t end = 0;
+    for (int field = 0; field < 3 && end != std::string::npos; ++field) end = row.find(',', end + 1);
+    rows.push_back(row.substr(0, end));  // workers,size,views
+  }
+  EXPECT_EQ(rows, (std::vector<std::string>{"2,48x48,2", "2,32x40,1"}));
+  const std::string md = shardcast::testing::read_text(dir / "out" / "validation.md");
+  EXPECT_NE(md.find("on the views of views.cams"), std::string::npos) << md;
+
+  const std::filesystem::path bad = dir / "bad.cams";
+  std::ofstream(bad) << "a 0,0,1 0,0,0\n";
+  const shardcast::testing::ProcessRun refused = shardcast::testing::run(
+      shardcast::testing::words(fmt::format("{} --validate-cameras {} --out {}", common,
+                                            bad.string(), (dir / "bad_out").string())),
+      600s);
+  EXPECT_NE(refused.exit_code, 0);
+  EXPECT_NE(refused.err.find("bad.cams"), std::string::npos) << refused.err;
 }
 
 }  // namespace

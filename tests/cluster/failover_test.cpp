@@ -123,7 +123,19 @@ class Job {
   std::vector<pid_t> servers() const {
     return shardcast::testing::descendants_running(process_.pid(), SHARDCAST_SERVER);
   }
-  std::vector<pid_t> ranks_left() const { return tagged_processes(tag_); }
+  // The job's processes still there 2 s after it ended. A rank that hydra killed as it ended
+  // may still be tearing down (an llvmpipe process's threads) for a moment after mpiexec
+  // returns (this check failed twice so, in about twenty runs of the suite); a rank left
+  // waiting for its master would stay for its master_silence_s (15 s with kTimeout), so 2 s
+  // tells the two apart.
+  std::vector<pid_t> ranks_left() const {
+    std::vector<pid_t> left = tagged_processes(tag_);
+    for (int tries = 0; tries < 40 && !left.empty(); ++tries) {
+      std::this_thread::sleep_for(std::chrono::milliseconds(50));
+      left = tagged_processes(tag_);
+    }
+    return left;
+  }
 
  private:
   std::filesystem::path dir_;

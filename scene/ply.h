@@ -109,8 +109,15 @@ struct PlyFaceIndex {
 // one, only the runs whose box meets `box` are parsed, and the rest is taken as the pass that
 // made the index validated it; the part is the same either way, triangle for triangle (a
 // triangle outside a run's box cannot overlap a box the run's box misses).
+// Where `runs_read` is given it says how the read went: the index's runs parsed, of how many
+// (0 of 0: the whole file was streamed).
+struct PlyRunsRead {
+  std::uint64_t read = 0;
+  std::uint64_t of = 0;
+};
 absl::StatusOr<Mesh> read_ply_in_box(const std::filesystem::path& path, const Bounds3d& box,
-                                     const PlyFaceIndex* index = nullptr);
+                                     const PlyFaceIndex* index = nullptr,
+                                     PlyRunsRead* runs_read = nullptr);
 
 // Streams every triangle of the file, in id order, without building a mesh: the master's
 // pass for the BSP (it keeps a point per triangle). The callback returns false to stop early.

@@ -328,7 +328,8 @@ bool index_fits(const PlyFaceIndex& index, const BinaryBody& body, const Header&
 
 // The read by index: only the runs whose box meets `box`, each from where it starts.
 absl::StatusOr<Mesh> read_runs_in_box(BinaryBody& body, const Header& header,
-                                      const Bounds3d& box, const PlyFaceIndex& index) {
+                                      const Bounds3d& box, const PlyFaceIndex& index,
+                                      PlyRunsRead& runs_read) {
   const std::uint64_t vertex_count = header.vertices().count;
   VertexRecords records(body.vertex_stride(), vertex_count);
   records.add(0, index.vertex_offset);
@@ -338,8 +339,10 @@ absl::StatusOr<Mesh> read_runs_in_box(BinaryBody& body, const Header& header,
   const auto meets = [&](const PlyFaceRun& run) { return run.box.overlaps(box); };
   // Room for every triangle of the runs read (those of the last run are not known: a guess).
   std::uint64_t most = 0;
+  runs_read = {.read = 0, .of = index.runs.size()};
   for (std::size_t r = 0; r < index.runs.size(); ++r) {
     if (!meets(index.runs[r])) continue;
+    ++runs_read.read;
     most += r + 1 < index.runs.size()
                 ? index.runs[r + 1].first_triangle - index.runs[r].first_triangle
                 : header.faces().count - index.runs[r].first_face;
@@ -457,7 +460,10 @@ absl::StatusOr<Mesh> read_ply(const std::filesystem::path& path) {
 }
 
 absl::StatusOr<Mesh> read_ply_in_box(const std::filesystem::path& path, const Bounds3d& box,
-                                     const PlyFaceIndex* index) {
+                                     const PlyFaceIndex* index, PlyRunsRead* runs_read) {
+  PlyRunsRead ignored;
+  PlyRunsRead& counts = runs_read != nullptr ? *runs_read : ignored;
+  counts = {};
   // A read by index touches about its share of the pages: the map is not populated, so that
   // the rest never comes off the disk.
   const bool by_index = index != nullptr && !index->runs.empty();
@@ -469,7 +475,7 @@ absl::StatusOr<Mesh> read_ply_in_box(const std::filesystem::path& path, const Bo
   if (by_index && header->format != PlyFormat::kAscii) {
     BinaryBody body(file->bytes(), name, *header);
     if (index_fits(*index, body, *header, file->bytes().size())) {
-      return read_runs_in_box(body, *header, box, *index);
+      return read_runs_in_box(body, *header, box, *index, counts);
     }
   }
   return with_body(file->bytes(), name, *header,

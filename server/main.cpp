@@ -154,6 +154,8 @@ nlohmann::json placement_json(const server::Master& master) {
                        {"triangles", r.triangles},
                        {"load_ms", r.load_ms},
                        {"read_ms", r.read_ms},
+                       {"face_runs_read", r.face_runs_read},
+                       {"face_runs", r.face_runs},
                        {"build_ms", r.build_ms},
                        {"upload_ms", r.upload_ms},
                        {"peak_rss_bytes", r.peak_rss_bytes},

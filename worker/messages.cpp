@@ -239,6 +239,8 @@ std::vector<std::byte> encode(const WorkerReport& report) {
   w.put_string(report.device);
   w.put(report.load_ms);
   w.put(report.read_ms);
+  w.put(report.face_runs_read);
+  w.put(report.face_runs);
   w.put(report.build_ms);
   w.put(report.upload_ms);
   w.put(report.peak_rss_bytes);
@@ -258,7 +260,7 @@ absl::StatusOr<WorkerReport> decode_worker_report(std::span<const std::byte> byt
   WorkerReport report;
   if (!get_status(r, report.status) || !r.get(report.triangles) || !r.get(report.gpu_bytes) ||
       !r.get_string(report.device) || !r.get(report.load_ms) || !r.get(report.read_ms) ||
-      !r.get(report.build_ms) || !r.get(report.upload_ms) || !r.get(report.peak_rss_bytes) ||
+      !r.get(report.face_runs_read) || !r.get(report.face_runs) || !r.get(report.build_ms) || !r.get(report.upload_ms) || !r.get(report.peak_rss_bytes) ||
       !r.get(report.anonymous_rss_bytes) || !r.get_vector(report.replicas) || !r.done()) {
     return corrupt("worker report");
   }

@@ -227,6 +227,10 @@ struct WorkerReport {
   std::string device;  // GL renderer
   double load_ms = 0.0;    // from the setup to the cell ready to cast, everything below included
   double read_ms = 0.0;    // reading its part of the file (by box), or receiving it
+  // Of the master's face index, the runs its read parsed, of how many (0 of 0: it read the
+  // whole file, or was sent its part).
+  std::uint64_t face_runs_read = 0;
+  std::uint64_t face_runs = 0;
   double build_ms = 0.0;   // its grid and arrays, on the CPU (gpu::GpuScene::build_ms)
   double upload_ms = 0.0;  // their buffers' creation and transfer (gpu::GpuScene::upload_ms)
   std::uint64_t peak_rss_bytes = 0;  // the process's resident peak, mapped file pages included

@@ -38,9 +38,11 @@ struct LoadedCell {
 // The parts of `cells`, read from the file by box or, for a worker that cannot read it (or is
 // told to be sent its parts), received from the master in the same order. The worker first
 // tells the master (a reply to command `sequence`) which it is. nullopt where the master moved
-// on meanwhile (a command is waiting).
+// on meanwhile (a command is waiting). `runs_read`, where given, gets the first part's count of
+// the face index's runs read.
 std::optional<std::vector<absl::StatusOr<scene::Mesh>>> read_parts(
-    const Setup& setup, std::uint64_t sequence, std::span<const std::uint32_t> cells) {
+    const Setup& setup, std::uint64_t sequence, std::span<const std::uint32_t> cells,
+    scene::PlyRunsRead* runs_read = nullptr) {
   const glm::dvec3 margin(gpu::cell_margin(setup.tree.root_box));
   const bool readable =
       !setup.send_parts && std::ifstream(setup.scene_path, std::ios::binary).good();
@@ -50,9 +52,9 @@ std::optional<std::vector<absl::StatusOr<scene::Mesh>>> read_parts(
   for (std::uint32_t cell : cells) {
     const scene::Bounds3d& box = setup.tree.cells[cell];
     if (can_read == std::byte{1}) {
-      parts.push_back(scene::read_ply_in_box(setup.scene_path,
-                                             scene::Bounds3d(box.lo - margin, box.hi + margin),
-                                             &setup.face_index));
+      parts.push_back(scene::read_ply_in_box(
+          setup.scene_path, scene::Bounds3d(box.lo - margin, box.hi + margin), &setup.face_index,
+          parts.empty() ? runs_read : nullptr));
       continue;
     }
     std::optional<std::vector<std::byte>> bytes = receive_part();
@@ -106,10 +108,13 @@ void share_budget(const Setup& setup, LoadedCell& loaded) {
 bool load(const Setup& setup, std::uint64_t sequence, std::uint32_t cell, LoadedCell& loaded) {
   const Clock::time_point start = Clock::now();
   const std::uint32_t own[] = {cell};
+  scene::PlyRunsRead runs_read;
   std::optional<std::vector<absl::StatusOr<scene::Mesh>>> parts =
-      read_parts(setup, sequence, own);
+      read_parts(setup, sequence, own, &runs_read);
   if (!parts) return false;
   loaded.report.read_ms = milliseconds_since(start);
+  loaded.report.face_runs_read = runs_read.read;
+  loaded.report.face_runs = runs_read.of;
   absl::StatusOr<scene::Mesh> part = std::move(parts->front());
   if (!part.ok()) {
     loaded.status = part.status();

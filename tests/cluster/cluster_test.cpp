@@ -281,6 +281,34 @@ TEST(Cluster, PlaneMovesKeepFramesExact) {
   EXPECT_NE(unpaid.err.find("not repaid within 1 frames"), std::string::npos) << unpaid.err;
 }
 
+// A scene of many face runs (the manuscript page, written row by row): each worker reads by the
+// master's face index only the runs that meet its cell, says so in --json, and the frames seen
+// from above are those of one worker.
+TEST(Cluster, WorkersReadOnlyTheFaceRunsOfTheirCells) {
+  const std::filesystem::path dir = scratch("face_runs");
+  const std::filesystem::path ply = dir / "page.ply";
+  const shardcast::scene::Mesh page = shardcast::scene::make_manuscript(256);
+  ASSERT_GT(page.triangle_count(), 4u * 16384u);
+  ASSERT_TRUE(shardcast::scene::write_ply(ply, page).ok());
+  shardcast::scene::PlyFaceIndex index;
+  ASSERT_TRUE(shardcast::scene::visit_ply_triangles(
+                  ply, [](auto, const auto&, const auto&, const auto&) { return true; }, &index)
+                  .ok());
+  const std::filesystem::path cams = dir / "above.cams";
+  std::ofstream(cams) << "above 0.0,3.9,2.2 0.0,0.015,0.0 0,1,0 45 48x48\n";
+  const std::string scene = fmt::format("{} --cameras {}", ply.string(), cams.string());
+  const ProcessRun r = cluster(4, fmt::format("--batch {} --json", scene));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  std::uint64_t read = 0;
+  for (const nlohmann::json& w : placement(r)["placement"]) {
+    EXPECT_EQ(w["face_runs"].get<std::uint64_t>(), index.runs.size()) << w;
+    EXPECT_GT(w["face_runs_read"].get<std::uint64_t>(), 0u) << w;
+    read += w["face_runs_read"].get<std::uint64_t>();
+  }
+  EXPECT_LT(read, 3 * index.runs.size()) << "the cells of 4 read most of the file 4 times";
+  expect_exact(scene, {4}, "", 1);
+}
+
 TEST(Cluster, LatticeIsExact) {
   const std::filesystem::path dir = scratch("lattice");
   const std::filesystem::path ply = dir / "lattice.ply";

@@ -936,11 +936,23 @@ TEST_F(PlyTest, ReadInBoxByIndexIsTheWholeReadsPart) {
     }
     for (std::size_t i = 0; i < boxes.size(); ++i) {
       SCOPED_TRACE(i);
-      const absl::StatusOr<Mesh> by_index = read_ply_in_box(path, boxes[i], &*index);
+      PlyRunsRead runs_read{.read = 99, .of = 99};
+      const absl::StatusOr<Mesh> by_index = read_ply_in_box(path, boxes[i], &*index, &runs_read);
       const absl::StatusOr<Mesh> by_scan = read_ply_in_box(path, boxes[i]);
       ASSERT_TRUE(by_index.ok()) << by_index.status();
       ASSERT_TRUE(by_scan.ok()) << by_scan.status();
       expect_same_mesh(*by_index, *by_scan);
+      EXPECT_EQ(runs_read.of, index->runs.size());  // 0 of 0 where it read the whole file
+      EXPECT_LE(runs_read.read, runs_read.of);
+    }
+    if (c.runs) {
+      // The first bands' box meets some runs, not all; the box outside the scene meets none.
+      PlyRunsRead bands, outside;
+      ASSERT_TRUE(read_ply_in_box(path, boxes[boxes.size() - 2], &*index, &bands).ok());
+      EXPECT_GT(bands.read, 0u);
+      EXPECT_LT(bands.read, bands.of);
+      ASSERT_TRUE(read_ply_in_box(path, boxes[4], &*index, &outside).ok());
+      EXPECT_EQ(outside.read, 0u);
     }
     EXPECT_GT(read_ply_in_box(path, boxes.back(), &*index)->triangle_count(), 1000u);
   }

@@ -209,6 +209,8 @@ TEST(Messages, EveryOtherMessageRoundTrips) {
   w.device = "llvmpipe (LLVM 15.0.6, 256 bits)";
   w.load_ms = 240.5;
   w.read_ms = 61.25;
+  w.face_runs_read = 1527;
+  w.face_runs = 6106;
   w.build_ms = 120.75;
   w.upload_ms = 30.5;
   w.peak_rss_bytes = 7'000'000'000;  // past 32 bits: a 100M-triangle cell's worker
@@ -221,6 +223,8 @@ TEST(Messages, EveryOtherMessageRoundTrips) {
   EXPECT_EQ(worker->device, w.device);
   EXPECT_EQ(worker->load_ms, 240.5);
   EXPECT_EQ(worker->read_ms, 61.25);
+  EXPECT_EQ(worker->face_runs_read, 1527u);
+  EXPECT_EQ(worker->face_runs, 6106u);
   EXPECT_EQ(worker->build_ms, 120.75);
   EXPECT_EQ(worker->upload_ms, 30.5);
   EXPECT_EQ(worker->peak_rss_bytes, 7'000'000'000u);

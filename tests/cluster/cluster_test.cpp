@@ -300,7 +300,8 @@ TEST(Cluster, WorkersReadOnlyTheFaceRunsOfTheirCells) {
   const ProcessRun r = cluster(4, fmt::format("--batch {} --json", scene));
   ASSERT_EQ(r.exit_code, 0) << r.err;
   std::uint64_t read = 0;
-  for (const nlohmann::json& w : placement(r)["placement"]) {
+  const nlohmann::json placement_line = placement(r);
+  for (const nlohmann::json& w : placement_line["placement"]) {
     EXPECT_EQ(w["face_runs"].get<std::uint64_t>(), index.runs.size()) << w;
     EXPECT_GT(w["face_runs_read"].get<std::uint64_t>(), 0u) << w;
     read += w["face_runs_read"].get<std::uint64_t>();

@@ -336,24 +336,23 @@ absl::StatusOr<Mesh> read_runs_in_box(BinaryBody& body, const Header& header,
   VertexMarks marks(vertex_count);
   Mesh part;
   BoxSink<BinaryBody> sink{body, records, box, marks, part};
-  const auto meets = [&](const PlyFaceRun& run) { return run.box.overlaps(box); };
+  std::vector<std::size_t> meeting;
+  for (std::size_t r = 0; r < index.runs.size(); ++r) {
+    if (index.runs[r].box.overlaps(box)) meeting.push_back(r);
+  }
+  runs_read = {.read = meeting.size(), .of = index.runs.size()};
+  const auto last = [&](std::size_t r) { return r + 1 == index.runs.size(); };
   // Room for every triangle of the runs read (those of the last run are not known: a guess).
   std::uint64_t most = 0;
-  runs_read = {.read = 0, .of = index.runs.size()};
-  for (std::size_t r = 0; r < index.runs.size(); ++r) {
-    if (!meets(index.runs[r])) continue;
-    ++runs_read.read;
-    most += r + 1 < index.runs.size()
-                ? index.runs[r + 1].first_triangle - index.runs[r].first_triangle
-                : header.faces().count - index.runs[r].first_face;
+  for (std::size_t r : meeting) {
+    most += last(r) ? header.faces().count - index.runs[r].first_face
+                    : index.runs[r + 1].first_triangle - index.runs[r].first_triangle;
   }
   most = std::min<std::uint64_t>(most, index.file_bytes);  // a face index takes a byte or more
   part.triangles.reserve(most);
   part.triangle_ids.reserve(most);
-  for (std::size_t r = 0; r < index.runs.size(); ++r) {
-    if (!meets(index.runs[r])) continue;
-    const std::uint64_t end =
-        r + 1 < index.runs.size() ? index.runs[r + 1].first_face : header.faces().count;
+  for (std::size_t r : meeting) {
+    const std::uint64_t end = last(r) ? header.faces().count : index.runs[r + 1].first_face;
     if (absl::Status status = body.read_face_run(index.runs[r], end, sink); !status.ok()) {
       return status;
     }
@@ -395,9 +394,7 @@ template <class Body>
 absl::Status visit_triangles(Body& body, const Header& header, const TriangleVisitor& visit,
                              PlyFaceIndex* index, std::size_t file_bytes) {
   VertexRecords records(body.vertex_stride(), header.vertices().count);
-  std::size_t vertex_offset = 0;
   const auto on_vertex = [&](std::uint64_t i, std::size_t record, const VertexValues&) {
-    if (i == 0) vertex_offset = record;
     records.add(i, record);
   };
   // Only fixed-size binary records can be found again without a pass over the vertices.
@@ -409,7 +406,7 @@ absl::Status visit_triangles(Body& body, const Header& header, const TriangleVis
     *index = {};
     if (status.ok() && !sink.stopped && indexed) {
       index->file_bytes = file_bytes;
-      index->vertex_offset = vertex_offset;
+      index->vertex_offset = records[0];  // at a fixed stride: where vertex 0 starts
       index->runs = std::move(runs);
     }
   }

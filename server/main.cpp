@@ -345,6 +345,17 @@ bool& world_intact() {
   return intact;
 }
 
+// The traversals of `combos`, each once, in their order.
+std::vector<scene::Traversal> traversals_of(const std::vector<Combination>& combos) {
+  std::vector<scene::Traversal> out;
+  for (const Combination& c : combos) {
+    if (std::find(out.begin(), out.end(), c.settings.traversal) == out.end()) {
+      out.push_back(c.settings.traversal);
+    }
+  }
+  return out;
+}
+
 // The service: the traversals named by --traversal can be asked for (all four where it names
 // none), the first the default; the default settings' kernels are built and JIT-compiled at
 // start, the others on first use. The workers' budget holds room for the widest map of those
@@ -352,15 +363,8 @@ bool& world_intact() {
 int serve(Options o, const std::vector<Combination>& combos, bool every_traversal,
           std::uint64_t budget) {
   const Combination& defaults = combos.front();
-  std::vector<scene::Traversal> served = scene::kAllTraversals;
-  if (!every_traversal) {
-    served.clear();
-    for (const Combination& c : combos) {
-      if (std::find(served.begin(), served.end(), c.settings.traversal) == served.end()) {
-        served.push_back(c.settings.traversal);
-      }
-    }
-  }
+  const std::vector<scene::Traversal> served =
+      every_traversal ? scene::kAllTraversals : traversals_of(combos);
   server::ServeOptions& serve = o.serve;
   if (serve.scene_root.empty() || serve.scene.empty()) {
     server::Master::dismiss_workers();
@@ -425,18 +429,13 @@ int run(Options o) {
   options.plane_move_payback = o.plane_move_payback;
   options.worker_timeout_s = o.worker_timeout;
   options.rebase = !o.no_rebase;
-  std::vector<scene::Traversal> traversals;
   for (const Combination& c : *combos) {
-    if (std::find(traversals.begin(), traversals.end(), c.settings.traversal) ==
-        traversals.end()) {
-      traversals.push_back(c.settings.traversal);
-    }
     const bool warmed = std::any_of(options.warm.begin(), options.warm.end(), [&](auto& w) {
       return w.traversal == c.settings.traversal && w.schedule == c.settings.schedule;
     });
     if (!warmed) options.warm.push_back(c.settings);
   }
-  options.traversals = traversals;
+  options.traversals = traversals_of(*combos);
   options.send_parts = o.send_parts;
   options.replicas = std::any_of(combos->begin(), combos->end(),
                                  [](const Combination& c) { return c.balance; });

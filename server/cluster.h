@@ -52,14 +52,20 @@ struct ClusterOptions {
   // as the last move's, or the workers' last load). 0: whatever the pause. A 100M-triangle
   // scene's move paused 106-134 s here to save ~4 ms a frame.
   std::uint32_t plane_move_payback = 1000;
-  // The floor of every deadline the master gives a worker, seconds: a frame's adds a per-ray
-  // allowance, a load's a per-triangle one (Master). A worker that misses one is dropped, and
-  // the cells are re-planned over the rest.
+  // A worker that leaves the master's pings unanswered this long, seconds, is lost: dropped,
+  // and the cells re-planned over the rest (worker/liveness.h). It is also the floor of every
+  // deadline the master gives a worker: a frame's adds a per-ray allowance, a load's the
+  // measured cost of reading, building and compiling (Master). A worker past its deadline
+  // that answers pings is only reported late, and waited for.
   double worker_timeout_s = 2.0;
+  // A worker that answers pings but whose main thread stays in one step of work (not a wait)
+  // this long, seconds, and at least 4 times the step's deadline, is taken for hung and lost.
+  double worker_hang_s = 60.0;
 };
 
 // How the master sees a worker rank: answering in time, late (it answered after half its
-// deadline), or lost (it missed a deadline, or MPI reports it gone: it was dropped).
+// deadline, or is past it and alive), or lost (silent past the limit, hung, or MPI reports it
+// gone: it was dropped).
 enum class RankState : std::uint8_t { kOk, kLate, kLost };
 struct RankHealth {
   std::uint32_t rank = 0;

@@ -43,6 +43,8 @@ namespace {
 
 constexpr int kExitFailure = 1;
 constexpr int kExitUsage = 2;
+// The job did all it was asked, but worker ranks were lost on the way (README, "Failures").
+constexpr int kExitWorkersLost = 3;
 
 struct Options {
   bool batch = false;
@@ -67,6 +69,7 @@ struct Options {
   double plane_move_above = server::ClusterOptions{}.plane_move_above;
   std::uint32_t plane_move_payback = server::ClusterOptions{}.plane_move_payback;
   double worker_timeout = server::ClusterOptions{}.worker_timeout_s;
+  double worker_hang = server::ClusterOptions{}.worker_hang_s;
 };
 
 int fail(int code, std::string_view message) {
@@ -339,10 +342,18 @@ absl::StatusOr<std::vector<Combination>> combinations(Options& o) {
   return out;
 }
 
-// Whether every rank of the job is still in it at the end (MPI_Finalize waits for all).
-bool& world_intact() {
-  static bool intact = true;
-  return intact;
+// The worker ranks lost during the job, as the master last saw them: where there are any, the
+// job ends through MPI_Abort (MPI_Finalize would wait for them forever).
+std::vector<server::RankHealth>& lost_ranks() {
+  static std::vector<server::RankHealth> lost;
+  return lost;
+}
+std::vector<server::RankHealth> lost_of(const server::ClusterHealth& health) {
+  std::vector<server::RankHealth> lost;
+  for (const server::RankHealth& h : health.ranks) {
+    if (h.state == server::RankState::kLost) lost.push_back(h);
+  }
+  return lost;
 }
 
 // The traversals of `combos`, each once, in their order.
@@ -382,6 +393,7 @@ int serve(Options o, const std::vector<Combination>& combos, bool every_traversa
   cluster_options.plane_move_above = o.plane_move_above;
   cluster_options.plane_move_payback = o.plane_move_payback;
   cluster_options.worker_timeout_s = o.worker_timeout;
+  cluster_options.worker_hang_s = o.worker_hang;
   cluster_options.rebase = !o.no_rebase;
   // The memory plan assumes frames up to 1024 a side; a larger one is refused at render time
   // if its targets do not fit beside the cell.
@@ -392,7 +404,7 @@ int serve(Options o, const std::vector<Combination>& combos, bool every_traversa
   server::MpiCluster cluster(cluster_options);  // dismisses the workers on every early return
   const int code = server::serve(serve, cluster);
   cluster.shutdown();
-  world_intact() = cluster.world_intact();
+  lost_ranks() = lost_of(cluster.health());
   return code;
 }
 
@@ -428,6 +440,7 @@ int run(Options o) {
   options.plane_move_above = o.plane_move_above;
   options.plane_move_payback = o.plane_move_payback;
   options.worker_timeout_s = o.worker_timeout;
+  options.worker_hang_s = o.worker_hang;
   options.rebase = !o.no_rebase;
   for (const Combination& c : *combos) {
     const bool warmed = std::any_of(options.warm.begin(), options.warm.end(), [&](auto& w) {
@@ -443,10 +456,10 @@ int run(Options o) {
   options.frame_height = o.camera.height;
   absl::StatusOr<std::unique_ptr<server::Master>> master = server::Master::start(options);
   if (!master.ok()) return fail(kExitFailure, std::string(master.status().message()));
-  struct KeepWorldIntact {
+  struct KeepLostRanks {
     const server::Master& master;
-    ~KeepWorldIntact() { world_intact() = master.world_intact(); }
-  } keep_world_intact{**master};
+    ~KeepLostRanks() { lost_ranks() = lost_of(master.health()); }
+  } keep_lost_ranks{**master};
   absl::StatusOr<std::vector<cli::NamedView>> views =
       cli::resolve_views(o.camera, (*master)->tree().root_box);
   if (!views.ok()) return fail(kExitUsage, std::string(views.status().message()));
@@ -583,11 +596,17 @@ int main(int argc, char** argv) {
                  "last move's, or the last load) within this many frames (0: whatever the pause)")
       ->capture_default_str();
   app.add_option("--worker-timeout", o.worker_timeout,
-                 "seconds: the floor of every deadline a worker is given (a frame's adds an "
-                 "allowance per ray, a load's per triangle); a worker that misses one is "
-                 "dropped and the cells re-planned over the others")
+                 "seconds: a worker that answers no ping for this long is lost (dropped, and "
+                 "the cells re-planned over the others); also the floor of every deadline a "
+                 "worker is given (a frame's adds an allowance per ray, a load's its measured "
+                 "cost), past which a worker that answers is reported late and waited for")
       ->capture_default_str()
       ->check(CLI::Range(0.1, 3600.0));
+  app.add_option("--worker-hang-limit", o.worker_hang,
+                 "seconds: a worker that answers pings but stays this long (and 4 deadlines) in "
+                 "one step of work is taken for hung, and lost")
+      ->capture_default_str()
+      ->check(CLI::Range(1.0, 86400.0));
   app.add_flag("--no-rebase", o.no_rebase,
                "keep world coordinates when rounding to float (for measuring what re-basing "
                "gains)");
@@ -608,8 +627,20 @@ int main(int argc, char** argv) {
     shardcast::server::Master::dismiss_workers();
     code = shardcast::fail(shardcast::kExitUsage, e.what());
   }
-  if (!shardcast::world_intact()) {
-    spdlog::warn("a worker rank was lost: exiting without MPI_Finalize, which would wait for it");
+  const std::vector<shardcast::server::RankHealth>& lost = shardcast::lost_ranks();
+  if (!lost.empty()) {
+    // A lost rank may be stopped, not dead (SIGSTOP, a hung driver): under
+    // -disable-auto-cleanup hydra would wait for it forever. MPI_Abort has hydra SIGKILL every
+    // rank left, stopped ones included, and mpiexec exit with the code.
+    std::string named;
+    for (const shardcast::server::RankHealth& h : lost) {
+      named += fmt::format("{}rank {} ({})", named.empty() ? "" : "; ", h.rank, h.detail);
+    }
+    const int exit_code = code != 0 ? code : shardcast::kExitWorkersLost;
+    spdlog::error("{} worker rank(s) were lost during the job: {}. Ending every rank of the job "
+                  "through MPI_Abort, exit code {}",
+                  lost.size(), named, exit_code);
+    shardcast::worker::abort_job(exit_code);
   }
-  shardcast::worker::end_process(code, shardcast::world_intact());
+  shardcast::worker::end_process(code, /*world_intact=*/true);
 }

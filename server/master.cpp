@@ -44,8 +44,9 @@ constexpr double kLateShare = 0.5;
 constexpr double kFirstFrameMsPerPixel = 0.02;
 // Past that, a frame may take this many times the slowest measured per ray.
 constexpr double kFrameSlack = 4.0;
-// A load's allowance per triangle of a worker's part (reading by box, the grid, the upload).
-constexpr double kLoadMsPerTriangle = 0.02;
+// A load may take this many times the cost fitted to the last one (a node's load, the page
+// cache, a shared file system vary between loads).
+constexpr double kLoadSlack = 3.0;
 
 std::uint32_t kernel_key(const gpu::FrameSettings& settings) {
   return static_cast<std::uint32_t>(settings.traversal) << 8 |
@@ -72,6 +73,15 @@ double max_over_mean(std::span<const double> values) {
   if (values.empty() || !(total > 0.0)) return 1.0;
   return *std::max_element(values.begin(), values.end()) * static_cast<double>(values.size()) /
          total;
+}
+
+worker::LivenessMonitor::Limits liveness_limits(const ClusterOptions& options) {
+  worker::LivenessMonitor::Limits limits;
+  limits.silence = std::chrono::duration<double>(options.worker_timeout_s);
+  limits.hang = std::chrono::duration<double>(options.worker_hang_s);
+  // Several pings within the silence limit, so that one late wake-up of a thread is not a loss.
+  limits.ping_every = std::chrono::duration<double>(std::min(0.25, options.worker_timeout_s / 8));
+  return limits;
 }
 
 std::uint64_t planned_frame_bytes(const ClusterOptions& options) {
@@ -151,18 +161,72 @@ void Master::publish_health() {
 
 void Master::heartbeat() { worker::send_heartbeats(workers_); }
 
-double Master::frame_seconds(const gpu::FrameSettings& settings, std::uint64_t pixels) const {
+Master::StepDeadline Master::frame_deadline(const gpu::FrameSettings& settings,
+                                            std::uint64_t pixels) const {
   const auto recent = ms_per_pixel_.find(kernel_key(settings));
-  const double ms_per_pixel =
-      recent != ms_per_pixel_.end() ? kFrameSlack * recent->second : kFirstFrameMsPerPixel;
-  return options_.worker_timeout_s + static_cast<double>(pixels) * ms_per_pixel / 1000.0;
+  StepDeadline d;
+  if (recent != ms_per_pixel_.end()) {
+    const double ms_per_pixel = kFrameSlack * recent->second;
+    d.seconds = options_.worker_timeout_s + static_cast<double>(pixels) * ms_per_pixel / 1000.0;
+    d.basis = fmt::format("{:.1f} s floor + {} rays at {} x the recent {:.2g} ms a ray",
+                          options_.worker_timeout_s, pixels, kFrameSlack, recent->second);
+  } else {
+    d.seconds =
+        options_.worker_timeout_s + static_cast<double>(pixels) * kFirstFrameMsPerPixel / 1000.0;
+    d.basis = fmt::format("{:.1f} s floor + {} rays at {:.2g} ms a ray, before any frame of "
+                          "these kernels",
+                          options_.worker_timeout_s, pixels, kFirstFrameMsPerPixel);
+  }
+  return d;
 }
 
-double Master::load_seconds() const {
-  // Four floors: a load also builds the kernels it warms.
-  const double per_worker = static_cast<double>(triangle_count_) /
-                            static_cast<double>(std::max<std::size_t>(workers_.size(), 1));
-  return 4.0 * options_.worker_timeout_s + per_worker * kLoadMsPerTriangle / 1000.0;
+Master::StepDeadline Master::load_deadline() const {
+  // Cells are cut by triangle count, so a worker's part is about the mean.
+  const double triangles = static_cast<double>(triangle_count_) /
+                           static_cast<double>(std::max<std::size_t>(workers_.size(), 1));
+  const LoadCost& c = load_cost_;
+  const double read_s = triangles * c.read_ms_per_triangle / 1000.0;
+  const double build_s = triangles * c.build_ms_per_triangle / 1000.0;
+  StepDeadline d;
+  if (c.measured) {
+    const double fixed_s = c.fixed_ms / 1000.0;
+    d.seconds = options_.worker_timeout_s + kLoadSlack * (read_s + build_s + fixed_s);
+    d.basis = fmt::format(
+        "{:.1f} s floor + {} x the last load's cost for {:.0f} triangles: read {:.2f} s "
+        "({:.2g} ms a triangle), build and upload {:.2f} s ({:.2g} ms a triangle), context and "
+        "kernels {:.2f} s",
+        options_.worker_timeout_s, kLoadSlack, triangles, read_s, c.read_ms_per_triangle,
+        build_s, c.build_ms_per_triangle, fixed_s);
+  } else {
+    // Before any load: three floors for the context and the kernels' compile.
+    const double fixed_s = 3.0 * options_.worker_timeout_s;
+    d.seconds = options_.worker_timeout_s + read_s + build_s + fixed_s;
+    d.basis = fmt::format(
+        "{:.1f} s floor + priors for {:.0f} triangles before any load: read {:.2f} s, build and "
+        "upload {:.2f} s, context and kernels {:.1f} s",
+        options_.worker_timeout_s, triangles, read_s, build_s, fixed_s);
+  }
+  return d;
+}
+
+void Master::fit_load_cost(std::span<const worker::WorkerReport> reports) {
+  LoadCost cost;
+  cost.read_ms_per_triangle = 0.0;
+  cost.build_ms_per_triangle = 0.0;
+  for (const worker::WorkerReport& r : reports) {
+    if (r.triangles == 0 || r.load_ms <= 0.0) continue;
+    const double triangles = static_cast<double>(r.triangles);
+    const double build_ms = r.build_ms + r.upload_ms;
+    cost.read_ms_per_triangle = std::max(cost.read_ms_per_triangle, r.read_ms / triangles);
+    cost.build_ms_per_triangle = std::max(cost.build_ms_per_triangle, build_ms / triangles);
+    cost.fixed_ms = std::max(cost.fixed_ms, r.load_ms - r.read_ms - build_ms);
+    cost.measured = true;
+  }
+  if (!cost.measured) return;
+  load_cost_ = cost;
+  spdlog::info("load cost (the slowest worker's): read {:.2g} ms a triangle, build and upload "
+               "{:.2g} ms a triangle, context and kernels {:.0f} ms",
+               cost.read_ms_per_triangle, cost.build_ms_per_triangle, cost.fixed_ms);
 }
 
 absl::Status Master::send_command(worker::Command command, std::vector<std::byte> then) {
@@ -173,27 +237,33 @@ absl::Status Master::send_command(worker::Command command, std::vector<std::byte
     outbox.send(rank, worker::Tag::kCommand, bytes);
     if (!then.empty()) outbox.send(rank, worker::Tag::kCommand, then);
   }
-  const std::vector<int> unsent =
-      outbox.wait(after(Clock::now(), options_.worker_timeout_s), [this] { heartbeat(); });
-  if (!unsent.empty()) return drop(unsent, "taking a command");
+  const std::vector<int> unsent = outbox.wait(after(Clock::now(), options_.worker_timeout_s),
+                                              [this] { heartbeat(); }, &liveness_);
+  if (!unsent.empty()) return drop_unsent(unsent, "taking a command");
   return absl::OkStatus();
 }
 
 absl::StatusOr<std::vector<std::vector<std::vector<std::byte>>>> Master::collect(
-    int per_rank, double seconds, std::string_view what) {
-  const Clock::time_point start = Clock::now();
-  worker::Replies replies = worker::collect_replies(
-      workers_, sequence_, per_rank, after(start, kLateShare * seconds), after(start, seconds),
-      [this] { heartbeat(); });
+    int per_rank, const StepDeadline& deadline, std::string_view what) {
+  worker::Replies replies = worker::collect_replies(workers_, sequence_, per_rank,
+                                                    deadline.seconds, liveness_,
+                                                    [this] { heartbeat(); });
   bool changed = false;
-  for (RankHealth& h : health_) {
-    if (h.state == RankState::kLost) continue;
-    const bool late = std::find(replies.late.begin(), replies.late.end(),
-                                static_cast<int>(h.rank)) != replies.late.end();
+  for (std::size_t i = 0; i < workers_.size(); ++i) {
+    RankHealth& h = health_[static_cast<std::size_t>(workers_[i] - 1)];
+    const double reply_s = replies.reply_s[i];
+    const bool late = reply_s > kLateShare * deadline.seconds;
     const RankState state = late ? RankState::kLate : RankState::kOk;
     if (late) {
-      h.detail = fmt::format("answered {} after more than {:.1f} s (its deadline: {:.1f} s)",
-                             what, kLateShare * seconds, seconds);
+      h.detail = reply_s > deadline.seconds
+                     ? fmt::format("answered {} in {:.1f} s, {:.1f} s past its deadline of "
+                                   "{:.1f} s ({})",
+                                   what, reply_s, reply_s - deadline.seconds, deadline.seconds,
+                                   deadline.basis)
+                     : fmt::format("answered {} in {:.1f} s, after more than {:.1f} s (its "
+                                   "deadline: {:.1f} s, {})",
+                                   what, reply_s, kLateShare * deadline.seconds, deadline.seconds,
+                                   deadline.basis);
       spdlog::info("rank {}: {}", h.rank, h.detail);
     }
     changed = changed || state != h.state;
@@ -201,41 +271,30 @@ absl::StatusOr<std::vector<std::vector<std::vector<std::byte>>>> Master::collect
     if (!late) h.detail.clear();
   }
   if (changed) publish_health();
+  if (!replies.lost.empty()) return drop(replies.lost, replies.lost_why, what);
   if (replies.complete()) return std::move(replies.payloads);
-  // A worker waiting on a lost peer misses the deadline too: those that answer a query are
-  // still there, and only the others are dropped.
-  const std::string missed = fmt::format("{} (a deadline of {:.1f} s)", what, seconds);
-  const std::vector<int> silent = unanswering(replies.missing);
-  if (!silent.empty()) return drop(silent, missed);
   std::string named;
-  for (int rank : replies.missing) named += fmt::format("{}rank {}", named.empty() ? "" : ", ", rank);
-  return absl::DeadlineExceededError(
-      fmt::format("{} missed the deadline of {} but answered after it: the work was given up",
-                  named, missed));
+  for (int rank : replies.stuck) named += fmt::format("{}rank {}", named.empty() ? "" : ", ", rank);
+  return absl::DeadlineExceededError(fmt::format(
+      "{} answer pings but waited on each other through {} for more than the hang limit: the "
+      "work was given up",
+      named, what));
 }
 
-std::vector<int> Master::unanswering(std::span<const int> ranks) {
-  worker::Command query;
-  query.kind = worker::CommandKind::kQuery;
-  query.sequence = ++sequence_;
-  worker::Outbox outbox;
-  for (int rank : ranks) outbox.send(rank, worker::Tag::kCommand, worker::encode(query));
-  // A worker still there answers within milliseconds, from the wait it is in; one in the middle
-  // of a cast, at its end.
-  const Clock::time_point deadline =
-      after(Clock::now(), std::max(0.5, 0.25 * options_.worker_timeout_s));
-  return worker::collect_replies(ranks, sequence_, 1, deadline, deadline,
-                                 [this] { heartbeat(); })
-      .missing;
+absl::Status Master::drop_unsent(std::span<const int> ranks, std::string_view what) {
+  const std::vector<std::string> why(ranks.size(), "could not be sent its messages");
+  return drop(ranks, why, what);
 }
 
-absl::Status Master::drop(std::span<const int> ranks, std::string_view what) {
+absl::Status Master::drop(std::span<const int> ranks, std::span<const std::string> why,
+                          std::string_view what) {
   std::string named;
   worker::Command drop_command;
   drop_command.kind = worker::CommandKind::kDrop;
   worker::Outbox outbox;
   const std::vector<int> before = workers_;
-  for (int rank : ranks) {
+  for (std::size_t k = 0; k < ranks.size(); ++k) {
+    const int rank = ranks[k];
     const auto w = std::find(before.begin(), before.end(), rank);
     const std::string cell =
         w == before.end() ? std::string() : fmt::format(" (cell {})", w - before.begin());
@@ -243,7 +302,7 @@ absl::Status Master::drop(std::span<const int> ranks, std::string_view what) {
     RankHealth& h = health_[static_cast<std::size_t>(rank - 1)];
     h.state = RankState::kLost;
     h.cell = -1;
-    h.detail = fmt::format("missed the deadline of {}", what);
+    h.detail = fmt::format("{}, during {}", why[k], what);
     spdlog::error("rank {}{} is lost: it {}", rank, cell, h.detail);
     ++lost_;
     // Never waited for: a stalled rank reads it when it comes back, and exits.
@@ -253,8 +312,8 @@ absl::Status Master::drop(std::span<const int> ranks, std::string_view what) {
   scene_open_ = false;
   recovering_ = true;
   publish_health();
-  return absl::UnavailableError(fmt::format("{} missed the deadline of {}; the cells are "
-                                            "re-planned over the {} workers left",
+  return absl::UnavailableError(fmt::format("{} lost during {}; the cells are re-planned over "
+                                            "the {} workers left",
                                             named, what, workers_.size()));
 }
 
@@ -302,8 +361,9 @@ absl::Status Master::recover() {
 
 absl::StatusOr<std::vector<worker::WorkerReport>> Master::load_parts(
     const std::vector<std::vector<std::uint32_t>>& cells) {
+  const StepDeadline deadline = load_deadline();
   absl::StatusOr<std::vector<std::vector<std::vector<std::byte>>>> can_read =
-      collect(1, options_.worker_timeout_s + load_seconds(), "saying whether it reads the file");
+      collect(1, deadline, "saying whether it reads the file");
   if (!can_read.ok()) return can_read.status();
   const glm::dvec3 margin(gpu::cell_margin(setup_.tree.root_box));
   worker::Outbox parts;
@@ -325,10 +385,10 @@ absl::StatusOr<std::vector<worker::WorkerReport>> Master::load_parts(
     }
   }
   const std::vector<int> unsent =
-      parts.wait(after(Clock::now(), load_seconds()), [this] { heartbeat(); });
-  if (!unsent.empty()) return drop(unsent, "receiving its parts");
+      parts.wait(after(Clock::now(), deadline.seconds), [this] { heartbeat(); }, &liveness_);
+  if (!unsent.empty()) return drop_unsent(unsent, "receiving its parts");
   absl::StatusOr<std::vector<std::vector<std::vector<std::byte>>>> replies =
-      collect(1, load_seconds(), "loading its cells");
+      collect(1, deadline, "loading its cells");
   if (!replies.ok()) return replies.status();
   std::vector<worker::WorkerReport> reports;
   for (std::uint32_t w = 0; w < cells.size(); ++w) {
@@ -358,6 +418,7 @@ absl::Status Master::load() {
   for (std::uint32_t w = 0; w < workers; ++w) own[w] = {w};
   absl::StatusOr<std::vector<worker::WorkerReport>> reports = load_parts(own);
   if (!reports.ok()) return reports.status();
+  fit_load_cost(*reports);
   std::string failures;
   for (std::uint32_t cell = 0; cell < workers; ++cell) {
     worker::WorkerReport& report = (*reports)[cell];
@@ -427,6 +488,7 @@ absl::StatusOr<std::unique_ptr<Master>> Master::start(const ClusterOptions& opti
   if (workers == 0) return absl::FailedPreconditionError("the MPI job has no worker ranks");
   std::unique_ptr<Master> master(new Master());
   master->options_ = options;
+  master->liveness_.set_limits(liveness_limits(options));
   master->workers_ = all_worker_ranks();
   for (int rank : master->workers_) {
     master->health_.push_back({static_cast<std::uint32_t>(rank), RankState::kOk, -1, {}});
@@ -468,6 +530,7 @@ absl::Status Master::open(const ClusterOptions& options) {
   scene_open_ = false;
   problem_.clear();
   options_ = options;
+  liveness_.set_limits(liveness_limits(options));
   triangle_count_ = triangles;
   setup_ = *std::move(setup);
   triangle_cut_ = setup_.tree;
@@ -589,7 +652,7 @@ absl::StatusOr<ClusterFrameStats> Master::render_once(const scene::Camera& camer
   for (std::uint16_t c : router->first_cells()) stats.rays_started += c != scene::kNoCell;
   const std::uint64_t pixel_count = std::uint64_t{camera.width} * camera.height;
   absl::StatusOr<std::vector<std::vector<std::vector<std::byte>>>> replies =
-      collect(2, frame_seconds(settings, pixel_count), fmt::format("frame {}", frames_));
+      collect(2, frame_deadline(settings, pixel_count), fmt::format("frame {}", frames_));
   if (!replies.ok()) return replies.status();
 
   std::string failures;

@@ -7,12 +7,15 @@
 // frame. shardcast-server's batch mode drives it, and the service through
 // MpiCluster: everything here happens on the thread that calls it (MPI from one thread).
 //
-// Every wait on a worker has a deadline (ClusterOptions::worker_timeout_s and an allowance for
-// the work asked). A worker that misses one is dropped (told to exit, should it ever read it):
-// the master re-plans the cells over the workers left, within the budget, has them re-read
-// their parts, and casts the frame in flight again, so the frame comes late but the same
-// (every frame is bit-identical for any worker count). Where the scene no longer fits the
-// workers left, every frame is FAILED_PRECONDITION, saying how many workers it needs.
+// Every wait on a worker has a deadline (ClusterOptions::worker_timeout_s and the modelled cost
+// of the work asked), and every worker answers the master's pings from a thread of its own
+// (worker/liveness.h). A worker past its deadline that answers is late: reported, with how
+// late, and waited for. One that stops answering (gone, stopped, cut off) or is stuck in one
+// step past the hang limit is dropped (told to exit, should it ever read it): the master
+// re-plans the cells over the workers left, within the budget, has them re-read their parts,
+// and casts the frame in flight again, so the frame comes late but the same (every frame is
+// bit-identical for any worker count). Where the scene no longer fits the workers left, every
+// frame is FAILED_PRECONDITION, saying how many workers it needs.
 //
 //   auto master = Master::start(options);             // workers loaded, or an error
 //   auto stats = (*master)->render(camera, settings, Strategy::kRayPassing, frame);
@@ -38,6 +41,7 @@
 #include "scene/frame.h"
 #include "server/cluster.h"
 #include "worker/balance.h"
+#include "worker/liveness.h"
 #include "worker/messages.h"
 
 namespace shardcast::server {
@@ -121,18 +125,23 @@ class Master {
   // Sends `command` (and `then`, the setup of a kOpen) to every worker, with a new sequence.
   // UNAVAILABLE where a worker could not be sent it in time (it is then dropped).
   absl::Status send_command(worker::Command command, std::vector<std::byte> then = {});
-  // The workers' `per_rank` replies to the last command, by `seconds` from now. Where some did
-  // not reply in time: UNAVAILABLE, naming those that do not answer a query either (they are
-  // dropped), or DEADLINE_EXCEEDED where all did (the work was given up, nobody lost).
-  absl::StatusOr<std::vector<std::vector<std::vector<std::byte>>>> collect(int per_rank,
-                                                                           double seconds,
-                                                                           std::string_view what);
-  // Of `ranks`, those that do not answer a query within a quarter of the deadlines' floor
-  // (half a second at least).
-  std::vector<int> unanswering(std::span<const int> ranks);
-  // Drops `ranks` (they missed the deadline of `what`): marked lost, told to exit, and left
-  // out of every later setup. The UNAVAILABLE status that names them and their cells.
-  absl::Status drop(std::span<const int> ranks, std::string_view what);
+  // A step's deadline: its seconds, and the figures they come from (for the log).
+  struct StepDeadline {
+    double seconds = 0.0;
+    std::string basis;
+  };
+  // The workers' `per_rank` replies to the last command. Those past `deadline` that answer
+  // pings are waited for and reported late; UNAVAILABLE where some were lost (they are
+  // dropped), DEADLINE_EXCEEDED where all that did not reply wait on each other past the hang
+  // limit (the work was given up, nobody lost).
+  absl::StatusOr<std::vector<std::vector<std::vector<std::byte>>>> collect(
+      int per_rank, const StepDeadline& deadline, std::string_view what);
+  // Drops `ranks` (lost during `what`, each for its `why`): marked lost, told to exit, and
+  // left out of every later setup. The UNAVAILABLE status that names them and their cells.
+  absl::Status drop(std::span<const int> ranks, std::span<const std::string> why,
+                    std::string_view what);
+  // drop() for ranks whose messages could not be sent.
+  absl::Status drop_unsent(std::span<const int> ranks, std::string_view what);
   // Re-plans the open scene's cells over the workers left and loads them, until a load
   // succeeds, the scene no longer fits (FAILED_PRECONDITION, kept: every frame says it) or no
   // worker is left.
@@ -146,9 +155,12 @@ class Master {
     while (done.wait_for(std::chrono::seconds(1)) != std::future_status::ready) heartbeat();
     return done.get();
   }
-  // The deadline of a frame of `pixels` rays and of loading `triangles` per worker, seconds.
-  double frame_seconds(const gpu::FrameSettings& settings, std::uint64_t pixels) const;
-  double load_seconds() const;
+  // The deadline of a frame of `pixels` rays, and of a load of the open scene's cells: the
+  // floor plus the slowest worker's measured cost of the last ones (priors before any).
+  StepDeadline frame_deadline(const gpu::FrameSettings& settings, std::uint64_t pixels) const;
+  StepDeadline load_deadline() const;
+  // The load's cost model, fitted to the workers' reports of a load.
+  void fit_load_cost(std::span<const worker::WorkerReport> reports);
   // The setup for `options` over `workers` cells: the header, the budget and the BSP (built in
   // bsp_ms).
   static absl::StatusOr<worker::Setup> plan(const ClusterOptions& options, std::uint32_t workers,
@@ -191,6 +203,17 @@ class Master {
   std::uint32_t lost_ = 0;
   std::function<void(const ClusterHealth&)> on_health_;
   std::uint64_t sequence_ = 0;    // the last command's
+  worker::LivenessMonitor liveness_;
+  // What a load costs the slowest worker, fitted to the last load's reports: per triangle of a
+  // part, its read and its grid build and upload; and the rest of a load (the GL context and
+  // the kernels' compile), fixed. Before any load, priors that hold under the sanitizers.
+  struct LoadCost {
+    double read_ms_per_triangle = 0.005;
+    double build_ms_per_triangle = 0.015;
+    double fixed_ms = 0.0;  // before any load: 3 floors
+    bool measured = false;
+  };
+  LoadCost load_cost_;
   // The recent frames' time per ray, by kernel (traversal and schedule): the frame deadline.
   std::map<std::uint32_t, double> ms_per_pixel_;
   std::uint64_t frame_bytes_ = 0;  // the largest frame's targets, as the budget plans them

@@ -13,7 +13,6 @@ MpiCluster::~MpiCluster() { shutdown(); }
 void MpiCluster::shutdown() {
   if (master_) {
     master_->shutdown();
-    world_intact_ = master_->world_intact();
     master_.reset();
   } else if (!started_) {
     Master::dismiss_workers();
@@ -105,10 +104,6 @@ void MpiCluster::keep_health(const ClusterHealth& health) {
     listener = listener_;
   }
   if (listener) listener(health);
-}
-
-bool MpiCluster::world_intact() const {
-  return master_ ? master_->world_intact() : world_intact_;
 }
 
 }  // namespace shardcast::server

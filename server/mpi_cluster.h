@@ -29,8 +29,6 @@ class MpiCluster final : public Cluster {
   void idle() override;
   ClusterHealth health() const override;
   void on_health_change(std::function<void(const ClusterHealth&)> listener) override;
-  // False once a rank was lost: MPI_Finalize would wait for it forever.
-  bool world_intact() const;
   // Tells the workers to exit; also in the destructor. Workers that were never started (no scene
   // opened) are dismissed.
   void shutdown();
@@ -45,7 +43,6 @@ class MpiCluster final : public Cluster {
   mutable std::mutex health_mutex_;
   ClusterHealth health_;  // the master's, as it last changed
   std::function<void(const ClusterHealth&)> listener_;
-  bool world_intact_ = true;
   bool started_ = false;  // Master::start was tried: the workers have had their setup
 };
 

@@ -21,7 +21,7 @@ shardcast_target_defaults(shardcast_worker)
 
 # shardcast_transport: the messages between ranks over MPI, every wait bounded. No GL: the master links it.
 find_package(MPI REQUIRED COMPONENTS CXX)
-add_library(shardcast_transport transport.cpp)
+add_library(shardcast_transport transport.cpp liveness.cpp)
 add_library(shardcast::transport ALIAS shardcast_transport)
 target_include_directories(shardcast_transport PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(shardcast_transport PUBLIC MPI::MPI_CXX absl::status PRIVATE fmt::fmt spdlog::spdlog)

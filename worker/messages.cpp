@@ -34,8 +34,7 @@ bool valid(const gpu::FrameSettings& f) { return valid(f.traversal) && valid(f.s
 bool valid(Strategy s) { return s == Strategy::kRayPassing || s == Strategy::kSortLast; }
 bool valid(CommandKind k) {
   return k == CommandKind::kShutdown || k == CommandKind::kFrame || k == CommandKind::kOpen ||
-         k == CommandKind::kHold || k == CommandKind::kDrop ||
-         k == CommandKind::kQuery;
+         k == CommandKind::kHold || k == CommandKind::kDrop;
 }
 
 // Holders that are workers of the placement, each cell's primary first.

@@ -175,16 +175,15 @@ absl::StatusOr<scene::Mesh> decode_mesh(std::span<const std::byte> bytes);
 // kOpen: a new Setup follows, for the worker to load in place of its cell.
 // kHold: the placement of replicas; each worker loads the cells it is to hold beside its own
 // (and drops those it no longer is to hold).
-// kDrop: the master gave up on this worker (it missed a deadline); it exits without a word.
-// kQuery: the master's "are you there?" to a worker that missed a deadline, answered at once
-// (an empty reply): one that waits on a lost peer answers, a stalled or dead one does not.
+// kDrop: the master gave up on this worker (it was taken for lost: worker/liveness.h); it
+// exits without a word. (Whether a worker is there is asked by its liveness thread's pings,
+// not by a command: its main thread may be busy.)
 enum class CommandKind : std::uint32_t {
   kShutdown = 0,
   kFrame = 1,
   kOpen = 2,
   kHold = 3,
   kDrop = 4,
-  kQuery = 5
 };
 struct Command {
   CommandKind kind = CommandKind::kShutdown;

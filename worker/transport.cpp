@@ -17,6 +17,7 @@
 #include <thread>
 
 #include "absl/status/statusor.h"
+#include "worker/liveness.h"
 
 #if defined(__has_feature)
 #if __has_feature(address_sanitizer)
@@ -289,6 +290,18 @@ void end_process(int code, bool world_intact) {
   std::_Exit(code);
 }
 
+void abort_job(int code) {
+  spdlog::shutdown();
+  std::fflush(nullptr);
+#ifdef SHARDCAST_LEAK_CHECK
+  // MPI_Abort exits through exit(), where LeakSanitizer would report what the lost ranks'
+  // endpoints and the frames in flight still hold: the state of a job torn down, not a leak.
+  __lsan_disable();
+#endif
+  MPI_Abort(MPI_COMM_WORLD, code);
+  std::_Exit(code);  // MPI_Abort does not return
+}
+
 absl::Status init_mpi(int& argc, char**& argv) {
   // MPICH 4.0.2's UCX endpoints have no peer error handling: a zero-copy transfer (UCX's
   // rendezvous, by CMA between processes of one host) with a rank that has died is a fatal
@@ -301,8 +314,8 @@ absl::Status init_mpi(int& argc, char**& argv) {
   MPI_Comm_set_errhandler(MPI_COMM_WORLD, MPI_ERRORS_RETURN);
   if (provided < kThreadSupport) {
     return absl::FailedPreconditionError(
-        fmt::format("the MPI library provides {} where shardcast needs {}: MPI is called from "
-                    "one thread beside others that never call it",
+        fmt::format("the MPI library provides {} where shardcast needs {}: a worker's liveness "
+                    "thread answers the master while its main thread is busy",
                     thread_level_name(provided), thread_level_name(kThreadSupport)));
   }
   return absl::OkStatus();
@@ -319,10 +332,14 @@ void Outbox::send(int rank, Tag tag, std::vector<std::byte> bytes) {
   pending_.push_back(std::move(p));
 }
 
-std::vector<int> Outbox::wait(Deadline deadline, const std::function<void()>& while_waiting) {
+std::vector<int> Outbox::wait(Deadline deadline, const std::function<void()>& while_waiting,
+                              LivenessMonitor* liveness) {
   EverySecond beat(while_waiting);
   Backoff backoff;
   for (;;) {
+    std::vector<int> receivers;
+    for (const Pending& p : pending_) receivers.push_back(p.rank);
+    if (liveness) liveness->poll(receivers);
     std::erase_if(pending_, [](Pending& p) {
       if (p.failed) return false;  // reported below
       if (p.request == MPI_REQUEST_NULL) return true;
@@ -335,7 +352,15 @@ std::vector<int> Outbox::wait(Deadline deadline, const std::function<void()>& wh
     });
     const bool all_failed = std::all_of(pending_.begin(), pending_.end(),
                                         [](const Pending& p) { return p.failed; });
-    if (all_failed || SteadyClock::now() >= deadline) break;
+    if (all_failed) break;
+    if (SteadyClock::now() >= deadline) {
+      // Past the deadline, only the receivers taken for lost are given up on.
+      if (!liveness) break;
+      const bool all_lost = std::all_of(pending_.begin(), pending_.end(), [&](const Pending& p) {
+        return p.failed || liveness->silent(p.rank).has_value();
+      });
+      if (all_lost) break;
+    }
     beat.tick();
     backoff.sleep();
   }
@@ -347,43 +372,101 @@ std::vector<int> Outbox::wait(Deadline deadline, const std::function<void()>& wh
 }
 
 Replies collect_replies(std::span<const int> ranks, std::uint64_t sequence, int per_rank,
-                        Deadline late_after, Deadline deadline,
+                        double deadline_s, LivenessMonitor& liveness,
                         const std::function<void()>& while_waiting) {
+  const SteadyClock::time_point start = SteadyClock::now();
+  const auto seconds_since_start = [&] {
+    return std::chrono::duration<double>(SteadyClock::now() - start).count();
+  };
+  // One step may take several deadlines before it is taken for hung.
+  const double hang_s = std::max(liveness.limits().hang.count(), 4.0 * deadline_s);
   Replies out;
   out.payloads.resize(ranks.size());
+  out.reply_s.assign(ranks.size(), -1.0);
   std::vector<Receiver> receivers;
-  std::vector<bool> failed(ranks.size(), false);
+  std::vector<bool> gone(ranks.size(), false);  // lost: no longer waited for
+  std::vector<bool> overdue_logged(ranks.size(), false);
   for (int rank : ranks) receivers.emplace_back(rank, Tag::kReply);
+  const auto owed = [&](std::size_t i) {
+    return !gone[i] && out.payloads[i].size() < static_cast<std::size_t>(per_rank);
+  };
+  const auto lose = [&](std::size_t i, std::string why) {
+    gone[i] = true;
+    out.lost.push_back(ranks[i]);
+    out.lost_why.push_back(std::move(why));
+  };
   EverySecond beat(while_waiting);
   Backoff backoff;
   for (;;) {
+    // Every rank of the step is watched, those that have replied too: the others may wait on
+    // their messages.
+    liveness.poll(ranks);
     bool all_done = true;
     for (std::size_t i = 0; i < ranks.size(); ++i) {
-      while (!failed[i] && out.payloads[i].size() < static_cast<std::size_t>(per_rank)) {
+      while (owed(i)) {
         absl::StatusOr<std::optional<std::vector<std::byte>>> got = receivers[i].poll();
         if (!got.ok()) {
-          spdlog::warn("{}", std::string(got.status().message()));
-          failed[i] = true;
+          lose(i, fmt::format("could not be reached ({})", std::string(got.status().message())));
           break;
         }
         if (!got->has_value()) break;
         std::vector<std::byte>& bytes = **got;
         if (bytes.size() < kSequenceBytes || sequence_of(bytes) != sequence) continue;  // stale
         out.payloads[i].emplace_back(bytes.begin() + kSequenceBytes, bytes.end());
-        if (out.payloads[i].size() == static_cast<std::size_t>(per_rank) &&
-            SteadyClock::now() > late_after) {
-          out.late.push_back(ranks[i]);
+        out.reply_s[i] = seconds_since_start();
+      }
+      all_done = all_done && !owed(i);
+    }
+    if (all_done) break;
+    for (std::size_t i = 0; i < ranks.size(); ++i) {
+      if (gone[i]) continue;
+      if (std::optional<std::string> why = liveness.silent(ranks[i])) lose(i, *std::move(why));
+    }
+    // The others may wait on a lost rank's messages: the step is given up at once.
+    if (!out.lost.empty()) break;
+    const double now_s = seconds_since_start();
+    bool any_working = false;
+    bool all_waiting_past_hang = true;
+    for (std::size_t i = 0; i < ranks.size(); ++i) {
+      if (!owed(i)) continue;
+      const std::optional<Pong> pong = liveness.last_pong(ranks[i]);
+      // How long its main thread has been stuck in one step: working, or idle since before
+      // this wait began (it never took the command in, so its main thread is not running).
+      double stuck_s = 0.0;
+      if (pong && pong->activity == Activity::kWorking) stuck_s = pong->in_activity_s;
+      if (pong && pong->activity == Activity::kIdle && pong->in_activity_s > now_s + 1.0) {
+        stuck_s = now_s;
+      }
+      if (stuck_s > hang_s) {
+        lose(i, fmt::format("answers pings, but its main thread has been in one step for "
+                            "{:.0f} s ({}; the hang limit: {:.0f} s): hung",
+                            stuck_s, activity_name(pong->activity), hang_s));
+        continue;
+      }
+      const bool waiting = pong && pong->activity == Activity::kWaiting;
+      any_working = any_working || !waiting;
+      all_waiting_past_hang = all_waiting_past_hang && waiting && now_s > hang_s;
+      if (now_s > deadline_s && !overdue_logged[i]) {
+        overdue_logged[i] = true;
+        if (pong) {
+          spdlog::warn("rank {} is past its deadline of {:.1f} s: waited for while it answers "
+                       "pings (its last answer {:.2f} s ago: its main thread {} for {:.1f} s)",
+                       ranks[i], deadline_s, liveness.seconds_since_pong(ranks[i]),
+                       activity_name(pong->activity), pong->in_activity_s);
+        } else {
+          spdlog::warn("rank {} is past its deadline of {:.1f} s and has answered no ping yet",
+                       ranks[i], deadline_s);
         }
       }
-      all_done = all_done &&
-                 (failed[i] || out.payloads[i].size() == static_cast<std::size_t>(per_rank));
     }
-    if (all_done || SteadyClock::now() >= deadline) break;
+    if (!any_working && all_waiting_past_hang) {
+      for (std::size_t i = 0; i < ranks.size(); ++i) {
+        if (owed(i)) out.stuck.push_back(ranks[i]);
+      }
+      break;
+    }
     beat.tick();
     backoff.sleep();
-  }
-  for (std::size_t i = 0; i < ranks.size(); ++i) {
-    if (out.payloads[i].size() < static_cast<std::size_t>(per_rank)) out.missing.push_back(ranks[i]);
   }
   reap_abandoned();
   return out;
@@ -414,10 +497,13 @@ void set_master_silence_limit(std::chrono::duration<double> limit) {
 
 bool master_silent_too_long() {
   const MasterContact& contact = master_contact();
-  return SteadyClock::now() - contact.last_heard > contact.silence_limit;
+  // The master's pings to this rank's liveness thread are a word from it too.
+  const SteadyClock::time_point heard = std::max(contact.last_heard, LivenessResponder::last_ping());
+  return SteadyClock::now() - heard > contact.silence_limit;
 }
 
 WaitEnd wait_for_request(MPI_Request& request, std::vector<std::byte> buffer) {
+  const ActivityScope waiting(Activity::kWaiting);
   Backoff backoff;
   for (int polls = 0;; ++polls) {
     int done = 0;
@@ -433,6 +519,7 @@ WaitEnd wait_for_request(MPI_Request& request, std::vector<std::byte> buffer) {
 }
 
 std::optional<std::vector<std::byte>> receive_command() {
+  const ActivityScope idle(Activity::kIdle);
   reap_abandoned();
   Receiver receiver(kMasterRank, Tag::kCommand);
   Backoff backoff;
@@ -449,6 +536,7 @@ std::optional<std::vector<std::byte>> receive_command() {
 }
 
 std::optional<std::vector<std::byte>> receive_part() {
+  const ActivityScope waiting(Activity::kWaiting);
   Receiver receiver(kMasterRank, Tag::kPart);
   Backoff backoff;
   for (int polls = 0;; ++polls) {
@@ -473,6 +561,7 @@ std::optional<std::vector<std::vector<std::byte>>> exchange_round(
     std::span<const int> ranks, std::size_t self, std::uint64_t frame, std::uint32_t round,
     std::vector<std::vector<std::byte>> outgoing) {
   constexpr std::size_t kHeader = sizeof(std::uint64_t) + sizeof(std::uint32_t);
+  const ActivityScope waiting(Activity::kWaiting);
   reap_abandoned();
   Outbox sends;
   for (std::size_t w = 0; w < ranks.size(); ++w) {

@@ -18,18 +18,22 @@
 #include <functional>
 #include <optional>
 #include <span>
+#include <string>
 #include <vector>
 
 #include "absl/status/status.h"
 
 namespace shardcast::worker {
 
+class LivenessMonitor;
+
 inline constexpr int kMasterRank = 0;
 
-// The thread support every shardcast rank asks MPI_Init_thread for: MPI is called from one
-// thread only (the master's cluster thread, a worker's main thread), beside threads of its own
-// (gRPC's, the routing thread, the GL driver's) that never call it.
-inline constexpr int kThreadSupport = MPI_THREAD_FUNNELED;
+// The thread support every shardcast rank asks MPI_Init_thread for: a worker's liveness thread
+// answers the master's pings while its main thread is busy in MPI or elsewhere
+// (worker/liveness.h). Other threads (gRPC's, the routing thread, the GL driver's) never call
+// MPI, and on the master only the cluster thread does.
+inline constexpr int kThreadSupport = MPI_THREAD_MULTIPLE;
 
 // MPI_Init_thread asking for kThreadSupport, and errors returned on MPI_COMM_WORLD.
 // FAILED_PRECONDITION naming both levels where the MPI library provides less; MPI is
@@ -52,6 +56,13 @@ absl::Status init_mpi(int& argc, char**& argv);
 // the kernel closes the sockets. Elsewhere MPI_Finalize.
 [[noreturn]] void end_process(int code, bool world_intact);
 
+// Ends every rank of the job, this one with `code`: MPI_Abort on MPI_COMM_WORLD, which hydra
+// answers by SIGKILLing every rank's process group, a stopped or hung one included, and
+// mpiexec exits with `code` (measured here within 10 ms, on one host and over TCP, under
+// -disable-auto-cleanup, where a rank's plain exit leaves mpiexec waiting for a stopped rank
+// forever). For the master of a job that lost ranks, once its results are written.
+[[noreturn]] void abort_job(int code);
+
 // The kinds of message, as MPI tags. Between a pair of ranks, messages of one tag arrive in the
 // order they were sent (MPI's non-overtaking rule), which the protocol relies on.
 enum class Tag : int {
@@ -60,6 +71,8 @@ enum class Tag : int {
   kPart = 3,       // master -> worker: a mesh part, for a worker that cannot read the file
   kExchange = 4,   // worker -> worker: a round's passed rays
   kHeartbeat = 5,  // master -> worker: the master is alive, though it has nothing to send
+  kPing = 6,       // master -> a worker's liveness thread: are you there?
+  kPong = 7,       // a worker's liveness thread -> master: yes, and what my main thread does
 };
 
 using Deadline = std::chrono::steady_clock::time_point;
@@ -76,7 +89,10 @@ class Outbox {
   void send(int rank, Tag tag, std::vector<std::byte> bytes);
   // Waits until every send has completed or `deadline` passed, calling `while_waiting` about
   // once a second; the ranks of the sends still pending (each once), or whose send failed.
-  std::vector<int> wait(Deadline deadline, const std::function<void()>& while_waiting = {});
+  // With `liveness`, a receiver that is alive is waited for past the deadline, and only those
+  // it takes for lost (or whose send failed) are returned.
+  std::vector<int> wait(Deadline deadline, const std::function<void()>& while_waiting = {},
+                        LivenessMonitor* liveness = nullptr);
 
  private:
   struct Pending {
@@ -88,18 +104,23 @@ class Outbox {
   std::vector<Pending> pending_;
 };
 
-// The replies of the master's `ranks` to command `sequence`: `per_rank` messages each (Tag::kReply,
-// each starting with the sequence; older ones are dropped). Those that did not reply in full by
-// `deadline`, or whose receive failed, are `missing`; those whose last reply came after
-// `late_after` are `late`.
+// The replies of the master's `ranks` to command `sequence`: `per_rank` messages each
+// (Tag::kReply, each starting with the sequence; older ones are dropped). The wait goes on
+// until every rank has replied in full or is `lost`: silent, hung (`liveness`, with a hang
+// limit of at least 4 deadlines), or its receive failed. A rank alive past `deadline_s` is
+// waited for (and logged once as overdue, with what its main thread does). Where every rank
+// still owed a reply is alive but waiting on a message past the hang limit (none of them is
+// working: a protocol fault, not a loss), they are `stuck` and the wait ends.
 struct Replies {
   std::vector<std::vector<std::vector<std::byte>>> payloads;  // by position in `ranks`
-  std::vector<int> missing;
-  std::vector<int> late;
-  bool complete() const { return missing.empty(); }
+  std::vector<double> reply_s;  // by position: seconds from the start to its last reply
+  std::vector<int> lost;
+  std::vector<std::string> lost_why;  // by position in `lost`
+  std::vector<int> stuck;
+  bool complete() const { return lost.empty() && stuck.empty(); }
 };
 Replies collect_replies(std::span<const int> ranks, std::uint64_t sequence, int per_rank,
-                        Deadline late_after, Deadline deadline,
+                        double deadline_s, LivenessMonitor& liveness,
                         const std::function<void()>& while_waiting = {});
 
 // A heartbeat to each of `ranks`: small, never waited for.

@@ -8,6 +8,7 @@
 #include <spdlog/sinks/stdout_color_sinks.h>
 #include <spdlog/spdlog.h>
 
+#include "worker/liveness.h"
 #include "worker/transport.h"
 #include "worker/worker_rank.h"
 
@@ -23,6 +24,12 @@ int main(int argc, char** argv) {
     spdlog::error("{}", std::string(mpi.message()));
     MPI_Abort(MPI_COMM_WORLD, 1);
   }
-  const shardcast::worker::WorkerExit exit = shardcast::worker::run_worker_rank();
+  shardcast::worker::WorkerExit exit;
+  {
+    // Answers the master's pings whatever the main thread is in (worker/liveness.h); it stops
+    // before the process ends, as MPI must not be called during or after MPI_Finalize.
+    const shardcast::worker::LivenessResponder liveness;
+    exit = shardcast::worker::run_worker_rank();
+  }
   shardcast::worker::end_process(exit.code, exit.finalize);
 }

@@ -389,11 +389,8 @@ WorkerExit run_worker_rank() {
     switch (command->kind) {
       case CommandKind::kShutdown:
         return leave(0, command->world_intact);
-      case CommandKind::kQuery:
-        send_reply(command->sequence, {});
-        continue;
       case CommandKind::kDrop:
-        spdlog::warn("worker {}: dropped by the master (it missed a deadline); exiting", rank);
+        spdlog::warn("worker {}: dropped by the master (it was taken for lost); exiting", rank);
         return {kExitDropped, false};
       case CommandKind::kOpen: {
         std::optional<std::vector<std::byte>> setup_bytes = receive_command();

@@ -12,6 +12,7 @@
 #include <signal.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <chrono>
 #include <filesystem>
 #include <fstream>
@@ -43,8 +44,8 @@ constexpr const char* kTimeout = "--worker-timeout 3";
 std::vector<std::string> failover_command(int workers, const std::string& arguments) {
   std::string hosts;
   for (int r = 0; r <= workers; ++r) hosts += fmt::format("{}rank{}", r ? "," : "", r);
-  std::vector<std::string> argv = {"mpiexec", "-launcher", "fork", "-disable-auto-cleanup",
-                                   "-hosts",  hosts,       "-n",   "1",
+  std::vector<std::string> argv = {"mpiexec",       "-launcher", "fork", "-disable-auto-cleanup",
+                                   "-hosts",        hosts,       "-n",   "1",
                                    SHARDCAST_SERVER};
   for (std::string& word : words(arguments)) argv.push_back(std::move(word));
   for (const std::string word : {":", "-n"}) argv.push_back(word);
@@ -103,7 +104,8 @@ class Job {
     const auto give_up = std::chrono::steady_clock::now() + timeout;
     while (std::chrono::steady_clock::now() < give_up) {
       if (this->frames().size() >= frames) return true;
-      if (!process_.running()) return false;
+      // The job may have written them and ended since the look above.
+      if (!process_.running()) return this->frames().size() >= frames;
       std::this_thread::sleep_for(20ms);
     }
     return false;
@@ -161,6 +163,30 @@ int recovered_frames(const std::vector<nlohmann::json>& frames) {
   return n;
 }
 
+// shardcast (the client) against the service on `port`.
+ProcessRun service_client(int port, const std::string& arguments,
+                          std::chrono::seconds timeout = 300s) {
+  return shardcast::testing::run(
+      words(fmt::format("{} --server 127.0.0.1:{} {}", SHARDCAST_CLIENT, port, arguments)),
+      timeout);
+}
+
+// An Interact stream of `shardcast bench <arguments> --json` against the service on `port`,
+// returned once the server counts it and has cast for a second.
+Process start_stream(int port, const std::string& arguments) {
+  Process bench({.argv = words(fmt::format("{} --server 127.0.0.1:{} bench {} --json",
+                                           SHARDCAST_CLIENT, port, arguments)),
+                 .pipe_stdout = true,
+                 .pipe_stderr = true});
+  for (int i = 0;
+       i < 6000 && service_client(port, "status").out.find("active streams 1") == std::string::npos;
+       ++i) {
+    std::this_thread::sleep_for(10ms);
+  }
+  std::this_thread::sleep_for(1s);
+  return bench;
+}
+
 const std::string kOrbit =
     fmt::format("{} --orbit --width 96 --height 96", (kScenesDir / "bunny.ply").string());
 // For a stalled worker resumed while the master still renders: frames that take a while.
@@ -181,7 +207,7 @@ TEST(Failover, AWorkerKilledMidOrbitLeavesEveryFrameExact) {
   expect_exact(frames, expected);
   EXPECT_EQ(recovered_frames(frames), 1) << job.log();
   EXPECT_EQ(frames.back()["workers"], 3) << job.log();
-  EXPECT_NE(job.log().find("is lost: it missed the deadline"), std::string::npos) << job.log();
+  EXPECT_NE(job.log().find("is lost: it answered no ping"), std::string::npos) << job.log();
   EXPECT_NE(job.log().find("recovered on 3 workers"), std::string::npos) << job.log();
   EXPECT_TRUE(job.ranks_left().empty());
 }
@@ -202,10 +228,35 @@ TEST(Failover, AStalledWorkerIsDroppedAndExitsWhenItComesBack) {
   ASSERT_EQ(kill(workers[0], SIGCONT), 0);
   ASSERT_TRUE(job.process().wait_for(300s)) << job.log();
   EXPECT_NE(job.log().find("dropped by the master"), std::string::npos) << job.log();
+  EXPECT_EQ(job.process().exit_code(), 3) << job.log();  // a job that lost ranks
   const std::vector<nlohmann::json> frames = job.frames();
   expect_exact(frames, expected);
   EXPECT_EQ(recovered_frames(frames), 1) << job.log();
   EXPECT_EQ(frames.back()["workers"], 2) << job.log();
+  EXPECT_TRUE(job.ranks_left().empty());
+}
+
+// A worker SIGSTOPped mid-orbit and never resumed, as a hung driver leaves it: the orbit ends on
+// the others, every frame exact, and the job still ends within 10 s of its last frame (the
+// master ends it through MPI_Abort, and hydra SIGKILLs the stopped rank), with the exit code
+// of a job that lost ranks (3) and the log naming the rank.
+TEST(Failover, AJobWhoseWorkerStaysStoppedEndsWithItsMaster) {
+  const auto expected = single_worker(kOrbit);
+  Job job("stays_stopped", 3, fmt::format("--batch {} --json {}", kOrbit, kTimeout));
+  ASSERT_TRUE(job.wait_for_frames(5)) << job.log();
+  const std::vector<pid_t> workers = job.workers();
+  ASSERT_EQ(workers.size(), 3u);
+  ASSERT_EQ(kill(workers[1], SIGSTOP), 0);
+  ASSERT_TRUE(job.wait_for_frames(36)) << job.log();
+  const auto last_frame = std::chrono::steady_clock::now();
+  ASSERT_TRUE(job.process().wait_for(60s)) << job.log();
+  const double ended_s =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - last_frame).count();
+  EXPECT_LT(ended_s, 10.0) << job.log();
+  EXPECT_EQ(job.process().exit_code(), 3) << job.log();
+  EXPECT_NE(job.log().find("1 worker rank(s) were lost during the job: rank "), std::string::npos)
+      << job.log();
+  expect_exact(job.frames(), expected);
   EXPECT_TRUE(job.ranks_left().empty());
 }
 
@@ -331,10 +382,11 @@ TEST(Failover, AWorkerLostWhileThePlanesMoveIsALossLikeAnyOther) {
   const std::string scene = (kScenesDir / "bunny.ply").string();
   const int needed = workers_the_bunny_needs(scene);
   ASSERT_GT(needed, 1);
-  Job job("moving_loss", needed,
-          fmt::format("--batch {} --orbit --width 32 --height 32 --worker-memory 160KiB "
-                      "--plane-move-window 1 --plane-move-above 1.0 --plane-move-payback 0 --json {}",
-                      scene, kTimeout));
+  Job job(
+      "moving_loss", needed,
+      fmt::format("--batch {} --orbit --width 32 --height 32 --worker-memory 160KiB "
+                  "--plane-move-window 1 --plane-move-above 1.0 --plane-move-payback 0 --json {}",
+                  scene, kTimeout));
   ASSERT_TRUE(job.wait_for_frames(3)) << job.log();
   const std::vector<pid_t> workers = job.workers();
   ASSERT_EQ(workers.size(), static_cast<std::size_t>(needed));
@@ -371,11 +423,7 @@ TEST(Failover, TheServiceWithTooFewWorkersLeftRefusesFramesAndStaysUp) {
   ASSERT_TRUE(job.wait_for_log("listening on")) << job.log();
   const std::string log = job.log();
   const int port = std::stoi(log.substr(log.find("(port ") + 6));
-  const auto client = [&](const std::string& arguments) {
-    return shardcast::testing::run(
-        words(fmt::format("{} --server 127.0.0.1:{} {}", SHARDCAST_CLIENT, port, arguments)),
-        300s);
-  };
+  const auto client = [&](const std::string& arguments) { return service_client(port, arguments); };
   ASSERT_EQ(client("status --wait 300").exit_code, 0) << job.log();
   ASSERT_EQ(client("render --view 1 --width 32 --height 32").exit_code, 0) << job.log();
   const std::vector<pid_t> workers = job.workers();
@@ -432,24 +480,11 @@ TEST(Failover, TheServiceOutlivesAWorkerAndItsClientsSeeNoError) {
   const std::size_t at = log.find("(port ");
   ASSERT_NE(at, std::string::npos) << log;
   const int port = std::stoi(log.substr(at + 6));
-  const auto client = [&](const std::string& arguments, std::chrono::seconds timeout = 300s) {
-    return shardcast::testing::run(
-        words(fmt::format("{} --server 127.0.0.1:{} {}", SHARDCAST_CLIENT, port, arguments)),
-        timeout);
-  };
+  const auto client = [&](const std::string& arguments) { return service_client(port, arguments); };
   ASSERT_EQ(client("status --wait 300").exit_code, 0) << job.log();
 
-  Process bench({.argv = words(fmt::format("{} --server 127.0.0.1:{} bench --frames 1000000 "
-                                           "--seconds 12 --warmup 2 --width 96 --height 96 --json",
-                                           SHARDCAST_CLIENT, port)),
-                 .pipe_stdout = true,
-                 .pipe_stderr = true});
-  // The stream is under way: the server counts it, and a second later it is casting.
-  for (int i = 0; i < 3000 && client("status").out.find("active streams 1") == std::string::npos;
-       ++i) {
-    std::this_thread::sleep_for(10ms);
-  }
-  std::this_thread::sleep_for(1s);
+  Process bench =
+      start_stream(port, "--frames 1000000 --seconds 12 --warmup 2 --width 96 --height 96");
   const std::vector<pid_t> workers = job.workers();
   ASSERT_EQ(workers.size(), 3u);
   ASSERT_EQ(kill(workers[1], SIGKILL), 0);
@@ -464,14 +499,13 @@ TEST(Failover, TheServiceOutlivesAWorkerAndItsClientsSeeNoError) {
   const ProcessRun status = client("status");
   EXPECT_EQ(status.exit_code, 0) << status.err;
   EXPECT_NE(status.out.find("cluster        serving"), std::string::npos) << status.out;
-  EXPECT_NE(status.out.find("| lost | - | missed the deadline of"), std::string::npos)
-      << status.out;
+  EXPECT_NE(status.out.find("| lost | - | answered no ping for"), std::string::npos) << status.out;
 
   // Frames after the loss are the single worker's.
   const auto expected = single_worker(kOrbit);
   const std::filesystem::path out = scratch("failover_service_path");
-  const ProcessRun path = client(fmt::format("path --orbit --width 96 --height 96 --out {}",
-                                             out.string()));
+  const ProcessRun path =
+      client(fmt::format("path --orbit --width 96 --height 96 --out {}", out.string()));
   ASSERT_EQ(path.exit_code, 0) << path.err;
   const ProcessRun rendered = client("render --orbit --width 96 --height 96 --json");
   ASSERT_EQ(rendered.exit_code, 0) << rendered.err;
@@ -487,8 +521,8 @@ TEST(Failover, TheServiceOutlivesAWorkerAndItsClientsSeeNoError) {
   for (const char* view : {"view_04", "view_17", "view_35"}) {
     ASSERT_TRUE(std::filesystem::remove(out / (std::string(view) + ".exr")));
   }
-  const ProcessRun resumed = client(fmt::format(
-      "path --orbit --width 96 --height 96 --resume --out {}", out.string()));
+  const ProcessRun resumed =
+      client(fmt::format("path --orbit --width 96 --height 96 --resume --out {}", out.string()));
   ASSERT_EQ(resumed.exit_code, 0) << resumed.err;
   EXPECT_NE(resumed.err.find("resuming: 33 of 36 frames"), std::string::npos) << resumed.err;
   EXPECT_NE(resumed.out.find("3 frames written"), std::string::npos) << resumed.out;
@@ -501,6 +535,91 @@ TEST(Failover, TheServiceOutlivesAWorkerAndItsClientsSeeNoError) {
   ASSERT_EQ(kill(servers[0], SIGTERM), 0);
   ASSERT_TRUE(job.process().wait_for(60s)) << job.log();
   EXPECT_TRUE(job.ranks_left().empty());
+}
+
+// Alive but busy is not lost: a CPU load of three busy processes a core beside a 5-worker
+// batch and a 3-worker service, at the default --worker-timeout (2 s), under the sanitizers.
+// The kernels' compile, the loads and the frames all run late here; no worker is dropped and
+// every frame is exact. In the same run, a worker of the service SIGSTOPped mid-stream is still
+// found within 5 s (the silence limit, 2 s, and the pings' period), and the service goes on.
+TEST(Failover, UnderACpuLoadNoLiveWorkerIsDroppedAndAStopIsStillFound) {
+  const std::string orbit =
+      fmt::format("{} --orbit --width 64 --height 64", (kScenesDir / "bunny.ply").string());
+  const auto expected = single_worker(orbit);
+  std::vector<Process> load;
+  for (unsigned i = 0; i < 3 * std::max(1u, std::thread::hardware_concurrency()); ++i) {
+    load.emplace_back(Process::Spawn{.argv = {"/bin/sh", "-c", "while :; do :; done"}});
+  }
+
+  const std::filesystem::path root = scratch("under_load_scenes");
+  std::filesystem::copy_file(kScenesDir / "bunny.ply", root / "bunny.ply");
+  Job service("under_load_service", 3,
+              fmt::format("--listen localhost:0 --scene-root {} --scene bunny.ply", root.string()));
+  Job batch("under_load_batch", 5, fmt::format("--batch {} --json", orbit));
+  ASSERT_TRUE(service.wait_for_log("listening on")) << service.log();
+  const std::string log = service.log();
+  const int port = std::stoi(log.substr(log.find("(port ") + 6));
+  const auto client = [&](const std::string& arguments) {
+    return service_client(port, arguments, 600s);
+  };
+  ASSERT_EQ(client("status --wait 600").exit_code, 0) << service.log();
+  const ProcessRun rendered = client("render --orbit --width 64 --height 64 --json");
+  ASSERT_EQ(rendered.exit_code, 0) << rendered.err << service.log();
+  std::size_t compared = 0;
+  for (const nlohmann::json& f : rendered.lines()) {
+    const auto want = expected.find(f["view"]);
+    ASSERT_NE(want, expected.end());
+    EXPECT_EQ(f["primid_digest"], want->second.first) << f["view"];  // the wire's digest
+    ++compared;
+  }
+  EXPECT_EQ(compared, 36u);
+  EXPECT_EQ(service.log().find("is lost"), std::string::npos) << service.log();
+
+  // A stop mid-stream, still under the load.
+  Process stream =
+      start_stream(port, "--frames 1000000 --seconds 20 --warmup 0 --width 64 --height 64");
+  const std::vector<pid_t> workers = service.workers();
+  ASSERT_EQ(workers.size(), 3u);
+  const auto stopped_at = std::chrono::steady_clock::now();
+  ASSERT_EQ(kill(workers[1], SIGSTOP), 0);
+  ASSERT_TRUE(service.wait_for_log("is lost: it answered no ping", 60s)) << service.log();
+  const double found_s =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - stopped_at).count();
+  EXPECT_LT(found_s, 5.0) << service.log();
+  fmt::print("a SIGSTOPped worker under the load was found lost {:.2f} s after the stop\n",
+             found_s);
+  std::optional<std::string> line = stream.read_line(600s);
+  ASSERT_TRUE(line.has_value()) << service.log();
+  const nlohmann::json result = nlohmann::json::parse(*line);
+  EXPECT_EQ(result["failed_frames"], 0) << *line;
+  EXPECT_EQ(result["recovered_frames"], 1) << *line;
+  ASSERT_TRUE(stream.wait_for(60s));
+
+  // The batch beside it all: every frame exact, on all 5 workers, nothing recovered.
+  ASSERT_TRUE(batch.process().wait_for(600s)) << batch.log();
+  EXPECT_EQ(batch.process().exit_code(), 0) << batch.log();
+  const std::vector<nlohmann::json> frames = batch.frames();
+  expect_exact(frames, expected);
+  EXPECT_EQ(recovered_frames(frames), 0) << batch.log();
+  for (const nlohmann::json& f : frames) EXPECT_EQ(f["workers"], 5) << f["view"];
+  EXPECT_EQ(batch.log().find("is lost"), std::string::npos) << batch.log();
+  EXPECT_TRUE(batch.ranks_left().empty());
+
+  // The stopped worker is never resumed: SIGTERM still ends every rank, within 10 s, and the
+  // exit code says ranks were lost.
+  const std::vector<pid_t> servers = service.servers();
+  ASSERT_EQ(servers.size(), 1u);
+  const auto terminated_at = std::chrono::steady_clock::now();
+  ASSERT_EQ(kill(servers[0], SIGTERM), 0);
+  ASSERT_TRUE(service.process().wait_for(60s)) << service.log();
+  EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - terminated_at).count(),
+            10.0)
+      << service.log();
+  EXPECT_EQ(service.process().exit_code(), 3) << service.log();
+  EXPECT_TRUE(service.ranks_left().empty());
+  // Only the stopped rank is lost: one "is lost" line.
+  const std::string final_log = service.log();
+  EXPECT_EQ(final_log.find("is lost"), final_log.rfind("is lost")) << final_log;
 }
 
 }  // namespace

@@ -1,9 +1,8 @@
 #include "server/master.h"
 
 #include <fmt/format.h>
-#include <spdlog/spdlog.h>
-
 #include <malloc.h>
+#include <spdlog/spdlog.h>
 
 #include <algorithm>
 #include <limits>
@@ -13,8 +12,8 @@
 #include "scene/ply.h"
 #include "scene/ray_routing.h"
 #include "scene/timing.h"
-#include "worker/transport.h"
 #include "worker/composite.h"
+#include "worker/transport.h"
 
 namespace shardcast::server {
 namespace {
@@ -58,10 +57,9 @@ gpu::WorkerMemory worker_memory(const ClusterOptions& options) {
   memory.budget = options.worker_memory;
   memory.frame_width = options.frame_width;
   memory.frame_height = options.frame_height;
-  memory.multi_pass = std::any_of(options.warm.begin(), options.warm.end(),
-                                  [](const gpu::FrameSettings& s) {
-                                    return s.schedule == gpu::Schedule::kMultiPass;
-                                  });
+  memory.multi_pass = std::any_of(
+      options.warm.begin(), options.warm.end(),
+      [](const gpu::FrameSettings& s) { return s.schedule == gpu::Schedule::kMultiPass; });
   memory.traversals = options.traversals;
   memory.grid.density = options.grid_density;
   return memory;
@@ -86,9 +84,9 @@ worker::LivenessMonitor::Limits liveness_limits(const ClusterOptions& options) {
 
 std::uint64_t planned_frame_bytes(const ClusterOptions& options) {
   const gpu::WorkerMemory memory = worker_memory(options);
-  return gpu::frame_bytes(memory.frame_width, memory.frame_height,
-                          memory.multi_pass ? gpu::Schedule::kMultiPass
-                                            : gpu::Schedule::kSinglePass);
+  return gpu::frame_bytes(
+      memory.frame_width, memory.frame_height,
+      memory.multi_pass ? gpu::Schedule::kMultiPass : gpu::Schedule::kSinglePass);
 }
 
 }  // namespace
@@ -173,9 +171,10 @@ Master::StepDeadline Master::frame_deadline(const gpu::FrameSettings& settings,
   } else {
     d.seconds =
         options_.worker_timeout_s + static_cast<double>(pixels) * kFirstFrameMsPerPixel / 1000.0;
-    d.basis = fmt::format("{:.1f} s floor + {} rays at {:.2g} ms a ray, before any frame of "
-                          "these kernels",
-                          options_.worker_timeout_s, pixels, kFirstFrameMsPerPixel);
+    d.basis = fmt::format(
+        "{:.1f} s floor + {} rays at {:.2g} ms a ray, before any frame of "
+        "these kernels",
+        options_.worker_timeout_s, pixels, kFirstFrameMsPerPixel);
   }
   return d;
 }
@@ -195,8 +194,8 @@ Master::StepDeadline Master::load_deadline() const {
         "{:.1f} s floor + {} x the last load's cost for {:.0f} triangles: read {:.2f} s "
         "({:.2g} ms a triangle), build and upload {:.2f} s ({:.2g} ms a triangle), context and "
         "kernels {:.2f} s",
-        options_.worker_timeout_s, kLoadSlack, triangles, read_s, c.read_ms_per_triangle,
-        build_s, c.build_ms_per_triangle, fixed_s);
+        options_.worker_timeout_s, kLoadSlack, triangles, read_s, c.read_ms_per_triangle, build_s,
+        c.build_ms_per_triangle, fixed_s);
   } else {
     // Before any load: three floors for the context and the kernels' compile.
     const double fixed_s = 3.0 * options_.worker_timeout_s;
@@ -224,9 +223,10 @@ void Master::fit_load_cost(std::span<const worker::WorkerReport> reports) {
   }
   if (!cost.measured) return;
   load_cost_ = cost;
-  spdlog::info("load cost (the slowest worker's): read {:.2g} ms a triangle, build and upload "
-               "{:.2g} ms a triangle, context and kernels {:.0f} ms",
-               cost.read_ms_per_triangle, cost.build_ms_per_triangle, cost.fixed_ms);
+  spdlog::info(
+      "load cost (the slowest worker's): read {:.2g} ms a triangle, build and upload "
+      "{:.2g} ms a triangle, context and kernels {:.0f} ms",
+      cost.read_ms_per_triangle, cost.build_ms_per_triangle, cost.fixed_ms);
 }
 
 absl::Status Master::send_command(worker::Command command, std::vector<std::byte> then) {
@@ -237,17 +237,16 @@ absl::Status Master::send_command(worker::Command command, std::vector<std::byte
     outbox.send(rank, worker::Tag::kCommand, bytes);
     if (!then.empty()) outbox.send(rank, worker::Tag::kCommand, then);
   }
-  const std::vector<int> unsent = outbox.wait(after(Clock::now(), options_.worker_timeout_s),
-                                              [this] { heartbeat(); }, &liveness_);
+  const std::vector<int> unsent = outbox.wait(
+      after(Clock::now(), options_.worker_timeout_s), [this] { heartbeat(); }, &liveness_);
   if (!unsent.empty()) return drop_unsent(unsent, "taking a command");
   return absl::OkStatus();
 }
 
 absl::StatusOr<std::vector<std::vector<std::vector<std::byte>>>> Master::collect(
     int per_rank, const StepDeadline& deadline, std::string_view what) {
-  worker::Replies replies = worker::collect_replies(workers_, sequence_, per_rank,
-                                                    deadline.seconds, liveness_,
-                                                    [this] { heartbeat(); });
+  worker::Replies replies = worker::collect_replies(workers_, sequence_, per_rank, deadline.seconds,
+                                                    liveness_, [this] { heartbeat(); });
   bool changed = false;
   for (std::size_t i = 0; i < workers_.size(); ++i) {
     RankHealth& h = health_[static_cast<std::size_t>(workers_[i] - 1)];
@@ -255,15 +254,16 @@ absl::StatusOr<std::vector<std::vector<std::vector<std::byte>>>> Master::collect
     const bool late = reply_s > kLateShare * deadline.seconds;
     const RankState state = late ? RankState::kLate : RankState::kOk;
     if (late) {
-      h.detail = reply_s > deadline.seconds
-                     ? fmt::format("answered {} in {:.1f} s, {:.1f} s past its deadline of "
-                                   "{:.1f} s ({})",
-                                   what, reply_s, reply_s - deadline.seconds, deadline.seconds,
-                                   deadline.basis)
-                     : fmt::format("answered {} in {:.1f} s, after more than {:.1f} s (its "
-                                   "deadline: {:.1f} s, {})",
-                                   what, reply_s, kLateShare * deadline.seconds, deadline.seconds,
-                                   deadline.basis);
+      h.detail =
+          reply_s > deadline.seconds
+              ? fmt::format(
+                    "answered {} in {:.1f} s, {:.1f} s past its deadline of "
+                    "{:.1f} s ({})",
+                    what, reply_s, reply_s - deadline.seconds, deadline.seconds, deadline.basis)
+              : fmt::format(
+                    "answered {} in {:.1f} s, after more than {:.1f} s (its "
+                    "deadline: {:.1f} s, {})",
+                    what, reply_s, kLateShare * deadline.seconds, deadline.seconds, deadline.basis);
       spdlog::info("rank {}: {}", h.rank, h.detail);
     }
     changed = changed || state != h.state;
@@ -312,9 +312,10 @@ absl::Status Master::drop(std::span<const int> ranks, std::span<const std::strin
   scene_open_ = false;
   recovering_ = true;
   publish_health();
-  return absl::UnavailableError(fmt::format("{} lost during {}; the cells are re-planned over "
-                                            "the {} workers left",
-                                            named, what, workers_.size()));
+  return absl::UnavailableError(
+      fmt::format("{} lost during {}; the cells are re-planned over "
+                  "the {} workers left",
+                  named, what, workers_.size()));
 }
 
 absl::Status Master::recover() {
@@ -384,16 +385,15 @@ absl::StatusOr<std::vector<worker::WorkerReport>> Master::load_parts(
                  worker::encode(part.ok() ? *part : scene::Mesh{}));
     }
   }
-  const std::vector<int> unsent =
-      parts.wait(after(Clock::now(), deadline.seconds), [this] { heartbeat(); }, &liveness_);
+  const std::vector<int> unsent = parts.wait(
+      after(Clock::now(), deadline.seconds), [this] { heartbeat(); }, &liveness_);
   if (!unsent.empty()) return drop_unsent(unsent, "receiving its parts");
   absl::StatusOr<std::vector<std::vector<std::vector<std::byte>>>> replies =
       collect(1, deadline, "loading its cells");
   if (!replies.ok()) return replies.status();
   std::vector<worker::WorkerReport> reports;
   for (std::uint32_t w = 0; w < cells.size(); ++w) {
-    absl::StatusOr<worker::WorkerReport> report =
-        worker::decode_worker_report((*replies)[w][0]);
+    absl::StatusOr<worker::WorkerReport> report = worker::decode_worker_report((*replies)[w][0]);
     if (!report.ok()) return report.status();
     reports.push_back(*std::move(report));
   }
@@ -520,11 +520,10 @@ absl::Status Master::open(const ClusterOptions& options) {
   absl::StatusOr<worker::Setup> setup = beating([&] {
     return plan(options, static_cast<std::uint32_t>(workers_.size()), triangles, bsp_ms_);
   });
-  if (!setup.ok() && lost_ > 0 &&
-      setup.status().code() == absl::StatusCode::kResourceExhausted) {
+  if (!setup.ok() && lost_ > 0 && setup.status().code() == absl::StatusCode::kResourceExhausted) {
     // Not the request's fault: the cluster has lost the workers it would need.
-    return absl::FailedPreconditionError(fmt::format(
-        "after losing {} worker rank(s): {}", lost_, std::string(setup.status().message())));
+    return absl::FailedPreconditionError(fmt::format("after losing {} worker rank(s): {}", lost_,
+                                                     std::string(setup.status().message())));
   }
   if (!setup.ok()) return setup.status();
   scene_open_ = false;
@@ -540,8 +539,8 @@ absl::Status Master::open(const ClusterOptions& options) {
   absl::Status loaded = load();
   if (loaded.code() == absl::StatusCode::kUnavailable) loaded = recover();
   if (!loaded.ok()) {
-    return absl::FailedPreconditionError(fmt::format("{} did not load: {}", options.scene.string(),
-                                                     std::string(loaded.message())));
+    return absl::FailedPreconditionError(
+        fmt::format("{} did not load: {}", options.scene.string(), std::string(loaded.message())));
   }
   publish_health();
   return absl::OkStatus();
@@ -574,9 +573,8 @@ void Master::shutdown() {
 
 absl::StatusOr<ClusterFrameStats> Master::render(const scene::Camera& camera,
                                                  const gpu::FrameSettings& settings,
-                                                 worker::Strategy strategy,
-                                                 scene::Frame& frame, bool overlap,
-                                                 bool balance) {
+                                                 worker::Strategy strategy, scene::Frame& frame,
+                                                 bool overlap, bool balance) {
   if (absl::Status valid = scene::validate(camera); !valid.ok()) return valid;
   if (!running_) return absl::FailedPreconditionError("the cluster is shut down");
   if (!problem_.empty()) return absl::FailedPreconditionError(problem_);
@@ -590,20 +588,28 @@ absl::StatusOr<ClusterFrameStats> Master::render(const scene::Camera& camera,
   }
   absl::StatusOr<ClusterFrameStats> stats =
       render_once(camera, settings, strategy, frame, overlap, balance);
-  const absl::StatusCode code = stats.ok() ? absl::StatusCode::kOk : stats.status().code();
-  if (code != absl::StatusCode::kUnavailable && code != absl::StatusCode::kDeadlineExceeded) {
-    return stats;
+  // A worker lost: the frame is cast again on the workers left, after each loss (each takes a
+  // worker away, so this ends). The frame given up on workers waiting on each other: cast
+  // again, once (the second try may find who hangs: it has not taken the new command in).
+  bool recast = false;
+  bool given_up_once = false;
+  double recovery_ms = 0.0;
+  for (;;) {
+    const absl::StatusCode code = stats.ok() ? absl::StatusCode::kOk : stats.status().code();
+    const bool lost = code == absl::StatusCode::kUnavailable;
+    const bool given_up = code == absl::StatusCode::kDeadlineExceeded && !given_up_once;
+    if (!lost && !given_up) break;
+    spdlog::warn("frame {}: {}", frames_, std::string(stats.status().message()));
+    given_up_once = given_up_once || given_up;
+    const Clock::time_point recovery_start = Clock::now();
+    if (lost) {
+      if (absl::Status recovered = recover(); !recovered.ok()) return recovered;
+    }
+    recovery_ms += milliseconds_since(recovery_start);
+    recast = true;
+    stats = render_once(camera, settings, strategy, frame, overlap, balance);
   }
-  // A worker was lost (or the frame given up on a late one): the frame is cast again, once,
-  // on the workers left.
-  spdlog::warn("frame {}: {}", frames_, std::string(stats.status().message()));
-  const Clock::time_point recovery_start = Clock::now();
-  if (code == absl::StatusCode::kUnavailable) {
-    if (absl::Status recovered = recover(); !recovered.ok()) return recovered;
-  }
-  const double recovery_ms = milliseconds_since(recovery_start);
-  stats = render_once(camera, settings, strategy, frame, overlap, balance);
-  if (!stats.ok()) return stats.status();
+  if (!stats.ok() || !recast) return stats;
   stats->recovered = true;
   stats->recovery_ms = recovery_ms;
   stats->frame_ms = milliseconds_since(start);
@@ -662,8 +668,8 @@ absl::StatusOr<ClusterFrameStats> Master::render_once(const scene::Camera& camer
     absl::StatusOr<worker::CellReport> report = worker::decode_cell_report((*replies)[w][0]);
     if (!report.ok()) return report.status();
     if (const absl::Status status = report->status.status(); !status.ok()) {
-      failures += fmt::format("{}rank {} (cell {}): {}", failures.empty() ? "" : "; ",
-                              workers_[w], w, std::string(status.message()));
+      failures += fmt::format("{}rank {} (cell {}): {}", failures.empty() ? "" : "; ", workers_[w],
+                              w, std::string(status.message()));
     }
     absl::StatusOr<worker::FinishedPixels> part = worker::decode_finished((*replies)[w][1]);
     if (!part.ok()) return part.status();
@@ -689,9 +695,9 @@ absl::StatusOr<ClusterFrameStats> Master::render_once(const scene::Camera& camer
     if (stats.cells[w].idle_ms > stats.cells[w].busy_ms) waited.push_back(w);
   }
   if (any_late && waited.size() < static_cast<std::size_t>(std::count_if(
-                                       health_.begin(), health_.end(), [](const RankHealth& h) {
-                                         return h.state == RankState::kLate;
-                                       }))) {
+                                      health_.begin(), health_.end(), [](const RankHealth& h) {
+                                        return h.state == RankState::kLate;
+                                      }))) {
     for (std::uint32_t w : waited) {
       RankHealth& h = health_[static_cast<std::size_t>(workers_[w] - 1)];
       h.state = RankState::kOk;
@@ -720,9 +726,8 @@ absl::StatusOr<ClusterFrameStats> Master::render_once(const scene::Camera& camer
   // How far each ray went, for the next frame's split: only a placement with replicas splits.
   if (placement_.replica_count() > 0) last_depth_ = frame.z;
   if (strategy == worker::Strategy::kRayPassing && stats.rays_ended != stats.rays_started) {
-    return absl::InternalError(fmt::format(
-        "frame {}: {} rays entered the scene but {} ended", frames_, stats.rays_started,
-        stats.rays_ended));
+    return absl::InternalError(fmt::format("frame {}: {} rays entered the scene but {} ended",
+                                           frames_, stats.rays_started, stats.rays_ended));
   }
   stats.frame_ms = milliseconds_since(start);
   // The next frame's deadline follows the recent frames of these kernels: a slower frame

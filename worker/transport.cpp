@@ -136,7 +136,9 @@ class Receiver {
   Receiver(const Receiver&) = delete;
   Receiver& operator=(const Receiver&) = delete;
   Receiver(Receiver&& other) noexcept
-      : rank_(other.rank_), tag_(other.tag_), request_(other.request_),
+      : rank_(other.rank_),
+        tag_(other.tag_),
+        request_(other.request_),
         bytes_(std::move(other.bytes_)) {
     other.request_ = MPI_REQUEST_NULL;
   }
@@ -147,8 +149,8 @@ class Receiver {
       int found = 0;
       MPI_Message message = MPI_MESSAGE_NULL;
       MPI_Status status;
-      if (MPI_Improbe(rank_, static_cast<int>(tag_), MPI_COMM_WORLD, &found, &message,
-                      &status) != MPI_SUCCESS) {
+      if (MPI_Improbe(rank_, static_cast<int>(tag_), MPI_COMM_WORLD, &found, &message, &status) !=
+          MPI_SUCCESS) {
         return absl::UnavailableError(fmt::format("rank {} cannot be reached", rank_));
       }
       if (!found) return std::nullopt;
@@ -350,8 +352,8 @@ std::vector<int> Outbox::wait(Deadline deadline, const std::function<void()>& wh
       }
       return done != 0;
     });
-    const bool all_failed = std::all_of(pending_.begin(), pending_.end(),
-                                        [](const Pending& p) { return p.failed; });
+    const bool all_failed =
+        std::all_of(pending_.begin(), pending_.end(), [](const Pending& p) { return p.failed; });
     if (all_failed) break;
     if (SteadyClock::now() >= deadline) {
       // Past the deadline, only the receivers taken for lost are given up on.
@@ -430,11 +432,14 @@ Replies collect_replies(std::span<const int> ranks, std::uint64_t sequence, int 
     for (std::size_t i = 0; i < ranks.size(); ++i) {
       if (!owed(i)) continue;
       const std::optional<Pong> pong = liveness.last_pong(ranks[i]);
-      // How long its main thread has been stuck in one step: working, or idle since before
-      // this wait began (it never took the command in, so its main thread is not running).
+      // How long its main thread has been stuck in one step: working, or waiting (idle or on
+      // a message) since before this wait began, when the master's command went: it never
+      // took the command in, so its main thread is not running.
       double stuck_s = 0.0;
-      if (pong && pong->activity == Activity::kWorking) stuck_s = pong->in_activity_s;
-      if (pong && pong->activity == Activity::kIdle && pong->in_activity_s > now_s + 1.0) {
+      if (pong && pong->activity == Activity::kWorking) {
+        stuck_s = pong->in_activity_s;
+      } else if (pong &&
+                 pong->in_activity_s > now_s - liveness.seconds_since_pong(ranks[i]) + 1.0) {
         stuck_s = now_s;
       }
       if (stuck_s > hang_s) {
@@ -443,22 +448,24 @@ Replies collect_replies(std::span<const int> ranks, std::uint64_t sequence, int 
                             stuck_s, activity_name(pong->activity), hang_s));
         continue;
       }
-      const bool waiting = pong && pong->activity == Activity::kWaiting;
+      const bool waiting = pong && pong->activity != Activity::kWorking;
       any_working = any_working || !waiting;
       all_waiting_past_hang = all_waiting_past_hang && waiting && now_s > hang_s;
       if (now_s > deadline_s && !overdue_logged[i]) {
         overdue_logged[i] = true;
         if (pong) {
-          spdlog::warn("rank {} is past its deadline of {:.1f} s: waited for while it answers "
-                       "pings (its last answer {:.2f} s ago: its main thread {} for {:.1f} s)",
-                       ranks[i], deadline_s, liveness.seconds_since_pong(ranks[i]),
-                       activity_name(pong->activity), pong->in_activity_s);
+          spdlog::warn(
+              "rank {} is past its deadline of {:.1f} s: waited for while it answers "
+              "pings (its last answer {:.2f} s ago: its main thread {} for {:.1f} s)",
+              ranks[i], deadline_s, liveness.seconds_since_pong(ranks[i]),
+              activity_name(pong->activity), pong->in_activity_s);
         } else {
           spdlog::warn("rank {} is past its deadline of {:.1f} s and has answered no ping yet",
                        ranks[i], deadline_s);
         }
       }
     }
+    if (!out.lost.empty()) break;
     if (!any_working && all_waiting_past_hang) {
       for (std::size_t i = 0; i < ranks.size(); ++i) {
         if (owed(i)) out.stuck.push_back(ranks[i]);
@@ -498,7 +505,8 @@ void set_master_silence_limit(std::chrono::duration<double> limit) {
 bool master_silent_too_long() {
   const MasterContact& contact = master_contact();
   // The master's pings to this rank's liveness thread are a word from it too.
-  const SteadyClock::time_point heard = std::max(contact.last_heard, LivenessResponder::last_ping());
+  const SteadyClock::time_point heard =
+      std::max(contact.last_heard, LivenessResponder::last_ping());
   return SteadyClock::now() - heard > contact.silence_limit;
 }
 
@@ -597,8 +605,8 @@ std::optional<std::vector<std::vector<std::byte>>> exchange_round(
         if (their_frame < frame || (their_frame == frame && their_round < round)) continue;
         if (their_frame != frame || their_round != round) {
           // Messages between a pair arrive in order, so a later round cannot come first.
-          spdlog::error("rank {} sent round {} of frame {} during round {} of frame {}",
-                        ranks[w], their_round, their_frame, round, frame);
+          spdlog::error("rank {} sent round {} of frame {} during round {} of frame {}", ranks[w],
+                        their_round, their_frame, round, frame);
           return std::nullopt;
         }
         incoming[w].assign(bytes.begin() + kHeader, bytes.end());

@@ -19,12 +19,14 @@ target_compile_definitions(failover_test PRIVATE
 add_dependencies(failover_test shardcast-server shardcast-worker shardcast shardcast-render)
 
 # Ranks on separate hosts: network namespaces joined by a bridge, ranks talking TCP, launched
-# from a hostfile through hydra (skips where namespaces cannot be made).
+# from a hostfile through hydra (skips where namespaces cannot be made); a worker stopped on
+# another host under the failover launch, for a batch and a service.
 shardcast_test(multi_host_test COST 60 multi_host_test.cpp)
 target_link_libraries(multi_host_test PRIVATE nlohmann_json::nlohmann_json fmt::fmt)
 target_compile_definitions(multi_host_test PRIVATE
   SHARDCAST_SERVER="$<TARGET_FILE:shardcast-server>"
   SHARDCAST_WORKER="$<TARGET_FILE:shardcast-worker>"
   SHARDCAST_RENDER="$<TARGET_FILE:shardcast-render>"
+  SHARDCAST_CLIENT="$<TARGET_FILE:shardcast>"
   SHARDCAST_NETNS_LAUNCHER="${CMAKE_CURRENT_SOURCE_DIR}/netns_launcher.sh")
-add_dependencies(multi_host_test shardcast-server shardcast-worker shardcast-render)
+add_dependencies(multi_host_test shardcast-server shardcast-worker shardcast-render shardcast)

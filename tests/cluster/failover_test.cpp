@@ -10,9 +10,12 @@
 #include <fmt/format.h>
 #include <gtest/gtest.h>
 #include <signal.h>
+#include <sys/ptrace.h>
 #include <unistd.h>
 
 #include <algorithm>
+#include <cerrno>
+#include <cstring>
 #include <chrono>
 #include <filesystem>
 #include <fstream>
@@ -33,6 +36,7 @@ using shardcast::testing::Process;
 using shardcast::testing::ProcessRun;
 using shardcast::testing::scratch;
 using shardcast::testing::single_worker;
+using shardcast::testing::tagged_processes;
 using shardcast::testing::words;
 using namespace std::chrono_literals;
 
@@ -52,24 +56,6 @@ std::vector<std::string> failover_command(int workers, const std::string& argume
   argv.push_back(std::to_string(workers));
   argv.push_back(SHARDCAST_WORKER);
   return argv;
-}
-
-// The processes whose environment holds `tag` (every rank of a job started with it).
-std::vector<pid_t> tagged_processes(const std::string& tag) {
-  std::vector<pid_t> out;
-  for (const auto& entry : std::filesystem::directory_iterator("/proc")) {
-    const std::string name = entry.path().filename().string();
-    if (name.find_first_not_of("0123456789") != std::string::npos) continue;
-    std::ifstream environ(entry.path() / "environ", std::ios::binary);
-    std::string variable;
-    while (std::getline(environ, variable, '\0')) {
-      if (variable == tag) {
-        out.push_back(std::stoi(name));
-        break;
-      }
-    }
-  }
-  return out;
 }
 
 // A batch job under a failover launch, its stdout (the --json frames) and stderr in `dir`.
@@ -253,10 +239,46 @@ TEST(Failover, AJobWhoseWorkerStaysStoppedEndsWithItsMaster) {
   const double ended_s =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - last_frame).count();
   EXPECT_LT(ended_s, 10.0) << job.log();
+  fmt::print("the job ended {:.2f} s after its last frame\n", ended_s);
   EXPECT_EQ(job.process().exit_code(), 3) << job.log();
   EXPECT_NE(job.log().find("1 worker rank(s) were lost during the job: rank "), std::string::npos)
       << job.log();
   expect_exact(job.frames(), expected);
+  EXPECT_TRUE(job.ranks_left().empty());
+}
+
+// A driver that hangs the GL thread alone: the worker's main thread is frozen (ptrace's
+// PTRACE_INTERRUPT stops one thread, not the process) while its liveness thread goes on
+// answering pings. It is never silent, but its main thread stays in one step past the hang
+// limit (--worker-hang-limit 1, so 4 deadlines: about 8 s): it is dropped as hung, and the
+// orbit ends exact on the others.
+TEST(Failover, AWorkerWhoseMainThreadHangsIsDroppedAsHung) {
+  const auto expected = single_worker(kOrbit);
+  Job job("hung", 3,
+          fmt::format("--batch {} --json --worker-timeout 2 --worker-hang-limit 1", kOrbit));
+  ASSERT_TRUE(job.wait_for_frames(5)) << job.log();
+  const std::vector<pid_t> workers = job.workers();
+  ASSERT_EQ(workers.size(), 3u);
+  const pid_t main_thread = workers[1];  // a process's first thread has its pid as its id
+  if (ptrace(PTRACE_SEIZE, main_thread, nullptr, nullptr) != 0) {
+    GTEST_SKIP() << "this process may not trace its job's ranks: " << std::strerror(errno);
+  }
+  ASSERT_EQ(ptrace(PTRACE_INTERRUPT, main_thread, nullptr, nullptr), 0);
+  ASSERT_TRUE(job.process().wait_for(300s)) << job.log();
+  const std::string log = job.log();
+  EXPECT_NE(log.find("is lost: it answers pings, but its main thread has been in one step for"),
+            std::string::npos)
+      << log;
+  EXPECT_EQ(log.find("answered no ping"), std::string::npos) << log;
+  const std::size_t lost = log.find("is lost: ");
+  if (lost != std::string::npos) {
+    fmt::print("{}\n", log.substr(log.rfind('\n', lost) + 1,
+                                  log.find('\n', lost) - log.rfind('\n', lost) - 1));
+  }
+  EXPECT_EQ(job.process().exit_code(), 3) << log;
+  const std::vector<nlohmann::json> frames = job.frames();
+  expect_exact(frames, expected);
+  EXPECT_EQ(frames.back()["workers"], 2) << log;
   EXPECT_TRUE(job.ranks_left().empty());
 }
 
@@ -612,9 +634,10 @@ TEST(Failover, UnderACpuLoadNoLiveWorkerIsDroppedAndAStopIsStillFound) {
   const auto terminated_at = std::chrono::steady_clock::now();
   ASSERT_EQ(kill(servers[0], SIGTERM), 0);
   ASSERT_TRUE(service.process().wait_for(60s)) << service.log();
-  EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - terminated_at).count(),
-            10.0)
-      << service.log();
+  const double ended_s =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - terminated_at).count();
+  EXPECT_LT(ended_s, 10.0) << service.log();
+  fmt::print("the service with a stopped worker ended {:.2f} s after its SIGTERM\n", ended_s);
   EXPECT_EQ(service.process().exit_code(), 3) << service.log();
   EXPECT_TRUE(service.ranks_left().empty());
   // Only the stopped rank is lost: one "is lost" line.

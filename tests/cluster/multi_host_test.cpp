@@ -6,31 +6,32 @@
 // between processes of one machine whatever their namespaces. Skips, saying why, where
 // namespaces cannot be made (not root, no CAP_NET_ADMIN, no `ip`); removes every namespace and
 // link it made, also when an assertion fails.
+#include <fmt/format.h>
 #include <gtest/gtest.h>
 #include <signal.h>
 #include <unistd.h>
 
 #include <cerrno>
-#include <cstdio>
-#include <sstream>
-
 #include <chrono>
+#include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <map>
 #include <nlohmann/json.hpp>
 #include <optional>
 #include <set>
+#include <sstream>
 #include <string>
+#include <string_view>
+#include <thread>
 #include <vector>
-
-#include <fmt/format.h>
 
 #include "tests/cluster/single_worker.h"
 #include "tests/support/process.h"
 
 namespace {
 
+using shardcast::testing::Process;
 using shardcast::testing::ProcessRun;
 using shardcast::testing::run;
 using shardcast::testing::scratch;
@@ -180,13 +181,13 @@ TEST(MultiHost, FramesAcrossHostsOverTcpEqualOneWorkersAndEveryRunEnds) {
   // The hostfile as a user writes one: the master and a worker on the first host, two workers
   // on the second, one on the third.
   const std::filesystem::path hostfile = dir / "hosts";
-  std::ofstream(hostfile) << fmt::format("{}:2\n{}:2\n{}:1\n", hosts->names()[0],
-                                         hosts->names()[1], hosts->names()[2]);
+  std::ofstream(hostfile) << fmt::format("{}:2\n{}:2\n{}:1\n", hosts->names()[0], hosts->names()[1],
+                                         hosts->names()[2]);
   const std::filesystem::path launches = dir / "launches";
   std::filesystem::remove(launches);
 
-  const std::string cameras = fmt::format("{} --view 20 --width 64 --height 64",
-                                          (kScenesDir / "bunny.ply").string());
+  const std::string cameras =
+      fmt::format("{} --view 20 --width 64 --height 64", (kScenesDir / "bunny.ply").string());
   const auto expected = single_worker(cameras);
   ASSERT_EQ(expected.size(), 1u);
 
@@ -221,6 +222,151 @@ TEST(MultiHost, FramesAcrossHostsOverTcpEqualOneWorkersAndEveryRunEnds) {
   std::ifstream log(launches);
   for (std::string host; std::getline(log, host);) ++entered[host];
   for (const std::string& name : hosts->names()) EXPECT_EQ(entered[name], 3) << name;
+
+  const std::vector<std::string> made = hosts->remove();
+  EXPECT_FALSE(any_left(made)) << "a namespace or link the test made is still there";
+}
+
+// The failover launch across hosts: the master on a host of its own, a worker on each of three
+// others, ranks over TCP, -disable-auto-cleanup. A worker SIGSTOPped mid-orbit and never
+// resumed is dropped, the orbit ends exact on the other two, and the job still ends within 10 s
+// of its last frame with the exit code of a job that lost ranks (3): the master ends it
+// through MPI_Abort, and every host's proxy SIGKILLs its ranks. Then the same for the service
+// on SIGTERM. No rank of either is left.
+TEST(MultiHost, AWorkerStoppedOnAnotherHostEndsWithItsJob) {
+  std::string why_not;
+  std::optional<NamespaceHosts> hosts = NamespaceHosts::make(4, why_not);
+  if (!hosts) GTEST_SKIP() << "no network namespaces can be made here: " << why_not;
+  const std::filesystem::path dir = scratch("multi_host_stopped");
+  const std::filesystem::path hostfile = dir / "hosts";
+  {
+    std::ofstream out(hostfile);
+    for (const std::string& name : hosts->names()) out << name << ":1\n";
+  }
+  const std::string orbit =
+      fmt::format("{} --orbit --width 48 --height 48", (kScenesDir / "bunny.ply").string());
+  const auto expected = single_worker(orbit);
+  const auto launch = [&](const std::string& tag, const std::string& master_arguments) {
+    return words(
+        fmt::format("mpiexec -launcher ssh -launcher-exec {} -iface {} -f {} -disable-auto-cleanup "
+                    "-genv UCX_TLS tcp,self -genv UCX_NET_DEVICES eth0 -genv {} -n 1 {} {} "
+                    "--worker-timeout 3 : -n 3 {}",
+                    SHARDCAST_NETNS_LAUNCHER, hosts->bridge(), hostfile.string(), tag,
+                    SHARDCAST_SERVER, master_arguments, SHARDCAST_WORKER));
+  };
+  const auto workers_of = [](const Process& job) {
+    return shardcast::testing::descendants_running(job.pid(), SHARDCAST_WORKER);
+  };
+  const auto frames_in = [](const std::filesystem::path& file) {
+    std::vector<nlohmann::json> out;
+    std::istringstream lines(shardcast::testing::read_text(file));
+    for (std::string line; std::getline(lines, line);) {
+      nlohmann::json j = nlohmann::json::parse(line, nullptr, false);
+      if (j.is_object() && j.contains("view")) out.push_back(std::move(j));
+    }
+    return out;
+  };
+  // Whether `job` ends within 10 s from now (`after` names now), with the exit code of a job
+  // that lost ranks.
+  const auto ends_within_10s = [](Process& job, std::string_view after) {
+    const auto start = std::chrono::steady_clock::now();
+    if (!job.wait_for(60s)) return false;
+    const double ended_s =
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    fmt::print("across hosts, the job ended {:.2f} s after {}, exit code {}\n", ended_s, after,
+               job.exit_code().value_or(-1));
+    EXPECT_LT(ended_s, 10.0);
+    EXPECT_EQ(job.exit_code(), 3);
+    return true;
+  };
+  // Every process of the tagged job gone, allowing 2 s for ranks hydra killed to tear down.
+  const auto none_left = [](const std::string& tag) {
+    for (int tries = 0; tries < 40; ++tries) {
+      if (shardcast::testing::tagged_processes(tag).empty()) return true;
+      std::this_thread::sleep_for(50ms);
+    }
+    return false;
+  };
+
+  {  // The batch.
+    SCOPED_TRACE("batch");
+    const std::string tag = fmt::format("SHARDCAST_TEST_JOB={}", (dir / "batch").string());
+    Process job({.argv = launch(tag, fmt::format("--batch {} --json", orbit)),
+                 .env = {tag},
+                 .stdout_path = dir / "batch.json",
+                 .stderr_path = dir / "batch.log"});
+    const auto log = [&] { return shardcast::testing::read_text(dir / "batch.log"); };
+    const auto give_up = std::chrono::steady_clock::now() + 300s;
+    while (frames_in(dir / "batch.json").size() < 5 && job.running() &&
+           std::chrono::steady_clock::now() < give_up) {
+      std::this_thread::sleep_for(20ms);
+    }
+    const std::vector<pid_t> workers = workers_of(job);
+    ASSERT_EQ(workers.size(), 3u) << log();
+    ASSERT_EQ(kill(workers[1], SIGSTOP), 0);
+    while (frames_in(dir / "batch.json").size() < 36 && job.running() &&
+           std::chrono::steady_clock::now() < give_up) {
+      std::this_thread::sleep_for(20ms);
+    }
+    ASSERT_TRUE(ends_within_10s(job, "its last frame")) << log();
+    EXPECT_NE(log().find("1 worker rank(s) were lost during the job: rank "), std::string::npos)
+        << log();
+    const std::vector<nlohmann::json> frames = frames_in(dir / "batch.json");
+    ASSERT_EQ(frames.size(), 36u) << log();
+    for (const nlohmann::json& f : frames) {
+      const auto& [primid, z] = expected.at(f["view"]);
+      EXPECT_EQ(f["primid_digest"], primid) << f["view"];
+      EXPECT_EQ(f["z_digest"], z) << f["view"];
+    }
+    EXPECT_EQ(frames.back()["workers"], 2);
+    EXPECT_TRUE(none_left(tag)) << "a rank of the batch is still running";
+    for (pid_t pid : shardcast::testing::tagged_processes(tag)) kill(pid, SIGKILL);
+  }
+
+  {  // The service, on SIGTERM.
+    SCOPED_TRACE("service");
+    const std::filesystem::path root = dir / "scenes";
+    std::filesystem::create_directories(root);
+    std::filesystem::copy_file(kScenesDir / "bunny.ply", root / "bunny.ply");
+    const std::string tag = fmt::format("SHARDCAST_TEST_JOB={}", (dir / "service").string());
+    Process job({.argv = launch(tag, fmt::format("--listen localhost:0 --scene-root {} --scene "
+                                                 "bunny.ply",
+                                                 root.string())),
+                 .env = {tag},
+                 .stderr_path = dir / "service.log"});
+    const auto log = [&] { return shardcast::testing::read_text(dir / "service.log"); };
+    const auto give_up = std::chrono::steady_clock::now() + 300s;
+    while (log().find("(port ") == std::string::npos && job.running() &&
+           std::chrono::steady_clock::now() < give_up) {
+      std::this_thread::sleep_for(20ms);
+    }
+    const std::string text = log();
+    ASSERT_NE(text.find("(port "), std::string::npos) << text;
+    const int port = std::stoi(text.substr(text.find("(port ") + 6));
+    // The client dials the master inside the master's host.
+    const auto client = [&](const std::string& arguments) {
+      return run(words(fmt::format("ip netns exec {} {} --server 127.0.0.1:{} {}",
+                                   hosts->names()[0], SHARDCAST_CLIENT, port, arguments)),
+                 300s);
+    };
+    ASSERT_EQ(client("status --wait 300").exit_code, 0) << log();
+    ASSERT_EQ(client("render --view 3 --width 48 --height 48").exit_code, 0) << log();
+    const std::vector<pid_t> workers = workers_of(job);
+    ASSERT_EQ(workers.size(), 3u) << log();
+    ASSERT_EQ(kill(workers[2], SIGSTOP), 0);
+    const ProcessRun after = client("render --view 4 --width 48 --height 48 --json");
+    ASSERT_EQ(after.exit_code, 0) << after.err << log();
+    ASSERT_FALSE(after.lines().empty());
+    EXPECT_EQ(after.lines().front()["primid_digest"], expected.at("view_04").first);
+    EXPECT_NE(log().find("is lost: it answered no ping"), std::string::npos) << log();
+    const std::vector<pid_t> servers =
+        shardcast::testing::descendants_running(job.pid(), SHARDCAST_SERVER);
+    ASSERT_EQ(servers.size(), 1u);
+    ASSERT_EQ(kill(servers[0], SIGTERM), 0);
+    ASSERT_TRUE(ends_within_10s(job, "its SIGTERM")) << log();
+    EXPECT_TRUE(none_left(tag)) << "a rank of the service is still running";
+    for (pid_t pid : shardcast::testing::tagged_processes(tag)) kill(pid, SIGKILL);
+  }
 
   const std::vector<std::string> made = hosts->remove();
   EXPECT_FALSE(any_left(made)) << "a namespace or link the test made is still there";

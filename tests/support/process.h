@@ -292,6 +292,24 @@ inline std::filesystem::path scratch(const std::string& name) {
   return dir;
 }
 
+// The processes whose environment holds `tag` (every rank of a job started with it).
+inline std::vector<pid_t> tagged_processes(const std::string& tag) {
+  std::vector<pid_t> out;
+  for (const auto& entry : std::filesystem::directory_iterator("/proc")) {
+    const std::string name = entry.path().filename().string();
+    if (name.find_first_not_of("0123456789") != std::string::npos) continue;
+    std::ifstream environ(entry.path() / "environ", std::ios::binary);
+    std::string variable;
+    while (std::getline(environ, variable, '\0')) {
+      if (variable == tag) {
+        out.push_back(std::stoi(name));
+        break;
+      }
+    }
+  }
+  return out;
+}
+
 // The processes below `root` (children, grandchildren...) whose executable is `exe`.
 inline std::vector<pid_t> descendants_running(pid_t root, const std::filesystem::path& exe) {
   std::vector<std::pair<pid_t, pid_t>> parent_of;  // (pid, ppid)

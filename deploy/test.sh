@@ -8,6 +8,10 @@
 # sockets for about a fifth of their time, so the cores stay busy (on the 2-core VM, 329 s of
 # tests at 2 at a time, 264 s at 3, 287 s at 4).
 #
+# The configure preset debugs with line tables only (-gline-tables-only): the sanitizers' stack
+# traces name every file and line as with -g, and the build takes 12 % less per file (the
+# client's main.cpp: 48.5 s against 55.0 s of clang under ASan, measured while another build ran).
+#
 # The test preset's environment (JSON holds no comments, so the reasons are here):
 #  - fast_unwind_on_malloc=1: the slow unwinder takes libgcc's unwind lock inside malloc, which
 #    deadlocks against llvmpipe's JIT registering its frames under that same lock.

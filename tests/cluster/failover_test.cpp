@@ -599,7 +599,7 @@ TEST(Failover, UnderACpuLoadNoLiveWorkerIsDroppedAndAStopIsStillFound) {
 
   // A stop mid-stream, still under the load.
   Process stream =
-      start_stream(port, "--frames 1000000 --seconds 20 --warmup 0 --width 64 --height 64");
+      start_stream(port, "--frames 1000000 --seconds 12 --warmup 0 --width 64 --height 64");
   const std::vector<pid_t> workers = service.workers();
   ASSERT_EQ(workers.size(), 3u);
   const auto stopped_at = std::chrono::steady_clock::now();

@@ -3,6 +3,8 @@
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
 #include <stdlib.h>
+#include <sys/ioctl.h>
+#include <sys/stat.h>
 #include <unistd.h>
 
 #include <algorithm>
@@ -295,11 +297,19 @@ void end_process(int code, bool world_intact) {
 void abort_job(int code) {
   spdlog::shutdown();
   std::fflush(nullptr);
-#ifdef SHARDCAST_LEAK_CHECK
-  // MPI_Abort exits through exit(), where LeakSanitizer would report what the lost ranks'
-  // endpoints and the frames in flight still hold: the state of a job torn down, not a leak.
-  __lsan_disable();
-#endif
+  // This rank's output reaches mpiexec through its hydra proxy, which reads our pipes; on
+  // MPI_Abort the proxies kill the ranks and mpiexec exits at once, and what is still in a pipe
+  // is lost (a batch's last --json line and log lines were, in one run of the test suite).
+  // Once the proxy has read them, it has passed them on, ahead of the abort.
+  const SteadyClock::time_point give_up = SteadyClock::now() + std::chrono::seconds(5);
+  for (const int fd : {STDOUT_FILENO, STDERR_FILENO}) {
+    struct stat st {};
+    if (fstat(fd, &st) != 0 || !S_ISFIFO(st.st_mode)) continue;
+    int unread = 0;
+    while (ioctl(fd, FIONREAD, &unread) == 0 && unread > 0 && SteadyClock::now() < give_up) {
+      std::this_thread::sleep_for(std::chrono::milliseconds(5));
+    }
+  }
   MPI_Abort(MPI_COMM_WORLD, code);
   std::_Exit(code);  // MPI_Abort does not return
 }

@@ -13,6 +13,7 @@ add_executable(shardcast cli/main.cpp cli/camera_path.cpp cli/motion_bench.cpp)
 target_link_libraries(shardcast PRIVATE shardcast::client shardcast::cli shardcast::image
                                         absl::strings nlohmann_json::nlohmann_json fmt::fmt)
 shardcast_target_defaults(shardcast)
+shardcast_front_end(shardcast)
 install(TARGETS shardcast)
 
 if(NOT SHARDCAST_REPORT)
@@ -51,3 +52,4 @@ target_compile_definitions(shardcast-bench PRIVATE
   SHARDCAST_SHARED_SCENES_DIR="${SHARDCAST_SHARED_DIR}/scenes")
 add_dependencies(shardcast-bench shardcast-server shardcast-worker)
 shardcast_target_defaults(shardcast-bench)
+shardcast_front_end(shardcast-bench)

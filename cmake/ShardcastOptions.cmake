@@ -37,6 +37,19 @@ function(shardcast_target_defaults target)
   target_link_libraries(${target} PRIVATE shardcast_options)
 endfunction()
 
+# shardcast_front_end(TARGET): TARGET's own sources are a front end (a program's argument
+# parsing and output, the shared camera flags, an end-to-end test) whose run time is nothing
+# beside that of the libraries it calls and the processes it starts. The sanitizer build
+# compiles them at -O0, the sanitizers still on: -O2 under ASan costs such a file three times
+# the compile (server/main.cpp, with CLI11 and gRPC: 54.6 s against 18.8 s), and these files
+# were half of the test command's compile. The libraries, where frames are made, the worker
+# and the unit tests stay at the preset's -O2.
+function(shardcast_front_end target)
+  if(SHARDCAST_SANITIZE)
+    target_compile_options(${target} PRIVATE -O0)
+  endif()
+endfunction()
+
 # shardcast_embed_file(TARGET INPUT NAMESPACE SYMBOL): compiles INPUT's bytes into TARGET as the
 # function `std::span<const std::byte> NAMESPACE::SYMBOL()`, regenerated when INPUT changes.
 function(shardcast_embed_file target input namespace symbol)

@@ -23,4 +23,5 @@ target_link_libraries(shardcast-server PRIVATE shardcast::service shardcast::mas
                                                shardcast::image spdlog::spdlog fmt::fmt
                                                CLI11::CLI11 nlohmann_json::nlohmann_json)
 shardcast_target_defaults(shardcast-server)
+shardcast_front_end(shardcast-server)
 install(TARGETS shardcast-server)

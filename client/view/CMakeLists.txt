@@ -19,4 +19,5 @@ target_link_libraries(shardcast-view PRIVATE
   shardcast::view_control shardcast::client shardcast::wire shardcast::image
   glfw OpenGL::GL spdlog::spdlog fmt::fmt CLI11::CLI11 nlohmann_json::nlohmann_json)
 shardcast_target_defaults(shardcast-view)
+shardcast_front_end(shardcast-view)
 install(TARGETS shardcast-view)

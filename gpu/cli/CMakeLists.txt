@@ -4,4 +4,5 @@ target_link_libraries(shardcast-render PRIVATE shardcast::gpu shardcast::image s
                                                spdlog::spdlog fmt::fmt CLI11::CLI11
                                                nlohmann_json::nlohmann_json)
 shardcast_target_defaults(shardcast-render)
+shardcast_front_end(shardcast-render)
 install(TARGETS shardcast-render)

@@ -8,7 +8,7 @@ shardcast_test(empty_space_test ONE_PROCESS empty_space_test.cpp)
 shardcast_test(reference_caster_test ONE_PROCESS reference_caster_test.cpp)
 target_link_libraries(reference_caster_test PRIVATE shardcast::image)
 
-shardcast_test(scene_cli_test scene_cli_test.cpp)
+shardcast_test(scene_cli_test END_TO_END scene_cli_test.cpp)
 target_link_libraries(scene_cli_test PRIVATE shardcast::image nlohmann_json::nlohmann_json)
 target_compile_definitions(scene_cli_test PRIVATE
   SHARDCAST_SCENE_CLI="$<TARGET_FILE:shardcast-scene>"

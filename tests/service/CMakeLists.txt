@@ -10,7 +10,7 @@ target_link_libraries(service_test PRIVATE shardcast::service shardcast::client 
 include(ShardcastProto)
 shardcast_grpc_library(reflection_probe "${CMAKE_CURRENT_SOURCE_DIR}"
   grpc/reflection/v1alpha/reflection_probe.proto)
-shardcast_test(service_cluster_test ONE_PROCESS COST 40 service_cluster_test.cpp)
+shardcast_test(service_cluster_test END_TO_END ONE_PROCESS COST 40 service_cluster_test.cpp)
 target_link_libraries(service_cluster_test PRIVATE shardcast::client shardcast::image
                                                    reflection_probe nlohmann_json::nlohmann_json)
 target_compile_definitions(service_cluster_test PRIVATE

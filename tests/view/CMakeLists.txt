@@ -7,7 +7,7 @@ if(NOT SHARDCAST_VIEWER)
 endif()
 # shardcast-view under Xvfb against a localhost cluster, driven by xdotool (both from Debian:
 # xvfb, xdotool).
-shardcast_test(viewer_xvfb_test COST 15 viewer_xvfb_test.cpp)
+shardcast_test(viewer_xvfb_test END_TO_END COST 15 viewer_xvfb_test.cpp)
 target_link_libraries(viewer_xvfb_test PRIVATE shardcast::image nlohmann_json::nlohmann_json
                                                fmt::fmt)
 target_compile_definitions(viewer_xvfb_test PRIVATE

@@ -11,6 +11,11 @@
 # The configure preset debugs with line tables only (-gline-tables-only): the sanitizers' stack
 # traces name every file and line as with -g, and the build takes 12 % less per file (the
 # client's main.cpp: 48.5 s against 55.0 s of clang under ASan, measured while another build ran).
+# The programs' front ends and the end-to-end tests compile at -O0, the sanitizers still on
+# (cmake/ShardcastOptions.cmake, shardcast_front_end): they were half of the build's compile,
+# and their run time is their children's; the libraries, the worker and the unit tests stay at
+# -O2 (the test command at 10f64e8: 9 min 40 s to 10 min 33 s from a clean clone, against
+# 11 min 37 s to 12 min 36 s at 542f223).
 #
 # The test preset's environment (JSON holds no comments, so the reasons are here):
 #  - fast_unwind_on_malloc=1: the slow unwinder takes libgcc's unwind lock inside malloc, which

@@ -561,12 +561,25 @@ Master::~Master() { shutdown(); }
 void Master::shutdown() {
   if (!running_) return;
   running_ = false;
-  // A worker that does not take it in time is left to its own silence limit.
   worker::Command shutdown;
   shutdown.sequence = ++sequence_;
   shutdown.world_intact = world_intact();
   worker::Outbox outbox;
   for (int rank : workers_) outbox.send(rank, worker::Tag::kCommand, worker::encode(shutdown));
+  // Each worker answers before it leaves. One that stops answering pings instead (stopped, or
+  // its host gone) is lost here as during any step: the job then ends through MPI_Abort
+  // (server/main.cpp), where MPI_Finalize would wait for it forever. Those that answered are
+  // leaving, so their silence is not watched.
+  const worker::Replies replies =
+      worker::collect_replies(workers_, shutdown.sequence, 1, options_.worker_timeout_s, liveness_,
+                              {}, worker::Watch::kOwedOnly);
+  std::vector<int> lost = replies.lost;
+  std::vector<std::string> why = replies.lost_why;
+  for (int rank : replies.stuck) {
+    lost.push_back(rank);
+    why.push_back("never took the shutdown in");
+  }
+  if (!lost.empty()) (void)drop(lost, why, "the shutdown");
   outbox.wait(after(Clock::now(), options_.worker_timeout_s));
   publish_health();
 }

@@ -385,7 +385,7 @@ std::vector<int> Outbox::wait(Deadline deadline, const std::function<void()>& wh
 
 Replies collect_replies(std::span<const int> ranks, std::uint64_t sequence, int per_rank,
                         double deadline_s, LivenessMonitor& liveness,
-                        const std::function<void()>& while_waiting) {
+                        const std::function<void()>& while_waiting, Watch watch) {
   const SteadyClock::time_point start = SteadyClock::now();
   const auto seconds_since_start = [&] {
     return std::chrono::duration<double>(SteadyClock::now() - start).count();
@@ -407,12 +407,18 @@ Replies collect_replies(std::span<const int> ranks, std::uint64_t sequence, int 
     out.lost.push_back(ranks[i]);
     out.lost_why.push_back(std::move(why));
   };
+  const auto watched = [&](std::size_t i) {
+    return !gone[i] && (watch == Watch::kEveryRank || owed(i));
+  };
   EverySecond beat(while_waiting);
   Backoff backoff;
+  std::vector<int> watched_ranks;
   for (;;) {
-    // Every rank of the step is watched, those that have replied too: the others may wait on
-    // their messages.
-    liveness.poll(ranks);
+    watched_ranks.clear();
+    for (std::size_t i = 0; i < ranks.size(); ++i) {
+      if (watched(i)) watched_ranks.push_back(ranks[i]);
+    }
+    liveness.poll(watched_ranks);
     bool all_done = true;
     for (std::size_t i = 0; i < ranks.size(); ++i) {
       while (owed(i)) {
@@ -431,7 +437,7 @@ Replies collect_replies(std::span<const int> ranks, std::uint64_t sequence, int 
     }
     if (all_done) break;
     for (std::size_t i = 0; i < ranks.size(); ++i) {
-      if (gone[i]) continue;
+      if (!watched(i)) continue;
       if (std::optional<std::string> why = liveness.silent(ranks[i])) lose(i, *std::move(why));
     }
     // The others may wait on a lost rank's messages: the step is given up at once.

@@ -119,9 +119,14 @@ struct Replies {
   std::vector<int> stuck;
   bool complete() const { return lost.empty() && stuck.empty(); }
 };
+// Which ranks a wait watches for silence: every rank of the step (the others may wait on the
+// messages of those that have replied), or only those still owing a reply (a reply is their
+// last word: they are leaving).
+enum class Watch { kEveryRank, kOwedOnly };
 Replies collect_replies(std::span<const int> ranks, std::uint64_t sequence, int per_rank,
                         double deadline_s, LivenessMonitor& liveness,
-                        const std::function<void()>& while_waiting = {});
+                        const std::function<void()>& while_waiting = {},
+                        Watch watch = Watch::kEveryRank);
 
 // A heartbeat to each of `ranks`: small, never waited for.
 void send_heartbeats(std::span<const int> ranks);

@@ -14,8 +14,8 @@
 #include "scene/ray_routing.h"
 #include "scene/timing.h"
 #include "worker/cell_frame.h"
-#include "worker/transport.h"
 #include "worker/messages.h"
+#include "worker/transport.h"
 
 namespace shardcast::worker {
 namespace {
@@ -65,11 +65,10 @@ std::optional<std::vector<absl::StatusOr<scene::Mesh>>> read_parts(
 }
 
 // Cell `cell`'s upload (null for no triangles) under `budget`, its kernels warmed.
-absl::StatusOr<std::unique_ptr<gpu::GpuScene>> upload_cell(const Setup& setup,
-                                                          std::uint32_t cell,
-                                                          const scene::Mesh& part,
-                                                          gpu::Renderer& renderer,
-                                                          std::uint64_t budget) {
+absl::StatusOr<std::unique_ptr<gpu::GpuScene>> upload_cell(const Setup& setup, std::uint32_t cell,
+                                                           const scene::Mesh& part,
+                                                           gpu::Renderer& renderer,
+                                                           std::uint64_t budget) {
   if (part.triangle_count() == 0) return std::unique_ptr<gpu::GpuScene>();
   gpu::SceneUploadOptions options;
   options.scene_box = setup.tree.root_box;
@@ -185,9 +184,8 @@ bool hold(const Setup& setup, std::uint64_t sequence, const Placement& placement
     loaded.cells.push_back({replica, parts[k]->triangle_count(), *std::move(scene)});
   }
   share_budget(setup, loaded);
-  spdlog::info("worker {}: {} replicas ({}) in {:.0f} ms", cell + 1,
-               loaded.report.replicas.size(), gpu::format_bytes(loaded.report.held_bytes() -
-                                                                loaded.report.gpu_bytes),
+  spdlog::info("worker {}: {} replicas ({}) in {:.0f} ms", cell + 1, loaded.report.replicas.size(),
+               gpu::format_bytes(loaded.report.held_bytes() - loaded.report.gpu_bytes),
                milliseconds_since(start));
   return true;
 }
@@ -211,16 +209,16 @@ bool render_part(const Command& command, const Setup& setup, std::uint32_t worke
     if (created.ok()) {
       router.emplace(*std::move(created));
       const Clock::time_point first_start = Clock::now();
-      const std::vector<std::uint16_t> first_cells =
-          command.strategy == Strategy::kRayPassing ? router->first_cells()
-                                                    : std::vector<std::uint16_t>();
+      const std::vector<std::uint16_t> first_cells = command.strategy == Strategy::kRayPassing
+                                                         ? router->first_cells()
+                                                         : std::vector<std::uint16_t>();
       report.frame.routing_ms += milliseconds_since(first_start);
       for (const HeldCell& held : loaded.cells) {
         if (!command.split.casts(worker, held.cell)) continue;
         frame_of[held.cell] = static_cast<int>(frames.size());
-        frames.push_back(std::make_unique<CellFrame>(
-            *loaded.renderer, held.scene.get(), held.cell, *router, command.settings,
-            command.strategy, command.overlap, &command.split, worker));
+        frames.push_back(std::make_unique<CellFrame>(*loaded.renderer, held.scene.get(), held.cell,
+                                                     *router, command.settings, command.strategy,
+                                                     command.overlap, &command.split, worker));
         frames.back()->start(first_cells);
       }
       for (std::uint32_t c = 0; c < cells && status.ok(); ++c) {
@@ -318,8 +316,8 @@ bool render_part(const Command& command, const Setup& setup, std::uint32_t worke
     if (totals[0] == 0 || totals[1] != 0) break;
     // A ray enters each convex cell at most once.
     if (round > cells + 1 && status.ok()) {
-      status = absl::InternalError(
-          fmt::format("ray passing did not end after {} rounds", round + 1));
+      status =
+          absl::InternalError(fmt::format("ray passing did not end after {} rounds", round + 1));
     }
   }
   for (const auto& frame : frames) {
@@ -374,20 +372,23 @@ WorkerExit run_worker_rank() {
   auto loaded = std::make_unique<LoadedCell>();
   // Where a rank was lost, MPI_Finalize would wait for it forever.
   const auto leave = [&](int code, bool world_intact) {
-    return WorkerExit{code, world_intact && (setup.cells == 0 || setup.ranks.size() + 1 ==
-                                                                     static_cast<std::size_t>(world))};
+    return WorkerExit{
+        code, world_intact &&
+                  (setup.cells == 0 || setup.ranks.size() + 1 == static_cast<std::size_t>(world))};
   };
   for (;;) {
     std::optional<std::vector<std::byte>> bytes = receive_command();
     if (!bytes) {
-      spdlog::error("worker {}: the master has been silent for {:.0f} s: it is gone; exiting",
-                    rank, setup.master_silence_s);
+      spdlog::error("worker {}: the master has been silent for {:.0f} s: it is gone; exiting", rank,
+                    setup.master_silence_s);
       return {kExitMasterGone, false};
     }
     absl::StatusOr<Command> command = decode_command(*bytes);
     if (!command.ok()) protocol_error(rank, command.status());
     switch (command->kind) {
       case CommandKind::kShutdown:
+        // The answer tells the master this rank is leaving (a stopped one never answers).
+        send_reply(command->sequence, {});
         return leave(0, command->world_intact);
       case CommandKind::kDrop:
         spdlog::warn("worker {}: dropped by the master (it was taken for lost); exiting", rank);

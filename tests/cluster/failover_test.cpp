@@ -15,8 +15,8 @@
 
 #include <algorithm>
 #include <cerrno>
-#include <cstring>
 #include <chrono>
+#include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <map>
@@ -105,6 +105,23 @@ class Job {
     }
     return false;
   }
+  // The port a service job listens on, once its log says so; nullopt where it ended first.
+  std::optional<int> port() {
+    if (!wait_for_log("listening on")) return std::nullopt;
+    const std::string text = log();
+    const std::size_t at = text.find("(port ");
+    if (at == std::string::npos) return std::nullopt;
+    return std::stoi(text.substr(at + 6));
+  }
+  // SIGTERMs a service job's master; the seconds until the job ended, nullopt where it had not
+  // within 60 s (or no master was found).
+  std::optional<double> terminate() {
+    const std::vector<pid_t> masters = servers();
+    if (masters.size() != 1 || kill(masters[0], SIGTERM) != 0) return std::nullopt;
+    const auto sent = std::chrono::steady_clock::now();
+    if (!process_.wait_for(60s)) return std::nullopt;
+    return std::chrono::duration<double>(std::chrono::steady_clock::now() - sent).count();
+  }
   std::vector<pid_t> workers() const {
     return shardcast::testing::descendants_running(process_.pid(), SHARDCAST_WORKER);
   }
@@ -147,6 +164,13 @@ int recovered_frames(const std::vector<nlohmann::json>& frames) {
   int n = 0;
   for (const nlohmann::json& f : frames) n += f["recovered"].get<bool>() ? 1 : 0;
   return n;
+}
+
+// A service's arguments for the bunny, in a scene folder of its own named for `name`.
+std::string bunny_service(const std::string& name) {
+  const std::filesystem::path root = scratch(name + "_scenes");
+  std::filesystem::copy_file(kScenesDir / "bunny.ply", root / "bunny.ply");
+  return fmt::format("--listen localhost:0 --scene-root {} --scene bunny.ply", root.string());
 }
 
 // shardcast (the client) against the service on `port`.
@@ -442,9 +466,9 @@ TEST(Failover, TheServiceWithTooFewWorkersLeftRefusesFramesAndStaysUp) {
   ASSERT_NE(needs, std::string::npos) << refused.err;
   const int needed = std::stoi(refused.err.substr(needs + 15));
   Job job("too_few", needed, service);
-  ASSERT_TRUE(job.wait_for_log("listening on")) << job.log();
-  const std::string log = job.log();
-  const int port = std::stoi(log.substr(log.find("(port ") + 6));
+  const std::optional<int> port_number = job.port();
+  ASSERT_TRUE(port_number) << job.log();
+  const int port = *port_number;
   const auto client = [&](const std::string& arguments) { return service_client(port, arguments); };
   ASSERT_EQ(client("status --wait 300").exit_code, 0) << job.log();
   ASSERT_EQ(client("render --view 1 --width 32 --height 32").exit_code, 0) << job.log();
@@ -471,6 +495,27 @@ TEST(Failover, TheServiceWithTooFewWorkersLeftRefusesFramesAndStaysUp) {
   EXPECT_TRUE(job.ranks_left().empty());
 }
 
+// A worker SIGSTOPped while the service is idle, when no step watches it: the shutdown on
+// SIGTERM finds it (a worker answers the shutdown before it leaves), so the job ends within
+// 10 s through MPI_Abort with the exit code of a job that lost ranks, where MPI_Finalize would
+// have waited for the stopped rank forever.
+TEST(Failover, AWorkerStoppedWhileTheServiceIsIdleDoesNotKeepItFromEnding) {
+  Job job("idle_stop", 2, fmt::format("{} {}", bunny_service("failover_idle_stop"), kTimeout));
+  const std::optional<int> port = job.port();
+  ASSERT_TRUE(port) << job.log();
+  ASSERT_EQ(service_client(*port, "status --wait 300").exit_code, 0) << job.log();
+  const std::vector<pid_t> workers = job.workers();
+  ASSERT_EQ(workers.size(), 2u);
+  ASSERT_EQ(kill(workers[1], SIGSTOP), 0);
+  const std::optional<double> ended_s = job.terminate();
+  ASSERT_TRUE(ended_s) << job.log();
+  fmt::print("the job ended {:.2f} s after its SIGTERM\n", *ended_s);
+  EXPECT_LT(*ended_s, 10.0) << job.log();
+  EXPECT_EQ(job.process().exit_code(), 3) << job.log();
+  EXPECT_NE(job.log().find("during the shutdown"), std::string::npos) << job.log();
+  EXPECT_TRUE(job.ranks_left().empty());
+}
+
 // The master killed: the workers hear nothing more, take it for gone and exit, and so does
 // mpiexec, non-zero.
 TEST(Failover, TheMasterKilledEndsEveryRank) {
@@ -492,16 +537,10 @@ TEST(Failover, TheMasterKilledEndsEveryRank) {
 // are exact; SIGTERM ends every rank. (The clients dial 127.0.0.1: a name would take them through
 // c-ares, whose resolver leaks a few bytes that LeakSanitizer reports.)
 TEST(Failover, TheServiceOutlivesAWorkerAndItsClientsSeeNoError) {
-  const std::filesystem::path root = scratch("failover_service_scenes");
-  std::filesystem::copy_file(kScenesDir / "bunny.ply", root / "bunny.ply");
-  Job job("service", 3,
-          fmt::format("--listen localhost:0 --scene-root {} --scene bunny.ply {}", root.string(),
-                      kTimeout));
-  ASSERT_TRUE(job.wait_for_log("listening on")) << job.log();
-  const std::string log = job.log();
-  const std::size_t at = log.find("(port ");
-  ASSERT_NE(at, std::string::npos) << log;
-  const int port = std::stoi(log.substr(at + 6));
+  Job job("service", 3, fmt::format("{} {}", bunny_service("failover_service"), kTimeout));
+  const std::optional<int> port_number = job.port();
+  ASSERT_TRUE(port_number) << job.log();
+  const int port = *port_number;
   const auto client = [&](const std::string& arguments) { return service_client(port, arguments); };
   ASSERT_EQ(client("status --wait 300").exit_code, 0) << job.log();
 
@@ -573,14 +612,11 @@ TEST(Failover, UnderACpuLoadNoLiveWorkerIsDroppedAndAStopIsStillFound) {
     load.emplace_back(Process::Spawn{.argv = {"/bin/sh", "-c", "while :; do :; done"}});
   }
 
-  const std::filesystem::path root = scratch("under_load_scenes");
-  std::filesystem::copy_file(kScenesDir / "bunny.ply", root / "bunny.ply");
-  Job service("under_load_service", 3,
-              fmt::format("--listen localhost:0 --scene-root {} --scene bunny.ply", root.string()));
+  Job service("under_load_service", 3, bunny_service("under_load"));
   Job batch("under_load_batch", 5, fmt::format("--batch {} --json", orbit));
-  ASSERT_TRUE(service.wait_for_log("listening on")) << service.log();
-  const std::string log = service.log();
-  const int port = std::stoi(log.substr(log.find("(port ") + 6));
+  const std::optional<int> port_number = service.port();
+  ASSERT_TRUE(port_number) << service.log();
+  const int port = *port_number;
   const auto client = [&](const std::string& arguments) {
     return service_client(port, arguments, 600s);
   };
@@ -629,15 +665,10 @@ TEST(Failover, UnderACpuLoadNoLiveWorkerIsDroppedAndAStopIsStillFound) {
 
   // The stopped worker is never resumed: SIGTERM still ends every rank, within 10 s, and the
   // exit code says ranks were lost.
-  const std::vector<pid_t> servers = service.servers();
-  ASSERT_EQ(servers.size(), 1u);
-  const auto terminated_at = std::chrono::steady_clock::now();
-  ASSERT_EQ(kill(servers[0], SIGTERM), 0);
-  ASSERT_TRUE(service.process().wait_for(60s)) << service.log();
-  const double ended_s =
-      std::chrono::duration<double>(std::chrono::steady_clock::now() - terminated_at).count();
-  EXPECT_LT(ended_s, 10.0) << service.log();
-  fmt::print("the service with a stopped worker ended {:.2f} s after its SIGTERM\n", ended_s);
+  const std::optional<double> ended_s = service.terminate();
+  ASSERT_TRUE(ended_s) << service.log();
+  EXPECT_LT(*ended_s, 10.0) << service.log();
+  fmt::print("the service with a stopped worker ended {:.2f} s after its SIGTERM\n", *ended_s);
   EXPECT_EQ(service.process().exit_code(), 3) << service.log();
   EXPECT_TRUE(service.ranks_left().empty());
   // Only the stopped rank is lost: one "is lost" line.

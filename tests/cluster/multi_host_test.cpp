@@ -42,8 +42,12 @@ using namespace std::chrono_literals;
 const std::filesystem::path kScenesDir = SHARDCAST_SCENES_DIR;
 
 // Hosts made of network namespaces: host i is namespace names[i], with eth0 at 10.X.Y.(i + 2)
-// on a bridge of this machine's (10.X.Y.1), which mpiexec's own connections use. Names carry
-// the test's pid, so that two runs of the test do not meet.
+// on a bridge (10.X.Y.1) in a namespace of its own, the hub, where mpiexec runs
+// (`hub_command`) and makes its own connections. No link the test makes is ever in this
+// machine's namespace: MPI_Init of every other test's ranks lists the machine's network
+// devices, and one that a multi-host test removed in the meantime failed it ("init_worker No
+// such device", seen in a suite run). Names carry the test's pid, so that two runs of the test
+// do not meet.
 class NamespaceHosts {
  public:
   // nullopt, with the reason in `why_not`, where this machine does not let us make them.
@@ -51,14 +55,17 @@ class NamespaceHosts {
     remove_strays();
     NamespaceHosts hosts;
     const int id = static_cast<int>(getpid() % 100000);
+    hosts.hub_ = fmt::format("sch{}-0", id);
     hosts.bridge_ = fmt::format("scb{}", id);
     hosts.subnet_ = fmt::format("10.231.{}", id % 250);
-    if (!hosts.ip(fmt::format("link add {} type bridge", hosts.bridge_), why_not)) {
-      return std::nullopt;
-    }
-    hosts.made_bridge_ = true;
-    if (!hosts.ip(fmt::format("addr add {}.1/24 dev {}", hosts.subnet_, hosts.bridge_), why_not) ||
-        !hosts.ip(fmt::format("link set {} up", hosts.bridge_), why_not)) {
+    if (!hosts.ip(fmt::format("netns add {}", hosts.hub_), why_not)) return std::nullopt;
+    hosts.made_hub_ = true;
+    const std::string in_hub = fmt::format("-n {} ", hosts.hub_);
+    if (!hosts.ip(in_hub + fmt::format("link add {} type bridge", hosts.bridge_), why_not) ||
+        !hosts.ip(in_hub + fmt::format("addr add {}.1/24 dev {}", hosts.subnet_, hosts.bridge_),
+                  why_not) ||
+        !hosts.ip(in_hub + fmt::format("link set {} up", hosts.bridge_), why_not) ||
+        !hosts.ip(in_hub + "link set lo up", why_not)) {
       return std::nullopt;
     }
     for (int i = 0; i < count; ++i) {
@@ -66,12 +73,11 @@ class NamespaceHosts {
       const std::string veth = fmt::format("scv{}-{}", id, i + 1);
       if (!hosts.ip(fmt::format("netns add {}", name), why_not)) return std::nullopt;
       hosts.names_.push_back(name);
-      if (!hosts.ip(fmt::format("link add {} type veth peer name eth0 netns {}", veth, name),
-                    why_not)) {
-        return std::nullopt;
-      }
-      hosts.veths_.push_back(veth);
-      if (!hosts.ip(fmt::format("link set {} master {} up", veth, hosts.bridge_), why_not) ||
+      if (!hosts.ip(
+              in_hub + fmt::format("link add {} type veth peer name eth0 netns {}", veth, name),
+              why_not) ||
+          !hosts.ip(in_hub + fmt::format("link set {} master {} up", veth, hosts.bridge_),
+                    why_not) ||
           !hosts.ip(fmt::format("-n {} addr add {}.{}/24 dev eth0", name, hosts.subnet_, i + 2),
                     why_not) ||
           !hosts.ip(fmt::format("-n {} link set eth0 up", name), why_not) ||
@@ -83,35 +89,35 @@ class NamespaceHosts {
   }
 
   NamespaceHosts(NamespaceHosts&& other) noexcept
-      : bridge_(std::move(other.bridge_)),
+      : hub_(std::move(other.hub_)),
+        bridge_(std::move(other.bridge_)),
         subnet_(std::move(other.subnet_)),
         names_(std::move(other.names_)),
-        veths_(std::move(other.veths_)),
-        made_bridge_(std::exchange(other.made_bridge_, false)) {
+        made_hub_(std::exchange(other.made_hub_, false)) {
     other.names_.clear();
-    other.veths_.clear();
   }
   NamespaceHosts& operator=(NamespaceHosts&&) = delete;
   ~NamespaceHosts() { remove(); }
 
   const std::vector<std::string>& names() const { return names_; }
   const std::string& bridge() const { return bridge_; }
-  // Every namespace and link this made, removed; the names it used, to check that they are gone.
+  // `command` run in the hub, where the bridge is.
+  std::string hub_command(const std::string& command) const {
+    return fmt::format("ip netns exec {} {}", hub_, command);
+  }
+  // Every namespace this made, removed (their links go with them); the names it used, the
+  // links' too, to check that they are gone.
   std::vector<std::string> remove() {
     std::vector<std::string> made = names_;
     std::string ignored;
     for (const std::string& name : names_) ip(fmt::format("netns del {}", name), ignored);
-    for (const std::string& veth : veths_) {
-      ip(fmt::format("link del {}", veth), ignored);  // gone with its peer's namespace, mostly
-      made.push_back(veth);
-    }
-    if (made_bridge_) {
-      ip(fmt::format("link del {}", bridge_), ignored);
+    if (made_hub_) {
+      ip(fmt::format("netns del {}", hub_), ignored);
+      made.push_back(hub_);
       made.push_back(bridge_);
     }
     names_.clear();
-    veths_.clear();
-    made_bridge_ = false;
+    made_hub_ = false;
     return made;
   }
 
@@ -137,6 +143,7 @@ class NamespaceHosts {
         dead.insert(pid);
       }
     }
+    // A run from before the hub kept its bridge in this machine's namespace.
     std::string ignored;
     for (int pid : dead) ip(fmt::format("link del scb{}", pid), ignored);
   }
@@ -150,11 +157,11 @@ class NamespaceHosts {
     return false;
   }
 
+  std::string hub_;
   std::string bridge_;
   std::string subnet_;
   std::vector<std::string> names_;
-  std::vector<std::string> veths_;
-  bool made_bridge_ = false;
+  bool made_hub_ = false;
 };
 
 // Whether any network namespace or link is still called one of `names`.
@@ -192,12 +199,12 @@ TEST(MultiHost, FramesAcrossHostsOverTcpEqualOneWorkersAndEveryRunEnds) {
   ASSERT_EQ(expected.size(), 1u);
 
   // The README's launch across hosts, with the namespaces' launcher for ssh.
-  std::vector<std::string> argv = words(fmt::format(
+  std::vector<std::string> argv = words(hosts->hub_command(fmt::format(
       "mpiexec -launcher ssh -launcher-exec {} -iface {} -f {} -genv UCX_TLS tcp,self "
       "-genv UCX_NET_DEVICES eth0 -n 1 {} --batch {} --strategy passing,sort-last --json "
       ": -n 4 {}",
       SHARDCAST_NETNS_LAUNCHER, hosts->bridge(), hostfile.string(), SHARDCAST_SERVER, cameras,
-      SHARDCAST_WORKER));
+      SHARDCAST_WORKER)));
   // MPI_Finalize of MPICH 4.0.2 over UCX's TCP hung at the end of about half such jobs
   // (worker/transport.h, end_process): each of these runs must end by itself.
   for (int attempt = 0; attempt < 3; ++attempt) {
@@ -243,16 +250,18 @@ TEST(MultiHost, AWorkerStoppedOnAnotherHostEndsWithItsJob) {
     std::ofstream out(hostfile);
     for (const std::string& name : hosts->names()) out << name << ":1\n";
   }
+  // Frames large enough that the orbit still has seconds to go when the first is in (at 48^2 a
+  // 3-worker orbit took 0.6 s: the stop came after its last frame once in a suite run).
   const std::string orbit =
-      fmt::format("{} --orbit --width 48 --height 48", (kScenesDir / "bunny.ply").string());
+      fmt::format("{} --orbit --width 96 --height 96", (kScenesDir / "bunny.ply").string());
   const auto expected = single_worker(orbit);
   const auto launch = [&](const std::string& tag, const std::string& master_arguments) {
-    return words(
+    return words(hosts->hub_command(
         fmt::format("mpiexec -launcher ssh -launcher-exec {} -iface {} -f {} -disable-auto-cleanup "
                     "-genv UCX_TLS tcp,self -genv UCX_NET_DEVICES eth0 -genv {} -n 1 {} {} "
                     "--worker-timeout 3 : -n 3 {}",
                     SHARDCAST_NETNS_LAUNCHER, hosts->bridge(), hostfile.string(), tag,
-                    SHARDCAST_SERVER, master_arguments, SHARDCAST_WORKER));
+                    SHARDCAST_SERVER, master_arguments, SHARDCAST_WORKER)));
   };
   const auto workers_of = [](const Process& job) {
     return shardcast::testing::descendants_running(job.pid(), SHARDCAST_WORKER);
@@ -297,13 +306,16 @@ TEST(MultiHost, AWorkerStoppedOnAnotherHostEndsWithItsJob) {
                  .stderr_path = dir / "batch.log"});
     const auto log = [&] { return shardcast::testing::read_text(dir / "batch.log"); };
     const auto give_up = std::chrono::steady_clock::now() + 300s;
-    while (frames_in(dir / "batch.json").size() < 5 && job.running() &&
+    // The workers found while the job loads, so that the stop follows the first frame at once.
+    std::vector<pid_t> workers;
+    while (frames_in(dir / "batch.json").empty() && job.running() &&
            std::chrono::steady_clock::now() < give_up) {
-      std::this_thread::sleep_for(20ms);
+      if (workers.size() < 3) workers = workers_of(job);
+      std::this_thread::sleep_for(10ms);
     }
-    const std::vector<pid_t> workers = workers_of(job);
     ASSERT_EQ(workers.size(), 3u) << log();
     ASSERT_EQ(kill(workers[1], SIGSTOP), 0);
+    ASSERT_LT(frames_in(dir / "batch.json").size(), 36u) << "the orbit ended before the stop";
     while (frames_in(dir / "batch.json").size() < 36 && job.running() &&
            std::chrono::steady_clock::now() < give_up) {
       std::this_thread::sleep_for(20ms);
@@ -350,11 +362,11 @@ TEST(MultiHost, AWorkerStoppedOnAnotherHostEndsWithItsJob) {
                  300s);
     };
     ASSERT_EQ(client("status --wait 300").exit_code, 0) << log();
-    ASSERT_EQ(client("render --view 3 --width 48 --height 48").exit_code, 0) << log();
+    ASSERT_EQ(client("render --view 3 --width 96 --height 96").exit_code, 0) << log();
     const std::vector<pid_t> workers = workers_of(job);
     ASSERT_EQ(workers.size(), 3u) << log();
     ASSERT_EQ(kill(workers[2], SIGSTOP), 0);
-    const ProcessRun after = client("render --view 4 --width 48 --height 48 --json");
+    const ProcessRun after = client("render --view 4 --width 96 --height 96 --json");
     ASSERT_EQ(after.exit_code, 0) << after.err << log();
     ASSERT_FALSE(after.lines().empty());
     EXPECT_EQ(after.lines().front()["primid_digest"], expected.at("view_04").first);

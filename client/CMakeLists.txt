@@ -6,6 +6,7 @@ target_link_libraries(shardcast_client
   PUBLIC shardcast::wire CLI11::CLI11 absl::status absl::statusor
   PRIVATE shardcast::image absl::strings fmt::fmt)
 shardcast_target_defaults(shardcast_client)
+shardcast_front_end(shardcast_client)
 
 add_subdirectory(view)  # the camera control (no GL); the window with SHARDCAST_VIEWER
 

@@ -37,13 +37,15 @@ function(shardcast_target_defaults target)
   target_link_libraries(${target} PRIVATE shardcast_options)
 endfunction()
 
-# shardcast_front_end(TARGET): TARGET's own sources are a front end (a program's argument
-# parsing and output, the shared camera flags, an end-to-end test) whose run time is nothing
-# beside that of the libraries it calls and the processes it starts. The sanitizer build
+# shardcast_front_end(TARGET): TARGET's own sources are a front end whose run time is nothing
+# beside that of the code it calls and the processes it starts: a program's argument parsing
+# and output, the shared camera flags, the RPC layers (the generated proto code, the wire's
+# conversions, the service, the client's connection), the master's control of its workers,
+# and the tests whose cases drive those (tests/CMakeLists.txt, FRONT_END). The sanitizer build
 # compiles them at -O0, the sanitizers still on: -O2 under ASan costs such a file three times
 # the compile (server/main.cpp, with CLI11 and gRPC: 54.6 s against 18.8 s), and these files
-# were half of the test command's compile. The libraries, where frames are made, the worker
-# and the unit tests stay at the preset's -O2.
+# were two thirds of the test command's compile. What makes frames stays at the preset's -O2: the
+# scene, GPU and worker libraries, the worker program, and the unit tests that compute.
 function(shardcast_front_end target)
   if(SHARDCAST_SANITIZE)
     target_compile_options(${target} PRIVATE -O0)

@@ -11,3 +11,4 @@ target_link_libraries(shardcast_wire
   PUBLIC shardcast::proto shardcast::worker_messages shardcast::gpu_plan shardcast::scene
   PRIVATE fmt::fmt)
 shardcast_target_defaults(shardcast_wire)
+shardcast_front_end(shardcast_wire)

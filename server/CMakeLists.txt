@@ -7,6 +7,7 @@ target_link_libraries(shardcast_master
   PUBLIC shardcast::worker_messages shardcast::gpu_plan shardcast::scene
   PRIVATE shardcast::transport fmt::fmt spdlog::spdlog)
 shardcast_target_defaults(shardcast_master)
+shardcast_front_end(shardcast_master)
 
 # The service without MPI or GL in it: the cluster interface, the queue of the cluster thread,
 # the gRPC handlers and the serving loop (the service tests drive them with a fake cluster).
@@ -16,6 +17,7 @@ target_link_libraries(shardcast_service
   PUBLIC shardcast::wire shardcast::worker_messages shardcast::gpu_plan
   PRIVATE shardcast::image gRPC::grpc++_reflection absl::strings fmt::fmt spdlog::spdlog)
 shardcast_target_defaults(shardcast_service)
+shardcast_front_end(shardcast_service)
 
 add_executable(shardcast-server main.cpp)
 target_link_libraries(shardcast-server PRIVATE shardcast::service shardcast::master

@@ -17,12 +17,13 @@ if(SHARDCAST_TESTS)
   # talk to), or whose cases take less than the sanitizers' start-up of a process each: the unit
   # tests' 192 cases take 62 s as processes of their own, 18.6 s as their 13 binaries. COST,
   # about the seconds of its longest case, has ctest start the long ones first on a machine that
-  # has no timings of its own yet, so that none is left running alone at the end. END_TO_END: its
-  # cases start the programs and read what they write, so its own code is a front end
-  # (shardcast_front_end). The unit tests compute in process and keep -O2: at -O0 the header-only
-  # arithmetic they run (GLM, the scene's inline geometry) took empty_space_test from 7 s to 39 s.
+  # has no timings of its own yet, so that none is left running alone at the end. FRONT_END: its
+  # own code is a front end (shardcast_front_end): its cases start the programs and read what
+  # they write, or call code compiled at -O2 and ran no slower at -O0. The others compute in
+  # process and keep -O2: at -O0 the header-only arithmetic they run (GLM, the scene's inline
+  # geometry) took empty_space_test from 7 s to 39 s.
   function(shardcast_test name)
-    cmake_parse_arguments(PARSE_ARGV 1 arg "ONE_PROCESS;END_TO_END" "COST" "")
+    cmake_parse_arguments(PARSE_ARGV 1 arg "ONE_PROCESS;FRONT_END" "COST" "")
     if(NOT arg_COST)
       set(arg_COST 0)
     endif()
@@ -32,7 +33,7 @@ if(SHARDCAST_TESTS)
     target_compile_definitions(${name} PRIVATE
       SHARDCAST_SCENES_DIR="${SHARDCAST_SCENES_DIR}")
     shardcast_target_defaults(${name})
-    if(arg_END_TO_END)
+    if(arg_FRONT_END)
       shardcast_front_end(${name})
     endif()
     if(arg_ONE_PROCESS)

@@ -3,7 +3,7 @@
 shardcast_test(gpu_caster_test COST 20 gpu_caster_test.cpp)
 target_link_libraries(gpu_caster_test PRIVATE shardcast::gpu)
 
-shardcast_test(render_cli_test END_TO_END render_cli_test.cpp)
+shardcast_test(render_cli_test FRONT_END render_cli_test.cpp)
 target_link_libraries(render_cli_test PRIVATE shardcast::image nlohmann_json::nlohmann_json)
 target_compile_definitions(render_cli_test PRIVATE
   SHARDCAST_RENDER_CLI="$<TARGET_FILE:shardcast-render>")

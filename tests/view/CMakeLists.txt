@@ -1,5 +1,5 @@
 # The viewer: its camera control (unit tests) and the window end to end under Xvfb.
-shardcast_test(orbit_control_test ONE_PROCESS orbit_control_test.cpp)
+shardcast_test(orbit_control_test ONE_PROCESS FRONT_END orbit_control_test.cpp)
 target_link_libraries(orbit_control_test PRIVATE shardcast::view_control)
 
 if(NOT SHARDCAST_VIEWER)
@@ -7,7 +7,7 @@ if(NOT SHARDCAST_VIEWER)
 endif()
 # shardcast-view under Xvfb against a localhost cluster, driven by xdotool (both from Debian:
 # xvfb, xdotool).
-shardcast_test(viewer_xvfb_test END_TO_END COST 15 viewer_xvfb_test.cpp)
+shardcast_test(viewer_xvfb_test FRONT_END COST 15 viewer_xvfb_test.cpp)
 target_link_libraries(viewer_xvfb_test PRIVATE shardcast::image nlohmann_json::nlohmann_json
                                                fmt::fmt)
 target_compile_definitions(viewer_xvfb_test PRIVATE

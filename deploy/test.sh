@@ -11,11 +11,11 @@
 # The configure preset debugs with line tables only (-gline-tables-only): the sanitizers' stack
 # traces name every file and line as with -g, and the build takes 12 % less per file (the
 # client's main.cpp: 48.5 s against 55.0 s of clang under ASan, measured while another build ran).
-# The programs' front ends and the end-to-end tests compile at -O0, the sanitizers still on
-# (cmake/ShardcastOptions.cmake, shardcast_front_end): they were half of the build's compile,
-# and their run time is their children's; the libraries, the worker and the unit tests stay at
-# -O2 (the test command at 10f64e8: 9 min 40 s to 10 min 33 s from a clean clone, against
-# 11 min 37 s to 12 min 36 s at 542f223).
+# The programs' front ends, the RPC layers, the master's control and the tests that drive them
+# compile at -O0, the sanitizers still on (cmake/ShardcastOptions.cmake, shardcast_front_end):
+# they were two thirds of the build's compile, and their run time is that of what they call;
+# what makes frames stays at -O2 (the test command at 7c74f2f: 8 min 11 s to 9 min 27 s from
+# a clean clone, five runs; 11 min 37 s to 12 min 36 s at 542f223).
 #
 # The test preset's environment (JSON holds no comments, so the reasons are here):
 #  - fast_unwind_on_malloc=1: the slow unwinder takes libgcc's unwind lock inside malloc, which

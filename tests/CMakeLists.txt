@@ -11,7 +11,7 @@ if(SHARDCAST_TESTS)
   # with its own message, not ctest's bare timeout.
   set(SHARDCAST_TEST_TIMEOUT 900)
 
-  # shardcast_test(NAME [ONE_PROCESS] [END_TO_END] [COST SECONDS] SOURCES...): a gtest
+  # shardcast_test(NAME [ONE_PROCESS] [FRONT_END] [COST SECONDS] SOURCES...): a gtest
   # executable registered with ctest, test by test; with ONE_PROCESS as one test (its cases:
   # NAME --gtest_filter=...), for a binary whose cases share what they set up (a cluster they all
   # talk to), or whose cases take less than the sanitizers' start-up of a process each: the unit

@@ -16,6 +16,7 @@ add_library(shardcast_gpu
   gl.cpp
   egl_context.cpp
   kernels.cpp
+  bvh_layout.cpp
   gpu_scene.cpp
   single_pass.cpp
   multi_pass.cpp
@@ -33,6 +34,7 @@ foreach(kernel
     kernels/scene_data.glsl
     kernels/ray.glsl
     kernels/walk.glsl
+    kernels/bvh.glsl
     kernels/intersect.glsl
     kernels/shade.glsl
     kernels/cast.glsl

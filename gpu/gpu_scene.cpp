@@ -12,6 +12,7 @@
 #include <glm/common.hpp>
 #include <glm/geometric.hpp>
 
+#include "gpu/bvh_layout.h"
 #include "gpu/kernels/layout.h"
 #include "gpu/log.h"
 #include "scene/bvh.h"
@@ -27,6 +28,7 @@ struct detail::PendingBuffer {
   GLenum texel_format = 0;           // GL_RGBA32F, GL_R32UI, ...: a buffer texture's texels
   std::uint32_t texel_words = 1;     // 32-bit words per texel
   bool image = false;                // the kernels read the texture with imageLoad
+  ReadBy read_by = ReadBy::kEveryWalk;
 
   // GL refuses zero-sized storage; an empty array still takes one word.
   std::uint64_t bytes() const { return std::max<std::uint64_t>(words.size(), 1) * 4; }
@@ -35,6 +37,7 @@ struct detail::PendingBuffer {
 namespace {
 
 using detail::PendingBuffer;
+using detail::ReadBy;
 
 bool finite(const scene::Bounds3d& box) {
   for (int k = 0; k < 3; ++k) {
@@ -129,14 +132,19 @@ std::string map_name(scene::Traversal traversal) {
   return fmt::format("{} map", scene::to_string(traversal));
 }
 
-// Zero-area triangles (by the reference's exact test on the file's positions) leave the lists:
-// never hit, as in the reference.
-void drop_zero_area_triangles(const scene::Mesh& mesh, scene::UniformGrid& grid) {
+// Per triangle, 1 unless it has zero area by the reference's exact test on the file's
+// positions: such triangles are never hit, as in the reference, and leave the grid's lists and
+// the hierarchy.
+std::vector<std::uint8_t> hittable_triangles(const scene::Mesh& mesh) {
   std::vector<std::uint8_t> hittable(mesh.triangle_count());
   for (std::size_t t = 0; t < mesh.triangle_count(); ++t) {
     const scene::TriangleCorners c = scene::corners(mesh, t);
     hittable[t] = scene::has_zero_area(c.a, c.b, c.c) ? 0 : 1;
   }
+  return hittable;
+}
+
+void drop_zero_area_triangles(std::span<const std::uint8_t> hittable, scene::UniformGrid& grid) {
   std::vector<std::uint32_t> offsets(grid.cell_offsets.size());
   std::vector<std::uint32_t> lists;
   lists.reserve(grid.cell_triangles.size());
@@ -158,12 +166,10 @@ PendingBuffer position_texels(const std::vector<glm::vec3>& positions) {
           GL_RGBA32F, 4, true};
 }
 
-// Corners and id, one texel per entry of the grid's lists, so a cell's triangles are
-// contiguous texels: a list of indices made each test a lane-by-lane SSBO read and one more
-// dependent cache miss (5 % of the 0.94M-triangle bunny's 1024^2 frame, for 16 bytes a list
-// entry instead of 4 and no texel per triangle: 5.0 MiB more, 49.5 -> 54.5 MiB).
-PendingBuffer list_entry_texels(const scene::Mesh& mesh, const std::vector<glm::vec3>& positions,
-                                const scene::UniformGrid& grid) {
+// Per triangle, its corners' indices in canonical order and its id: four words, the texel the
+// kernels read (scene_data.glsl's triangle_texel).
+std::vector<std::uint32_t> triangle_texels(const scene::Mesh& mesh,
+                                           const std::vector<glm::vec3>& positions) {
   std::vector<std::uint32_t> texels(4 * mesh.triangle_count());
   for (std::size_t t = 0; t < mesh.triangle_count(); ++t) {
     std::array<std::uint32_t, 3> tri = {mesh.triangles[t].x, mesh.triangles[t].y,
@@ -180,13 +186,32 @@ PendingBuffer list_entry_texels(const scene::Mesh& mesh, const std::vector<glm::
     std::copy(tri.begin(), tri.end(), texels.begin() + static_cast<std::ptrdiff_t>(4 * t));
     texels[4 * t + 3] = mesh.id_of(t);
   }
+  return texels;
+}
+
+// Corners and id, one texel per entry of the grid's lists, so a cell's triangles are
+// contiguous texels: a list of indices made each test a lane-by-lane SSBO read and one more
+// dependent cache miss (5 % of the 0.94M-triangle bunny's 1024^2 frame, for 16 bytes a list
+// entry instead of 4 and no texel per triangle: 5.0 MiB more, 49.5 -> 54.5 MiB).
+PendingBuffer list_entry_texels(std::span<const std::uint32_t> texels,
+                                const scene::UniformGrid& grid) {
   std::vector<std::uint32_t> listed(4 * grid.cell_triangles.size());
   for (std::size_t r = 0; r < grid.cell_triangles.size(); ++r) {
     std::copy_n(texels.begin() + static_cast<std::ptrdiff_t>(4 * grid.cell_triangles[r]), 4,
                 listed.begin() + static_cast<std::ptrdiff_t>(4 * r));
   }
   return {"grid cell triangles", SC_IMAGE_CELL_TRIANGLES, std::move(listed), GL_RGBA32UI, 4,
-          true};
+          true, ReadBy::kGridWalk};
+}
+
+// The hierarchy's three arrays (gpu/bvh_layout.h), for bvh frames only.
+void append_bvh_buffers(BvhLayout layout, std::vector<PendingBuffer>& pending) {
+  pending.push_back({"bvh nodes", SC_IMAGE_BVH_NODES, std::move(layout.nodes), GL_RGBA32UI, 4,
+                     true, ReadBy::kBvhWalk});
+  pending.push_back({"bvh parents", SC_IMAGE_BVH_PARENTS, std::move(layout.parents), GL_R32UI,
+                     1, true, ReadBy::kBvhWalk});
+  pending.push_back({"bvh triangles", SC_IMAGE_CELL_TRIANGLES, std::move(layout.triangles),
+                     GL_RGBA32UI, 4, true, ReadBy::kBvhWalk});
 }
 
 PendingBuffer packed_colors(const scene::Mesh& mesh) {
@@ -262,8 +287,21 @@ KernelVariant GpuScene::variant(scene::Traversal traversal) const {
   return KernelVariant{traversal, normals_, colors_};
 }
 
+int GpuScene::max_walk_steps(scene::Traversal traversal) const {
+  if (traversal == scene::Traversal::kBvh) {
+    // A walk stands on each node at most once, and takes one more step a leaf.
+    return static_cast<int>(std::min<std::size_t>(2 * bvh_node_count_ + 1,
+                                                  std::numeric_limits<int>::max()));
+  }
+  // A grid walk visits at most n_x + n_y + n_z - 2 cells.
+  return grid_resolution_.x + grid_resolution_.y + grid_resolution_.z;
+}
+
 void GpuScene::bind(scene::Traversal traversal) const {
+  const ReadBy walk =
+      traversal == scene::Traversal::kBvh ? ReadBy::kBvhWalk : ReadBy::kGridWalk;
   for (const Buffer& b : common_buffers_) {
+    if (b.read_by != ReadBy::kEveryWalk && b.read_by != walk) continue;
     if (b.image_format != 0) {
       glBindImageTexture(static_cast<GLuint>(b.binding), b.texture.id(), 0, GL_FALSE, 0,
                          GL_READ_ONLY, b.image_format);
@@ -281,7 +319,7 @@ void GpuScene::bind(scene::Traversal traversal) const {
 }
 
 std::uint64_t GpuScene::map_bytes(scene::Traversal traversal) const {
-  if (traversal == scene::Traversal::kDda) return 0;
+  if (scene::EmptySpaceMap::bytes_per_cell(traversal) == 0) return 0;
   // GL refuses zero-sized storage, and the map is uploaded as whole words.
   const std::uint64_t bytes =
       occupancy_.cell_count() * scene::EmptySpaceMap::bytes_per_cell(traversal);
@@ -289,7 +327,7 @@ std::uint64_t GpuScene::map_bytes(scene::Traversal traversal) const {
 }
 
 bool GpuScene::holds_map(scene::Traversal traversal) const {
-  return traversal == scene::Traversal::kDda ||
+  return scene::EmptySpaceMap::bytes_per_cell(traversal) == 0 ||
          std::any_of(maps_.begin(), maps_.end(),
                      [&](const HeldMap& m) { return m.traversal == traversal; });
 }
@@ -372,13 +410,27 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
   absl::StatusOr<scene::UniformGrid> built = scene->build_grid(rebased, grid_options);
   if (!built.ok()) return built.status();
   scene::UniformGrid& grid = *built;
-  drop_zero_area_triangles(mesh, grid);
+  const std::vector<std::uint8_t> hittable = hittable_triangles(mesh);
+  drop_zero_area_triangles(hittable, grid);
   std::vector<std::uint32_t> splits = split_cell_lists(grid, positions, mesh.triangles);
   std::vector<glm::vec4> coverage = scene->place_coverage_boxes(grid);
+  const std::vector<std::uint32_t> texels = triangle_texels(mesh, positions);
 
   std::vector<PendingBuffer> pending;
   pending.push_back(position_texels(positions));
-  pending.push_back(list_entry_texels(mesh, positions, grid));
+  pending.push_back(list_entry_texels(texels, grid));
+  if (scene->supports(scene::Traversal::kBvh)) {
+    const Clock::time_point bvh_start = Clock::now();
+    BvhLayout layout =
+        build_bvh_layout(positions, texels, hittable, hit_tolerance(scene->scene_box_));
+    scene->bvh_node_count_ = layout.node_count();
+    scene->bvh_depth_ = layout.depth;
+    scene->bvh_build_ms_ = milliseconds_since(bvh_start);
+    logger().debug("scene: bvh of {} nodes over {} triangles, {} levels, built in {:.1f} ms",
+                   layout.node_count(), layout.triangle_count(), layout.depth + 1,
+                   scene->bvh_build_ms_);
+    append_bvh_buffers(std::move(layout), pending);
+  }
   if (scene->normals_) {
     pending.push_back({"normals", SC_SSBO_NORMALS, as_words(std::span<const glm::vec3>(mesh.normals))});
   }
@@ -582,8 +634,8 @@ absl::Status GpuScene::upload_buffers(std::vector<PendingBuffer>& pending) {
         return gl;
       }
     }
-    common_buffers_.push_back(
-        {p.binding, std::move(buffer), std::move(texture), p.image ? p.texel_format : 0});
+    common_buffers_.push_back({p.binding, std::move(buffer), std::move(texture),
+                               p.image ? p.texel_format : 0, p.read_by});
     p.words = {};
   }
   glFinish();

@@ -15,6 +15,10 @@
 // the GPU sees, with zero-area triangles dropped from its lists (never hit, as in the
 // reference); its planes rounded to float once.
 //
+// The bvh traversal's hierarchy (gpu/bvh_layout.h) is built with the upload where the upload's
+// traversals include bvh, over the same triangles as the grid's lists; it is counted with the
+// rest and held for the scene's life (it needs the triangles, which the upload does not keep).
+//
 // Empty-space maps are built when a frame first asks for their traversal, from the grid's
 // occupancy (a bit a cell, kept on the host), and freed, least recently used first, when the
 // maps held would outgrow the widest one's bytes: the upload counts that one map against the
@@ -60,7 +64,7 @@ struct SceneUploadOptions {
   std::optional<glm::dvec3> origin;
   // The traversals that frames may use (their maps are built on first use; none for DDA): the
   // grid is capped so that the widest of their maps fits one SSBO.
-  std::vector<scene::Traversal> traversals = scene::kAllTraversals;
+  std::vector<scene::Traversal> traversals = scene::kGridTraversals;
   scene::GridOptions grid;
   // Bytes of GPU memory the scene and a frame's targets may use together; 0: no limit.
   std::uint64_t memory_budget = kDefaultMemoryBudget;
@@ -74,6 +78,9 @@ struct GpuAllocation {
 
 namespace detail {
 struct PendingBuffer;  // a host array on its way to the GPU (gpu_scene.cpp)
+// The walks that read a buffer: a frame binds those of its own (the grid's lists and the
+// hierarchy's triangles share SC_IMAGE_CELL_TRIANGLES).
+enum class ReadBy : std::uint8_t { kEveryWalk, kGridWalk, kBvhWalk };
 }  // namespace detail
 
 class GpuScene {
@@ -106,6 +113,13 @@ class GpuScene {
 
   bool supports(scene::Traversal traversal) const;
   KernelVariant variant(scene::Traversal traversal) const;
+  // The most steps one ray's walk can take with `traversal` (the frame block's
+  // grid_resolution.w): cells for a grid walk, nodes stood on and leaves for the hierarchy.
+  int max_walk_steps(scene::Traversal traversal) const;
+  // The hierarchy's figures (0 where the upload's traversals leave bvh out).
+  std::size_t bvh_node_count() const { return bvh_node_count_; }
+  int bvh_depth() const { return bvh_depth_; }
+  double bvh_build_ms() const { return bvh_build_ms_; }
 
   const std::vector<GpuAllocation>& allocations() const { return allocations_; }
   // Bytes on the GPU now, the maps held included.
@@ -165,6 +179,7 @@ class GpuScene {
     GlBuffer buffer;
     GlTexture texture;  // a buffer texture over `buffer`, or none
     GLenum image_format = 0;  // the texture's format where it is read as an image, else 0
+    detail::ReadBy read_by = detail::ReadBy::kEveryWalk;
   };
   glm::dvec3 origin_{0.0};
   scene::Bounds3d scene_box_;
@@ -178,6 +193,9 @@ class GpuScene {
   std::uint32_t coverage_box_count_ = 0;
   scene::Bounds3d coverage_bounds_;
   double coverage_margin_ = 0.0;
+  std::size_t bvh_node_count_ = 0;
+  int bvh_depth_ = 0;
+  double bvh_build_ms_ = 0.0;
   bool normals_ = false;
   bool colors_ = false;
   std::vector<Buffer> common_buffers_;  // everything but the maps

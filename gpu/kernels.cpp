@@ -14,6 +14,7 @@ std::span<const std::byte> layout_h();
 std::span<const std::byte> scene_data_glsl();
 std::span<const std::byte> ray_glsl();
 std::span<const std::byte> walk_glsl();
+std::span<const std::byte> bvh_glsl();
 std::span<const std::byte> intersect_glsl();
 std::span<const std::byte> shade_glsl();
 std::span<const std::byte> cast_glsl();
@@ -173,11 +174,16 @@ absl::StatusOr<GlProgram> build_kernel(KernelEntry entry, const KernelVariant& v
       {"layout.h", std::string(text_of(embedded::layout_h()))},
       {"scene_data.glsl", std::string(text_of(embedded::scene_data_glsl()))},
       {"ray.glsl", std::string(text_of(embedded::ray_glsl()))},
-      {"walk.glsl", std::string(text_of(embedded::walk_glsl()))},
       {"intersect.glsl", std::string(text_of(embedded::intersect_glsl()))},
       {"shade.glsl", std::string(text_of(embedded::shade_glsl()))},
-      {"cast.glsl", std::string(text_of(embedded::cast_glsl()))},
   };
+  // The walk: the hierarchy's, or the grid's that the thesis's four traversals share.
+  if (variant.traversal == scene::Traversal::kBvh) {
+    fragment_parts.push_back({"bvh.glsl", std::string(text_of(embedded::bvh_glsl()))});
+  } else {
+    fragment_parts.push_back({"walk.glsl", std::string(text_of(embedded::walk_glsl()))});
+  }
+  fragment_parts.push_back({"cast.glsl", std::string(text_of(embedded::cast_glsl()))});
   if (entry == KernelEntry::kSinglePass) {
     fragment_parts.push_back(
         {"single_pass.frag", std::string(text_of(embedded::single_pass_frag()))});

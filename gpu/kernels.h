@@ -4,8 +4,8 @@
 //
 // A program is assembled from parts: a preamble (#version and the variant's #defines), the
 // shared layout header (kernels/layout.h), the functions both schedules share (scene data
-// access, ray generation, the grid walk, the triangle test, shading), and the schedule's own
-// entry point. A variant is compiled per traversal and per set of scene attributes, so a kernel
+// access, ray generation, the triangle test, shading, the walk: the grid's or the hierarchy's),
+// and the schedule's own entry point. A variant is compiled per traversal and per set of scene attributes, so a kernel
 // never tests at run time for what the scene does not have.
 
 #include <compare>

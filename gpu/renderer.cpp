@@ -25,6 +25,7 @@ static_assert(static_cast<int>(scene::Traversal::kAnisotropicChessboard) ==
               SC_TRAVERSAL_ANISOTROPIC_CHESSBOARD);
 static_assert(static_cast<int>(scene::Traversal::kExtendedAnisotropicChessboard) ==
               SC_TRAVERSAL_EXTENDED_ANISOTROPIC_CHESSBOARD);
+static_assert(static_cast<int>(scene::Traversal::kBvh) == SC_TRAVERSAL_BVH);
 
 namespace {
 
@@ -289,7 +290,7 @@ absl::Status cover(GLuint program, GLuint query, std::uint32_t boxes, FrameStats
 }
 
 layout::FrameBlock frame_block(const GpuScene& scene, const scene::Camera& camera,
-                               CastMode mode) {
+                               CastMode mode, scene::Traversal traversal) {
   const scene::CameraBasis basis = scene::basis(camera);
   const glm::dvec3& origin = scene.origin();
   layout::FrameBlock block{};
@@ -310,8 +311,7 @@ layout::FrameBlock frame_block(const GpuScene& scene, const scene::Camera& camer
     const float extent = scene.grid_hi()[k] - scene.grid_lo()[k];
     block.cells_per_unit[k] = extent > 0.0f ? static_cast<float>(n[k]) / extent : 0.0f;
   }
-  // A walk visits at most n_x + n_y + n_z - 2 cells.
-  block.grid_resolution = glm::ivec4(n, n.x + n.y + n.z);
+  block.grid_resolution = glm::ivec4(n, scene.max_walk_steps(traversal));
   block.plane_offset = glm::ivec4(0, n.x + 1, n.x + n.y + 2, 0);
   const int cast_mode = mode == CastMode::kRayPassing ? SC_CAST_RAY_PASSING
                         : mode == CastMode::kSortLast ? SC_CAST_SORT_LAST
@@ -466,7 +466,7 @@ absl::StatusOr<FrameStats> Renderer::cast(GpuScene& scene, const scene::Camera& 
   if (absl::Status resized = resize_targets(camera.width, camera.height); !resized.ok()) {
     return resized;
   }
-  const layout::FrameBlock block = frame_block(scene, camera, request.mode);
+  const layout::FrameBlock block = frame_block(scene, camera, request.mode, settings.traversal);
   glNamedBufferSubData(frame_block_.id(), 0, sizeof(block), &block);
   const ScissoredTo scissor(rect);
   clear_to_misses(framebuffer_.id());

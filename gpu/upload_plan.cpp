@@ -21,6 +21,9 @@ constexpr std::uint64_t kMultiPassStateBytesPerPixel = 16 + 4;
 // The most workers a plan names: ray sources are 16-bit cell numbers (gpu/kernels/layout.h).
 constexpr std::uint32_t kMostWorkers = 65535;
 
+// The hierarchy's nodes a triangle (gpu/bvh_layout.h builds leaves of at most 4): MEASURED.
+constexpr double kBvhNodesPerTriangle = 0.8;
+
 }  // namespace
 
 double hit_tolerance(const scene::Bounds3d& scene_box) {
@@ -64,7 +67,17 @@ std::uint64_t estimate_upload_bytes(std::uint64_t triangles, std::uint64_t verti
   // at most one coverage box (two texels) a block, and a block per cell or fewer than 31^3
   // (a block is at least a 16th of the longest axis, so 31 fit on an axis).
   const std::uint64_t coverage = 32 * std::min<std::uint64_t>(cells + 1, 31 * 31 * 31);
-  return 16 * vertices + 2 * 16 * triangles + per_cell * (cells + 1) + planes + coverage;
+  // The hierarchy, where bvh is among the traversals (gpu/bvh_layout.h): a texel a triangle,
+  // and 34 bytes a node (two texels, half a parent word), taken as kBvhNodesPerTriangle a
+  // triangle.
+  const bool bvh = std::find(traversals.begin(), traversals.end(), scene::Traversal::kBvh) !=
+                   traversals.end();
+  const std::uint64_t hierarchy =
+      bvh ? 16 * triangles + static_cast<std::uint64_t>(std::ceil(
+                                 34.0 * kBvhNodesPerTriangle * static_cast<double>(triangles)))
+          : 0;
+  return 16 * vertices + 2 * 16 * triangles + per_cell * (cells + 1) + planes + coverage +
+         hierarchy;
 }
 
 std::uint64_t frame_bytes(std::uint32_t width, std::uint32_t height, Schedule schedule) {

@@ -50,7 +50,7 @@ struct WorkerMemory {
   std::uint32_t frame_width = 512;
   std::uint32_t frame_height = 512;
   bool multi_pass = false;  // the largest frame may be multi-pass
-  std::vector<scene::Traversal> traversals = scene::kAllTraversals;  // the widest map counts
+  std::vector<scene::Traversal> traversals = scene::kGridTraversals;  // the widest map counts
   scene::GridOptions grid;
 };
 

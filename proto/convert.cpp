@@ -56,11 +56,12 @@ v1::Bounds to_proto(const scene::Bounds3d& bounds) {
 namespace {
 
 // Each enum's one table: our value and the wire's.
-constexpr std::array<std::pair<scene::Traversal, v1::Traversal>, 4> kTraversals = {{
+constexpr std::array<std::pair<scene::Traversal, v1::Traversal>, 5> kTraversals = {{
     {scene::Traversal::kDda, v1::TRAVERSAL_DDA},
     {scene::Traversal::kProximityClouds, v1::TRAVERSAL_PC},
     {scene::Traversal::kAnisotropicChessboard, v1::TRAVERSAL_ACD},
     {scene::Traversal::kExtendedAnisotropicChessboard, v1::TRAVERSAL_EACD},
+    {scene::Traversal::kBvh, v1::TRAVERSAL_BVH},
 }};
 constexpr std::array<std::pair<gpu::Schedule, v1::Schedule>, 2> kSchedules = {{
     {gpu::Schedule::kSinglePass, v1::SCHEDULE_SINGLE_PASS},

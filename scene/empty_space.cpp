@@ -24,6 +24,8 @@ std::string_view to_string(Traversal traversal) {
       return "acd";
     case Traversal::kExtendedAnisotropicChessboard:
       return "eacd";
+    case Traversal::kBvh:
+      return "bvh";
   }
   return "unknown";
 }
@@ -33,7 +35,7 @@ absl::StatusOr<Traversal> parse_traversal(std::string_view name) {
     if (name == to_string(t)) return t;
   }
   return absl::InvalidArgumentError(
-      fmt::format("unknown traversal \"{}\"; expected dda, pc, acd or eacd", name));
+      fmt::format("unknown traversal \"{}\"; expected dda, pc, acd, eacd or bvh", name));
 }
 
 namespace {
@@ -221,6 +223,7 @@ void build_octant(const GridOccupancy& grid, Traversal traversal, int octant, Oc
             break;
           }
           case Traversal::kDda:
+          case Traversal::kBvh:
             break;
         }
       }
@@ -462,7 +465,7 @@ TraversalStats traverse(const UniformGrid& grid, const EmptySpaceMap& map, const
     const std::size_t cell = walk.cell_index();
     if (!grid.cell_empty(cell)) {
       if (!visitor(CellVisit{cell, walk.cell(), walk.t_enter(), walk.t_exit()})) return stats;
-    } else if (map.traversal != Traversal::kDda) {
+    } else if (EmptySpaceMap::bytes_per_cell(map.traversal) != 0) {
       std::array<glm::ivec3, 3> boxes;
       std::size_t box_count = 1;
       switch (map.traversal) {
@@ -480,6 +483,7 @@ TraversalStats traverse(const UniformGrid& grid, const EmptySpaceMap& map, const
           break;
         }
         case Traversal::kDda:
+        case Traversal::kBvh:
           break;
       }
       ++stats.skips;

@@ -98,19 +98,26 @@
 
 namespace shardcast::scene {
 
+// The caster's traversals: the thesis's four walks of the uniform grid, and a bounding volume
+// hierarchy (gpu/bvh_layout.h), which walks no grid and has no map here.
 enum class Traversal : std::uint8_t {
   kDda,                            // Amanatides & Woo 1987
   kProximityClouds,                // Cohen & Sheffer 1994
   kAnisotropicChessboard,          // ACD
   kExtendedAnisotropicChessboard,  // EACD, Es & Isler 2007
+  kBvh,                            // Aila & Laine 2009's walk of a binned-SAH hierarchy
 };
 
+// The grid traversals, in the enum's order.
+inline const std::vector<Traversal> kGridTraversals = {
+    Traversal::kDda, Traversal::kProximityClouds, Traversal::kAnisotropicChessboard,
+    Traversal::kExtendedAnisotropicChessboard};
 // Every traversal, in the enum's order.
 inline const std::vector<Traversal> kAllTraversals = {
     Traversal::kDda, Traversal::kProximityClouds, Traversal::kAnisotropicChessboard,
-    Traversal::kExtendedAnisotropicChessboard};
+    Traversal::kExtendedAnisotropicChessboard, Traversal::kBvh};
 
-// "dda", "pc", "acd", "eacd".
+// "dda", "pc", "acd", "eacd", "bvh".
 std::string_view to_string(Traversal traversal);
 // The inverse of to_string; InvalidArgument names the accepted spellings.
 absl::StatusOr<Traversal> parse_traversal(std::string_view name);
@@ -124,7 +131,7 @@ struct EmptySpaceMap {
   glm::ivec3 resolution{1};          // the grid's
   std::vector<std::uint8_t> values;  // layout per traversal, see the top of this file
 
-  // Bytes per grid cell: 0, 1, 8, 32.
+  // Bytes per grid cell: 0, 1, 8, 32 (0 for bvh: no map).
   static constexpr std::size_t bytes_per_cell(Traversal traversal) {
     switch (traversal) {
       case Traversal::kDda:
@@ -135,6 +142,8 @@ struct EmptySpaceMap {
         return 8;
       case Traversal::kExtendedAnisotropicChessboard:
         return 32;
+      case Traversal::kBvh:
+        return 0;
     }
     return 0;
   }

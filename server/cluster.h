@@ -24,7 +24,7 @@ namespace shardcast::server {
 struct ClusterOptions {
   std::filesystem::path scene;
   std::uint64_t worker_memory = 0;  // GPU bytes per worker; 0: no budget
-  std::vector<scene::Traversal> traversals = scene::kAllTraversals;  // maps built on first use
+  std::vector<scene::Traversal> traversals = scene::kGridTraversals;  // maps built on first use
   double grid_density = scene::GridOptions{}.density;  // each worker's grid (scene/grid.h)
   // Re-base coordinates on the scene's centre before they become float (gpu/gpu_scene.h); off,
   // the world origin is used: the float caster the re-basing is measured against.

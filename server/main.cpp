@@ -375,7 +375,7 @@ int serve(Options o, const std::vector<Combination>& combos, bool every_traversa
           std::uint64_t budget) {
   const Combination& defaults = combos.front();
   const std::vector<scene::Traversal> served =
-      every_traversal ? scene::kAllTraversals : traversals_of(combos);
+      every_traversal ? scene::kGridTraversals : traversals_of(combos);
   server::ServeOptions& serve = o.serve;
   if (serve.scene_root.empty() || serve.scene.empty()) {
     server::Master::dismiss_workers();

@@ -23,7 +23,7 @@ struct ServeOptions {
   std::filesystem::path tls_cert, tls_key;  // both or neither
   std::filesystem::path token_file;
   std::uint32_t max_side = 2048;
-  std::vector<scene::Traversal> traversals = scene::kAllTraversals;  // those served
+  std::vector<scene::Traversal> traversals = scene::kGridTraversals;  // those served
   shardcast::v1::RenderSettings defaults;
 };
 

@@ -27,7 +27,7 @@ struct ServiceOptions {
   std::size_t max_path_cameras = 4096;
   // The traversals served: those whose empty-space maps the workers' budget holds room for
   // (a request for another is INVALID_ARGUMENT).
-  std::vector<scene::Traversal> traversals = scene::kAllTraversals;
+  std::vector<scene::Traversal> traversals = scene::kGridTraversals;
   // The settings requests leave unspecified, until an OpenScene sets others.
   shardcast::v1::RenderSettings defaults;
 };

@@ -25,7 +25,7 @@ bool get_bool(ByteReader& r, bool& value) {
 
 bool valid(scene::Traversal t) {
   return static_cast<std::uint8_t>(t) <=
-         static_cast<std::uint8_t>(scene::Traversal::kExtendedAnisotropicChessboard);
+         static_cast<std::uint8_t>(scene::Traversal::kBvh);
 }
 bool valid(gpu::Schedule s) {
   return s == gpu::Schedule::kMultiPass || s == gpu::Schedule::kSinglePass;

@@ -55,7 +55,7 @@ struct Settings {
 };
 
 void add_settings_flags(CLI::App& app, Settings& s) {
-  app.add_option("--traversal", s.traversal, "dda, pc, acd or eacd (default: the scene's)");
+  app.add_option("--traversal", s.traversal, "dda, pc, acd, eacd or bvh (default: the scene's)");
   app.add_option("--schedule", s.schedule, "single or multipass (default: the scene's)");
   app.add_option("--strategy", s.strategy, "passing or sort-last (default: the scene's)");
   app.add_flag("--no-overlap,!--overlap", s.no_overlap,
@@ -68,7 +68,7 @@ void add_settings_flags(CLI::App& app, Settings& s) {
 }
 
 absl::StatusOr<v1::RenderSettings> to_wire(const Settings& s) {
-  // "--traversal bvh: unknown traversal "bvh"; expected dda, pc, acd or eacd".
+  // "--traversal kdtree: unknown traversal "kdtree"; expected dda, pc, acd, eacd or bvh".
   const auto refuse = [](std::string_view flag, std::string_view value, const absl::Status& why) {
     return absl::InvalidArgumentError(
         fmt::format("--{} {}: {}", flag, value, std::string(why.message())));

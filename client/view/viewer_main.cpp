@@ -8,7 +8,7 @@
 // While the camera moves the server renders reduced frames (fewer pixels) to meet --target-ms,
 // and the full frame once the camera has rested; the window stretches whatever comes over it.
 //
-// Keys: 1-4 traversal DDA / PC / ACD / EACD; c, d, p channel colour / depth / primid; + and -
+// Keys: 1-5 traversal DDA / PC / ACD / EACD / BVH; c, d, p channel colour / depth / primid; + and -
 // the resolution scale (25% steps of the window); r back to orbit view 0; s a screenshot of the
 // window (PNG, to --screenshot); q or Esc quits.
 //
@@ -88,6 +88,8 @@ v1::Traversal traversal_for_key(unsigned int key) {
       return v1::TRAVERSAL_ACD;
     case '4':
       return v1::TRAVERSAL_EACD;
+    case '5':
+      return v1::TRAVERSAL_BVH;
     default:
       return v1::TRAVERSAL_UNSPECIFIED;
   }

@@ -165,7 +165,7 @@ int main(int argc, char** argv) {
   CLI::App app{"Render a PLY scene with the GPU ray caster (headless EGL)."};
   app.add_option("scene", o.scene_path, "PLY scene (default: the embedded bunny)");
   cli::add_camera_flags(app, o.camera);
-  app.add_option("--traversal", o.traversal, "dda, pc, acd or eacd")->capture_default_str();
+  app.add_option("--traversal", o.traversal, "dda, pc, acd, eacd or bvh")->capture_default_str();
   app.add_option("--schedule", o.schedule, "multipass or single")->capture_default_str();
   app.add_option("--out", o.out, "write NAME.png and NAME.exr here");
   app.add_flag("--json", o.json, "one JSON line of timings per view on stdout");

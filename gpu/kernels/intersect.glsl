@@ -340,3 +340,13 @@ vec3 hit_weights(PrimaryRay ray, ShearedRay sheared, Hit hit) {
                            dvec3(c), t, weights);
   return weights;
 }
+
+// What a cast carries besides the walk (the walk, walk.glsl or bvh.glsl, keeps that in globals).
+struct CastRay {
+  PrimaryRay ray;
+  ShearedRay sheared;
+};
+
+CastRay cast_ray(PrimaryRay ray) {
+  return CastRay(ray, shear_ray(ray.origin, ray.direction));
+}

@@ -35,6 +35,7 @@ using ivec4 = glm::ivec4;
 #define SC_TRAVERSAL_PROXIMITY_CLOUDS 1
 #define SC_TRAVERSAL_ANISOTROPIC_CHESSBOARD 2
 #define SC_TRAVERSAL_EXTENDED_ANISOTROPIC_CHESSBOARD 3
+#define SC_TRAVERSAL_BVH 4
 
 // Uniform block binding.
 #define SC_UBO_FRAME 0
@@ -78,16 +79,20 @@ using ivec4 = glm::ivec4;
 #define SC_UNIFORM_QUAD_DEPTH 0    // float: the window depth of the full-screen quad
 #define SC_UNIFORM_STEPS 1         // int: cells a traverse pass visits at most
 #define SC_UNIFORM_ADVANCE_HITS 2  // bool: the advance pass moves finished hits (else misses)
-#define SC_TEXTURE_WALK_CELLS 0    // RGBA32UI: cell xyz (x = SC_WALK_OVER: over), best triangle
+#define SC_TEXTURE_WALK_CELLS 0    // RGBA32UI: the walk's state (x = SC_WALK_OVER: over), best
+                                   // triangle
 #define SC_TEXTURE_WALK_HITS 1     // R32F: best t
 #define SC_TEXTURE_RAY_SOURCES 2   // R16UI: per pixel, SC_RAY_* (ray passing and sort-last)
 #define SC_TEXTURE_COVERAGE_BOXES 6  // RGBA32F buffer texture: lo, hi per proxy box, re-based
 // Image units (imageLoad of buffer textures, read-only).
 #define SC_IMAGE_POSITIONS 0       // RGBA32F: x, y, z per vertex, re-based; w 0
-#define SC_IMAGE_CELL_TRIANGLES 1  // RGBA32UI per entry of the grid's CSR lists: the triangle's
-                                   // corners a, b, c (canonical order) and id
+#define SC_IMAGE_CELL_TRIANGLES 1  // RGBA32UI per entry of the grid's CSR lists (of the
+                                   // hierarchy's leaves, for bvh): the triangle's corners a, b, c
+                                   // (canonical order) and id
 #define SC_IMAGE_CELL_OFFSETS 2    // R32UI: cells + 1 (the grid's CSR offsets)
 #define SC_IMAGE_CELL_SPLITS 3     // R32UI per cell: how its list is split (SC_SPLIT_*)
+#define SC_IMAGE_BVH_NODES 4       // RGBA32UI: two texels a node of the hierarchy (gpu/bvh_layout.h)
+#define SC_IMAGE_BVH_PARENTS 5     // R32UI: a sibling pair's parent
 // A cell's list split at the cell's midplane on one axis: its entries ordered as those wholly
 // below the midplane, those that reach both halves, those wholly above. Bits 0-1: the axis, or
 // SC_SPLIT_NONE; bits 2-16: the entries below; bits 17-31: the entries in both halves.
@@ -116,7 +121,7 @@ SC_UNIFORM_BLOCK_BEGIN(FrameBlock, SC_UBO_FRAME)
   vec4 grid_lo;    // xyz: the grid's box in float (= its first planes); w: hit tolerance
   vec4 grid_hi;    // xyz: the grid's last planes
   vec4 cells_per_unit;   // xyz: resolution / extent (0 on a flat axis), for first guesses only
-  ivec4 grid_resolution; // xyz: cells per axis; w: the most cells a walk can visit
+  ivec4 grid_resolution; // xyz: cells per axis; w: the most steps a walk can take
   ivec4 plane_offset;    // xyz: where each axis's planes start in SC_SSBO_PLANES
   ivec4 cast_window;     // x: SC_CAST_*; y: this worker's cell; z: cells in SC_SSBO_CELLS
 SC_UNIFORM_BLOCK_END(FrameBlock, frame)

@@ -1,7 +1,8 @@
 // The multi-pass schedule's stage kernels (the thesis's section 3.1), one per SC_STAGE, built
-// from the same steps as the single-pass kernel (ray_cast.glsl), so both give the same hits. The
+// from the same steps as the single-pass kernel (cast.glsl), so both give the same hits. The
 // ray's state is its pixel's depth (SC_DEPTH_* in layout.h); its walk is the walk-state targets:
-// the cell, which is all a walk needs to resume (walk_resume), and the best hit so far. The
+// the walk's state (walk_state: a grid walk's cell, a bvh walk's node and trail), which is all a
+// walk needs to resume (walk_resume), and the best hit so far. The
 // rest of a ray (its double-precision generation, the walk's set-up) is recomputed each pass:
 // cheaper on llvmpipe than carrying it through more targets.
 //
@@ -28,7 +29,7 @@ layout(location = 0) out uvec4 out_walk_cell;
 layout(location = 1) out float out_walk_hit;
 
 void store_walk(bool over, Hit best) {
-  out_walk_cell = uvec4(over ? uvec3(SC_WALK_OVER) : uvec3(walk_cell),
+  out_walk_cell = uvec4(over ? uvec3(SC_WALK_OVER) : walk_state(),
                         best.id == 0xFFFFFFFFu ? SC_NO_TRIANGLE : best.triangle);
   out_walk_hit = best.t;
 }
@@ -59,7 +60,7 @@ void main() {
   if (!over) {
     // The generator's walk started, so this one sets up the same.
     cast_begin(uvec2(pixel), true, ray_cast);
-    walk_resume(ivec3(cell_state.xyz));
+    walk_resume(cell_state.xyz);
     over = cast_walk(ray_cast, steps, best);
   }
   store_walk(over, best);

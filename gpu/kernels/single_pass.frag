@@ -15,8 +15,8 @@ void main() {
   CastRay ray_cast;
   if (!cast_begin(uvec2(gl_FragCoord.xy), false, ray_cast)) discard;
   Hit best = no_hit();
-  // A walk visits at most n_x + n_y + n_z - 2 cells; the bound only guards the driver against
-  // a loop that the walk's rules already end.
+  // frame.grid_resolution.w bounds a walk's steps (GpuScene::max_walk_steps); the bound only
+  // guards the driver against a loop that the walk's rules already end.
   cast_walk(ray_cast, frame.grid_resolution.w, best);
   if (best.id == 0xFFFFFFFFu) discard;
   ShadedHit shaded = cast_shade(ray_cast, best);

@@ -7,7 +7,9 @@
 // neighbours. Nothing divides by a direction component below kMovingEpsilon: such an axis is
 // "not moving" and never crosses a plane.
 //
-// The walk is one ray's state, kept in globals (one fragment casts one ray).
+// The walk is one ray's state, kept in globals (one fragment casts one ray). It offers what the
+// casts ask of a walk (walk_setup, walk_start, walk_state, walk_resume and, last, cast_walk), as
+// bvh.glsl does for the hierarchy.
 
 const int kAfterAllAxes = 3;
 // A unit direction component below this moves the ray less than 1e-10 over 1e8 units.
@@ -154,10 +156,13 @@ bool walk_start(vec3 origin, vec3 direction, float t_min, float t_max) {
   return true;
 }
 
-// After walk_setup: continues a walk at `cell`. The walk's state is its cell alone (each next
-// crossing is a function of the cell), so a resumed walk takes the events it would have taken.
-void walk_resume(ivec3 cell) {
-  walk_cell = cell;
+// The walk's state for the multi-pass targets: its cell alone (each next crossing is a function
+// of the cell), so a resumed walk takes the events it would have taken.
+uvec3 walk_state() { return uvec3(walk_cell); }
+
+// After walk_setup: continues a walk from its state.
+void walk_resume(uvec3 state) {
+  walk_cell = ivec3(state);
   for (int k = 0; k < 3; ++k) walk_update_next(k);
 }
 
@@ -228,4 +233,75 @@ bool walk_past_empty_cell(uint cell) {
 #endif
   return walk_skip(boxes, box_count);
 #endif
+}
+
+// The part of a listed cell's entries (begin .. end - 1) that the ray's stretch through the
+// cell can hit, by the cell's split (layout.h). A stretch that stays two margins below the
+// midplane cannot meet a triangle wholly above it within the stretch widened by a margin (the
+// float ray and hit are far closer than a margin to the exact ones), and a hit on that
+// triangle farther on lies in the later cell that lists it, where the walk finds it; likewise
+// above.
+void cast_split_entries(CastRay ray_cast, uint cell, float t_exit, inout uint begin,
+                        inout uint end) {
+  uint split = cell_split(cell);
+  int k = int(SC_SPLIT_AXIS(split));
+  if (k == int(SC_SPLIT_NONE)) return;
+  uint below = SC_SPLIT_BELOW(split);
+  uint both = SC_SPLIT_BOTH(split);
+  precise float mid = 0.5 * (grid_plane(k, walk_cell[k]) + grid_plane(k, walk_cell[k] + 1));
+  float x_enter = walk_origin[k] + walk_t_enter() * walk_direction[k];
+  float x_exit = walk_origin[k] + t_exit * walk_direction[k];
+  float gap = 2.0 * ray_cast.ray.margin;
+  if (max(x_enter, x_exit) < mid - gap) {
+    end = begin + below + both;
+  } else if (min(x_enter, x_exit) > mid + gap) {
+    begin += below;
+  }
+}
+
+// A listed cell (entries begin .. end - 1): intersects what the ray can hit there into `best`,
+// then steps on. False when the cast is over: the walk left the grid or the ray's interval,
+// or `best` is final.
+bool cast_visit_listed_cell(CastRay ray_cast, uint cell, uint begin, uint end, inout Hit best) {
+  float t_exit = walk_t_exit();
+  cast_split_entries(ray_cast, cell, t_exit, begin, end);
+  intersect_cell(ray_cast.ray, ray_cast.sheared, begin, end, best);
+  // Nothing in a later cell can be nearer, or tie: a triangle whose float t is at most
+  // best.t has its exact hit at most a rounding error later, so within `margin` of this
+  // cell's exit, in this cell or one already visited. The margin makes the answer the
+  // nearest hit of the window whatever the grid, so one worker and a cluster agree.
+  return !(best.t < t_exit - ray_cast.ray.margin) && walk_advance();
+}
+
+const int kCastListed = 0;  // the walk stands in a listed cell
+const int kCastOver = 1;    // the walk is over
+const int kCastPaused = 2;  // the budget ran out in an empty cell
+
+// Takes the traversal's steps past empty cells, each one of `budget`, until the walk stands in
+// a listed cell. Both schedules run these steps in a loop of their own, apart from the
+// triangle loops: llvmpipe runs every statement of a loop body for all lanes, so with both in
+// one body every empty cell also cost a masked triangle test (3D-DDA, the most steps, took
+// twice as long).
+int cast_reach_listed_cell(inout int budget, out uint cell, out uint begin, out uint end) {
+  for (; budget > 0; --budget) {
+    cell = walk_cell_index();
+    begin = cell_offset(cell);
+    end = cell_offset(cell + 1u);
+    if (begin != end) return kCastListed;
+    if (!walk_past_empty_cell(cell)) return kCastOver;
+  }
+  return kCastPaused;
+}
+
+// Casts on for at most `budget` cells, listed or empty; true when the cast is over (else it
+// paused, its walk standing in the cell to resume at).
+bool cast_walk(CastRay ray_cast, int budget, inout Hit best) {
+  while (budget > 0) {
+    uint cell, begin, end;
+    int reached = cast_reach_listed_cell(budget, cell, begin, end);
+    if (reached != kCastListed) return reached == kCastOver;
+    --budget;
+    if (!cast_visit_listed_cell(ray_cast, cell, begin, end, best)) return true;
+  }
+  return false;
 }

@@ -2,7 +2,7 @@
 // (speed), on the standard orbit, per size, traversal and schedule.
 //
 //   render_bench [SCENE.ply] [--levels L] [--sizes 256,512,1024] [--views N] [--repeats R]
-//                [--traversals dda,pc,acd,eacd] [--schedules single,multipass] [--threads T]
+//                [--traversals dda,pc,acd,eacd,bvh] [--schedules single,multipass] [--threads T]
 //                [--embree-single] [--json]
 //
 // Without a scene it renders the embedded bunny subdivided `--levels` times (default 4:
@@ -99,7 +99,7 @@ int main(int argc, char** argv) {
   bool json = false;
   unsigned threads = std::max(1u, std::thread::hardware_concurrency());
   bool embree_single = false;
-  std::vector<std::string> traversal_names = {"dda", "pc", "acd", "eacd"};
+  std::vector<std::string> traversal_names = {"dda", "pc", "acd", "eacd", "bvh"};
   std::vector<std::string> schedule_names = {"single", "multipass"};
   app.add_option("scene", scene_path, "A PLY file (default: the embedded bunny, subdivided)");
   app.add_option("--levels", levels, "Subdivisions of the embedded bunny")->check(CLI::Range(0, 6));

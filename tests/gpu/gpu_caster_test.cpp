@@ -14,6 +14,8 @@
 #include <filesystem>
 #include <limits>
 #include <memory>
+#include <optional>
+#include <random>
 #include <span>
 #include <string>
 #include <vector>
@@ -110,20 +112,24 @@ Camera reduced(Camera camera, std::uint32_t side) {
   return camera;
 }
 
-// The multi-pass schedule must give the single-pass frame exactly: primid, Z and RGB.
-void expect_identical_schedules(const Frame& single, const Frame& multi, const std::string& what) {
-  EXPECT_EQ(single.primid, multi.primid) << what;
-  EXPECT_EQ(single.z, multi.z) << what;
-  EXPECT_EQ(single.rgb, multi.rgb) << what;
+// The same frame exactly: primid, Z and RGB (the multi-pass schedule's and the single-pass
+// one's, the hierarchy's and DDA's).
+void expect_identical_frames(const Frame& expected, const Frame& actual, const std::string& what) {
+  EXPECT_EQ(expected.primid, actual.primid) << what;
+  EXPECT_EQ(expected.z, actual.z) << what;
+  EXPECT_EQ(expected.rgb, actual.rgb) << what;
 }
 
-// Renders every camera with DDA and checks it against the reference, then every other
-// traversal against DDA, primid for primid, and every traversal through the multi-pass
+// Renders every camera with DDA and checks it against the reference, then the other grid
+// traversals against DDA, primid for primid, the hierarchy's against DDA to the bit (primid, Z
+// and RGB: the same hit is the same frame), and every traversal through the multi-pass
 // schedule against the single-pass one. Returns the DDA tally.
 Tally check_scene(const std::string& name, const Mesh& mesh,
                   const std::vector<scene::NamedCamera>& cameras, bool watertight) {
   const scene::Bvh bvh = scene::Bvh::build(mesh);
-  const std::unique_ptr<GpuScene> gpu_scene = upload(mesh);
+  SceneUploadOptions every_traversal;
+  every_traversal.traversals = scene::kAllTraversals;
+  const std::unique_ptr<GpuScene> gpu_scene = upload(mesh, every_traversal);
   Tally tally;
   if (gpu_scene == nullptr) return tally;
   for (const scene::NamedCamera& named : cameras) {
@@ -141,10 +147,12 @@ Tally check_scene(const std::string& name, const Mesh& mesh,
       expect_identical_primids(dda, render(*gpu_scene, named.camera, t),
                                fmt::format("{} {} {}", name, named.name, scene::to_string(t)));
     }
+    expect_identical_frames(dda, render(*gpu_scene, named.camera, Traversal::kBvh),
+                            fmt::format("{} {} bvh", name, named.name));
     // Both schedules, every traversal, at a reduced size (the suite's time): the same frame.
     const Camera small = reduced(named.camera, kScheduleCheckSide);
     for (Traversal t : scene::kAllTraversals) {
-      expect_identical_schedules(
+      expect_identical_frames(
           render(*gpu_scene, small, t, Schedule::kSinglePass),
           render(*gpu_scene, small, t, Schedule::kMultiPass),
           fmt::format("{} {} {} at {}x{}", name, named.name, scene::to_string(t), small.width,
@@ -243,6 +251,71 @@ TEST(Reference, FlatAndTiltedGrids) {
               /*watertight=*/false);
   check_scene("grid_tilted", load("hard/grid_tilted.ply"), cameras_of("hard/grid_tilted.cams"),
               /*watertight=*/false);
+}
+
+// Rays from random eyes, inside the scene's box and outside it, through a soup of random
+// triangles that cross one another: the hierarchy's frames are DDA's to the bit, and both find
+// what a brute-force test of every triangle finds (the reference's watertight test in double,
+// the nearest t > 0, ties to the lower id), within the reference's bounds.
+TEST(Bvh, RandomRaysFindWhatABruteForceTestFinds) {
+  std::mt19937 random(20261224);
+  std::uniform_real_distribution<double> unit(0.0, 1.0);
+  const auto point = [&] { return glm::dvec3(unit(random), unit(random), unit(random)); };
+  Mesh soup;
+  constexpr std::uint32_t kTriangles = 1500;
+  for (std::uint32_t t = 0; t < kTriangles; ++t) {
+    const glm::dvec3 centre = point();
+    const double size = 0.02 + 0.2 * unit(random);
+    for (int k = 0; k < 3; ++k) {
+      soup.positions.push_back(glm::dvec3(glm::vec3(centre + size * (point() - 0.5))));
+    }
+    soup.triangles.push_back({3 * t, 3 * t + 1, 3 * t + 2});
+  }
+  SceneUploadOptions every_traversal;
+  every_traversal.traversals = scene::kAllTraversals;
+  const std::unique_ptr<GpuScene> gpu_scene = upload(soup, every_traversal);
+  ASSERT_NE(gpu_scene, nullptr);
+  Tally tally;
+  for (int c = 0; c < 8; ++c) {
+    Camera camera;
+    camera.eye = -0.5 + 2.0 * point();  // a third of them inside the unit box
+    camera.target = point();
+    camera.fov_y_deg = 20.0 + 70.0 * unit(random);
+    camera.width = 64;
+    camera.height = 48;
+    if (!scene::validate(camera).ok()) continue;
+    const Frame bvh = render(*gpu_scene, camera, Traversal::kBvh);
+    expect_identical_frames(render(*gpu_scene, camera, Traversal::kDda), bvh,
+                            fmt::format("camera {}", c));
+    Frame expected(camera.width, camera.height);
+    const scene::CameraBasis basis = scene::basis(camera);
+    for (std::uint32_t y = 0; y < camera.height; ++y) {
+      for (std::uint32_t x = 0; x < camera.width; ++x) {
+        const scene::Ray ray{camera.eye, scene::ray_direction(basis, camera, x, y)};
+        double best_t = std::numeric_limits<double>::infinity();
+        std::uint32_t best_id = scene::kNoTriangle;
+        for (std::uint32_t t = 0; t < kTriangles; ++t) {
+          const glm::uvec3 tri = soup.triangles[t];
+          const std::optional<scene::TriangleHit> hit = scene::intersect_triangle(
+              ray, soup.positions[tri.x], soup.positions[tri.y], soup.positions[tri.z]);
+          if (hit && (hit->t < best_t || (hit->t == best_t && t < best_id))) {
+            best_t = hit->t;
+            best_id = t;
+          }
+        }
+        expected.primid[expected.index(x, y)] = best_id;
+        expected.z[expected.index(x, y)] = static_cast<float>(best_t);
+      }
+    }
+    const scene::FrameDifference d = scene::compare(bvh, expected);
+    std::printf("  soup camera %d: %s\n", c, describe(d).c_str());
+    EXPECT_EQ(d.hit_miss_mismatches, 0u) << "camera " << c;
+    EXPECT_LT(d.z_relative_error_p99, kZErrorP99Bound) << "camera " << c;
+    tally.add(d);
+  }
+  EXPECT_GT(tally.pixels, 0u);
+  EXPECT_LT(tally.mismatch_fraction(), kPrimidMismatchBound)
+      << tally.primid_mismatches << " of " << tally.pixels << " pixels";
 }
 
 TEST(Reference, FarBunnies) {
@@ -379,7 +452,7 @@ TEST(Maps, BuiltOnFirstUseWithinTheFootprint) {
     expect_identical_primids(dda, render(*gpu_scene, camera, t), std::string(scene::to_string(t)));
     EXPECT_EQ(held_maps(), maps) << "after " << scene::to_string(t);
     std::uint64_t bytes = base;
-    for (Traversal m : scene::kAllTraversals) {
+    for (Traversal m : scene::kGridTraversals) {
       if (gpu_scene->holds_map(m)) bytes += gpu_scene->map_bytes(m);
     }
     EXPECT_EQ(gpu_scene->uploaded_bytes(), bytes);

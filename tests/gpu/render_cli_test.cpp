@@ -95,7 +95,7 @@ TEST(RenderCli, ExitCodes) {
   EXPECT_EQ(run(fmt::format("{} --eye 1,1,1 --target 1,1,1", bunny)).exit_code, 2);
   EXPECT_EQ(run(fmt::format("{} --eye nan,0,0 --target 0,0,0", bunny)).exit_code, 2);
   EXPECT_EQ(run(fmt::format("{} --view 36", bunny)).exit_code, 2);
-  EXPECT_EQ(run(fmt::format("{} --traversal bvh", bunny)).exit_code, 2);
+  EXPECT_EQ(run(fmt::format("{} --traversal kdtree", bunny)).exit_code, 2);
   EXPECT_EQ(run(fmt::format("{} --view 1 --orbit", bunny)).exit_code, 2);
 }
 

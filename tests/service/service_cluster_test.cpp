@@ -205,9 +205,9 @@ TEST_F(ServiceCluster, BadRequestsGetTheirCodes) {
   EXPECT_EQ(huge.exit_code, 2);
   EXPECT_NE(huge.err.find("INVALID_ARGUMENT"), std::string::npos) << huge.err;
   EXPECT_NE(huge.err.find("cap of 1024"), std::string::npos) << huge.err;
-  const ProcessRun bad_traversal = client("render --view 0 --width 8 --height 8 --traversal bvh");
+  const ProcessRun bad_traversal = client("render --view 0 --width 8 --height 8 --traversal kdtree");
   EXPECT_EQ(bad_traversal.exit_code, 2);
-  EXPECT_NE(bad_traversal.err.find("--traversal bvh"), std::string::npos) << bad_traversal.err;
+  EXPECT_NE(bad_traversal.err.find("--traversal kdtree"), std::string::npos) << bad_traversal.err;
   // A file under the root that is not a scene: the open scene stays open.
   std::ofstream(root_ / "broken.ply") << "ply\nformat ascii 1.0\nelement vertex 3\nend_header\n";
   const ProcessRun broken = client("info --scene broken.ply");

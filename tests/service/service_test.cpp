@@ -193,7 +193,7 @@ class ServiceTest : public ::testing::Test {
  protected:
   void start(std::string token = "", v1::RenderSettings defaults = {},
              std::vector<shardcast::scene::Traversal> traversals =
-                 shardcast::scene::kAllTraversals) {
+                 shardcast::scene::kGridTraversals) {
     root_ = std::filesystem::temp_directory_path() /
             ("shardcast_service_" + std::to_string(getpid()) + "_" +
              ::testing::UnitTest::GetInstance()->current_test_info()->name());

@@ -291,7 +291,7 @@ const std::vector<FrameSettings> kMultiPass = {
 // Every traversal in both schedules.
 const std::vector<FrameSettings> kEverySetting = [] {
   std::vector<FrameSettings> every;
-  for (Traversal t : scene::kAllTraversals) {
+  for (Traversal t : scene::kGridTraversals) {
     for (Schedule s : {Schedule::kSinglePass, Schedule::kMultiPass}) every.push_back({t, s});
   }
   return every;

@@ -1,0 +1,145 @@
+// The bvh traversal (SC_TRAVERSAL_BVH): the hierarchy of gpu/bvh_layout.h, walked nearest child
+// first and culled by the best hit so far, in place of the grid walk (walk.glsl). It offers what
+// the casts ask of a walk: walk_setup, walk_start, walk_state, walk_resume and cast_walk.
+//
+// No stack: per-lane indexed arrays run lane by lane on llvmpipe. The walk's state is the node
+// it stands on and a trail of one bit a level below the root, set where the far child is still
+// to be visited (Afra & Szirmay-Kalos 2014): going back up follows the parents. That state is
+// three words, so a multi-pass frame keeps it in the walk-state target as the grid walks keep
+// their cell, and a resumed walk takes the steps the single-pass one takes.
+//
+// Exactness. The walk visits every leaf whose box the ray meets within its window and not past
+// the best hit's t (a tie on t included: the total order of keep_nearest still decides), and
+// each leaf's triangles go through intersect_cell, the grids' test. A box holds its triangles
+// widened by the hit tolerance (gpu/bvh_layout.h), far more than the float ray's and the box
+// test's rounding, so it is never culled while a triangle in it could still be kept: the walk
+// ends with the nearest acceptable hit of the window, which is what the grid walks end with.
+// Culling is only a question of speed, so the box test needs no `precise`.
+
+layout(binding = SC_IMAGE_BVH_NODES, rgba32ui) readonly uniform uimageBuffer bvh_nodes;
+layout(binding = SC_IMAGE_BVH_PARENTS, r32ui) readonly uniform uimageBuffer bvh_parents;
+
+// A unit direction component below this moves the ray less than 1e-10 over 1e8 units: such an
+// axis is tested by position, never divided by (as the grid walk's kMovingEpsilon).
+const float kBvhMovingEpsilon = 8.673617e-19;  // 2^-60
+
+vec3 bvh_origin;
+vec3 bvh_inverse_direction;
+bvec3 bvh_moving;
+float bvh_t_min;
+float bvh_t_max;
+uint bvh_node;     // the node the walk stands on: its box is met, its children not yet tested
+uvec2 bvh_trail;   // bit i (x holds bits 0-31): the far child at i levels up is still to come
+
+// Where the ray enters node's box within its window; false where it misses the box there or
+// enters it past `best_t`.
+bool bvh_meets(uint node, float best_t, out float t_enter) {
+  vec3 lo = uintBitsToFloat(imageLoad(bvh_nodes, int(2u * node)).xyz);
+  vec3 hi = uintBitsToFloat(imageLoad(bvh_nodes, int(2u * node + 1u)).xyz);
+  float enter = bvh_t_min;
+  float exit = bvh_t_max;
+  bool beside = false;  // off the box on an axis the ray does not move along
+  for (int k = 0; k < 3; ++k) {
+    float a = (lo[k] - bvh_origin[k]) * bvh_inverse_direction[k];
+    float b = (hi[k] - bvh_origin[k]) * bvh_inverse_direction[k];
+    enter = bvh_moving[k] ? max(enter, min(a, b)) : enter;
+    exit = bvh_moving[k] ? min(exit, max(a, b)) : exit;
+    beside = beside || (!bvh_moving[k] && (bvh_origin[k] < lo[k] || bvh_origin[k] > hi[k]));
+  }
+  t_enter = enter;
+  return !beside && enter <= exit && enter <= best_t;
+}
+uint bvh_parent(uint node) { return imageLoad(bvh_parents, int((node - 1u) >> 1u)).x; }
+uint bvh_sibling(uint node) { return (node & 1u) != 0u ? node + 1u : node - 1u; }
+
+void bvh_push(uint far_pending) {
+  bvh_trail = uvec2((bvh_trail.x << 1u) | far_pending, (bvh_trail.y << 1u) | (bvh_trail.x >> 31u));
+}
+
+// Sets up the walk of a ray and clips [t_min, t_max] to the root's box; false if the ray misses
+// it. Depends on the ray alone, so a multi-pass kernel repeats it to resume a walk.
+bool walk_setup(vec3 origin, vec3 direction, float t_min, float t_max) {
+  bvh_origin = origin;
+  bvh_t_min = t_min;
+  bvh_t_max = t_max;
+  for (int k = 0; k < 3; ++k) {
+    bvh_moving[k] = abs(direction[k]) >= kBvhMovingEpsilon;
+    bvh_inverse_direction[k] = bvh_moving[k] ? 1.0 / direction[k] : 0.0;
+  }
+  float t_enter;
+  return bvh_meets(0u, infinity(), t_enter);
+}
+
+bool walk_start(vec3 origin, vec3 direction, float t_min, float t_max) {
+  bvh_node = 0u;
+  bvh_trail = uvec2(0u);
+  return walk_setup(origin, direction, t_min, t_max);
+}
+
+// The walk's state for the multi-pass targets (never SC_WALK_OVER in x: a node index).
+uvec3 walk_state() { return uvec3(bvh_node, bvh_trail); }
+
+// After walk_setup: continues a walk from its state.
+void walk_resume(uvec3 state) {
+  bvh_node = state.x;
+  bvh_trail = state.yz;
+}
+
+// Goes back up to the nearest far child still to come whose box the ray meets within `best_t`,
+// and stands on it; false when none is left.
+bool bvh_next_pending(float best_t) {
+  for (;;) {
+    while ((bvh_trail.x & 1u) == 0u) {
+      if (bvh_trail == uvec2(0u)) return false;
+      bvh_trail = uvec2((bvh_trail.x >> 1u) | (bvh_trail.y << 31u), bvh_trail.y >> 1u);
+      bvh_node = bvh_parent(bvh_node);
+    }
+    bvh_trail.x &= ~1u;
+    bvh_node = bvh_sibling(bvh_node);
+    float t_enter;
+    if (bvh_meets(bvh_node, best_t, t_enter)) return true;
+  }
+}
+
+const int kBvhLeaf = 0;    // the walk stands on a leaf
+const int kBvhOver = 1;    // the walk is over
+const int kBvhPaused = 2;  // the budget ran out between nodes
+
+// Takes the walk's steps down the tree, each one of `budget`, until it stands on a leaf: both
+// children's boxes are tested, the nearer met one is entered and the other, if met, left to the
+// trail. Its own loop, apart from the triangle loop, as the grid walks' empty cells (walk.glsl).
+int bvh_reach_leaf(inout int budget, float best_t) {
+  for (; budget > 0; --budget) {
+    uvec4 node_hi = imageLoad(bvh_nodes, int(2u * bvh_node + 1u));
+    if (node_hi.w != 0u) return kBvhLeaf;
+    uint first = imageLoad(bvh_nodes, int(2u * bvh_node)).w;
+    float t_first, t_second;
+    bool meets_first = bvh_meets(first, best_t, t_first);
+    bool meets_second = bvh_meets(first + 1u, best_t, t_second);
+    if (meets_first && meets_second) {
+      bvh_push(1u);
+      bvh_node = t_second < t_first ? first + 1u : first;
+    } else if (meets_first || meets_second) {
+      bvh_push(0u);
+      bvh_node = meets_first ? first : first + 1u;
+    } else if (!bvh_next_pending(best_t)) {
+      return kBvhOver;
+    }
+  }
+  return kBvhPaused;
+}
+
+// Casts on for at most `budget` steps (a step: one node's children tested, or one leaf's
+// triangles); true when the cast is over (else it paused, its state kept for walk_resume).
+bool cast_walk(CastRay ray_cast, int budget, inout Hit best) {
+  while (budget > 0) {
+    int reached = bvh_reach_leaf(budget, best.t);
+    if (reached != kBvhLeaf) return reached == kBvhOver;
+    --budget;
+    uvec4 leaf_lo = imageLoad(bvh_nodes, int(2u * bvh_node));
+    uvec4 leaf_hi = imageLoad(bvh_nodes, int(2u * bvh_node + 1u));
+    intersect_cell(ray_cast.ray, ray_cast.sheared, leaf_lo.w, leaf_lo.w + leaf_hi.w, best);
+    if (!bvh_next_pending(best.t)) return true;
+  }
+  return false;
+}

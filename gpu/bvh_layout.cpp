@@ -105,7 +105,12 @@ class Builder {
   // Where [begin, end) splits (its entries reordered so), or `begin` for a leaf.
   std::uint32_t split(const Task& task, const Box& bounds, const Box& centroid_bounds) {
     const std::uint32_t count = task.end - task.begin;
-    if (count <= 1 || task.depth >= kBvhMaxDepth) return task.begin;
+    if (count <= 1) return task.begin;
+    // Halving takes bit_width(count - 1) - 2 levels to leaves of 4 or fewer; once the levels
+    // left come to that, halve, whatever the SAH would do.
+    if (kBvhMaxDepth - task.depth <= static_cast<int>(std::bit_width(count - 1u))) {
+      return count <= kBvhLeafTriangles ? task.begin : task.begin + count / 2;
+    }
 
     struct Bin {
       Box box;
@@ -186,8 +191,13 @@ class Builder {
   std::vector<glm::vec3> centroids_;
 };
 
-// `box` widened by `margin` on every side, each bound rounded outward to float.
-Box widened(const Box& box, double margin) {
+// `box` widened by its margin (bvh_box_margin) on every side, each bound rounded outward.
+Box widened(const Box& box) {
+  float magnitude = 0.0f;
+  for (int k = 0; k < 3; ++k) {
+    magnitude = std::max({magnitude, std::abs(box.lo[k]), std::abs(box.hi[k])});
+  }
+  const double margin = bvh_box_margin(magnitude);
   Box out;
   for (int k = 0; k < 3; ++k) {
     const double lo = static_cast<double>(box.lo[k]) - margin;
@@ -204,7 +214,7 @@ Box widened(const Box& box, double margin) {
 
 BvhLayout build_bvh_layout(std::span<const glm::vec3> positions,
                            std::span<const std::uint32_t> triangle_texels,
-                           std::span<const std::uint8_t> hittable, double margin) {
+                           std::span<const std::uint8_t> hittable) {
   BvhLayout layout;
   Builder builder(positions, triangle_texels, hittable);
   if (builder.empty()) {
@@ -217,7 +227,7 @@ BvhLayout build_bvh_layout(std::span<const glm::vec3> positions,
 
   layout.nodes.reserve(8 * nodes.size());
   for (const Node& node : nodes) {
-    const Box box = widened(node.box, margin);
+    const Box box = widened(node.box);
     for (int k = 0; k < 3; ++k) layout.nodes.push_back(std::bit_cast<std::uint32_t>(box.lo[k]));
     layout.nodes.push_back(node.first);
     for (int k = 0; k < 3; ++k) layout.nodes.push_back(std::bit_cast<std::uint32_t>(box.hi[k]));

@@ -10,16 +10,24 @@
 // bitstack of Afra & Szirmay-Kalos, "Stackless multi-BVH traversal", 2014). No leaf lies deeper
 // than kBvhMaxDepth levels: the builder makes a leaf of whatever is left at that depth.
 //
-// Boxes. A node's box holds its triangles' float corners widened by `margin` on every side (the
-// hit tolerance of gpu/upload_plan.h), rounded outward to float. Every hit a triangle test can
-// report lies within a few float spacings of the float ray, and the margin is far wider, so a
-// ray meets the box of every node above a triangle it hits within its window: culling by box is
-// conservative, and the walk finds the nearest hit of the window that the grid walks find.
+// Boxes. A node's box holds its triangles' float corners widened on every side by
+// bvh_box_margin of the box's largest coordinate magnitude, rounded outward to float. The margin
+// is relative to where the box lies, not to the scene: a ray's float origin is the point of its
+// line nearest the re-basing origin (gpu/kernels/ray.glsl), so near a point p of the line both
+// that origin and the ray parameter are at most about |p|, and every rounding between the float
+// ray, the box test, the float triangle test and the double retest is a few float spacings of
+// |p|. The margin is 256 of them (the same factor as the hit tolerance of gpu/upload_plan.h has
+// to the scene's radius), so a ray meets the box of every node above a triangle it hits within
+// its window: culling by box is conservative, and the walk finds the nearest hit of the window
+// that the grid walks find. A margin of the scene's size would make a small object in a large
+// scene (hard/stadium.ply: a bunny 2e5 times smaller than its walls) one box for every ray near
+// it.
 //
 // Build. Binned SAH (Wald, "On fast construction of SAH-based bounding volume hierarchies",
-// 2007): 16 bins an axis over the centroids, leaves of at most kBvhLeafTriangles unless every
-// centroid coincides or the depth limit is reached. Deterministic: the same triangles give the
-// same tree.
+// 2007): 16 bins an axis over the centroids, leaves of at most kBvhLeafTriangles. Where no plane
+// separates the centroids, or where the levels left before kBvhMaxDepth would not be enough to
+// halve the range down to leaves, the range is halved as it stands, so no leaf ever holds more
+// and a walk's step (one leaf) has a bound. Deterministic: the same triangles give the same tree.
 
 #include <cstddef>
 #include <cstdint>
@@ -32,6 +40,11 @@ namespace shardcast::gpu {
 
 inline constexpr int kBvhMaxDepth = 64;  // the trail's bits
 inline constexpr std::uint32_t kBvhLeafTriangles = 4;
+
+// How far a box reaches past the corners it holds, for a box whose largest coordinate magnitude
+// (re-based) is `magnitude`: 2^-16 of it, and never less than a spacing far above float's
+// smallest normal.
+inline double bvh_box_margin(double magnitude) { return 0x1p-16 * magnitude + 0x1p-100; }
 
 struct BvhLayout {
   // Eight words a node, two RGBA32UI texels (SC_IMAGE_BVH_NODES): the box's lo as float bits and
@@ -56,7 +69,7 @@ struct BvhLayout {
 // a root alone whose box no ray meets.
 BvhLayout build_bvh_layout(std::span<const glm::vec3> positions,
                            std::span<const std::uint32_t> triangle_texels,
-                           std::span<const std::uint8_t> hittable, double margin);
+                           std::span<const std::uint8_t> hittable);
 
 // The most bytes build_bvh_layout can return for `triangles` triangles: what a plan counts
 // before the part is read (a tree of single-triangle leaves).

@@ -421,8 +421,7 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
   pending.push_back(list_entry_texels(texels, grid));
   if (scene->supports(scene::Traversal::kBvh)) {
     const Clock::time_point bvh_start = Clock::now();
-    BvhLayout layout =
-        build_bvh_layout(positions, texels, hittable, hit_tolerance(scene->scene_box_));
+    BvhLayout layout = build_bvh_layout(positions, texels, hittable);
     scene->bvh_node_count_ = layout.node_count();
     scene->bvh_depth_ = layout.depth;
     scene->bvh_build_ms_ = milliseconds_since(bvh_start);

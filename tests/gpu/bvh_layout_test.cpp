@@ -71,8 +71,8 @@ bool holds(const Box& outer, const Box& inner) {
 
 // Walks the tree from the root and checks each node; returns the leaves' triangles' ids in leaf
 // order and the deepest level.
-void check_tree(const Soup& soup, const BvhLayout& layout, double margin,
-                std::vector<std::uint32_t>& ids, int& deepest) {
+void check_tree(const Soup& soup, const BvhLayout& layout, std::vector<std::uint32_t>& ids,
+                int& deepest) {
   struct Pending {
     std::uint32_t node;
     int level;
@@ -106,6 +106,9 @@ void check_tree(const Soup& soup, const BvhLayout& layout, double margin,
       ids.push_back(layout.triangles[4 * std::size_t{i} + 3]);
       for (int c = 0; c < 3; ++c) {
         const glm::vec3 corner = soup.positions[layout.triangles[4 * std::size_t{i} + c]];
+        // The box's margin is that of its largest magnitude, at least the corner's own.
+        const double margin = bvh_box_margin(std::max(
+            {std::abs(corner.x), std::abs(corner.y), std::abs(corner.z)}));
         for (int k = 0; k < 3; ++k) {
           EXPECT_LE(static_cast<double>(box.lo[k]), static_cast<double>(corner[k]) - margin);
           EXPECT_GE(static_cast<double>(box.hi[k]), static_cast<double>(corner[k]) + margin);
@@ -118,11 +121,10 @@ void check_tree(const Soup& soup, const BvhLayout& layout, double margin,
 
 TEST(BvhLayout, EveryHittableTriangleIsInOneLeafAndEveryBoxHoldsWhatIsBelowIt) {
   const Soup soup = random_soup(5000, 7);
-  const double margin = 1e-3;
-  const BvhLayout layout = build_bvh_layout(soup.positions, soup.texels, soup.hittable, margin);
+  const BvhLayout layout = build_bvh_layout(soup.positions, soup.texels, soup.hittable);
   std::vector<std::uint32_t> ids;
   int deepest = 0;
-  check_tree(soup, layout, margin, ids, deepest);
+  check_tree(soup, layout, ids, deepest);
   EXPECT_EQ(deepest, layout.depth);
   EXPECT_LE(layout.depth, kBvhMaxDepth);
   std::vector<std::uint32_t> expected;
@@ -143,8 +145,8 @@ TEST(BvhLayout, EveryHittableTriangleIsInOneLeafAndEveryBoxHoldsWhatIsBelowIt) {
 
 TEST(BvhLayout, TheSameTrianglesGiveTheSameTree) {
   const Soup soup = random_soup(3000, 11);
-  const BvhLayout a = build_bvh_layout(soup.positions, soup.texels, soup.hittable, 1e-4);
-  const BvhLayout b = build_bvh_layout(soup.positions, soup.texels, soup.hittable, 1e-4);
+  const BvhLayout a = build_bvh_layout(soup.positions, soup.texels, soup.hittable);
+  const BvhLayout b = build_bvh_layout(soup.positions, soup.texels, soup.hittable);
   EXPECT_EQ(a.nodes, b.nodes);
   EXPECT_EQ(a.parents, b.parents);
   EXPECT_EQ(a.triangles, b.triangles);
@@ -153,7 +155,7 @@ TEST(BvhLayout, TheSameTrianglesGiveTheSameTree) {
 TEST(BvhLayout, NoHittableTriangleIsARootNoRayMeets) {
   Soup soup;
   soup.add({0, 0, 0}, {1, 0, 0}, {0, 1, 0}, false);
-  const BvhLayout layout = build_bvh_layout(soup.positions, soup.texels, soup.hittable, 1e-3);
+  const BvhLayout layout = build_bvh_layout(soup.positions, soup.texels, soup.hittable);
   ASSERT_EQ(layout.node_count(), 1u);
   EXPECT_EQ(layout.triangle_count(), 0u);
   const Box root = box_of(layout, 0);
@@ -167,10 +169,10 @@ TEST(BvhLayout, CoincidentCentroidsStillMakeSmallLeaves) {
   // Forty copies of one triangle: no plane separates them, so ranges are halved as they stand.
   Soup soup;
   for (int i = 0; i < 40; ++i) soup.add({0, 0, 0}, {1, 0, 0}, {0, 1, 0});
-  const BvhLayout layout = build_bvh_layout(soup.positions, soup.texels, soup.hittable, 1e-3);
+  const BvhLayout layout = build_bvh_layout(soup.positions, soup.texels, soup.hittable);
   std::vector<std::uint32_t> ids;
   int deepest = 0;
-  check_tree(soup, layout, 1e-3, ids, deepest);
+  check_tree(soup, layout, ids, deepest);
   EXPECT_EQ(ids.size(), 40u);
   for (std::uint32_t n = 0; n < layout.node_count(); ++n) {
     EXPECT_LE(count_of(layout, n), kBvhLeafTriangles) << "node " << n;
@@ -178,20 +180,48 @@ TEST(BvhLayout, CoincidentCentroidsStillMakeSmallLeaves) {
 }
 
 TEST(BvhLayout, NoLeafLiesDeeperThanTheTrailHoldsBits) {
-  // Triangles at x = 2^-i: each split can only peel off the largest, a chain of 120 levels that
-  // the depth limit cuts at kBvhMaxDepth with a leaf of the rest.
+  // Triangles at x = 2^-i: each SAH split can only peel off the largest, a chain of 120 levels;
+  // before the trail's bits run out, the rest is halved into small leaves instead.
   Soup soup;
   for (int i = 0; i < 120; ++i) {
     const float x = std::ldexp(1.0f, -i);
     soup.add({x, 0, 0}, {x, 1, 0}, {x, 0, 1});
   }
-  const BvhLayout layout = build_bvh_layout(soup.positions, soup.texels, soup.hittable, 1e-9);
+  const BvhLayout layout = build_bvh_layout(soup.positions, soup.texels, soup.hittable);
   std::vector<std::uint32_t> ids;
   int deepest = 0;
-  check_tree(soup, layout, 1e-9, ids, deepest);
+  check_tree(soup, layout, ids, deepest);
   EXPECT_EQ(ids.size(), 120u);
   EXPECT_LE(layout.depth, kBvhMaxDepth);
   EXPECT_EQ(deepest, layout.depth);
+  for (std::uint32_t n = 0; n < layout.node_count(); ++n) {
+    EXPECT_LE(count_of(layout, n), kBvhLeafTriangles) << "node " << n;
+  }
+}
+
+TEST(BvhLayout, ABoxReachesPastItsCornersByAMarginOfItsOwnMagnitude) {
+  // A small object far inside a large scene (hard/stadium.ply): the small triangles' boxes stay
+  // small, so the walk can tell them apart, and the large ones reach past their corners by more.
+  Soup soup;
+  for (int i = 0; i < 16; ++i) {
+    const float x = 1e-3f * static_cast<float>(i);
+    soup.add({x, 0, 0}, {x + 1e-4f, 0, 0}, {x, 1e-4f, 0});
+  }
+  soup.add({-1e3f, -1e3f, 1e3f}, {1e3f, -1e3f, 1e3f}, {1e3f, 1e3f, 1e3f});
+  const BvhLayout layout = build_bvh_layout(soup.positions, soup.texels, soup.hittable);
+  std::vector<std::uint32_t> ids;
+  int deepest = 0;
+  check_tree(soup, layout, ids, deepest);
+  for (std::uint32_t n = 0; n < layout.node_count(); ++n) {
+    if (count_of(layout, n) == 0) continue;
+    const Box box = box_of(layout, n);
+    const bool wall = box.hi.z > 1.0f;
+    if (wall) {
+      EXPECT_LE(static_cast<double>(box.lo.x), -1e3 - bvh_box_margin(1e3)) << "node " << n;
+    } else {
+      EXPECT_LT(box.hi.x - box.lo.x, 2e-2f) << "node " << n << ": a leaf of small triangles";
+    }
+  }
 }
 
 }  // namespace

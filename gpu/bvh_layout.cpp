@@ -1,19 +1,20 @@
 #include "gpu/bvh_layout.h"
 
-#include <glm/common.hpp>
-
 #include <algorithm>
 #include <array>
 #include <bit>
 #include <cmath>
+#include <glm/common.hpp>
 #include <limits>
 
 namespace shardcast::gpu {
 namespace {
 
 constexpr int kBinCount = 16;
-// A box test pair against a triangle test, in the SAH's units.
-constexpr float kTraversalCost = 0.5f;
+// A step (a pair of box tests) against a triangle test, in the SAH's units. On llvmpipe both are
+// a few per-lane gathers: 2 gave the fastest frames of 0.5, 1 and 2 on the bunny at 1024^2 and
+// 512^2 (interleaved, render_bench), and 0.72 positions a triangle where 0.5 gave 1.76.
+constexpr float kTraversalCost = 2.0f;
 constexpr float kInfinity = std::numeric_limits<float>::infinity();
 
 struct Box {
@@ -48,6 +49,29 @@ struct Task {
   std::uint32_t begin = 0;
   std::uint32_t end = 0;
   int depth = 0;
+};
+
+// Which of kBinCount bins along each axis a centroid falls in: a multiply, not a division, the
+// same in the binning and the partition.
+class Binning {
+ public:
+  Binning(const Box& centroid_bounds, int count) : lo_(centroid_bounds.lo), count_(count) {
+    for (int k = 0; k < 3; ++k) {
+      const float extent = centroid_bounds.hi[k] - centroid_bounds.lo[k];
+      scale_[k] = extent > 0.0f ? static_cast<float>(count) / extent : 0.0f;
+    }
+  }
+  int count() const { return count_; }
+  bool splits(int axis) const { return scale_[axis] > 0.0f && std::isfinite(scale_[axis]); }
+  int bin(int axis, float centroid) const {
+    const float position = (centroid - lo_[axis]) * scale_[axis];
+    return std::clamp(static_cast<int>(position), 0, count_ - 1);
+  }
+
+ private:
+  glm::vec3 lo_;
+  int count_;
+  glm::vec3 scale_{0.0f};
 };
 
 class Builder {
@@ -116,37 +140,47 @@ class Builder {
       Box box;
       std::uint32_t count = 0;
     };
+    // One pass bins every entry on all three axes; a range of fewer entries than kBinCount
+    // gets a bin an entry (most ranges are a few triangles, near the leaves).
+    std::array<std::array<Bin, kBinCount>, 3> bins;
+    const Binning binning(centroid_bounds, static_cast<int>(std::min<std::uint32_t>(
+                                               kBinCount, std::max<std::uint32_t>(count, 2))));
+    for (auto& axis_bins : bins) {
+      for (int b = 0; b < binning.count(); ++b) axis_bins[static_cast<std::size_t>(b)] = Bin{};
+    }
+    for (std::uint32_t i = task.begin; i < task.end; ++i) {
+      for (int axis = 0; axis < 3; ++axis) {
+        if (!binning.splits(axis)) continue;
+        Bin& bin = bins[static_cast<std::size_t>(axis)]
+                       [static_cast<std::size_t>(binning.bin(axis, centroids_[i][axis]))];
+        bin.box.grow(boxes_[i]);
+        ++bin.count;
+      }
+    }
     float best_cost = kInfinity;
     int best_axis = -1;
     int best_bin = 0;
     for (int axis = 0; axis < 3; ++axis) {
-      const float lo = centroid_bounds.lo[axis];
-      const float extent = centroid_bounds.hi[axis] - lo;
-      if (!(extent > 0.0f)) continue;
-      std::array<Bin, kBinCount> bins{};
-      for (std::uint32_t i = task.begin; i < task.end; ++i) {
-        Bin& bin = bins[static_cast<std::size_t>(bin_of(centroids_[i][axis], lo, extent))];
-        bin.box.grow(boxes_[i]);
-        ++bin.count;
-      }
+      if (!binning.splits(axis)) continue;
+      const std::array<Bin, kBinCount>& axis_bins = bins[static_cast<std::size_t>(axis)];
       // Sweep from above: the cost of the boxes above each plane, then from below.
-      std::array<float, kBinCount> above_cost{};
+      std::array<float, kBinCount> above_cost;
       Box above;
       std::uint32_t above_count = 0;
-      for (int b = kBinCount - 1; b > 0; --b) {
-        above.grow(bins[static_cast<std::size_t>(b)].box);
-        above_count += bins[static_cast<std::size_t>(b)].count;
+      for (int b = binning.count() - 1; b > 0; --b) {
+        above.grow(axis_bins[static_cast<std::size_t>(b)].box);
+        above_count += axis_bins[static_cast<std::size_t>(b)].count;
         above_cost[static_cast<std::size_t>(b)] =
             above.half_area() * static_cast<float>(above_count);
       }
       Box below;
       std::uint32_t below_count = 0;
-      for (int b = 1; b < kBinCount; ++b) {
-        below.grow(bins[static_cast<std::size_t>(b - 1)].box);
-        below_count += bins[static_cast<std::size_t>(b - 1)].count;
+      for (int b = 1; b < binning.count(); ++b) {
+        below.grow(axis_bins[static_cast<std::size_t>(b - 1)].box);
+        below_count += axis_bins[static_cast<std::size_t>(b - 1)].count;
         if (below_count == 0 || below_count == count) continue;
-        const float cost =
-            below.half_area() * static_cast<float>(below_count) + above_cost[static_cast<std::size_t>(b)];
+        const float cost = below.half_area() * static_cast<float>(below_count) +
+                           above_cost[static_cast<std::size_t>(b)];
         if (cost < best_cost) {
           best_cost = cost;
           best_axis = axis;
@@ -166,11 +200,9 @@ class Builder {
       // halve the range as it stands.
       return task.begin + count / 2;
     }
-    const float lo = centroid_bounds.lo[best_axis];
-    const float extent = centroid_bounds.hi[best_axis] - lo;
     std::uint32_t middle = task.begin;
     for (std::uint32_t i = task.begin; i < task.end; ++i) {
-      if (bin_of(centroids_[i][best_axis], lo, extent) < best_bin) {
+      if (binning.bin(best_axis, centroids_[i][best_axis]) < best_bin) {
         std::swap(order_[i], order_[middle]);
         std::swap(boxes_[i], boxes_[middle]);
         std::swap(centroids_[i], centroids_[middle]);
@@ -178,12 +210,6 @@ class Builder {
       }
     }
     return middle;
-  }
-
-  static int bin_of(float centroid, float lo, float extent) {
-    const double position =
-        (static_cast<double>(centroid) - lo) / static_cast<double>(extent) * kBinCount;
-    return std::clamp(static_cast<int>(position), 0, kBinCount - 1);
   }
 
   std::vector<std::uint32_t> order_;  // entry i: the triangle (index into the texels)
@@ -210,6 +236,13 @@ Box widened(const Box& box) {
   return out;
 }
 
+// A point no ray reaches within a scene's reach.
+Box unreachable_box() {
+  Box box;
+  box.lo = box.hi = glm::vec3(std::numeric_limits<float>::max());
+  return box;
+}
+
 }  // namespace
 
 BvhLayout build_bvh_layout(std::span<const glm::vec3> positions,
@@ -218,21 +251,40 @@ BvhLayout build_bvh_layout(std::span<const glm::vec3> positions,
   BvhLayout layout;
   Builder builder(positions, triangle_texels, hittable);
   if (builder.empty()) {
-    // A root whose box is a point no ray reaches within a scene's reach: the walk ends at once.
-    const auto far = std::bit_cast<std::uint32_t>(std::numeric_limits<float>::max());
-    layout.nodes = {far, far, far, 0, far, far, far, 0};
+    // A root no ray meets, and the walk ends at once; its pair as any other.
+    for (int i = 0; i < 2; ++i) {
+      const Box box = unreachable_box();
+      for (int k = 0; k < 3; ++k) layout.nodes.push_back(std::bit_cast<std::uint32_t>(box.lo[k]));
+      layout.nodes.push_back(0);
+      for (int k = 0; k < 3; ++k) layout.nodes.push_back(std::bit_cast<std::uint32_t>(box.hi[k]));
+      layout.nodes.push_back(0);
+    }
+    layout.parents = {0};
     return layout;
   }
-  const std::vector<Node> nodes = builder.build(layout.parents, layout.depth);
+  std::vector<std::uint32_t> build_parents;
+  const std::vector<Node> nodes = builder.build(build_parents, layout.depth);
 
-  layout.nodes.reserve(8 * nodes.size());
-  for (const Node& node : nodes) {
-    const Box box = widened(node.box);
+  // The build numbers the root 0 and pair k's nodes 2k + 1 and 2k + 2; the layout puts node
+  // n >= 1 at position n + 1, so that pair k + 1 holds positions 2k + 2 and 2k + 3, and the
+  // root's pair (0) holds the root and a node no walk reaches.
+  const auto position = [](std::uint32_t n) { return n == 0 ? 0 : n + 1; };
+  const auto emit = [&layout](const Box& box, std::uint32_t ref, std::uint32_t count) {
     for (int k = 0; k < 3; ++k) layout.nodes.push_back(std::bit_cast<std::uint32_t>(box.lo[k]));
-    layout.nodes.push_back(node.first);
+    layout.nodes.push_back(ref);
     for (int k = 0; k < 3; ++k) layout.nodes.push_back(std::bit_cast<std::uint32_t>(box.hi[k]));
-    layout.nodes.push_back(node.count);
+    layout.nodes.push_back(count);
+  };
+  layout.nodes.reserve(8 * (nodes.size() + 1));
+  for (std::size_t n = 0; n < nodes.size(); ++n) {
+    const Node& node = nodes[n];
+    // An interior node refers to its children's pair, a leaf to its first triangle.
+    emit(widened(node.box), node.count == 0 ? position(node.first) / 2 : node.first, node.count);
+    if (n == 0) emit(unreachable_box(), 0, 0);
   }
+  layout.parents.reserve(build_parents.size() + 1);
+  layout.parents.push_back(0);  // the root's pair has no parent
+  for (std::uint32_t parent : build_parents) layout.parents.push_back(position(parent));
   const std::vector<std::uint32_t>& order = builder.order();
   layout.triangles.reserve(4 * order.size());
   for (std::uint32_t t : order) {
@@ -244,8 +296,8 @@ BvhLayout build_bvh_layout(std::span<const glm::vec3> positions,
 
 std::uint64_t bvh_layout_bytes_bound(std::uint64_t triangles) {
   if (triangles == 0) return 0;
-  const std::uint64_t nodes = 2 * triangles - 1;
-  const std::uint64_t pairs = triangles - 1;
+  const std::uint64_t nodes = 2 * triangles;  // the root's pair's second position too
+  const std::uint64_t pairs = triangles;
   return 4 * (8 * nodes + pairs + 4 * triangles);
 }
 

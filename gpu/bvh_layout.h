@@ -2,13 +2,17 @@
 // The bounding volume hierarchy of the bvh traversal (gpu/kernels/bvh.glsl): built on the CPU
 // over the re-based float corners that the kernels intersect, and laid out as they read it.
 //
-// Layout. A binary tree whose two children are siblings in the node array: the root is node 0
-// and sibling pair k is nodes 2k + 1 and 2k + 2, so a node's sibling is a matter of arithmetic
-// and a pair's parent is one word. The kernels walk it without a stack, which would be a
-// per-lane indexed array (llvmpipe runs those lane by lane): the way back up is the parents,
-// and which children are still to be visited is one bit a level in a 64-bit trail (the
-// bitstack of Afra & Szirmay-Kalos, "Stackless multi-BVH traversal", 2014). No leaf lies deeper
-// than kBvhMaxDepth levels: the builder makes a leaf of whatever is left at that depth.
+// Layout. A binary tree stored by sibling pairs, each node at a position: pair p holds
+// positions 2p and 2p + 1, the root is position 0 and its pair's other position is a node no walk
+// reaches. A node's texels hold its box and what the walk needs once it stands on it: the pair of
+// its children (interior) or its first triangle and count (leaf). Stepping down reads one pair,
+// both children's boxes, and nothing of the node itself (Aila & Laine, "Understanding the
+// efficiency of ray traversal on GPUs", 2009, keep the children's boxes in the parent for the
+// same reason); a node's sibling is position ^ 1 and a pair's parent one word. The kernels walk
+// it without a stack, which would be a per-lane indexed array (llvmpipe runs those lane by
+// lane): the way back up is the parents, and which children are still to be visited is one bit
+// a level in a 64-bit trail (the bitstack of Afra & Szirmay-Kalos, "Stackless multi-BVH
+// traversal", 2014). No leaf lies deeper than kBvhMaxDepth levels.
 //
 // Boxes. A node's box holds its triangles' float corners widened on every side by
 // bvh_box_margin of the box's largest coordinate magnitude, rounded outward to float. The margin
@@ -31,10 +35,9 @@
 
 #include <cstddef>
 #include <cstdint>
+#include <glm/vec3.hpp>
 #include <span>
 #include <vector>
-
-#include <glm/vec3.hpp>
 
 namespace shardcast::gpu {
 
@@ -47,17 +50,18 @@ inline constexpr std::uint32_t kBvhLeafTriangles = 4;
 inline double bvh_box_margin(double magnitude) { return 0x1p-16 * magnitude + 0x1p-100; }
 
 struct BvhLayout {
-  // Eight words a node, two RGBA32UI texels (SC_IMAGE_BVH_NODES): the box's lo as float bits and
-  // the node's first child (interior) or its first triangle (leaf); the box's hi and 0 for an
-  // interior node or the leaf's triangle count.
+  // Eight words a position, two RGBA32UI texels (SC_IMAGE_BVH_NODES): the box's lo as float
+  // bits and the node's children's pair (interior) or its first triangle (leaf); the box's hi
+  // and 0 for an interior node or the leaf's triangle count.
   std::vector<std::uint32_t> nodes;
-  std::vector<std::uint32_t> parents;  // a word a sibling pair (SC_IMAGE_BVH_PARENTS)
+  // A word a pair (SC_IMAGE_BVH_PARENTS): the parent's position (0 for the root's pair).
+  std::vector<std::uint32_t> parents;
   // Four words a triangle in leaf order, as the grid's list entries (SC_IMAGE_CELL_TRIANGLES):
   // the corners' indices in canonical order and the global id.
   std::vector<std::uint32_t> triangles;
   int depth = 0;  // the deepest leaf's level; the root's is 0
 
-  std::size_t node_count() const { return nodes.size() / 8; }
+  std::size_t node_count() const { return nodes.size() / 8; }  // positions
   std::size_t triangle_count() const { return triangles.size() / 4; }
   std::uint64_t bytes() const {
     return 4 * (std::uint64_t{nodes.size()} + parents.size() + triangles.size());

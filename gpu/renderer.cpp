@@ -2,12 +2,11 @@
 
 #include <fmt/format.h>
 
-#include <glm/geometric.hpp>
-
 #include <algorithm>
 #include <chrono>
-#include <cstddef>
 #include <cmath>
+#include <cstddef>
+#include <glm/geometric.hpp>
 #include <limits>
 
 #include "gpu/kernels/layout.h"
@@ -55,8 +54,8 @@ void read_rect(GLuint texture, GLenum format, GLenum type, std::uint32_t image_w
   glPixelStorei(GL_PACK_ROW_LENGTH, static_cast<GLint>(image_width));
   for (std::size_t y = rect.y0; y < rect.y1; y += rows_per_band) {
     const std::size_t rows = std::min<std::size_t>(rows_per_band, rect.y1 - y);
-    const std::size_t span = (rows - 1) * row_bytes + rect.x1 * bytes_per_pixel -
-                             rect.x0 * bytes_per_pixel;
+    const std::size_t span =
+        (rows - 1) * row_bytes + rect.x1 * bytes_per_pixel - rect.x0 * bytes_per_pixel;
     glGetTextureSubImage(texture, 0, static_cast<GLint>(rect.x0), static_cast<GLint>(y), 0,
                          rect.width(), static_cast<GLsizei>(rows), 1, format, type,
                          static_cast<GLsizei>(span), bytes + y * row_bytes);
@@ -113,10 +112,9 @@ PixelRect box_footprint(const scene::Camera& camera, const scene::Bounds3d& box)
   const auto pixel = [](double value, std::uint32_t size) {
     return static_cast<std::uint32_t>(std::clamp(value, 0.0, static_cast<double>(size)));
   };
-  return PixelRect{pixel(std::floor(x_lo) - 2.0, camera.width),
-                   pixel(std::ceil(x_hi) + 3.0, camera.width),
-                   pixel(std::floor(y_lo) - 2.0, camera.height),
-                   pixel(std::ceil(y_hi) + 3.0, camera.height)};
+  return PixelRect{
+      pixel(std::floor(x_lo) - 2.0, camera.width), pixel(std::ceil(x_hi) + 3.0, camera.width),
+      pixel(std::floor(y_lo) - 2.0, camera.height), pixel(std::ceil(y_hi) + 3.0, camera.height)};
 }
 
 // Whether the coverage pass may decide which of `camera`'s rays to cast: every proxy box lies
@@ -167,9 +165,8 @@ absl::StatusOr<RaysToCast> rays_to_cast(const GpuScene& scene, const scene::Came
   }
   const std::size_t pixels = std::size_t{camera.width} * camera.height;
   if (request.sources.size() != pixels) {
-    return absl::InvalidArgumentError(fmt::format("{} ray sources for a {}x{} frame",
-                                                  request.sources.size(), camera.width,
-                                                  camera.height));
+    return absl::InvalidArgumentError(fmt::format(
+        "{} ray sources for a {}x{} frame", request.sources.size(), camera.width, camera.height));
   }
   first_states.resize(pixels);
   rays.rect = PixelRect{camera.width, 0, end_row, first_row};
@@ -179,9 +176,9 @@ absl::StatusOr<RaysToCast> rays_to_cast(const GpuScene& scene, const scene::Came
       const std::uint16_t source = request.sources[row + x];
       if (source != kRayNotCast && source != kRayFromEye &&
           (request.mode == CastMode::kSortLast || source > scene.cluster_cell_count())) {
-        return absl::InvalidArgumentError(fmt::format(
-            "ray source {} names no cell of the {} the scene was uploaded with", source,
-            scene.cluster_cell_count()));
+        return absl::InvalidArgumentError(
+            fmt::format("ray source {} names no cell of the {} the scene was uploaded with", source,
+                        scene.cluster_cell_count()));
       }
       if (source == kRayNotCast) {
         first_states[row + x] = static_cast<float>(SC_DEPTH_OUT);
@@ -204,8 +201,8 @@ absl::Status check_frame_fits(const DeviceInfo& device, const GpuScene& scene,
   const auto max_side = static_cast<std::uint32_t>(device.max_texture_size);
   if (camera.width > max_side || camera.height > max_side) {
     return absl::ResourceExhaustedError(
-        fmt::format("a {}x{} frame exceeds the device's render targets ({} per side)",
-                    camera.width, camera.height, max_side));
+        fmt::format("a {}x{} frame exceeds the device's render targets ({} per side)", camera.width,
+                    camera.height, max_side));
   }
   const std::uint64_t targets = frame_bytes(camera.width, camera.height, settings.schedule);
   if (scene.memory_budget() != 0 && scene.footprint_bytes() + targets > scene.memory_budget()) {
@@ -289,8 +286,8 @@ absl::Status cover(GLuint program, GLuint query, std::uint32_t boxes, FrameStats
   return absl::OkStatus();
 }
 
-layout::FrameBlock frame_block(const GpuScene& scene, const scene::Camera& camera,
-                               CastMode mode, scene::Traversal traversal) {
+layout::FrameBlock frame_block(const GpuScene& scene, const scene::Camera& camera, CastMode mode,
+                               scene::Traversal traversal) {
   const scene::CameraBasis basis = scene::basis(camera);
   const glm::dvec3& origin = scene.origin();
   layout::FrameBlock block{};
@@ -303,8 +300,7 @@ layout::FrameBlock frame_block(const GpuScene& scene, const scene::Camera& camer
   block.cell_lo = point4(scene.cell().lo - origin);
   block.cell_hi = point4(scene.cell().hi - origin);
   block.screen = glm::dvec4(basis.s, basis.aspect, camera.width, camera.height);
-  block.grid_lo =
-      glm::vec4(scene.grid_lo(), static_cast<float>(hit_tolerance(scene.scene_box())));
+  block.grid_lo = glm::vec4(scene.grid_lo(), static_cast<float>(hit_tolerance(scene.scene_box())));
   block.grid_hi = glm::vec4(scene.grid_hi(), 0.0f);
   const glm::ivec3 n = scene.grid_resolution();
   for (int k = 0; k < 3; ++k) {
@@ -317,7 +313,7 @@ layout::FrameBlock frame_block(const GpuScene& scene, const scene::Camera& camer
                         : mode == CastMode::kSortLast ? SC_CAST_SORT_LAST
                                                       : SC_CAST_WHOLE_RAY;
   block.cast_window = glm::ivec4(cast_mode, static_cast<int>(scene.cluster_cell()),
-                          static_cast<int>(scene.cluster_cell_count()), 0);
+                                 static_cast<int>(scene.cluster_cell_count()), 0);
   return block;
 }
 
@@ -391,8 +387,8 @@ absl::Status Renderer::resize_targets(std::uint32_t width, std::uint32_t height)
   glNamedFramebufferTexture(framebuffer_.id(), GL_COLOR_ATTACHMENT2, color_target_.id(), 0);
   glNamedFramebufferTexture(framebuffer_.id(), GL_COLOR_ATTACHMENT3, t_target_.id(), 0);
   glNamedFramebufferTexture(framebuffer_.id(), GL_DEPTH_ATTACHMENT, depth_target_.id(), 0);
-  const GLenum draw_buffers[] = {GL_COLOR_ATTACHMENT0, GL_COLOR_ATTACHMENT1,
-                                 GL_COLOR_ATTACHMENT2, GL_COLOR_ATTACHMENT3};
+  const GLenum draw_buffers[] = {GL_COLOR_ATTACHMENT0, GL_COLOR_ATTACHMENT1, GL_COLOR_ATTACHMENT2,
+                                 GL_COLOR_ATTACHMENT3};
   glNamedFramebufferDrawBuffers(framebuffer_.id(), 4, draw_buffers);
   const GLenum status = glCheckNamedFramebufferStatus(framebuffer_.id(), GL_DRAW_FRAMEBUFFER);
   if (absl::Status gl = check_gl(fmt::format("allocating {}x{} render targets", width, height));
@@ -400,9 +396,8 @@ absl::Status Renderer::resize_targets(std::uint32_t width, std::uint32_t height)
     return gl;
   }
   if (status != GL_FRAMEBUFFER_COMPLETE) {
-    return absl::InternalError(
-        fmt::format("the {}x{} framebuffer is incomplete (status 0x{:04X})", width, height,
-                    status));
+    return absl::InternalError(fmt::format("the {}x{} framebuffer is incomplete (status 0x{:04X})",
+                                           width, height, status));
   }
   target_width_ = width;
   target_height_ = height;
@@ -424,9 +419,8 @@ absl::StatusOr<FrameStats> Renderer::render(GpuScene& scene, const scene::Camera
 }
 
 absl::StatusOr<FrameStats> Renderer::cast(GpuScene& scene, const scene::Camera& camera,
-                                          const FrameSettings& settings,
-                                          const CastRequest& request, scene::Frame& frame,
-                                          std::vector<float>* hit_t) {
+                                          const FrameSettings& settings, const CastRequest& request,
+                                          scene::Frame& frame, std::vector<float>* hit_t) {
   const Clock::time_point frame_start = Clock::now();
   if (absl::Status valid = scene::validate(camera); !valid.ok()) return valid;
   // A band of rows: the clears, the passes and the readback are scissored to it.
@@ -469,39 +463,52 @@ absl::StatusOr<FrameStats> Renderer::cast(GpuScene& scene, const scene::Camera& 
   const layout::FrameBlock block = frame_block(scene, camera, request.mode, settings.traversal);
   glNamedBufferSubData(frame_block_.id(), 0, sizeof(block), &block);
   const ScissoredTo scissor(rect);
-  clear_to_misses(framebuffer_.id());
   const bool coverage = request.mode == CastMode::kWholeRay && coverage_applies(scene, camera);
-  if (request.mode == CastMode::kWholeRay) {
-    // With the coverage pass, a ray is out until a proxy box covers its pixel.
-    const GLfloat first_state = coverage ? SC_DEPTH_OUT : SC_DEPTH_CREATING;
-    glClearNamedFramebufferfv(framebuffer_.id(), GL_DEPTH, 0, &first_state);
-  } else {
-    upload_sources(depth_target_.id(), ray_sources_.id(), camera, rect, first_states_,
-                   request.sources);
-  }
-  glBindTextureUnit(SC_TEXTURE_RAY_SOURCES, ray_sources_.id());
-  glBindFramebuffer(GL_DRAW_FRAMEBUFFER, framebuffer_.id());
-  glViewport(0, 0, static_cast<GLsizei>(camera.width), static_cast<GLsizei>(camera.height));
-  glDisable(GL_DEPTH_TEST);
-  glDisable(GL_BLEND);
-  glBindVertexArray(vertex_array_.id());
-  glBindBufferBase(GL_UNIFORM_BUFFER, SC_UBO_FRAME, frame_block_.id());
-  scene.bind(settings.traversal);
-  if (absl::Status gl = check_gl("setting up the frame"); !gl.ok()) return gl;
-  stats.setup_ms = milliseconds_since(frame_start);
-  if (coverage) {
-    absl::Status covered = cover(coverage_program_.id(), coverage_query_.id(),
-                                 scene.coverage_box_count(), stats);
-    if (!covered.ok()) return covered;
-  }
-
-  const FrameTargets frame_targets{camera.width,       camera.height,      primid_target_.id(),
-                                   z_target_.id(),     color_target_.id(), t_target_.id(),
+  const FrameTargets frame_targets{camera.width,      camera.height,      primid_target_.id(),
+                                   z_target_.id(),    color_target_.id(), t_target_.id(),
                                    depth_target_.id()};
-  FrameSchedule& schedule = *schedules_[static_cast<std::size_t>(settings.schedule)];
-  absl::Status cast_status = schedule.cast(scene.variant(settings.traversal), frame_targets,
-                                           block.grid_resolution.w, stats);
-  if (!cast_status.ok()) return cast_status;
+  // The targets cleared and each ray's first state set, then the cast.
+  const auto clear_and_cast = [&](Schedule kind) -> absl::Status {
+    clear_to_misses(framebuffer_.id());
+    if (request.mode == CastMode::kWholeRay) {
+      // With the coverage pass, a ray is out until a proxy box covers its pixel.
+      const GLfloat first_state = coverage ? SC_DEPTH_OUT : SC_DEPTH_CREATING;
+      glClearNamedFramebufferfv(framebuffer_.id(), GL_DEPTH, 0, &first_state);
+    } else {
+      upload_sources(depth_target_.id(), ray_sources_.id(), camera, rect, first_states_,
+                     request.sources);
+    }
+    glBindTextureUnit(SC_TEXTURE_RAY_SOURCES, ray_sources_.id());
+    glBindFramebuffer(GL_DRAW_FRAMEBUFFER, framebuffer_.id());
+    glViewport(0, 0, static_cast<GLsizei>(camera.width), static_cast<GLsizei>(camera.height));
+    glDisable(GL_DEPTH_TEST);
+    glDisable(GL_BLEND);
+    glBindVertexArray(vertex_array_.id());
+    glBindBufferBase(GL_UNIFORM_BUFFER, SC_UBO_FRAME, frame_block_.id());
+    scene.bind(settings.traversal);
+    if (absl::Status gl = check_gl("setting up the frame"); !gl.ok()) return gl;
+    if (stats.setup_ms == 0.0) stats.setup_ms = milliseconds_since(frame_start);
+    if (coverage) {
+      absl::Status covered =
+          cover(coverage_program_.id(), coverage_query_.id(), scene.coverage_box_count(), stats);
+      if (!covered.ok()) return covered;
+    }
+    FrameSchedule& schedule = *schedules_[static_cast<std::size_t>(kind)];
+    return schedule.cast(scene.variant(settings.traversal), frame_targets, block.grid_resolution.w,
+                         stats);
+  };
+  if (absl::Status cast = clear_and_cast(settings.schedule); !cast.ok()) return cast;
+  if (stats.walks_cut_short != 0) {
+    // The passes' walks take at most MultiPassSchedule::kStepsPerPass steps each, far below the
+    // driver's loop count, and end with the same hits (kernels/cast.glsl).
+    logger().warn(
+        "{} {}x{}: the driver's loop limit cut {} single-pass walks short; the frame is cast "
+        "again in passes",
+        to_string(settings.traversal), camera.width, camera.height, stats.walks_cut_short);
+    const std::uint64_t cut_short = stats.walks_cut_short;
+    if (absl::Status cast = clear_and_cast(Schedule::kMultiPass); !cast.ok()) return cast;
+    stats.walks_cut_short = cut_short;
+  }
 
   // Row 0 of each target is the image's top row (kernels/single_pass.frag), so the targets read
   // back straight into the Frame's arrays.
@@ -510,14 +517,12 @@ absl::StatusOr<FrameStats> Renderer::cast(GpuScene& scene, const scene::Camera& 
   glPixelStorei(GL_PACK_ALIGNMENT, 4);
   read_rect(primid_target_.id(), GL_RED_INTEGER, GL_UNSIGNED_INT, camera.width, rect,
             sizeof(std::uint32_t), frame.primid.data());
-  read_rect(z_target_.id(), GL_RED, GL_FLOAT, camera.width, rect, sizeof(float),
-            frame.z.data());
+  read_rect(z_target_.id(), GL_RED, GL_FLOAT, camera.width, rect, sizeof(float), frame.z.data());
   read_rect(color_target_.id(), GL_RGB, GL_FLOAT, camera.width, rect, sizeof(glm::vec3),
             frame.rgb.data());
   if (hit_t != nullptr) {
     hit_t->resize(frame.pixel_count());
-    read_rect(t_target_.id(), GL_RED, GL_FLOAT, camera.width, rect, sizeof(float),
-              hit_t->data());
+    read_rect(t_target_.id(), GL_RED, GL_FLOAT, camera.width, rect, sizeof(float), hit_t->data());
   }
   fill_misses_outside_rect();
   if (absl::Status gl = check_gl("reading the frame back"); !gl.ok()) return gl;

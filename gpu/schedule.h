@@ -33,6 +33,9 @@ struct FrameStats {
   int passes = 0;
   std::vector<std::uint64_t> live_rays;  // multi-pass: the counts its occlusion queries saw
   std::uint64_t hits = 0;                // pixels that hit (an occlusion query)
+  // Single-pass rays whose walk the driver's loop limit ended early (kernels/intersect.glsl);
+  // the Renderer then casts the frame again in passes, and this stays the first cast's count.
+  std::uint64_t walks_cut_short = 0;
   // Pixels whose ray the cast traced: the coverage pass's count (an occlusion query), else the
   // cast's rectangle (whole rays) or the sources that name a ray (ray passing, sort-last).
   std::uint64_t rays_cast = 0;
@@ -57,10 +60,10 @@ struct FrameTargets {
 
 // A schedule casts one frame whose state the Renderer has bound: the scene's buffers, the
 // frame's uniform block, the ray sources, the vertex array, and the framebuffer with `targets`
-// cleared to the miss values (the depth to the rays' first states) and the viewport set; `max_walk_cells` bounds the cells of one ray's walk (the
-// frame block's grid_resolution.w). It writes every pixel that hits and fills the stats'
-// stages, passes, live rays and hits, and leaves the depth test off and the Renderer's
-// framebuffer bound.
+// cleared to the miss values (the depth to the rays' first states) and the viewport set;
+// `max_walk_cells` bounds the cells of one ray's walk (the frame block's grid_resolution.w). It
+// writes every pixel that hits and fills the stats' stages, passes, live rays and hits, and leaves
+// the depth test off and the Renderer's framebuffer bound.
 class FrameSchedule {
  public:
   virtual ~FrameSchedule() = default;

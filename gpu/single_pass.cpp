@@ -12,7 +12,11 @@ namespace shardcast::gpu {
 SinglePassSchedule::SinglePassSchedule(bool timer_queries)
     : timer_queries_(timer_queries),
       time_query_(timer_queries ? make_query(GL_TIME_ELAPSED) : GlQuery()),
-      hits_query_(make_query(GL_SAMPLES_PASSED)) {}
+      hits_query_(make_query(GL_SAMPLES_PASSED)),
+      walks_cut_short_(make_buffer()) {
+  const GLuint zero = 0;
+  glNamedBufferStorage(walks_cut_short_.id(), sizeof(zero), &zero, GL_DYNAMIC_STORAGE_BIT);
+}
 
 absl::Status SinglePassSchedule::prepare(const KernelVariant& variant) {
   if (programs_.contains(variant)) return absl::OkStatus();
@@ -26,13 +30,16 @@ absl::Status SinglePassSchedule::prepare(const KernelVariant& variant) {
   return absl::OkStatus();
 }
 
-absl::Status SinglePassSchedule::cast(const KernelVariant& variant, const FrameTargets&,
-                                      int, FrameStats& stats) {
+absl::Status SinglePassSchedule::cast(const KernelVariant& variant, const FrameTargets&, int,
+                                      FrameStats& stats) {
   if (absl::Status prepared = prepare(variant); !prepared.ok()) return prepared;
   const auto start = std::chrono::steady_clock::now();
   // Early-z passes only the rays to cast (SC_DEPTH_CREATING > the quad's depth).
   const GLuint program = programs_.at(variant).id();
   glUseProgram(program);
+  const GLuint zero = 0;
+  glNamedBufferSubData(walks_cut_short_.id(), 0, sizeof(zero), &zero);
+  glBindBufferBase(GL_SHADER_STORAGE_BUFFER, SC_SSBO_WALKS_CUT_SHORT, walks_cut_short_.id());
   glProgramUniform1f(program, SC_UNIFORM_QUAD_DEPTH, static_cast<float>(SC_DEPTH_INTERSECTED));
   glEnable(GL_DEPTH_TEST);
   glDepthMask(GL_FALSE);
@@ -50,6 +57,8 @@ absl::Status SinglePassSchedule::cast(const KernelVariant& variant, const FrameT
   glGetQueryObjectui64v(hits_query_.id(), GL_QUERY_RESULT, &hits);
   GLuint64 elapsed_ns = 0;
   if (timer_queries_) glGetQueryObjectui64v(time_query_.id(), GL_QUERY_RESULT, &elapsed_ns);
+  GLuint cut_short = 0;
+  glGetNamedBufferSubData(walks_cut_short_.id(), 0, sizeof(cut_short), &cut_short);
   if (absl::Status gl = check_gl(fmt::format("the single-pass kernel {}", to_string(variant)));
       !gl.ok()) {
     return gl;
@@ -62,6 +71,7 @@ absl::Status SinglePassSchedule::cast(const KernelVariant& variant, const FrameT
   stats.stages.push_back(stage);
   stats.passes = 1;
   stats.hits = hits;
+  stats.walks_cut_short = cut_short;
   return absl::OkStatus();
 }
 

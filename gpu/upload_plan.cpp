@@ -4,10 +4,9 @@
 
 #include <algorithm>
 #include <cmath>
-#include <limits>
-
 #include <glm/common.hpp>
 #include <glm/geometric.hpp>
+#include <limits>
 
 namespace shardcast::gpu {
 namespace {
@@ -21,8 +20,9 @@ constexpr std::uint64_t kMultiPassStateBytesPerPixel = 16 + 4;
 // The most workers a plan names: ray sources are 16-bit cell numbers (gpu/kernels/layout.h).
 constexpr std::uint32_t kMostWorkers = 65535;
 
-// The hierarchy's nodes a triangle (gpu/bvh_layout.h builds leaves of at most 4): MEASURED.
-constexpr double kBvhNodesPerTriangle = 0.8;
+// The hierarchy's positions a triangle (gpu/bvh_layout.h): 0.38-1.00 on the shared scenes, 0.72
+// on the bunny at 0.94M triangles (render_bench's "bvh:" line); the plan takes the most.
+constexpr double kBvhNodesPerTriangle = 1.0;
 
 }  // namespace
 
@@ -52,8 +52,8 @@ glm::dvec3 rebasing_origin(const scene::Bounds3d& box) {
 std::uint64_t estimate_upload_bytes(std::uint64_t triangles, std::uint64_t vertices,
                                     const std::vector<scene::Traversal>& traversals,
                                     const scene::GridOptions& grid) {
-  const auto cells = static_cast<std::uint64_t>(std::min(
-      static_cast<double>(grid.max_cells), grid.density * static_cast<double>(triangles)));
+  const auto cells = static_cast<std::uint64_t>(
+      std::min(static_cast<double>(grid.max_cells), grid.density * static_cast<double>(triangles)));
   // The offsets and the splits, and the widest map: a scene holds no more maps than that one's
   // bytes (gpu/gpu_scene.h).
   std::uint64_t per_cell = 8;
@@ -70,11 +70,11 @@ std::uint64_t estimate_upload_bytes(std::uint64_t triangles, std::uint64_t verti
   // The hierarchy, where bvh is among the traversals (gpu/bvh_layout.h): a texel a triangle,
   // and 34 bytes a node (two texels, half a parent word), taken as kBvhNodesPerTriangle a
   // triangle.
-  const bool bvh = std::find(traversals.begin(), traversals.end(), scene::Traversal::kBvh) !=
-                   traversals.end();
+  const bool bvh =
+      std::find(traversals.begin(), traversals.end(), scene::Traversal::kBvh) != traversals.end();
   const std::uint64_t hierarchy =
-      bvh ? 16 * triangles + static_cast<std::uint64_t>(std::ceil(
-                                 34.0 * kBvhNodesPerTriangle * static_cast<double>(triangles)))
+      bvh ? 16 * triangles + static_cast<std::uint64_t>(std::ceil(34.0 * kBvhNodesPerTriangle *
+                                                                  static_cast<double>(triangles)))
           : 0;
   return 16 * vertices + 2 * 16 * triangles + per_cell * (cells + 1) + planes + coverage +
          hierarchy;
@@ -95,15 +95,13 @@ absl::StatusOr<std::uint32_t> workers_needed(std::uint64_t triangles, std::uint6
   if (frame >= memory.budget) {
     return absl::ResourceExhaustedError(fmt::format(
         "a {}x{} frame needs {} of render targets per worker, over the budget of {}",
-        memory.frame_width, memory.frame_height, format_bytes(frame),
-        format_bytes(memory.budget)));
+        memory.frame_width, memory.frame_height, format_bytes(frame), format_bytes(memory.budget)));
   }
   for (std::uint32_t n = 1; n < kMostWorkers; ++n) {
     const auto share = [&](std::uint64_t count) {
       return static_cast<std::uint64_t>(1.05 * static_cast<double>((count + n - 1) / n));
     };
-    if (estimate_upload_bytes(share(triangles), share(vertices), memory.traversals,
-                              memory.grid) +
+    if (estimate_upload_bytes(share(triangles), share(vertices), memory.traversals, memory.grid) +
             frame <=
         memory.budget) {
       return n;
@@ -118,8 +116,8 @@ std::uint64_t triangles_that_fit(double vertices_per_triangle, const WorkerMemor
       frame_bytes(memory.frame_width, memory.frame_height,
                   memory.multi_pass ? Schedule::kMultiPass : Schedule::kSinglePass);
   const auto fits = [&](std::uint64_t triangles) {
-    const auto vertices =
-        static_cast<std::uint64_t>(std::ceil(vertices_per_triangle * static_cast<double>(triangles)));
+    const auto vertices = static_cast<std::uint64_t>(
+        std::ceil(vertices_per_triangle * static_cast<double>(triangles)));
     return estimate_upload_bytes(triangles, vertices, memory.traversals, memory.grid) + frame <=
            memory.budget;
   };

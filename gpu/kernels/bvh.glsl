@@ -28,36 +28,57 @@ vec3 bvh_inverse_direction;
 bvec3 bvh_moving;
 float bvh_t_min;
 float bvh_t_max;
-uint bvh_node;     // the node the walk stands on: its box is met, its children not yet tested
-uvec2 bvh_trail;   // bit i (x holds bits 0-31): the far child at i levels up is still to come
+// The node the walk stands on (its box is met, its children not yet tested), as a position of
+// gpu/bvh_layout.h, with what its texels say of it: its children's pair or its first triangle,
+// and 0 or its triangle count.
+uint bvh_node;
+uint bvh_ref;
+uint bvh_count;
+uvec2 bvh_trail;  // bit i (x holds bits 0-31): the far child at i levels up is still to come
+
+struct BvhNode {
+  vec3 lo;
+  vec3 hi;
+  uint ref;
+  uint count;
+};
+
+BvhNode bvh_load(uint position) {
+  uvec4 lo = imageLoad(bvh_nodes, int(2u * position));
+  uvec4 hi = imageLoad(bvh_nodes, int(2u * position + 1u));
+  return BvhNode(uintBitsToFloat(lo.xyz), uintBitsToFloat(hi.xyz), lo.w, hi.w);
+}
 
 // Where the ray enters node's box within its window; false where it misses the box there or
 // enters it past `best_t`.
-bool bvh_meets(uint node, float best_t, out float t_enter) {
-  vec3 lo = uintBitsToFloat(imageLoad(bvh_nodes, int(2u * node)).xyz);
-  vec3 hi = uintBitsToFloat(imageLoad(bvh_nodes, int(2u * node + 1u)).xyz);
+bool bvh_meets(BvhNode node, float best_t, out float t_enter) {
   float enter = bvh_t_min;
   float exit = bvh_t_max;
   bool beside = false;  // off the box on an axis the ray does not move along
   for (int k = 0; k < 3; ++k) {
-    float a = (lo[k] - bvh_origin[k]) * bvh_inverse_direction[k];
-    float b = (hi[k] - bvh_origin[k]) * bvh_inverse_direction[k];
+    float a = (node.lo[k] - bvh_origin[k]) * bvh_inverse_direction[k];
+    float b = (node.hi[k] - bvh_origin[k]) * bvh_inverse_direction[k];
     enter = bvh_moving[k] ? max(enter, min(a, b)) : enter;
     exit = bvh_moving[k] ? min(exit, max(a, b)) : exit;
-    beside = beside || (!bvh_moving[k] && (bvh_origin[k] < lo[k] || bvh_origin[k] > hi[k]));
+    beside =
+        beside || (!bvh_moving[k] && (bvh_origin[k] < node.lo[k] || bvh_origin[k] > node.hi[k]));
   }
   t_enter = enter;
   return !beside && enter <= exit && enter <= best_t;
 }
-uint bvh_parent(uint node) { return imageLoad(bvh_parents, int((node - 1u) >> 1u)).x; }
-uint bvh_sibling(uint node) { return (node & 1u) != 0u ? node + 1u : node - 1u; }
+
+void bvh_stand_on(uint position, BvhNode node) {
+  bvh_node = position;
+  bvh_ref = node.ref;
+  bvh_count = node.count;
+}
 
 void bvh_push(uint far_pending) {
   bvh_trail = uvec2((bvh_trail.x << 1u) | far_pending, (bvh_trail.y << 1u) | (bvh_trail.x >> 31u));
 }
 
-// Sets up the walk of a ray and clips [t_min, t_max] to the root's box; false if the ray misses
-// it. Depends on the ray alone, so a multi-pass kernel repeats it to resume a walk.
+// Sets up the walk of a ray; false if it misses the root's box within its window. Depends on
+// the ray alone, so a multi-pass kernel repeats it to resume a walk.
 bool walk_setup(vec3 origin, vec3 direction, float t_min, float t_max) {
   bvh_origin = origin;
   bvh_t_min = t_min;
@@ -66,22 +87,23 @@ bool walk_setup(vec3 origin, vec3 direction, float t_min, float t_max) {
     bvh_moving[k] = abs(direction[k]) >= kBvhMovingEpsilon;
     bvh_inverse_direction[k] = bvh_moving[k] ? 1.0 / direction[k] : 0.0;
   }
+  BvhNode root = bvh_load(0u);
+  bvh_stand_on(0u, root);
   float t_enter;
-  return bvh_meets(0u, infinity(), t_enter);
+  return bvh_meets(root, infinity(), t_enter);
 }
 
 bool walk_start(vec3 origin, vec3 direction, float t_min, float t_max) {
-  bvh_node = 0u;
   bvh_trail = uvec2(0u);
   return walk_setup(origin, direction, t_min, t_max);
 }
 
-// The walk's state for the multi-pass targets (never SC_WALK_OVER in x: a node index).
+// The walk's state for the multi-pass targets (never SC_WALK_OVER in x: a position).
 uvec3 walk_state() { return uvec3(bvh_node, bvh_trail); }
 
 // After walk_setup: continues a walk from its state.
 void walk_resume(uvec3 state) {
-  bvh_node = state.x;
+  bvh_stand_on(state.x, bvh_load(state.x));
   bvh_trail = state.yz;
 }
 
@@ -92,13 +114,19 @@ bool bvh_next_pending(float best_t) {
     while ((bvh_trail.x & 1u) == 0u) {
       if (bvh_trail == uvec2(0u)) return false;
       bvh_trail = uvec2((bvh_trail.x >> 1u) | (bvh_trail.y << 31u), bvh_trail.y >> 1u);
-      bvh_node = bvh_parent(bvh_node);
+      bvh_node = imageLoad(bvh_parents, int(bvh_node >> 1u)).x;
     }
     bvh_trail.x &= ~1u;
-    bvh_node = bvh_sibling(bvh_node);
+    bvh_node ^= 1u;  // the sibling
+    BvhNode sibling = bvh_load(bvh_node);
     float t_enter;
-    if (bvh_meets(bvh_node, best_t, t_enter)) return true;
+    if (bvh_meets(sibling, best_t, t_enter)) {
+      bvh_stand_on(bvh_node, sibling);
+      return true;
+    }
   }
+  walk_cut_short = true;  // reached only through llvmpipe's loop count (intersect.glsl)
+  return false;
 }
 
 const int kBvhLeaf = 0;    // the walk stands on a leaf
@@ -106,22 +134,32 @@ const int kBvhOver = 1;    // the walk is over
 const int kBvhPaused = 2;  // the budget ran out between nodes
 
 // Takes the walk's steps down the tree, each one of `budget`, until it stands on a leaf: both
-// children's boxes are tested, the nearer met one is entered and the other, if met, left to the
-// trail. Its own loop, apart from the triangle loop, as the grid walks' empty cells (walk.glsl).
+// children's boxes (one pair, four texels) are tested, the nearer met one is entered and the
+// other, if met, left to the trail. Its own loop, apart from the triangle loop, as the grid
+// walks' empty cells (walk.glsl).
 int bvh_reach_leaf(inout int budget, float best_t) {
   for (; budget > 0; --budget) {
-    uvec4 node_hi = imageLoad(bvh_nodes, int(2u * bvh_node + 1u));
-    if (node_hi.w != 0u) return kBvhLeaf;
-    uint first = imageLoad(bvh_nodes, int(2u * bvh_node)).w;
-    float t_first, t_second;
-    bool meets_first = bvh_meets(first, best_t, t_first);
-    bool meets_second = bvh_meets(first + 1u, best_t, t_second);
-    if (meets_first && meets_second) {
+    if (bvh_count != 0u) return kBvhLeaf;
+    uint first = 2u * bvh_ref;
+    BvhNode a = bvh_load(first);
+    BvhNode b = bvh_load(first + 1u);
+    float t_a, t_b;
+    bool meets_a = bvh_meets(a, best_t, t_a);
+    bool meets_b = bvh_meets(b, best_t, t_b);
+    if (meets_a && meets_b) {
       bvh_push(1u);
-      bvh_node = t_second < t_first ? first + 1u : first;
-    } else if (meets_first || meets_second) {
+      if (t_b < t_a) {
+        bvh_stand_on(first + 1u, b);
+      } else {
+        bvh_stand_on(first, a);
+      }
+    } else if (meets_a || meets_b) {
       bvh_push(0u);
-      bvh_node = meets_first ? first : first + 1u;
+      if (meets_a) {
+        bvh_stand_on(first, a);
+      } else {
+        bvh_stand_on(first + 1u, b);
+      }
     } else if (!bvh_next_pending(best_t)) {
       return kBvhOver;
     }
@@ -136,9 +174,7 @@ bool cast_walk(CastRay ray_cast, int budget, inout Hit best) {
     int reached = bvh_reach_leaf(budget, best.t);
     if (reached != kBvhLeaf) return reached == kBvhOver;
     --budget;
-    uvec4 leaf_lo = imageLoad(bvh_nodes, int(2u * bvh_node));
-    uvec4 leaf_hi = imageLoad(bvh_nodes, int(2u * bvh_node + 1u));
-    intersect_cell(ray_cast.ray, ray_cast.sheared, leaf_lo.w, leaf_lo.w + leaf_hi.w, best);
+    intersect_cell(ray_cast.ray, ray_cast.sheared, bvh_ref, bvh_ref + bvh_count, best);
     if (!bvh_next_pending(best.t)) return true;
   }
   return false;

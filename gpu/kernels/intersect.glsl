@@ -271,10 +271,18 @@ void keep_nearest(PrimaryRay ray, float t, uint triangle, uint id, inout Hit bes
   best = Hit(t, id, triangle);
 }
 
-// Tests list entries begin .. end - 1, one grid cell's triangles.
+// Set where a loop of the cast ended before its condition did. llvmpipe gives a shader
+// invocation one count of loop iterations, LP_MAX_TGSI_LOOP_ITERATIONS (65535) for all its loops
+// together, and ends every loop once it is spent, silently; a walk that long (a single-pass walk
+// through a crowded hierarchy) would end short of its nearest hit. The single-pass kernel
+// reports such a ray, and the frame is cast again in passes, each far below the count.
+bool walk_cut_short = false;
+
+// Tests list entries begin .. end - 1, one grid cell's or one leaf's triangles.
 void intersect_cell(PrimaryRay ray, ShearedRay sheared, uint begin, uint end, inout Hit best) {
   bool uncertain = false;
-  for (uint entry = begin; entry < end; ++entry) {
+  uint entry = begin;
+  for (; entry < end; ++entry) {
     uvec4 texel = triangle_texel(entry);
     float t;
     int result = intersect_triangle(sheared, vertex_position(texel.x), vertex_position(texel.y),
@@ -282,6 +290,7 @@ void intersect_cell(PrimaryRay ray, ShearedRay sheared, uint begin, uint end, in
     uncertain = uncertain || result == kUncertain;
     if (result == kHit) keep_nearest(ray, t, entry, texel.w, best);
   }
+  walk_cut_short = walk_cut_short || entry < end;
   // The triangles float could not decide, in a loop of their own: llvmpipe runs every branch
   // of a loop body for all lanes, so the double test inside the loop above would cost every
   // triangle of every cell; here it costs a cell one pass, and only the rare rays with an
@@ -289,7 +298,7 @@ void intersect_cell(PrimaryRay ray, ShearedRay sheared, uint begin, uint end, in
   if (uncertain) {
     // Formed here, not per ray: three double divisions.
     ExactRay exact = exact_ray(frame.eye.xyz, ray.exact_direction);
-    for (uint entry = begin; entry < end; ++entry) {
+    for (entry = begin; entry < end; ++entry) {
       uvec4 texel = triangle_texel(entry);
       vec3 a = vertex_position(texel.x);
       vec3 b = vertex_position(texel.y);
@@ -304,6 +313,7 @@ void intersect_cell(PrimaryRay ray, ShearedRay sheared, uint begin, uint end, in
       }
       keep_nearest(ray, float(exact_t - ray.t_base), entry, texel.w, best);
     }
+    walk_cut_short = walk_cut_short || entry < end;
   }
 }
 

@@ -41,12 +41,13 @@ using ivec4 = glm::ivec4;
 #define SC_UBO_FRAME 0
 
 // Shader storage bindings. Attribute buffers exist only where the scene has the attribute.
+#define SC_SSBO_WALKS_CUT_SHORT 1  // uint: single-pass rays whose walk a loop limit ended
 #define SC_SSBO_NORMALS 3         // float nx, ny, nz per vertex
 #define SC_SSBO_COLORS 4          // uint RGBA8 (alpha unused) per vertex
 #define SC_SSBO_PLANES 7          // float grid planes: x's n_x + 1, then y's, then z's
 #define SC_SSBO_EMPTY_SPACE 8     // the traversal's map, bytes packed little-endian into uints
 #define SC_SSBO_CELLS 9           // dvec4 lo, hi per cluster cell, re-based (ray passing)
-#define SC_SSBO_COUNT 10          // binding points 0 .. 9 (0, 1, 2, 5 and 6 are unused)
+#define SC_SSBO_COUNT 10          // binding points 0 .. 9 (0, 2, 5 and 6 are unused)
 
 // Which part of its ray a cast traces (FrameBlock.cast_window.x; gpu/kernels/ray.glsl):
 //  - the whole ray: one worker holds the whole scene (shardcast-render);

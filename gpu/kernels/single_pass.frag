@@ -6,18 +6,32 @@
 // gl_FragCoord.y counts from GL's bottom row; the renderer reads row 0 back first, so image
 // row y is written to GL row y: y = 0, the image's top row, is GL's row 0.
 
+// The counter below is a store, and a fragment shader that stores is depth-tested after it runs
+// unless it asks for the tests first: llvmpipe would then run the kernel for every ray the depth
+// buffer leaves out (1.1-1.5x the frame, measured). The kernel writes no depth, so testing first
+// changes nothing else; the occlusion query still counts only the fragments kept.
+layout(early_fragment_tests) in;
+
 layout(location = 0) out uint out_primid;
 layout(location = 1) out float out_z;
 layout(location = 2) out vec4 out_color;
 layout(location = 3) out float out_t;  // the hit's t, the key the sort-last composite orders by
+layout(std430, binding = SC_SSBO_WALKS_CUT_SHORT) buffer WalksCutShort {
+  uint walks_cut_short;  // rays whose walk a loop limit ended early; the frame is cast again
+};
 
 void main() {
   CastRay ray_cast;
   if (!cast_begin(uvec2(gl_FragCoord.xy), false, ray_cast)) discard;
   Hit best = no_hit();
   // frame.grid_resolution.w bounds a walk's steps (GpuScene::max_walk_steps); the bound only
-  // guards the driver against a loop that the walk's rules already end.
-  cast_walk(ray_cast, frame.grid_resolution.w, best);
+  // guards the driver against a loop that the walk's rules already end, so a walk left unended
+  // was cut short by the driver (walk_cut_short, intersect.glsl).
+  bool over = cast_walk(ray_cast, frame.grid_resolution.w, best);
+  if (!over || walk_cut_short) {
+    atomicAdd(walks_cut_short, 1u);
+    discard;
+  }
   if (best.id == 0xFFFFFFFFu) discard;
   ShadedHit shaded = cast_shade(ray_cast, best);
   out_primid = shaded.primid;

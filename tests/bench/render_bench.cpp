@@ -13,19 +13,19 @@
 // that median, passes, and the primid mismatch over all views' pixels; the last column is the
 // ratio to Embree's packets (the strongest ordinary use of it for primary rays).
 
+#include <fmt/format.h>
+#include <spdlog/spdlog.h>
+
+#include <CLI/CLI.hpp>
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
 #include <filesystem>
+#include <nlohmann/json.hpp>
 #include <optional>
 #include <string>
 #include <thread>
 #include <vector>
-
-#include <CLI/CLI.hpp>
-#include <fmt/format.h>
-#include <nlohmann/json.hpp>
-#include <spdlog/spdlog.h>
 
 #include "gpu/renderer.h"
 #include "scene/bvh.h"
@@ -81,8 +81,8 @@ struct RowBuilder {
   Row finish(double pixels_per_view) {
     row.median_ms = median(times);
     row.mrays = pixels_per_view / (row.median_ms * 1e3);
-    row.primid_mismatch = static_cast<double>(mismatches) /
-                          (pixels_per_view * static_cast<double>(times.size()));
+    row.primid_mismatch =
+        static_cast<double>(mismatches) / (pixels_per_view * static_cast<double>(times.size()));
     return row;
   }
 };
@@ -106,7 +106,8 @@ int main(int argc, char** argv) {
   app.add_option("--sizes", sizes, "Square image sizes")->delimiter(',');
   app.add_option("--views", view_count, "Orbit views, spread over the 36")
       ->check(CLI::Range(1, scene::kOrbitViews));
-  app.add_option("--repeats", repeats, "Frames per view; the best is kept")->check(CLI::Range(1, 100));
+  app.add_option("--repeats", repeats, "Frames per view; the best is kept")
+      ->check(CLI::Range(1, 100));
   app.add_option("--traversals", traversal_names, "Traversals to run")->delimiter(',');
   app.add_option("--schedules", schedule_names, "Schedules to run")->delimiter(',');
   app.add_option("--threads", threads, "Embree's threads (default: every core)")
@@ -155,11 +156,32 @@ int main(int argc, char** argv) {
 #endif
   if (!json) {
     const gpu::DeviceInfo& device = (*renderer)->device();
-    fmt::print("scene: {} triangles; device: {} ({}); grid {}x{}x{}; upload {:.1f} ms, build {:.1f} ms\n",
-               mesh->triangle_count(), device.renderer, device.egl_platform,
-               (*gpu_scene)->grid_resolution().x, (*gpu_scene)->grid_resolution().y,
-               (*gpu_scene)->grid_resolution().z, (*gpu_scene)->upload_ms(),
-               (*gpu_scene)->build_ms());
+    fmt::print(
+        "scene: {} triangles; device: {} ({}); grid {}x{}x{}; upload {:.1f} ms, build {:.1f} ms\n",
+        mesh->triangle_count(), device.renderer, device.egl_platform,
+        (*gpu_scene)->grid_resolution().x, (*gpu_scene)->grid_resolution().y,
+        (*gpu_scene)->grid_resolution().z, (*gpu_scene)->upload_ms(), (*gpu_scene)->build_ms());
+    // What each structure costs a triangle: the grid's lists, offsets and splits against the
+    // hierarchy's nodes, parents and triangles (the positions, shared, apart).
+    std::uint64_t grid_bytes = 0, bvh_bytes = 0;
+    for (const gpu::GpuAllocation& a : (*gpu_scene)->allocations()) {
+      if (a.name.starts_with("grid")) grid_bytes += a.bytes;
+      if (a.name.starts_with("bvh")) bvh_bytes += a.bytes;
+    }
+    const auto per_triangle = [&](std::uint64_t bytes) {
+      return static_cast<double>(bytes) / static_cast<double>(mesh->triangle_count());
+    };
+    fmt::print("grid: {:.1f} bytes a triangle", per_triangle(grid_bytes));
+    if ((*gpu_scene)->supports(scene::Traversal::kBvh)) {
+      fmt::print(
+          "; bvh: {} nodes ({:.2f} a triangle), {} levels, {:.1f} bytes a triangle, built in "
+          "{:.1f} ms",
+          (*gpu_scene)->bvh_node_count(),
+          static_cast<double>((*gpu_scene)->bvh_node_count()) /
+              static_cast<double>(mesh->triangle_count()),
+          (*gpu_scene)->bvh_depth() + 1, per_triangle(bvh_bytes), (*gpu_scene)->bvh_build_ms());
+    }
+    fmt::print("\n");
   }
 
   std::vector<Row> rows;
@@ -244,8 +266,8 @@ int main(int argc, char** argv) {
           for (int r = 0; r < repeats; ++r) {
             const auto start = Clock::now();
             (*embree)->render(camera, threads, e.rays, frame);
-            best = std::min(best,
-                            std::chrono::duration<double, std::milli>(Clock::now() - start).count());
+            best = std::min(
+                best, std::chrono::duration<double, std::milli>(Clock::now() - start).count());
           }
           e.builder.add_view(best, frame, references[v]);
         }
@@ -262,9 +284,12 @@ int main(int argc, char** argv) {
 
   if (json) {
     for (const Row& r : rows) {
-      fmt::print("{}\n", nlohmann::json{{"caster", r.caster}, {"traversal", r.traversal},
-                                        {"schedule", r.schedule}, {"size", r.size},
-                                        {"median_ms", r.median_ms}, {"mrays_per_s", r.mrays},
+      fmt::print("{}\n", nlohmann::json{{"caster", r.caster},
+                                        {"traversal", r.traversal},
+                                        {"schedule", r.schedule},
+                                        {"size", r.size},
+                                        {"median_ms", r.median_ms},
+                                        {"mrays_per_s", r.mrays},
                                         {"passes", r.passes},
                                         {"primid_mismatch", r.primid_mismatch},
                                         {"hit_miss_mismatches", r.hit_miss_mismatches}}
@@ -273,15 +298,17 @@ int main(int argc, char** argv) {
     return 0;
   }
   fmt::print("{} views of the standard orbit, best of {} per view\n\n", views.size(), repeats);
-  fmt::print("| size | caster | traversal | schedule | median ms | Mrays/s | passes | primid mismatch | hit/miss | vs Embree |\n");
+  fmt::print(
+      "| size | caster | traversal | schedule | median ms | Mrays/s | passes | primid mismatch | "
+      "hit/miss | vs Embree |\n");
   fmt::print("|---|---|---|---|---|---|---|---|---|---|\n");
   for (const Row& r : rows) {
     double embree_mrays = 0.0;
     for (const Row& e : rows)
       if (e.caster == "embree" && e.size == r.size) embree_mrays = e.mrays;
     fmt::print("| {} | {} | {} | {} | {:.1f} | {:.2f} | {} | {:.2e} | {} | {} |\n", r.size,
-               r.caster, r.traversal, r.schedule, r.median_ms, r.mrays, r.passes,
-               r.primid_mismatch, r.hit_miss_mismatches,
+               r.caster, r.traversal, r.schedule, r.median_ms, r.mrays, r.passes, r.primid_mismatch,
+               r.hit_miss_mismatches,
                embree_mrays > 0.0 ? fmt::format("{:.2f}x", r.mrays / embree_mrays) : "-");
   }
   return 0;

@@ -3,19 +3,18 @@
 // margin, the sibling pairs and their parents consistent, the depth within the trail's bits, and
 // the same tree from the same triangles.
 
+#include "gpu/bvh_layout.h"
+
 #include <gtest/gtest.h>
 
 #include <algorithm>
 #include <bit>
 #include <cmath>
 #include <cstdint>
+#include <glm/vec3.hpp>
 #include <limits>
 #include <random>
 #include <vector>
-
-#include <glm/vec3.hpp>
-
-#include "gpu/bvh_layout.h"
 
 namespace shardcast::gpu {
 namespace {
@@ -87,10 +86,11 @@ void check_tree(const Soup& soup, const BvhLayout& layout, std::vector<std::uint
     const Box box = box_of(layout, p.node);
     const std::uint32_t count = count_of(layout, p.node);
     if (count == 0) {
-      const std::uint32_t first = first_of(layout, p.node);
-      ASSERT_EQ(first % 2, 1u) << "node " << p.node << ": a pair starts at an odd node";
+      const std::uint32_t pair = first_of(layout, p.node);
+      ASSERT_GE(pair, 1u) << "node " << p.node << ": the root's pair is no node's children";
+      const std::uint32_t first = 2 * pair;
       ASSERT_LT(first + 1, layout.node_count());
-      EXPECT_EQ(layout.parents[(first - 1) / 2], p.node);
+      EXPECT_EQ(layout.parents[pair], p.node);
       EXPECT_TRUE(holds(box, box_of(layout, first))) << "node " << p.node;
       EXPECT_TRUE(holds(box, box_of(layout, first + 1))) << "node " << p.node;
       stack.push_back({first + 1, p.level + 1});
@@ -107,8 +107,8 @@ void check_tree(const Soup& soup, const BvhLayout& layout, std::vector<std::uint
       for (int c = 0; c < 3; ++c) {
         const glm::vec3 corner = soup.positions[layout.triangles[4 * std::size_t{i} + c]];
         // The box's margin is that of its largest magnitude, at least the corner's own.
-        const double margin = bvh_box_margin(std::max(
-            {std::abs(corner.x), std::abs(corner.y), std::abs(corner.z)}));
+        const double margin =
+            bvh_box_margin(std::max({std::abs(corner.x), std::abs(corner.y), std::abs(corner.z)}));
         for (int k = 0; k < 3; ++k) {
           EXPECT_LE(static_cast<double>(box.lo[k]), static_cast<double>(corner[k]) - margin);
           EXPECT_GE(static_cast<double>(box.hi[k]), static_cast<double>(corner[k]) + margin);
@@ -133,7 +133,7 @@ TEST(BvhLayout, EveryHittableTriangleIsInOneLeafAndEveryBoxHoldsWhatIsBelowIt) {
   }
   std::sort(ids.begin(), ids.end());
   EXPECT_EQ(ids, expected);
-  EXPECT_EQ(layout.parents.size(), (layout.node_count() - 1) / 2);
+  EXPECT_EQ(layout.parents.size(), layout.node_count() / 2);
   EXPECT_EQ(layout.bytes(),
             4 * (layout.nodes.size() + layout.parents.size() + layout.triangles.size()));
   EXPECT_LE(layout.bytes(), bvh_layout_bytes_bound(soup.hittable.size()));
@@ -156,7 +156,7 @@ TEST(BvhLayout, NoHittableTriangleIsARootNoRayMeets) {
   Soup soup;
   soup.add({0, 0, 0}, {1, 0, 0}, {0, 1, 0}, false);
   const BvhLayout layout = build_bvh_layout(soup.positions, soup.texels, soup.hittable);
-  ASSERT_EQ(layout.node_count(), 1u);
+  ASSERT_EQ(layout.node_count(), 2u);
   EXPECT_EQ(layout.triangle_count(), 0u);
   const Box root = box_of(layout, 0);
   for (int k = 0; k < 3; ++k) {

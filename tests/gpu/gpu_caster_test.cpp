@@ -95,8 +95,7 @@ std::string describe(const scene::FrameDifference& d) {
                      d.z_relative_error_max, d.pixels);
 }
 
-void expect_identical_primids(const Frame& expected, const Frame& actual,
-                              const std::string& what) {
+void expect_identical_primids(const Frame& expected, const Frame& actual, const std::string& what) {
   const scene::FrameDifference d = scene::compare(expected, actual);
   EXPECT_EQ(d.primid_mismatches, 0u) << what << ": " << describe(d);
 }
@@ -152,11 +151,10 @@ Tally check_scene(const std::string& name, const Mesh& mesh,
     // Both schedules, every traversal, at a reduced size (the suite's time): the same frame.
     const Camera small = reduced(named.camera, kScheduleCheckSide);
     for (Traversal t : scene::kAllTraversals) {
-      expect_identical_frames(
-          render(*gpu_scene, small, t, Schedule::kSinglePass),
-          render(*gpu_scene, small, t, Schedule::kMultiPass),
-          fmt::format("{} {} {} at {}x{}", name, named.name, scene::to_string(t), small.width,
-                      small.height));
+      expect_identical_frames(render(*gpu_scene, small, t, Schedule::kSinglePass),
+                              render(*gpu_scene, small, t, Schedule::kMultiPass),
+                              fmt::format("{} {} {} at {}x{}", name, named.name,
+                                          scene::to_string(t), small.width, small.height));
     }
   }
   EXPECT_LT(tally.mismatch_fraction(), kPrimidMismatchBound)
@@ -316,6 +314,51 @@ TEST(Bvh, RandomRaysFindWhatABruteForceTestFinds) {
   EXPECT_GT(tally.pixels, 0u);
   EXPECT_LT(tally.mismatch_fraction(), kPrimidMismatchBound)
       << tally.primid_mismatches << " of " << tally.pixels << " pixels";
+}
+
+// Slivers along the square's two diagonals, stacked in depth: every box is the whole square, so
+// a ray that misses them all walks the whole hierarchy, more loop iterations than llvmpipe gives
+// one shader invocation. The single-pass kernel reports those walks and the frame is cast again
+// in passes: it is the multi-pass frame to the bit, and what a float64 reference finds.
+TEST(Bvh, AWalkTheDriverCutsShortIsCastAgainInPasses) {
+  constexpr std::uint32_t kSlivers = 36000;
+  Mesh slivers;
+  for (std::uint32_t i = 0; i < kSlivers; ++i) {
+    const double z = 0.1 * static_cast<double>(i) / kSlivers;
+    const double along = static_cast<double>(i % 997) / 997.0;
+    const double width = 1e-3;
+    if (i % 2 == 0) {
+      slivers.positions.insert(slivers.positions.end(),
+                               {{0.0, 0.0, z}, {1.0, 1.0, z}, {along, along + width, z}});
+    } else {
+      slivers.positions.insert(slivers.positions.end(),
+                               {{0.0, 1.0, z}, {1.0, 0.0, z}, {along, 1.0 - along + width, z}});
+    }
+    slivers.triangles.push_back({3 * i, 3 * i + 1, 3 * i + 2});
+  }
+  SceneUploadOptions bvh_only;
+  bvh_only.traversals = {Traversal::kBvh};
+  bvh_only.grid.max_resolution = 4;  // every sliver crosses a fine grid's diagonal cells
+  const std::unique_ptr<GpuScene> gpu_scene = upload(slivers, bvh_only);
+  ASSERT_NE(gpu_scene, nullptr);
+  Camera camera;
+  camera.eye = {0.5, 0.5, 2.0};
+  camera.target = {0.5, 0.5, 0.0};
+  camera.fov_y_deg = 30.0;
+  camera.width = 8;
+  camera.height = 8;
+  absl::StatusOr<RenderResult> single =
+      renderer().render(*gpu_scene, camera, {Traversal::kBvh, Schedule::kSinglePass});
+  ASSERT_TRUE(single.ok()) << single.status();
+  EXPECT_GT(single->stats.walks_cut_short, 0u);
+  const Frame passes = render(*gpu_scene, camera, Traversal::kBvh, Schedule::kMultiPass);
+  expect_identical_frames(passes, single->frame, "single-pass, cast again, against passes");
+  const scene::FrameDifference d =
+      scene::compare(single->frame, reference(slivers, scene::Bvh::build(slivers), camera));
+  std::printf("  slivers: %s, %llu walks cut short\n", describe(d).c_str(),
+              static_cast<unsigned long long>(single->stats.walks_cut_short));
+  EXPECT_EQ(d.hit_miss_mismatches, 0u);
+  EXPECT_EQ(d.primid_mismatches, 0u);
 }
 
 TEST(Reference, FarBunnies) {
@@ -539,8 +582,7 @@ TEST(Output, InterpolatedShadingMatchesTheReference) {
     const Camera camera = scene::orbit_camera(sphere.bounds(), view, 96, 96);
     const Frame expected = reference(sphere, bvh, camera);
     for (Schedule schedule : {Schedule::kSinglePass, Schedule::kMultiPass}) {
-      const Frame frame =
-          render(*gpu_scene, camera, Traversal::kAnisotropicChessboard, schedule);
+      const Frame frame = render(*gpu_scene, camera, Traversal::kAnisotropicChessboard, schedule);
       std::size_t compared = 0;
       float worst = 0.0f;
       for (std::size_t i = 0; i < frame.pixel_count(); ++i) {
@@ -566,8 +608,8 @@ std::uint64_t rays_meeting(const Camera& camera, const scene::Bounds3d& box) {
     for (std::uint32_t x = 0; x < camera.width; ++x) {
       double t0 = 0.0;
       double t1 = scene::kClipFarAway;
-      if (scene::clip_to_box(camera.eye, scene::ray_direction(basis, camera, x, y), box.lo,
-                             box.hi, t0, t1)) {
+      if (scene::clip_to_box(camera.eye, scene::ray_direction(basis, camera, x, y), box.lo, box.hi,
+                             t0, t1)) {
         ++count;
       }
     }

@@ -3,15 +3,16 @@
 // composited as the master does. The exactness property: for any worker count, strategy,
 // traversal and schedule, the primid and Z buffers equal one worker's, bit for bit.
 
+#include "worker/cell_frame.h"
+
 #include <fmt/format.h>
 #include <fmt/ranges.h>
 #include <gtest/gtest.h>
 
 #include <cstring>
-#include <random>
-
 #include <filesystem>
 #include <memory>
+#include <random>
 #include <string>
 #include <string_view>
 #include <tuple>
@@ -24,10 +25,9 @@
 #include "scene/overlap.h"
 #include "scene/ply.h"
 #include "scene/ray_routing.h"
-#include "worker/balance.h"
-#include "worker/cell_frame.h"
-#include "worker/composite.h"
 #include "tests/support/shared_renderer.h"
+#include "worker/balance.h"
+#include "worker/composite.h"
 
 namespace shardcast::worker {
 namespace {
@@ -78,6 +78,7 @@ LocalCluster make_cluster(const Mesh& mesh, std::uint32_t workers) {
       continue;
     }
     gpu::SceneUploadOptions options;
+    options.traversals = scene::kAllTraversals;
     options.scene_box = cluster.tree.root_box;
     options.cluster_cells = cluster.tree.cells;
     options.cluster_cell = c;
@@ -130,9 +131,8 @@ ClusterFrame render_cluster(const LocalCluster& cluster, const Camera& camera,
     for (std::uint32_t c : placement.cells_of(w)) {
       if (!rule.casts(w, c)) continue;
       frame_of[w][c] = static_cast<int>(frames.size());
-      frames.push_back(std::make_unique<CellFrame>(renderer(), cluster.cells[c].get(), c,
-                                                   *router, settings, strategy, overlap, split,
-                                                   w));
+      frames.push_back(std::make_unique<CellFrame>(renderer(), cluster.cells[c].get(), c, *router,
+                                                   settings, strategy, overlap, split, w));
       frames.back()->start(first_cells);
     }
   }
@@ -245,12 +245,26 @@ void expect_exact(const Case& c, const std::vector<std::uint32_t>& worker_counts
                   const std::vector<FrameSettings>& settings_list,
                   const std::vector<Split>& splits = kEverySplit) {
   gpu::SceneUploadOptions whole_options;
+  whole_options.traversals = scene::kAllTraversals;
   absl::StatusOr<std::unique_ptr<GpuScene>> whole = renderer().upload(c.mesh, whole_options);
   ASSERT_TRUE(whole.ok()) << whole.status();
   std::vector<std::vector<Frame>> expected(settings_list.size());
   for (std::size_t s = 0; s < settings_list.size(); ++s) {
     for (const Camera& camera : c.cameras) {
       expected[s].push_back(render_whole(**whole, camera, settings_list[s]));
+    }
+  }
+  // The hierarchy's frames are DDA's to the bit (the same hits), so a cluster's bvh frame that
+  // equals one worker's equals DDA's too.
+  for (std::size_t s = 0; s < settings_list.size(); ++s) {
+    if (settings_list[s].traversal != Traversal::kBvh) continue;
+    const FrameSettings dda{Traversal::kDda, settings_list[s].schedule};
+    for (std::size_t v = 0; v < c.cameras.size(); ++v) {
+      const Frame dda_frame = render_whole(**whole, c.cameras[v], dda);
+      const std::string what =
+          fmt::format("{} camera {}, bvh against dda, {}", c.name, v, gpu::to_string(dda.schedule));
+      EXPECT_EQ(differing(dda_frame.primid, expected[s][v].primid), 0u) << what;
+      EXPECT_EQ(differing_bits(dda_frame.z, expected[s][v].z), 0u) << what;
     }
   }
   for (std::uint32_t workers : worker_counts) {
@@ -262,10 +276,10 @@ void expect_exact(const Case& c, const std::vector<std::uint32_t>& worker_counts
         for (const Split& split : splits) {
           const ClusterFrame got =
               render_cluster(cluster, c.cameras[v], settings, split.strategy, split.overlap);
-          const std::string what = fmt::format(
-              "{} camera {} with {} workers, {} {} {}{}", c.name, v, workers,
-              scene::to_string(settings.traversal), gpu::to_string(settings.schedule),
-              to_string(split.strategy), split.overlap ? "" : " without overlap");
+          const std::string what =
+              fmt::format("{} camera {} with {} workers, {} {} {}{}", c.name, v, workers,
+                          scene::to_string(settings.traversal), gpu::to_string(settings.schedule),
+                          to_string(split.strategy), split.overlap ? "" : " without overlap");
           ASSERT_EQ(got.frame.pixel_count(), expected[s][v].pixel_count()) << what;
           EXPECT_EQ(differing(got.frame.primid, expected[s][v].primid), 0u) << what;
           EXPECT_EQ(differing_bits(got.frame.z, expected[s][v].z), 0u) << what;
@@ -284,14 +298,15 @@ const std::vector<FrameSettings> kEveryTraversalSinglePass = {
     {Traversal::kDda, Schedule::kSinglePass},
     {Traversal::kProximityClouds, Schedule::kSinglePass},
     {Traversal::kAnisotropicChessboard, Schedule::kSinglePass},
-    {Traversal::kExtendedAnisotropicChessboard, Schedule::kSinglePass}};
+    {Traversal::kExtendedAnisotropicChessboard, Schedule::kSinglePass},
+    {Traversal::kBvh, Schedule::kSinglePass}};
 const std::vector<FrameSettings> kMultiPass = {
     {Traversal::kDda, Schedule::kMultiPass},
     {Traversal::kExtendedAnisotropicChessboard, Schedule::kMultiPass}};
 // Every traversal in both schedules.
 const std::vector<FrameSettings> kEverySetting = [] {
   std::vector<FrameSettings> every;
-  for (Traversal t : scene::kGridTraversals) {
+  for (Traversal t : scene::kAllTraversals) {
     for (Schedule s : {Schedule::kSinglePass, Schedule::kMultiPass}) every.push_back({t, s});
   }
   return every;
@@ -316,10 +331,10 @@ TEST(LocalCluster, LatticeIsExact) {
 }
 
 // Rays exactly along split planes, faces in the box's faces, cameras inside the scene. Each
-// hard scene with its own cameras: at 2 to 4 workers the default and the fastest traversals
-// with every split; and, for all but the tilted grid, at 2 and 5 workers every traversal in
-// both schedules with both strategies (tests/cluster checks these cases' transport over MPI).
-// A test per scene and check, so that ctest spreads them over the cores.
+// hard scene with its own cameras: at 2 to 4 workers the default, the fastest grid traversal
+// and the hierarchy with every split; and, for all but the tilted grid, at 2 and 5 workers every
+// traversal in both schedules with both strategies (tests/cluster checks these cases' transport
+// over MPI). A test per scene and check, so that ctest spreads them over the cores.
 struct HardCase {
   const char* name;  // the scene
   const char* ply;
@@ -331,7 +346,7 @@ struct HardCase {
 
 // The case as test names give it: "stadium_every_setting_5" (the worker counts last).
 std::string name_of(const HardCase& h) {
-  return fmt::format("{}_{}_{}", h.name, h.settings.size() > 2 ? "every_setting" : "fastest",
+  return fmt::format("{}_{}_{}", h.name, h.settings.size() > 3 ? "every_setting" : "fastest",
                      fmt::join(h.workers, "_"));
 }
 void PrintTo(const HardCase& h, std::ostream* out) { *out << name_of(h); }
@@ -348,7 +363,8 @@ TEST_P(HardCase_, IsExact) {
 std::vector<HardCase> hard_cases() {
   const std::vector<FrameSettings> fastest = {
       {Traversal::kDda, Schedule::kSinglePass},
-      {Traversal::kExtendedAnisotropicChessboard, Schedule::kSinglePass}};
+      {Traversal::kExtendedAnisotropicChessboard, Schedule::kSinglePass},
+      {Traversal::kBvh, Schedule::kSinglePass}};
   const std::vector<Split> both_strategies = {{Strategy::kRayPassing, true},
                                               {Strategy::kSortLast, true}};
   std::vector<HardCase> cases;
@@ -383,7 +399,8 @@ Placement every_worker_holds_every_cell(std::uint32_t cells) {
 }
 
 // Pieces of `piece` pixels dealt to `workers` in turn.
-CellSplit dealt(std::uint32_t pixels, std::uint32_t piece, const std::vector<std::uint32_t>& workers) {
+CellSplit dealt(std::uint32_t pixels, std::uint32_t piece,
+                const std::vector<std::uint32_t>& workers) {
   CellSplit split;
   for (std::uint32_t end = piece, k = 0; end - piece < pixels; end += piece, ++k) {
     split.ends.push_back(std::min(end, pixels));
@@ -431,8 +448,8 @@ std::vector<NamedAssignment> planted_assignments(const LocalCluster& cluster, co
     }
     out.push_back({"every cell everywhere at random", a});
   }
-  absl::StatusOr<scene::RayRouter> router = scene::RayRouter::create(
-      cluster.tree, gpu::rebasing_origin(cluster.tree.root_box), camera);
+  absl::StatusOr<scene::RayRouter> router =
+      scene::RayRouter::create(cluster.tree, gpu::rebasing_origin(cluster.tree.root_box), camera);
   EXPECT_TRUE(router.ok()) << router.status();
   if (!router.ok()) return out;
   {  // The planner's, by the ray counts alone and with a cost model where cell 0 is dear.
@@ -444,8 +461,8 @@ std::vector<NamedAssignment> planted_assignments(const LocalCluster& cluster, co
     planner.record(work, {});
     out.push_back({"the planner's with history", {full, planner.plan(*router, full, strategy)}});
     // A chain: cell c on workers c and c + 1.
-    const Placement chain = plan_replicas(std::vector<std::uint64_t>(cells, 10),
-                                          std::vector<std::uint64_t>(cells, 10));
+    const Placement chain =
+        plan_replicas(std::vector<std::uint64_t>(cells, 10), std::vector<std::uint64_t>(cells, 10));
     out.push_back({"the planner's over a chain", {chain, planner.plan(*router, chain, strategy)}});
   }
   return out;
@@ -454,6 +471,7 @@ std::vector<NamedAssignment> planted_assignments(const LocalCluster& cluster, co
 void expect_assignments_exact(const Case& c, std::uint32_t workers,
                               const std::vector<FrameSettings>& settings_list) {
   gpu::SceneUploadOptions whole_options;
+  whole_options.traversals = scene::kAllTraversals;
   absl::StatusOr<std::unique_ptr<GpuScene>> whole = renderer().upload(c.mesh, whole_options);
   ASSERT_TRUE(whole.ok()) << whole.status();
   const LocalCluster cluster = make_cluster(c.mesh, workers);
@@ -491,7 +509,8 @@ TEST(LocalCluster, BalancedAssignmentsAreExact) {
   const Case c{"bunny", bunny, orbit(bunny, 64, {0, 20})};
   const std::vector<FrameSettings> fastest = {
       {Traversal::kDda, Schedule::kSinglePass},
-      {Traversal::kExtendedAnisotropicChessboard, Schedule::kSinglePass}};
+      {Traversal::kExtendedAnisotropicChessboard, Schedule::kSinglePass},
+      {Traversal::kBvh, Schedule::kSinglePass}};
   for (std::uint32_t workers : {3u, 5u}) expect_assignments_exact(c, workers, fastest);
   expect_assignments_exact(c, 4, {{Traversal::kDda, Schedule::kMultiPass}});
 }
@@ -533,13 +552,15 @@ const std::vector<FrameSettings> kDefaultAndFastest = {
 
 INSTANTIATE_TEST_SUITE_P(
     LocalCluster, BalancedHardCase_,
-    ::testing::Values(
-        BalancedHardCase{"cube", "hard/cube.ply", "hard/cube.cams", kDefaultAndFastest},
-        BalancedHardCase{"grid_flat", "hard/grid_flat.ply", "hard/grid_flat.cams",
-                         kDefaultAndFastest},
-        BalancedHardCase{"stadium", "hard/stadium.ply", "hard/stadium.cams",
-                         {{Traversal::kDda, Schedule::kSinglePass}},
-                         {0, 4}}),
+    ::testing::Values(BalancedHardCase{"cube", "hard/cube.ply", "hard/cube.cams",
+                                       kDefaultAndFastest},
+                      BalancedHardCase{"grid_flat", "hard/grid_flat.ply", "hard/grid_flat.cams",
+                                       kDefaultAndFastest},
+                      BalancedHardCase{"stadium",
+                                       "hard/stadium.ply",
+                                       "hard/stadium.cams",
+                                       {{Traversal::kDda, Schedule::kSinglePass}},
+                                       {0, 4}}),
     [](const auto& param) { return std::string(param.param.name); });
 
 // A camera whose eye is inside a cell, and one looking along the first split plane.

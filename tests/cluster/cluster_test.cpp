@@ -46,7 +46,7 @@ std::vector<std::string> cluster_command(int workers, const std::string& argumen
 }
 
 ProcessRun cluster(int workers, const std::string& arguments, std::chrono::seconds timeout = 600s,
-            std::vector<std::string> env = {}) {
+                   std::vector<std::string> env = {}) {
   return shardcast::testing::run(cluster_command(workers, arguments), timeout, std::move(env));
 }
 
@@ -81,11 +81,10 @@ void expect_exact(const std::string& scene_and_cameras, std::initializer_list<in
     const std::vector<nlohmann::json> lines = frames(r);
     EXPECT_EQ(lines.size(), expected.size() * combinations) << workers << " workers";
     for (const nlohmann::json& line : lines) {
-      const std::string what =
-          fmt::format("{} {} {} {} {} with {} workers", scene_and_cameras,
-                      line["view"].get<std::string>(), line["traversal"].get<std::string>(),
-                      line["schedule"].get<std::string>(), line["strategy"].get<std::string>(),
-                      workers);
+      const std::string what = fmt::format(
+          "{} {} {} {} {} with {} workers", scene_and_cameras, line["view"].get<std::string>(),
+          line["traversal"].get<std::string>(), line["schedule"].get<std::string>(),
+          line["strategy"].get<std::string>(), workers);
       const auto& want = expected.at(line["view"]);
       EXPECT_EQ(line["primid_digest"], want.first) << what;
       EXPECT_EQ(line["z_digest"], want.second) << what;
@@ -106,9 +105,17 @@ void expect_exact(const std::string& scene_and_cameras, std::initializer_list<in
 }
 
 TEST(Cluster, BunnyIsExactForEveryWorkerCount) {
-  expect_exact(fmt::format("{} --view 11 --width 64 --height 64",
-                           (kScenesDir / "bunny.ply").string()),
-               {1, 2, 3, 4, 5, 8});
+  expect_exact(
+      fmt::format("{} --view 11 --width 64 --height 64", (kScenesDir / "bunny.ply").string()),
+      {1, 2, 3, 4, 5, 8});
+}
+
+// The hierarchy over MPI: the workers build it for their cells when the batch names bvh, and
+// its frames are one DDA worker's, in both schedules and with both strategies.
+TEST(Cluster, TheHierarchysFramesAreOneDdaWorkersOverMpi) {
+  expect_exact(
+      fmt::format("{} --view 11 --width 64 --height 64", (kScenesDir / "bunny.ply").string()), {3},
+      "--traversal bvh --schedule single,multipass --strategy passing,sort-last", 4);
 }
 
 // A .cams file of shared/scenes with every camera at `size` (the files say 513x513).
@@ -128,12 +135,12 @@ std::filesystem::path cameras_at(const std::string& name, int size) {
 
 // Parts sent by the master over MPI (a worker that cannot see the file) give the same frames.
 TEST(Cluster, PartsSentByTheMasterAreExactToo) {
-  const std::string scene = fmt::format("{} --view 20 --width 64 --height 64",
-                                        (kScenesDir / "bunny.ply").string());
+  const std::string scene =
+      fmt::format("{} --view 20 --width 64 --height 64", (kScenesDir / "bunny.ply").string());
   const auto expected = single_worker(scene);
   const ProcessRun r = cluster(3, fmt::format("--batch {} --json --send-parts --strategy "
-                                       "passing,sort-last",
-                                       scene));
+                                              "passing,sort-last",
+                                              scene));
   ASSERT_EQ(r.exit_code, 0) << r.err;
   EXPECT_NE(r.err.find("rank 3: sending cell 2's"), std::string::npos) << r.err;
   // Its replicas too: with the default budget every worker holds every cell.
@@ -234,9 +241,9 @@ TEST(Cluster, PlaneMovesKeepFramesExact) {
   const auto expected = single_worker(scene);
   ASSERT_EQ(expected.size(), 36u);
   constexpr int kWorkers = 3;
-  const ProcessRun probe = cluster(
-      kWorkers, fmt::format("--batch {} --view 0 --width 32 --height 32 --json",
-                            (kScenesDir / "bunny.ply").string()));
+  const ProcessRun probe =
+      cluster(kWorkers, fmt::format("--batch {} --view 0 --width 32 --height 32 --json",
+                                    (kScenesDir / "bunny.ply").string()));
   ASSERT_EQ(probe.exit_code, 0) << probe.err;
   const std::uint64_t budget = kTargets32 + largest_cell(placement(probe)) * 13 / 10;
   const ProcessRun r = cluster(
@@ -250,8 +257,8 @@ TEST(Cluster, PlaneMovesKeepFramesExact) {
   int moves = 0, back = 0;
   for (std::size_t k = 0; k < lines.size(); ++k) {
     const nlohmann::json& line = lines[k];
-    const std::string frame = fmt::format("frame {} ({} balance {})", k, line["view"].dump(),
-                                          line["balance"].dump());
+    const std::string frame =
+        fmt::format("frame {} ({} balance {})", k, line["view"].dump(), line["balance"].dump());
     EXPECT_EQ(line["primid_digest"], expected.at(line["view"]).first) << frame;
     EXPECT_EQ(line["z_digest"], expected.at(line["view"]).second) << frame;
     expect_rays_conserved(line, frame);
@@ -269,10 +276,10 @@ TEST(Cluster, PlaneMovesKeepFramesExact) {
   EXPECT_EQ(r.err.find("did not load"), std::string::npos) << r.err;
 
   // A move must repay its pause: within one frame, none of these does.
-  const ProcessRun unpaid = cluster(
-      kWorkers, fmt::format("--batch {} --json --worker-memory {} --plane-move-window 2 "
-                            "--plane-move-above 1.0 --plane-move-payback 1",
-                            scene, budget));
+  const ProcessRun unpaid =
+      cluster(kWorkers, fmt::format("--batch {} --json --worker-memory {} --plane-move-window 2 "
+                                    "--plane-move-above 1.0 --plane-move-payback 1",
+                                    scene, budget));
   ASSERT_EQ(unpaid.exit_code, 0) << unpaid.err;
   for (const nlohmann::json& line : frames(unpaid)) {
     EXPECT_FALSE(line["planes_moved"].get<bool>()) << line["view"];
@@ -340,7 +347,8 @@ TEST(Cluster, RefusesToRunWithoutWorkers) {
 // A rejected option or camera: exit code 2 with the problem named, every rank ended.
 TEST(Cluster, RejectsBadOptionsAndCameras) {
   const std::string scene = (kScenesDir / "bunny.ply").string();
-  const ProcessRun nan = cluster(2, fmt::format("--batch {} --eye nan,0,0 --target 0,0,0", scene), 60s);
+  const ProcessRun nan =
+      cluster(2, fmt::format("--batch {} --eye nan,0,0 --target 0,0,0", scene), 60s);
   EXPECT_EQ(nan.exit_code, 2) << nan.err;
   EXPECT_NE(nan.err.find("NaN"), std::string::npos) << nan.err;
   const ProcessRun bogus = cluster(2, fmt::format("--batch {} --traversal bogus", scene), 60s);
@@ -369,26 +377,29 @@ TEST(Cluster, ABadSceneEndsEveryRank) {
 // cluster of that many renders the scene.
 TEST(Cluster, MemoryBudgetSetsTheWorkerCount) {
   const std::string scene = (kScenesDir / "bunny.ply").string();
-  const ProcessRun refused = cluster(1, fmt::format("--batch {} --view 0 --width 32 --height 32 "
-                                             "--worker-memory 160KiB",
-                                             scene),
-                              60s);
+  const ProcessRun refused = cluster(1,
+                                     fmt::format("--batch {} --view 0 --width 32 --height 32 "
+                                                 "--worker-memory 160KiB",
+                                                 scene),
+                                     60s);
   EXPECT_EQ(refused.exit_code, 1) << refused.err;
   const std::size_t at = refused.err.find("needs at least ");
   ASSERT_NE(at, std::string::npos) << refused.err;
   const int needed = std::stoi(refused.err.substr(at + 15));
   EXPECT_GT(needed, 1);
-  const ProcessRun fits = cluster(needed, fmt::format("--batch {} --view 0 --width 32 --height 32 "
-                                               "--worker-memory 160KiB --json",
-                                               scene),
-                           120s);
+  const ProcessRun fits = cluster(needed,
+                                  fmt::format("--batch {} --view 0 --width 32 --height 32 "
+                                              "--worker-memory 160KiB --json",
+                                              scene),
+                                  120s);
   EXPECT_EQ(fits.exit_code, 0) << fits.err;
   EXPECT_EQ(frames(fits).size(), 1u) << fits.err;
   // A frame that no worker count can hold is refused for what it is.
-  const ProcessRun huge = cluster(2, fmt::format("--batch {} --view 0 --width 8192 --height 8192 "
-                                          "--worker-memory 64MiB",
-                                          scene),
-                           60s);
+  const ProcessRun huge = cluster(2,
+                                  fmt::format("--batch {} --view 0 --width 8192 --height 8192 "
+                                              "--worker-memory 64MiB",
+                                              scene),
+                                  60s);
   EXPECT_EQ(huge.exit_code, 1) << huge.err;
   EXPECT_NE(huge.err.find("a 8192x8192 frame needs"), std::string::npos) << huge.err;
 }
@@ -397,12 +408,11 @@ TEST(Cluster, MemoryBudgetSetsTheWorkerCount) {
 // reports it; the master names the worker, every rank ends, and the job fails, without a hang.
 TEST(Cluster, AWorkerFailureIsReportedNotHung) {
   const ProcessRun r = cluster(2,
-                        fmt::format("--batch {} --view 0 --width 32 --height 32",
-                                    (kScenesDir / "bunny.ply").string()),
-                        120s, {"SHARDCAST_EGL_DEVICE=99"});
+                               fmt::format("--batch {} --view 0 --width 32 --height 32",
+                                           (kScenesDir / "bunny.ply").string()),
+                               120s, {"SHARDCAST_EGL_DEVICE=99"});
   EXPECT_EQ(r.exit_code, 1) << r.err;
-  EXPECT_NE(r.err.find("the cluster did not start: rank 1 (cell 0)"), std::string::npos)
-      << r.err;
+  EXPECT_NE(r.err.find("the cluster did not start: rank 1 (cell 0)"), std::string::npos) << r.err;
   EXPECT_NE(r.err.find("99"), std::string::npos) << r.err;
 }
 
@@ -411,11 +421,11 @@ TEST(Cluster, AWorkerFailureIsReportedNotHung) {
 // its first frame (the workers have loaded and cast).
 TEST(Cluster, AWorkerThatDiesEndsTheJob) {
   const std::filesystem::path out = scratch("worker_dies");
-  Process job({.argv = cluster_command(2, fmt::format("--batch {} --orbit --width 1024 --height "
-                                                      "1024 --schedule multipass --out {}",
-                                                      (kScenesDir / "bunny.ply").string(),
-                                                      out.string())),
-               .stderr_path = out / "job.log"});
+  Process job(
+      {.argv = cluster_command(2, fmt::format("--batch {} --orbit --width 1024 --height "
+                                              "1024 --schedule multipass --out {}",
+                                              (kScenesDir / "bunny.ply").string(), out.string())),
+       .stderr_path = out / "job.log"});
   ASSERT_TRUE(job.started());
   const auto start = std::chrono::steady_clock::now();
   while (!std::filesystem::exists(out / "view_00.exr") && job.running() &&
@@ -429,8 +439,8 @@ TEST(Cluster, AWorkerThatDiesEndsTheJob) {
   ASSERT_EQ(kill(workers.back(), SIGKILL), 0);
   const auto left = std::chrono::duration_cast<std::chrono::milliseconds>(
       110s - (std::chrono::steady_clock::now() - start));
-  ASSERT_TRUE(job.wait_for(left))
-      << "the job hung after its worker died: " << shardcast::testing::read_text(out / "job.log");
+  ASSERT_TRUE(job.wait_for(left)) << "the job hung after its worker died: "
+                                  << shardcast::testing::read_text(out / "job.log");
   EXPECT_NE(job.exit_code(), 0);
   EXPECT_FALSE(std::filesystem::exists(out / "view_35.exr")) << "the job went on without it";
 }

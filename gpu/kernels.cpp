@@ -61,6 +61,7 @@ std::string preamble(KernelEntry entry, const KernelVariant& variant) {
   text += fmt::format("#define SC_TRAVERSAL {}\n", static_cast<int>(variant.traversal));
   if (variant.normals) text += "#define SC_HAS_NORMALS 1\n";
   if (variant.colors) text += "#define SC_HAS_COLORS 1\n";
+  if (variant.counters) text += "#define SC_COUNTERS 1\n";
   return text;
 }
 
@@ -161,6 +162,7 @@ std::string to_string(const KernelVariant& variant) {
   std::string name(scene::to_string(variant.traversal));
   if (variant.normals) name += "+normals";
   if (variant.colors) name += "+colors";
+  if (variant.counters) name += "+counters";
   return name;
 }
 

@@ -5,8 +5,8 @@
 // A program is assembled from parts: a preamble (#version and the variant's #defines), the
 // shared layout header (kernels/layout.h), the functions both schedules share (scene data
 // access, ray generation, the triangle test, shading, the walk: the grid's or the hierarchy's),
-// and the schedule's own entry point. A variant is compiled per traversal and per set of scene attributes, so a kernel
-// never tests at run time for what the scene does not have.
+// and the schedule's own entry point. A variant is compiled per traversal and per set of scene
+// attributes, so a kernel never tests at run time for what the scene does not have.
 
 #include <compare>
 #include <string>
@@ -22,6 +22,7 @@ struct KernelVariant {
   scene::Traversal traversal = scene::Traversal::kDda;
   bool normals = false;
   bool colors = false;
+  bool counters = false;  // the single-pass kernel writes its walk's counts (Renderer::count_walks)
 
   friend auto operator<=>(const KernelVariant&, const KernelVariant&) = default;
 };

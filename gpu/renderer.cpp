@@ -494,8 +494,9 @@ absl::StatusOr<FrameStats> Renderer::cast(GpuScene& scene, const scene::Camera& 
       if (!covered.ok()) return covered;
     }
     FrameSchedule& schedule = *schedules_[static_cast<std::size_t>(kind)];
-    return schedule.cast(scene.variant(settings.traversal), frame_targets, block.grid_resolution.w,
-                         stats);
+    KernelVariant variant = scene.variant(settings.traversal);
+    variant.counters = counting_;
+    return schedule.cast(variant, frame_targets, block.grid_resolution.w, stats);
   };
   if (absl::Status cast = clear_and_cast(settings.schedule); !cast.ok()) return cast;
   if (stats.walks_cut_short != 0) {
@@ -529,6 +530,55 @@ absl::StatusOr<FrameStats> Renderer::cast(GpuScene& scene, const scene::Camera& 
   stats.readback_ms = milliseconds_since(readback_start);
   stats.frame_ms = milliseconds_since(frame_start);
   return stats;
+}
+
+absl::StatusOr<WalkCounts> Renderer::count_walks(GpuScene& scene, const scene::Camera& camera,
+                                                 scene::Traversal traversal, scene::Frame& frame) {
+  counting_ = true;
+  absl::StatusOr<FrameStats> stats =
+      render(scene, camera, {traversal, Schedule::kSinglePass}, frame);
+  counting_ = false;
+  if (!stats.ok()) return stats.status();
+  // The counts are the frame's RGB (the pixels outside the cast's rectangle filled as misses:
+  // 0), so a ray that walked has a count above 0.
+  const auto walked = [](const glm::vec3& c) { return c.x + c.y + c.z > 0.0f; };
+  const auto steps = [](const glm::vec3& c) { return static_cast<double>(c.x); };
+  const auto tests = [](const glm::vec3& c) { return static_cast<double>(c.z); };
+  WalkCounts out;
+  glm::dvec3 sums(0.0);
+  double steps_ratios = 0.0, tests_ratios = 0.0;
+  std::uint64_t blocks = 0;
+  for (std::uint32_t by = 0; by < camera.height; by += 2) {
+    for (std::uint32_t bx = 0; bx < camera.width; bx += 4) {
+      std::uint32_t lanes = 0;
+      double steps_max = 0.0, steps_sum = 0.0, tests_max = 0.0, tests_sum = 0.0;
+      for (std::uint32_t y = by; y < std::min(by + 2, camera.height); ++y) {
+        for (std::uint32_t x = bx; x < std::min(bx + 4, camera.width); ++x) {
+          const glm::vec3& c = frame.rgb[frame.index(x, y)];
+          if (!walked(c)) continue;
+          ++lanes;
+          sums += glm::dvec3(c);
+          steps_max = std::max(steps_max, steps(c));
+          steps_sum += steps(c);
+          tests_max = std::max(tests_max, tests(c));
+          tests_sum += tests(c);
+        }
+      }
+      if (lanes == 0) continue;
+      ++blocks;
+      out.rays += lanes;
+      steps_ratios += steps_sum > 0.0 ? steps_max * lanes / steps_sum : 1.0;
+      tests_ratios += tests_sum > 0.0 ? tests_max * lanes / tests_sum : 1.0;
+    }
+  }
+  if (out.rays == 0) return out;
+  const double rays = static_cast<double>(out.rays);
+  out.steps = sums.x / rays;
+  out.visits = sums.y / rays;
+  out.tests = sums.z / rays;
+  out.steps_block_max_over_mean = steps_ratios / static_cast<double>(blocks);
+  out.tests_block_max_over_mean = tests_ratios / static_cast<double>(blocks);
+  return out;
 }
 
 }  // namespace shardcast::gpu

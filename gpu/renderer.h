@@ -63,6 +63,20 @@ struct RenderResult {
   FrameStats stats;
 };
 
+// What the walks of one single-pass frame did, per ray cast (Renderer::count_walks).
+struct WalkCounts {
+  std::uint64_t rays = 0;  // rays that walked (a ray the coverage pass leaves out does not)
+  // Means per ray: the walk's steps (boxes tested by bvh, cells stepped through by the grid
+  // walks), leaves or listed cells visited, triangle tests.
+  double steps = 0.0;
+  double visits = 0.0;
+  double tests = 0.0;
+  // Over llvmpipe's 8-lane blocks (4x2 pixels) with a ray, the mean of the block's largest
+  // count over its mean: what a lane waits for its slowest neighbour.
+  double steps_block_max_over_mean = 0.0;
+  double tests_block_max_over_mean = 0.0;
+};
+
 class Renderer {
  public:
   static absl::StatusOr<std::unique_ptr<Renderer>> create(const ContextOptions& options = {});
@@ -101,12 +115,19 @@ class Renderer {
                                   const FrameSettings& settings, const CastRequest& request,
                                   scene::Frame& frame, std::vector<float>* hit_t = nullptr);
 
+  // Renders the whole frame single-pass with a kernel that counts what each ray's walk does
+  // (kernels/intersect.glsl, SC_COUNTERS), the frame's primid and Z unchanged into `frame`
+  // (its RGB holds the counts), and sums them. Errors as render().
+  absl::StatusOr<WalkCounts> count_walks(GpuScene& scene, const scene::Camera& camera,
+                                         scene::Traversal traversal, scene::Frame& frame);
+
  private:
   explicit Renderer(std::unique_ptr<EglContext> context);
   absl::Status resize_targets(std::uint32_t width, std::uint32_t height);
 
   // The context is destroyed last: every GL object below is deleted while it is current.
   std::unique_ptr<EglContext> context_;
+  bool counting_ = false;  // count_walks' frame: the kernels' counting variant
   std::array<std::unique_ptr<FrameSchedule>, 2> schedules_;  // by Schedule
   GlVertexArray vertex_array_;
   GlProgram coverage_program_;  // kernels/coverage.vert: which pixels' rays a whole-ray cast casts
@@ -117,8 +138,8 @@ class Renderer {
   GlTexture z_target_;
   GlTexture color_target_;
   GlTexture t_target_;
-  GlTexture depth_target_;    // each ray's first state (FrameTargets::depth)
-  GlTexture ray_sources_;     // R16UI, CastRequest::sources
+  GlTexture depth_target_;           // each ray's first state (FrameTargets::depth)
+  GlTexture ray_sources_;            // R16UI, CastRequest::sources
   std::vector<float> first_states_;  // staging for depth_target_
   std::uint32_t target_width_ = 0;
   std::uint32_t target_height_ = 0;

@@ -119,6 +119,7 @@ bool bvh_next_pending(float best_t) {
     bvh_trail.x &= ~1u;
     bvh_node ^= 1u;  // the sibling
     BvhNode sibling = bvh_load(bvh_node);
+    SC_COUNT(x, 1u);
     float t_enter;
     if (bvh_meets(sibling, best_t, t_enter)) {
       bvh_stand_on(bvh_node, sibling);
@@ -143,6 +144,7 @@ int bvh_reach_leaf(inout int budget, float best_t) {
     uint first = 2u * bvh_ref;
     BvhNode a = bvh_load(first);
     BvhNode b = bvh_load(first + 1u);
+    SC_COUNT(x, 2u);
     float t_a, t_b;
     bool meets_a = bvh_meets(a, best_t, t_a);
     bool meets_b = bvh_meets(b, best_t, t_b);
@@ -174,6 +176,7 @@ bool cast_walk(CastRay ray_cast, int budget, inout Hit best) {
     int reached = bvh_reach_leaf(budget, best.t);
     if (reached != kBvhLeaf) return reached == kBvhOver;
     --budget;
+    SC_COUNT(y, 1u);
     intersect_cell(ray_cast.ray, ray_cast.sheared, bvh_ref, bvh_ref + bvh_count, best);
     if (!bvh_next_pending(best.t)) return true;
   }

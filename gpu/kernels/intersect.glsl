@@ -278,6 +278,16 @@ void keep_nearest(PrimaryRay ray, float t, uint triangle, uint id, inout Hit bes
 // reports such a ray, and the frame is cast again in passes, each far below the count.
 bool walk_cut_short = false;
 
+// What a walk did, counted only in the counting variant (SC_COUNTERS, Renderer::count_walks),
+// so every other kernel is the same code: x the walk's steps (boxes tested by the hierarchy,
+// cells stepped through by the grid walks), y leaves or listed cells visited, z triangle tests.
+#ifdef SC_COUNTERS
+uvec3 walk_counts = uvec3(0u);
+#define SC_COUNT(field, n) walk_counts.field += (n)
+#else
+#define SC_COUNT(field, n)
+#endif
+
 // Tests list entries begin .. end - 1, one grid cell's or one leaf's triangles.
 void intersect_cell(PrimaryRay ray, ShearedRay sheared, uint begin, uint end, inout Hit best) {
   bool uncertain = false;
@@ -291,6 +301,7 @@ void intersect_cell(PrimaryRay ray, ShearedRay sheared, uint begin, uint end, in
     if (result == kHit) keep_nearest(ray, t, entry, texel.w, best);
   }
   walk_cut_short = walk_cut_short || entry < end;
+  SC_COUNT(z, entry - begin);
   // The triangles float could not decide, in a loop of their own: llvmpipe runs every branch
   // of a loop body for all lanes, so the double test inside the loop above would cost every
   // triangle of every cell; here it costs a cell one pass, and only the rare rays with an

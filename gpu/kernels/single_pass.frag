@@ -32,10 +32,24 @@ void main() {
     atomicAdd(walks_cut_short, 1u);
     discard;
   }
+#ifdef SC_COUNTERS
+  // A ray that misses writes its counts too, and the miss values it would have kept.
+  if (best.id == 0xFFFFFFFFu) {
+    out_primid = best.id;
+    out_z = infinity();
+    out_color = vec4(walk_counts, 1.0);
+    out_t = infinity();
+    return;
+  }
+#else
   if (best.id == 0xFFFFFFFFu) discard;
+#endif
   ShadedHit shaded = cast_shade(ray_cast, best);
   out_primid = shaded.primid;
   out_z = shaded.z;
   out_color = shaded.color;
   out_t = best.t;
+#ifdef SC_COUNTERS
+  out_color = vec4(walk_counts, 1.0);  // in place of the shade: primid, Z and t are the frame's
+#endif
 }

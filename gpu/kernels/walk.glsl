@@ -264,6 +264,7 @@ void cast_split_entries(CastRay ray_cast, uint cell, float t_exit, inout uint be
 // or `best` is final.
 bool cast_visit_listed_cell(CastRay ray_cast, uint cell, uint begin, uint end, inout Hit best) {
   float t_exit = walk_t_exit();
+  SC_COUNT(y, 1u);
   cast_split_entries(ray_cast, cell, t_exit, begin, end);
   intersect_cell(ray_cast.ray, ray_cast.sheared, begin, end, best);
   // Nothing in a later cell can be nearer, or tie: a triangle whose float t is at most
@@ -284,6 +285,7 @@ const int kCastPaused = 2;  // the budget ran out in an empty cell
 // twice as long).
 int cast_reach_listed_cell(inout int budget, out uint cell, out uint begin, out uint end) {
   for (; budget > 0; --budget) {
+    SC_COUNT(x, 1u);
     cell = walk_cell_index();
     begin = cell_offset(cell);
     end = cell_offset(cell + 1u);

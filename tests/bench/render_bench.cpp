@@ -3,7 +3,7 @@
 //
 //   render_bench [SCENE.ply] [--levels L] [--sizes 256,512,1024] [--views N] [--repeats R]
 //                [--traversals dda,pc,acd,eacd,bvh] [--schedules single,multipass] [--threads T]
-//                [--embree-single] [--json]
+//                [--embree-single] [--json] [--counters]
 //
 // Without a scene it renders the embedded bunny subdivided `--levels` times (default 4:
 // 940,544 triangles, the floor scene). Kernels are warmed before timing, so no frame
@@ -99,6 +99,7 @@ int main(int argc, char** argv) {
   bool json = false;
   unsigned threads = std::max(1u, std::thread::hardware_concurrency());
   bool embree_single = false;
+  bool counters = false;
   std::vector<std::string> traversal_names = {"dda", "pc", "acd", "eacd", "bvh"};
   std::vector<std::string> schedule_names = {"single", "multipass"};
   app.add_option("scene", scene_path, "A PLY file (default: the embedded bunny, subdivided)");
@@ -115,6 +116,9 @@ int main(int argc, char** argv) {
   app.add_flag("--embree-single", embree_single,
                "Also time Embree one ray at a time (rtcIntersect1), a weaker second row");
   app.add_flag("--json", json, "One JSON object per row instead of the table");
+  app.add_flag("--counters", counters,
+               "Also count, per ray, each traversal's steps, leaves or listed cells and triangle "
+               "tests (a counting kernel, single-pass; frames unchanged)");
   CLI11_PARSE(app, argc, argv);
 
   absl::StatusOr<scene::Mesh> mesh = [&]() -> absl::StatusOr<scene::Mesh> {
@@ -296,6 +300,39 @@ int main(int argc, char** argv) {
                              .dump());
     }
     return 0;
+  }
+  if (counters) {
+    // A counting kernel per traversal, outside the timed renders: its counts are the same
+    // walks the timed kernels take (kernels/intersect.glsl's SC_COUNTERS).
+    fmt::print(
+        "Per ray cast, over the {} views (steps: boxes tested by bvh, cells stepped "
+        "through by a grid walk; block: llvmpipe's 4x2 pixels, its largest count over "
+        "its mean)\n\n",
+        views.size());
+    fmt::print(
+        "| size | traversal | rays | steps | leaves or listed cells | triangle tests | "
+        "steps block max/mean | tests block max/mean |\n|---|---|---|---|---|---|---|---|\n");
+    for (std::uint32_t size : sizes) {
+      for (scene::Traversal traversal : traversals) {
+        gpu::WalkCounts total;
+        for (int k : views) {
+          absl::StatusOr<gpu::WalkCounts> c = (*renderer)->count_walks(
+              **gpu_scene, scene::orbit_camera(box, k, size, size), traversal, frame);
+          if (!c.ok()) return fail(1, c.status());
+          const double n = static_cast<double>(views.size());
+          total.rays += c->rays;
+          total.steps += c->steps / n;
+          total.visits += c->visits / n;
+          total.tests += c->tests / n;
+          total.steps_block_max_over_mean += c->steps_block_max_over_mean / n;
+          total.tests_block_max_over_mean += c->tests_block_max_over_mean / n;
+        }
+        fmt::print("| {} | {} | {} | {:.1f} | {:.2f} | {:.1f} | {:.2f} | {:.2f} |\n", size,
+                   scene::to_string(traversal), total.rays, total.steps, total.visits, total.tests,
+                   total.steps_block_max_over_mean, total.tests_block_max_over_mean);
+      }
+    }
+    fmt::print("\n");
   }
   fmt::print("{} views of the standard orbit, best of {} per view\n\n", views.size(), repeats);
   fmt::print(

@@ -20,6 +20,8 @@
 #include <string>
 #include <vector>
 
+#include <glm/vec2.hpp>
+
 #include "gpu/kernels/layout.h"
 #include "gpu/renderer.h"
 #include "scene/bvh.h"
@@ -316,6 +318,17 @@ TEST(Bvh, RandomRaysFindWhatABruteForceTestFinds) {
       << tally.primid_mismatches << " of " << tally.pixels << " pixels";
 }
 
+// A square camera 2 above (x, y, 0), looking straight down at it.
+Camera looking_down_at(glm::dvec2 at, std::uint32_t side, double fov_y_deg) {
+  Camera camera;
+  camera.eye = {at.x, at.y, 2.0};
+  camera.target = {at.x, at.y, 0.0};
+  camera.fov_y_deg = fov_y_deg;
+  camera.width = side;
+  camera.height = side;
+  return camera;
+}
+
 // Slivers along the square's two diagonals, stacked in depth: every box is the whole square, so
 // a ray that misses them all walks the whole hierarchy, more loop iterations than llvmpipe gives
 // one shader invocation. The single-pass kernel reports those walks and the frame is cast again
@@ -341,12 +354,7 @@ TEST(Bvh, AWalkTheDriverCutsShortIsCastAgainInPasses) {
   bvh_only.grid.max_resolution = 4;  // every sliver crosses a fine grid's diagonal cells
   const std::unique_ptr<GpuScene> gpu_scene = upload(slivers, bvh_only);
   ASSERT_NE(gpu_scene, nullptr);
-  Camera camera;
-  camera.eye = {0.5, 0.5, 2.0};
-  camera.target = {0.5, 0.5, 0.0};
-  camera.fov_y_deg = 30.0;
-  camera.width = 8;
-  camera.height = 8;
+  const Camera camera = looking_down_at({0.5, 0.5}, 8, 30.0);
   absl::StatusOr<RenderResult> single =
       renderer().render(*gpu_scene, camera, {Traversal::kBvh, Schedule::kSinglePass});
   ASSERT_TRUE(single.ok()) << single.status();
@@ -359,6 +367,52 @@ TEST(Bvh, AWalkTheDriverCutsShortIsCastAgainInPasses) {
               static_cast<unsigned long long>(single->stats.walks_cut_short));
   EXPECT_EQ(d.hit_miss_mismatches, 0u);
   EXPECT_EQ(d.primid_mismatches, 0u);
+}
+
+// The counting kernel (Renderer::count_walks) leaves the frame's primid and Z as they are, and
+// counts what each walk does: over one triangle, the hierarchy is a leaf alone, so every ray
+// that walks visits one leaf and tests one triangle, and takes no step down.
+TEST(Counters, CountingLeavesTheFrameAndCountsWhatEachWalkDoes) {
+  SceneUploadOptions every_traversal;
+  every_traversal.traversals = scene::kAllTraversals;
+  Mesh triangle;
+  triangle.positions = {{0.0, 0.0, 0.0}, {1.0, 0.0, 0.0}, {0.0, 1.0, 0.0}};
+  triangle.triangles = {{0, 1, 2}};
+  const std::unique_ptr<GpuScene> one = upload(triangle, every_traversal);
+  ASSERT_NE(one, nullptr);
+  const Camera camera = looking_down_at({0.3, 0.3}, 16, 45.0);
+  Frame counted;
+  absl::StatusOr<gpu::WalkCounts> leaf =
+      renderer().count_walks(*one, camera, Traversal::kBvh, counted);
+  ASSERT_TRUE(leaf.ok()) << leaf.status();
+  EXPECT_GT(leaf->rays, 0u);
+  EXPECT_EQ(leaf->steps, 0.0);
+  EXPECT_EQ(leaf->visits, 1.0);
+  EXPECT_EQ(leaf->tests, 1.0);
+  EXPECT_EQ(leaf->tests_block_max_over_mean, 1.0);
+
+  const Mesh bunny = load("bunny.ply");
+  const std::unique_ptr<GpuScene> gpu_scene = upload(bunny, every_traversal);
+  ASSERT_NE(gpu_scene, nullptr);
+  const Camera view = scene::orbit_camera(bunny.bounds(), 5, 64, 64);
+  for (Traversal t : {Traversal::kDda, Traversal::kBvh}) {
+    const Frame frame = render(*gpu_scene, view, t);
+    absl::StatusOr<gpu::WalkCounts> c = renderer().count_walks(*gpu_scene, view, t, counted);
+    ASSERT_TRUE(c.ok()) << c.status();
+    const std::string what(scene::to_string(t));
+    EXPECT_EQ(counted.primid, frame.primid) << what;
+    EXPECT_EQ(counted.z, frame.z) << what;
+    EXPECT_GT(c->rays, 0u) << what;
+    EXPECT_LE(c->rays, std::uint64_t{view.width} * view.height) << what;
+    EXPECT_GT(c->steps, 0.0) << what;
+    EXPECT_GT(c->visits, 0.0) << what;
+    EXPECT_GT(c->tests, c->visits) << what;  // a leaf or listed cell holds a triangle at least
+    EXPECT_GE(c->steps_block_max_over_mean, 1.0) << what;
+    EXPECT_GE(c->tests_block_max_over_mean, 1.0) << what;
+    std::printf("  bunny view 5 %s: %llu rays, %.1f steps, %.2f visits, %.1f tests a ray\n",
+                what.c_str(), static_cast<unsigned long long>(c->rays), c->steps, c->visits,
+                c->tests);
+  }
 }
 
 TEST(Reference, FarBunnies) {

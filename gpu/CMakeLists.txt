@@ -39,6 +39,7 @@ foreach(kernel
     kernels/shade.glsl
     kernels/cast.glsl
     kernels/single_pass.frag
+    kernels/compute.comp
     kernels/multi_pass.frag
     kernels/fullscreen.vert
     kernels/coverage.vert

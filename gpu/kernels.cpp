@@ -19,6 +19,7 @@ std::span<const std::byte> intersect_glsl();
 std::span<const std::byte> shade_glsl();
 std::span<const std::byte> cast_glsl();
 std::span<const std::byte> single_pass_frag();
+std::span<const std::byte> compute_comp();
 std::span<const std::byte> multi_pass_frag();
 std::span<const std::byte> fullscreen_vert();
 std::span<const std::byte> coverage_vert();
@@ -48,6 +49,7 @@ int stage_of(KernelEntry entry) {
     case KernelEntry::kShade:
       return 3;
     case KernelEntry::kSinglePass:
+    case KernelEntry::kCompute:
       break;
   }
   return -1;
@@ -55,7 +57,7 @@ int stage_of(KernelEntry entry) {
 
 std::string preamble(KernelEntry entry, const KernelVariant& variant) {
   std::string text = "#version 450 core\n";
-  if (entry != KernelEntry::kSinglePass) {
+  if (entry != KernelEntry::kSinglePass && entry != KernelEntry::kCompute) {
     text += fmt::format("#define SC_STAGE {}\n", stage_of(entry));
   }
   text += fmt::format("#define SC_TRAVERSAL {}\n", static_cast<int>(variant.traversal));
@@ -128,28 +130,33 @@ absl::StatusOr<GlShader> compile(GLenum stage, std::string_view stage_name,
   return shader;
 }
 
-// Compiles both stages and links them; errors name `name` and list the failing stage's parts.
-absl::StatusOr<GlProgram> link_program(const std::string& name,
-                                       const std::vector<SourcePart>& vertex_parts,
-                                       const std::vector<SourcePart>& fragment_parts) {
-  absl::StatusOr<GlShader> vertex = compile(GL_VERTEX_SHADER, "vertex", vertex_parts, name);
-  if (!vertex.ok()) return vertex.status();
-  absl::StatusOr<GlShader> fragment = compile(GL_FRAGMENT_SHADER, "fragment", fragment_parts, name);
-  if (!fragment.ok()) return fragment.status();
+// One stage of a program: its type, its name in errors, and its source parts.
+struct Stage {
+  GLenum type;
+  std::string_view name;
+  const std::vector<SourcePart>& parts;
+};
 
+// Compiles the stages and links them; errors name `name` and list the failing stage's parts (a
+// link failure lists the last stage's, the kernel's own).
+absl::StatusOr<GlProgram> link_program(const std::string& name, const std::vector<Stage>& stages) {
+  std::vector<GlShader> shaders;
+  for (const Stage& stage : stages) {
+    absl::StatusOr<GlShader> shader = compile(stage.type, stage.name, stage.parts, name);
+    if (!shader.ok()) return shader.status();
+    shaders.push_back(*std::move(shader));
+  }
   GlProgram program(glCreateProgram());
-  glAttachShader(program.id(), vertex->id());
-  glAttachShader(program.id(), fragment->id());
+  for (const GlShader& shader : shaders) glAttachShader(program.id(), shader.id());
   glLinkProgram(program.id());
   GLint linked = GL_FALSE;
   glGetProgramiv(program.id(), GL_LINK_STATUS, &linked);
   if (linked != GL_TRUE) {
     return absl::InternalError(fmt::format("linking {} failed:\n{}\n{}", name,
                                            info_log(program.id(), true),
-                                           numbered_listing(fragment_parts)));
+                                           numbered_listing(stages.back().parts)));
   }
-  glDetachShader(program.id(), vertex->id());
-  glDetachShader(program.id(), fragment->id());
+  for (const GlShader& shader : shaders) glDetachShader(program.id(), shader.id());
   if (absl::Status gl = check_gl(fmt::format("building {}", name)); !gl.ok()) {
     return gl;
   }
@@ -171,7 +178,7 @@ absl::StatusOr<GlProgram> build_kernel(KernelEntry entry, const KernelVariant& v
       {"preamble", preamble(entry, variant)},
       {"layout.h", std::string(text_of(embedded::layout_h()))},
       {"fullscreen.vert", std::string(text_of(embedded::fullscreen_vert()))}};
-  std::vector<SourcePart> fragment_parts = {
+  std::vector<SourcePart> cast_parts = {
       {"preamble", preamble(entry, variant)},
       {"layout.h", std::string(text_of(embedded::layout_h()))},
       {"scene_data.glsl", std::string(text_of(embedded::scene_data_glsl()))},
@@ -181,20 +188,25 @@ absl::StatusOr<GlProgram> build_kernel(KernelEntry entry, const KernelVariant& v
   };
   // The walk: the hierarchy's, or the grid's that the thesis's four traversals share.
   if (variant.traversal == scene::Traversal::kBvh) {
-    fragment_parts.push_back({"bvh.glsl", std::string(text_of(embedded::bvh_glsl()))});
+    cast_parts.push_back({"bvh.glsl", std::string(text_of(embedded::bvh_glsl()))});
   } else {
-    fragment_parts.push_back({"walk.glsl", std::string(text_of(embedded::walk_glsl()))});
+    cast_parts.push_back({"walk.glsl", std::string(text_of(embedded::walk_glsl()))});
   }
-  fragment_parts.push_back({"cast.glsl", std::string(text_of(embedded::cast_glsl()))});
+  cast_parts.push_back({"cast.glsl", std::string(text_of(embedded::cast_glsl()))});
+  if (entry == KernelEntry::kCompute) {
+    cast_parts.push_back({"compute.comp", std::string(text_of(embedded::compute_comp()))});
+    return link_program(fmt::format("compute kernel {}", to_string(variant)),
+                        {{GL_COMPUTE_SHADER, "compute", cast_parts}});
+  }
   if (entry == KernelEntry::kSinglePass) {
-    fragment_parts.push_back(
-        {"single_pass.frag", std::string(text_of(embedded::single_pass_frag()))});
+    cast_parts.push_back({"single_pass.frag", std::string(text_of(embedded::single_pass_frag()))});
   } else {
-    fragment_parts.push_back(
-        {"multi_pass.frag", std::string(text_of(embedded::multi_pass_frag()))});
+    cast_parts.push_back({"multi_pass.frag", std::string(text_of(embedded::multi_pass_frag()))});
   }
 
-  return link_program(fmt::format("kernel {}", to_string(variant)), vertex_parts, fragment_parts);
+  return link_program(
+      fmt::format("kernel {}", to_string(variant)),
+      {{GL_VERTEX_SHADER, "vertex", vertex_parts}, {GL_FRAGMENT_SHADER, "fragment", cast_parts}});
 }
 
 absl::StatusOr<GlProgram> build_coverage_program() {
@@ -208,7 +220,8 @@ absl::StatusOr<GlProgram> build_coverage_program() {
       {"preamble", preamble},
       {"layout.h", layout},
       {"coverage.frag", std::string(text_of(embedded::coverage_frag()))}};
-  return link_program("the coverage pass", vertex_parts, fragment_parts);
+  return link_program("the coverage pass", {{GL_VERTEX_SHADER, "vertex", vertex_parts},
+                                            {GL_FRAGMENT_SHADER, "fragment", fragment_parts}});
 }
 
 }  // namespace shardcast::gpu

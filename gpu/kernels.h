@@ -31,7 +31,9 @@ std::string to_string(const KernelVariant& variant);  // "eacd+normals"
 // The entry points: the single-pass kernel and the multi-pass schedule's stage kernels (the
 // thesis's ray generator, traverser with intersector, the state advance, shader), all built
 // from the same shared parts.
-enum class KernelEntry { kSinglePass, kGenerate, kTraverse, kAdvance, kShade };
+// The compute entry point is the single-pass kernel's steps from a compute shader
+// (kernels/compute.comp), a program of that one stage.
+enum class KernelEntry { kSinglePass, kCompute, kGenerate, kTraverse, kAdvance, kShade };
 
 // Compiles and links the full-screen vertex shader with `entry`'s fragment shader for
 // `variant`. A compile or link failure is INTERNAL with the info log and the source, every

@@ -331,7 +331,8 @@ absl::StatusOr<std::unique_ptr<Renderer>> Renderer::create(const ContextOptions&
   std::unique_ptr<Renderer> renderer(new Renderer(*std::move(context)));
   const bool timer_queries = renderer->device().timer_query_bits > 0;
   renderer->schedules_[static_cast<std::size_t>(Schedule::kSinglePass)] =
-      std::make_unique<SinglePassSchedule>(timer_queries);
+      std::make_unique<SinglePassSchedule>(timer_queries, KernelEntry::kSinglePass);
+  renderer->compute_ = std::make_unique<SinglePassSchedule>(timer_queries, KernelEntry::kCompute);
   renderer->schedules_[static_cast<std::size_t>(Schedule::kMultiPass)] =
       std::make_unique<MultiPassSchedule>(timer_queries);
   renderer->vertex_array_ = make_vertex_array();
@@ -493,7 +494,11 @@ absl::StatusOr<FrameStats> Renderer::cast(GpuScene& scene, const scene::Camera& 
           cover(coverage_program_.id(), coverage_query_.id(), scene.coverage_box_count(), stats);
       if (!covered.ok()) return covered;
     }
-    FrameSchedule& schedule = *schedules_[static_cast<std::size_t>(kind)];
+    // count_walks' kernel is the fragment one.
+    FrameSchedule& schedule =
+        kind == Schedule::kSinglePass && entry_ == Entry::kCompute && !counting_
+            ? *compute_
+            : *schedules_[static_cast<std::size_t>(kind)];
     KernelVariant variant = scene.variant(settings.traversal);
     variant.counters = counting_;
     return schedule.cast(variant, frame_targets, block.grid_resolution.w, stats);
@@ -530,6 +535,18 @@ absl::StatusOr<FrameStats> Renderer::cast(GpuScene& scene, const scene::Camera& 
   stats.readback_ms = milliseconds_since(readback_start);
   stats.frame_ms = milliseconds_since(frame_start);
   return stats;
+}
+
+std::string_view to_string(Entry entry) {
+  return entry == Entry::kCompute ? "compute" : "fragment";
+}
+
+absl::StatusOr<Entry> parse_entry(std::string_view name) {
+  for (Entry e : {Entry::kFragment, Entry::kCompute}) {
+    if (name == to_string(e)) return e;
+  }
+  return absl::InvalidArgumentError(
+      fmt::format("unknown entry point \"{}\"; expected fragment or compute", name));
 }
 
 absl::StatusOr<WalkCounts> Renderer::count_walks(GpuScene& scene, const scene::Camera& camera,

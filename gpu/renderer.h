@@ -15,6 +15,7 @@
 #include <array>
 #include <memory>
 #include <span>
+#include <string_view>
 #include <vector>
 
 #include "absl/status/statusor.h"
@@ -77,6 +78,13 @@ struct WalkCounts {
   double tests_block_max_over_mean = 0.0;
 };
 
+// Where the single-pass schedule's kernel runs from: the design card's fragment shader (the
+// default), or a compute shader with the same cast code (GPUs with little raster hardware).
+// Multi-pass frames always draw fragment passes.
+enum class Entry { kFragment, kCompute };
+std::string_view to_string(Entry entry);                   // "fragment", "compute"
+absl::StatusOr<Entry> parse_entry(std::string_view name);  // INVALID_ARGUMENT names the choices
+
 class Renderer {
  public:
   static absl::StatusOr<std::unique_ptr<Renderer>> create(const ContextOptions& options = {});
@@ -92,6 +100,10 @@ class Renderer {
   // Builds the kernel of `settings` for `scene` and draws a one-pixel frame with it, so that
   // no later frame pays the compile or the driver's JIT.
   absl::Status warm(GpuScene& scene, const FrameSettings& settings);
+
+  // The single-pass schedule's entry point from now on.
+  void set_entry(Entry entry) { entry_ = entry; }
+  Entry entry() const { return entry_; }
 
   // Builds the traversal's empty-space map where the scene does not hold it yet
   // (GpuScene::ready_map). Errors: INVALID_ARGUMENT for a camera the conventions reject;
@@ -128,6 +140,8 @@ class Renderer {
   // The context is destroyed last: every GL object below is deleted while it is current.
   std::unique_ptr<EglContext> context_;
   bool counting_ = false;  // count_walks' frame: the kernels' counting variant
+  Entry entry_ = Entry::kFragment;
+  std::unique_ptr<FrameSchedule> compute_;  // the single-pass schedule's compute entry
   std::array<std::unique_ptr<FrameSchedule>, 2> schedules_;  // by Schedule
   GlVertexArray vertex_array_;
   GlProgram coverage_program_;  // kernels/coverage.vert: which pixels' rays a whole-ray cast casts

@@ -6,10 +6,10 @@
 // Exit codes: 0 success; 1 a scene that cannot be loaded (or uploaded: over the memory budget)
 // or a GPU failure; 2 a rejected option or camera. Each failure prints one line.
 
-#include <CLI/CLI.hpp>
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
 
+#include <CLI/CLI.hpp>
 #include <charconv>
 #include <cstdio>
 #include <filesystem>
@@ -19,8 +19,8 @@
 #include <vector>
 
 #include "gpu/renderer.h"
-#include "scene/cli/camera_flags.h"
 #include "scene/camera.h"
+#include "scene/cli/camera_flags.h"
 #include "scene/generators.h"
 #include "scene/image/image_io.h"
 #include "scene/ply.h"
@@ -37,6 +37,7 @@ struct Options {
   cli::CameraFlags camera;
   std::string traversal = "dda";
   std::string schedule = "single";
+  std::string entry = "fragment";
   std::filesystem::path out;
   bool json = false;
   std::string memory_budget = "256MiB";
@@ -90,10 +91,12 @@ int run(const Options& o) {
   if (!traversal.ok()) return fail(kExitUsage, std::string(traversal.status().message()));
   absl::StatusOr<gpu::Schedule> schedule = gpu::parse_schedule(o.schedule);
   if (!schedule.ok()) return fail(kExitUsage, std::string(schedule.status().message()));
+  absl::StatusOr<gpu::Entry> entry = gpu::parse_entry(o.entry);
+  if (!entry.ok()) return fail(kExitUsage, std::string(entry.status().message()));
   const std::optional<std::uint64_t> budget = cli::parse_bytes(o.memory_budget);
   if (!budget) {
-    return fail(kExitUsage, fmt::format("--memory-budget \"{}\" is not a size (e.g. 256MiB)",
-                                        o.memory_budget));
+    return fail(kExitUsage,
+                fmt::format("--memory-budget \"{}\" is not a size (e.g. 256MiB)", o.memory_budget));
   }
   if (o.repeat < 1) return fail(kExitUsage, "--repeat must be at least 1");
 
@@ -115,6 +118,7 @@ int run(const Options& o) {
   context_options.device_index = o.device;
   absl::StatusOr<std::unique_ptr<gpu::Renderer>> renderer = gpu::Renderer::create(context_options);
   if (!renderer.ok()) return fail(kExitFailure, std::string(renderer.status().message()));
+  (*renderer)->set_entry(*entry);
   gpu::SceneUploadOptions upload_options;
   upload_options.traversals = {*traversal};
   upload_options.memory_budget = *budget;
@@ -135,15 +139,14 @@ int run(const Options& o) {
       absl::StatusOr<gpu::FrameStats> stats =
           (*renderer)->render(**gpu_scene, view.camera, settings, frame);
       if (!stats.ok()) {
-        return fail(stats.status().code() == absl::StatusCode::kInvalidArgument ? kExitUsage
-                                                                                 : kExitFailure,
-                    fmt::format("{}: {}", view.stem, std::string(stats.status().message())));
+        return fail(
+            stats.status().code() == absl::StatusCode::kInvalidArgument ? kExitUsage : kExitFailure,
+            fmt::format("{}: {}", view.stem, std::string(stats.status().message())));
       }
       if (!best || stats->frame_ms < best->frame_ms) best = *std::move(stats);
     }
     if (!o.out.empty()) {
-      if (absl::Status written = scene::write_frame_files(o.out, view.stem, frame);
-          !written.ok()) {
+      if (absl::Status written = scene::write_frame_files(o.out, view.stem, frame); !written.ok()) {
         return fail(kExitFailure, std::string(written.message()));
       }
     }
@@ -151,8 +154,8 @@ int run(const Options& o) {
       fmt::print("{}\n", stats_json(view, settings, **gpu_scene, *best, frame).dump());
     } else {
       spdlog::info("{} {}x{} {} {}: {:.2f} ms, {:.2f} Mrays/s, {} hits", view.stem,
-                   view.camera.width, view.camera.height, o.traversal, o.schedule,
-                   best->frame_ms, best->mrays_per_second(), best->hits);
+                   view.camera.width, view.camera.height, o.traversal, o.schedule, best->frame_ms,
+                   best->mrays_per_second(), best->hits);
     }
   }
   return 0;
@@ -167,11 +170,16 @@ int main(int argc, char** argv) {
   cli::add_camera_flags(app, o.camera);
   app.add_option("--traversal", o.traversal, "dda, pc, acd, eacd or bvh")->capture_default_str();
   app.add_option("--schedule", o.schedule, "multipass or single")->capture_default_str();
+  app.add_option("--entry", o.entry,
+                 "the single-pass kernel from a fragment or a compute shader (fragment, compute)")
+      ->capture_default_str();
   app.add_option("--out", o.out, "write NAME.png and NAME.exr here");
   app.add_flag("--json", o.json, "one JSON line of timings per view on stdout");
-  app.add_option("--memory-budget", o.memory_budget, "GPU memory budget (B, KiB, MiB, GiB; 0: none)")
+  app.add_option("--memory-budget", o.memory_budget,
+                 "GPU memory budget (B, KiB, MiB, GiB; 0: none)")
       ->capture_default_str();
-  app.add_option("--device", o.device, "EGL device index (default: SHARDCAST_EGL_DEVICE, else auto)");
+  app.add_option("--device", o.device,
+                 "EGL device index (default: SHARDCAST_EGL_DEVICE, else auto)");
   app.add_option("--repeat", o.repeat, "render each view N times, report the fastest")
       ->capture_default_str();
   try {

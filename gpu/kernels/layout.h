@@ -80,6 +80,8 @@ using ivec4 = glm::ivec4;
 #define SC_UNIFORM_QUAD_DEPTH 0    // float: the window depth of the full-screen quad
 #define SC_UNIFORM_STEPS 1         // int: cells a traverse pass visits at most
 #define SC_UNIFORM_ADVANCE_HITS 2  // bool: the advance pass moves finished hits (else misses)
+#define SC_UNIFORM_CAST_RECT 3     // uvec4 x0, y0, x1, y1: the compute kernel's pixels
+#define SC_TEXTURE_FIRST_STATES 3  // the depth target, read by the compute kernel
 #define SC_TEXTURE_WALK_CELLS 0    // RGBA32UI: the walk's state (x = SC_WALK_OVER: over), best
                                    // triangle
 #define SC_TEXTURE_WALK_HITS 1     // R32F: best t
@@ -94,6 +96,12 @@ using ivec4 = glm::ivec4;
 #define SC_IMAGE_CELL_SPLITS 3     // R32UI per cell: how its list is split (SC_SPLIT_*)
 #define SC_IMAGE_BVH_NODES 4       // RGBA32UI: two texels a node of the hierarchy (gpu/bvh_layout.h)
 #define SC_IMAGE_BVH_PARENTS 5     // R32UI: a sibling pair's parent
+// The compute kernel's outputs, the frame's targets as images.
+#define SC_IMAGE_OUT_PRIMID 6      // R32UI
+#define SC_IMAGE_OUT_Z 7           // R32F
+#define SC_IMAGE_OUT_COLOR 8       // RGBA32F
+#define SC_IMAGE_OUT_T 9           // R32F
+#define SC_IMAGE_COUNT 10
 // A cell's list split at the cell's midplane on one axis: its entries ordered as those wholly
 // below the midplane, those that reach both halves, those wholly above. Bits 0-1: the axis, or
 // SC_SPLIT_NONE; bits 2-16: the entries below; bits 17-31: the entries in both halves.

@@ -102,6 +102,7 @@ int main(int argc, char** argv) {
   bool counters = false;
   std::vector<std::string> traversal_names = {"dda", "pc", "acd", "eacd", "bvh"};
   std::vector<std::string> schedule_names = {"single", "multipass"};
+  std::vector<std::string> entry_names = {"fragment"};
   app.add_option("scene", scene_path, "A PLY file (default: the embedded bunny, subdivided)");
   app.add_option("--levels", levels, "Subdivisions of the embedded bunny")->check(CLI::Range(0, 6));
   app.add_option("--sizes", sizes, "Square image sizes")->delimiter(',');
@@ -111,6 +112,9 @@ int main(int argc, char** argv) {
       ->check(CLI::Range(1, 100));
   app.add_option("--traversals", traversal_names, "Traversals to run")->delimiter(',');
   app.add_option("--schedules", schedule_names, "Schedules to run")->delimiter(',');
+  app.add_option("--entries", entry_names,
+                 "The single-pass kernel's entry points: fragment, compute (a row gpu-compute)")
+      ->delimiter(',');
   app.add_option("--threads", threads, "Embree's threads (default: every core)")
       ->check(CLI::Range(1u, 1024u));
   app.add_flag("--embree-single", embree_single,
@@ -139,6 +143,13 @@ int main(int argc, char** argv) {
     absl::StatusOr<gpu::Schedule> s = gpu::parse_schedule(name);
     if (!s.ok()) return fail(2, s.status());
     schedules.push_back(*s);
+  }
+
+  std::vector<gpu::Entry> entries;
+  for (const std::string& name : entry_names) {
+    absl::StatusOr<gpu::Entry> e = gpu::parse_entry(name);
+    if (!e.ok()) return fail(2, e.status());
+    entries.push_back(*e);
   }
 
   const scene::Bounds3d box = mesh->bounds();
@@ -210,15 +221,21 @@ int main(int argc, char** argv) {
     // frame at 256-1024² that way, against ~180 ms alone).
     struct GpuCaster {
       gpu::FrameSettings settings;
+      gpu::Entry entry = gpu::Entry::kFragment;
       RowBuilder builder;
       bool usable = true;  // its kernels built
     };
     std::vector<GpuCaster> casters;
     for (scene::Traversal traversal : traversals) {
       for (gpu::Schedule schedule : schedules) {
-        casters.push_back({gpu::FrameSettings{traversal, schedule},
-                           RowBuilder(Row{"gpu", std::string(scene::to_string(traversal)),
-                                          std::string(gpu::to_string(schedule)), size})});
+        for (gpu::Entry entry : entries) {
+          // Multi-pass frames draw fragment passes whatever the entry.
+          if (entry == gpu::Entry::kCompute && schedule != gpu::Schedule::kSinglePass) continue;
+          const std::string caster = entry == gpu::Entry::kCompute ? "gpu-compute" : "gpu";
+          casters.push_back({gpu::FrameSettings{traversal, schedule}, entry,
+                             RowBuilder(Row{caster, std::string(scene::to_string(traversal)),
+                                            std::string(gpu::to_string(schedule)), size})});
+        }
       }
     }
 #ifdef SHARDCAST_HAVE_EMBREE
@@ -243,6 +260,7 @@ int main(int argc, char** argv) {
     for (scene::Traversal traversal : traversals) {
       for (std::size_t c = 0; c < casters.size(); ++c) {
         if (casters[c].settings.traversal != traversal) continue;
+        (*renderer)->set_entry(casters[c].entry);
         if (absl::Status warm = (*renderer)->warm(**gpu_scene, casters[c].settings); !warm.ok()) {
           spdlog::warn("{} {}: {}", scene::to_string(traversal),
                        gpu::to_string(casters[c].settings.schedule), std::string(warm.message()));
@@ -254,6 +272,7 @@ int main(int argc, char** argv) {
         for (std::size_t c = 0; c < casters.size(); ++c) {
           if (casters[c].settings.traversal != traversal || !casters[c].usable) continue;
           GpuCaster& caster = casters[c];
+          (*renderer)->set_entry(caster.entry);
           double best = 1e300;
           for (int r = 0; r < repeats; ++r) {
             absl::StatusOr<gpu::FrameStats> stats =

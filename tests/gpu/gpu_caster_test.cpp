@@ -12,6 +12,7 @@
 #include <algorithm>
 #include <cmath>
 #include <filesystem>
+#include <glm/vec2.hpp>
 #include <limits>
 #include <memory>
 #include <optional>
@@ -19,8 +20,6 @@
 #include <span>
 #include <string>
 #include <vector>
-
-#include <glm/vec2.hpp>
 
 #include "gpu/kernels/layout.h"
 #include "gpu/renderer.h"
@@ -367,6 +366,46 @@ TEST(Bvh, AWalkTheDriverCutsShortIsCastAgainInPasses) {
               static_cast<unsigned long long>(single->stats.walks_cut_short));
   EXPECT_EQ(d.hit_miss_mismatches, 0u);
   EXPECT_EQ(d.primid_mismatches, 0u);
+}
+
+// The compute entry point runs the single-pass kernel's steps from a compute shader: the same
+// frames as the fragment kernel, to the bit, for every traversal, with the coverage pass (the
+// bunny's orbit) and where it stands aside (the stadium's eyes inside its walls), and the same
+// count of hits.
+TEST(ComputeEntry, FramesAreTheFragmentKernels) {
+  SceneUploadOptions every_traversal;
+  every_traversal.traversals = scene::kAllTraversals;
+  const Mesh bunny = load("bunny.ply");
+  const std::unique_ptr<GpuScene> gpu_scene = upload(bunny, every_traversal);
+  ASSERT_NE(gpu_scene, nullptr);
+  const Mesh stadium = load("hard/stadium.ply");
+  const std::unique_ptr<GpuScene> stadium_scene = upload(stadium, every_traversal);
+  ASSERT_NE(stadium_scene, nullptr);
+  std::vector<std::pair<GpuScene*, Camera>> views;
+  views.push_back({gpu_scene.get(), scene::orbit_camera(bunny.bounds(), 13, 96, 64)});
+  // An eye inside the walls (no coverage pass) and the telephoto view.
+  const std::vector<scene::NamedCamera> stadium_cameras = cameras_of("hard/stadium.cams");
+  ASSERT_GE(stadium_cameras.size(), 2u);
+  views.push_back({stadium_scene.get(), reduced(stadium_cameras.front().camera, 96)});
+  views.push_back({stadium_scene.get(), reduced(stadium_cameras.back().camera, 96)});
+  // A traversal at a time: llvmpipe holds about two single-pass kernels JIT-compiled.
+  for (Traversal t : scene::kAllTraversals) {
+    for (const auto& [gpu, camera] : views) {
+      const Frame fragment = render(*gpu, camera, t);
+      renderer().set_entry(gpu::Entry::kCompute);
+      absl::StatusOr<RenderResult> compute =
+          renderer().render(*gpu, camera, {t, Schedule::kSinglePass});
+      renderer().set_entry(gpu::Entry::kFragment);
+      ASSERT_TRUE(compute.ok()) << compute.status();
+      const std::string what =
+          fmt::format("{} at {}x{}", scene::to_string(t), camera.width, camera.height);
+      expect_identical_frames(fragment, compute->frame, what);
+      std::size_t hits = 0;
+      for (std::uint32_t id : fragment.primid) hits += id != scene::kNoTriangle;
+      EXPECT_EQ(compute->stats.hits, hits) << what;
+    }
+  }
+  EXPECT_FALSE(gpu::parse_entry("vertex").ok());
 }
 
 // The counting kernel (Renderer::count_walks) leaves the frame's primid and Z as they are, and

@@ -4,7 +4,7 @@
 # 1024² through EGL's device platform (the first hardware device; SHARDCAST_EGL_DEVICE picks
 # another), with Embree at full strength on the same host for scale, and the walk counters.
 # The tables go to $OUT (the device tool's folder) or build/gpu_check, beside the GPU's name.
-# The compute entry point is not built yet, so only the fragment kernels run.
+# Both entry points of the single-pass kernel run: the fragment shader and the compute one.
 #
 #   bash tests/gpu/gpu_check.sh
 set -euo pipefail
@@ -27,8 +27,9 @@ timeout 300 cmake --build --preset release --parallel "$(nproc)" --target render
   >"$out/build.log" 2>&1 || { tail -20 "$out/build.log" >&2; exit 1; }
 echo "gpu_check: built in $(( $(date +%s) - start )) s"
 
-timeout 120 build/tests/bench/render_bench --sizes 1024 --views 12 --repeats 3 \
-  --traversals dda,pc,acd,eacd,bvh --schedules single,multipass 2>"$out/render_bench.log" |
+timeout 180 build/tests/bench/render_bench --sizes 1024 --views 12 --repeats 3 \
+  --traversals dda,pc,acd,eacd,bvh --schedules single,multipass --entries fragment,compute \
+  2>"$out/render_bench.log" |
   tee "$out/render_bench.md"
 timeout 60 build/tests/bench/render_bench --sizes 1024 --views 12 --repeats 1 \
   --traversals dda,bvh --schedules single --counters 2>>"$out/render_bench.log" |

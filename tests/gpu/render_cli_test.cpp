@@ -35,8 +35,9 @@ std::filesystem::path scratch(const std::string& name) {
 
 TEST(RenderCli, OrbitViewWritesPngExrAndJson) {
   const std::filesystem::path out = scratch("view");
-  const CliRun r = run(fmt::format("{} --view 3 --width 64 --height 48 --traversal eacd --json --out {}",
-                                (kScenesDir / "bunny.ply").string(), out.string()));
+  const CliRun r =
+      run(fmt::format("{} --view 3 --width 64 --height 48 --traversal eacd --json --out {}",
+                      (kScenesDir / "bunny.ply").string(), out.string()));
   ASSERT_EQ(r.exit_code, 0) << r.out;
   const nlohmann::json line = nlohmann::json::parse(r.out);
   EXPECT_EQ(line["view"], "view_03");
@@ -55,9 +56,10 @@ TEST(RenderCli, OrbitViewWritesPngExrAndJson) {
 }
 
 TEST(RenderCli, MultiPassJsonCountsPassesAndLiveRays) {
-  const CliRun r = run(fmt::format("{} --view 3 --width 64 --height 48 --traversal dda "
-                                   "--schedule multipass --json",
-                                   (kScenesDir / "bunny.ply").string()));
+  const CliRun r =
+      run(fmt::format("{} --view 3 --width 64 --height 48 --traversal dda "
+                      "--schedule multipass --json",
+                      (kScenesDir / "bunny.ply").string()));
   ASSERT_EQ(r.exit_code, 0) << r.out;
   const nlohmann::json line = nlohmann::json::parse(r.out);
   EXPECT_EQ(line["schedule"], "multipass");
@@ -74,10 +76,26 @@ TEST(RenderCli, MultiPassJsonCountsPassesAndLiveRays) {
   EXPECT_GT(line["hits"].get<int>(), 0);
 }
 
+// --entry compute renders the fragment kernel's frame (the digests), from a compute stage.
+TEST(RenderCli, TheComputeEntryRendersTheSameFrame) {
+  const std::string view = fmt::format("{} --view 5 --width 64 --height 48 --traversal bvh --json",
+                                       (kScenesDir / "bunny.ply").string());
+  const CliRun fragment = run(view);
+  const CliRun compute = run(view + " --entry compute");
+  ASSERT_EQ(fragment.exit_code, 0) << fragment.out;
+  ASSERT_EQ(compute.exit_code, 0) << compute.out;
+  const nlohmann::json a = nlohmann::json::parse(fragment.out);
+  const nlohmann::json b = nlohmann::json::parse(compute.out);
+  EXPECT_TRUE(b["stages"].contains("compute"));
+  EXPECT_EQ(a["primid_digest"], b["primid_digest"]);
+  EXPECT_EQ(a["z_digest"], b["z_digest"]);
+  EXPECT_EQ(a["hits"], b["hits"]);
+}
+
 TEST(RenderCli, CamerasFileAndExplicitCameraNames) {
   const std::filesystem::path out = scratch("cams");
   CliRun r = run(fmt::format("{} --cameras {} --out {}", (kScenesDir / "hard/cube.ply").string(),
-                          (kScenesDir / "hard/cube.cams").string(), out.string()));
+                             (kScenesDir / "hard/cube.cams").string(), out.string()));
   ASSERT_EQ(r.exit_code, 0);
   EXPECT_TRUE(std::filesystem::exists(out / "cube_face_diag.exr"));
   EXPECT_TRUE(std::filesystem::exists(out / "cube_vertex_tele.png"));
@@ -96,6 +114,7 @@ TEST(RenderCli, ExitCodes) {
   EXPECT_EQ(run(fmt::format("{} --eye nan,0,0 --target 0,0,0", bunny)).exit_code, 2);
   EXPECT_EQ(run(fmt::format("{} --view 36", bunny)).exit_code, 2);
   EXPECT_EQ(run(fmt::format("{} --traversal kdtree", bunny)).exit_code, 2);
+  EXPECT_EQ(run(fmt::format("{} --entry vertex", bunny)).exit_code, 2);
   EXPECT_EQ(run(fmt::format("{} --view 1 --orbit", bunny)).exit_code, 2);
 }
 

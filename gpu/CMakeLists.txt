@@ -16,7 +16,6 @@ add_library(shardcast_gpu
   gl.cpp
   egl_context.cpp
   kernels.cpp
-  bvh_layout.cpp
   gpu_scene.cpp
   single_pass.cpp
   multi_pass.cpp

@@ -4,18 +4,17 @@
 
 #include <algorithm>
 #include <array>
-#include <cstring>
 #include <cmath>
+#include <cstring>
+#include <glm/common.hpp>
+#include <glm/geometric.hpp>
 #include <limits>
 #include <span>
 
-#include <glm/common.hpp>
-#include <glm/geometric.hpp>
-
-#include "gpu/bvh_layout.h"
 #include "gpu/kernels/layout.h"
 #include "gpu/log.h"
 #include "scene/bvh.h"
+#include "scene/bvh_layout.h"
 #include "scene/timing.h"
 
 namespace shardcast::gpu {
@@ -23,7 +22,7 @@ namespace shardcast::gpu {
 // A host array on its way to one SSBO, or to a buffer texture where texel_format is set.
 struct detail::PendingBuffer {
   std::string name;
-  int binding;  // SC_SSBO_*, SC_IMAGE_* or SC_TEXTURE_* for a buffer texture
+  int binding;                       // SC_SSBO_*, SC_IMAGE_* or SC_TEXTURE_* for a buffer texture
   std::vector<std::uint32_t> words;  // every buffer is 32-bit scalars (see layout.h)
   GLenum texel_format = 0;           // GL_RGBA32F, GL_R32UI, ...: a buffer texture's texels
   std::uint32_t texel_words = 1;     // 32-bit words per texel
@@ -162,8 +161,9 @@ void drop_zero_area_triangles(std::span<const std::uint8_t> hittable, scene::Uni
 PendingBuffer position_texels(const std::vector<glm::vec3>& positions) {
   std::vector<glm::vec4> texels(positions.size());
   for (std::size_t v = 0; v < positions.size(); ++v) texels[v] = glm::vec4(positions[v], 0.0f);
-  return {"positions", SC_IMAGE_POSITIONS, as_words(std::span<const glm::vec4>(texels)),
-          GL_RGBA32F, 4, true};
+  return {
+      "positions", SC_IMAGE_POSITIONS, as_words(std::span<const glm::vec4>(texels)), GL_RGBA32F, 4,
+      true};
 }
 
 // Per triangle, its corners' indices in canonical order and its id: four words, the texel the
@@ -200,16 +200,16 @@ PendingBuffer list_entry_texels(std::span<const std::uint32_t> texels,
     std::copy_n(texels.begin() + static_cast<std::ptrdiff_t>(4 * grid.cell_triangles[r]), 4,
                 listed.begin() + static_cast<std::ptrdiff_t>(4 * r));
   }
-  return {"grid cell triangles", SC_IMAGE_CELL_TRIANGLES, std::move(listed), GL_RGBA32UI, 4,
-          true, ReadBy::kGridWalk};
+  return {"grid cell triangles", SC_IMAGE_CELL_TRIANGLES, std::move(listed), GL_RGBA32UI, 4, true,
+          ReadBy::kGridWalk};
 }
 
-// The hierarchy's three arrays (gpu/bvh_layout.h), for bvh frames only.
-void append_bvh_buffers(BvhLayout layout, std::vector<PendingBuffer>& pending) {
-  pending.push_back({"bvh nodes", SC_IMAGE_BVH_NODES, std::move(layout.nodes), GL_RGBA32UI, 4,
+// The hierarchy's three arrays (scene/bvh_layout.h), for bvh frames only.
+void append_bvh_buffers(scene::BvhLayout layout, std::vector<PendingBuffer>& pending) {
+  pending.push_back({"bvh nodes", SC_IMAGE_BVH_NODES, std::move(layout.nodes), GL_RGBA32UI, 4, true,
+                     ReadBy::kBvhWalk});
+  pending.push_back({"bvh parents", SC_IMAGE_BVH_PARENTS, std::move(layout.parents), GL_R32UI, 1,
                      true, ReadBy::kBvhWalk});
-  pending.push_back({"bvh parents", SC_IMAGE_BVH_PARENTS, std::move(layout.parents), GL_R32UI,
-                     1, true, ReadBy::kBvhWalk});
   pending.push_back({"bvh triangles", SC_IMAGE_CELL_TRIANGLES, std::move(layout.triangles),
                      GL_RGBA32UI, 4, true, ReadBy::kBvhWalk});
 }
@@ -290,16 +290,15 @@ KernelVariant GpuScene::variant(scene::Traversal traversal) const {
 int GpuScene::max_walk_steps(scene::Traversal traversal) const {
   if (traversal == scene::Traversal::kBvh) {
     // A walk stands on each node at most once, and takes one more step a leaf.
-    return static_cast<int>(std::min<std::size_t>(2 * bvh_node_count_ + 1,
-                                                  std::numeric_limits<int>::max()));
+    return static_cast<int>(
+        std::min<std::size_t>(2 * bvh_node_count_ + 1, std::numeric_limits<int>::max()));
   }
   // A grid walk visits at most n_x + n_y + n_z - 2 cells.
   return grid_resolution_.x + grid_resolution_.y + grid_resolution_.z;
 }
 
 void GpuScene::bind(scene::Traversal traversal) const {
-  const ReadBy walk =
-      traversal == scene::Traversal::kBvh ? ReadBy::kBvhWalk : ReadBy::kGridWalk;
+  const ReadBy walk = traversal == scene::Traversal::kBvh ? ReadBy::kBvhWalk : ReadBy::kGridWalk;
   for (const Buffer& b : common_buffers_) {
     if (b.read_by != ReadBy::kEveryWalk && b.read_by != walk) continue;
     if (b.image_format != 0) {
@@ -333,14 +332,14 @@ bool GpuScene::holds_map(scene::Traversal traversal) const {
 }
 
 bool GpuScene::free_least_recent_map(scene::Traversal keep) {
-  const auto least = std::min_element(maps_.begin(), maps_.end(),
-                                      [&](const HeldMap& a, const HeldMap& b) {
-                                        // `keep`'s map sorts last, so it is never the least.
-                                        if ((a.traversal == keep) != (b.traversal == keep)) {
-                                          return b.traversal == keep;
-                                        }
-                                        return a.last_use < b.last_use;
-                                      });
+  const auto least =
+      std::min_element(maps_.begin(), maps_.end(), [&](const HeldMap& a, const HeldMap& b) {
+        // `keep`'s map sorts last, so it is never the least.
+        if ((a.traversal == keep) != (b.traversal == keep)) {
+          return b.traversal == keep;
+        }
+        return a.last_use < b.last_use;
+      });
   if (least == maps_.end() || least->traversal == keep) return false;
   const std::string name = map_name(least->traversal);
   std::erase_if(allocations_, [&](const GpuAllocation& a) { return a.name == name; });
@@ -367,12 +366,13 @@ absl::Status GpuScene::ready_map(scene::Traversal traversal, std::uint64_t use) 
          free_least_recent_map(traversal)) {
   }
   const Clock::time_point start = Clock::now();
-  const scene::EmptySpaceMap map = scene::build_empty_space_map(occupancy_, traversal, map_threads_);
+  const scene::EmptySpaceMap map =
+      scene::build_empty_space_map(occupancy_, traversal, map_threads_);
   const std::vector<std::uint32_t> words = bytes_as_words(map.values);
   GlBuffer buffer = make_buffer();
   glNamedBufferStorage(buffer.id(), static_cast<GLsizeiptr>(needed), words.data(), 0);
-  if (absl::Status gl = check_gl(fmt::format("uploading the {} ({})", map_name(traversal),
-                                             format_bytes(needed)));
+  if (absl::Status gl =
+          check_gl(fmt::format("uploading the {} ({})", map_name(traversal), format_bytes(needed)));
       !gl.ok()) {
     return gl;
   }
@@ -421,7 +421,7 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
   pending.push_back(list_entry_texels(texels, grid));
   if (scene->supports(scene::Traversal::kBvh)) {
     const Clock::time_point bvh_start = Clock::now();
-    BvhLayout layout = build_bvh_layout(positions, texels, hittable);
+    scene::BvhLayout layout = scene::build_bvh_layout(positions, texels, hittable);
     scene->bvh_node_count_ = layout.node_count();
     scene->bvh_depth_ = layout.depth;
     scene->bvh_build_ms_ = milliseconds_since(bvh_start);
@@ -431,24 +431,22 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
     append_bvh_buffers(std::move(layout), pending);
   }
   if (scene->normals_) {
-    pending.push_back({"normals", SC_SSBO_NORMALS, as_words(std::span<const glm::vec3>(mesh.normals))});
+    pending.push_back(
+        {"normals", SC_SSBO_NORMALS, as_words(std::span<const glm::vec3>(mesh.normals))});
   }
   if (scene->colors_) pending.push_back(packed_colors(mesh));
   pending.push_back(grid_planes(grid));
   pending.push_back(scene->cluster_cell_boxes(options));
   scene->occupancy_ = scene::GridOccupancy::of(grid);
   scene->map_threads_ = grid_options.threads;
-  pending.push_back(
-      {"grid cell offsets", SC_IMAGE_CELL_OFFSETS, std::move(grid.cell_offsets), GL_R32UI, 1,
-       true});
+  pending.push_back({"grid cell offsets", SC_IMAGE_CELL_OFFSETS, std::move(grid.cell_offsets),
+                     GL_R32UI, 1, true});
   // 4 bytes a cell (1.88M cells, 7.2 MiB, on the 0.94M-triangle bunny) for a third fewer
   // triangle tests a ray.
-  pending.push_back({"grid cell splits", SC_IMAGE_CELL_SPLITS, std::move(splits), GL_R32UI,
-                     1, true});
-  pending.push_back({"coverage boxes",
-                     SC_TEXTURE_COVERAGE_BOXES, as_words(std::span<const glm::vec4>(coverage)),
-                     GL_RGBA32F,
-                     4});
+  pending.push_back(
+      {"grid cell splits", SC_IMAGE_CELL_SPLITS, std::move(splits), GL_R32UI, 1, true});
+  pending.push_back({"coverage boxes", SC_TEXTURE_COVERAGE_BOXES,
+                     as_words(std::span<const glm::vec4>(coverage)), GL_RGBA32F, 4});
   scene->build_ms_ = milliseconds_since(build_start);
 
   if (absl::Status fits = scene->count_allocations(pending, device); !fits.ok()) return fits;
@@ -466,8 +464,8 @@ absl::Status GpuScene::place(const scene::Mesh& mesh, const SceneUploadOptions& 
   scene_box_ = options.scene_box.value_or(mesh.bounds());
   if (!options.cluster_cells.empty()) {
     if (options.cluster_cell >= options.cluster_cells.size()) {
-      return absl::InvalidArgumentError(fmt::format(
-          "cluster cell {} of {}", options.cluster_cell, options.cluster_cells.size()));
+      return absl::InvalidArgumentError(
+          fmt::format("cluster cell {} of {}", options.cluster_cell, options.cluster_cells.size()));
     }
     if (options.cluster_cells.size() >= SC_RAY_FROM_EYE) {
       return absl::InvalidArgumentError(fmt::format(
@@ -498,8 +496,8 @@ scene::GridOptions GpuScene::capped_grid_options(const scene::GridOptions& optio
   for (scene::Traversal t : traversals_) {
     widest_cell_bytes = std::max(widest_cell_bytes, scene::EmptySpaceMap::bytes_per_cell(t));
   }
-  const auto cells_that_fit = static_cast<std::uint64_t>(device.max_shader_storage_block_size) /
-                              widest_cell_bytes;
+  const auto cells_that_fit =
+      static_cast<std::uint64_t>(device.max_shader_storage_block_size) / widest_cell_bytes;
   if (cells_that_fit < capped.max_cells) {
     logger().debug("grid capped at {} cells: {} per cell must fit one {} shader storage block",
                    cells_that_fit, widest_cell_bytes,
@@ -513,8 +511,8 @@ absl::StatusOr<scene::UniformGrid> GpuScene::build_grid(const scene::Mesh& rebas
                                                         const scene::GridOptions& options) {
   // The cell widened by the margin, rounded outward to float: the grid's first and last planes.
   const glm::dvec3 margin(cell_margin(scene_box_));
-  round_outward(scene::Bounds3d(cell_.lo - margin - origin_, cell_.hi + margin - origin_),
-                grid_lo_, grid_hi_);
+  round_outward(scene::Bounds3d(cell_.lo - margin - origin_, cell_.hi + margin - origin_), grid_lo_,
+                grid_hi_);
   absl::StatusOr<scene::UniformGrid> grid = scene::build_grid(
       rebased, scene::Bounds3d(glm::dvec3(grid_lo_), glm::dvec3(grid_hi_)), options);
   return grid;
@@ -523,8 +521,8 @@ absl::StatusOr<scene::UniformGrid> GpuScene::build_grid(const scene::Mesh& rebas
 std::vector<glm::vec4> GpuScene::place_coverage_boxes(const scene::UniformGrid& grid) {
   grid_resolution_ = grid.resolution;
   grid_references_ = grid.reference_count();
-  coverage_margin_ = std::max(
-      {grid.cell_size.x, grid.cell_size.y, grid.cell_size.z, hit_tolerance(scene_box_)});
+  coverage_margin_ =
+      std::max({grid.cell_size.x, grid.cell_size.y, grid.cell_size.z, hit_tolerance(scene_box_)});
   scene::Bounds3d bounds;
   std::vector<glm::vec4> boxes = coverage_boxes(grid, coverage_margin_, bounds);
   coverage_box_count_ = static_cast<std::uint32_t>(boxes.size() / 2);
@@ -590,12 +588,11 @@ absl::Status GpuScene::count_allocations(const std::vector<PendingBuffer>& pendi
           format_bytes(p.bytes()), device.renderer,
           format_bytes(static_cast<std::uint64_t>(device.max_shader_storage_block_size))));
     }
-    if (p.texel_format != 0 &&
-        p.words.size() / p.texel_words > static_cast<std::uint64_t>(device.max_texture_buffer_size)) {
-      return absl::ResourceExhaustedError(
-          fmt::format("the {} ({} texels) exceed the largest buffer texture of {} ({} texels)",
-                      p.name, p.words.size() / p.texel_words, device.renderer,
-                      device.max_texture_buffer_size));
+    if (p.texel_format != 0 && p.words.size() / p.texel_words >
+                                   static_cast<std::uint64_t>(device.max_texture_buffer_size)) {
+      return absl::ResourceExhaustedError(fmt::format(
+          "the {} ({} texels) exceed the largest buffer texture of {} ({} texels)", p.name,
+          p.words.size() / p.texel_words, device.renderer, device.max_texture_buffer_size));
     }
   }
   const scene::Traversal widest = widest_traversal();
@@ -618,8 +615,8 @@ absl::Status GpuScene::upload_buffers(std::vector<PendingBuffer>& pending) {
     GlBuffer buffer = make_buffer();
     glNamedBufferStorage(buffer.id(), static_cast<GLsizeiptr>(p.bytes()),
                          p.words.empty() ? nullptr : p.words.data(), 0);
-    if (absl::Status gl = check_gl(fmt::format("uploading the {} ({})", p.name,
-                                               format_bytes(p.bytes())));
+    if (absl::Status gl =
+            check_gl(fmt::format("uploading the {} ({})", p.name, format_bytes(p.bytes())));
         !gl.ok()) {
       return gl;
     }

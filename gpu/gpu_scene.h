@@ -15,7 +15,7 @@
 // the GPU sees, with zero-area triangles dropped from its lists (never hit, as in the
 // reference); its planes rounded to float once.
 //
-// The bvh traversal's hierarchy (gpu/bvh_layout.h) is built with the upload where the upload's
+// The bvh traversal's hierarchy (scene/bvh_layout.h) is built with the upload where the upload's
 // traversals include bvh, over the same triangles as the grid's lists; it is counted with the
 // rest and held for the scene's life (it needs the triangles, which the upload does not keep).
 //

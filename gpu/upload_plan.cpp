@@ -20,7 +20,7 @@ constexpr std::uint64_t kMultiPassStateBytesPerPixel = 16 + 4;
 // The most workers a plan names: ray sources are 16-bit cell numbers (gpu/kernels/layout.h).
 constexpr std::uint32_t kMostWorkers = 65535;
 
-// The hierarchy's positions a triangle (gpu/bvh_layout.h): 0.38-1.00 on the shared scenes, 0.72
+// The hierarchy's positions a triangle (scene/bvh_layout.h): 0.38-1.00 on the shared scenes, 0.72
 // on the bunny at 0.94M triangles (render_bench's "bvh:" line); the plan takes the most.
 constexpr double kBvhNodesPerTriangle = 1.0;
 
@@ -67,7 +67,7 @@ std::uint64_t estimate_upload_bytes(std::uint64_t triangles, std::uint64_t verti
   // at most one coverage box (two texels) a block, and a block per cell or fewer than 31^3
   // (a block is at least a 16th of the longest axis, so 31 fit on an axis).
   const std::uint64_t coverage = 32 * std::min<std::uint64_t>(cells + 1, 31 * 31 * 31);
-  // The hierarchy, where bvh is among the traversals (gpu/bvh_layout.h): a texel a triangle,
+  // The hierarchy, where bvh is among the traversals (scene/bvh_layout.h): a texel a triangle,
   // and 34 bytes a node (two texels, half a parent word), taken as kBvhNodesPerTriangle a
   // triangle.
   const bool bvh =

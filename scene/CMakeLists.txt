@@ -13,6 +13,7 @@ add_library(shardcast_scene
   empty_space.cpp
   camera.cpp
   bvh.cpp
+  bvh_layout.cpp
   reference_caster.cpp
   frame.cpp
 )

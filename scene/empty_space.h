@@ -99,7 +99,7 @@
 namespace shardcast::scene {
 
 // The caster's traversals: the thesis's four walks of the uniform grid, and a bounding volume
-// hierarchy (gpu/bvh_layout.h), which walks no grid and has no map here.
+// hierarchy (scene/bvh_layout.h), which walks no grid and has no map here.
 enum class Traversal : std::uint8_t {
   kDda,                            // Amanatides & Woo 1987
   kProximityClouds,                // Cohen & Sheffer 1994

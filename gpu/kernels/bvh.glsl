@@ -1,4 +1,4 @@
-// The bvh traversal (SC_TRAVERSAL_BVH): the hierarchy of gpu/bvh_layout.h, walked nearest child
+// The bvh traversal (SC_TRAVERSAL_BVH): the hierarchy of scene/bvh_layout.h, walked nearest child
 // first and culled by the best hit so far, in place of the grid walk (walk.glsl). It offers what
 // the casts ask of a walk: walk_setup, walk_start, walk_state, walk_resume and cast_walk.
 //
@@ -11,9 +11,10 @@
 // Exactness. The walk visits every leaf whose box the ray meets within its window and not past
 // the best hit's t (a tie on t included: the total order of keep_nearest still decides), and
 // each leaf's triangles go through intersect_cell, the grids' test. A box holds its triangles
-// widened by the hit tolerance (gpu/bvh_layout.h), far more than the float ray's and the box
-// test's rounding, so it is never culled while a triangle in it could still be kept: the walk
-// ends with the nearest acceptable hit of the window, which is what the grid walks end with.
+// widened by a margin of its own magnitude (scene/bvh_layout.h), far more than the float ray's
+// and the box test's rounding, so it is never culled while a triangle in it could still be kept:
+// the walk ends with the nearest acceptable hit of the window, which is what the grid walks end
+// with.
 // Culling is only a question of speed, so the box test needs no `precise`.
 
 layout(binding = SC_IMAGE_BVH_NODES, rgba32ui) readonly uniform uimageBuffer bvh_nodes;
@@ -29,7 +30,7 @@ bvec3 bvh_moving;
 float bvh_t_min;
 float bvh_t_max;
 // The node the walk stands on (its box is met, its children not yet tested), as a position of
-// gpu/bvh_layout.h, with what its texels say of it: its children's pair or its first triangle,
+// scene/bvh_layout.h, with what its texels say of it: its children's pair or its first triangle,
 // and 0 or its triangle count.
 uint bvh_node;
 uint bvh_ref;

@@ -94,7 +94,7 @@ using ivec4 = glm::ivec4;
                                    // (canonical order) and id
 #define SC_IMAGE_CELL_OFFSETS 2    // R32UI: cells + 1 (the grid's CSR offsets)
 #define SC_IMAGE_CELL_SPLITS 3     // R32UI per cell: how its list is split (SC_SPLIT_*)
-#define SC_IMAGE_BVH_NODES 4       // RGBA32UI: two texels a node of the hierarchy (gpu/bvh_layout.h)
+#define SC_IMAGE_BVH_NODES 4       // RGBA32UI: two texels a node of the hierarchy (scene/bvh_layout.h)
 #define SC_IMAGE_BVH_PARENTS 5     // R32UI: a sibling pair's parent
 // The compute kernel's outputs, the frame's targets as images.
 #define SC_IMAGE_OUT_PRIMID 6      // R32UI

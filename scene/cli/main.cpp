@@ -4,18 +4,19 @@
 // Exit codes: 0 success, 1 a scene that cannot be loaded or written (one line naming the file
 // and the problem), 2 a rejected command line.
 
+#include <fmt/format.h>
+#include <spdlog/spdlog.h>
+
+#include <CLI/CLI.hpp>
 #include <chrono>
 #include <cstdio>
 #include <filesystem>
+#include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
 
-#include <CLI/CLI.hpp>
-#include <fmt/format.h>
-#include <nlohmann/json.hpp>
-#include <spdlog/spdlog.h>
-
 #include "scene/bsp.h"
+#include "scene/bvh_layout.h"
 #include "scene/empty_space.h"
 #include "scene/generators.h"
 #include "scene/grid.h"
@@ -48,9 +49,9 @@ struct GenOptions {
 };
 
 const std::vector<std::string> kKinds = {
-    "bunny",  "sphere",     "lattice",     "manuscript",       "subdivide",
-    "cube",   "degenerate", "grid-flat",   "grid-tilted",      "bunny-far",
-    "bunny-far-double", "bunny-dups", "stadium", "turbine"};
+    "bunny",      "sphere",    "lattice",     "manuscript", "subdivide",        "cube",
+    "degenerate", "grid-flat", "grid-tilted", "bunny-far",  "bunny-far-double", "bunny-dups",
+    "stadium",    "turbine"};
 
 absl::StatusOr<Mesh> load_input(const GenOptions& options) {
   if (options.input.empty()) return embedded_bunny();
@@ -137,15 +138,17 @@ int run_info(const InfoOptions& options) {
   const Bounds3d box = mesh->bounds();
   nlohmann::json info = {
       {"file", options.input.string()},
-      {"format", header->format == PlyFormat::kAscii              ? "ascii"
+      {"format", header->format == PlyFormat::kAscii                ? "ascii"
                  : header->format == PlyFormat::kBinaryLittleEndian ? "binary_little_endian"
                                                                     : "binary_big_endian"},
       {"vertices", mesh->vertex_count()},
       {"triangles", mesh->triangle_count()},
       {"faces", header->face_count},
       {"bounds", to_json(box)},
-      {"attributes", {{"normals", mesh->has_normals()}, {"colors", mesh->has_colors()},
-                      {"double_positions", header->double_positions}}},
+      {"attributes",
+       {{"normals", mesh->has_normals()},
+        {"colors", mesh->has_colors()},
+        {"double_positions", header->double_positions}}},
       {"mesh_bytes", mesh->byte_size()},
       {"load_seconds", load_seconds},
   };
@@ -171,22 +174,36 @@ int run_info(const InfoOptions& options) {
                    std::string(grid.status().message()));
         return kExitLoadFailure;
       }
+      // The bvh traversal's hierarchy over the part, on its corners re-based to the cell's
+      // centre as a worker's are (to float; the worker leaves zero-area triangles out).
+      std::vector<glm::vec3> positions(part.vertex_count());
+      for (std::size_t v = 0; v < positions.size(); ++v) {
+        positions[v] = glm::vec3(part.positions[v] - tree->cells[c].center());
+      }
+      std::vector<std::uint32_t> texels;
+      texels.reserve(4 * part.triangle_count());
+      for (std::uint32_t t = 0; t < part.triangle_count(); ++t) {
+        texels.insert(texels.end(),
+                      {part.triangles[t].x, part.triangles[t].y, part.triangles[t].z, t});
+      }
+      const std::vector<std::uint8_t> hittable(part.triangle_count(), 1);
+      const std::uint64_t bvh_bytes = build_bvh_layout(positions, texels, hittable).bytes();
       nlohmann::json maps;
       for (Traversal t : {Traversal::kProximityClouds, Traversal::kAnisotropicChessboard,
                           Traversal::kExtendedAnisotropicChessboard}) {
-        maps[std::string(to_string(t))] =
-            grid->cell_count() * EmptySpaceMap::bytes_per_cell(t);
+        maps[std::string(to_string(t))] = grid->cell_count() * EmptySpaceMap::bytes_per_cell(t);
       }
-      cells.push_back({{"cell", c},
-                       {"box", to_json(tree->cells[c])},
-                       {"triangles", part.triangle_count()},
-                       {"vertices", part.vertex_count()},
-                       {"mesh_bytes", part.byte_size()},
-                       {"grid_resolution", {grid->resolution.x, grid->resolution.y,
-                                            grid->resolution.z}},
-                       {"grid_bytes", grid->byte_size()},
-                       {"map_bytes", maps},
-                       {"bytes", part.byte_size() + grid->byte_size()}});
+      cells.push_back(
+          {{"cell", c},
+           {"box", to_json(tree->cells[c])},
+           {"triangles", part.triangle_count()},
+           {"vertices", part.vertex_count()},
+           {"mesh_bytes", part.byte_size()},
+           {"grid_resolution", {grid->resolution.x, grid->resolution.y, grid->resolution.z}},
+           {"grid_bytes", grid->byte_size()},
+           {"map_bytes", maps},
+           {"bvh_bytes", bvh_bytes},
+           {"bytes", part.byte_size() + grid->byte_size()}});
     }
     info["partition"] = {{"workers", options.workers},
                          {"cells", cells},
@@ -203,8 +220,8 @@ int run_info(const InfoOptions& options) {
   fmt::print("  format      {}\n", info["format"].get<std::string>());
   fmt::print("  vertices    {}\n", mesh->vertex_count());
   fmt::print("  triangles   {} (from {} faces)\n", mesh->triangle_count(), header->face_count);
-  fmt::print("  bounds      ({}, {}, {}) .. ({}, {}, {})\n", box.lo.x, box.lo.y, box.lo.z,
-             box.hi.x, box.hi.y, box.hi.z);
+  fmt::print("  bounds      ({}, {}, {}) .. ({}, {}, {})\n", box.lo.x, box.lo.y, box.lo.z, box.hi.x,
+             box.hi.y, box.hi.z);
   fmt::print("  attributes  normals: {}, colors: {}, positions: {}\n",
              mesh->has_normals() ? "yes" : "no", mesh->has_colors() ? "yes" : "no",
              header->double_positions ? "double" : "float");
@@ -213,17 +230,17 @@ int run_info(const InfoOptions& options) {
   if (info.contains("partition")) {
     const auto& p = info["partition"];
     fmt::print("  partition   {} cells, duplication ratio {:.4f}, imbalance (max/mean) {:.4f}\n",
-               options.workers, p["duplication_ratio"].get<double>(),
-               p["imbalance"].get<double>());
+               options.workers, p["duplication_ratio"].get<double>(), p["imbalance"].get<double>());
     for (const auto& cell : p["cells"]) {
       const auto& res = cell["grid_resolution"];
-      fmt::print("    cell {:3}  {:>10} triangles  mesh {:7.1f} MiB  grid {}x{}x{} {:7.1f} MiB"
-                 "  (+ map pc {:.1f} / acd {:.1f} / eacd {:.1f} MiB)\n",
-                 cell["cell"].get<int>(), cell["triangles"].get<std::size_t>(),
-                 mebibytes(cell["mesh_bytes"]), res[0].get<int>(), res[1].get<int>(),
-                 res[2].get<int>(), mebibytes(cell["grid_bytes"]),
-                 mebibytes(cell["map_bytes"]["pc"]), mebibytes(cell["map_bytes"]["acd"]),
-                 mebibytes(cell["map_bytes"]["eacd"]));
+      fmt::print(
+          "    cell {:3}  {:>10} triangles  mesh {:7.1f} MiB  grid {}x{}x{} {:7.1f} MiB"
+          "  (+ map pc {:.1f} / acd {:.1f} / eacd {:.1f} MiB; bvh {:.1f} MiB)\n",
+          cell["cell"].get<int>(), cell["triangles"].get<std::size_t>(),
+          mebibytes(cell["mesh_bytes"]), res[0].get<int>(), res[1].get<int>(), res[2].get<int>(),
+          mebibytes(cell["grid_bytes"]), mebibytes(cell["map_bytes"]["pc"]),
+          mebibytes(cell["map_bytes"]["acd"]), mebibytes(cell["map_bytes"]["eacd"]),
+          mebibytes(cell["bvh_bytes"]));
     }
   }
   return 0;
@@ -238,16 +255,21 @@ int main(int argc, char** argv) {
 
   GenOptions gen;
   CLI::App* gen_cmd = app.add_subcommand("gen", "Generate a scene and write it as binary PLY");
-  gen_cmd->add_option("kind", gen.kind, "What to generate")->required()->check(CLI::IsMember(kKinds));
+  gen_cmd->add_option("kind", gen.kind, "What to generate")
+      ->required()
+      ->check(CLI::IsMember(kKinds));
   gen_cmd->add_option("-o,--output", gen.output, "The PLY file to write")->required();
-  gen_cmd->add_option("--input", gen.input,
-                      "The mesh to derive from (bunny*, subdivide, stadium); default: the "
-                      "embedded bunny")->check(CLI::ExistingFile);
+  gen_cmd
+      ->add_option("--input", gen.input,
+                   "The mesh to derive from (bunny*, subdivide, stadium); default: the "
+                   "embedded bunny")
+      ->check(CLI::ExistingFile);
   gen_cmd->add_option("--levels", gen.levels, "Subdivision levels (bunny, subdivide)")
       ->check(CLI::Range(0, 15));
   gen_cmd->add_option("--triangles", gen.triangles, "Triangle count (sphere, turbine)")
       ->check(CLI::Range(std::uint64_t{8}, std::uint64_t{4'000'000'000}));
-  gen_cmd->add_option("--nodes", gen.nodes, "Nodes per axis (lattice)")->check(CLI::Range(2u, 200u));
+  gen_cmd->add_option("--nodes", gen.nodes, "Nodes per axis (lattice)")
+      ->check(CLI::Range(2u, 200u));
   gen_cmd->add_option("--cells", gen.cells, "Cells per side (manuscript)")
       ->check(CLI::Range(1u, 20000u));
   gen_cmd->add_flag("--normals", gen.normals, "Per-vertex normals (sphere)");

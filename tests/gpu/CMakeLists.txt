@@ -3,10 +3,6 @@
 shardcast_test(gpu_caster_test COST 20 gpu_caster_test.cpp)
 target_link_libraries(gpu_caster_test PRIVATE shardcast::gpu)
 
-# The bvh traversal's hierarchy as laid out for the kernels (no GL).
-shardcast_test(bvh_layout_test ONE_PROCESS bvh_layout_test.cpp)
-target_link_libraries(bvh_layout_test PRIVATE shardcast::gpu)
-
 shardcast_test(render_cli_test FRONT_END render_cli_test.cpp)
 target_link_libraries(render_cli_test PRIVATE shardcast::image nlohmann_json::nlohmann_json)
 target_compile_definitions(render_cli_test PRIVATE

@@ -3,6 +3,8 @@ shardcast_test(ply_test ONE_PROCESS ply_test.cpp)
 shardcast_test(generators_test ONE_PROCESS generators_test.cpp)
 shardcast_test(bsp_test ONE_PROCESS FRONT_END bsp_test.cpp)
 shardcast_test(ray_routing_test ONE_PROCESS ray_routing_test.cpp)
+# The bvh traversal's hierarchy as the kernels read it (scene/bvh_layout.h).
+shardcast_test(bvh_layout_test ONE_PROCESS bvh_layout_test.cpp)
 shardcast_test(grid_test ONE_PROCESS FRONT_END grid_test.cpp)
 shardcast_test(empty_space_test ONE_PROCESS empty_space_test.cpp)
 shardcast_test(reference_caster_test ONE_PROCESS reference_caster_test.cpp)

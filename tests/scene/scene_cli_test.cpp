@@ -1,15 +1,15 @@
 // shardcast-scene, run as a user runs it: exit codes, one-line errors, the --json object.
 
+#include <gtest/gtest.h>
 #include <sys/wait.h>
 
 #include <array>
 #include <cstdio>
 #include <filesystem>
+#include <nlohmann/json.hpp>
 #include <string>
 
-#include <gtest/gtest.h>
-#include <nlohmann/json.hpp>
-
+#include "scene/bvh_layout.h"
 #include "scene/image/image_io.h"
 #include "tests/support/process.h"
 
@@ -24,7 +24,9 @@ CliResult run_program(const std::string& program, const std::string& arguments) 
                                  std::chrono::seconds(300));
 }
 
-CliResult run_cli(const std::string& arguments) { return run_program(SHARDCAST_SCENE_CLI, arguments); }
+CliResult run_cli(const std::string& arguments) {
+  return run_program(SHARDCAST_SCENE_CLI, arguments);
+}
 CliResult run_reference(const std::string& arguments) {
   return run_program(SHARDCAST_REFERENCE_CLI, arguments);
 }
@@ -60,9 +62,17 @@ TEST_F(SceneCli, PartitionPreviewCoversEveryTriangle) {
   const nlohmann::json j = nlohmann::json::parse(info.out);
   ASSERT_EQ(j["partition"]["cells"].size(), 3u);
   std::size_t references = 0;
-  for (const auto& cell : j["partition"]["cells"]) references += cell["triangles"].get<std::size_t>();
+  for (const auto& cell : j["partition"]["cells"]) {
+    const auto triangles = cell["triangles"].get<std::uint64_t>();
+    references += triangles;
+    // The cell's hierarchy: a texel (16 bytes) a triangle at least, within the layout's bound.
+    const auto bvh_bytes = cell["bvh_bytes"].get<std::uint64_t>();
+    EXPECT_GE(bvh_bytes, 16 * triangles) << cell;
+    EXPECT_LE(bvh_bytes, shardcast::scene::bvh_layout_bytes_bound(triangles)) << cell;
+  }
   EXPECT_GE(references, 3674u);
-  EXPECT_DOUBLE_EQ(j["partition"]["duplication_ratio"].get<double>(), static_cast<double>(references) / 3674.0);
+  EXPECT_DOUBLE_EQ(j["partition"]["duplication_ratio"].get<double>(),
+                   static_cast<double>(references) / 3674.0);
 }
 
 TEST_F(SceneCli, SubdividedBunnyHasTheReadmeCount) {
@@ -122,8 +132,10 @@ TEST_F(SceneCli, ReferenceWritesTheFramesOfTheConventions) {
   EXPECT_EQ(frame->z[centre], 4.0f);
   EXPECT_TRUE(std::filesystem::exists(dir_ / "cube_face_diag.png"));
 
-  ASSERT_EQ(run_reference(kScenes + "/bunny.ply --view 7 --width 64 --height 48 --out " +
-                          dir_.string()).exit_code, 0);
+  ASSERT_EQ(
+      run_reference(kScenes + "/bunny.ply --view 7 --width 64 --height 48 --out " + dir_.string())
+          .exit_code,
+      0);
   EXPECT_TRUE(std::filesystem::exists(dir_ / "view_07.exr"));
 }
 

@@ -1,4 +1,4 @@
-#include "gpu/bvh_layout.h"
+#include "scene/bvh_layout.h"
 
 #include <algorithm>
 #include <array>
@@ -7,7 +7,7 @@
 #include <glm/common.hpp>
 #include <limits>
 
-namespace shardcast::gpu {
+namespace shardcast::scene {
 namespace {
 
 constexpr int kBinCount = 16;
@@ -301,4 +301,4 @@ std::uint64_t bvh_layout_bytes_bound(std::uint64_t triangles) {
   return 4 * (8 * nodes + pairs + 4 * triangles);
 }
 
-}  // namespace shardcast::gpu
+}  // namespace shardcast::scene

@@ -1,9 +1,9 @@
-// The hierarchy of the bvh traversal as laid out for the kernels (gpu/bvh_layout.h): every
+// The hierarchy of the bvh traversal as laid out for the kernels (scene/bvh_layout.h): every
 // hittable triangle in exactly one leaf, every box holding what lies below it widened by the
 // margin, the sibling pairs and their parents consistent, the depth within the trail's bits, and
 // the same tree from the same triangles.
 
-#include "gpu/bvh_layout.h"
+#include "scene/bvh_layout.h"
 
 #include <gtest/gtest.h>
 
@@ -16,7 +16,7 @@
 #include <random>
 #include <vector>
 
-namespace shardcast::gpu {
+namespace shardcast::scene {
 namespace {
 
 struct Soup {
@@ -225,4 +225,4 @@ TEST(BvhLayout, ABoxReachesPastItsCornersByAMarginOfItsOwnMagnitude) {
 }
 
 }  // namespace
-}  // namespace shardcast::gpu
+}  // namespace shardcast::scene

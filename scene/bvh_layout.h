@@ -39,7 +39,7 @@
 #include <span>
 #include <vector>
 
-namespace shardcast::gpu {
+namespace shardcast::scene {
 
 inline constexpr int kBvhMaxDepth = 64;  // the trail's bits
 inline constexpr std::uint32_t kBvhLeafTriangles = 4;
@@ -79,4 +79,4 @@ BvhLayout build_bvh_layout(std::span<const glm::vec3> positions,
 // before the part is read (a tree of single-triangle leaves).
 std::uint64_t bvh_layout_bytes_bound(std::uint64_t triangles);
 
-}  // namespace shardcast::gpu
+}  // namespace shardcast::scene

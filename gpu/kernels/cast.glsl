@@ -19,6 +19,21 @@ bool cast_begin(uvec2 pixel, bool resume, out CastRay ray_cast) {
   return true;
 }
 
+// A pixel's whole cast in one loop, as both single-pass entry points run it (single_pass.frag,
+// compute.comp): false for a ray that is out (nothing to write). `cut_short` where the driver's
+// loop limit ended the walk (walk_cut_short, intersect.glsl); else `best` is the window's
+// nearest hit, or none. frame.grid_resolution.w bounds the walk's steps
+// (GpuScene::max_walk_steps); the bound only guards the driver against a loop that the walk's
+// rules already end, so a walk left unended was cut short by the driver too.
+bool cast_in_one_loop(uvec2 pixel, out CastRay ray_cast, out Hit best, out bool cut_short) {
+  best = no_hit();
+  cut_short = false;
+  if (!cast_begin(pixel, false, ray_cast)) return false;
+  bool over = cast_walk(ray_cast, frame.grid_resolution.w, best);
+  cut_short = !over || walk_cut_short;
+  return true;
+}
+
 // The frame's outputs for a hit: primid, Z and the shaded colour.
 struct ShadedHit {
   uint primid;

@@ -24,10 +24,10 @@ void main() {
   // The fragment kernel's depth test: its quad at SC_DEPTH_INTERSECTED, GL_LESS.
   if (!(SC_DEPTH_INTERSECTED < texelFetch(first_states, ivec2(pixel), 0).x)) return;
   CastRay ray_cast;
-  if (!cast_begin(pixel, false, ray_cast)) return;
-  Hit best = no_hit();
-  bool over = cast_walk(ray_cast, frame.grid_resolution.w, best);
-  if (!over || walk_cut_short) {
+  Hit best;
+  bool cut_short;
+  if (!cast_in_one_loop(pixel, ray_cast, best, cut_short)) return;
+  if (cut_short) {
     atomicAdd(walks_cut_short, 1u);
     return;
   }

@@ -22,13 +22,10 @@ layout(std430, binding = SC_SSBO_WALKS_CUT_SHORT) buffer WalksCutShort {
 
 void main() {
   CastRay ray_cast;
-  if (!cast_begin(uvec2(gl_FragCoord.xy), false, ray_cast)) discard;
-  Hit best = no_hit();
-  // frame.grid_resolution.w bounds a walk's steps (GpuScene::max_walk_steps); the bound only
-  // guards the driver against a loop that the walk's rules already end, so a walk left unended
-  // was cut short by the driver (walk_cut_short, intersect.glsl).
-  bool over = cast_walk(ray_cast, frame.grid_resolution.w, best);
-  if (!over || walk_cut_short) {
+  Hit best;
+  bool cut_short;
+  if (!cast_in_one_loop(uvec2(gl_FragCoord.xy), ray_cast, best, cut_short)) discard;
+  if (cut_short) {
     atomicAdd(walks_cut_short, 1u);
     discard;
   }

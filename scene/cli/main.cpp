@@ -174,11 +174,12 @@ int run_info(const InfoOptions& options) {
                    std::string(grid.status().message()));
         return kExitLoadFailure;
       }
-      // The bvh traversal's hierarchy over the part, on its corners re-based to the cell's
-      // centre as a worker's are (to float; the worker leaves zero-area triangles out).
+      // The bvh traversal's hierarchy over the part, on its corners re-based to the scene's
+      // centre as a worker's are (gpu/upload_plan.h rounds that centre to a float spacing; the
+      // worker also leaves zero-area triangles out).
       std::vector<glm::vec3> positions(part.vertex_count());
       for (std::size_t v = 0; v < positions.size(); ++v) {
-        positions[v] = glm::vec3(part.positions[v] - tree->cells[c].center());
+        positions[v] = glm::vec3(part.positions[v] - box.center());
       }
       std::vector<std::uint32_t> texels;
       texels.reserve(4 * part.triangle_count());

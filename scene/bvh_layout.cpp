@@ -6,6 +6,8 @@
 #include <cmath>
 #include <glm/common.hpp>
 #include <limits>
+#include <thread>
+#include <vector>
 
 namespace shardcast::scene {
 namespace {
@@ -49,7 +51,21 @@ struct Task {
   std::uint32_t begin = 0;
   std::uint32_t end = 0;
   int depth = 0;
+  Box bounds;           // of the entries' boxes
+  Box centroid_bounds;  // of their centroids
 };
+
+// A subtree built on its own: its nodes numbered from its root (0), its pairs' parents, and
+// its deepest leaf's depth below the whole tree's root.
+struct Subtree {
+  std::vector<Node> nodes;
+  std::vector<std::uint32_t> parents;
+  int depth = 0;
+};
+
+// Entries at which the root's two subtrees are built on two threads; below, a thread costs
+// more than it saves.
+constexpr std::uint32_t kParallelEntries = 16384;
 
 // Which of kBinCount bins along each axis a centroid falls in: a multiply, not a division, the
 // same in the binning and the partition.
@@ -93,41 +109,122 @@ class Builder {
   const std::vector<std::uint32_t>& order() const { return order_; }
 
   // The tree in pair order, depth first (the first child's subtree before the second's, so a
-  // subtree's nodes and triangles lie close together).
-  std::vector<Node> build(std::vector<std::uint32_t>& parents, int& depth) {
-    std::vector<Node> nodes(1);
-    std::vector<Task> stack = {{0, 0, static_cast<std::uint32_t>(order_.size()), 0}};
-    depth = 0;
-    while (!stack.empty()) {
-      const Task task = stack.back();
-      stack.pop_back();
-      Box bounds, centroid_bounds;
-      for (std::uint32_t i = task.begin; i < task.end; ++i) {
-        bounds.grow(boxes_[i]);
-        centroid_bounds.grow(centroids_[i]);
-      }
-      nodes[task.node].box = bounds;
-      const std::uint32_t middle = split(task, bounds, centroid_bounds);
-      if (middle == task.begin) {
-        nodes[task.node].first = task.begin;
-        nodes[task.node].count = task.end - task.begin;
-        depth = std::max(depth, task.depth);
-        continue;
-      }
-      const auto first_child = static_cast<std::uint32_t>(nodes.size());
-      parents.push_back(task.node);
-      nodes.resize(nodes.size() + 2);
-      nodes[task.node].first = first_child;
-      nodes[task.node].count = 0;
-      stack.push_back({first_child + 1, middle, task.end, task.depth + 1});
-      stack.push_back({first_child, task.begin, middle, task.depth + 1});
+  // subtree's nodes and triangles lie close together). With two threads and a large root,
+  // the root's subtrees are built apart, each over its own range of the entries, and joined in
+  // that same order: the tree is the one a thread builds, to the bit.
+  std::vector<Node> build(std::vector<std::uint32_t>& parents, int& depth, int threads) {
+    Task root;
+    root.end = static_cast<std::uint32_t>(order_.size());
+    grow_bounds(root);
+    if (threads < 2 || root.end < kParallelEntries) {
+      Subtree whole = build_subtree(root);
+      parents = std::move(whole.parents);
+      depth = whole.depth;
+      return std::move(whole.nodes);
     }
+    std::array<Task, 2> children;
+    if (!split(root, children)) {
+      depth = 0;
+      return {leaf(root)};
+    }
+    Subtree first;
+    std::thread builder([&] { first = build_subtree(children[0]); });
+    Subtree second = build_subtree(children[1]);
+    builder.join();
+    // Node i >= 1 of the first subtree becomes 3 + i - 1, of the second 3 + |first| - 1 + i - 1;
+    // each subtree's root becomes 1 or 2, its pair j the whole tree's 1 + j or 1 + |first| / 2
+    // + j.
+    const auto first_size = static_cast<std::uint32_t>(first.nodes.size());
+    const auto global = [&](std::uint32_t side, std::uint32_t local) -> std::uint32_t {
+      if (local == 0) return 1 + side;
+      return (side == 0 ? 2 : 1 + first_size) + local;
+    };
+    std::vector<Node> nodes = {Node{root.bounds, 1, 0}};
+    nodes.reserve(first.nodes.size() + second.nodes.size() + 1);
+    parents = {0};
+    for (std::uint32_t side = 0; side < 2; ++side) {
+      const Subtree& sub = side == 0 ? first : second;
+      Node subtree_root = sub.nodes[0];
+      if (subtree_root.count == 0) subtree_root.first = global(side, subtree_root.first);
+      nodes.push_back(subtree_root);
+    }
+    for (std::uint32_t side = 0; side < 2; ++side) {
+      const Subtree& sub = side == 0 ? first : second;
+      for (std::size_t i = 1; i < sub.nodes.size(); ++i) {
+        Node node = sub.nodes[i];
+        if (node.count == 0) node.first = global(side, node.first);
+        nodes.push_back(node);
+      }
+      for (std::uint32_t parent : sub.parents) parents.push_back(global(side, parent));
+    }
+    depth = std::max(first.depth, second.depth);
     return nodes;
   }
 
  private:
+  void grow_bounds(Task& task) const {
+    task.bounds = Box{};
+    task.centroid_bounds = Box{};
+    for (std::uint32_t i = task.begin; i < task.end; ++i) {
+      task.bounds.grow(boxes_[i]);
+      task.centroid_bounds.grow(centroids_[i]);
+    }
+  }
+
+  static Node leaf(const Task& task) {
+    return Node{task.bounds, task.begin, task.end - task.begin};
+  }
+
+  // The subtree under `root` (its bounds set), numbered from it; entries stay in its range.
+  Subtree build_subtree(const Task& root) {
+    Subtree sub;
+    sub.nodes.resize(1);
+    Task top = root;
+    top.node = 0;
+    std::vector<Task> stack = {top};
+    while (!stack.empty()) {
+      const Task task = stack.back();
+      stack.pop_back();
+      std::array<Task, 2> children;
+      if (!split(task, children)) {
+        sub.nodes[task.node] = leaf(task);
+        sub.depth = std::max(sub.depth, task.depth);
+        continue;
+      }
+      const auto first_child = static_cast<std::uint32_t>(sub.nodes.size());
+      sub.parents.push_back(task.node);
+      sub.nodes.resize(sub.nodes.size() + 2);
+      sub.nodes[task.node] = Node{task.bounds, first_child, 0};
+      children[0].node = first_child;
+      children[1].node = first_child + 1;
+      stack.push_back(children[1]);
+      stack.push_back(children[0]);
+    }
+    return sub;
+  }
+
+  // Splits `task`'s range in two (its entries reordered so) and sets the children's ranges,
+  // depths and bounds; false for a leaf. The bounds come from a scan of each child's entries:
+  // on the 0.94M-triangle bunny that is faster than carrying the centroids' bounds in the
+  // bins (520 against 670 ms).
+  bool split(const Task& task, std::array<Task, 2>& children) {
+    const std::uint32_t middle = split_point(task);
+    if (middle == task.begin) return false;
+    children[0].begin = task.begin;
+    children[0].end = middle;
+    children[1].begin = middle;
+    children[1].end = task.end;
+    for (Task& child : children) {
+      child.depth = task.depth + 1;
+      grow_bounds(child);
+    }
+    return true;
+  }
+
   // Where [begin, end) splits (its entries reordered so), or `begin` for a leaf.
-  std::uint32_t split(const Task& task, const Box& bounds, const Box& centroid_bounds) {
+  std::uint32_t split_point(const Task& task) {
+    const Box& bounds = task.bounds;
+    const Box& centroid_bounds = task.centroid_bounds;
     const std::uint32_t count = task.end - task.begin;
     if (count <= 1) return task.begin;
     // Halving takes bit_width(count - 1) - 2 levels to leaves of 4 or fewer; once the levels
@@ -247,7 +344,7 @@ Box unreachable_box() {
 
 BvhLayout build_bvh_layout(std::span<const glm::vec3> positions,
                            std::span<const std::uint32_t> triangle_texels,
-                           std::span<const std::uint8_t> hittable) {
+                           std::span<const std::uint8_t> hittable, int threads) {
   BvhLayout layout;
   Builder builder(positions, triangle_texels, hittable);
   if (builder.empty()) {
@@ -263,7 +360,7 @@ BvhLayout build_bvh_layout(std::span<const glm::vec3> positions,
     return layout;
   }
   std::vector<std::uint32_t> build_parents;
-  const std::vector<Node> nodes = builder.build(build_parents, layout.depth);
+  const std::vector<Node> nodes = builder.build(build_parents, layout.depth, threads);
 
   // The build numbers the root 0 and pair k's nodes 2k + 1 and 2k + 2; the layout puts node
   // n >= 1 at position n + 1, so that pair k + 1 holds positions 2k + 2 and 2k + 3, and the

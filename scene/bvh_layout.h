@@ -70,10 +70,11 @@ struct BvhLayout {
 
 // The hierarchy over the triangles of `triangle_texels` (four words each, as in BvhLayout) whose
 // `hittable` entry is not 0, on the re-based float `positions`. Where no triangle is hittable,
-// a root alone whose box no ray meets.
+// a root alone whose box no ray meets. With `threads` 2 or more, a large root's two subtrees are
+// built at once; the layout is the same for any `threads`.
 BvhLayout build_bvh_layout(std::span<const glm::vec3> positions,
                            std::span<const std::uint32_t> triangle_texels,
-                           std::span<const std::uint8_t> hittable);
+                           std::span<const std::uint8_t> hittable, int threads = 1);
 
 // The most bytes build_bvh_layout can return for `triangles` triangles: what a plan counts
 // before the part is read (a tree of single-triangle leaves).

@@ -152,6 +152,18 @@ TEST(BvhLayout, TheSameTrianglesGiveTheSameTree) {
   EXPECT_EQ(a.triangles, b.triangles);
 }
 
+// The root's two subtrees built on two threads give the tree one thread builds.
+TEST(BvhLayout, TwoThreadsBuildTheSameTree) {
+  const Soup soup = random_soup(40000, 5);
+  const BvhLayout one = build_bvh_layout(soup.positions, soup.texels, soup.hittable, 1);
+  const BvhLayout two = build_bvh_layout(soup.positions, soup.texels, soup.hittable, 2);
+  EXPECT_GT(one.node_count(), 20000u);
+  EXPECT_EQ(one.nodes, two.nodes);
+  EXPECT_EQ(one.parents, two.parents);
+  EXPECT_EQ(one.triangles, two.triangles);
+  EXPECT_EQ(one.depth, two.depth);
+}
+
 TEST(BvhLayout, NoHittableTriangleIsARootNoRayMeets) {
   Soup soup;
   soup.add({0, 0, 0}, {1, 0, 0}, {0, 1, 0}, false);

@@ -77,6 +77,13 @@ std::vector<std::uint32_t> bytes_as_words(const std::vector<std::uint8_t>& bytes
   return words;
 }
 
+// A proxy box's corner as a texel: one float spacing beyond the double value, towards `towards`.
+glm::vec4 outward(const glm::dvec3& p, float towards) {
+  return glm::vec4(std::nextafter(static_cast<float>(p.x), towards),
+                   std::nextafter(static_cast<float>(p.y), towards),
+                   std::nextafter(static_cast<float>(p.z), towards), 0.0f);
+}
+
 // The coverage pass's proxies: per block of coverage_block()^3 grid cells, the box of its
 // non-empty cells widened by `margin` on every side, as lo and hi texels (re-based, rounded
 // outward). A hit lies in a non-empty cell, so a ball of radius `margin` about it lies in a box.
@@ -93,11 +100,6 @@ std::vector<glm::vec4> coverage_boxes(const scene::UniformGrid& grid, double mar
                                       scene::Bounds3d& bounds) {
   const int block = coverage_block(grid.resolution);
   const glm::ivec3 blocks = (grid.resolution + (block - 1)) / block;
-  const auto outward = [](const glm::dvec3& p, float towards) {
-    return glm::vec4(std::nextafter(static_cast<float>(p.x), towards),
-                     std::nextafter(static_cast<float>(p.y), towards),
-                     std::nextafter(static_cast<float>(p.z), towards), 0.0f);
-  };
   std::vector<glm::vec4> boxes;
   for (int bz = 0; bz < blocks.z; ++bz) {
     for (int by = 0; by < blocks.y; ++by) {
@@ -123,6 +125,69 @@ std::vector<glm::vec4> coverage_boxes(const scene::UniformGrid& grid, double mar
         boxes.push_back(outward(box.hi, std::numeric_limits<float>::infinity()));
       }
     }
+  }
+  return boxes;
+}
+
+// The coverage pass's proxies where no grid is built (an upload of the hierarchy alone): the
+// blocks coverage_boxes would take over a grid of `resolution` cells on [lo, hi], each the box
+// of the parts of the hittable triangles' bounding boxes inside it, widened by `margin`. A hit
+// lies on such a triangle within [lo, hi], so in one block's part: a ball of radius `margin`
+// about it lies in a box, as with the grid's cells. The parts are never larger than the
+// block's non-empty cells, so the proxies are as tight or tighter.
+std::vector<glm::vec4> coverage_boxes(const scene::Mesh& rebased,
+                                      std::span<const std::uint8_t> hittable,
+                                      const scene::Bounds3d& grid_box, const glm::ivec3& resolution,
+                                      double margin, scene::Bounds3d& bounds) {
+  const int block = coverage_block(resolution);
+  const glm::ivec3 blocks = (resolution + (block - 1)) / block;
+  const glm::dvec3 block_extent =
+      grid_box.extent() / glm::dvec3(resolution) * static_cast<double>(block);
+  const auto block_of = [&](const glm::dvec3& p) {
+    glm::ivec3 b(0);
+    for (int k = 0; k < 3; ++k) {
+      if (!(block_extent[k] > 0.0)) continue;
+      const double at = std::floor((p[k] - grid_box.lo[k]) / block_extent[k]);
+      b[k] = static_cast<int>(std::clamp(at, 0.0, static_cast<double>(blocks[k] - 1)));
+    }
+    return b;
+  };
+  const auto index = [&](int x, int y, int z) {
+    return static_cast<std::size_t>(x) +
+           static_cast<std::size_t>(blocks.x) *
+               (static_cast<std::size_t>(y) + static_cast<std::size_t>(blocks.y) * z);
+  };
+  std::vector<scene::Bounds3d> parts(static_cast<std::size_t>(blocks.x) * blocks.y * blocks.z);
+  for (std::size_t t = 0; t < rebased.triangle_count(); ++t) {
+    if (!hittable[t]) continue;
+    const scene::TriangleCorners c = scene::corners(rebased, t);
+    scene::Bounds3d box;
+    box.extend(c.a);
+    box.extend(c.b);
+    box.extend(c.c);
+    box = scene::Bounds3d(glm::max(box.lo, grid_box.lo), glm::min(box.hi, grid_box.hi));
+    if (box.empty()) continue;
+    const glm::ivec3 first = block_of(box.lo);
+    const glm::ivec3 last = block_of(box.hi);
+    for (int z = first.z; z <= last.z; ++z) {
+      for (int y = first.y; y <= last.y; ++y) {
+        for (int x = first.x; x <= last.x; ++x) {
+          const glm::dvec3 block_lo = grid_box.lo + glm::dvec3(x, y, z) * block_extent;
+          const scene::Bounds3d part(glm::max(box.lo, block_lo),
+                                     glm::min(box.hi, block_lo + block_extent));
+          // A box that block_of's rounding put beside its block is taken whole.
+          parts[index(x, y, z)].extend(part.empty() ? box : part);
+        }
+      }
+    }
+  }
+  std::vector<glm::vec4> boxes;
+  for (const scene::Bounds3d& part : parts) {
+    if (part.empty()) continue;
+    const scene::Bounds3d box(part.lo - margin, part.hi + margin);
+    bounds.extend(box);
+    boxes.push_back(outward(box.lo, -std::numeric_limits<float>::infinity()));
+    boxes.push_back(outward(box.hi, std::numeric_limits<float>::infinity()));
   }
   return boxes;
 }
@@ -279,6 +344,11 @@ std::vector<std::uint32_t> split_cell_lists(scene::UniformGrid& grid,
   return splits;
 }
 
+bool GpuScene::walks_a_grid() const {
+  return std::any_of(traversals_.begin(), traversals_.end(),
+                     [](scene::Traversal t) { return t != scene::Traversal::kBvh; });
+}
+
 bool GpuScene::supports(scene::Traversal traversal) const {
   return std::find(traversals_.begin(), traversals_.end(), traversal) != traversals_.end();
 }
@@ -407,21 +477,39 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
     rebased.positions[v] = glm::dvec3(positions[v]);
   }
   const scene::GridOptions grid_options = scene->capped_grid_options(options.grid, device);
-  absl::StatusOr<scene::UniformGrid> built = scene->build_grid(rebased, grid_options);
-  if (!built.ok()) return built.status();
-  scene::UniformGrid& grid = *built;
   const std::vector<std::uint8_t> hittable = hittable_triangles(mesh);
-  drop_zero_area_triangles(hittable, grid);
-  std::vector<std::uint32_t> splits = split_cell_lists(grid, positions, mesh.triangles);
-  std::vector<glm::vec4> coverage = scene->place_coverage_boxes(grid);
   const std::vector<std::uint32_t> texels = triangle_texels(mesh, positions);
-
   std::vector<PendingBuffer> pending;
   pending.push_back(position_texels(positions));
-  pending.push_back(list_entry_texels(texels, grid));
+  std::vector<glm::vec4> coverage;
+  scene->place_grid_box();
+  if (scene->walks_a_grid()) {
+    absl::StatusOr<scene::UniformGrid> built = scene->build_grid(rebased, grid_options);
+    if (!built.ok()) return built.status();
+    scene::UniformGrid& grid = *built;
+    drop_zero_area_triangles(hittable, grid);
+    std::vector<std::uint32_t> splits = split_cell_lists(grid, positions, mesh.triangles);
+    coverage = scene->place_coverage_boxes(grid);
+    pending.push_back(list_entry_texels(texels, grid));
+    pending.push_back(grid_planes(grid));
+    scene->occupancy_ = scene::GridOccupancy::of(grid);
+    scene->map_threads_ = grid_options.threads;
+    pending.push_back({"grid cell offsets", SC_IMAGE_CELL_OFFSETS, std::move(grid.cell_offsets),
+                       GL_R32UI, 1, true, ReadBy::kGridWalk});
+    // 4 bytes a cell (1.88M cells, 7.2 MiB, on the 0.94M-triangle bunny) for a third fewer
+    // triangle tests a ray.
+    pending.push_back({"grid cell splits", SC_IMAGE_CELL_SPLITS, std::move(splits), GL_R32UI, 1,
+                       true, ReadBy::kGridWalk});
+  } else {
+    // The hierarchy alone: no grid, its proxies over the grid a grid walk would have had.
+    coverage = scene->place_coverage_boxes(
+        rebased, hittable,
+        scene::grid_resolution(scene->grid_box(), mesh.triangle_count(), grid_options));
+  }
   if (scene->supports(scene::Traversal::kBvh)) {
     const Clock::time_point bvh_start = Clock::now();
-    scene::BvhLayout layout = scene::build_bvh_layout(positions, texels, hittable);
+    scene::BvhLayout layout =
+        scene::build_bvh_layout(positions, texels, hittable, grid_options.threads);
     scene->bvh_node_count_ = layout.node_count();
     scene->bvh_depth_ = layout.depth;
     scene->bvh_build_ms_ = milliseconds_since(bvh_start);
@@ -435,28 +523,22 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
         {"normals", SC_SSBO_NORMALS, as_words(std::span<const glm::vec3>(mesh.normals))});
   }
   if (scene->colors_) pending.push_back(packed_colors(mesh));
-  pending.push_back(grid_planes(grid));
   pending.push_back(scene->cluster_cell_boxes(options));
-  scene->occupancy_ = scene::GridOccupancy::of(grid);
-  scene->map_threads_ = grid_options.threads;
-  pending.push_back({"grid cell offsets", SC_IMAGE_CELL_OFFSETS, std::move(grid.cell_offsets),
-                     GL_R32UI, 1, true});
-  // 4 bytes a cell (1.88M cells, 7.2 MiB, on the 0.94M-triangle bunny) for a third fewer
-  // triangle tests a ray.
-  pending.push_back(
-      {"grid cell splits", SC_IMAGE_CELL_SPLITS, std::move(splits), GL_R32UI, 1, true});
   pending.push_back({"coverage boxes", SC_TEXTURE_COVERAGE_BOXES,
                      as_words(std::span<const glm::vec4>(coverage)), GL_RGBA32F, 4});
   scene->build_ms_ = milliseconds_since(build_start);
 
   if (absl::Status fits = scene->count_allocations(pending, device); !fits.ok()) return fits;
   if (absl::Status uploaded = scene->upload_buffers(pending); !uploaded.ok()) return uploaded;
+  const glm::ivec3& n = scene->grid_resolution_;
   logger().info(
-      "scene: {} triangles, {} vertices, grid {}x{}x{} with {} references, {} on the GPU "
-      "(built in {:.1f} ms, uploaded in {:.1f} ms)",
-      mesh.triangle_count(), mesh.vertex_count(), grid.resolution.x, grid.resolution.y,
-      grid.resolution.z, scene->grid_references_, format_bytes(scene->uploaded_bytes_),
-      scene->build_ms_, scene->upload_ms_);
+      "scene: {} triangles, {} vertices, {}, {} on the GPU (built in {:.1f} ms, uploaded in "
+      "{:.1f} ms)",
+      mesh.triangle_count(), mesh.vertex_count(),
+      scene->walks_a_grid()
+          ? fmt::format("grid {}x{}x{} with {} references", n.x, n.y, n.z, scene->grid_references_)
+          : fmt::format("hierarchy of {} nodes, no grid", scene->bvh_node_count_),
+      format_bytes(scene->uploaded_bytes_), scene->build_ms_, scene->upload_ms_);
   return scene;
 }
 
@@ -507,15 +589,30 @@ scene::GridOptions GpuScene::capped_grid_options(const scene::GridOptions& optio
   return capped;
 }
 
-absl::StatusOr<scene::UniformGrid> GpuScene::build_grid(const scene::Mesh& rebased,
-                                                        const scene::GridOptions& options) {
+void GpuScene::place_grid_box() {
   // The cell widened by the margin, rounded outward to float: the grid's first and last planes.
   const glm::dvec3 margin(cell_margin(scene_box_));
   round_outward(scene::Bounds3d(cell_.lo - margin - origin_, cell_.hi + margin - origin_), grid_lo_,
                 grid_hi_);
-  absl::StatusOr<scene::UniformGrid> grid = scene::build_grid(
-      rebased, scene::Bounds3d(glm::dvec3(grid_lo_), glm::dvec3(grid_hi_)), options);
-  return grid;
+}
+
+absl::StatusOr<scene::UniformGrid> GpuScene::build_grid(const scene::Mesh& rebased,
+                                                        const scene::GridOptions& options) {
+  return scene::build_grid(rebased, grid_box(), options);
+}
+
+std::vector<glm::vec4> GpuScene::place_coverage_boxes(const scene::Mesh& rebased,
+                                                      std::span<const std::uint8_t> hittable,
+                                                      const glm::ivec3& resolution) {
+  grid_resolution_ = glm::ivec3(0);
+  const glm::dvec3 cell_size = grid_box().extent() / glm::dvec3(resolution);
+  coverage_margin_ = std::max({cell_size.x, cell_size.y, cell_size.z, hit_tolerance(scene_box_)});
+  scene::Bounds3d bounds;
+  std::vector<glm::vec4> boxes =
+      coverage_boxes(rebased, hittable, grid_box(), resolution, coverage_margin_, bounds);
+  coverage_box_count_ = static_cast<std::uint32_t>(boxes.size() / 2);
+  coverage_bounds_ = scene::Bounds3d(bounds.lo + origin_, bounds.hi + origin_);
+  return boxes;
 }
 
 std::vector<glm::vec4> GpuScene::place_coverage_boxes(const scene::UniformGrid& grid) {

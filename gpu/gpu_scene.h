@@ -33,6 +33,7 @@
 #include <cstdint>
 #include <memory>
 #include <optional>
+#include <span>
 #include <string>
 #include <vector>
 
@@ -99,7 +100,8 @@ class GpuScene {
   const scene::Bounds3d& cell() const { return cell_; }            // world coordinates
   std::uint32_t cluster_cell_count() const { return cluster_cell_count_; }  // >= 1
   std::uint32_t cluster_cell() const { return cluster_cell_; }
-  // The grid's box (re-based, in float: its first and last planes) and resolution.
+  // The grid's box (re-based, in float: its first and last planes) and resolution (0 without a
+  // grid).
   const glm::vec3& grid_lo() const { return grid_lo_; }
   const glm::vec3& grid_hi() const { return grid_hi_; }
   const glm::ivec3& grid_resolution() const { return grid_resolution_; }
@@ -112,6 +114,9 @@ class GpuScene {
   double coverage_margin() const { return coverage_margin_; }
 
   bool supports(scene::Traversal traversal) const;
+  // Whether a grid traversal is among the upload's: else no grid is built (the hierarchy alone,
+  // and grid_resolution() is 0).
+  bool walks_a_grid() const;
   KernelVariant variant(scene::Traversal traversal) const;
   // The most steps one ray's walk can take with `traversal` (the frame block's
   // grid_resolution.w): cells for a grid walk, nodes stood on and leaves for the hierarchy.
@@ -159,11 +164,20 @@ class GpuScene {
   // `options` with the grid capped so that no map (nor the offsets) outgrows one SSBO.
   scene::GridOptions capped_grid_options(const scene::GridOptions& options,
                                          const DeviceInfo& device) const;
-  // The cell's grid over the re-based float positions, its planes set.
+  // The grid's box (grid_lo_, grid_hi_), which bounds every walk's window, grid or not.
+  void place_grid_box();
+  scene::Bounds3d grid_box() const {
+    return scene::Bounds3d(glm::dvec3(grid_lo_), glm::dvec3(grid_hi_));
+  }
+  // The cell's grid over the re-based float positions, on grid_box().
   absl::StatusOr<scene::UniformGrid> build_grid(const scene::Mesh& rebased,
                                                 const scene::GridOptions& options);
-  // The grid's figures and the coverage pass's proxy boxes (re-based texels, lo and hi).
+  // The grid's figures and the coverage pass's proxy boxes (re-based texels, lo and hi); without
+  // a grid, the proxies over the blocks of one of `resolution` cells.
   std::vector<glm::vec4> place_coverage_boxes(const scene::UniformGrid& grid);
+  std::vector<glm::vec4> place_coverage_boxes(const scene::Mesh& rebased,
+                                              std::span<const std::uint8_t> hittable,
+                                              const glm::ivec3& resolution);
   PendingBuffer cluster_cell_boxes(const SceneUploadOptions& options) const;
   scene::Traversal widest_traversal() const;  // of the upload's, by map bytes
   std::uint64_t held_map_bytes() const;

@@ -54,19 +54,22 @@ std::uint64_t estimate_upload_bytes(std::uint64_t triangles, std::uint64_t verti
                                     const scene::GridOptions& grid) {
   const auto cells = static_cast<std::uint64_t>(
       std::min(static_cast<double>(grid.max_cells), grid.density * static_cast<double>(triangles)));
-  // The offsets and the splits, and the widest map: a scene holds no more maps than that one's
-  // bytes (gpu/gpu_scene.h).
-  std::uint64_t per_cell = 8;
-  std::uint64_t widest_map = 0;
-  for (scene::Traversal t : traversals) {
-    widest_map = std::max<std::uint64_t>(widest_map, scene::EmptySpaceMap::bytes_per_cell(t));
-  }
-  per_cell += widest_map;
-  const std::uint64_t planes = 3 * 4 * (static_cast<std::uint64_t>(std::cbrt(cells)) + 2);
-  // A vertex texel, and a texel (corners and id) per list entry, about two a triangle;
-  // at most one coverage box (two texels) a block, and a block per cell or fewer than 31^3
-  // (a block is at least a 16th of the longest axis, so 31 fit on an axis).
+  // At most one coverage box (two texels) a block, and a block per cell or fewer than 31^3 (a
+  // block is at least a 16th of the longest axis, so 31 fit on an axis), grid or not.
   const std::uint64_t coverage = 32 * std::min<std::uint64_t>(cells + 1, 31 * 31 * 31);
+  // Where a grid traversal is among them: the offsets and the splits, and the widest map (a
+  // scene holds no more maps than that one's bytes, gpu/gpu_scene.h); the planes; and a texel
+  // (corners and id) per list entry, about two a triangle.
+  std::uint64_t grid_bytes = 0;
+  if (std::any_of(traversals.begin(), traversals.end(),
+                  [](scene::Traversal t) { return t != scene::Traversal::kBvh; })) {
+    std::uint64_t widest_map = 0;
+    for (scene::Traversal t : traversals) {
+      widest_map = std::max<std::uint64_t>(widest_map, scene::EmptySpaceMap::bytes_per_cell(t));
+    }
+    const std::uint64_t planes = 3 * 4 * (static_cast<std::uint64_t>(std::cbrt(cells)) + 2);
+    grid_bytes = (8 + widest_map) * (cells + 1) + planes + 2 * 16 * triangles;
+  }
   // The hierarchy, where bvh is among the traversals (scene/bvh_layout.h): a texel a triangle,
   // and 34 bytes a node (two texels, half a parent word), taken as kBvhNodesPerTriangle a
   // triangle.
@@ -76,8 +79,8 @@ std::uint64_t estimate_upload_bytes(std::uint64_t triangles, std::uint64_t verti
       bvh ? 16 * triangles + static_cast<std::uint64_t>(std::ceil(34.0 * kBvhNodesPerTriangle *
                                                                   static_cast<double>(triangles)))
           : 0;
-  return 16 * vertices + 2 * 16 * triangles + per_cell * (cells + 1) + planes + coverage +
-         hierarchy;
+  // A vertex texel each.
+  return 16 * vertices + coverage + grid_bytes + hierarchy;
 }
 
 std::uint64_t frame_bytes(std::uint32_t width, std::uint32_t height, Schedule schedule) {

@@ -21,6 +21,7 @@
 #include <chrono>
 #include <cstdio>
 #include <filesystem>
+#include <glm/vec3.hpp>
 #include <nlohmann/json.hpp>
 #include <optional>
 #include <string>
@@ -171,11 +172,12 @@ int main(int argc, char** argv) {
 #endif
   if (!json) {
     const gpu::DeviceInfo& device = (*renderer)->device();
-    fmt::print(
-        "scene: {} triangles; device: {} ({}); grid {}x{}x{}; upload {:.1f} ms, build {:.1f} ms\n",
-        mesh->triangle_count(), device.renderer, device.egl_platform,
-        (*gpu_scene)->grid_resolution().x, (*gpu_scene)->grid_resolution().y,
-        (*gpu_scene)->grid_resolution().z, (*gpu_scene)->upload_ms(), (*gpu_scene)->build_ms());
+    const glm::ivec3& n = (*gpu_scene)->grid_resolution();
+    fmt::print("scene: {} triangles; device: {} ({}); {}; upload {:.1f} ms, build {:.1f} ms\n",
+               mesh->triangle_count(), device.renderer, device.egl_platform,
+               (*gpu_scene)->walks_a_grid() ? fmt::format("grid {}x{}x{}", n.x, n.y, n.z)
+                                            : std::string("no grid (bvh alone)"),
+               (*gpu_scene)->upload_ms(), (*gpu_scene)->build_ms());
     // What each structure costs a triangle: the grid's lists, offsets and splits against the
     // hierarchy's nodes, parents and triangles (the positions, shared, apart).
     std::uint64_t grid_bytes = 0, bvh_bytes = 0;
@@ -186,10 +188,12 @@ int main(int argc, char** argv) {
     const auto per_triangle = [&](std::uint64_t bytes) {
       return static_cast<double>(bytes) / static_cast<double>(mesh->triangle_count());
     };
-    fmt::print("grid: {:.1f} bytes a triangle", per_triangle(grid_bytes));
+    if ((*gpu_scene)->walks_a_grid()) {
+      fmt::print("grid: {:.1f} bytes a triangle; ", per_triangle(grid_bytes));
+    }
     if ((*gpu_scene)->supports(scene::Traversal::kBvh)) {
       fmt::print(
-          "; bvh: {} nodes ({:.2f} a triangle), {} levels, {:.1f} bytes a triangle, built in "
+          "bvh: {} nodes ({:.2f} a triangle), {} levels, {:.1f} bytes a triangle, built in "
           "{:.1f} ms",
           (*gpu_scene)->bvh_node_count(),
           static_cast<double>((*gpu_scene)->bvh_node_count()) /

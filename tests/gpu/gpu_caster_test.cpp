@@ -23,6 +23,7 @@
 
 #include "gpu/kernels/layout.h"
 #include "gpu/renderer.h"
+#include "gpu/upload_plan.h"
 #include "scene/bvh.h"
 #include "scene/camera.h"
 #include "scene/frame.h"
@@ -130,8 +131,12 @@ Tally check_scene(const std::string& name, const Mesh& mesh,
   SceneUploadOptions every_traversal;
   every_traversal.traversals = scene::kAllTraversals;
   const std::unique_ptr<GpuScene> gpu_scene = upload(mesh, every_traversal);
+  // The hierarchy uploaded alone builds no grid: its coverage proxies come from the triangles.
+  SceneUploadOptions hierarchy_only;
+  hierarchy_only.traversals = {Traversal::kBvh};
+  const std::unique_ptr<GpuScene> bvh_scene = upload(mesh, hierarchy_only);
   Tally tally;
-  if (gpu_scene == nullptr) return tally;
+  if (gpu_scene == nullptr || bvh_scene == nullptr) return tally;
   for (const scene::NamedCamera& named : cameras) {
     const Frame expected = reference(mesh, bvh, named.camera);
     const Frame dda = render(*gpu_scene, named.camera, Traversal::kDda);
@@ -149,6 +154,8 @@ Tally check_scene(const std::string& name, const Mesh& mesh,
     }
     expect_identical_frames(dda, render(*gpu_scene, named.camera, Traversal::kBvh),
                             fmt::format("{} {} bvh", name, named.name));
+    expect_identical_frames(dda, render(*bvh_scene, named.camera, Traversal::kBvh),
+                            fmt::format("{} {} bvh uploaded alone", name, named.name));
     // Both schedules, every traversal, at a reduced size (the suite's time): the same frame.
     const Camera small = reduced(named.camera, kScheduleCheckSide);
     for (Traversal t : scene::kAllTraversals) {
@@ -549,6 +556,48 @@ TEST(Refusals, SceneOverTheMemoryBudget) {
   absl::StatusOr<RenderResult> no_map = renderer().render(
       *fits, scene::orbit_camera(bunny->bounds(), 0, 8, 8), {Traversal::kProximityClouds});
   EXPECT_EQ(no_map.status().code(), absl::StatusCode::kFailedPrecondition) << no_map.status();
+}
+
+// The hierarchy uploaded without a grid traversal holds no grid, within what the plan counts
+// for it and below the footprint of both, and casts the same frames in both schedules.
+TEST(Hierarchy, UploadedAloneHoldsNoGrid) {
+  absl::StatusOr<Mesh> bunny = scene::embedded_bunny();
+  ASSERT_TRUE(bunny.ok());
+  SceneUploadOptions both;
+  both.traversals = {Traversal::kDda, Traversal::kBvh};
+  SceneUploadOptions alone;
+  alone.traversals = {Traversal::kBvh};
+  const std::unique_ptr<GpuScene> with_grid = upload(*bunny, both);
+  const std::unique_ptr<GpuScene> hierarchy = upload(*bunny, alone);
+  ASSERT_NE(with_grid, nullptr);
+  ASSERT_NE(hierarchy, nullptr);
+  EXPECT_TRUE(with_grid->walks_a_grid());
+  EXPECT_FALSE(hierarchy->walks_a_grid());
+  for (const gpu::GpuAllocation& a : hierarchy->allocations()) {
+    EXPECT_FALSE(a.name.starts_with("grid")) << a.name;
+  }
+  EXPECT_EQ(hierarchy->grid_resolution(), glm::ivec3(0));
+  EXPECT_LT(hierarchy->uploaded_bytes(), with_grid->uploaded_bytes());
+  EXPECT_LE(
+      hierarchy->uploaded_bytes(),
+      gpu::estimate_upload_bytes(bunny->triangle_count(), bunny->vertex_count(), alone.traversals));
+  EXPECT_LE(
+      with_grid->uploaded_bytes(),
+      gpu::estimate_upload_bytes(bunny->triangle_count(), bunny->vertex_count(), both.traversals));
+  EXPECT_GT(hierarchy->coverage_box_count(), 0u);
+  EXPECT_GT(hierarchy->coverage_margin(), 0.0);
+  for (int view : {0, 9, 22}) {
+    const Camera camera = scene::orbit_camera(bunny->bounds(), view, 96, 96);
+    const Frame dda = render(*with_grid, camera, Traversal::kDda);
+    for (Schedule schedule : {Schedule::kSinglePass, Schedule::kMultiPass}) {
+      expect_identical_frames(dda, render(*hierarchy, camera, Traversal::kBvh, schedule),
+                              fmt::format("view {} {}", view, gpu::to_string(schedule)));
+    }
+  }
+  // A grid traversal is refused, as for any traversal not uploaded.
+  absl::StatusOr<RenderResult> dda = renderer().render(
+      *hierarchy, scene::orbit_camera(bunny->bounds(), 0, 8, 8), {Traversal::kDda});
+  EXPECT_EQ(dda.status().code(), absl::StatusCode::kFailedPrecondition) << dda.status();
 }
 
 // Maps are built when a frame first asks for their traversal and held within the widest one's

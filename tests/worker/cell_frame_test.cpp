@@ -63,7 +63,8 @@ struct LocalCluster {
   std::vector<std::unique_ptr<GpuScene>> cells;
 };
 
-LocalCluster make_cluster(const Mesh& mesh, std::uint32_t workers) {
+LocalCluster make_cluster(const Mesh& mesh, std::uint32_t workers,
+                          const std::vector<Traversal>& traversals = scene::kAllTraversals) {
   LocalCluster cluster;
   absl::StatusOr<scene::BspTree> tree =
       scene::build_bsp(scene::representative_points(mesh), mesh.bounds(), workers);
@@ -78,7 +79,7 @@ LocalCluster make_cluster(const Mesh& mesh, std::uint32_t workers) {
       continue;
     }
     gpu::SceneUploadOptions options;
-    options.traversals = scene::kAllTraversals;
+    options.traversals = traversals;
     options.scene_box = cluster.tree.root_box;
     options.cluster_cells = cluster.tree.cells;
     options.cluster_cell = c;
@@ -267,19 +268,35 @@ void expect_exact(const Case& c, const std::vector<std::uint32_t>& worker_counts
       EXPECT_EQ(differing_bits(dda_frame.z, expected[s][v].z), 0u) << what;
     }
   }
-  for (std::uint32_t workers : worker_counts) {
-    const LocalCluster cluster = make_cluster(c.mesh, workers);
+  // Every worker count with every traversal uploaded, then the first with the hierarchy alone
+  // (no grid: its coverage proxies come from the triangles) where the settings walk it.
+  struct Upload {
+    std::uint32_t workers;
+    std::vector<Traversal> traversals;
+  };
+  std::vector<Upload> uploads;
+  for (std::uint32_t workers : worker_counts) uploads.push_back({workers, scene::kAllTraversals});
+  if (std::any_of(settings_list.begin(), settings_list.end(),
+                  [](const FrameSettings& s) { return s.traversal == Traversal::kBvh; })) {
+    uploads.push_back({worker_counts.front(), {Traversal::kBvh}});
+  }
+  for (const auto& [workers, traversals] : uploads) {
+    const LocalCluster cluster = make_cluster(c.mesh, workers, traversals);
     ASSERT_EQ(cluster.cells.size(), workers);
     for (std::size_t s = 0; s < settings_list.size(); ++s) {
       const FrameSettings& settings = settings_list[s];
+      if (std::find(traversals.begin(), traversals.end(), settings.traversal) == traversals.end()) {
+        continue;
+      }
       for (std::size_t v = 0; v < c.cameras.size(); ++v) {
         for (const Split& split : splits) {
           const ClusterFrame got =
               render_cluster(cluster, c.cameras[v], settings, split.strategy, split.overlap);
           const std::string what =
-              fmt::format("{} camera {} with {} workers, {} {} {}{}", c.name, v, workers,
+              fmt::format("{} camera {} with {} workers, {} {} {}{}{}", c.name, v, workers,
                           scene::to_string(settings.traversal), gpu::to_string(settings.schedule),
-                          to_string(split.strategy), split.overlap ? "" : " without overlap");
+                          to_string(split.strategy), split.overlap ? "" : " without overlap",
+                          traversals.size() == 1 ? ", uploaded alone" : "");
           ASSERT_EQ(got.frame.pixel_count(), expected[s][v].pixel_count()) << what;
           EXPECT_EQ(differing(got.frame.primid, expected[s][v].primid), 0u) << what;
           EXPECT_EQ(differing_bits(got.frame.z, expected[s][v].z), 0u) << what;

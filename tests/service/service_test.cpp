@@ -5,6 +5,8 @@
 // its work, and a bearer token is asked for. No assertion waits a while: the fake cluster holds
 // frames at a gate, and the tests wait for the conditions they need.
 
+#include <fmt/format.h>
+#include <fmt/ranges.h>
 #include <gtest/gtest.h>
 #include <grpcpp/grpcpp.h>
 #include <unistd.h>
@@ -15,7 +17,9 @@
 #endif
 #endif
 
+#include <algorithm>
 #include <atomic>
+#include <chrono>
 #include <cmath>
 #include <condition_variable>
 #include <filesystem>
@@ -24,6 +28,7 @@
 #include <limits>
 #include <mutex>
 #include <thread>
+#include <vector>
 
 #include <glm/geometric.hpp>
 
@@ -475,8 +480,12 @@ TEST_F(ServiceTest, InteractCoalescesABurstOfCameraUpdates) {
   EXPECT_LT(after, before + (32u << 20)) << before << " -> " << after;
 }
 
-// A moving camera's frames come reduced, their cost near the target; once it rests, the full
-// frame of the last update follows, once. Frames here take 1 us a pixel (262 ms at 512^2).
+// A moving camera's frames come reduced, their time near the target; once it rests, the full
+// frame of the last update follows, once. Frames here take 1 us a pixel (262 ms at 512^2) and
+// what the service adds to each (the frame's copy, its encoding, the write): the governor aims
+// the whole, so the test reads the whole, from the update's write to the frame's read, over
+// the last frames (a sanitized build under a parallel ctest adds a few ms a frame, and a
+// frame's cost from its pixels alone then fell under the target's half: 24.3 ms).
 TEST_F(ServiceTest, InteractReducesWhileTheCameraMovesAndSendsTheFullFrameAtRest) {
   start();
   cluster_->ms_per_pixel = 1e-3;
@@ -485,7 +494,7 @@ TEST_F(ServiceTest, InteractReducesWhileTheCameraMovesAndSendsTheFullFrameAtRest
   auto stream = stub_->Interact(&context);
   v1::Frame frame;
   constexpr int kMoves = 10;
-  double last_cost_ms = 0.0;
+  std::vector<double> round_trips_ms;
   for (int k = 1; k <= kMoves; ++k) {
     v1::InteractRequest update;
     update.set_camera_id(static_cast<std::uint64_t>(k));
@@ -493,8 +502,12 @@ TEST_F(ServiceTest, InteractReducesWhileTheCameraMovesAndSendsTheFullFrameAtRest
     update.mutable_format()->set_encoding(v1::ENCODING_RAW_RGBA8);
     update.set_target_frame_ms(kTargetMs);
     update.set_rest_ms(2000.0);  // the updates of this loop come far faster: always moving
+    const auto written = std::chrono::steady_clock::now();
     ASSERT_TRUE(stream->Write(update));
     ASSERT_TRUE(stream->Read(&frame));
+    round_trips_ms.push_back(
+        std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - written)
+            .count());
     ASSERT_EQ(frame.camera_id(), static_cast<std::uint64_t>(k));
     EXPECT_EQ(frame.camera().width(), 512u) << "the frame names the camera as asked";
     EXPECT_DOUBLE_EQ(frame.camera().eye().x(), static_cast<double>(k));
@@ -507,11 +520,14 @@ TEST_F(ServiceTest, InteractReducesWhileTheCameraMovesAndSendsTheFullFrameAtRest
     EXPECT_LE(frame.reduction(), 8.0) << "frame " << k;
     EXPECT_EQ(frame.width(), static_cast<std::uint32_t>(std::lround(512.0 / frame.reduction())));
     EXPECT_EQ(frame.height(), frame.width());
-    last_cost_ms = 1e-3 * frame.width() * frame.height();
   }
-  // Damped, the reduction has come most of the way to the one that meets the target.
-  EXPECT_GT(last_cost_ms, 0.5 * kTargetMs);
-  EXPECT_LT(last_cost_ms, 1.5 * kTargetMs);
+  // Damped, the reduction has come most of the way to the one that meets the target: the
+  // median of the last four frames' times.
+  std::vector<double> last(round_trips_ms.end() - 4, round_trips_ms.end());
+  std::sort(last.begin(), last.end());
+  const double median_ms = 0.5 * (last[1] + last[2]);
+  EXPECT_GT(median_ms, 0.5 * kTargetMs) << fmt::format("{}", fmt::join(round_trips_ms, " "));
+  EXPECT_LT(median_ms, 1.5 * kTargetMs) << fmt::format("{}", fmt::join(round_trips_ms, " "));
   // The camera rests: the last update's full frame follows, then nothing more.
   stream->WritesDone();
   ASSERT_TRUE(stream->Read(&frame));

@@ -308,7 +308,8 @@ absl::StatusOr<std::vector<Combination>> combinations(Options& o) {
   const auto or_default = [](std::vector<std::string>& names, const char* name) {
     if (names.empty()) names = {name};
   };
-  or_default(o.traversals, "dda");
+  // The hierarchy: the fastest at 512^2 and 1024^2 for the fewest bytes (docs/design.md).
+  or_default(o.traversals, "bvh");
   or_default(o.schedules, "single");
   or_default(o.strategies, "passing");
   or_default(o.balance, "on");
@@ -367,15 +368,14 @@ std::vector<scene::Traversal> traversals_of(const std::vector<Combination>& comb
   return out;
 }
 
-// The service: the traversals named by --traversal can be asked for (all four where it names
-// none), the first the default; the default settings' kernels are built and JIT-compiled at
-// start, the others on first use. The workers' budget holds room for the widest map of those
-// served alone: a service of DDA fits where the batch does.
-int serve(Options o, const std::vector<Combination>& combos, bool every_traversal,
-          std::uint64_t budget) {
+// The service: the traversals named by --traversal can be asked for (the hierarchy alone where
+// it names none), the first the default; the default settings' kernels are built and
+// JIT-compiled at start, the others on first use. The workers' budget holds what the served
+// traversals need: a grid where one is a grid's, room for the widest map of those, the
+// hierarchy where bvh is among them.
+int serve(Options o, const std::vector<Combination>& combos, std::uint64_t budget) {
   const Combination& defaults = combos.front();
-  const std::vector<scene::Traversal> served =
-      every_traversal ? scene::kGridTraversals : traversals_of(combos);
+  const std::vector<scene::Traversal> served = traversals_of(combos);
   server::ServeOptions& serve = o.serve;
   if (serve.scene_root.empty() || serve.scene.empty()) {
     server::Master::dismiss_workers();
@@ -420,7 +420,6 @@ int run(Options o) {
                 "no worker ranks: launch as mpiexec -n 1 shardcast-server ... : -n N "
                 "shardcast-worker");
   }
-  const bool every_traversal = o.traversals.empty();  // the service's default: serve all four
   absl::StatusOr<std::vector<Combination>> combos = combinations(o);
   if (!combos.ok()) return refuse(kExitUsage, std::string(combos.status().message()));
   const std::optional<std::uint64_t> budget = cli::parse_bytes(o.worker_memory);
@@ -428,7 +427,7 @@ int run(Options o) {
     return refuse(kExitUsage, fmt::format("--worker-memory \"{}\" is not a size (e.g. 256MiB)",
                                           o.worker_memory));
   }
-  if (!o.batch) return serve(o, *combos, every_traversal, *budget);
+  if (!o.batch) return serve(o, *combos, *budget);
   if (o.scene_path.empty()) return refuse(kExitUsage, "--batch needs a SCENE.ply");
   // The cameras need the scene's box: the header and a streaming pass would give it, but the
   // views are resolved against the BSP's root box, which the master computes anyway.
@@ -554,8 +553,8 @@ int main(int argc, char** argv) {
       ->check(CLI::Range(1u, shardcast::scene::kMaxImageSide));
   shardcast::cli::add_camera_flags(app, o.camera);
   app.add_option("--traversal", o.traversals,
-                 "dda, pc, acd, eacd (comma-separated: each in a batch; the service serves "
-                 "those named, the first its default, and all four where none is named)")
+                 "dda, pc, acd, eacd or bvh (comma-separated: each in a batch; the service "
+                 "serves those named, the first its default; default bvh)")
       ->delimiter(',');
   app.add_option("--schedule", o.schedules, "multipass or single (comma-separated: each)")
       ->delimiter(',');

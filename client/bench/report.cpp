@@ -231,7 +231,9 @@ absl::StatusOr<std::unique_ptr<LocalCluster>> Report::start_cluster(
   launch.scene_root = scene_root_;
   launch.scene = scene + ".ply";
   launch.workers = workers;
-  launch.server_flags = std::move(flags);
+  // The thesis's four grid traversals, DDA the default: the report's tables compare them.
+  launch.server_flags = {"--traversal", "dda,pc,acd,eacd"};
+  launch.server_flags.insert(launch.server_flags.end(), flags.begin(), flags.end());
   launch.run_dir = o_.work / fmt::format("cluster_{}_{}", clusters_started_++, name);
   launch.load_timeout = plan_.load_timeout;
   return LocalCluster::start(launch);

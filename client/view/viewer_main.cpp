@@ -627,7 +627,7 @@ int main(int argc, char** argv) {
       ->check(CLI::Range(1, 100))
       ->capture_default_str();
   app.add_option("--traversal", options.traversal, "initial traversal (default: the scene's)")
-      ->check(CLI::IsMember({"dda", "pc", "acd", "eacd"}));
+      ->check(CLI::IsMember({"dda", "pc", "acd", "eacd", "bvh"}));
   app.add_option("--channel", options.channel, "initial channel")
       ->check(CLI::IsMember({"color", "depth", "primid"}))
       ->capture_default_str();

@@ -35,7 +35,7 @@ constexpr int kExitUsage = 2;
 struct Options {
   std::string scene_path;  // empty: the embedded bunny
   cli::CameraFlags camera;
-  std::string traversal = "dda";
+  std::string traversal = "bvh";  // the fastest for the fewest bytes (docs/design.md)
   std::string schedule = "single";
   std::string entry = "fragment";
   std::filesystem::path out;

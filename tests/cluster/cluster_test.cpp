@@ -235,15 +235,18 @@ TEST(Cluster, BalancedFramesAreExactWithinTheBudget) {
 // of a cell beside each worker's own, a window of two frames and any imbalance over 1.0 a
 // reason to move. The planes move along the path and back to the cut by triangle count for the
 // unbalanced frames after it; every frame equals one worker's, and each worker's part fits.
+// DDA's grid: the budget is a fraction over its measured part, which the plan's estimate of a
+// grid's bytes stays under (the hierarchy's estimate takes the most nodes a triangle of any
+// scene, 1.0 where the bunny has 0.72, and would refuse the cluster).
 TEST(Cluster, PlaneMovesKeepFramesExact) {
-  const std::string scene =
-      fmt::format("{} --orbit --width 32 --height 32", (kScenesDir / "bunny.ply").string());
+  const std::string scene = fmt::format("{} --orbit --width 32 --height 32 --traversal dda",
+                                        (kScenesDir / "bunny.ply").string());
   const auto expected = single_worker(scene);
   ASSERT_EQ(expected.size(), 36u);
   constexpr int kWorkers = 3;
-  const ProcessRun probe =
-      cluster(kWorkers, fmt::format("--batch {} --view 0 --width 32 --height 32 --json",
-                                    (kScenesDir / "bunny.ply").string()));
+  const ProcessRun probe = cluster(
+      kWorkers, fmt::format("--batch {} --view 0 --width 32 --height 32 --json --traversal dda",
+                            (kScenesDir / "bunny.ply").string()));
   ASSERT_EQ(probe.exit_code, 0) << probe.err;
   const std::uint64_t budget = kTargets32 + largest_cell(placement(probe)) * 13 / 10;
   const ProcessRun r = cluster(

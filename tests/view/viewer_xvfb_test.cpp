@@ -136,6 +136,8 @@ class ViewerXvfb : public ::testing::Test {
                   kScenesDir.string(),
                   "--scene",
                   "bunny.ply",
+                  "--traversal",  // every traversal, for the keys that switch among them
+                  "bvh,dda,pc,acd,eacd",
                   ":",
                   "-n",
                   "2",

@@ -450,10 +450,14 @@ Replies collect_replies(std::span<const int> ranks, std::uint64_t sequence, int 
       const std::optional<Pong> pong = liveness.last_pong(ranks[i]);
       // How long its main thread has been stuck in one step: working, or waiting (idle or on
       // a message) since before this wait began, when the master's command went: it never
-      // took the command in, so its main thread is not running.
+      // took the command in, so its main thread is not running. An answer from before this
+      // wait tells of the step before it: a long load's last answer ("working for 65 s", the
+      // 100M-triangle page's parts on 8 workers) held against the first frame's hang limit
+      // dropped live workers a few ms after they had replied.
+      const bool answered_in_this_wait = pong && liveness.seconds_since_pong(ranks[i]) <= now_s;
       double stuck_s = 0.0;
       if (pong && pong->activity == Activity::kWorking) {
-        stuck_s = pong->in_activity_s;
+        stuck_s = answered_in_this_wait ? pong->in_activity_s : 0.0;
       } else if (pong &&
                  pong->in_activity_s > now_s - liveness.seconds_since_pong(ranks[i]) + 1.0) {
         stuck_s = now_s;

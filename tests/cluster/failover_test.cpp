@@ -306,6 +306,36 @@ TEST(Failover, AWorkerWhoseMainThreadHangsIsDroppedAsHung) {
   EXPECT_TRUE(job.ranks_left().empty());
 }
 
+// A worker whose load takes longer than a frame's hang limit, but not its load's (its main
+// thread held for 14 s while its liveness thread answers, as a long read and build of a large
+// part would): the load is waited for, and the first frame must not take the last answer of
+// the load, "working for 14 s", for a frame's step hung past its 8 s. Every worker casts the
+// whole orbit.
+TEST(Failover, ALoadLongerThanAFramesHangLimitIsNotAHang) {
+  const auto expected = single_worker(kOrbit);
+  Job job("long_load", 3,
+          fmt::format("--batch {} --json --worker-timeout 2 --worker-hang-limit 1", kOrbit));
+  ASSERT_TRUE(job.wait_for_log("BSP of 3 cells")) << job.log();
+  const std::vector<pid_t> workers = job.workers();
+  ASSERT_EQ(workers.size(), 3u);
+  const pid_t main_thread = workers[1];
+  if (ptrace(PTRACE_SEIZE, main_thread, nullptr, nullptr) != 0) {
+    GTEST_SKIP() << "this process may not trace its job's ranks: " << std::strerror(errno);
+  }
+  ASSERT_EQ(ptrace(PTRACE_INTERRUPT, main_thread, nullptr, nullptr), 0);
+  std::this_thread::sleep_for(14s);
+  ASSERT_EQ(ptrace(PTRACE_DETACH, main_thread, nullptr, nullptr), 0);
+  ASSERT_TRUE(job.process().wait_for(300s)) << job.log();
+  const std::string log = job.log();
+  EXPECT_NE(log.find("past its deadline"), std::string::npos) << "the load was not held\n" << log;
+  EXPECT_EQ(log.find("is lost"), std::string::npos) << log;
+  EXPECT_EQ(job.process().exit_code(), 0) << log;
+  const std::vector<nlohmann::json> frames = job.frames();
+  expect_exact(frames, expected);
+  for (const nlohmann::json& f : frames) EXPECT_EQ(f["workers"], 3) << f["view"];
+  EXPECT_TRUE(job.ranks_left().empty());
+}
+
 // A worker killed while the cells load (after the BSP, before the first frame): the cluster
 // starts on the others.
 TEST(Failover, AWorkerKilledAtLoadIsDroppedBeforeTheFirstFrame) {

@@ -28,9 +28,9 @@
 // it.
 //
 // Build. Binned SAH (Wald, "On fast construction of SAH-based bounding volume hierarchies",
-// 2007): 16 bins an axis over the centroids, leaves of at most kBvhLeafTriangles. Where no plane
-// separates the centroids, or where the levels left before kBvhMaxDepth would not be enough to
-// halve the range down to leaves, the range is halved as it stands, so no leaf ever holds more
+// 2007): 16 bins over the centroids' longest axis, leaves of at most kBvhLeafTriangles. Where no
+// plane separates the centroids, or where the levels left before kBvhMaxDepth would not be enough
+// to halve the range down to leaves, the range is halved as it stands, so no leaf ever holds more
 // and a walk's step (one leaf) has a bound. Deterministic: the same triangles give the same tree.
 
 #include <cstddef>

@@ -36,6 +36,18 @@ uint bvh_node;
 uint bvh_ref;
 uint bvh_count;
 uvec2 bvh_trail;  // bit i (x holds bits 0-31): the far child at i levels up is still to come
+// The far children of the trail's lowest set bits, the nearest first (x), as a short stack in
+// registers (Laine's short stack over the restart trail): each one's position, its texels' ref
+// and count, and where the ray enters its box. A far child taken from it needs no load: not its
+// parents' to go up, nor its box to test again (its entry t, checked against the best hit, is
+// the test). Full, it drops its deepest entry, whose bit the trail keeps: the walk finds that
+// one through the parents, as it finds every far child of a resumed walk (the stack is empty).
+const int kBvhStackSize = 4;
+uvec4 bvh_stack_node;
+uvec4 bvh_stack_ref;
+uvec4 bvh_stack_count;
+vec4 bvh_stack_t;
+int bvh_stack_size;
 
 struct BvhNode {
   vec3 lo;
@@ -78,6 +90,16 @@ void bvh_push(uint far_pending) {
   bvh_trail = uvec2((bvh_trail.x << 1u) | far_pending, (bvh_trail.y << 1u) | (bvh_trail.x >> 31u));
 }
 
+// Pushes the far child at `position` (its box met at `t_enter`) with its trail bit.
+void bvh_push_far(uint position, BvhNode node, float t_enter) {
+  bvh_push(1u);
+  bvh_stack_node = uvec4(position, bvh_stack_node.xyz);
+  bvh_stack_ref = uvec4(node.ref, bvh_stack_ref.xyz);
+  bvh_stack_count = uvec4(node.count, bvh_stack_count.xyz);
+  bvh_stack_t = vec4(t_enter, bvh_stack_t.xyz);
+  bvh_stack_size = min(bvh_stack_size + 1, kBvhStackSize);
+}
+
 // Sets up the walk of a ray; false if it misses the root's box within its window. Depends on
 // the ray alone, so a multi-pass kernel repeats it to resume a walk.
 bool walk_setup(vec3 origin, vec3 direction, float t_min, float t_max) {
@@ -96,6 +118,7 @@ bool walk_setup(vec3 origin, vec3 direction, float t_min, float t_max) {
 
 bool walk_start(vec3 origin, vec3 direction, float t_min, float t_max) {
   bvh_trail = uvec2(0u);
+  bvh_stack_size = 0;
   return walk_setup(origin, direction, t_min, t_max);
 }
 
@@ -106,11 +129,37 @@ uvec3 walk_state() { return uvec3(bvh_node, bvh_trail); }
 void walk_resume(uvec3 state) {
   bvh_stand_on(state.x, bvh_load(state.x));
   bvh_trail = state.yz;
+  bvh_stack_size = 0;
 }
 
 // Goes back up to the nearest far child still to come whose box the ray meets within `best_t`,
 // and stands on it; false when none is left.
 bool bvh_next_pending(float best_t) {
+  // From the short stack: its top is the trail's lowest set bit.
+  while (bvh_stack_size > 0) {
+    // Up to the level of the trail's lowest set bit: the trail shifted right by its index.
+    uint levels =
+        bvh_trail.x != 0u ? uint(findLSB(bvh_trail.x)) : 32u + uint(findLSB(bvh_trail.y));
+    bvh_trail = levels >= 32u ? uvec2(bvh_trail.y >> (levels - 32u), 0u)
+                : levels == 0u
+                    ? bvh_trail
+                    : uvec2((bvh_trail.x >> levels) | (bvh_trail.y << (32u - levels)),
+                            bvh_trail.y >> levels);
+    bvh_trail.x &= ~1u;
+    // The walk stands at the far child's level, entered or passed by: going on up starts there.
+    bvh_node = bvh_stack_node.x;
+    bvh_ref = bvh_stack_ref.x;
+    bvh_count = bvh_stack_count.x;
+    float t_enter = bvh_stack_t.x;
+    bvh_stack_node = bvh_stack_node.yzwx;
+    bvh_stack_ref = bvh_stack_ref.yzwx;
+    bvh_stack_count = bvh_stack_count.yzwx;
+    bvh_stack_t = bvh_stack_t.yzwx;
+    --bvh_stack_size;
+    // What the box test would say again: the ray met the box there, and the best hit may since
+    // have come nearer.
+    if (t_enter <= best_t) return true;
+  }
   for (;;) {
     while ((bvh_trail.x & 1u) == 0u) {
       if (bvh_trail == uvec2(0u)) return false;
@@ -150,10 +199,11 @@ int bvh_reach_leaf(inout int budget, float best_t) {
     bool meets_a = bvh_meets(a, best_t, t_a);
     bool meets_b = bvh_meets(b, best_t, t_b);
     if (meets_a && meets_b) {
-      bvh_push(1u);
       if (t_b < t_a) {
+        bvh_push_far(first, a, t_a);
         bvh_stand_on(first + 1u, b);
       } else {
+        bvh_push_far(first + 1u, b, t_b);
         bvh_stand_on(first, a);
       }
     } else if (meets_a || meets_b) {

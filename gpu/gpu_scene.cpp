@@ -344,6 +344,14 @@ std::vector<std::uint32_t> split_cell_lists(scene::UniformGrid& grid,
   return splits;
 }
 
+std::uint64_t GpuScene::bvh_bytes() const {
+  std::uint64_t bytes = 0;
+  for (const GpuAllocation& a : allocations_) {
+    if (a.name.starts_with("bvh ")) bytes += a.bytes;
+  }
+  return bytes;
+}
+
 bool GpuScene::walks_a_grid() const {
   return std::any_of(traversals_.begin(), traversals_.end(),
                      [](scene::Traversal t) { return t != scene::Traversal::kBvh; });

@@ -125,6 +125,9 @@ class GpuScene {
   std::size_t bvh_node_count() const { return bvh_node_count_; }
   int bvh_depth() const { return bvh_depth_; }
   double bvh_build_ms() const { return bvh_build_ms_; }
+  // The GPU bytes of the hierarchy's arrays (nodes, parents, its triangles), within
+  // uploaded_bytes(); 0 without bvh.
+  std::uint64_t bvh_bytes() const;
 
   const std::vector<GpuAllocation>& allocations() const { return allocations_; }
   // Bytes on the GPU now, the maps held included.

@@ -120,6 +120,7 @@ struct CellSummary {
   // The replicas worker k holds beside cell k (worker/balance.h), and their uploads' bytes.
   std::vector<std::uint32_t> replicas;
   std::uint64_t replica_bytes = 0;
+  std::uint64_t bvh_bytes = 0;  // of gpu_bytes, the hierarchy's
 };
 
 struct SceneSummary {

@@ -153,6 +153,7 @@ nlohmann::json placement_json(const server::Master& master) {
     workers.push_back({{"rank", w + 1},
                        {"cell", w},
                        {"gpu_bytes", r.gpu_bytes},
+                       {"bvh_bytes", r.bvh_bytes},
                        {"held_bytes", r.held_bytes()},
                        {"triangles", r.triangles},
                        {"load_ms", r.load_ms},

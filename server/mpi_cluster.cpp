@@ -38,6 +38,7 @@ SceneSummary MpiCluster::summary() const {
     summary.rank = static_cast<std::uint32_t>(master_->rank_of(static_cast<std::uint32_t>(cell)));
     summary.triangles = r.triangles;
     summary.gpu_bytes = r.gpu_bytes;
+    summary.bvh_bytes = r.bvh_bytes;
     summary.device = r.device;
     summary.load_ms = r.load_ms;
     for (const worker::ReplicaReport& replica : r.replicas) {

@@ -324,6 +324,7 @@ v1::SceneInfo RenderService::scene_info() const {
     *out->mutable_box() = wire::to_proto(c.box);
     out->set_triangles(c.triangles);
     out->set_gpu_bytes(c.gpu_bytes);
+    out->set_bvh_bytes(c.bvh_bytes);
     out->set_device(c.device);
     out->set_load_ms(c.load_ms);
     out->add_holders(static_cast<std::uint32_t>(cell + 1));
@@ -585,6 +586,7 @@ grpc::Status RenderService::GetStatus(grpc::ServerContext* context,
       w->set_rank(scene_->cells[cell].rank);
       w->set_device(scene_->cells[cell].device);
       w->set_gpu_bytes(scene_->cells[cell].gpu_bytes);
+      w->set_bvh_bytes(scene_->cells[cell].bvh_bytes);
       w->set_triangles(scene_->cells[cell].triangles);
       for (std::uint32_t replica : scene_->cells[cell].replicas) w->add_replicas(replica);
       w->set_replica_bytes(scene_->cells[cell].replica_bytes);

@@ -235,6 +235,7 @@ std::vector<std::byte> encode(const WorkerReport& report) {
   put_status(w, report.status);
   w.put(report.triangles);
   w.put(report.gpu_bytes);
+  w.put(report.bvh_bytes);
   w.put_string(report.device);
   w.put(report.load_ms);
   w.put(report.read_ms);
@@ -258,8 +259,9 @@ absl::StatusOr<WorkerReport> decode_worker_report(std::span<const std::byte> byt
   ByteReader r(bytes);
   WorkerReport report;
   if (!get_status(r, report.status) || !r.get(report.triangles) || !r.get(report.gpu_bytes) ||
-      !r.get_string(report.device) || !r.get(report.load_ms) || !r.get(report.read_ms) ||
-      !r.get(report.face_runs_read) || !r.get(report.face_runs) || !r.get(report.build_ms) || !r.get(report.upload_ms) || !r.get(report.peak_rss_bytes) ||
+      !r.get(report.bvh_bytes) || !r.get_string(report.device) || !r.get(report.load_ms) ||
+      !r.get(report.read_ms) || !r.get(report.face_runs_read) || !r.get(report.face_runs) ||
+      !r.get(report.build_ms) || !r.get(report.upload_ms) || !r.get(report.peak_rss_bytes) ||
       !r.get(report.anonymous_rss_bytes) || !r.get_vector(report.replicas) || !r.done()) {
     return corrupt("worker report");
   }

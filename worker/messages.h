@@ -223,6 +223,7 @@ struct WorkerReport {
   std::uint64_t triangles = 0;  // its own cell's
   // Its own cell's footprint: the upload with the widest map it may build (gpu/gpu_scene.h).
   std::uint64_t gpu_bytes = 0;
+  std::uint64_t bvh_bytes = 0;  // of gpu_bytes, the hierarchy's (0 where bvh is not served)
   std::string device;  // GL renderer
   double load_ms = 0.0;    // from the setup to the cell ready to cast, everything below included
   double read_ms = 0.0;    // reading its part of the file (by box), or receiving it

@@ -134,6 +134,7 @@ bool load(const Setup& setup, std::uint64_t sequence, std::uint32_t cell, Loaded
     return true;
   }
   loaded.report.gpu_bytes = *scene ? (*scene)->footprint_bytes() : 0;
+  loaded.report.bvh_bytes = *scene ? (*scene)->bvh_bytes() : 0;
   if (*scene) {
     loaded.report.build_ms = (*scene)->build_ms();
     loaded.report.upload_ms = (*scene)->upload_ms();

@@ -151,11 +151,13 @@ int info(const client::Connection& connection, const std::string& scene, const S
              settings_name(info->defaults().traversal()),
              settings_name(info->defaults().schedule()),
              settings_name(info->defaults().strategy()));
-  fmt::print("| cell | rank | triangles | GPU MiB | load ms | held by ranks | device |\n"
-             "|---|---|---|---|---|---|---|\n");
+  fmt::print(
+      "| cell | rank | triangles | GPU MiB | of it the hierarchy's | load ms | held by ranks | "
+      "device |\n|---|---|---|---|---|---|---|---|\n");
   for (const v1::CellInfo& c : info->cells()) {
-    fmt::print("| {} | {} | {} | {:.1f} | {:.0f} | {} | {} |\n", c.cell(), c.rank(),
-               c.triangles(), static_cast<double>(c.gpu_bytes()) / (1 << 20), c.load_ms(),
+    fmt::print("| {} | {} | {} | {:.1f} | {:.1f} | {:.0f} | {} | {} |\n", c.cell(), c.rank(),
+               c.triangles(), static_cast<double>(c.gpu_bytes()) / (1 << 20),
+               static_cast<double>(c.bvh_bytes()) / (1 << 20), c.load_ms(),
                fmt::join(c.holders(), " "), c.device());
   }
   return 0;
@@ -179,11 +181,13 @@ int status(const client::Connection& connection, int wait_s) {
              st.ranks(), st.workers_size(), st.scene(), st.frames_served(), st.active_streams(),
              static_cast<double>(st.resident_bytes()) / (1 << 20), st.recent_size(),
              st.recent_cluster_ms_p50(), st.recent_cluster_ms_p95());
-  fmt::print("| rank | triangles | GPU MiB | replicas of cells | replicas' MiB | device |\n"
-             "|---|---|---|---|---|---|\n");
+  fmt::print(
+      "| rank | triangles | GPU MiB | of it the hierarchy's | replicas of cells | replicas' MiB | "
+      "device |\n|---|---|---|---|---|---|---|\n");
   for (const v1::WorkerStatus& w : st.workers()) {
-    fmt::print("| {} | {} | {:.1f} | {} | {:.1f} | {} |\n", w.rank(), w.triangles(),
-               static_cast<double>(w.gpu_bytes()) / (1 << 20), fmt::join(w.replicas(), " "),
+    fmt::print("| {} | {} | {:.1f} | {:.1f} | {} | {:.1f} | {} |\n", w.rank(), w.triangles(),
+               static_cast<double>(w.gpu_bytes()) / (1 << 20),
+               static_cast<double>(w.bvh_bytes()) / (1 << 20), fmt::join(w.replicas(), " "),
                static_cast<double>(w.replica_bytes()) / (1 << 20), w.device());
   }
   if (st.rank_health_size() > 0) {

@@ -118,6 +118,30 @@ TEST(Cluster, TheHierarchysFramesAreOneDdaWorkersOverMpi) {
       "--traversal bvh --schedule single,multipass --strategy passing,sort-last", 4);
 }
 
+// Each worker's placement says how much of its cell's bytes is the hierarchy's: all of a
+// bvh-only upload's but its positions and proxies, none of DDA's.
+TEST(Cluster, ThePlacementCountsTheHierarchysBytes) {
+  const std::string job = fmt::format("--batch {} --view 0 --width 32 --height 32 --json",
+                                      (kScenesDir / "bunny.ply").string());
+  for (const char* traversal : {"bvh", "dda"}) {
+    const ProcessRun r = cluster(2, fmt::format("{} --traversal {}", job, traversal));
+    ASSERT_EQ(r.exit_code, 0) << r.err;
+    const nlohmann::json line = placement(r);
+    ASSERT_EQ(line["placement"].size(), 2u) << line.dump();
+    for (const nlohmann::json& w : line["placement"]) {
+      const auto bvh = w["bvh_bytes"].get<std::uint64_t>();
+      const auto triangles = w["triangles"].get<std::uint64_t>();
+      if (std::string_view(traversal) == "dda") {
+        EXPECT_EQ(bvh, 0u) << w.dump();
+      } else {
+        // A texel a triangle and at least one position (32 bytes) a leaf of 4.
+        EXPECT_GE(bvh, 16 * triangles + 8 * triangles) << w.dump();
+        EXPECT_LT(bvh, w["gpu_bytes"].get<std::uint64_t>()) << w.dump();
+      }
+    }
+  }
+}
+
 // A .cams file of shared/scenes with every camera at `size` (the files say 513x513).
 std::filesystem::path cameras_at(const std::string& name, int size) {
   std::ifstream in(kScenesDir / "hard" / (name + ".cams"));

@@ -65,6 +65,7 @@ class FakeCluster final : public shardcast::server::Cluster {
     summary.bounds = {glm::dvec3(-1.0), glm::dvec3(1.0)};
     summary.cells = {{{glm::dvec3(-1.0), glm::dvec3(0.0, 1.0, 1.0)}, 6, 1000, 1, "fake", 1.0, {1}, 1000},
                      {{glm::dvec3(0.0, -1.0, -1.0), glm::dvec3(1.0)}, 6, 1000, 2, "fake", 1.0, {}, 0}};
+    summary.cells[1].bvh_bytes = 400;  // of its 1000: a hierarchy beside other arrays
     std::lock_guard lock(mutex_);
     scene_ = summary;
     return summary;
@@ -286,6 +287,8 @@ TEST_F(ServiceTest, OpenSceneFindsOnlyFilesUnderTheRoot) {
   EXPECT_EQ(std::vector<std::uint32_t>(info.cells(1).holders().begin(), info.cells(1).holders().end()),
             (std::vector<std::uint32_t>{2, 1}));
   EXPECT_EQ(info.cells(0).holders_size(), 1);
+  EXPECT_EQ(info.cells(0).bvh_bytes(), 0u);
+  EXPECT_EQ(info.cells(1).bvh_bytes(), 400u);
   EXPECT_EQ(info.max_side(), 512u);
   EXPECT_EQ(info.defaults().traversal(), v1::TRAVERSAL_EACD);
   EXPECT_EQ(info.traversals_size(), 4);  // every traversal, by default
@@ -728,6 +731,8 @@ TEST_F(ServiceTest, AClientThatLeavesStopsItsWork) {
   EXPECT_EQ(status.workers(0).replicas(0), 1u);
   EXPECT_EQ(status.workers(0).replica_bytes(), 1000u);
   EXPECT_EQ(status.workers(1).replicas_size(), 0);
+  EXPECT_EQ(status.workers(0).bvh_bytes(), 0u);
+  EXPECT_EQ(status.workers(1).bvh_bytes(), 400u);
   EXPECT_GT(status.resident_bytes(), 0u);
 }
 

@@ -206,6 +206,7 @@ TEST(Messages, EveryOtherMessageRoundTrips) {
   w.status = WireStatus::of(absl::NotFoundError("no such file"));
   w.triangles = 3674;
   w.gpu_bytes = 1 << 20;
+  w.bvh_bytes = 3 << 18;
   w.device = "llvmpipe (LLVM 15.0.6, 256 bits)";
   w.load_ms = 240.5;
   w.read_ms = 61.25;
@@ -220,6 +221,8 @@ TEST(Messages, EveryOtherMessageRoundTrips) {
   ASSERT_TRUE(worker.ok()) << worker.status();
   EXPECT_EQ(worker->status.status(), absl::NotFoundError("no such file"));
   EXPECT_EQ(worker->triangles, 3674u);
+  EXPECT_EQ(worker->gpu_bytes, w.gpu_bytes);
+  EXPECT_EQ(worker->bvh_bytes, w.bvh_bytes);
   EXPECT_EQ(worker->device, w.device);
   EXPECT_EQ(worker->load_ms, 240.5);
   EXPECT_EQ(worker->read_ms, 61.25);

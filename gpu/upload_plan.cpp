@@ -20,8 +20,9 @@ constexpr std::uint64_t kMultiPassStateBytesPerPixel = 16 + 4;
 // The most workers a plan names: ray sources are 16-bit cell numbers (gpu/kernels/layout.h).
 constexpr std::uint32_t kMostWorkers = 65535;
 
-// The hierarchy's positions a triangle (scene/bvh_layout.h): 0.38-1.00 on the shared scenes, 0.72
-// on the bunny at 0.94M triangles (render_bench's "bvh:" line); the plan takes the most.
+// The hierarchy's positions a triangle (scene/bvh_layout.h): 0.50-1.00 on the shared scenes, 0.76
+// on the bunny at 0.94M triangles, about 0.91 on the 100M page (`shardcast-scene info --json`'s
+// bvh_bytes; render_bench's "bvh:" line); the plan takes the most.
 constexpr double kBvhNodesPerTriangle = 1.0;
 
 }  // namespace

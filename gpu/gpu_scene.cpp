@@ -84,9 +84,9 @@ glm::vec4 outward(const glm::dvec3& p, float towards) {
                    std::nextafter(static_cast<float>(p.z), towards), 0.0f);
 }
 
-// The coverage pass's proxies: per block of coverage_block()^3 grid cells, the box of its
-// non-empty cells widened by `margin` on every side, as lo and hi texels (re-based, rounded
-// outward). A hit lies in a non-empty cell, so a ball of radius `margin` about it lies in a box.
+// The coverage pass's proxies (GpuScene::place_coverage widens them): per block of
+// coverage_block()^3 grid cells, the box of its non-empty cells. A hit lies in a non-empty
+// cell, so a ball of the margin's radius about it lies in a widened box.
 //
 // A block spans a 16th of the grid's longest axis (at least a cell): on the 0.94M-triangle
 // bunny at 1024^2 (136 x 133 x 104 cells) blocks of 2, 4, 8 and 16 cells cost the pass 31, 12,
@@ -96,11 +96,10 @@ int coverage_block(const glm::ivec3& resolution) {
   return std::max(1, std::max({resolution.x, resolution.y, resolution.z}) / 16);
 }
 
-std::vector<glm::vec4> coverage_boxes(const scene::UniformGrid& grid, double margin,
-                                      scene::Bounds3d& bounds) {
+std::vector<scene::Bounds3d> coverage_parts(const scene::UniformGrid& grid) {
   const int block = coverage_block(grid.resolution);
   const glm::ivec3 blocks = (grid.resolution + (block - 1)) / block;
-  std::vector<glm::vec4> boxes;
+  std::vector<scene::Bounds3d> parts;
   for (int bz = 0; bz < blocks.z; ++bz) {
     for (int by = 0; by < blocks.y; ++by) {
       for (int bx = 0; bx < blocks.x; ++bx) {
@@ -118,27 +117,22 @@ std::vector<glm::vec4> coverage_boxes(const scene::UniformGrid& grid, double mar
           }
         }
         if (hi.x < 0) continue;
-        const scene::Bounds3d box(grid.cell_bounds(lo).lo - margin,
-                                  grid.cell_bounds(hi).hi + margin);
-        bounds.extend(box);
-        boxes.push_back(outward(box.lo, -std::numeric_limits<float>::infinity()));
-        boxes.push_back(outward(box.hi, std::numeric_limits<float>::infinity()));
+        parts.emplace_back(grid.cell_bounds(lo).lo, grid.cell_bounds(hi).hi);
       }
     }
   }
-  return boxes;
+  return parts;
 }
 
-// The coverage pass's proxies where no grid is built (an upload of the hierarchy alone): the
-// blocks coverage_boxes would take over a grid of `resolution` cells on [lo, hi], each the box
-// of the parts of the hittable triangles' bounding boxes inside it, widened by `margin`. A hit
-// lies on such a triangle within [lo, hi], so in one block's part: a ball of radius `margin`
-// about it lies in a box, as with the grid's cells. The parts are never larger than the
-// block's non-empty cells, so the proxies are as tight or tighter.
-std::vector<glm::vec4> coverage_boxes(const scene::Mesh& rebased,
-                                      std::span<const std::uint8_t> hittable,
-                                      const scene::Bounds3d& grid_box, const glm::ivec3& resolution,
-                                      double margin, scene::Bounds3d& bounds) {
+// The same where no grid is built (an upload of the hierarchy alone): the blocks
+// coverage_parts would take over a grid of `resolution` cells on `grid_box`, each the box of
+// the parts of the hittable triangles' bounding boxes inside it. A hit lies on such a triangle
+// within the box, so in one block's part, as with the grid's cells; the parts are never larger
+// than the block's non-empty cells, so the proxies are as tight or tighter.
+std::vector<scene::Bounds3d> coverage_parts(const scene::Mesh& rebased,
+                                            std::span<const std::uint8_t> hittable,
+                                            const scene::Bounds3d& grid_box,
+                                            const glm::ivec3& resolution) {
   const int block = coverage_block(resolution);
   const glm::ivec3 blocks = (resolution + (block - 1)) / block;
   const glm::dvec3 block_extent =
@@ -181,15 +175,8 @@ std::vector<glm::vec4> coverage_boxes(const scene::Mesh& rebased,
       }
     }
   }
-  std::vector<glm::vec4> boxes;
-  for (const scene::Bounds3d& part : parts) {
-    if (part.empty()) continue;
-    const scene::Bounds3d box(part.lo - margin, part.hi + margin);
-    bounds.extend(box);
-    boxes.push_back(outward(box.lo, -std::numeric_limits<float>::infinity()));
-    boxes.push_back(outward(box.hi, std::numeric_limits<float>::infinity()));
-  }
-  return boxes;
+  std::erase_if(parts, [](const scene::Bounds3d& part) { return part.empty(); });
+  return parts;
 }
 
 std::string map_name(scene::Traversal traversal) {
@@ -352,10 +339,7 @@ std::uint64_t GpuScene::bvh_bytes() const {
   return bytes;
 }
 
-bool GpuScene::walks_a_grid() const {
-  return std::any_of(traversals_.begin(), traversals_.end(),
-                     [](scene::Traversal t) { return t != scene::Traversal::kBvh; });
-}
+bool GpuScene::walks_a_grid() const { return scene::walks_a_grid(traversals_); }
 
 bool GpuScene::supports(scene::Traversal traversal) const {
   return std::find(traversals_.begin(), traversals_.end(), traversal) != traversals_.end();
@@ -497,7 +481,9 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
     scene::UniformGrid& grid = *built;
     drop_zero_area_triangles(hittable, grid);
     std::vector<std::uint32_t> splits = split_cell_lists(grid, positions, mesh.triangles);
-    coverage = scene->place_coverage_boxes(grid);
+    scene->grid_resolution_ = grid.resolution;
+    scene->grid_references_ = grid.reference_count();
+    coverage = scene->place_coverage(coverage_parts(grid), grid.cell_size);
     pending.push_back(list_entry_texels(texels, grid));
     pending.push_back(grid_planes(grid));
     scene->occupancy_ = scene::GridOccupancy::of(grid);
@@ -510,9 +496,12 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
                        true, ReadBy::kGridWalk});
   } else {
     // The hierarchy alone: no grid, its proxies over the grid a grid walk would have had.
-    coverage = scene->place_coverage_boxes(
-        rebased, hittable,
-        scene::grid_resolution(scene->grid_box(), mesh.triangle_count(), grid_options));
+    const glm::ivec3 resolution =
+        scene::grid_resolution(scene->grid_box(), mesh.triangle_count(), grid_options);
+    scene->grid_resolution_ = glm::ivec3(0);
+    coverage =
+        scene->place_coverage(coverage_parts(rebased, hittable, scene->grid_box(), resolution),
+                              scene->grid_box().extent() / glm::dvec3(resolution));
   }
   if (scene->supports(scene::Traversal::kBvh)) {
     const Clock::time_point bvh_start = Clock::now();
@@ -609,28 +598,18 @@ absl::StatusOr<scene::UniformGrid> GpuScene::build_grid(const scene::Mesh& rebas
   return scene::build_grid(rebased, grid_box(), options);
 }
 
-std::vector<glm::vec4> GpuScene::place_coverage_boxes(const scene::Mesh& rebased,
-                                                      std::span<const std::uint8_t> hittable,
-                                                      const glm::ivec3& resolution) {
-  grid_resolution_ = glm::ivec3(0);
-  const glm::dvec3 cell_size = grid_box().extent() / glm::dvec3(resolution);
+std::vector<glm::vec4> GpuScene::place_coverage(const std::vector<scene::Bounds3d>& parts,
+                                                const glm::dvec3& cell_size) {
   coverage_margin_ = std::max({cell_size.x, cell_size.y, cell_size.z, hit_tolerance(scene_box_)});
   scene::Bounds3d bounds;
-  std::vector<glm::vec4> boxes =
-      coverage_boxes(rebased, hittable, grid_box(), resolution, coverage_margin_, bounds);
-  coverage_box_count_ = static_cast<std::uint32_t>(boxes.size() / 2);
-  coverage_bounds_ = scene::Bounds3d(bounds.lo + origin_, bounds.hi + origin_);
-  return boxes;
-}
-
-std::vector<glm::vec4> GpuScene::place_coverage_boxes(const scene::UniformGrid& grid) {
-  grid_resolution_ = grid.resolution;
-  grid_references_ = grid.reference_count();
-  coverage_margin_ =
-      std::max({grid.cell_size.x, grid.cell_size.y, grid.cell_size.z, hit_tolerance(scene_box_)});
-  scene::Bounds3d bounds;
-  std::vector<glm::vec4> boxes = coverage_boxes(grid, coverage_margin_, bounds);
-  coverage_box_count_ = static_cast<std::uint32_t>(boxes.size() / 2);
+  std::vector<glm::vec4> boxes;
+  for (const scene::Bounds3d& part : parts) {
+    const scene::Bounds3d box(part.lo - coverage_margin_, part.hi + coverage_margin_);
+    bounds.extend(box);
+    boxes.push_back(outward(box.lo, -std::numeric_limits<float>::infinity()));
+    boxes.push_back(outward(box.hi, std::numeric_limits<float>::infinity()));
+  }
+  coverage_box_count_ = static_cast<std::uint32_t>(parts.size());
   coverage_bounds_ = scene::Bounds3d(bounds.lo + origin_, bounds.hi + origin_);
   return boxes;
 }

@@ -175,12 +175,10 @@ class GpuScene {
   // The cell's grid over the re-based float positions, on grid_box().
   absl::StatusOr<scene::UniformGrid> build_grid(const scene::Mesh& rebased,
                                                 const scene::GridOptions& options);
-  // The grid's figures and the coverage pass's proxy boxes (re-based texels, lo and hi); without
-  // a grid, the proxies over the blocks of one of `resolution` cells.
-  std::vector<glm::vec4> place_coverage_boxes(const scene::UniformGrid& grid);
-  std::vector<glm::vec4> place_coverage_boxes(const scene::Mesh& rebased,
-                                              std::span<const std::uint8_t> hittable,
-                                              const glm::ivec3& resolution);
+  // The coverage pass's proxy boxes (re-based texels, lo and hi): `parts` widened by the margin,
+  // the larger of a grid cell's `cell_size` and the hit tolerance.
+  std::vector<glm::vec4> place_coverage(const std::vector<scene::Bounds3d>& parts,
+                                        const glm::dvec3& cell_size);
   PendingBuffer cluster_cell_boxes(const SceneUploadOptions& options) const;
   scene::Traversal widest_traversal() const;  // of the upload's, by map bytes
   std::uint64_t held_map_bytes() const;

@@ -62,8 +62,7 @@ std::uint64_t estimate_upload_bytes(std::uint64_t triangles, std::uint64_t verti
   // scene holds no more maps than that one's bytes, gpu/gpu_scene.h); the planes; and a texel
   // (corners and id) per list entry, about two a triangle.
   std::uint64_t grid_bytes = 0;
-  if (std::any_of(traversals.begin(), traversals.end(),
-                  [](scene::Traversal t) { return t != scene::Traversal::kBvh; })) {
+  if (scene::walks_a_grid(traversals)) {
     std::uint64_t widest_map = 0;
     for (scene::Traversal t : traversals) {
       widest_map = std::max<std::uint64_t>(widest_map, scene::EmptySpaceMap::bytes_per_cell(t));

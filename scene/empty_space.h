@@ -91,6 +91,7 @@
 #include <cstdint>
 #include <glm/vec3.hpp>
 #include <glm/vec4.hpp>
+#include <span>
 #include <string_view>
 #include <vector>
 
@@ -121,6 +122,13 @@ inline const std::vector<Traversal> kAllTraversals = {
 std::string_view to_string(Traversal traversal);
 // The inverse of to_string; InvalidArgument names the accepted spellings.
 absl::StatusOr<Traversal> parse_traversal(std::string_view name);
+// Whether any of `traversals` walks the grid (all but the hierarchy do): else no grid is built.
+inline bool walks_a_grid(std::span<const Traversal> traversals) {
+  for (Traversal t : traversals) {
+    if (t != Traversal::kBvh) return true;
+  }
+  return false;
+}
 
 inline int direction_octant(const glm::dvec3& d) {
   return (d.x < 0.0 ? 1 : 0) | (d.y < 0.0 ? 2 : 0) | (d.z < 0.0 ? 4 : 0);

@@ -454,12 +454,11 @@ Replies collect_replies(std::span<const int> ranks, std::uint64_t sequence, int 
       // wait tells of the step before it: a long load's last answer ("working for 65 s", the
       // 100M-triangle page's parts on 8 workers) held against the first frame's hang limit
       // dropped live workers a few ms after they had replied.
-      const bool answered_in_this_wait = pong && liveness.seconds_since_pong(ranks[i]) <= now_s;
+      const double pong_age_s = liveness.seconds_since_pong(ranks[i]);
       double stuck_s = 0.0;
       if (pong && pong->activity == Activity::kWorking) {
-        stuck_s = answered_in_this_wait ? pong->in_activity_s : 0.0;
-      } else if (pong &&
-                 pong->in_activity_s > now_s - liveness.seconds_since_pong(ranks[i]) + 1.0) {
+        stuck_s = pong_age_s <= now_s ? pong->in_activity_s : 0.0;
+      } else if (pong && pong->in_activity_s > now_s - pong_age_s + 1.0) {
         stuck_s = now_s;
       }
       if (stuck_s > hang_s) {

@@ -180,10 +180,9 @@ int main(int argc, char** argv) {
                (*gpu_scene)->upload_ms(), (*gpu_scene)->build_ms());
     // What each structure costs a triangle: the grid's lists, offsets and splits against the
     // hierarchy's nodes, parents and triangles (the positions, shared, apart).
-    std::uint64_t grid_bytes = 0, bvh_bytes = 0;
+    std::uint64_t grid_bytes = 0;
     for (const gpu::GpuAllocation& a : (*gpu_scene)->allocations()) {
       if (a.name.starts_with("grid")) grid_bytes += a.bytes;
-      if (a.name.starts_with("bvh")) bvh_bytes += a.bytes;
     }
     const auto per_triangle = [&](std::uint64_t bytes) {
       return static_cast<double>(bytes) / static_cast<double>(mesh->triangle_count());
@@ -198,7 +197,8 @@ int main(int argc, char** argv) {
           (*gpu_scene)->bvh_node_count(),
           static_cast<double>((*gpu_scene)->bvh_node_count()) /
               static_cast<double>(mesh->triangle_count()),
-          (*gpu_scene)->bvh_depth() + 1, per_triangle(bvh_bytes), (*gpu_scene)->bvh_build_ms());
+          (*gpu_scene)->bvh_depth() + 1, per_triangle((*gpu_scene)->bvh_bytes()),
+          (*gpu_scene)->bvh_build_ms());
     }
     fmt::print("\n");
   }

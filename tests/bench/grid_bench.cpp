@@ -1,5 +1,5 @@
-// Grid and empty-space map build times on a ~1M-triangle mesh, and the CPU reference traversal's
-// steps per ray with each map. Run by hand:
+// Grid, empty-space map and hierarchy (the bvh traversal's) build times on a ~1M-triangle mesh,
+// and the CPU reference traversal's steps per ray with each map. Run by hand:
 //   build/tests/bench/grid_bench --benchmark_counters_tabular=true
 #include <benchmark/benchmark.h>
 
@@ -11,6 +11,7 @@
 #include <string>
 #include <vector>
 
+#include "scene/bvh_layout.h"
 #include "scene/empty_space.h"
 #include "scene/grid.h"
 #include "scene/mesh.h"
@@ -81,6 +82,33 @@ BENCHMARK(BM_BuildGrid)
     ->Args({20, 1})
     ->Args({20, 2})
     ->Args({40, 2})
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime();
+
+// The kernels' hierarchy over the same mesh, as a worker builds it beside (or instead of) the
+// grid: float corners, every triangle hittable. Argument: threads.
+void BM_BuildBvhLayout(benchmark::State& state) {
+  const Mesh& mesh = bumpy_sphere();
+  std::vector<glm::vec3> positions(mesh.positions.begin(), mesh.positions.end());
+  std::vector<std::uint32_t> texels;
+  for (std::size_t t = 0; t < mesh.triangle_count(); ++t) {
+    const glm::uvec3& tri = mesh.triangles[t];
+    texels.insert(texels.end(), {tri.x, tri.y, tri.z, static_cast<std::uint32_t>(t)});
+  }
+  const std::vector<std::uint8_t> hittable(mesh.triangle_count(), 1);
+  BvhLayout layout;
+  for (auto _ : state) {
+    layout = build_bvh_layout(positions, texels, hittable, static_cast<int>(state.range(0)));
+    benchmark::DoNotOptimize(layout.nodes.data());
+  }
+  state.counters["positions_per_tri"] =
+      static_cast<double>(layout.node_count()) / static_cast<double>(mesh.triangle_count());
+  state.counters["bvh_MiB"] = static_cast<double>(layout.bytes()) / (1 << 20);
+}
+BENCHMARK(BM_BuildBvhLayout)
+    ->ArgNames({"threads"})
+    ->Arg(1)
+    ->Arg(2)
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime();
 

@@ -121,6 +121,7 @@ struct CellSummary {
   std::vector<std::uint32_t> replicas;
   std::uint64_t replica_bytes = 0;
   std::uint64_t bvh_bytes = 0;  // of gpu_bytes, the hierarchy's
+  double bvh_build_ms = 0.0;    // of load_ms, building the hierarchy
 };
 
 struct SceneSummary {

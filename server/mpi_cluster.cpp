@@ -39,6 +39,7 @@ SceneSummary MpiCluster::summary() const {
     summary.triangles = r.triangles;
     summary.gpu_bytes = r.gpu_bytes;
     summary.bvh_bytes = r.bvh_bytes;
+    summary.bvh_build_ms = r.bvh_build_ms;
     summary.device = r.device;
     summary.load_ms = r.load_ms;
     for (const worker::ReplicaReport& replica : r.replicas) {

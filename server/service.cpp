@@ -325,6 +325,7 @@ v1::SceneInfo RenderService::scene_info() const {
     out->set_triangles(c.triangles);
     out->set_gpu_bytes(c.gpu_bytes);
     out->set_bvh_bytes(c.bvh_bytes);
+    out->set_bvh_build_ms(c.bvh_build_ms);
     out->set_device(c.device);
     out->set_load_ms(c.load_ms);
     out->add_holders(static_cast<std::uint32_t>(cell + 1));

@@ -242,6 +242,7 @@ std::vector<std::byte> encode(const WorkerReport& report) {
   w.put(report.face_runs_read);
   w.put(report.face_runs);
   w.put(report.build_ms);
+  w.put(report.bvh_build_ms);
   w.put(report.upload_ms);
   w.put(report.peak_rss_bytes);
   w.put(report.anonymous_rss_bytes);
@@ -261,8 +262,9 @@ absl::StatusOr<WorkerReport> decode_worker_report(std::span<const std::byte> byt
   if (!get_status(r, report.status) || !r.get(report.triangles) || !r.get(report.gpu_bytes) ||
       !r.get(report.bvh_bytes) || !r.get_string(report.device) || !r.get(report.load_ms) ||
       !r.get(report.read_ms) || !r.get(report.face_runs_read) || !r.get(report.face_runs) ||
-      !r.get(report.build_ms) || !r.get(report.upload_ms) || !r.get(report.peak_rss_bytes) ||
-      !r.get(report.anonymous_rss_bytes) || !r.get_vector(report.replicas) || !r.done()) {
+      !r.get(report.build_ms) || !r.get(report.bvh_build_ms) || !r.get(report.upload_ms) ||
+      !r.get(report.peak_rss_bytes) || !r.get(report.anonymous_rss_bytes) ||
+      !r.get_vector(report.replicas) || !r.done()) {
     return corrupt("worker report");
   }
   return report;

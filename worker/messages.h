@@ -232,6 +232,7 @@ struct WorkerReport {
   std::uint64_t face_runs_read = 0;
   std::uint64_t face_runs = 0;
   double build_ms = 0.0;   // its grid and arrays, on the CPU (gpu::GpuScene::build_ms)
+  double bvh_build_ms = 0.0;  // of build_ms, the hierarchy's (0 where bvh is not served)
   double upload_ms = 0.0;  // their buffers' creation and transfer (gpu::GpuScene::upload_ms)
   std::uint64_t peak_rss_bytes = 0;  // the process's resident peak, mapped file pages included
   std::uint64_t anonymous_rss_bytes = 0;  // its private resident memory, loaded

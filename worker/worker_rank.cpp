@@ -137,6 +137,7 @@ bool load(const Setup& setup, std::uint64_t sequence, std::uint32_t cell, Loaded
   loaded.report.bvh_bytes = *scene ? (*scene)->bvh_bytes() : 0;
   if (*scene) {
     loaded.report.build_ms = (*scene)->build_ms();
+    loaded.report.bvh_build_ms = (*scene)->bvh_build_ms();
     loaded.report.upload_ms = (*scene)->upload_ms();
   }
   loaded.cells.push_back({cell, part->triangle_count(), *std::move(scene)});

@@ -143,6 +143,31 @@ std::uint64_t largest_cell_bytes(const v1::SceneInfo& info) {
   return bytes;
 }
 
+// A traversal row's note: primary rays a second at `size`, and what the cells' uploads take
+// (every traversal the cluster serves, and the widest empty-space map among them), with the
+// hierarchy's part and its slowest build where it is served.
+std::string traversal_note(const v1::SceneInfo& info, std::uint32_t size, double frame_ms) {
+  std::uint64_t bytes = 0, triangles = 0, bvh_bytes = 0;
+  double bvh_build_ms = 0.0;
+  for (const v1::CellInfo& cell : info.cells()) {
+    bytes += cell.gpu_bytes();
+    triangles += cell.triangles();
+    bvh_bytes += cell.bvh_bytes();
+    bvh_build_ms = std::max(bvh_build_ms, cell.bvh_build_ms());
+  }
+  const auto per_triangle = [&](std::uint64_t b) {
+    return static_cast<double>(b) / static_cast<double>(std::max<std::uint64_t>(triangles, 1));
+  };
+  std::string note = fmt::format(
+      "{:.2f} Mrays/s (primary); {:.1f} bytes a triangle on the GPU",
+      static_cast<double>(size) * size / (frame_ms * 1e3), per_triangle(bytes));
+  if (bvh_bytes > 0) {
+    note += fmt::format(", the hierarchy {:.1f} of them, built in {:.0f} ms at most",
+                        per_triangle(bvh_bytes), bvh_build_ms);
+  }
+  return note;
+}
+
 // The run: clusters, scenes, references, and every row measured so far.
 class Report {
  public:
@@ -175,6 +200,9 @@ class Report {
                                    std::uint32_t workers);
   absl::StatusOr<scene::Frame> render_exr(const LocalCluster& cluster, const scene::Camera& camera,
                                           const v1::RenderSettings& settings);
+  // The bvh traversal as a service serves it by default, alone (no grid beside it), on the
+  // primary scene at the most workers: its orbit and its traversal row of speed against error.
+  absl::Status time_hierarchy();
   // Opens `scene` on `cluster`, adds its error row (knob = value) and returns the scene's info.
   absl::StatusOr<v1::SceneInfo> add_error_row(const LocalCluster& cluster, const std::string& scene,
                                               const std::string& knob, const std::string& value,
@@ -231,8 +259,11 @@ absl::StatusOr<std::unique_ptr<LocalCluster>> Report::start_cluster(
   launch.scene_root = scene_root_;
   launch.scene = scene + ".ply";
   launch.workers = workers;
-  // The thesis's four grid traversals, DDA the default: the report's tables compare them.
-  launch.server_flags = {"--traversal", "dda,pc,acd,eacd"};
+  // The thesis's four grid traversals, where `flags` name none: the report's tables compare
+  // them.
+  if (std::find(flags.begin(), flags.end(), "--traversal") == flags.end()) {
+    launch.server_flags = {"--traversal", "dda,pc,acd,eacd"};
+  }
   launch.server_flags.insert(launch.server_flags.end(), flags.begin(), flags.end());
   launch.run_dir = o_.work / fmt::format("cluster_{}_{}", clusters_started_++, name);
   launch.load_timeout = plan_.load_timeout;
@@ -398,6 +429,7 @@ absl::Status Report::speed_against_error(const LocalCluster& cluster, const v1::
     if (!row.ok()) return row.status();
     row->knob = "traversal";
     row->value = v.label.substr(0, v.label.find(' '));
+    row->note = traversal_note(info, plan_.sweep_size, row->frame_ms);
     results_.errors.push_back(*row);
   }
   // Resolution: each size's frame box-filtered down to the smallest, against the reference at
@@ -529,6 +561,31 @@ absl::StatusOr<v1::SceneInfo> Report::add_error_row(const LocalCluster& cluster,
   return info;
 }
 
+absl::Status Report::time_hierarchy() {
+  const std::uint32_t most = plan_.workers.back();
+  absl::StatusOr<std::unique_ptr<LocalCluster>> cluster =
+      start_cluster(most, plan_.primary, {"--traversal", "bvh"}, "bvh");
+  if (!cluster.ok()) return cluster.status();
+  absl::StatusOr<v1::SceneInfo> info = open(**cluster, plan_.primary);
+  if (!info.ok()) return info.status();
+  const Variant v =
+      variant(v1::TRAVERSAL_BVH, v1::SCHEDULE_SINGLE_PASS, v1::STRATEGY_RAY_PASSING, true);
+  if (absl::Status s = time_orbit(**cluster, *info, most, plan_.sweep_size, v, plan_.views);
+      !s.ok()) {
+    return s;
+  }
+  absl::StatusOr<ErrorRow> row = errors(**cluster, *info, plan_.sweep_size, v.settings);
+  if (!row.ok()) return row.status();
+  row->knob = "traversal";
+  row->value = "bvh";
+  row->note = traversal_note(*info, plan_.sweep_size, row->frame_ms) + "; served alone";
+  // Beside the grid traversals' rows.
+  const auto last_traversal = std::find_if(results_.errors.rbegin(), results_.errors.rend(),
+                                           [](const ErrorRow& r) { return r.knob == "traversal"; });
+  results_.errors.insert(last_traversal.base(), *std::move(row));
+  return absl::OkStatus();
+}
+
 absl::Status Report::run() {
   if (absl::Status prepared = prepare_scenes(); !prepared.ok()) return prepared;
   const std::uint32_t most = plan_.workers.back();
@@ -634,6 +691,7 @@ absl::Status Report::run() {
                                                        "float (world origin)", kFarNote);
     if (!info.ok()) return info.status();
   }
+  if (absl::Status s = time_hierarchy(); !s.ok()) return s;
   if (absl::Status s = write_tables(o_.out, results_); !s.ok()) return s;
   return write_markdown(o_.out, results_);
 }

@@ -152,12 +152,12 @@ int info(const client::Connection& connection, const std::string& scene, const S
              settings_name(info->defaults().schedule()),
              settings_name(info->defaults().strategy()));
   fmt::print(
-      "| cell | rank | triangles | GPU MiB | of it the hierarchy's | load ms | held by ranks | "
-      "device |\n|---|---|---|---|---|---|---|---|\n");
+      "| cell | rank | triangles | GPU MiB | of it the hierarchy's | load ms | of it the "
+      "hierarchy's build | held by ranks | device |\n|---|---|---|---|---|---|---|---|---|\n");
   for (const v1::CellInfo& c : info->cells()) {
-    fmt::print("| {} | {} | {} | {:.1f} | {:.1f} | {:.0f} | {} | {} |\n", c.cell(), c.rank(),
-               c.triangles(), static_cast<double>(c.gpu_bytes()) / (1 << 20),
-               static_cast<double>(c.bvh_bytes()) / (1 << 20), c.load_ms(),
+    fmt::print("| {} | {} | {} | {:.1f} | {:.1f} | {:.0f} | {:.0f} | {} | {} |\n", c.cell(),
+               c.rank(), c.triangles(), static_cast<double>(c.gpu_bytes()) / (1 << 20),
+               static_cast<double>(c.bvh_bytes()) / (1 << 20), c.load_ms(), c.bvh_build_ms(),
                fmt::join(c.holders(), " "), c.device());
   }
   return 0;

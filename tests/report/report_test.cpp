@@ -147,12 +147,30 @@ TEST(BenchReport, QuickReportIsCompleteAndConsistent) {
   }
   EXPECT_THAT(md, ::testing::HasSubstr("| median on | median off |"));
 
+  // The hierarchy, served alone on a cluster of its own: every view at the most workers.
+  std::size_t hierarchy_views = 0;
+  for (const auto& f : frames) {
+    if (f.at("variant") == "bvh single passing overlap" && f.at("workers") == "2" &&
+        f.at("size") == "64") {
+      ++hierarchy_views;
+    }
+  }
+  EXPECT_EQ(hierarchy_views, 4u);
+
   // Speed against error: every knob; the traversals give one frame (the same error), and
   // re-basing is what keeps the far bunny exact.
   const auto errors = read_csv(out / "speed_vs_error.csv");
   std::map<std::string, std::vector<std::map<std::string, std::string>>> knobs;
   for (const auto& e : errors) knobs[e.at("knob")].push_back(e);
-  EXPECT_EQ(knobs["traversal"].size(), 4u);
+  std::set<std::string> traversals;
+  for (const auto& t : knobs["traversal"]) {
+    traversals.insert(t.at("value"));
+    EXPECT_THAT(t.at("note"), ::testing::HasSubstr("Mrays/s"));
+    // Only the hierarchy's row has its bytes and build time.
+    EXPECT_EQ(t.at("note").find("the hierarchy") != std::string::npos, t.at("value") == "bvh")
+        << t.at("note");
+  }
+  EXPECT_EQ(traversals, (std::set<std::string>{"dda", "pc", "acd", "eacd", "bvh"}));
   EXPECT_EQ(knobs["resolution"].size(), 2u);
   EXPECT_EQ(knobs["jpeg quality"].size(), 2u);
   EXPECT_EQ(knobs["grid density"].size(), 2u);

@@ -66,6 +66,7 @@ class FakeCluster final : public shardcast::server::Cluster {
     summary.cells = {{{glm::dvec3(-1.0), glm::dvec3(0.0, 1.0, 1.0)}, 6, 1000, 1, "fake", 1.0, {1}, 1000},
                      {{glm::dvec3(0.0, -1.0, -1.0), glm::dvec3(1.0)}, 6, 1000, 2, "fake", 1.0, {}, 0}};
     summary.cells[1].bvh_bytes = 400;  // of its 1000: a hierarchy beside other arrays
+    summary.cells[1].bvh_build_ms = 0.5;
     std::lock_guard lock(mutex_);
     scene_ = summary;
     return summary;
@@ -289,6 +290,8 @@ TEST_F(ServiceTest, OpenSceneFindsOnlyFilesUnderTheRoot) {
   EXPECT_EQ(info.cells(0).holders_size(), 1);
   EXPECT_EQ(info.cells(0).bvh_bytes(), 0u);
   EXPECT_EQ(info.cells(1).bvh_bytes(), 400u);
+  EXPECT_EQ(info.cells(0).bvh_build_ms(), 0.0);
+  EXPECT_EQ(info.cells(1).bvh_build_ms(), 0.5);
   EXPECT_EQ(info.max_side(), 512u);
   EXPECT_EQ(info.defaults().traversal(), v1::TRAVERSAL_EACD);
   EXPECT_EQ(info.traversals_size(), 4);  // every traversal, by default

@@ -213,6 +213,7 @@ TEST(Messages, EveryOtherMessageRoundTrips) {
   w.face_runs_read = 1527;
   w.face_runs = 6106;
   w.build_ms = 120.75;
+  w.bvh_build_ms = 80.25;
   w.upload_ms = 30.5;
   w.peak_rss_bytes = 7'000'000'000;  // past 32 bits: a 100M-triangle cell's worker
   w.anonymous_rss_bytes = 5'000'000'000;
@@ -228,6 +229,7 @@ TEST(Messages, EveryOtherMessageRoundTrips) {
   EXPECT_EQ(worker->read_ms, 61.25);
   EXPECT_EQ(worker->face_runs_read, 1527u);
   EXPECT_EQ(worker->face_runs, 6106u);
+  EXPECT_EQ(worker->bvh_build_ms, 80.25);
   EXPECT_EQ(worker->build_ms, 120.75);
   EXPECT_EQ(worker->upload_ms, 30.5);
   EXPECT_EQ(worker->peak_rss_bytes, 7'000'000'000u);

@@ -5,6 +5,8 @@
 # another), with Embree at full strength on the same host for scale, and the walk counters.
 # The tables go to $OUT (the device tool's folder) or build/gpu_check, beside the GPU's name.
 # Both entry points of the single-pass kernel run: the fragment shader and the compute one.
+# Run it again from a checkout of the branch wide4 (the 4-wide quantized hierarchy, slower than
+# the binary one on llvmpipe: docs/caster_tuning.md) to compare the two layouts on the GPU.
 #
 #   bash tests/gpu/gpu_check.sh
 set -euo pipefail

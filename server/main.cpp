@@ -161,6 +161,7 @@ nlohmann::json placement_json(const server::Master& master) {
                        {"face_runs_read", r.face_runs_read},
                        {"face_runs", r.face_runs},
                        {"build_ms", r.build_ms},
+                       {"bvh_build_ms", r.bvh_build_ms},
                        {"upload_ms", r.upload_ms},
                        {"peak_rss_bytes", r.peak_rss_bytes},
                        {"anonymous_rss_bytes", r.anonymous_rss_bytes},

@@ -118,8 +118,9 @@ TEST(Cluster, TheHierarchysFramesAreOneDdaWorkersOverMpi) {
       "--traversal bvh --schedule single,multipass --strategy passing,sort-last", 4);
 }
 
-// Each worker's placement says how much of its cell's bytes is the hierarchy's: all of a
-// bvh-only upload's but its positions and proxies, none of DDA's.
+// Each worker's placement says how much of its cell's bytes is the hierarchy's (all of a
+// bvh-only upload's but its positions and proxies, none of DDA's) and how long it took to build,
+// within the upload's build.
 TEST(Cluster, ThePlacementCountsTheHierarchysBytes) {
   const std::string job = fmt::format("--batch {} --view 0 --width 32 --height 32 --json",
                                       (kScenesDir / "bunny.ply").string());
@@ -131,9 +132,13 @@ TEST(Cluster, ThePlacementCountsTheHierarchysBytes) {
     for (const nlohmann::json& w : line["placement"]) {
       const auto bvh = w["bvh_bytes"].get<std::uint64_t>();
       const auto triangles = w["triangles"].get<std::uint64_t>();
+      const auto bvh_build_ms = w["bvh_build_ms"].get<double>();
       if (std::string_view(traversal) == "dda") {
         EXPECT_EQ(bvh, 0u) << w.dump();
+        EXPECT_EQ(bvh_build_ms, 0.0) << w.dump();
       } else {
+        EXPECT_GT(bvh_build_ms, 0.0) << w.dump();
+        EXPECT_LE(bvh_build_ms, w["build_ms"].get<double>()) << w.dump();
         // A texel a triangle and at least one position (32 bytes) a leaf of 4.
         EXPECT_GE(bvh, 16 * triangles + 8 * triangles) << w.dump();
         EXPECT_LT(bvh, w["gpu_bytes"].get<std::uint64_t>()) << w.dump();

@@ -507,6 +507,13 @@ absl::StatusOr<std::unique_ptr<GpuScene>> GpuScene::upload(const scene::Mesh& me
     const Clock::time_point bvh_start = Clock::now();
     scene::BvhLayout layout =
         scene::build_bvh_layout(positions, texels, hittable, grid_options.threads);
+    // The walk's state keeps a position in 30 bits (bvh.glsl's walk_state).
+    if (layout.node_count() >= (std::size_t{1} << 30)) {
+      return absl::ResourceExhaustedError(
+          fmt::format("the hierarchy of {} triangles has {} nodes, more than its walk addresses "
+                      "(2^30)",
+                      layout.triangle_count(), layout.node_count()));
+    }
     scene->bvh_node_count_ = layout.node_count();
     scene->bvh_depth_ = layout.depth;
     scene->bvh_build_ms_ = milliseconds_since(bvh_start);

@@ -8,6 +8,12 @@
 // three words, so a multi-pass frame keeps it in the walk-state target as the grid walks keep
 // their cell, and a resumed walk takes the steps the single-pass one takes.
 //
+// One copy of a pair's loads and box tests in the loop: going back up to a far child through
+// the parents stands on its parent with that child alone eligible, and the next step tests the
+// pair again. llvmpipe runs the whole loop body for every lane of a block, with `if`s as masks,
+// so a second copy (the far child's box loaded and tested where it is found) cost more than the
+// one box test it saves: 0.82-0.90x the frame without it at 1024², 0.86-0.87x at 512².
+//
 // Exactness. The walk visits every leaf whose box the ray meets within its window and not past
 // the best hit's t (a tie on t included: the total order of keep_nearest still decides), and
 // each leaf's triangles go through intersect_cell, the grids' test. A box holds its triangles
@@ -35,6 +41,9 @@ float bvh_t_max;
 uint bvh_node;
 uint bvh_ref;
 uint bvh_count;
+// Which children of the pair may be entered (bit 0 the pair's first, bit 1 its second): both,
+// but where the walk went back up to a pending far child and tests its pair again for it alone.
+uint bvh_eligible;
 uvec2 bvh_trail;  // bit i (x holds bits 0-31): the far child at i levels up is still to come
 // The far children of the trail's lowest set bits, the nearest first (x), as a short stack in
 // registers (Laine's short stack over the restart trail): each one's position, its texels' ref
@@ -84,6 +93,7 @@ void bvh_stand_on(uint position, BvhNode node) {
   bvh_node = position;
   bvh_ref = node.ref;
   bvh_count = node.count;
+  bvh_eligible = 3u;
 }
 
 void bvh_push(uint far_pending) {
@@ -122,12 +132,15 @@ bool walk_start(vec3 origin, vec3 direction, float t_min, float t_max) {
   return walk_setup(origin, direction, t_min, t_max);
 }
 
-// The walk's state for the multi-pass targets (never SC_WALK_OVER in x: a position).
-uvec3 walk_state() { return uvec3(bvh_node, bvh_trail); }
+// The walk's state for the multi-pass targets: the position (below 2^30) and, above it, the
+// children not eligible (never SC_WALK_OVER in x, for some child always is).
+uvec3 walk_state() { return uvec3(bvh_node | ((3u - bvh_eligible) << 30u), bvh_trail); }
 
 // After walk_setup: continues a walk from its state.
 void walk_resume(uvec3 state) {
-  bvh_stand_on(state.x, bvh_load(state.x));
+  uint position = state.x & 0x3FFFFFFFu;
+  bvh_stand_on(position, bvh_load(position));
+  bvh_eligible = 3u - (state.x >> 30u);
   bvh_trail = state.yz;
   bvh_stack_size = 0;
 }
@@ -156,28 +169,31 @@ bool bvh_next_pending(float best_t) {
     bvh_stack_count = bvh_stack_count.yzwx;
     bvh_stack_t = bvh_stack_t.yzwx;
     --bvh_stack_size;
+    bvh_eligible = 3u;
     // What the box test would say again: the ray met the box there, and the best hit may since
     // have come nearer.
     if (t_enter <= best_t) return true;
   }
-  for (;;) {
-    while ((bvh_trail.x & 1u) == 0u) {
-      if (bvh_trail == uvec2(0u)) return false;
-      bvh_trail = uvec2((bvh_trail.x >> 1u) | (bvh_trail.y << 31u), bvh_trail.y >> 1u);
-      bvh_node = imageLoad(bvh_parents, int(bvh_node >> 1u)).x;
-    }
-    bvh_trail.x &= ~1u;
-    bvh_node ^= 1u;  // the sibling
-    BvhNode sibling = bvh_load(bvh_node);
-    SC_COUNT(x, 1u);
-    float t_enter;
-    if (bvh_meets(sibling, best_t, t_enter)) {
-      bvh_stand_on(bvh_node, sibling);
-      return true;
-    }
+  // Up through the parents to the level of the trail's lowest set bit, and one more, to the
+  // parent of that far child: its pair is tested again with the far child alone eligible, by
+  // bvh_reach_leaf's one copy of a pair's test (on llvmpipe a second copy of the loads and box
+  // tests in the loop cost more than the test of the nearer child it saves).
+  while ((bvh_trail.x & 1u) == 0u) {
+    if (bvh_trail == uvec2(0u)) return false;
+    bvh_trail = uvec2((bvh_trail.x >> 1u) | (bvh_trail.y << 31u), bvh_trail.y >> 1u);
+    bvh_node = imageLoad(bvh_parents, int(bvh_node >> 1u)).x;
   }
-  walk_cut_short = true;  // reached only through llvmpipe's loop count (intersect.glsl)
-  return false;
+  if ((bvh_trail.x & 1u) == 0u) {
+    walk_cut_short = true;  // reached only through llvmpipe's loop count (intersect.glsl)
+    return false;
+  }
+  uint far = bvh_node ^ 1u;
+  bvh_trail = uvec2((bvh_trail.x >> 1u) | (bvh_trail.y << 31u), bvh_trail.y >> 1u);
+  bvh_node = imageLoad(bvh_parents, int(far >> 1u)).x;
+  bvh_ref = far >> 1u;
+  bvh_count = 0u;
+  bvh_eligible = 1u << (far & 1u);
+  return true;
 }
 
 const int kBvhLeaf = 0;    // the walk stands on a leaf
@@ -196,8 +212,8 @@ int bvh_reach_leaf(inout int budget, float best_t) {
     BvhNode b = bvh_load(first + 1u);
     SC_COUNT(x, 2u);
     float t_a, t_b;
-    bool meets_a = bvh_meets(a, best_t, t_a);
-    bool meets_b = bvh_meets(b, best_t, t_b);
+    bool meets_a = bvh_meets(a, best_t, t_a) && (bvh_eligible & 1u) != 0u;
+    bool meets_b = bvh_meets(b, best_t, t_b) && (bvh_eligible & 2u) != 0u;
     if (meets_a && meets_b) {
       if (t_b < t_a) {
         bvh_push_far(first, a, t_a);

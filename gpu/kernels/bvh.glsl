@@ -12,7 +12,8 @@
 // the parents stands on its parent with that child alone eligible, and the next step tests the
 // pair again. llvmpipe runs the whole loop body for every lane of a block, with `if`s as masks,
 // so a second copy (the far child's box loaded and tested where it is found) cost more than the
-// one box test it saves: 0.82-0.90x the frame without it at 1024², 0.86-0.87x at 512².
+// one box test it saves: one copy takes 0.82-0.90x the frame of two at 1024², 0.86-0.87x at
+// 512².
 //
 // Exactness. The walk visits every leaf whose box the ray meets within its window and not past
 // the best hit's t (a tie on t included: the total order of keep_nearest still decides), and
@@ -145,8 +146,9 @@ void walk_resume(uvec3 state) {
   bvh_stack_size = 0;
 }
 
-// Goes back up to the nearest far child still to come whose box the ray meets within `best_t`,
-// and stands on it; false when none is left.
+// Goes back up to the nearest far child still to come: stands on it where the short stack has
+// it and the ray meets its box within `best_t`, else on its parent with it alone eligible (the
+// next step tests its box); false when none is left.
 bool bvh_next_pending(float best_t) {
   // From the short stack: its top is the trail's lowest set bit.
   while (bvh_stack_size > 0) {
@@ -201,8 +203,8 @@ const int kBvhOver = 1;    // the walk is over
 const int kBvhPaused = 2;  // the budget ran out between nodes
 
 // Takes the walk's steps down the tree, each one of `budget`, until it stands on a leaf: both
-// children's boxes (one pair, four texels) are tested, the nearer met one is entered and the
-// other, if met, left to the trail. Its own loop, apart from the triangle loop, as the grid
+// children's boxes (one pair, four texels) are tested, the nearer met eligible one is entered
+// and the other, if met and eligible, left to the trail. Its own loop, apart from the triangle loop, as the grid
 // walks' empty cells (walk.glsl).
 int bvh_reach_leaf(inout int budget, float best_t) {
   for (; budget > 0; --budget) {

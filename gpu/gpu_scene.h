@@ -105,7 +105,6 @@ class GpuScene {
   const glm::vec3& grid_lo() const { return grid_lo_; }
   const glm::vec3& grid_hi() const { return grid_hi_; }
   const glm::ivec3& grid_resolution() const { return grid_resolution_; }
-  std::size_t grid_references() const { return grid_references_; }
   // The coverage pass's proxies (gpu/renderer.cpp): boxes that hold every hittable triangle
   // with at least `coverage_margin` to spare on every side, `coverage_bounds` their union (both
   // in world coordinates).

@@ -4,8 +4,8 @@
 // a cluster worker wraps it, changing only the cell and the re-basing origin it uploads with.
 //
 //   auto renderer = Renderer::create();
-//   auto scene = (*renderer)->upload(mesh);                       // grid, maps, budget check
-//   (*renderer)->warm(**scene, {Traversal::kEacd, Schedule::kMultiPass});  // JIT now, not later
+//   auto scene = (*renderer)->upload(mesh);                       // hierarchy, budget check
+//   (*renderer)->warm(**scene, {Traversal::kBvh, Schedule::kSinglePass});  // JIT now, not later
 //   auto result = (*renderer)->render(**scene, camera, {traversal, schedule});
 //
 // A frame is exactly a scene::Frame of shared/conventions.md (primid, Z, linear RGB, row 0 at

@@ -11,7 +11,7 @@
 #include "scene/camera.h"
 #include "scene/empty_space.h"
 #include "shardcast/v1/shardcast.pb.h"
-#include "worker/messages.h"
+#include "worker/strategy.h"
 
 namespace shardcast::wire {
 

@@ -59,6 +59,14 @@ inline std::uint64_t proc_status_bytes(std::string_view field) {
 // counts those too).
 inline std::uint64_t anonymous_rss_bytes() { return proc_status_bytes("RssAnon"); }
 
+// The median of timing samples: the middle one, or the mean of the middle two; 0 for none.
+inline double median(std::vector<double> values) {
+  if (values.empty()) return 0.0;
+  std::sort(values.begin(), values.end());
+  const std::size_t n = values.size();
+  return n % 2 != 0 ? values[n / 2] : 0.5 * (values[n / 2 - 1] + values[n / 2]);
+}
+
 // The p-quantile (0..1) of timing samples, the nearest sample's value; 0 for none.
 inline double percentile(std::vector<double> values, double p) {
   if (values.empty()) return 0.0;

@@ -43,7 +43,8 @@ namespace {
 
 constexpr int kExitFailure = 1;
 constexpr int kExitUsage = 2;
-// The job did all it was asked, but worker ranks were lost on the way (README, "Failures").
+// The job did all it was asked, but worker ranks were lost on the way (README, "What survives
+// failures").
 constexpr int kExitWorkersLost = 3;
 
 struct Options {
@@ -173,12 +174,6 @@ nlohmann::json placement_json(const server::Master& master) {
            {{"bsp_ms", master.bsp_ms()},
             {"peak_rss_bytes", peak_rss_bytes()},
             {"anonymous_rss_bytes", anonymous_rss_bytes()}}}};
-}
-
-double median(std::vector<double> values) {
-  if (values.empty()) return 0.0;
-  std::sort(values.begin(), values.end());
-  return values[values.size() / 2];
 }
 
 // The benchmark's row for one combination over its views (medians), with each rank's median
@@ -370,6 +365,22 @@ std::vector<scene::Traversal> traversals_of(const std::vector<Combination>& comb
   return out;
 }
 
+// What the batch and the service both take from the flags; each adds the scene, traversals,
+// warm kernels, replicas and frame size of its own.
+server::ClusterOptions cluster_options_of(const Options& o, std::uint64_t worker_memory) {
+  server::ClusterOptions options;
+  options.worker_memory = worker_memory;
+  options.grid_density = o.grid_density;
+  options.send_parts = o.send_parts;
+  options.plane_move_window = o.plane_move_window;
+  options.plane_move_above = o.plane_move_above;
+  options.plane_move_payback = o.plane_move_payback;
+  options.worker_timeout_s = o.worker_timeout;
+  options.worker_hang_s = o.worker_hang;
+  options.rebase = !o.no_rebase;
+  return options;
+}
+
 // The service: the traversals named by --traversal can be asked for (the hierarchy alone where
 // it names none), the first the default; the default settings' kernels are built and
 // JIT-compiled at start, the others on first use. The workers' budget holds what the served
@@ -383,20 +394,11 @@ int serve(Options o, const std::vector<Combination>& combos, std::uint64_t budge
     server::Master::dismiss_workers();
     return fail(kExitUsage, "the service needs --scene-root DIR and --scene NAME (or --batch)");
   }
-  server::ClusterOptions cluster_options;
-  cluster_options.worker_memory = budget;
+  server::ClusterOptions cluster_options = cluster_options_of(o, budget);
   cluster_options.traversals = served;
   serve.traversals = served;
   cluster_options.warm = {defaults.settings};
-  cluster_options.send_parts = o.send_parts;
   cluster_options.replicas = defaults.balance;
-  cluster_options.grid_density = o.grid_density;
-  cluster_options.plane_move_window = o.plane_move_window;
-  cluster_options.plane_move_above = o.plane_move_above;
-  cluster_options.plane_move_payback = o.plane_move_payback;
-  cluster_options.worker_timeout_s = o.worker_timeout;
-  cluster_options.worker_hang_s = o.worker_hang;
-  cluster_options.rebase = !o.no_rebase;
   // The memory plan assumes frames up to 1024 a side; a larger one is refused at render time
   // if its targets do not fit beside the cell.
   cluster_options.frame_width = std::min<std::uint32_t>(serve.max_side, 1024);
@@ -433,16 +435,8 @@ int run(Options o) {
   if (o.scene_path.empty()) return refuse(kExitUsage, "--batch needs a SCENE.ply");
   // The cameras need the scene's box: the header and a streaming pass would give it, but the
   // views are resolved against the BSP's root box, which the master computes anyway.
-  server::ClusterOptions options;
+  server::ClusterOptions options = cluster_options_of(o, *budget);
   options.scene = o.scene_path;
-  options.worker_memory = *budget;
-  options.grid_density = o.grid_density;
-  options.plane_move_window = o.plane_move_window;
-  options.plane_move_above = o.plane_move_above;
-  options.plane_move_payback = o.plane_move_payback;
-  options.worker_timeout_s = o.worker_timeout;
-  options.worker_hang_s = o.worker_hang;
-  options.rebase = !o.no_rebase;
   for (const Combination& c : *combos) {
     const bool warmed = std::any_of(options.warm.begin(), options.warm.end(), [&](auto& w) {
       return w.traversal == c.settings.traversal && w.schedule == c.settings.schedule;
@@ -450,7 +444,6 @@ int run(Options o) {
     if (!warmed) options.warm.push_back(c.settings);
   }
   options.traversals = traversals_of(*combos);
-  options.send_parts = o.send_parts;
   options.replicas = std::any_of(combos->begin(), combos->end(),
                                  [](const Combination& c) { return c.balance; });
   options.frame_width = o.camera.width;

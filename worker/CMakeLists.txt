@@ -2,7 +2,8 @@
 # (messages.h, the ray-id batches of ray_ids.h), the balance of rays among cells' holders
 # (balance.h), and the master's composite of the finished
 # pixels they carry. Neither MPI nor GL: the service and the clients carry these values too.
-add_library(shardcast_worker_messages messages.cpp ray_ids.cpp composite.cpp balance.cpp)
+add_library(shardcast_worker_messages messages.cpp ray_ids.cpp composite.cpp balance.cpp
+  strategy.cpp)
 add_library(shardcast::worker_messages ALIAS shardcast_worker_messages)
 target_include_directories(shardcast_worker_messages PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(shardcast_worker_messages

@@ -5,7 +5,6 @@
 #include <numeric>
 #include <optional>
 
-#include "worker/messages.h"
 
 namespace shardcast::worker {
 

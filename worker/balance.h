@@ -14,17 +14,16 @@
 //   BalancePlanner planner(cells);
 //   RaySplit split = planner.plan(router, placement, strategy);  // before each frame
 //   ... split.worker_of(cell, pixel) ...                          // on every rank
-//   planner.record(work);                                         // after it: measured cost
+//   planner.record(work, worker_cpu_ms);                          // after it: measured cost
 
 #include <cstdint>
 #include <span>
 #include <vector>
 
 #include "scene/ray_routing.h"
+#include "worker/strategy.h"
 
 namespace shardcast::worker {
-
-enum class Strategy : std::uint8_t;
 
 // holders[c]: the workers that hold cell c, its primary (worker c) first, the others in
 // increasing order.
@@ -133,7 +132,6 @@ class BalancePlanner {
   double cost_per_ray(std::uint32_t cell) const { return cost_per_ray_[cell]; }
   double pass_on(std::uint32_t cell) const { return pass_on_[cell]; }
   bool has_history() const { return has_history_; }
-  double worker_overhead(std::uint32_t worker) const { return overhead_[worker]; }
   // The fixed CPU ms of a holder's piece of a cell (its casts' set-up, clears and readback),
   // fitted over the cells cast by several holders: the model's cost of splitting a cell.
   double piece_cost() const { return piece_cost_; }

@@ -6,6 +6,7 @@
 #include <future>
 
 #include "scene/timing.h"
+#include "worker/bands.h"
 
 namespace shardcast::worker {
 
@@ -147,10 +148,8 @@ std::vector<std::uint32_t> CellFrame::band_rows() const {
     last = y;
   }
   if (first == height) return {0, 0};
-  const auto bands = static_cast<std::uint32_t>(
-      overlap_ ? std::clamp<std::uint64_t>(pending_ / kRaysPerBand, 1,
-                                           std::min(kOverlapBands, last + 1 - first))
-               : 1);
+  const auto bands =
+      static_cast<std::uint32_t>(overlap_ ? overlap_bands(pending_, last + 1 - first) : 1);
   // Cut where the pending rays divide evenly, so every band is worth its cast.
   std::vector<std::uint32_t> rows = {first};
   std::uint64_t seen = 0;

@@ -96,18 +96,6 @@ bool valid(const scene::BspTree& tree) {
 
 }  // namespace
 
-std::string_view to_string(Strategy strategy) {
-  return strategy == Strategy::kSortLast ? "sort-last" : "passing";
-}
-
-absl::StatusOr<Strategy> parse_strategy(std::string_view name) {
-  for (Strategy s : {Strategy::kRayPassing, Strategy::kSortLast}) {
-    if (name == to_string(s)) return s;
-  }
-  return absl::InvalidArgumentError(
-      fmt::format("unknown strategy \"{}\"; expected passing or sort-last", name));
-}
-
 absl::Status WireStatus::status() const {
   return absl::Status(static_cast<absl::StatusCode>(code), message);
 }
@@ -358,6 +346,26 @@ absl::StatusOr<std::vector<RayBatch>> decode_batches(std::span<const std::byte> 
   }
   if (!r.done()) return corrupt("ray batches");
   return batches;
+}
+
+std::vector<std::byte> encode_round(const RoundMessage& message) {
+  ByteWriter w;
+  w.put(message.rays_sent);
+  w.put<std::uint64_t>(message.failed ? 1 : 0);
+  w.put_bytes(message.batches);
+  return std::move(w.bytes());
+}
+
+absl::StatusOr<RoundMessage> decode_round(std::span<const std::byte> bytes) {
+  ByteReader r(bytes);
+  RoundMessage message;
+  std::uint64_t failed = 0;
+  if (!r.get(message.rays_sent) || !r.get(failed)) {
+    return absl::DataLossError("a round message without its totals");
+  }
+  message.failed = failed != 0;
+  message.batches.assign(r.rest().begin(), r.rest().end());
+  return message;
 }
 
 }  // namespace shardcast::worker

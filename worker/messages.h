@@ -45,14 +45,9 @@
 #include "scene/grid.h"
 #include "scene/mesh.h"
 #include "worker/balance.h"
+#include "worker/strategy.h"
 
 namespace shardcast::worker {
-
-// How a cluster frame is split among the workers (worker/cell_frame.h).
-enum class Strategy : std::uint8_t { kRayPassing, kSortLast };
-std::string_view to_string(Strategy strategy);  // "passing", "sort-last"
-// The inverse of to_string; InvalidArgument names the accepted spellings.
-absl::StatusOr<Strategy> parse_strategy(std::string_view name);
 
 // The pixels a cell finished, compact: its hits, in increasing pixel order per round.
 struct FinishedPixels {
@@ -273,5 +268,27 @@ std::vector<std::byte> encode_batches(std::uint64_t frame, std::span<const RayBa
 absl::StatusOr<std::vector<RayBatch>> decode_batches(std::span<const std::byte> bytes,
                                                      std::uint64_t frame, std::uint32_t pixels,
                                                      std::uint32_t cells);
+
+// What a worker sends each other worker in a ray-passing round: the rays it passed on this
+// round (to every worker) and whether it failed, which every worker sums the same way so that
+// every worker leaves at the same round, then the receiver's ray batches (encode_batches), if
+// any.
+struct RoundMessage {
+  std::uint64_t rays_sent = 0;
+  bool failed = false;
+  std::vector<std::byte> batches;  // empty: none for this receiver
+};
+std::vector<std::byte> encode_round(const RoundMessage& message);
+// DataLoss where the bytes are too few for the two totals.
+absl::StatusOr<RoundMessage> decode_round(std::span<const std::byte> bytes);
+
+// The sums of a round's messages, the same on every worker.
+struct RoundTotals {
+  std::uint64_t rays_sent = 0;
+  std::uint64_t failed = 0;  // workers that failed (or sent a message without its totals)
+
+  // The frame's rounds end: no ray is left to cast, or a worker failed.
+  bool over() const { return rays_sent == 0 || failed != 0; }
+};
 
 }  // namespace shardcast::worker

@@ -259,40 +259,34 @@ bool render_part(const Command& command, const Setup& setup, std::uint32_t worke
     }
     report.frame.rounds += cast_any ? 1 : 0;
     if (command.strategy == Strategy::kSortLast) break;  // one round, nothing to exchange
-    // Each worker's message of the round carries its rays sent and whether it failed: every
-    // worker sums the same totals, so every worker leaves at the same round.
     std::vector<std::vector<std::byte>> outgoing(cells);
-    const std::uint64_t failed = status.ok() ? 0u : 1u;
     for (std::uint32_t to = 0; to < cells; ++to) {
-      ByteWriter w;
-      w.put(rays_sent);
-      w.put(failed);
+      RoundMessage message{rays_sent, !status.ok(), {}};
       if (!batches[to].empty()) {
-        std::vector<std::byte> encoded = encode_batches(command.frame, batches[to]);
-        report.bytes_sent += encoded.size();
+        message.batches = encode_batches(command.frame, batches[to]);
+        report.bytes_sent += message.batches.size();
         ++report.messages_sent;
-        w.put_bytes(encoded);
       }
-      outgoing[to] = std::move(w.bytes());
+      outgoing[to] = encode_round(message);
     }
     const Clock::time_point wait_start = Clock::now();
     std::optional<std::vector<std::vector<std::byte>>> exchanged =
         exchange_round(setup.ranks, worker, command.frame, round, std::move(outgoing));
     if (!exchanged) return false;
     std::vector<std::vector<std::byte>>& incoming = *exchanged;
-    std::uint64_t totals[2] = {0, 0};
+    RoundTotals totals;
     for (std::uint32_t from = 0; from < cells; ++from) {
-      ByteReader r(incoming[from]);
-      std::uint64_t their[2] = {0, 0};
-      if (!r.get(their[0]) || !r.get(their[1])) {
-        their[1] = 1;  // a message without its totals: the frame fails everywhere
+      absl::StatusOr<RoundMessage> message = decode_round(incoming[from]);
+      if (!message.ok()) {
+        ++totals.failed;  // the frame fails everywhere
         status.Update(absl::InternalError(
             fmt::format("worker {} sent a round message without its totals", from + 1)));
+        incoming[from].clear();
+        continue;
       }
-      totals[0] += their[0];
-      totals[1] += their[1];
-      std::vector<std::byte> rest(r.rest().begin(), r.rest().end());
-      incoming[from] = std::move(rest);
+      totals.rays_sent += message->rays_sent;
+      totals.failed += message->failed ? 1 : 0;
+      incoming[from] = std::move(message->batches);
     }
     report.idle_ms += milliseconds_since(wait_start);
     for (std::uint32_t from = 0; from < cells && status.ok(); ++from) {
@@ -315,7 +309,7 @@ bool render_part(const Command& command, const Setup& setup, std::uint32_t worke
       }
     }
     // Every rank sees the same totals, so every rank leaves at the same round.
-    if (totals[0] == 0 || totals[1] != 0) break;
+    if (totals.over()) break;
     // A ray enters each convex cell at most once.
     if (round > cells + 1 && status.ok()) {
       status =

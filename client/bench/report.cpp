@@ -37,14 +37,8 @@
 namespace shardcast::bench {
 namespace {
 
-using Clock = std::chrono::steady_clock;
-
 constexpr std::uint64_t kWorkerBudget = std::uint64_t{256} << 20;  // the thesis's cards
 constexpr auto kCallDeadline = std::chrono::minutes(5);
-
-double milliseconds_since(Clock::time_point start) {
-  return std::chrono::duration<double, std::milli>(Clock::now() - start).count();
-}
 
 Variant variant(v1::Traversal traversal, v1::Schedule schedule, v1::Strategy strategy,
                 bool overlap, bool balance = true) {
@@ -61,8 +55,9 @@ Variant variant(v1::Traversal traversal, v1::Schedule schedule, v1::Strategy str
   return v;
 }
 
-// The variant every table is measured with, and the others are compared against (the
-// service's default when the tables were first measured).
+// The variant every table is measured with, and the others are compared against: a grid
+// traversal, as the thesis's experiments are. The service's default (bvh, served alone) has
+// rows of its own.
 Variant base_variant() {
   return variant(v1::TRAVERSAL_EACD, v1::SCHEDULE_SINGLE_PASS, v1::STRATEGY_RAY_PASSING, true);
 }

@@ -3,8 +3,9 @@
 // client on localhost clusters, written as CSV tables, a markdown report and matplotlib plots.
 //
 // What runs (see report.cpp's plan):
-//  - per worker count: each scene that fits its workers under the budget, the default settings
-//    (eacd, single pass, ray passing, overlap) over the orbit at the sweep size; at the largest
+//  - per worker count: each scene that fits its workers under the budget, the base settings
+//    (eacd, single pass, ray passing, overlap: the thesis's experiments are of its grid
+//    traversals) over the orbit at the sweep size; at the largest
 //    worker count also at every size (frame time against angle);
 //  - on the primary scene, per worker count: sort-last and overlap off; at the largest count:
 //    every traversal and the multi-pass schedule;

@@ -331,9 +331,8 @@ absl::Status write_markdown(const std::filesystem::path& dir, const Results& res
     const auto side = [&](const std::string& label) {
       Side out;
       for (const ViewTiming* t : results.timings_of(spec.name, most, p.sweep_size, label)) {
-        // As frames.csv has it (at full precision since 630e312), so that this table's medians
-        // are the CSV's, also where one falls on a rounding boundary (1.2950204 printed 1.29
-        // here once rounded to 4 places first, and 1.30 from the CSV).
+        // Unrounded, as frames.csv has it, so that this table's medians are the CSV's also
+        // where one falls on a rounding boundary.
         out.cpu.push_back(t->stats.imbalance_cpu());
         out.busy.push_back(t->stats.imbalance());
         out.ms.push_back(t->stats.cluster_ms());

@@ -35,7 +35,6 @@ namespace shardcast::bench {
 namespace {
 
 namespace fs = std::filesystem;
-using Clock = std::chrono::steady_clock;
 
 constexpr auto kOrbitViews = static_cast<std::uint32_t>(scene::kOrbitViews);
 constexpr std::uint64_t kMaxBspPoints = std::uint64_t{1} << 24;  // server/cluster.h's default
@@ -324,13 +323,6 @@ MasterCost master_cost(const SimScene& s, const ViewHits& v, const FrameFlow& fl
 }
 
 // ---- Calibration and validation -----------------------------------------------------------
-
-double median(std::vector<double> v) {
-  if (v.empty()) return 0.0;
-  std::sort(v.begin(), v.end());
-  const std::size_t n = v.size();
-  return n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
-}
 
 struct Calibrated {
   CostModel model;

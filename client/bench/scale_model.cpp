@@ -14,18 +14,13 @@
 
 #include "gpu/upload_plan.h"
 #include "scene/grid.h"
+#include "worker/bands.h"
 #include "worker/messages.h"
 
 namespace shardcast::bench {
 namespace {
 
 constexpr double kInf = std::numeric_limits<double>::infinity();
-
-// worker/cell_frame.h's band rule (CellFrame::kOverlapBands, kRaysPerBand), which this module
-// may not include (it is the GL worker's): a round is cast in up to 4 bands of rows, fewer
-// where a band would get under 4096 rays.
-constexpr std::uint64_t kOverlapBands = 4;
-constexpr std::uint64_t kRaysPerBand = 4096;
 
 // A piece's rays in one round: how many, and the rows they span.
 struct RoundRays {
@@ -258,14 +253,13 @@ FrameFlow route_frame(const scene::RayRouter& router, std::span<const double> hi
       }
     }
   }
-  // A piece's casts: per round, the bands of worker/cell_frame.cpp over the rows it spans.
+  // A piece's casts: per round, the bands of worker/bands.h over the rows it spans.
   for (std::size_t k = 0; k < flow.pieces.size(); ++k) {
     PieceFlow& p = flow.pieces[k];
     for (const RoundRays& r : piece_rounds[k]) {
       if (r.rays == 0) continue;
       const std::uint64_t rows = r.last_row + 1 - r.first_row;
-      p.band_casts += static_cast<std::uint32_t>(
-          std::clamp<std::uint64_t>(r.rays / kRaysPerBand, 1, std::min(kOverlapBands, rows)));
+      p.band_casts += static_cast<std::uint32_t>(worker::overlap_bands(r.rays, rows));
       p.band_pixels += rows * width;
       ++p.rounds;
     }

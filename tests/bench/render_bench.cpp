@@ -33,6 +33,7 @@
 #include "scene/generators.h"
 #include "scene/ply.h"
 #include "scene/reference_caster.h"
+#include "scene/timing.h"
 #ifdef SHARDCAST_HAVE_EMBREE
 #include "tests/bench/embree_caster.h"
 #endif
@@ -40,13 +41,6 @@
 namespace {
 
 using namespace shardcast;
-using Clock = std::chrono::steady_clock;
-
-double median(std::vector<double> values) {
-  std::sort(values.begin(), values.end());
-  const std::size_t n = values.size();
-  return n == 0 ? 0.0 : (n % 2 ? values[n / 2] : 0.5 * (values[n / 2 - 1] + values[n / 2]));
-}
 
 int fail(int code, const absl::Status& status) {
   fmt::print(stderr, "render_bench: {}\n", std::string(status.message()));

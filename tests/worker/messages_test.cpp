@@ -377,6 +377,31 @@ TEST(Messages, BatchesOfAnotherFrameSizeOrCellCountAreRefused) {
   EXPECT_EQ(decode_batches(frame_only, 9, 4096, 2).status().code(), absl::StatusCode::kDataLoss);
 }
 
+// A round's message carries its totals and the receiver's batches, and a message too short for
+// its totals is no message: the worker that gets one fails the frame everywhere.
+TEST(Messages, RoundMessagesRoundTripAndNeedTheirTotals) {
+  const std::vector<RayBatch> batches = {{1, 0, {1, 2, 3}}};
+  const RoundMessage sent{17, true, encode_batches(9, batches)};
+  const absl::StatusOr<RoundMessage> got = decode_round(encode_round(sent));
+  ASSERT_TRUE(got.ok()) << got.status();
+  EXPECT_EQ(got->rays_sent, 17u);
+  EXPECT_TRUE(got->failed);
+  EXPECT_EQ(got->batches, sent.batches);
+  const absl::StatusOr<RoundMessage> empty = decode_round(encode_round({0, false, {}}));
+  ASSERT_TRUE(empty.ok());
+  EXPECT_FALSE(empty->failed);
+  EXPECT_TRUE(empty->batches.empty());
+  const std::vector<std::byte> short_of_totals(12);
+  EXPECT_EQ(decode_round(short_of_totals).status().code(), absl::StatusCode::kDataLoss);
+
+  RoundTotals totals;
+  EXPECT_TRUE(totals.over());  // no ray left
+  totals.rays_sent = 3;
+  EXPECT_FALSE(totals.over());
+  totals.failed = 1;
+  EXPECT_TRUE(totals.over());
+}
+
 // A split or placement that names a worker the cluster does not have, pieces out of order, or
 // a cell whose first holder is not its own worker, is no message.
 TEST(Messages, InconsistentSplitsAndPlacementsAreDataLoss) {

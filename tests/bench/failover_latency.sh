@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # How late a frame comes when a worker is lost mid-stream: a service of a master and 4 workers
-# under the failover launch (README, "Failures"), one Interact client (shardcast bench
+# under the failover launch (README, "What survives failures"), one Interact client (shardcast bench
 # --orbit-views --check: every frame's primid digest checked against the offline render of its
 # view) for 25 s, SIGNAL (KILL or STOP) sent to rank 2 8 s in. Prints the client's JSON line
 # (latency_max_ms: the frame in flight at the loss; failed_frames, wrong_frames) and what the

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The failover soak: a service cluster of a master and 5 workers under the failover launch
-# (README, "Failures") streams Interact to 4 clients (shardcast bench --orbit-views --check:
-# every frame's primid digest is checked against the offline render of its orbit view) while
+# (README, "What survives failures") streams Interact to 4 clients (shardcast bench --orbit-views
+# --check: every frame's primid digest is checked against the offline render of its orbit view)
+# while
 # workers are SIGSTOPped, SIGCONTed and SIGKILLed on a schedule, and the RSS of every rank is
 # sampled each second. Prints three tables: per client its frames, failed frames (each an
 # error that names its cause, in the client's log), wrong frames, frames that came late from a

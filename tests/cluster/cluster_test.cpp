@@ -22,6 +22,7 @@
 #include "scene/generators.h"
 #include "scene/ply.h"
 #include "tests/cluster/single_worker.h"
+#include "tests/support/mpiexec.h"
 #include "tests/support/process.h"
 
 namespace {
@@ -37,12 +38,7 @@ const std::filesystem::path kScenesDir = SHARDCAST_SCENES_DIR;
 
 // mpiexec's command line for a master with `arguments` and `workers` workers.
 std::vector<std::string> cluster_command(int workers, const std::string& arguments) {
-  std::vector<std::string> argv = {"mpiexec", "-n", "1", SHARDCAST_SERVER};
-  for (std::string& word : words(arguments)) argv.push_back(std::move(word));
-  for (const std::string word : {":", "-n"}) argv.push_back(word);
-  argv.push_back(std::to_string(workers));
-  argv.push_back(SHARDCAST_WORKER);
-  return argv;
+  return shardcast::testing::mpiexec_line(words(arguments), workers);
 }
 
 ProcessRun cluster(int workers, const std::string& arguments, std::chrono::seconds timeout = 600s,
@@ -370,8 +366,7 @@ TEST(Cluster, HardCasesAreExact) {
 
 TEST(Cluster, RefusesToRunWithoutWorkers) {
   const ProcessRun r = shardcast::testing::run(
-      {"mpiexec", "-n", "1", SHARDCAST_SERVER, "--batch", (kScenesDir / "bunny.ply").string()},
-      60s);
+      shardcast::testing::mpiexec_line({"--batch", (kScenesDir / "bunny.ply").string()}, 0), 60s);
   EXPECT_EQ(r.exit_code, 2) << r.err;
   EXPECT_NE(r.err.find("no worker ranks"), std::string::npos) << r.err;
 }

@@ -28,6 +28,7 @@
 #include <vector>
 
 #include "tests/cluster/single_worker.h"
+#include "tests/support/mpiexec.h"
 #include "tests/support/process.h"
 
 namespace {
@@ -48,14 +49,8 @@ constexpr const char* kTimeout = "--worker-timeout 3";
 std::vector<std::string> failover_command(int workers, const std::string& arguments) {
   std::string hosts;
   for (int r = 0; r <= workers; ++r) hosts += fmt::format("{}rank{}", r ? "," : "", r);
-  std::vector<std::string> argv = {"mpiexec",       "-launcher", "fork", "-disable-auto-cleanup",
-                                   "-hosts",        hosts,       "-n",   "1",
-                                   SHARDCAST_SERVER};
-  for (std::string& word : words(arguments)) argv.push_back(std::move(word));
-  for (const std::string word : {":", "-n"}) argv.push_back(word);
-  argv.push_back(std::to_string(workers));
-  argv.push_back(SHARDCAST_WORKER);
-  return argv;
+  return shardcast::testing::mpiexec_line(
+      words(arguments), workers, {"-launcher", "fork", "-disable-auto-cleanup", "-hosts", hosts});
 }
 
 // A batch job under a failover launch, its stdout (the --json frames) and stderr in `dir`.

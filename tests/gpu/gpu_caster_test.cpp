@@ -32,6 +32,7 @@
 #include "scene/ply.h"
 #include "scene/ray_routing.h"
 #include "scene/reference_caster.h"
+#include "tests/support/scenes.h"
 #include "tests/support/shared_renderer.h"
 
 namespace shardcast::gpu {
@@ -47,12 +48,6 @@ constexpr double kPrimidMismatchBound = 1e-4;
 constexpr double kZErrorP99Bound = 1e-5;
 
 Renderer& renderer() { return testing::shared_renderer(); }
-
-Mesh load(const std::string& relative) {
-  absl::StatusOr<Mesh> mesh = scene::read_ply(kScenesDir / relative);
-  EXPECT_TRUE(mesh.ok()) << mesh.status();
-  return mesh.ok() ? *std::move(mesh) : Mesh();
-}
 
 std::unique_ptr<GpuScene> upload(const Mesh& mesh, SceneUploadOptions options = {}) {
   absl::StatusOr<std::unique_ptr<GpuScene>> scene = renderer().upload(mesh, options);
@@ -209,7 +204,7 @@ TEST(Reference, BunnyOrbitAt256) {
 }
 
 TEST(Reference, CubeHardCases) {
-  const Mesh cube = load("hard/cube.ply");
+  const Mesh cube = testing::load_scene("hard/cube.ply");
   std::vector<scene::NamedCamera> cameras = cameras_of("hard/cube.cams");
   for (const scene::NamedCamera& c : orbit(cube, {0, 4, 13}, 255)) cameras.push_back(c);
   check_scene("cube", cube, cameras, /*watertight=*/true);
@@ -238,10 +233,10 @@ TEST(Reference, CubeHardCases) {
 
 TEST(Reference, CubeFilesInOtherFormatsRenderAlike) {
   const std::vector<scene::NamedCamera> cameras = cameras_of("hard/cube.cams");
-  const std::unique_ptr<GpuScene> cube = upload(load("hard/cube.ply"));
+  const std::unique_ptr<GpuScene> cube = upload(testing::load_scene("hard/cube.ply"));
   ASSERT_NE(cube, nullptr);
   for (const char* other : {"hard/cube_ascii.ply", "hard/cube_be_double.ply"}) {
-    const std::unique_ptr<GpuScene> gpu_scene = upload(load(other));
+    const std::unique_ptr<GpuScene> gpu_scene = upload(testing::load_scene(other));
     ASSERT_NE(gpu_scene, nullptr);
     for (const scene::NamedCamera& named : cameras) {
       const Frame a = render(*cube, named.camera, Traversal::kDda);
@@ -253,9 +248,11 @@ TEST(Reference, CubeFilesInOtherFormatsRenderAlike) {
 }
 
 TEST(Reference, FlatAndTiltedGrids) {
-  check_scene("grid_flat", load("hard/grid_flat.ply"), cameras_of("hard/grid_flat.cams"),
+  check_scene("grid_flat", testing::load_scene("hard/grid_flat.ply"),
+              cameras_of("hard/grid_flat.cams"),
               /*watertight=*/false);
-  check_scene("grid_tilted", load("hard/grid_tilted.ply"), cameras_of("hard/grid_tilted.cams"),
+  check_scene("grid_tilted", testing::load_scene("hard/grid_tilted.ply"),
+              cameras_of("hard/grid_tilted.cams"),
               /*watertight=*/false);
 }
 
@@ -382,10 +379,10 @@ TEST(Bvh, AWalkTheDriverCutsShortIsCastAgainInPasses) {
 TEST(ComputeEntry, FramesAreTheFragmentKernels) {
   SceneUploadOptions every_traversal;
   every_traversal.traversals = scene::kAllTraversals;
-  const Mesh bunny = load("bunny.ply");
+  const Mesh bunny = testing::load_scene("bunny.ply");
   const std::unique_ptr<GpuScene> gpu_scene = upload(bunny, every_traversal);
   ASSERT_NE(gpu_scene, nullptr);
-  const Mesh stadium = load("hard/stadium.ply");
+  const Mesh stadium = testing::load_scene("hard/stadium.ply");
   const std::unique_ptr<GpuScene> stadium_scene = upload(stadium, every_traversal);
   ASSERT_NE(stadium_scene, nullptr);
   std::vector<std::pair<GpuScene*, Camera>> views;
@@ -437,7 +434,7 @@ TEST(Counters, CountingLeavesTheFrameAndCountsWhatEachWalkDoes) {
   EXPECT_EQ(leaf->tests, 1.0);
   EXPECT_EQ(leaf->tests_block_max_over_mean, 1.0);
 
-  const Mesh bunny = load("bunny.ply");
+  const Mesh bunny = testing::load_scene("bunny.ply");
   const std::unique_ptr<GpuScene> gpu_scene = upload(bunny, every_traversal);
   ASSERT_NE(gpu_scene, nullptr);
   const Camera view = scene::orbit_camera(bunny.bounds(), 5, 64, 64);
@@ -463,7 +460,7 @@ TEST(Counters, CountingLeavesTheFrameAndCountsWhatEachWalkDoes) {
 
 TEST(Reference, FarBunnies) {
   for (const char* file : {"hard/bunny_far.ply", "hard/bunny_far_double.ply"}) {
-    const Mesh mesh = load(file);
+    const Mesh mesh = testing::load_scene(file);
     std::vector<scene::NamedCamera> cameras = cameras_of("hard/bunny_far.cams");
     for (const scene::NamedCamera& c : orbit(mesh, {0, 9, 21}, 256)) cameras.push_back(c);
     check_scene(file, mesh, cameras, /*watertight=*/true);
@@ -471,15 +468,15 @@ TEST(Reference, FarBunnies) {
 }
 
 TEST(Reference, DegenerateDuplicatesAndStadium) {
-  const Mesh degenerate = load("hard/degenerate.ply");
+  const Mesh degenerate = testing::load_scene("hard/degenerate.ply");
   check_scene("degenerate", degenerate, orbit(degenerate, {0, 3, 9, 18}, 256),
               /*watertight=*/false);
-  const Mesh dups = load("hard/bunny_dups.ply");
+  const Mesh dups = testing::load_scene("hard/bunny_dups.ply");
   check_scene("bunny_dups", dups, orbit(dups, {0, 8, 20, 21, 28}, 256), /*watertight=*/true);
   // A uniform grid's worst case: the whole bunny lies in one of 19^3 cells, so every ray near
   // it tests 3,674 triangles. The views keep their geometry at a quarter of their pixels (the
   // telephoto one at half its side, still 6.8e-7 rad per pixel).
-  const Mesh stadium = load("hard/stadium.ply");
+  const Mesh stadium = testing::load_scene("hard/stadium.ply");
   std::vector<scene::NamedCamera> cameras = cameras_of("hard/stadium.cams");
   for (scene::NamedCamera& c : cameras) {
     const std::uint32_t side = c.name == "stadium_tele" ? 256 : 128;
@@ -503,7 +500,7 @@ TEST(Reference, DegenerateDuplicatesAndStadium) {
 TEST(Rebasing, FarDoubleBunnyRendersAsTheBunny) {
   absl::StatusOr<Mesh> bunny = scene::embedded_bunny();
   ASSERT_TRUE(bunny.ok()) << bunny.status();
-  const Mesh far = load("hard/bunny_far_double.ply");
+  const Mesh far = testing::load_scene("hard/bunny_far_double.ply");
   const glm::dvec3 offset(1e5);
   const std::unique_ptr<GpuScene> near_scene = upload(*bunny);
   const std::unique_ptr<GpuScene> far_scene = upload(far);
@@ -690,7 +687,7 @@ TEST(Refusals, NanAndDegenerateCameras) {
 }
 
 TEST(Output, NoNanAndMissesAreTheConventionsValues) {
-  const Mesh flat = load("hard/grid_flat.ply");
+  const Mesh flat = testing::load_scene("hard/grid_flat.ply");
   const std::unique_ptr<GpuScene> gpu_scene = upload(flat);
   ASSERT_NE(gpu_scene, nullptr);
   for (const scene::NamedCamera& named : cameras_of("hard/grid_flat.cams")) {
@@ -769,7 +766,7 @@ bool has_stage(const FrameStats& stats, const std::string& name) {
 // scene's box. It stands aside where it could not be sure: an eye inside the scene (a box
 // behind the eye would be clipped), and cells narrower than half a pixel.
 TEST(Coverage, CastsEveryHitAndFewerRaysThanTheBoxAndStandsAsideWhereUnsure) {
-  const Mesh bunny = load("bunny.ply");
+  const Mesh bunny = testing::load_scene("bunny.ply");
   const std::unique_ptr<GpuScene> gpu_scene = upload(bunny);
   ASSERT_NE(gpu_scene, nullptr);
   ASSERT_GT(gpu_scene->coverage_box_count(), 0u);
@@ -814,7 +811,7 @@ TEST(Coverage, CastsEveryHitAndFewerRaysThanTheBoxAndStandsAsideWhereUnsure) {
 
 // A reused frame keeps nothing of the frame before it: not its size, hits or misses.
 TEST(Output, AReusedFrameEqualsAFreshOne) {
-  const Mesh bunny = load("bunny.ply");
+  const Mesh bunny = testing::load_scene("bunny.ply");
   const std::unique_ptr<GpuScene> gpu_scene = upload(bunny);
   ASSERT_NE(gpu_scene, nullptr);
   Frame reused;

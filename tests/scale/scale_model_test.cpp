@@ -22,6 +22,7 @@
 #include "scene/camera.h"
 #include "scene/ply.h"
 #include "scene/ray_routing.h"
+#include "tests/support/mpiexec.h"
 #include "tests/support/process.h"
 #include "worker/balance.h"
 
@@ -150,9 +151,10 @@ TEST(ScaleModel, SimulatedFlowMatchesARealThreeWorkerRun) {
   const std::filesystem::path scene_file = kScenesDir / "bunny.ply";
   constexpr std::uint32_t kWorkers = 3, kSize = 96;
   const shardcast::testing::ProcessRun run = shardcast::testing::run(
-      {"mpiexec", "-n", "1", SHARDCAST_SERVER, "--batch", scene_file.string(), "--view", "3",
-       "--width", std::to_string(kSize), "--height", std::to_string(kSize), "--json",
-       "--balance", "off", ":", "-n", std::to_string(kWorkers), SHARDCAST_WORKER},
+      shardcast::testing::mpiexec_line({"--batch", scene_file.string(), "--view", "3", "--width",
+                                        std::to_string(kSize), "--height", std::to_string(kSize),
+                                        "--json", "--balance", "off"},
+                                       kWorkers),
       300s);
   ASSERT_EQ(run.exit_code, 0) << run.err;
   nlohmann::json frame;

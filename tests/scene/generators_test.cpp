@@ -12,19 +12,12 @@
 #include <gtest/gtest.h>
 
 #include "scene/ply.h"
+#include "tests/support/scenes.h"
 
 namespace shardcast::scene {
 namespace {
 
 using glm::dvec3;
-
-const std::string kScenes = SHARDCAST_SCENES_DIR;
-
-Mesh load(const std::string& relative) {
-  absl::StatusOr<Mesh> mesh = read_ply(kScenes + "/" + relative);
-  EXPECT_TRUE(mesh.ok()) << mesh.status();
-  return mesh.ok() ? *std::move(mesh) : Mesh{};
-}
 
 // Same triangles, id by id, corner by corner (vertex numbering may differ).
 void expect_same_triangles(const Mesh& made, const Mesh& file) {
@@ -180,30 +173,30 @@ TEST(Generators, TurbineIsNearItsSizeAndClosedOnceCoincidentVerticesAreWelded) {
 
 TEST(Generators, HardCasesEqualTheSharedFiles) {
   SCOPED_TRACE("cube");
-  expect_same_triangles(make_cube(), load("hard/cube.ply"));
+  expect_same_triangles(make_cube(), testing::load_scene("hard/cube.ply"));
   SCOPED_TRACE("degenerate");
-  expect_same_triangles(make_degenerate(), load("hard/degenerate.ply"));
+  expect_same_triangles(make_degenerate(), testing::load_scene("hard/degenerate.ply"));
   SCOPED_TRACE("grid_flat");
-  expect_same_triangles(make_flat_grid(), load("hard/grid_flat.ply"));
+  expect_same_triangles(make_flat_grid(), testing::load_scene("hard/grid_flat.ply"));
   SCOPED_TRACE("grid_tilted");
-  expect_same_triangles(make_tilted_grid(), load("hard/grid_tilted.ply"));
+  expect_same_triangles(make_tilted_grid(), testing::load_scene("hard/grid_tilted.ply"));
   SCOPED_TRACE("bunny");
 
-  const Mesh bunny = load("bunny.ply");
+  const Mesh bunny = testing::load_scene("bunny.ply");
   Mesh far = offset_mesh(bunny, dvec3(1e5));
-  expect_same_triangles(far, load("hard/bunny_far_double.ply"));
+  expect_same_triangles(far, testing::load_scene("hard/bunny_far_double.ply"));
   round_positions_to_float(far);
-  expect_same_triangles(far, load("hard/bunny_far.ply"));
+  expect_same_triangles(far, testing::load_scene("hard/bunny_far.ply"));
   Mesh stadium = make_stadium(bunny);
   round_positions_to_float(stadium);
-  expect_same_triangles(stadium, load("hard/stadium.ply"));
-  expect_same_triangles(make_duplicates(bunny), load("hard/bunny_dups.ply"));
+  expect_same_triangles(stadium, testing::load_scene("hard/stadium.ply"));
+  expect_same_triangles(make_duplicates(bunny), testing::load_scene("hard/bunny_dups.ply"));
 }
 
 TEST(Generators, EmbeddedBunnyIsTheSharedBunny) {
   absl::StatusOr<Mesh> embedded = embedded_bunny();
   ASSERT_TRUE(embedded.ok());
-  expect_same_triangles(*embedded, load("bunny.ply"));
+  expect_same_triangles(*embedded, testing::load_scene("bunny.ply"));
 }
 
 }  // namespace

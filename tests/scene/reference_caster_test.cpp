@@ -26,6 +26,7 @@
 #include "scene/image/image_io.h"
 #include "scene/mesh.h"
 #include "scene/ply.h"
+#include "tests/support/scenes.h"
 
 namespace shardcast::scene {
 namespace {
@@ -637,14 +638,8 @@ TEST(Render, FrameDoesNotDependOnThreads) {
 // ---------------------------------------------------------------------------------------------
 // Scenes from files (hard/*.ply)
 
-Mesh load(const std::filesystem::path& path) {
-  absl::StatusOr<Mesh> mesh = read_ply(path);
-  EXPECT_TRUE(mesh.ok()) << mesh.status();
-  return mesh.ok() ? *std::move(mesh) : Mesh();
-}
-
 TEST(Scenes, CubePlyIsTheCubeOfTheReadme) {
-  const Mesh file = load(kScenesDir / "hard" / "cube.ply");
+  const Mesh file = testing::load_scene(kScenesDir / "hard" / "cube.ply");
   const Mesh expected = cube_mesh();
   EXPECT_EQ(file.positions, expected.positions);
   EXPECT_EQ(file.triangles, expected.triangles);
@@ -653,8 +648,8 @@ TEST(Scenes, CubePlyIsTheCubeOfTheReadme) {
 // bunny_dups.ply = bunny.ply + a duplicate of every face (identical, rotated, reversed) + zero
 // area faces: every frame must be the bunny's, ties going to the original, lower ids.
 TEST(Scenes, BunnyDuplicatesRenderAsTheBunny) {
-  const Mesh bunny = load(kScenesDir / "bunny.ply");
-  const Mesh dups = load(kScenesDir / "hard" / "bunny_dups.ply");
+  const Mesh bunny = testing::load_scene(kScenesDir / "bunny.ply");
+  const Mesh dups = testing::load_scene(kScenesDir / "hard" / "bunny_dups.ply");
   ASSERT_EQ(bunny.triangle_count(), 3674u);
   ASSERT_EQ(dups.triangle_count(), 8923u);
   const Bvh bunny_bvh = Bvh::build(bunny);
@@ -676,7 +671,7 @@ TEST(Scenes, BunnyDuplicatesRenderAsTheBunny) {
 // it) is hit it wins the tie; the rest of S0 is 1 or 2, S1 behind it 6 or 7; the duplicates
 // (3, 4, 5, 8, 9) and the zero-area triangles (10..15) are never reported.
 TEST(Scenes, DegenerateFromTheFront) {
-  const Mesh mesh = load(kScenesDir / "hard" / "degenerate.ply");
+  const Mesh mesh = testing::load_scene(kScenesDir / "hard" / "degenerate.ply");
   ASSERT_EQ(mesh.triangle_count(), 16u);
   const Camera camera = orbit_camera(mesh.bounds(), 0, 128, 128);
   const Frame frame = render(mesh, camera);
@@ -712,7 +707,7 @@ TEST(Scenes, DegenerateFromTheFront) {
 // hits it at the plane's distance, also along the shared cell diagonals (`graze_diag`'s centre
 // column) and at grazing angles; with the eye in the plane (`edge_on`) nothing is hit.
 TEST(Scenes, FlatGridHasNoHolesAndEdgeOnRaysMiss) {
-  const Mesh grid = load(kScenesDir / "hard" / "grid_flat.ply");
+  const Mesh grid = testing::load_scene(kScenesDir / "hard" / "grid_flat.ply");
   ASSERT_EQ(grid.triangle_count(), 131072u);
   const Bvh bvh = Bvh::build(grid);
   const std::filesystem::path cams = kScenesDir / "hard" / "grid_flat.cams";

@@ -20,6 +20,7 @@
 #include "client/connection.h"
 #include "grpc/reflection/v1alpha/reflection_probe.grpc.pb.h"
 #include "scene/image/image_io.h"
+#include "tests/support/mpiexec.h"
 #include "tests/support/process.h"
 
 namespace {
@@ -43,11 +44,12 @@ class ServiceCluster : public ::testing::Test {
     std::filesystem::copy_file(kScenesDir / "bunny.ply", root_ / "bunny.ply");
     std::filesystem::copy_file(kScenesDir / "hard" / "stadium.ply", root_ / "hard" / "stadium.ply");
     port_file_ = dir_ / "port";
-    cluster_ = new Process({.argv = {"mpiexec", "-n", "1", SHARDCAST_SERVER, "--listen",
-                                     "localhost:0", "--port-file", port_file_.string(),
-                                     "--scene-root", root_.string(), "--scene", "bunny.ply",
-                                     "--max-side", "1024", ":", "-n", "2", SHARDCAST_WORKER},
-                            .stderr_path = dir_ / "server.log"});
+    cluster_ = new Process(
+        {.argv = shardcast::testing::mpiexec_line(
+             {"--listen", "localhost:0", "--port-file", port_file_.string(), "--scene-root",
+              root_.string(), "--scene", "bunny.ply", "--max-side", "1024"},
+             2),
+         .stderr_path = dir_ / "server.log"});
     ASSERT_TRUE(cluster_->started());
     const auto give_up = std::chrono::steady_clock::now() + 120s;
     while (port_ == 0) {
@@ -259,14 +261,15 @@ TEST_F(ServiceCluster, SigtermStopsEveryRank) {
 TEST(ServiceRefusals, APublicAddressWithoutTlsIsRefused) {
   const std::filesystem::path dir = scratch("public");
   const ProcessRun r = shardcast::testing::run(
-      {"mpiexec", "-n", "1", SHARDCAST_SERVER, "--listen", "0.0.0.0:0", "--scene-root",
-       kScenesDir.string(), "--scene", "bunny.ply", ":", "-n", "1", SHARDCAST_WORKER},
+      shardcast::testing::mpiexec_line(
+          {"--listen", "0.0.0.0:0", "--scene-root", kScenesDir.string(), "--scene", "bunny.ply"},
+          1),
       120s);
   EXPECT_EQ(r.exit_code, 2);
   EXPECT_NE(r.err.find("localhost only"), std::string::npos) << r.err;
   const ProcessRun missing = shardcast::testing::run(
-      {"mpiexec", "-n", "1", SHARDCAST_SERVER, "--scene-root", kScenesDir.string(), "--scene",
-       "nope.ply", ":", "-n", "1", SHARDCAST_WORKER},
+      shardcast::testing::mpiexec_line(
+          {"--scene-root", kScenesDir.string(), "--scene", "nope.ply"}, 1),
       120s);
   EXPECT_EQ(missing.exit_code, 2);
   EXPECT_NE(missing.err.find("no scene \"nope.ply\""), std::string::npos) << missing.err;

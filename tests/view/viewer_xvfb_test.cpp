@@ -24,6 +24,7 @@
 #include <vector>
 
 #include "scene/image/image_io.h"
+#include "tests/support/mpiexec.h"
 #include "tests/support/process.h"
 
 namespace {
@@ -124,24 +125,11 @@ class ViewerXvfb : public ::testing::Test {
     fs::remove(port_file);
     const std::string listen = fmt::format("localhost:{}", port);
     Process::Spawn spawn;
-    spawn.argv = {"mpiexec",
-                  "-n",
-                  "1",
-                  SHARDCAST_SERVER,
-                  "--listen",
-                  listen,
-                  "--port-file",
-                  port_file.string(),
-                  "--scene-root",
-                  kScenesDir.string(),
-                  "--scene",
-                  "bunny.ply",
-                  "--traversal",  // every traversal, for the keys that switch among them
-                  "bvh,dda,pc,acd,eacd",
-                  ":",
-                  "-n",
-                  "2",
-                  SHARDCAST_WORKER};
+    // Every traversal, for the keys that switch among them.
+    spawn.argv = shardcast::testing::mpiexec_line(
+        {"--listen", listen, "--port-file", port_file.string(), "--scene-root",
+         kScenesDir.string(), "--scene", "bunny.ply", "--traversal", "bvh,dda,pc,acd,eacd"},
+        2);
     spawn.stderr_path = dir_ / "server.log";
     cluster_ = Process(spawn);
     ASSERT_TRUE(cluster_.started());

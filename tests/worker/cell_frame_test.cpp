@@ -25,6 +25,7 @@
 #include "scene/overlap.h"
 #include "scene/ply.h"
 #include "scene/ray_routing.h"
+#include "tests/support/scenes.h"
 #include "tests/support/shared_renderer.h"
 #include "worker/balance.h"
 #include "worker/composite.h"
@@ -211,12 +212,6 @@ std::vector<Camera> orbit(const Mesh& mesh, std::uint32_t size, std::initializer
   return cameras;
 }
 
-Mesh load(const std::string& relative) {
-  absl::StatusOr<Mesh> mesh = scene::read_ply(kScenesDir / relative);
-  EXPECT_TRUE(mesh.ok()) << mesh.status();
-  return mesh.ok() ? *std::move(mesh) : Mesh();
-}
-
 std::vector<Camera> cameras_file(const std::string& relative, std::uint32_t size) {
   absl::StatusOr<std::vector<scene::NamedCamera>> named =
       scene::read_cameras(kScenesDir / relative);
@@ -330,13 +325,13 @@ const std::vector<FrameSettings> kEverySetting = [] {
 }();
 
 TEST(LocalCluster, BunnyOrbitIsExactForAnyWorkerCount) {
-  const Mesh bunny = load("bunny.ply");
+  const Mesh bunny = testing::load_scene("bunny.ply");
   const Case c{"bunny", bunny, orbit(bunny, 64, {0, 7, 20})};
   expect_exact(c, {1, 2, 3, 4, 5, 8}, kEveryTraversalSinglePass);
 }
 
 TEST(LocalCluster, MultiPassIsExactToo) {
-  const Mesh bunny = load("bunny.ply");
+  const Mesh bunny = testing::load_scene("bunny.ply");
   const Case c{"bunny", bunny, orbit(bunny, 64, {3})};
   expect_exact(c, {1, 3, 4}, kMultiPass);
 }
@@ -372,7 +367,7 @@ class HardCase_ : public ::testing::TestWithParam<HardCase> {};
 
 TEST_P(HardCase_, IsExact) {
   const HardCase& h = GetParam();
-  const Mesh mesh = load(h.ply);
+  const Mesh mesh = testing::load_scene(h.ply);
   const Case c{h.ply, mesh, cameras_file(h.cams, 48)};
   expect_exact(c, h.workers, h.settings, h.splits);
 }
@@ -522,7 +517,7 @@ void expect_assignments_exact(const Case& c, std::uint32_t workers,
 // traversals here, and every traversal of both schedules under balance over MPI
 // (Cluster.BunnyIsExactForEveryWorkerCount runs with replicas).
 TEST(LocalCluster, BalancedAssignmentsAreExact) {
-  const Mesh bunny = load("bunny.ply");
+  const Mesh bunny = testing::load_scene("bunny.ply");
   const Case c{"bunny", bunny, orbit(bunny, 64, {0, 20})};
   const std::vector<FrameSettings> fastest = {
       {Traversal::kDda, Schedule::kSinglePass},
@@ -549,7 +544,7 @@ class BalancedHardCase_ : public ::testing::TestWithParam<BalancedHardCase> {};
 
 TEST_P(BalancedHardCase_, IsExact) {
   const BalancedHardCase& h = GetParam();
-  const Mesh mesh = load(h.ply);
+  const Mesh mesh = testing::load_scene(h.ply);
   std::vector<Camera> cameras = cameras_file(h.cams, 48);
   if (!h.views.empty()) {
     std::vector<Camera> chosen;
@@ -582,7 +577,7 @@ INSTANTIATE_TEST_SUITE_P(
 
 // A camera whose eye is inside a cell, and one looking along the first split plane.
 TEST(LocalCluster, EyeInsideACellAndRaysAlongASplitPlane) {
-  const Mesh bunny = load("bunny.ply");
+  const Mesh bunny = testing::load_scene("bunny.ply");
   absl::StatusOr<scene::BspTree> tree =
       scene::build_bsp(scene::representative_points(bunny), bunny.bounds(), 2);
   ASSERT_TRUE(tree.ok());
@@ -634,7 +629,7 @@ TEST(Composite, SortLastKeepsTheNearestThenTheLowerId) {
 }
 
 TEST(CellFrame, ReceivingARayTwiceIsAnError) {
-  const Mesh bunny = load("bunny.ply");
+  const Mesh bunny = testing::load_scene("bunny.ply");
   const LocalCluster cluster = make_cluster(bunny, 2);
   ASSERT_NE(cluster.cells[1], nullptr);
   const Camera camera = scene::orbit_camera(bunny.bounds(), 0, 16, 16);

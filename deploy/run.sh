@@ -17,8 +17,8 @@ echo "scene written to $out/scenes/bunny_sub4.ply"
 
 port_file="$out/server.port"
 rm -f "$port_file"
-# The failover launch (README, "Failures"): every rank under a hydra proxy of its own (a host
-# name a rank, started by fork) and -disable-auto-cleanup, so that a worker that dies or
+# The failover launch (README, "What survives failures"): every rank under a hydra proxy of its own
+# (a host name a rank, started by fork) and -disable-auto-cleanup, so that a worker that dies or
 # stalls is dropped and the others go on serving.
 mpiexec -launcher fork -disable-auto-cleanup -hosts rank0,rank1,rank2,rank3,rank4 \
   -n 1 "$bin/server/shardcast-server" --listen localhost:0 --port-file "$port_file" \

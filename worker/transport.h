@@ -8,7 +8,8 @@
 //
 // What survives a lost rank is MPICH's: with `mpiexec -disable-auto-cleanup` and each rank
 // under its own hydra proxy, the others go on and point-to-point between them keeps working
-// (README, "Failures"). Errors are returned, not fatal (init_mpi sets MPI_ERRORS_RETURN).
+// (README, "What survives failures"). Errors are returned, not fatal (init_mpi sets
+// MPI_ERRORS_RETURN).
 
 #include <mpi.h>
 

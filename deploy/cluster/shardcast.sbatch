@@ -20,6 +20,6 @@ trap 'rm -f "$layout"' EXIT
 # Each worker prefers a hardware EGL device; with --gpus-per-task Slurm shows each task only its
 # own GPU. SHARDCAST_EGL_DEVICE=K overrides the choice.
 # --kill-on-bad-exit=0 and --no-kill keep the step going when a worker task or its node dies:
-# the master drops it and re-plans the cells over the others (README, "Failures"). Untested
-# here (no Slurm on the development machine): the failover tests run under hydra.
+# the master drops it and re-plans the cells over the others (README, "What survives failures").
+# Untested here (no Slurm on the development machine): the failover tests run under hydra.
 srun --mpi=pmi2 --kill-on-bad-exit=0 --no-kill --multi-prog "$layout"

@@ -24,8 +24,8 @@ EXPOSE 50051
 # A single-container cluster by default: the server and 4 workers on this machine's GPU (or
 # llvmpipe). TLS and a token are needed to listen beyond localhost: mount them and pass
 # --listen 0.0.0.0:50051 --tls-cert ... --tls-key ... --token-file ... instead.
-# The failover launch (README, "Failures"): a hydra proxy a rank, so one worker's death is not
-# the container's.
+# The failover launch (README, "What survives failures"): a hydra proxy a rank, so one worker's
+# death is not the container's.
 CMD ["mpiexec", "-launcher", "fork", "-disable-auto-cleanup", \
      "-hosts", "rank0,rank1,rank2,rank3,rank4", \
      "-n", "1", "shardcast-server", "--scene-root", "/scenes", "--scene", \

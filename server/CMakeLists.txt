@@ -1,6 +1,7 @@
 # The master (rank 0 of the MPI job) and MpiCluster, the cluster it makes of the job's workers:
 # MPI, and no GL (the master never renders).
-add_library(shardcast_master master.cpp mpi_cluster.cpp)
+add_library(shardcast_master master.cpp master_frame.cpp master_recovery.cpp master_placement.cpp
+  mpi_cluster.cpp)
 add_library(shardcast::master ALIAS shardcast_master)
 target_include_directories(shardcast_master PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(shardcast_master

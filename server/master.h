@@ -17,6 +17,11 @@
 // bit-identical for any worker count). Where the scene no longer fits the workers left, every
 // frame is FAILED_PRECONDITION, saying how many workers it needs.
 //
+// Its units, a concern each: master.cpp (the setup, the plan of a scene over the workers,
+// their loads, the end), master_frame.cpp (a frame), master_recovery.cpp (the commands and
+// replies, each wait bounded, the ranks' health, the drop of a lost rank and the recovery) and
+// master_placement.cpp (replicas and the moves of the BSP's planes).
+//
 //   auto master = Master::start(options);             // workers loaded, or an error
 //   auto stats = (*master)->render(camera, settings, Strategy::kRayPassing, frame);
 //   (*master)->shutdown();                            // also in the destructor
@@ -122,6 +127,19 @@ class Master {
                                                 const gpu::FrameSettings& settings,
                                                 worker::Strategy strategy, scene::Frame& frame,
                                                 bool overlap, bool balance);
+  // A frame's steps (server/master_frame.cpp). Before it, the cut it is cast on: a balanced
+  // frame whose window asked for it moves the planes first, and an unbalanced path's first
+  // frame goes back to the cut by triangle count.
+  absl::Status prepare_cut(bool balance, ClusterFrameStats& stats);
+  // The workers' replies to a frame: each report into `stats` (its cell, rays, rounds, busy and
+  // CPU time), its finished pixels and its cells' work; the failures the reports name, as one
+  // message (empty where none).
+  absl::StatusOr<std::string> gather(
+      const std::vector<std::vector<std::vector<std::byte>>>& replies, ClusterFrameStats& stats,
+      std::vector<worker::FinishedPixels>& finished, std::vector<worker::CellWork>& work) const;
+  // Late ranks that spent the frame waiting on the others' rays did not make it late: they go
+  // back to ok, unless that would leave none late.
+  void excuse_ranks_that_waited(const ClusterFrameStats& stats);
   // Sends `command` (and `then`, the setup of a kOpen) to every worker, with a new sequence.
   // UNAVAILABLE where a worker could not be sent it in time (it is then dropped).
   absl::Status send_command(worker::Command command, std::vector<std::byte> then = {});
@@ -190,7 +208,8 @@ class Master {
   // `predicted` (max / mean) repays its pause within plane_move_payback_ frames; logs why not.
   bool move_pays(std::span<const double> window_cpu_ms, std::uint32_t frames,
                  double predicted) const;
-  void keep_plane_move_options(const ClusterOptions& options);
+  // A new scene's (or a new cut's) plane moves: the window at the options' length, no move yet.
+  void start_plane_moves();
   // Has the workers load `tree`'s cells in place of theirs (load()).
   absl::Status load_cut(scene::BspTree tree);
 
@@ -216,8 +235,6 @@ class Master {
   LoadCost load_cost_;
   // The recent frames' time per ray, by kernel (traversal and schedule): the frame deadline.
   std::map<std::uint32_t, double> ms_per_pixel_;
-  std::uint64_t frame_bytes_ = 0;  // the largest frame's targets, as the budget plans them
-  bool replicas_ = true;           // ClusterOptions::replicas
   std::vector<worker::WorkerReport> reports_;
   double bsp_ms_ = 0.0;
   worker::Placement placement_;
@@ -225,17 +242,19 @@ class Master {
   std::vector<float> last_depth_;  // the last frame's Z: how far each pixel's ray went
   std::uint64_t triangle_count_ = 0;
   std::uint64_t frames_ = 0;
-  gpu::WorkerMemory memory_;            // as planned: the cap of a plane move
-  std::uint64_t max_bsp_points_ = 0;    // ClusterOptions::max_bsp_points
-  std::uint32_t plane_move_window_ = 0;
-  double plane_move_above_ = 0.0;
-  std::uint32_t plane_move_payback_ = 0;
-  std::vector<double> window_cpu_ms_;   // per worker, over the window's frames
-  double window_imbalance_ = 0.0;       // the window's frames' CPU imbalance, summed
-  std::uint32_t window_frames_ = 0;
-  bool move_due_ = false;
-  double excess_before_move_ = 0.0;  // the last move's window imbalance less 1, until judged
+  // The frames toward the next plane move (server/master_placement.cpp).
+  struct MoveWindow {
+    // Frames a window takes: ClusterOptions::plane_move_window, doubled after each move that
+    // did not pay (up to kLongestPlaneMoveWindow), 0 (never again) after a cut that did not load.
+    std::uint32_t length = 0;
+    std::vector<double> cpu_ms;  // per worker, over the window's frames
+    double imbalance_sum = 0.0;  // the window's frames' CPU imbalance, summed
+    std::uint32_t frames = 0;
+    bool move_due = false;
+    double excess_before_move = 0.0;  // the last move's window imbalance less 1, until judged
+  };
   static constexpr std::uint32_t kLongestPlaneMoveWindow = 1024;
+  MoveWindow move_window_;
   scene::BspTree triangle_cut_;  // the cut by triangle count, which unbalanced frames use
   bool path_start_ = false;      // no frame since forget_balance_history()
   std::vector<PlaneMove> plane_moves_;

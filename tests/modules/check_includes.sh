@@ -5,8 +5,8 @@
 #   gpu/                       no MPI or gRPC; no worker/, server/, client/, proto/
 #   worker/                    no gRPC; no server/, client/, proto/
 #   proto/                     no GL or MPI
-#   server/ but the master     no GL or MPI (server/master.*, server/mpi_cluster.* and the
-#                              program's main.cpp are the MPI side)
+#   server/ but the master     no GL or MPI (server/master.*, server/master_*, server/mpi_cluster.*
+#                              and the program's main.cpp are the MPI side)
 #   client/                    no GL or MPI, but the viewer's window (client/view/viewer_main.cpp),
 #                              which may open a GL window
 #
@@ -56,7 +56,7 @@ rules_of() {
     gpu/*) printf '%s\n' "MPI=$kMpi" "gRPC=$kGrpc" "a later module=^(worker|server|client|proto)/" ;;
     worker/*) printf '%s\n' "gRPC=$kGrpc" "a later module=^(server|client|proto)/" ;;
     proto/*) printf '%s\n' "GL=$kGl" "MPI=$kMpi" ;;
-    server/master.* | server/mpi_cluster.* | server/main.cpp) ;;
+    server/master.* | server/master_* | server/mpi_cluster.* | server/main.cpp) ;;
     server/*) printf '%s\n' "GL=$kGl" "MPI=$kMpi" ;;
     client/view/viewer_main.cpp) printf '%s\n' "MPI=$kMpi" ;;
     client/*) printf '%s\n' "GL=$kGl" "MPI=$kMpi" ;;

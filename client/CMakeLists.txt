@@ -40,8 +40,9 @@ add_executable(shardcast-bench bench/main.cpp bench/report.cpp bench/report_tabl
                                bench/local_cluster.cpp bench/scale_command.cpp)
 target_link_libraries(shardcast-bench PRIVATE shardcast::client shardcast::gpu_plan
                                               shardcast::scene shardcast::image
-                                              shardcast::scale_model shardcast::cli
-                                              nlohmann_json::nlohmann_json spdlog::spdlog
+                                              shardcast::scale_model shardcast::composite
+                                              shardcast::cli nlohmann_json::nlohmann_json
+                                              spdlog::spdlog
                                               fmt::fmt)
 target_compile_definitions(shardcast-bench PRIVATE
   SHARDCAST_SERVER_PATH="$<TARGET_FILE:shardcast-server>"

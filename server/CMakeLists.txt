@@ -6,7 +6,7 @@ add_library(shardcast::master ALIAS shardcast_master)
 target_include_directories(shardcast_master PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(shardcast_master
   PUBLIC shardcast::worker_messages shardcast::gpu_plan shardcast::scene
-  PRIVATE shardcast::transport fmt::fmt spdlog::spdlog)
+  PRIVATE shardcast::composite shardcast::transport fmt::fmt spdlog::spdlog)
 shardcast_target_defaults(shardcast_master)
 shardcast_front_end(shardcast_master)
 

@@ -1,15 +1,33 @@
+# The libraries below use neither MPI nor GL: the master, the service and the clients carry
+# their values too.
+#
+# shardcast_balance: the load balance (balance.h): which workers hold which cells (replicas
+# within the budget), each frame's split of a cell's rays among its holders, and the cost model
+# the split learns.
+add_library(shardcast_balance balance.cpp)
+add_library(shardcast::balance ALIAS shardcast_balance)
+target_include_directories(shardcast_balance PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(shardcast_balance PUBLIC shardcast::scene glm::glm)
+shardcast_target_defaults(shardcast_balance)
+
 # shardcast_worker_messages: what the master and the workers say to each other and its codec
-# (messages.h, the ray-id batches of ray_ids.h), the balance of rays among cells' holders
-# (balance.h), and the master's composite of the finished
-# pixels they carry. Neither MPI nor GL: the service and the clients carry these values too.
-add_library(shardcast_worker_messages messages.cpp ray_ids.cpp composite.cpp balance.cpp
-  strategy.cpp)
+# (messages.h, the ray-id batches of ray_ids.h, the cast strategy of strategy.h).
+add_library(shardcast_worker_messages messages.cpp ray_ids.cpp strategy.cpp)
 add_library(shardcast::worker_messages ALIAS shardcast_worker_messages)
 target_include_directories(shardcast_worker_messages PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(shardcast_worker_messages
-  PUBLIC shardcast::gpu_plan shardcast::scene absl::status absl::statusor glm::glm
+  PUBLIC shardcast::balance shardcast::gpu_plan shardcast::scene absl::status absl::statusor
+         glm::glm
   PRIVATE fmt::fmt)
 shardcast_target_defaults(shardcast_worker_messages)
+
+# shardcast_composite: the master's composite of the finished pixels the workers send
+# (composite.h), for ray passing and sort-last.
+add_library(shardcast_composite composite.cpp)
+add_library(shardcast::composite ALIAS shardcast_composite)
+target_include_directories(shardcast_composite PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(shardcast_composite PUBLIC shardcast::worker_messages PRIVATE fmt::fmt)
+shardcast_target_defaults(shardcast_composite)
 
 # shardcast_worker: a worker's part of a cluster frame on its GPU renderer (cell_frame.h). No
 # MPI: the MPI ranks drive it, and the tests run a whole cluster in one process.

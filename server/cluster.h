@@ -17,6 +17,7 @@
 #include "scene/empty_space.h"
 #include "scene/frame.h"
 #include "scene/grid.h"
+#include "worker/frame_request.h"
 #include "worker/messages.h"
 
 namespace shardcast::server {
@@ -140,12 +141,11 @@ class Cluster {
   // The open scene as it stands now: its cells change with a plane move
   // (ClusterFrameStats::planes_moved). FAILED_PRECONDITION where none is open.
   virtual absl::StatusOr<SceneSummary> scene() const = 0;
-  // `balance`: split each cell's rays among the workers holding it (worker/balance.h);
+  // The frame `request` asks for, checked by the caller (worker/frame_request.h). With its
+  // balance, each cell's rays are split among the workers holding it (worker/balance.h);
   // otherwise every cell's rays are its own worker's.
-  virtual absl::StatusOr<ClusterFrameStats> render(const scene::Camera& camera,
-                                                   const gpu::FrameSettings& settings,
-                                                   worker::Strategy strategy, bool overlap,
-                                                   bool balance, scene::Frame& frame) = 0;
+  virtual absl::StatusOr<ClusterFrameStats> render(const worker::FrameRequest& request,
+                                                   scene::Frame& frame) = 0;
   // Called on the cluster's thread when it has nothing to do (about once a second): a real
   // cluster tells its workers the master is alive.
   virtual void idle() {}

@@ -481,7 +481,7 @@ int run(Options o) {
     (*master)->forget_balance_history();  // each combination is a path of its own
     for (const cli::NamedView& view : *views) {
       absl::StatusOr<server::ClusterFrameStats> stats = (*master)->render(
-          view.camera, c.settings, c.strategy, frame, !o.no_overlap, c.balance);
+          {view.camera, c.settings, c.strategy, !o.no_overlap, c.balance}, frame);
       if (!stats.ok()) {
         return fail(stats.status().code() == absl::StatusCode::kInvalidArgument ? kExitUsage
                                                                                  : kExitFailure,

@@ -23,7 +23,7 @@
 // master_placement.cpp (replicas and the moves of the BSP's planes).
 //
 //   auto master = Master::start(options);             // workers loaded, or an error
-//   auto stats = (*master)->render(camera, settings, Strategy::kRayPassing, frame);
+//   auto stats = (*master)->render(request, frame);  // a worker::FrameRequest
 //   (*master)->shutdown();                            // also in the destructor
 
 #include <cstdint>
@@ -110,23 +110,19 @@ class Master {
   const std::vector<PlaneMove>& plane_moves() const { return plane_moves_; }
   std::uint64_t triangle_count() const { return triangle_count_; }
 
-  // One frame on the cluster. Errors: INVALID_ARGUMENT for a camera the conventions reject
-  // (checked here, before the workers are asked); a worker's failure, naming the worker (the
-  // cluster stays usable); INTERNAL where the composite finds a pixel twice or the ray counts
-  // do not add up. `balance`: the rays of cells with replicas are split among their holders.
-  absl::StatusOr<ClusterFrameStats> render(const scene::Camera& camera,
-                                           const gpu::FrameSettings& settings,
-                                           worker::Strategy strategy, scene::Frame& frame,
-                                           bool overlap = true, bool balance = true);
+  // One frame on the cluster, its request checked where it entered (worker/frame_request.h).
+  // Errors: a worker's failure, naming the worker (the cluster stays usable); INTERNAL where the
+  // composite finds a pixel twice or the ray counts do not add up. With the request's balance,
+  // the rays of cells with replicas are split among their holders.
+  absl::StatusOr<ClusterFrameStats> render(const worker::FrameRequest& request,
+                                           scene::Frame& frame);
 
   void shutdown();
 
  private:
   Master() = default;
-  absl::StatusOr<ClusterFrameStats> render_once(const scene::Camera& camera,
-                                                const gpu::FrameSettings& settings,
-                                                worker::Strategy strategy, scene::Frame& frame,
-                                                bool overlap, bool balance);
+  absl::StatusOr<ClusterFrameStats> render_once(const worker::FrameRequest& request,
+                                                scene::Frame& frame);
   // A frame's steps (server/master_frame.cpp). Before it, the cut it is cast on: a balanced
   // frame whose window asked for it moves the planes first, and an unbalanced path's first
   // frame goes back to the cut by triangle count.

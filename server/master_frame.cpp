@@ -27,11 +27,8 @@ std::uint32_t kernel_key(const gpu::FrameSettings& settings) {
 
 }  // namespace
 
-absl::StatusOr<ClusterFrameStats> Master::render(const scene::Camera& camera,
-                                                 const gpu::FrameSettings& settings,
-                                                 worker::Strategy strategy, scene::Frame& frame,
-                                                 bool overlap, bool balance) {
-  if (absl::Status valid = scene::validate(camera); !valid.ok()) return valid;
+absl::StatusOr<ClusterFrameStats> Master::render(const worker::FrameRequest& request,
+                                                 scene::Frame& frame) {
   if (!running_) return absl::FailedPreconditionError("the cluster is shut down");
   if (!problem_.empty()) return absl::FailedPreconditionError(problem_);
   const Clock::time_point start = Clock::now();
@@ -42,8 +39,7 @@ absl::StatusOr<ClusterFrameStats> Master::render(const scene::Camera& camera,
   if (!scene_open_) {
     return absl::FailedPreconditionError("no scene is open: the last one failed to load");
   }
-  absl::StatusOr<ClusterFrameStats> stats =
-      render_once(camera, settings, strategy, frame, overlap, balance);
+  absl::StatusOr<ClusterFrameStats> stats = render_once(request, frame);
   // A worker lost: the frame is cast again on the workers left, after each loss (each takes a
   // worker away, so this ends). The frame given up on workers waiting on each other: cast
   // again, once (the second try may find who hangs: it has not taken the new command in).
@@ -63,7 +59,7 @@ absl::StatusOr<ClusterFrameStats> Master::render(const scene::Camera& camera,
     }
     recovery_ms += milliseconds_since(recovery_start);
     recast = true;
-    stats = render_once(camera, settings, strategy, frame, overlap, balance);
+    stats = render_once(request, frame);
   }
   if (!stats.ok() || !recast) return stats;
   stats->recovered = true;
@@ -72,25 +68,22 @@ absl::StatusOr<ClusterFrameStats> Master::render(const scene::Camera& camera,
   return stats;
 }
 
-absl::StatusOr<ClusterFrameStats> Master::render_once(const scene::Camera& camera,
-                                                      const gpu::FrameSettings& settings,
-                                                      worker::Strategy strategy,
-                                                      scene::Frame& frame, bool overlap,
-                                                      bool balance) {
+absl::StatusOr<ClusterFrameStats> Master::render_once(const worker::FrameRequest& request,
+                                                      scene::Frame& frame) {
+  const scene::Camera& camera = request.camera;
   const Clock::time_point start = Clock::now();
   ClusterFrameStats stats;
-  if (absl::Status cut = prepare_cut(balance, stats); !cut.ok()) return cut;
+  if (absl::Status cut = prepare_cut(request.balance, stats); !cut.ok()) return cut;
   absl::StatusOr<scene::RayRouter> router =
       scene::RayRouter::create(setup_.tree, setup_.origin, camera);
   if (!router.ok()) return router.status();
   worker::Command command;
   command.kind = worker::CommandKind::kFrame;
   command.frame = ++frames_;
-  command.camera = camera;
-  command.settings = settings;
-  command.strategy = strategy;
-  command.overlap = overlap;
-  if (balance) command.split = planner_.plan(*router, placement_, strategy, last_depth_);
+  command.request = request;
+  if (request.balance) {
+    command.split = planner_.plan(*router, placement_, request.strategy, last_depth_);
+  }
   stats.balanced = std::any_of(command.split.cells.begin(), command.split.cells.end(),
                                [](const worker::CellSplit& c) { return !c.ends.empty(); });
   stats.plan_ms = milliseconds_since(start) - stats.plane_move_ms;
@@ -100,7 +93,7 @@ absl::StatusOr<ClusterFrameStats> Master::render_once(const scene::Camera& camer
   for (std::uint16_t c : router->first_cells()) stats.rays_started += c != scene::kNoCell;
   const std::uint64_t pixel_count = std::uint64_t{camera.width} * camera.height;
   absl::StatusOr<std::vector<std::vector<std::vector<std::byte>>>> replies =
-      collect(2, frame_deadline(settings, pixel_count), fmt::format("frame {}", frames_));
+      collect(2, frame_deadline(request.settings, pixel_count), fmt::format("frame {}", frames_));
   if (!replies.ok()) return replies.status();
   std::vector<worker::FinishedPixels> finished;
   std::vector<worker::CellWork> work;
@@ -118,24 +111,24 @@ absl::StatusOr<ClusterFrameStats> Master::render_once(const scene::Camera& camer
   planner_.record(work, cpu_ms);
   const Clock::time_point composite_start = Clock::now();
   if (absl::Status composited =
-          worker::composite(strategy, finished, camera.width, camera.height, frame);
+          worker::composite(request.strategy, finished, camera.width, camera.height, frame);
       !composited.ok()) {
     return composited;
   }
   stats.composite_ms = milliseconds_since(composite_start);
   // How far each ray went, for the next frame's split: only a placement with replicas splits.
   if (placement_.replica_count() > 0) last_depth_ = frame.z;
-  if (strategy == worker::Strategy::kRayPassing && stats.rays_ended != stats.rays_started) {
+  if (request.strategy == worker::Strategy::kRayPassing && stats.rays_ended != stats.rays_started) {
     return absl::InternalError(fmt::format("frame {}: {} rays entered the scene but {} ended",
                                            frames_, stats.rays_started, stats.rays_ended));
   }
   stats.frame_ms = milliseconds_since(start);
   // The next frame's deadline follows the recent frames of these kernels: a slower frame
   // raises it at once, a faster one lowers it by half the difference.
-  double& recent = ms_per_pixel_[kernel_key(settings)];
+  double& recent = ms_per_pixel_[kernel_key(request.settings)];
   const double ms_per_pixel = stats.frame_ms / static_cast<double>(pixel_count);
   recent = std::max(ms_per_pixel, 0.5 * (recent + ms_per_pixel));
-  if (balance) move_window_.move_due = count_for_plane_move(stats);
+  if (request.balance) move_window_.move_due = count_for_plane_move(stats);
   return stats;
 }
 

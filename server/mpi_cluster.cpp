@@ -76,12 +76,10 @@ absl::StatusOr<SceneSummary> MpiCluster::open(const std::filesystem::path& scene
   return summary();
 }
 
-absl::StatusOr<ClusterFrameStats> MpiCluster::render(const scene::Camera& camera,
-                                                     const gpu::FrameSettings& settings,
-                                                     worker::Strategy strategy, bool overlap,
-                                                     bool balance, scene::Frame& frame) {
+absl::StatusOr<ClusterFrameStats> MpiCluster::render(const worker::FrameRequest& request,
+                                                     scene::Frame& frame) {
   if (!master_) return absl::FailedPreconditionError("no scene is open");
-  return master_->render(camera, settings, strategy, frame, overlap, balance);
+  return master_->render(request, frame);
 }
 
 void MpiCluster::idle() {

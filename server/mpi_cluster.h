@@ -21,10 +21,8 @@ class MpiCluster final : public Cluster {
 
   std::uint32_t world_size() const override;
   absl::StatusOr<SceneSummary> open(const std::filesystem::path& scene) override;
-  absl::StatusOr<ClusterFrameStats> render(const scene::Camera& camera,
-                                           const gpu::FrameSettings& settings,
-                                           worker::Strategy strategy, bool overlap,
-                                           bool balance, scene::Frame& frame) override;
+  absl::StatusOr<ClusterFrameStats> render(const worker::FrameRequest& request,
+                                           scene::Frame& frame) override;
   absl::StatusOr<SceneSummary> scene() const override;
   void idle() override;
   ClusterHealth health() const override;

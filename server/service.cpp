@@ -269,8 +269,9 @@ absl::StatusOr<v1::Frame> RenderService::make_frame(grpc::ServerContext& context
       // has gone by the time a plane move ends.
       [this, result, camera, settings, submitted](Cluster& cluster) {
         result->queue_ms = milliseconds_since(submitted);
-        result->stats = cluster.render(camera, settings.frame, settings.strategy,
-                                       settings.overlap, settings.balance, result->frame);
+        result->stats = cluster.render(
+            {camera, settings.frame, settings.strategy, settings.overlap, settings.balance},
+            result->frame);
         if (result->stats.ok() && (result->stats->planes_moved || result->stats->recovered)) {
           if (absl::StatusOr<SceneSummary> scene = cluster.scene(); scene.ok()) set_scene(*scene);
         }

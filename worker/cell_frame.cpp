@@ -11,16 +11,15 @@
 namespace shardcast::worker {
 
 CellFrame::CellFrame(gpu::Renderer& renderer, gpu::GpuScene* scene, std::uint32_t cell,
-                     const scene::RayRouter& router, const gpu::FrameSettings& settings,
-                     Strategy strategy, bool overlap, const RaySplit* split,
-                     std::uint32_t worker)
+                     const scene::RayRouter& router, const FrameRequest& request,
+                     const RaySplit* split, std::uint32_t worker)
     : renderer_(renderer),
       scene_(scene),
       cell_(cell),
       router_(router),
-      settings_(settings),
-      strategy_(strategy),
-      overlap_(overlap),
+      settings_(request.settings),
+      strategy_(request.strategy),
+      overlap_(request.overlap),
       split_(split),
       worker_(worker),
       sources_(router.pixel_count(), gpu::kRayNotCast) {}

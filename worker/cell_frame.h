@@ -11,7 +11,7 @@
 // CellFrame casts the cell's rays the frame's RaySplit gives it: a ray's answer in a cell does
 // not depend on which other rays are cast with it.
 //
-//   CellFrame frame(renderer, scene, cell, router, settings, Strategy::kRayPassing);
+//   CellFrame frame(renderer, scene, cell, router, request);
 //   frame.start(router.first_cells());
 //   while (frame.has_rays()) { auto out = frame.cast_round(); ...; frame.receive(ids, from); }
 //   frame.finished();  // this cell's finished pixels, for the master
@@ -33,15 +33,15 @@ class CellFrame {
  public:
   // `scene` is cell `cell`'s upload, or null for a cell without triangles (it has nothing to
   // hit and passes every ray on); `router` is the frame's camera over the same tree and origin.
-  // All outlive the CellFrame. `worker` and `split` say which of the cell's rays are this
+  // All outlive the CellFrame. `request` is the frame's, its camera the router's (the balance it
+  // asks for is the split's). `worker` and `split` say which of the cell's rays are this
   // frame's: those split.worker_of(cell, id) gives to `worker` (without a split, worker ==
   // cell casts them all).
-  // With `overlap`, a round is cast in bands of rows (worker/bands.h), and a CPU thread routes
+  // With the request's overlap, a round is cast in bands of rows (worker/bands.h), and a CPU thread routes
   // each band's finished rays while the GPU casts the next (the thesis's CPU/GPU overlap).
   CellFrame(gpu::Renderer& renderer, gpu::GpuScene* scene, std::uint32_t cell,
-            const scene::RayRouter& router, const gpu::FrameSettings& settings,
-            Strategy strategy, bool overlap = true, const RaySplit* split = nullptr,
-            std::uint32_t worker = 0);
+            const scene::RayRouter& router, const FrameRequest& request,
+            const RaySplit* split = nullptr, std::uint32_t worker = 0);
   // Names round 1's rays: those entering the scene here (ray passing: `first_cells` is the
   // router's first_cells(), computed once for all the cells a worker casts) or crossing the cell
   // (sort-last, which ignores it), of this holder's share.

@@ -188,10 +188,11 @@ std::vector<std::byte> encode(const Command& command) {
   w.put(command.sequence);
   put_bool(w, command.world_intact);
   w.put(command.frame);
-  w.put(command.camera);
-  w.put(command.settings);
-  w.put(command.strategy);
-  put_bool(w, command.overlap);
+  w.put(command.request.camera);
+  w.put(command.request.settings);
+  w.put(command.request.strategy);
+  put_bool(w, command.request.overlap);
+  put_bool(w, command.request.balance);
   put_split(w, command.split);
   put_placement(w, command.placement);
   return std::move(w.bytes());
@@ -201,10 +202,11 @@ absl::StatusOr<Command> decode_command(std::span<const std::byte> bytes) {
   ByteReader r(bytes);
   Command c;
   if (!r.get(c.kind) || !r.get(c.sequence) || !get_bool(r, c.world_intact) ||
-      !r.get(c.frame) || !r.get(c.camera) || !r.get(c.settings) ||
-      !r.get(c.strategy) || !get_bool(r, c.overlap) || !get_split(r, c.split) ||
+      !r.get(c.frame) || !r.get(c.request.camera) || !r.get(c.request.settings) ||
+      !r.get(c.request.strategy) || !get_bool(r, c.request.overlap) ||
+      !get_bool(r, c.request.balance) || !get_split(r, c.split) ||
       !get_placement(r, c.placement) || !r.done() || !valid(c.kind) ||
-      !valid(c.settings) || !valid(c.strategy)) {
+      !valid(c.request.settings) || !valid(c.request.strategy)) {
     return corrupt("command");
   }
   return c;

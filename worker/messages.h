@@ -45,6 +45,7 @@
 #include "scene/grid.h"
 #include "scene/mesh.h"
 #include "worker/balance.h"
+#include "worker/frame_request.h"
 #include "worker/strategy.h"
 
 namespace shardcast::worker {
@@ -187,11 +188,8 @@ struct Command {
   // wait forever for a lost one).
   bool world_intact = true;
   std::uint64_t frame = 0;
-  scene::Camera camera;
-  gpu::FrameSettings settings;
-  Strategy strategy = Strategy::kRayPassing;
-  bool overlap = true;  // route one band of rays on the CPU while the GPU casts the next
-  RaySplit split;       // kFrame: who casts which rays of each cell (none: the primaries)
+  FrameRequest request;  // kFrame
+  RaySplit split;        // kFrame: who casts which rays of each cell (none: the primaries)
   Placement placement;  // kHold
 };
 std::vector<std::byte> encode(const Command& command);

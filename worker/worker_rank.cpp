@@ -207,20 +207,20 @@ bool render_part(const Command& command, const Setup& setup, std::uint32_t worke
   std::vector<int> frame_of(cells, -1);
   if (status.ok()) {
     absl::StatusOr<scene::RayRouter> created =
-        scene::RayRouter::create(setup.tree, setup.origin, command.camera);
+        scene::RayRouter::create(setup.tree, setup.origin, command.request.camera);
     if (created.ok()) {
       router.emplace(*std::move(created));
       const Clock::time_point first_start = Clock::now();
-      const std::vector<std::uint16_t> first_cells = command.strategy == Strategy::kRayPassing
-                                                         ? router->first_cells()
-                                                         : std::vector<std::uint16_t>();
+      const std::vector<std::uint16_t> first_cells =
+          command.request.strategy == Strategy::kRayPassing ? router->first_cells()
+                                                            : std::vector<std::uint16_t>();
       report.frame.routing_ms += milliseconds_since(first_start);
       for (const HeldCell& held : loaded.cells) {
         if (!command.split.casts(worker, held.cell)) continue;
         frame_of[held.cell] = static_cast<int>(frames.size());
         frames.push_back(std::make_unique<CellFrame>(*loaded.renderer, held.scene.get(), held.cell,
-                                                     *router, command.settings, command.strategy,
-                                                     command.overlap, &command.split, worker));
+                                                     *router, command.request, &command.split,
+                                                     worker));
         frames.back()->start(first_cells);
       }
       for (std::uint32_t c = 0; c < cells && status.ok(); ++c) {
@@ -233,7 +233,7 @@ bool render_part(const Command& command, const Setup& setup, std::uint32_t worke
       status = created.status();
     }
   }
-  const std::uint32_t pixels = command.camera.width * command.camera.height;
+  const std::uint32_t pixels = command.request.camera.width * command.request.camera.height;
   for (std::uint32_t round = 0;; ++round) {
     std::vector<std::vector<RayBatch>> batches(cells);  // by destination worker
     std::uint64_t rays_sent = 0;
@@ -258,7 +258,7 @@ bool render_part(const Command& command, const Setup& setup, std::uint32_t worke
       }
     }
     report.frame.rounds += cast_any ? 1 : 0;
-    if (command.strategy == Strategy::kSortLast) break;  // one round, nothing to exchange
+    if (command.request.strategy == Strategy::kSortLast) break;  // one round, nothing to exchange
     std::vector<std::vector<std::byte>> outgoing(cells);
     for (std::uint32_t to = 0; to < cells; ++to) {
       RoundMessage message{rays_sent, !status.ok(), {}};

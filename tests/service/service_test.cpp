@@ -82,17 +82,17 @@ class FakeCluster final : public shardcast::server::Cluster {
     moved_plane_ = plane;
   }
   absl::StatusOr<shardcast::server::ClusterFrameStats> render(
-      const Camera& camera, const shardcast::gpu::FrameSettings& settings,
-      shardcast::worker::Strategy, bool overlap, bool balance, Frame& frame) override {
+      const shardcast::worker::FrameRequest& request, Frame& frame) override {
+    const Camera& camera = request.camera;
     {
       std::unique_lock lock(mutex_);
       ++started_;
       changed_.notify_all();
       changed_.wait(lock, [&] { return permits_ > 0; });
       --permits_;
-      last_overlap_ = overlap;
-      last_balance_ = balance;
-      last_settings_ = settings;
+      last_overlap_ = request.overlap;
+      last_balance_ = request.balance;
+      last_settings_ = request.settings;
     }
     ++renders;
     if (const double ms = ms_per_pixel.load() * camera.width * camera.height; ms > 0.0) {

@@ -113,6 +113,7 @@ ClusterFrame render_cluster(const LocalCluster& cluster, const Camera& camera,
                             const FrameSettings& settings, Strategy strategy, bool overlap,
                             const Assignment* assignment = nullptr) {
   ClusterFrame result;
+  const FrameRequest request{camera, settings, strategy, overlap, assignment != nullptr};
   const glm::dvec3 origin = gpu::rebasing_origin(cluster.tree.root_box);
   absl::StatusOr<scene::RayRouter> router = scene::RayRouter::create(cluster.tree, origin, camera);
   EXPECT_TRUE(router.ok()) << router.status();
@@ -134,7 +135,7 @@ ClusterFrame render_cluster(const LocalCluster& cluster, const Camera& camera,
       if (!rule.casts(w, c)) continue;
       frame_of[w][c] = static_cast<int>(frames.size());
       frames.push_back(std::make_unique<CellFrame>(renderer(), cluster.cells[c].get(), c, *router,
-                                                   settings, strategy, overlap, split, w));
+                                                   request, split, w));
       frames.back()->start(first_cells);
     }
   }
@@ -636,7 +637,8 @@ TEST(CellFrame, ReceivingARayTwiceIsAnError) {
   absl::StatusOr<scene::RayRouter> router =
       scene::RayRouter::create(cluster.tree, cluster.cells[1]->origin(), camera);
   ASSERT_TRUE(router.ok());
-  CellFrame frame(renderer(), cluster.cells[1].get(), 1, *router, {}, Strategy::kRayPassing);
+  const FrameRequest request{camera, {}, Strategy::kRayPassing, true, false};
+  CellFrame frame(renderer(), cluster.cells[1].get(), 1, *router, request);
   const std::vector<std::uint32_t> ids = {5, 9};
   EXPECT_TRUE(frame.receive(ids, 0).ok());
   EXPECT_EQ(frame.receive(ids, 0).code(), absl::StatusCode::kInternal);

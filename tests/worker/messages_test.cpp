@@ -54,12 +54,13 @@ Command sample_command() {
   c.sequence = 7;
   c.world_intact = false;
   c.frame = 42;
-  c.camera.eye = {1.0, 2.0, 3.0};
-  c.camera.width = 640;
-  c.camera.height = 480;
-  c.settings = {scene::Traversal::kProximityClouds, gpu::Schedule::kMultiPass};
-  c.strategy = Strategy::kSortLast;
-  c.overlap = false;
+  c.request.camera.eye = {1.0, 2.0, 3.0};
+  c.request.camera.width = 640;
+  c.request.camera.height = 480;
+  c.request.settings = {scene::Traversal::kProximityClouds, gpu::Schedule::kMultiPass};
+  c.request.strategy = Strategy::kSortLast;
+  c.request.overlap = false;
+  c.request.balance = false;
   c.split.cells = {{{1000, 307200}, {1, 0}}, {}};
   c.placement.holders = {{0, 1}, {1}};
   return c;
@@ -191,11 +192,12 @@ TEST(Messages, EveryOtherMessageRoundTrips) {
   EXPECT_EQ(command->sequence, 7u);
   EXPECT_FALSE(command->world_intact);
   EXPECT_EQ(command->frame, 42u);
-  EXPECT_EQ(command->camera.eye, c.camera.eye);
-  EXPECT_EQ(command->camera.width, 640u);
-  EXPECT_EQ(command->settings, c.settings);
-  EXPECT_EQ(command->strategy, Strategy::kSortLast);
-  EXPECT_FALSE(command->overlap);
+  EXPECT_EQ(command->request.camera.eye, c.request.camera.eye);
+  EXPECT_EQ(command->request.camera.width, 640u);
+  EXPECT_EQ(command->request.settings, c.request.settings);
+  EXPECT_EQ(command->request.strategy, Strategy::kSortLast);
+  EXPECT_FALSE(command->request.overlap);
+  EXPECT_FALSE(command->request.balance);
   ASSERT_EQ(command->split.cells.size(), 2u);
   EXPECT_EQ(command->split.cells[0].ends, c.split.cells[0].ends);
   EXPECT_EQ(command->split.cells[0].workers, c.split.cells[0].workers);
@@ -361,7 +363,7 @@ TEST(Messages, BoolsAndEnumsOutsideTheirValuesAreDataLoss) {
   setup.traversals.push_back(static_cast<scene::Traversal>(9));
   EXPECT_EQ(decode_setup(encode(setup)).status().code(), absl::StatusCode::kDataLoss);
   Command command = sample_command();
-  command.strategy = static_cast<Strategy>(5);
+  command.request.strategy = static_cast<Strategy>(5);
   EXPECT_EQ(decode_command(encode(command)).status().code(), absl::StatusCode::kDataLoss);
 }
 

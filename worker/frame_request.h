@@ -1,0 +1,21 @@
+#pragma once
+// What a frame is asked to be, as one value from where it enters (a service request, the
+// batch's flags) through the cluster, the master and the workers' frame command to each cell's
+// casts. It is checked once, where it enters: the camera by the conventions (scene::validate),
+// its size by the service's limits or the batch's flags. Inside, it is taken as valid.
+
+#include "gpu/frame_settings.h"
+#include "scene/camera.h"
+#include "worker/strategy.h"
+
+namespace shardcast::worker {
+
+struct FrameRequest {
+  scene::Camera camera;         // its width and height are the frame's
+  gpu::FrameSettings settings;  // the kernels' traversal and schedule
+  Strategy strategy = Strategy::kRayPassing;
+  bool overlap = true;  // a round cast in bands of rows, each routed while the next casts
+  bool balance = true;  // each cell's rays split among the workers that hold it
+};
+
+}  // namespace shardcast::worker

@@ -282,129 +282,197 @@ bool worth_retrying(absl::StatusCode code) {
          code == absl::StatusCode::kAborted;
 }
 
-int path(const client::Connection& connection, bool orbit, const std::filesystem::path& file,
-         std::uint32_t width, std::uint32_t height, const Settings& s,
-         const std::filesystem::path& out, bool resume, int retries) {
-  absl::StatusOr<v1::RenderSettings> settings = to_wire(s);
-  if (!settings.ok()) return fail(settings.status());
-  if (orbit == !file.empty()) {
-    return fail(absl::InvalidArgumentError("give one of --orbit and --file"));
-  }
+struct PathOptions {
+  bool orbit = false;          // the standard 36-view orbit (view_KK files)
+  std::filesystem::path file;  // or cameras from a .json or .csv file (frame_NNNN files)
+  std::uint32_t width = 512, height = 512;  // the orbit's frames
+  std::filesystem::path out;
+  bool resume = false;  // keep the frames already in `out` and render only the others
+  int retries = 5;      // times a failed call is asked again, from the first frame not written
+};
+
+// The frames of a path: its cameras (none for the orbit, whose views the server knows), their
+// count and names, and those still to write.
+struct PathFrames {
+  bool orbit = false;
   std::vector<scene::Camera> cameras;
-  if (!orbit) {
-    absl::StatusOr<std::vector<scene::Camera>> read = client::read_camera_path(file);
-    if (!read.ok()) return fail(read.status());
-    cameras = *std::move(read);
-  }
-  const std::uint32_t count =
-      orbit ? static_cast<std::uint32_t>(scene::kOrbitViews) : static_cast<std::uint32_t>(cameras.size());
-  const auto name_of = [&](std::uint32_t index) {
-    return orbit ? fmt::format("view_{:02d}", index) : fmt::format("frame_{:04d}", index);
-  };
-  if (absl::Status made = make_dir(out); !made.ok()) return fail(made);
-  // The frames still to write: with --resume, those whose EXR is not there yet.
+  std::uint32_t count = 0;
   std::vector<std::uint32_t> todo;
-  for (std::uint32_t i = 0; i < count; ++i) {
-    if (!resume || !std::filesystem::exists(out / (name_of(i) + ".exr"))) todo.push_back(i);
+
+  std::string name(std::uint32_t index) const {
+    return orbit ? fmt::format("view_{:02d}", index) : fmt::format("frame_{:04d}", index);
   }
-  const bool append = resume && std::filesystem::exists(out / "timings.csv");
-  std::ofstream timings(out / "timings.csv", append ? std::ios::app : std::ios::trunc);
-  if (!append) {
-    timings << "index,name,width,height,received_ms,cluster_ms,cast_ms,passing_ms,composite_ms,"
-               "encode_ms,queue_ms,server_ms,max_busy_ms,mean_busy_ms,imbalance,rounds,bytes,"
-               "max_cpu_ms,mean_cpu_ms,imbalance_cpu,balanced\n";
+};
+
+// With --resume, the frames whose EXR is not in `out` yet; else every one.
+absl::StatusOr<PathFrames> path_frames(const PathOptions& p) {
+  if (p.orbit == !p.file.empty()) {
+    return absl::InvalidArgumentError("give one of --orbit and --file");
   }
-  if (todo.size() < count) {
-    fmt::print(stderr, "resuming: {} of {} frames are in {} already\n", count - todo.size(),
-               count, out.string());
+  PathFrames frames;
+  frames.orbit = p.orbit;
+  if (!p.orbit) {
+    absl::StatusOr<std::vector<scene::Camera>> read = client::read_camera_path(p.file);
+    if (!read.ok()) return read.status();
+    frames.cameras = *std::move(read);
   }
-  const Clock::time_point start = Clock::now();
+  frames.count = p.orbit ? static_cast<std::uint32_t>(scene::kOrbitViews)
+                         : static_cast<std::uint32_t>(frames.cameras.size());
+  for (std::uint32_t i = 0; i < frames.count; ++i) {
+    if (!p.resume || !std::filesystem::exists(p.out / (frames.name(i) + ".exr"))) {
+      frames.todo.push_back(i);
+    }
+  }
+  return frames;
+}
+
+// A path's timings.csv: a row a frame, the header where the file starts (a resumed path
+// appends to its own).
+class PathTimings {
+ public:
+  PathTimings(const std::filesystem::path& out, bool resume)
+      : append_(resume && std::filesystem::exists(out / "timings.csv")),
+        file_(out / "timings.csv", append_ ? std::ios::app : std::ios::trunc) {
+    if (append_) return;
+    file_ << "index,name,width,height,received_ms,cluster_ms,cast_ms,passing_ms,composite_ms,"
+             "encode_ms,queue_ms,server_ms,max_busy_ms,mean_busy_ms,imbalance,rounds,bytes,"
+             "max_cpu_ms,mean_cpu_ms,imbalance_cpu,balanced\n";
+  }
+
+  void write(std::uint32_t index, const std::string& name, const v1::Frame& frame,
+             double received_ms) {
+    const v1::FrameStats& st = frame.stats();
+    file_ << fmt::format(
+        "{},{},{},{},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},"
+        "{:.3f},{:.3f},{:.3f},{},{},{:.3f},{:.3f},{:.3f},{}\n",
+        index, name, frame.width(), frame.height(), received_ms, st.cluster_ms(), st.cast_ms(),
+        st.passing_ms(), st.composite_ms(), st.encode_ms(), st.queue_ms(), st.server_ms(),
+        st.max_busy_ms(), st.mean_busy_ms(), st.imbalance(), st.rounds(), frame.data().size(),
+        st.max_cpu_ms(), st.mean_cpu_ms(), st.imbalance_cpu(), st.balanced() ? 1 : 0);
+    file_.flush();
+  }
+
+ private:
+  bool append_;
+  std::ofstream file_;
+};
+
+// What a path's frames took, as they came: between frames, and the server's figures.
+struct PathProgress {
+  Clock::time_point start = Clock::now();
   Clock::time_point last = start;
   std::vector<double> interval;
   StageSamples stages;
-  std::uint32_t written_now = 0;
+  std::uint32_t written = 0;  // by this run
+};
+
+// One RenderPath call for `frames.todo`: each frame that comes written to `out` and timed. The
+// call's end, and the frames it did not bring; an error writing a frame ends the path.
+struct PathCallEnd {
+  absl::Status status;
+  std::vector<std::uint32_t> left;
+  bool write_failed = false;
+};
+PathCallEnd call_render_path(const client::Connection& connection, const PathOptions& p,
+                             const v1::RenderSettings& settings, const PathFrames& frames,
+                             PathTimings& timings, PathProgress& progress_so_far) {
+  const std::vector<std::uint32_t>& todo = frames.todo;
+  v1::RenderPathRequest request;
+  *request.mutable_settings() = settings;
+  request.mutable_format()->set_encoding(v1::ENCODING_EXR);
+  if (frames.orbit) {
+    request.mutable_orbit()->set_width(p.width);
+    request.mutable_orbit()->set_height(p.height);
+    for (std::uint32_t i : todo) request.mutable_orbit()->add_views(i);
+  } else {
+    for (std::uint32_t i : todo) {
+      *request.mutable_cameras()->add_cameras() = wire::to_proto(frames.cameras[i]);
+    }
+  }
+  auto context = connection.context(kCallDeadline);
+  std::unique_ptr<grpc::ClientReader<v1::PathFrame>> reader =
+      connection.stub().RenderPath(context.get(), request);
+  v1::PathFrame frame;
+  std::vector<bool> done(todo.size(), false);
+  while (reader->Read(&frame)) {
+    if (frame.index() >= todo.size()) continue;  // not a frame this call asked for
+    const std::uint32_t index = todo[frame.index()];
+    const double received_ms = milliseconds_since(progress_so_far.last);
+    progress_so_far.last = Clock::now();
+    const std::string name = frames.name(index);
+    if (absl::Status written = write_frame(p.out, name, frame.frame()); !written.ok()) {
+      context->TryCancel();
+      reader->Finish();
+      return {written, {}, true};
+    }
+    done[frame.index()] = true;
+    ++progress_so_far.written;
+    timings.write(index, name, frame.frame(), received_ms);
+    progress_so_far.interval.push_back(received_ms);
+    progress_so_far.stages.add(frame.frame().stats());
+    progress(frames.count - static_cast<std::uint32_t>(todo.size()) + progress_so_far.written,
+             frames.count);
+  }
+  PathCallEnd end{client::to_status(reader->Finish()), {}, false};
+  for (std::size_t k = 0; k < todo.size(); ++k) {
+    if (!done[k]) end.left.push_back(todo[k]);
+  }
+  return end;
+}
+
+int path(const client::Connection& connection, const PathOptions& p, const Settings& s) {
+  absl::StatusOr<v1::RenderSettings> settings = to_wire(s);
+  if (!settings.ok()) return fail(settings.status());
+  absl::StatusOr<PathFrames> frames = path_frames(p);
+  if (!frames.ok()) return fail(frames.status());
+  if (absl::Status made = make_dir(p.out); !made.ok()) return fail(made);
+  const std::uint32_t count = frames->count;
+  PathTimings timings(p.out, p.resume);
+  if (frames->todo.size() < count) {
+    fmt::print(stderr, "resuming: {} of {} frames are in {} already\n", count - frames->todo.size(),
+               count, p.out.string());
+  }
+  PathProgress so_far;
   int failed_calls = 0;
-  for (auto backoff = std::chrono::seconds(1); !todo.empty();) {
-    v1::RenderPathRequest request;
-    *request.mutable_settings() = *settings;
-    request.mutable_format()->set_encoding(v1::ENCODING_EXR);
-    if (orbit) {
-      request.mutable_orbit()->set_width(width);
-      request.mutable_orbit()->set_height(height);
-      for (std::uint32_t i : todo) request.mutable_orbit()->add_views(i);
-    } else {
-      for (std::uint32_t i : todo) *request.mutable_cameras()->add_cameras() = wire::to_proto(cameras[i]);
-    }
-    auto context = connection.context(kCallDeadline);
-    std::unique_ptr<grpc::ClientReader<v1::PathFrame>> reader =
-        connection.stub().RenderPath(context.get(), request);
-    v1::PathFrame frame;
-    std::vector<bool> done(todo.size(), false);
-    while (reader->Read(&frame)) {
-      if (frame.index() >= todo.size()) continue;  // not a frame this call asked for
-      const std::uint32_t index = todo[frame.index()];
-      const double received_ms = milliseconds_since(last);
-      last = Clock::now();
-      const std::string name = name_of(index);
-      if (absl::Status written = write_frame(out, name, frame.frame()); !written.ok()) {
-        context->TryCancel();
-        reader->Finish();
-        return fail(written);
-      }
-      done[frame.index()] = true;
-      ++written_now;
-      const v1::FrameStats& st = frame.frame().stats();
-      timings << fmt::format("{},{},{},{},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},"
-                             "{:.3f},{:.3f},{:.3f},{},{},{:.3f},{:.3f},{:.3f},{}\n",
-                             index, name, frame.frame().width(), frame.frame().height(),
-                             received_ms, st.cluster_ms(), st.cast_ms(), st.passing_ms(),
-                             st.composite_ms(), st.encode_ms(), st.queue_ms(), st.server_ms(),
-                             st.max_busy_ms(), st.mean_busy_ms(), st.imbalance(), st.rounds(),
-                             frame.frame().data().size(), st.max_cpu_ms(), st.mean_cpu_ms(),
-                             st.imbalance_cpu(), st.balanced() ? 1 : 0);
-      timings.flush();
-      interval.push_back(received_ms);
-      stages.add(st);
-      progress(count - static_cast<std::uint32_t>(todo.size()) + written_now, count);
-    }
-    const absl::Status finished = client::to_status(reader->Finish());
-    std::vector<std::uint32_t> left;
-    for (std::size_t k = 0; k < todo.size(); ++k) {
-      if (!done[k]) left.push_back(todo[k]);
-    }
-    if (finished.ok() && left.empty()) break;
+  for (auto backoff = std::chrono::seconds(1); !frames->todo.empty();) {
+    PathCallEnd end = call_render_path(connection, p, *settings, *frames, timings, so_far);
+    if (end.write_failed) return fail(end.status);
+    if (end.status.ok() && end.left.empty()) break;
     const absl::Status failure =
-        finished.ok() ? absl::DataLossError(fmt::format("the server ended the path with {} "
-                                                        "frames unsent", left.size()))
-                      : finished;
-    if (!worth_retrying(failure.code()) || failed_calls >= retries) {
+        end.status.ok() ? absl::DataLossError(fmt::format("the server ended the path with {} "
+                                                          "frames unsent",
+                                                          end.left.size()))
+                        : end.status;
+    if (!worth_retrying(failure.code()) || failed_calls >= p.retries) {
       fmt::print(stderr, "\n{} frame{} not written (the first: {}); --resume goes on from there\n",
-                 left.size(), left.size() == 1 ? "" : "s", name_of(left.front()));
+                 end.left.size(), end.left.size() == 1 ? "" : "s", frames->name(end.left.front()));
       return fail(failure);
     }
     ++failed_calls;
     fmt::print(stderr, "\n{} failed: {}; asking again in {} s for the {} frames left\n",
-               name_of(left.front()), std::string(failure.message()), backoff.count(),
-               left.size());
+               frames->name(end.left.front()), std::string(failure.message()), backoff.count(),
+               end.left.size());
     std::this_thread::sleep_for(backoff);
     backoff = std::min(2 * backoff, std::chrono::seconds(16));
-    todo = std::move(left);
+    frames->todo = std::move(end.left);
   }
-  fmt::print("{} frames written to {} (timings in {}){}\n", written_now, out.string(),
-             (out / "timings.csv").string(),
+  fmt::print("{} frames written to {} (timings in {}){}\n", so_far.written, p.out.string(),
+             (p.out / "timings.csv").string(),
              failed_calls > 0 ? fmt::format("; {} calls failed and were retried", failed_calls)
                               : std::string());
-  const double seconds = milliseconds_since(start) / 1000.0;
-  fmt::print("\nmedians over the path (ms):\n| frames/s | between frames | cluster | cast | "
-             "passing | composite | encode | server | imbalance (busy) | imbalance (cpu) |\n"
-             "|---|---|---|---|---|---|---|---|---|---|\n"
-             "| {:.1f} | {:.1f} | {:.1f} | {:.1f} | {:.1f} | {:.2f} | {:.1f} | {:.1f} | {:.2f} | "
-             "{:.2f} |\n",
-             static_cast<double>(written_now) / seconds, percentile(interval, 0.5),
-             percentile(stages.cluster, 0.5), percentile(stages.cast, 0.5),
-             percentile(stages.passing, 0.5), percentile(stages.composite, 0.5),
-             percentile(stages.encode, 0.5), percentile(stages.server, 0.5),
-             percentile(stages.imbalance, 0.5), percentile(stages.imbalance_cpu, 0.5));
+  const double seconds = milliseconds_since(so_far.start) / 1000.0;
+  const StageSamples& stages = so_far.stages;
+  fmt::print(
+      "\nmedians over the path (ms):\n| frames/s | between frames | cluster | cast | "
+      "passing | composite | encode | server | imbalance (busy) | imbalance (cpu) |\n"
+      "|---|---|---|---|---|---|---|---|---|---|\n"
+      "| {:.1f} | {:.1f} | {:.1f} | {:.1f} | {:.1f} | {:.2f} | {:.1f} | {:.1f} | {:.2f} | "
+      "{:.2f} |\n",
+      static_cast<double>(so_far.written) / seconds, percentile(so_far.interval, 0.5),
+      percentile(stages.cluster, 0.5), percentile(stages.cast, 0.5),
+      percentile(stages.passing, 0.5), percentile(stages.composite, 0.5),
+      percentile(stages.encode, 0.5), percentile(stages.server, 0.5),
+      percentile(stages.imbalance, 0.5), percentile(stages.imbalance_cpu, 0.5));
   return 0;
 }
 
@@ -649,20 +717,16 @@ int main(int argc, char** argv) {
   render_cmd->add_option("--out", out, "write NAME.png and NAME.exr here");
   render_cmd->add_flag("--json", json, "a JSON line per view on stdout");
 
-  bool orbit = false;
-  std::filesystem::path file;
-  std::uint32_t width = 512, height = 512;
+  PathOptions p;
   auto* path_cmd = app.add_subcommand("path", "a camera path into numbered frames + timings.csv");
-  path_cmd->add_flag("--orbit", orbit, "the standard 36-view orbit (view_KK files)");
-  path_cmd->add_option("--file", file, "cameras from a .json or .csv file (frame_NNNN files)");
-  path_cmd->add_option("--width", width, "orbit frame width")->capture_default_str();
-  path_cmd->add_option("--height", height, "orbit frame height")->capture_default_str();
-  path_cmd->add_option("--out", out, "output folder")->required();
-  bool resume = false;
-  int retries = 5;
-  path_cmd->add_flag("--resume", resume,
+  path_cmd->add_flag("--orbit", p.orbit, "the standard 36-view orbit (view_KK files)");
+  path_cmd->add_option("--file", p.file, "cameras from a .json or .csv file (frame_NNNN files)");
+  path_cmd->add_option("--width", p.width, "orbit frame width")->capture_default_str();
+  path_cmd->add_option("--height", p.height, "orbit frame height")->capture_default_str();
+  path_cmd->add_option("--out", p.out, "output folder")->required();
+  path_cmd->add_flag("--resume", p.resume,
                      "keep the frames already in --out and render only the others");
-  path_cmd->add_option("--retries", retries,
+  path_cmd->add_option("--retries", p.retries,
                        "times a failed call is asked again (the server gone or recovering), from "
                        "the first frame not written, waiting 1, 2, 4... s between")
       ->capture_default_str()
@@ -721,7 +785,7 @@ int main(int argc, char** argv) {
   if (info_cmd->parsed()) return info(*connection, scene, settings);
   if (status_cmd->parsed()) return status(*connection, wait_s);
   if (render_cmd->parsed()) return render(*connection, camera, settings, out, json);
-  if (path_cmd->parsed()) return path(*connection, orbit, file, width, height, settings, out, resume, retries);
+  if (path_cmd->parsed()) return path(*connection, p, settings);
   if (motion) {
     absl::StatusOr<v1::RenderSettings> wire_settings = to_wire(settings);
     if (!wire_settings.ok()) return fail(wire_settings.status());

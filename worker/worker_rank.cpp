@@ -192,6 +192,163 @@ bool hold(const Setup& setup, std::uint64_t sequence, const Placement& placement
   return true;
 }
 
+// The CellFrames of one frame's part: one for every held cell the split has this worker cast
+// rays of, over the frame's router.
+struct PartFrames {
+  std::optional<scene::RayRouter> router;
+  std::vector<std::unique_ptr<CellFrame>> frames;
+  std::vector<int> frame_of;  // by cell: its frame's index, or -1
+
+  absl::Status start(const Command& command, const Setup& setup, std::uint32_t worker,
+                     LoadedCell& loaded, CellReport& report) {
+    frame_of.assign(setup.cells, -1);
+    absl::StatusOr<scene::RayRouter> created =
+        scene::RayRouter::create(setup.tree, setup.origin, command.request.camera);
+    if (!created.ok()) return created.status();
+    router.emplace(*std::move(created));
+    const Clock::time_point first_start = Clock::now();
+    const std::vector<std::uint16_t> first_cells = command.request.strategy == Strategy::kRayPassing
+                                                       ? router->first_cells()
+                                                       : std::vector<std::uint16_t>();
+    report.frame.routing_ms += milliseconds_since(first_start);
+    for (const HeldCell& held : loaded.cells) {
+      if (!command.split.casts(worker, held.cell)) continue;
+      frame_of[held.cell] = static_cast<int>(frames.size());
+      frames.push_back(std::make_unique<CellFrame>(*loaded.renderer, held.scene.get(), held.cell,
+                                                   *router, command.request, &command.split,
+                                                   worker));
+      frames.back()->start(first_cells);
+    }
+    for (std::uint32_t c = 0; c < setup.cells; ++c) {
+      if (command.split.casts(worker, c) && frame_of[c] < 0) {
+        return absl::InternalError(fmt::format(
+            "worker {} is to cast rays of cell {}, which it does not hold", worker + 1, c));
+      }
+    }
+    return absl::OkStatus();
+  }
+
+  // A round's casts (none once `status` is an error): the rays they pass on, batched by the
+  // worker that casts each destination cell's share of them.
+  struct Casts {
+    std::vector<std::vector<RayBatch>> batches;  // by destination worker
+    std::uint64_t rays_sent = 0;
+    bool cast_any = false;
+  };
+  Casts cast_round(const Command& command, std::uint32_t cells, absl::Status& status) {
+    Casts out;
+    out.batches.resize(cells);
+    for (auto& frame : frames) {
+      if (!status.ok() || !frame->has_rays()) continue;
+      out.cast_any = true;
+      absl::StatusOr<std::vector<std::vector<std::uint32_t>>> passed = frame->cast_round();
+      if (!passed.ok()) {
+        status = passed.status();
+        break;
+      }
+      for (std::uint32_t to = 0; to < cells; ++to) {
+        for (std::uint32_t id : (*passed)[to]) {
+          std::vector<RayBatch>& batches = out.batches[command.split.worker_of(to, id)];
+          if (batches.empty() || batches.back().to_cell != to ||
+              batches.back().from_cell != frame->cell()) {
+            batches.push_back({to, frame->cell(), {}});
+          }
+          batches.back().ids.push_back(id);
+        }
+        out.rays_sent += (*passed)[to].size();
+      }
+    }
+    return out;
+  }
+
+  // The rays the round's messages pass in (encode_batches's bytes, by sending worker).
+  absl::Status receive(const std::vector<std::vector<std::byte>>& incoming, const Command& command,
+                       std::uint32_t worker) {
+    const std::uint32_t pixels = command.request.camera.width * command.request.camera.height;
+    const auto cells = static_cast<std::uint32_t>(frame_of.size());
+    for (std::uint32_t from = 0; from < incoming.size(); ++from) {
+      if (incoming[from].empty()) continue;
+      absl::StatusOr<std::vector<RayBatch>> received =
+          decode_batches(incoming[from], command.frame, pixels, cells);
+      if (!received.ok()) return received.status();
+      for (const RayBatch& batch : *received) {
+        if (frame_of[batch.to_cell] < 0) {
+          return absl::InternalError(fmt::format(
+              "worker {} received rays for cell {} from worker {}, which it does not cast",
+              worker + 1, batch.to_cell, from + 1));
+        }
+        absl::Status status = frames[frame_of[batch.to_cell]]->receive(batch.ids, batch.from_cell);
+        if (!status.ok()) return status;
+      }
+    }
+    return absl::OkStatus();
+  }
+
+  // What every frame cast and finished, into the part's report and pixels.
+  void add_to(CellReport& report, FinishedPixels& finished) const {
+    for (const auto& frame : frames) {
+      const CellFrameStats& s = frame->stats();
+      report.frame.cast_ms += s.cast_ms;
+      report.frame.routing_ms += s.routing_ms;
+      report.frame.upload_ms += s.upload_ms;
+      report.frame.cpu_ms += s.cpu_ms;
+      report.frame.rays_in += s.rays_in;
+      report.frame.rays_hit += s.rays_hit;
+      report.frame.rays_left += s.rays_left;
+      report.frame.rays_passed += s.rays_passed;
+      report.work.push_back({frame->cell(), s.rays_in, s.rays_passed, s.cpu_ms});
+      const FinishedPixels& f = frame->finished();
+      finished.pixels.insert(finished.pixels.end(), f.pixels.begin(), f.pixels.end());
+      finished.primid.insert(finished.primid.end(), f.primid.begin(), f.primid.end());
+      finished.z.insert(finished.z.end(), f.z.begin(), f.z.end());
+      finished.rgb.insert(finished.rgb.end(), f.rgb.begin(), f.rgb.end());
+      finished.t.insert(finished.t.end(), f.t.begin(), f.t.end());
+    }
+  }
+};
+
+// One round's exchange with every worker: the round's message to each (its totals and the
+// batches for it) and theirs in, their batches' bytes left in `incoming`. Nothing where the
+// frame was given up (the master sent a command meanwhile).
+std::optional<RoundTotals> exchange(const Command& command, const Setup& setup,
+                                    std::uint32_t worker, std::uint32_t round,
+                                    const PartFrames::Casts& casts, bool failed, CellReport& report,
+                                    std::vector<std::vector<std::byte>>& incoming,
+                                    absl::Status& status) {
+  const std::uint32_t cells = setup.cells;
+  std::vector<std::vector<std::byte>> outgoing(cells);
+  for (std::uint32_t to = 0; to < cells; ++to) {
+    RoundMessage message{casts.rays_sent, failed, {}};
+    if (!casts.batches[to].empty()) {
+      message.batches = encode_batches(command.frame, casts.batches[to]);
+      report.bytes_sent += message.batches.size();
+      ++report.messages_sent;
+    }
+    outgoing[to] = encode_round(message);
+  }
+  const Clock::time_point wait_start = Clock::now();
+  std::optional<std::vector<std::vector<std::byte>>> exchanged =
+      exchange_round(setup.ranks, worker, command.frame, round, std::move(outgoing));
+  if (!exchanged) return std::nullopt;
+  incoming = *std::move(exchanged);
+  RoundTotals totals;
+  for (std::uint32_t from = 0; from < cells; ++from) {
+    absl::StatusOr<RoundMessage> message = decode_round(incoming[from]);
+    if (!message.ok()) {
+      ++totals.failed;  // the frame fails everywhere
+      status.Update(absl::InternalError(
+          fmt::format("worker {} sent a round message without its totals", from + 1)));
+      incoming[from].clear();
+      continue;
+    }
+    totals.rays_sent += message->rays_sent;
+    totals.failed += message->failed ? 1 : 0;
+    incoming[from] = std::move(message->batches);
+  }
+  report.idle_ms += milliseconds_since(wait_start);
+  return totals;
+}
+
 // One frame's part; fills `report` and `finished`. Takes part in every round's exchange even
 // after a failure, so the other workers see it and stop too. False where the frame was given
 // up (the master sent a command meanwhile): nothing is to be reported.
@@ -200,140 +357,26 @@ bool render_part(const Command& command, const Setup& setup, std::uint32_t worke
   const Clock::time_point start = Clock::now();
   const double cpu_start = process_cpu_ms();
   absl::Status status = loaded.status;
-  std::optional<scene::RayRouter> router;
-  // A frame for every held cell the split has this worker cast rays of.
-  std::vector<std::unique_ptr<CellFrame>> frames;
-  const std::uint32_t cells = setup.cells;
-  std::vector<int> frame_of(cells, -1);
-  if (status.ok()) {
-    absl::StatusOr<scene::RayRouter> created =
-        scene::RayRouter::create(setup.tree, setup.origin, command.request.camera);
-    if (created.ok()) {
-      router.emplace(*std::move(created));
-      const Clock::time_point first_start = Clock::now();
-      const std::vector<std::uint16_t> first_cells =
-          command.request.strategy == Strategy::kRayPassing ? router->first_cells()
-                                                            : std::vector<std::uint16_t>();
-      report.frame.routing_ms += milliseconds_since(first_start);
-      for (const HeldCell& held : loaded.cells) {
-        if (!command.split.casts(worker, held.cell)) continue;
-        frame_of[held.cell] = static_cast<int>(frames.size());
-        frames.push_back(std::make_unique<CellFrame>(*loaded.renderer, held.scene.get(), held.cell,
-                                                     *router, command.request, &command.split,
-                                                     worker));
-        frames.back()->start(first_cells);
-      }
-      for (std::uint32_t c = 0; c < cells && status.ok(); ++c) {
-        if (command.split.casts(worker, c) && frame_of[c] < 0) {
-          status = absl::InternalError(fmt::format(
-              "worker {} is to cast rays of cell {}, which it does not hold", worker + 1, c));
-        }
-      }
-    } else {
-      status = created.status();
-    }
-  }
-  const std::uint32_t pixels = command.request.camera.width * command.request.camera.height;
+  PartFrames part;
+  if (status.ok()) status = part.start(command, setup, worker, loaded, report);
   for (std::uint32_t round = 0;; ++round) {
-    std::vector<std::vector<RayBatch>> batches(cells);  // by destination worker
-    std::uint64_t rays_sent = 0;
-    bool cast_any = false;
-    for (auto& frame : frames) {
-      if (!status.ok() || !frame->has_rays()) continue;
-      cast_any = true;
-      absl::StatusOr<std::vector<std::vector<std::uint32_t>>> passed = frame->cast_round();
-      if (!passed.ok()) {
-        status = passed.status();
-        break;
-      }
-      for (std::uint32_t to = 0; to < cells; ++to) {
-        for (std::uint32_t id : (*passed)[to]) {
-          std::vector<RayBatch>& out = batches[command.split.worker_of(to, id)];
-          if (out.empty() || out.back().to_cell != to || out.back().from_cell != frame->cell()) {
-            out.push_back({to, frame->cell(), {}});
-          }
-          out.back().ids.push_back(id);
-        }
-        rays_sent += (*passed)[to].size();
-      }
-    }
-    report.frame.rounds += cast_any ? 1 : 0;
+    const PartFrames::Casts casts = part.cast_round(command, setup.cells, status);
+    report.frame.rounds += casts.cast_any ? 1 : 0;
     if (command.request.strategy == Strategy::kSortLast) break;  // one round, nothing to exchange
-    std::vector<std::vector<std::byte>> outgoing(cells);
-    for (std::uint32_t to = 0; to < cells; ++to) {
-      RoundMessage message{rays_sent, !status.ok(), {}};
-      if (!batches[to].empty()) {
-        message.batches = encode_batches(command.frame, batches[to]);
-        report.bytes_sent += message.batches.size();
-        ++report.messages_sent;
-      }
-      outgoing[to] = encode_round(message);
-    }
-    const Clock::time_point wait_start = Clock::now();
-    std::optional<std::vector<std::vector<std::byte>>> exchanged =
-        exchange_round(setup.ranks, worker, command.frame, round, std::move(outgoing));
-    if (!exchanged) return false;
-    std::vector<std::vector<std::byte>>& incoming = *exchanged;
-    RoundTotals totals;
-    for (std::uint32_t from = 0; from < cells; ++from) {
-      absl::StatusOr<RoundMessage> message = decode_round(incoming[from]);
-      if (!message.ok()) {
-        ++totals.failed;  // the frame fails everywhere
-        status.Update(absl::InternalError(
-            fmt::format("worker {} sent a round message without its totals", from + 1)));
-        incoming[from].clear();
-        continue;
-      }
-      totals.rays_sent += message->rays_sent;
-      totals.failed += message->failed ? 1 : 0;
-      incoming[from] = std::move(message->batches);
-    }
-    report.idle_ms += milliseconds_since(wait_start);
-    for (std::uint32_t from = 0; from < cells && status.ok(); ++from) {
-      if (incoming[from].empty()) continue;
-      absl::StatusOr<std::vector<RayBatch>> received =
-          decode_batches(incoming[from], command.frame, pixels, cells);
-      if (!received.ok()) {
-        status = received.status();
-        break;
-      }
-      for (const RayBatch& batch : *received) {
-        if (frame_of[batch.to_cell] < 0) {
-          status = absl::InternalError(fmt::format(
-              "worker {} received rays for cell {} from worker {}, which it does not cast",
-              worker + 1, batch.to_cell, from + 1));
-          break;
-        }
-        status = frames[frame_of[batch.to_cell]]->receive(batch.ids, batch.from_cell);
-        if (!status.ok()) break;
-      }
-    }
+    std::vector<std::vector<std::byte>> incoming;
+    const std::optional<RoundTotals> totals =
+        exchange(command, setup, worker, round, casts, !status.ok(), report, incoming, status);
+    if (!totals) return false;
+    if (status.ok()) status = part.receive(incoming, command, worker);
     // Every rank sees the same totals, so every rank leaves at the same round.
-    if (totals.over()) break;
+    if (totals->over()) break;
     // A ray enters each convex cell at most once.
-    if (round > cells + 1 && status.ok()) {
+    if (round > setup.cells + 1 && status.ok()) {
       status =
           absl::InternalError(fmt::format("ray passing did not end after {} rounds", round + 1));
     }
   }
-  for (const auto& frame : frames) {
-    const CellFrameStats& s = frame->stats();
-    report.frame.cast_ms += s.cast_ms;
-    report.frame.routing_ms += s.routing_ms;
-    report.frame.upload_ms += s.upload_ms;
-    report.frame.cpu_ms += s.cpu_ms;
-    report.frame.rays_in += s.rays_in;
-    report.frame.rays_hit += s.rays_hit;
-    report.frame.rays_left += s.rays_left;
-    report.frame.rays_passed += s.rays_passed;
-    report.work.push_back({frame->cell(), s.rays_in, s.rays_passed, s.cpu_ms});
-    const FinishedPixels& f = frame->finished();
-    finished.pixels.insert(finished.pixels.end(), f.pixels.begin(), f.pixels.end());
-    finished.primid.insert(finished.primid.end(), f.primid.begin(), f.primid.end());
-    finished.z.insert(finished.z.end(), f.z.begin(), f.z.end());
-    finished.rgb.insert(finished.rgb.end(), f.rgb.begin(), f.rgb.end());
-    finished.t.insert(finished.t.end(), f.t.begin(), f.t.end());
-  }
+  part.add_to(report, finished);
   report.status = WireStatus::of(status);
   report.busy_ms = milliseconds_since(start) - report.idle_ms;
   report.cpu_ms = process_cpu_ms() - cpu_start;

@@ -493,13 +493,105 @@ struct BenchOptions {
 
 // Closed loop over one Interact stream: camera k is sent when frame k-1 has been decoded, the
 // camera turning about the scene's centre; latency is camera sent to frame decoded.
+// Every view's primid digest in `path` (shardcast-render --orbit --json lines), by view stem.
+absl::StatusOr<std::map<std::string, std::string>> read_expected_digests(
+    const std::filesystem::path& path) {
+  std::map<std::string, std::string> expected;
+  std::ifstream lines(path);
+  if (!lines) return absl::NotFoundError(fmt::format("cannot read {}", path.string()));
+  for (std::string line; std::getline(lines, line);) {
+    const nlohmann::json j = nlohmann::json::parse(line, nullptr, false);
+    if (j.is_object() && j.contains("view") && j.contains("primid_digest")) {
+      expected[j["view"]] = j["primid_digest"];
+    }
+  }
+  return expected;
+}
+
+// What a bench measured: per timed frame its latency, the server's stages, the transport and
+// the decode; the frames that failed, were wrong or came late from a recovery; the burst's end.
+struct BenchFigures {
+  std::vector<double> latency, transport, decode;
+  StageSamples stages;
+  double elapsed_s = 0.0;
+  int failed_frames = 0;
+  int wrong_frames = 0;
+  int recovered_frames = 0;
+  std::uint64_t burst_last = 0, burst_frames = 0;
+  double rss_before = 0.0, rss_after = 0.0;
+};
+
+void print_bench(const BenchOptions& b, const v1::SceneInfo& info, bool checked, int total,
+                 const BenchFigures& f) {
+  const double fps = static_cast<double>(f.latency.size()) / f.elapsed_s;
+  const double p50 = percentile(f.latency, 0.5);
+  const auto share = [&](const std::vector<double>& stage) {
+    return fmt::format("{:.1f} ({:.0f}%)", percentile(stage, 0.5),
+                       100.0 * percentile(stage, 0.5) / p50);
+  };
+  if (b.json) {
+    fmt::print("{}\n", nlohmann::json{{"width", b.width},
+                                      {"height", b.height},
+                                      {"workers", info.cells_size()},
+                                      {"frames", f.latency.size()},
+                                      {"failed_frames", f.failed_frames},
+                                      {"wrong_frames", f.wrong_frames},
+                                      {"checked", checked},
+                                      {"recovered_frames", f.recovered_frames},
+                                      {"latency_max_ms", percentile(f.latency, 1.0)},
+                                      {"encoding", b.encoding},
+                                      {"fps", fps},
+                                      {"latency_p50_ms", p50},
+                                      {"latency_p95_ms", percentile(f.latency, 0.95)},
+                                      {"cluster_p50_ms", percentile(f.stages.cluster, 0.5)},
+                                      {"cast_p50_ms", percentile(f.stages.cast, 0.5)},
+                                      {"passing_p50_ms", percentile(f.stages.passing, 0.5)},
+                                      {"composite_p50_ms", percentile(f.stages.composite, 0.5)},
+                                      {"encode_p50_ms", percentile(f.stages.encode, 0.5)},
+                                      {"queue_p50_ms", percentile(f.stages.queue, 0.5)},
+                                      {"transport_p50_ms", percentile(f.transport, 0.5)},
+                                      {"decode_p50_ms", percentile(f.decode, 0.5)},
+                                      {"burst", b.burst},
+                                      {"burst_frames", f.burst_frames},
+                                      {"burst_last_camera", f.burst_last},
+                                      {"server_rss_before_mib", f.rss_before},
+                                      {"server_rss_after_mib", f.rss_after}}
+                           .dump());
+    return;
+  }
+  fmt::print(
+      "| size | workers | encoding | frames/s | latency p50 ms | p95 ms | cast | passing "
+      "| composite | encode | queue | transport | decode |\n"
+      "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+  fmt::print("| {}x{} | {} | {} | {:.1f} | {:.1f} | {:.1f} | {} | {} | {} | {} | {} | {} | {} |\n",
+             b.width, b.height, info.cells_size(), b.encoding, fps, p50,
+             percentile(f.latency, 0.95), share(f.stages.cast), share(f.stages.passing),
+             share(f.stages.composite), share(f.stages.encode), share(f.stages.queue),
+             share(f.transport), share(f.decode));
+  if (f.wrong_frames > 0) {
+    fmt::print("{} frames differ from the offline render of their cameras\n", f.wrong_frames);
+  }
+  if (f.failed_frames > 0 || f.recovered_frames > 0) {
+    fmt::print(
+        "{} frames failed (their streams opened again); {} came late from a cluster that "
+        "lost a worker and recovered; the slowest took {:.0f} ms\n",
+        f.failed_frames, f.recovered_frames, percentile(f.latency, 1.0));
+  }
+  if (b.burst > 0) {
+    fmt::print(
+        "burst of {} updates: {} frames, the last for camera {} (sent {}); server memory "
+        "{:.1f} -> {:.1f} MiB\n",
+        b.burst, f.burst_frames, f.burst_last, total + b.burst, f.rss_before, f.rss_after);
+  }
+}
+
 int bench(const client::Connection& connection, const BenchOptions& b, const Settings& s) {
   absl::StatusOr<v1::RenderSettings> settings = to_wire(s);
   if (!settings.ok()) return fail(settings.status());
   const absl::StatusOr<v1::Encoding> encoding = wire::parse_encoding(b.encoding);
   if (!encoding.ok() || *encoding == v1::ENCODING_EXR) {
-    return fail(absl::InvalidArgumentError(
-        fmt::format("--encoding {}: not png, jpeg or raw", b.encoding)));
+    return fail(
+        absl::InvalidArgumentError(fmt::format("--encoding {}: not png, jpeg or raw", b.encoding)));
   }
   absl::StatusOr<v1::SceneInfo> info = scene_info(connection, "");
   if (!info.ok()) return fail(info.status());
@@ -509,14 +601,13 @@ int bench(const client::Connection& connection, const BenchOptions& b, const Set
   auto stream = connection.stub().Interact(context.get());
   // A stream that fails (the server lost a worker and could not recover in time, or went away)
   // counts its frame as failed and is opened again, a few times.
-  int failed_frames = 0;
-  int recovered_frames = 0;
+  BenchFigures f;
   constexpr int kMostFailedFrames = 5;
   const auto reopen = [&]() -> absl::Status {
     const absl::Status why = client::to_status(stream->Finish());
-    ++failed_frames;
+    ++f.failed_frames;
     fmt::print(stderr, "a frame failed: {}\n", why.ok() ? "the stream ended" : why.ToString());
-    if (failed_frames > kMostFailedFrames || (!why.ok() && !worth_retrying(why.code()))) {
+    if (f.failed_frames > kMostFailedFrames || (!why.ok() && !worth_retrying(why.code()))) {
       return why.ok() ? absl::InternalError("the stream ended early") : why;
     }
     std::this_thread::sleep_for(std::chrono::seconds(1));
@@ -526,26 +617,17 @@ int bench(const client::Connection& connection, const BenchOptions& b, const Set
   };
   std::map<std::string, std::string> expected_digest;  // by view stem
   if (!b.check.empty()) {
-    std::ifstream lines(b.check);
-    if (!lines) return fail(absl::NotFoundError(fmt::format("cannot read {}", b.check.string())));
-    for (std::string line; std::getline(lines, line);) {
-      const nlohmann::json j = nlohmann::json::parse(line, nullptr, false);
-      if (j.is_object() && j.contains("view") && j.contains("primid_digest")) {
-        expected_digest[j["view"]] = j["primid_digest"];
-      }
-    }
+    absl::StatusOr<std::map<std::string, std::string>> read = read_expected_digests(b.check);
+    if (!read.ok()) return fail(read.status());
+    expected_digest = *std::move(read);
   }
-  int wrong_frames = 0;
   const auto camera_at = [&](std::uint64_t k) {
     if (b.orbit_views) {
-      return scene::orbit_camera(box, static_cast<int>(k % scene::kOrbitViews), b.width,
-                                 b.height);
+      return scene::orbit_camera(box, static_cast<int>(k % scene::kOrbitViews), b.width, b.height);
     }
     // Between orbit views: a degree a frame, so every frame is a new view.
     return client::turned_camera(box, static_cast<double>(k), b.width, b.height);
   };
-  std::vector<double> latency, transport, decode;
-  StageSamples stages;
   v1::Frame frame;
   const int total = b.warmup + b.frames;
   Clock::time_point timed_start = Clock::now();
@@ -566,14 +648,14 @@ int bench(const client::Connection& connection, const BenchOptions& b, const Set
       if (absl::Status reopened = reopen(); !reopened.ok()) return fail(reopened);
       continue;
     }
-    recovered_frames += frame.stats().recovered() ? 1 : 0;
+    f.recovered_frames += frame.stats().recovered() ? 1 : 0;
     if (b.orbit_views && !expected_digest.empty()) {
       const std::string view =
           fmt::format("view_{:02d}", static_cast<std::uint64_t>(k) % scene::kOrbitViews);
       const auto want = expected_digest.find(view);
       if (want == expected_digest.end() ||
           scene::digest_hex(frame.stats().primid_digest()) != want->second) {
-        if (wrong_frames++ == 0) {
+        if (f.wrong_frames++ == 0) {
           fmt::print(stderr, "frame {} ({}): primid digest {} where {} was expected\n", k, view,
                      scene::digest_hex(frame.stats().primid_digest()),
                      want == expected_digest.end() ? "none" : want->second);
@@ -586,27 +668,25 @@ int bench(const client::Connection& connection, const BenchOptions& b, const Set
     if (k <= b.warmup) continue;
     const double total_ms = milliseconds_since(sent);
     const v1::FrameStats& st = frame.stats();
-    latency.push_back(total_ms);
-    stages.add(st);
-    decode.push_back(milliseconds_since(decode_start));
-    transport.push_back(std::max(0.0, total_ms - st.server_ms() - decode.back()));
+    f.latency.push_back(total_ms);
+    f.stages.add(st);
+    f.decode.push_back(milliseconds_since(decode_start));
+    f.transport.push_back(std::max(0.0, total_ms - st.server_ms() - f.decode.back()));
   }
-  const double elapsed_s = milliseconds_since(timed_start) / 1000.0;
-  std::uint64_t burst_last = 0, burst_frames = 0;
-  double rss_before = 0.0, rss_after = 0.0;
-  if (b.burst > 0 && failed_frames == 0) {
+  f.elapsed_s = milliseconds_since(timed_start) / 1000.0;
+  if (b.burst > 0 && f.failed_frames == 0) {
     const auto rss = [&] {
       v1::ServerStatus st;
       auto c = connection.context(kCallDeadline);
       connection.stub().GetStatus(c.get(), {}, &st);
       return static_cast<double>(st.resident_bytes()) / (1 << 20);
     };
-    rss_before = rss();
+    f.rss_before = rss();
     std::thread reader([&] {
-      v1::Frame f;
-      while (stream->Read(&f)) {
-        ++burst_frames;
-        burst_last = f.camera_id();
+      v1::Frame burst_frame;
+      while (stream->Read(&burst_frame)) {
+        ++f.burst_frames;
+        f.burst_last = burst_frame.camera_id();
       }
     });
     for (int i = 1; i <= b.burst; ++i) {
@@ -620,72 +700,16 @@ int bench(const client::Connection& connection, const BenchOptions& b, const Set
     }
     stream->WritesDone();
     reader.join();
-    rss_after = rss();
+    f.rss_after = rss();
   } else {
     stream->WritesDone();
     while (stream->Read(&frame)) {
     }
   }
   if (grpc::Status st = stream->Finish(); !st.ok()) return fail(client::to_status(st));
-  if (latency.empty()) return fail(absl::InternalError("no frame was timed"));
-  const double fps = static_cast<double>(latency.size()) / elapsed_s;
-  const double p50 = percentile(latency, 0.5);
-  const auto share = [&](const std::vector<double>& stage) {
-    return fmt::format("{:.1f} ({:.0f}%)", percentile(stage, 0.5),
-                       100.0 * percentile(stage, 0.5) / p50);
-  };
-  if (b.json) {
-    fmt::print("{}\n",
-               nlohmann::json{{"width", b.width},
-                              {"height", b.height},
-                              {"workers", info->cells_size()},
-                              {"frames", latency.size()},
-                              {"failed_frames", failed_frames},
-                              {"wrong_frames", wrong_frames},
-                              {"checked", !expected_digest.empty()},
-                              {"recovered_frames", recovered_frames},
-                              {"latency_max_ms", percentile(latency, 1.0)},
-                              {"encoding", b.encoding},
-                              {"fps", fps},
-                              {"latency_p50_ms", p50},
-                              {"latency_p95_ms", percentile(latency, 0.95)},
-                              {"cluster_p50_ms", percentile(stages.cluster, 0.5)},
-                              {"cast_p50_ms", percentile(stages.cast, 0.5)},
-                              {"passing_p50_ms", percentile(stages.passing, 0.5)},
-                              {"composite_p50_ms", percentile(stages.composite, 0.5)},
-                              {"encode_p50_ms", percentile(stages.encode, 0.5)},
-                              {"queue_p50_ms", percentile(stages.queue, 0.5)},
-                              {"transport_p50_ms", percentile(transport, 0.5)},
-                              {"decode_p50_ms", percentile(decode, 0.5)},
-                              {"burst", b.burst},
-                              {"burst_frames", burst_frames},
-                              {"burst_last_camera", burst_last},
-                              {"server_rss_before_mib", rss_before},
-                              {"server_rss_after_mib", rss_after}}
-                   .dump());
-    return wrong_frames > 0 ? 1 : 0;
-  }
-  fmt::print("| size | workers | encoding | frames/s | latency p50 ms | p95 ms | cast | passing "
-             "| composite | encode | queue | transport | decode |\n"
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
-  fmt::print("| {}x{} | {} | {} | {:.1f} | {:.1f} | {:.1f} | {} | {} | {} | {} | {} | {} | {} |\n",
-             b.width, b.height, info->cells_size(), b.encoding, fps, p50,
-             percentile(latency, 0.95), share(stages.cast), share(stages.passing), share(stages.composite),
-             share(stages.encode), share(stages.queue), share(transport), share(decode));
-  if (wrong_frames > 0) {
-    fmt::print("{} frames differ from the offline render of their cameras\n", wrong_frames);
-  }
-  if (failed_frames > 0 || recovered_frames > 0) {
-    fmt::print("{} frames failed (their streams opened again); {} came late from a cluster that "
-               "lost a worker and recovered; the slowest took {:.0f} ms\n",
-               failed_frames, recovered_frames, percentile(latency, 1.0));
-  }
-  if (b.burst > 0) {
-    fmt::print("burst of {} updates: {} frames, the last for camera {} (sent {}); server memory "
-               "{:.1f} -> {:.1f} MiB\n",
-               b.burst, burst_frames, burst_last, total + b.burst, rss_before, rss_after);
-  }
-  return wrong_frames > 0 ? 1 : 0;
+  if (f.latency.empty()) return fail(absl::InternalError("no frame was timed"));
+  print_bench(b, *info, !expected_digest.empty(), total, f);
+  return f.wrong_frames > 0 ? 1 : 0;
 }
 
 }  // namespace

@@ -8,12 +8,11 @@
 #include <condition_variable>
 #include <map>
 #include <mutex>
+#include <nlohmann/json.hpp>
 #include <optional>
 #include <random>
 #include <thread>
 #include <vector>
-
-#include <nlohmann/json.hpp>
 
 #include "client/cli/camera_path.h"
 #include "proto/convert.h"
@@ -55,18 +54,132 @@ struct Sample {
   scene::Rgb8Image image;
 };
 
+// A move: updates at a steady rate, then a rest until the last update's full frame.
+struct Move {
+  Clock::time_point start, last_sent;
+  std::uint64_t first_id = 0, last_id = 0;
+  double full_after_ms = -1.0;
+};
+
+// What the moves measured, from the frames that arrived.
+struct MotionFigures {
+  std::vector<double> latency, reductions, full_after, full_costs;
+  double moving_frames = 0.0, moving_s = 0.0;
+};
+
+// Moving: the frames that arrived between a move's first update and its last; at rest: the
+// last update's full frame.
+MotionFigures motion_figures(const std::vector<Move>& moves, const std::vector<Received>& frames,
+                             const std::map<std::uint64_t, Clock::time_point>& sent) {
+  MotionFigures out;
+  const auto sent_at = [&](std::uint64_t id) {
+    const auto found = sent.find(id);
+    return found != sent.end() ? found->second : Clock::time_point{};
+  };
+  for (const Move& move : moves) {
+    out.moving_s += ms_between(move.start, move.last_sent) / 1000.0;
+    if (move.full_after_ms >= 0.0) out.full_after.push_back(move.full_after_ms);
+    for (const Received& f : frames) {
+      if (f.camera_id < move.first_id || f.camera_id > move.last_id) continue;
+      if (f.reduction == 1.0 && f.camera_id == move.last_id && f.at > move.last_sent) {
+        // The full frame at rest: its encode, and its transport (the round trip less the
+        // server's own time, which counts from the update's arrival).
+        out.full_costs.push_back(
+            f.encode_ms + std::max(0.0, ms_between(sent_at(f.camera_id), f.at) - f.server_ms));
+        continue;
+      }
+      if (f.at > move.last_sent) continue;
+      out.moving_frames += 1.0;
+      out.latency.push_back(ms_between(sent_at(f.camera_id), f.at));
+      out.reductions.push_back(f.reduction);
+    }
+  }
+  return out;
+}
+
+// The PSNR of each sampled reduced frame, stretched to the full size bilinearly, against the
+// full frame of the same camera.
+absl::StatusOr<std::vector<double>> reduced_frames_psnr(const Connection& connection,
+                                                        const v1::RenderSettings& settings,
+                                                        const std::vector<Sample>& samples) {
+  std::vector<double> psnrs;
+  for (const Sample& s : samples) {
+    v1::RenderFrameRequest request;
+    *request.mutable_camera() = wire::to_proto(s.camera);
+    *request.mutable_settings() = settings;
+    request.mutable_format()->set_encoding(v1::ENCODING_RAW_RGBA8);
+    v1::Frame full;
+    auto c = connection.context(std::chrono::seconds(60));
+    if (absl::Status st = to_status(connection.stub().RenderFrame(c.get(), request, &full));
+        !st.ok()) {
+      return st;
+    }
+    absl::StatusOr<std::vector<std::uint8_t>> rgba = decode_rgba8(full);
+    if (!rgba.ok()) return rgba.status();
+    absl::StatusOr<double> db =
+        scene::psnr(scene::resize_bilinear(s.image, full.width(), full.height()),
+                    rgb_of(*rgba, full.width(), full.height()));
+    if (!db.ok()) return db.status();
+    psnrs.push_back(*db);
+  }
+  return psnrs;
+}
+
+void print_motion(const MotionOptions& m, const v1::SceneInfo& info, std::size_t moves,
+                  const MotionFigures& f, const std::vector<double>& psnrs) {
+  const double fps = f.moving_frames / std::max(f.moving_s, 1e-9);
+  const auto p = [](const std::vector<double>& v, double q) {
+    return v.empty() ? -1.0 : percentile(v, q);
+  };
+  if (m.json) {
+    fmt::print("{}\n", nlohmann::json{{"width", m.width},
+                                      {"height", m.height},
+                                      {"workers", info.cells_size()},
+                                      {"encoding", m.encoding},
+                                      {"updates_per_s", m.updates_per_s},
+                                      {"moves", moves},
+                                      {"moving_fps", fps},
+                                      {"moving_frames", f.moving_frames},
+                                      {"latency_p50_ms", p(f.latency, 0.5)},
+                                      {"latency_p95_ms", p(f.latency, 0.95)},
+                                      {"reduction_p50", p(f.reductions, 0.5)},
+                                      {"reduction_min", p(f.reductions, 0.0)},
+                                      {"reduction_max", p(f.reductions, 1.0)},
+                                      {"full_after_last_p50_ms", p(f.full_after, 0.5)},
+                                      {"full_after_last_max_ms", p(f.full_after, 1.0)},
+                                      {"full_frames", f.full_after.size()},
+                                      {"full_encode_transport_p50_ms", p(f.full_costs, 0.5)},
+                                      {"psnr_p50_db", p(psnrs, 0.5)},
+                                      {"psnr_min_db", p(psnrs, 0.0)},
+                                      {"psnr_samples", psnrs.size()}}
+                           .dump());
+    return;
+  }
+  fmt::print(
+      "| size | workers | encoding | moving frames/s | latency p50 ms | p95 ms | "
+      "reduction p50 (min-max) | full frame after the last update p50 / max ms | "
+      "full frame encode + transport ms | reduced frames' PSNR p50 (min) dB |\n"
+      "|---|---|---|---|---|---|---|---|---|---|\n");
+  fmt::print(
+      "| {}x{} | {} | {} | {:.1f} | {:.1f} | {:.1f} | {:.2f} ({:.2f}-{:.2f}) | {:.0f} / "
+      "{:.0f} | {:.1f} | {:.1f} ({:.1f}) |\n",
+      m.width, m.height, info.cells_size(), m.encoding, fps, p(f.latency, 0.5), p(f.latency, 0.95),
+      p(f.reductions, 0.5), p(f.reductions, 0.0), p(f.reductions, 1.0), p(f.full_after, 0.5),
+      p(f.full_after, 1.0), p(f.full_costs, 0.5), p(psnrs, 0.5), p(psnrs, 0.0));
+}
+
 }  // namespace
 
-int motion_bench(const Connection& connection, const v1::SceneInfo& info,
-                 const MotionOptions& m, const v1::RenderSettings& settings) {
+int motion_bench(const Connection& connection, const v1::SceneInfo& info, const MotionOptions& m,
+                 const v1::RenderSettings& settings) {
   const auto fail = [](const absl::Status& status) {
     fmt::print(stderr, "shardcast bench --motion: {}\n", describe(status));
     return 1;
   };
   absl::StatusOr<v1::Encoding> encoding = wire::parse_encoding(m.encoding);
   if (!encoding.ok() || *encoding == v1::ENCODING_EXR) {
-    return fail(absl::InvalidArgumentError(
-        fmt::format("--encoding {}: not png, jpeg or raw", m.encoding)));
+    return fail(
+        absl::InvalidArgumentError(fmt::format("--encoding {}: not png, jpeg or raw", m.encoding)));
   }
   const scene::Bounds3d box = wire::from_proto(info.bounds());
 
@@ -97,8 +210,7 @@ int motion_bench(const Connection& connection, const v1::SceneInfo& info,
                         frame.stats().encode_ms()});
       if (frame.reduction() > 1.0 && m.psnr_samples > 0) {
         const bool filling = static_cast<int>(samples.size()) < m.psnr_samples;
-        const int slot =
-            filling ? 0 : std::uniform_int_distribution<int>(0, reduced_seen)(pick);
+        const int slot = filling ? 0 : std::uniform_int_distribution<int>(0, reduced_seen)(pick);
         ++reduced_seen;
         if (filling || slot < m.psnr_samples) {
           Sample sample{cameras[frame.camera_id()], frame.reduction(),
@@ -116,12 +228,6 @@ int motion_bench(const Connection& connection, const v1::SceneInfo& info,
     arrived.notify_all();
   });
 
-  // The moves: updates at a steady rate, then a rest until the last update's full frame.
-  struct Move {
-    Clock::time_point start, last_sent;
-    std::uint64_t first_id = 0, last_id = 0;
-    double full_after_ms = -1.0;
-  };
   std::vector<Move> moves;
   std::uint64_t id = 0;
   double degrees = 0.0;
@@ -173,91 +279,14 @@ int motion_bench(const Connection& connection, const v1::SceneInfo& info,
   if (absl::Status s = to_status(stream->Finish()); !s.ok()) return fail(s);
   if (!read_error.ok()) return fail(read_error);
 
-  // Moving: the frames that arrived between a move's first update and its last.
-  std::vector<double> latency, reductions, full_after, full_costs;
-  double moving_frames = 0.0, moving_s = 0.0;
-  for (const Move& move : moves) {
-    moving_s += ms_between(move.start, move.last_sent) / 1000.0;
-    if (move.full_after_ms >= 0.0) full_after.push_back(move.full_after_ms);
-    for (const Received& f : frames) {
-      if (f.camera_id < move.first_id || f.camera_id > move.last_id) continue;
-      if (f.reduction == 1.0 && f.camera_id == move.last_id && f.at > move.last_sent) {
-        // The full frame at rest: its encode, and its transport (the round trip less the
-        // server's own time, which counts from the update's arrival).
-        full_costs.push_back(f.encode_ms +
-                             std::max(0.0, ms_between(sent[f.camera_id], f.at) - f.server_ms));
-        continue;
-      }
-      if (f.at > move.last_sent) continue;
-      moving_frames += 1.0;
-      latency.push_back(ms_between(sent[f.camera_id], f.at));
-      reductions.push_back(f.reduction);
-    }
-  }
-  // PSNR of the reduced frames, stretched to the full size bilinearly, against the full frames
-  // of the same cameras.
-  std::vector<double> psnrs;
-  for (const Sample& s : samples) {
-    v1::RenderFrameRequest request;
-    *request.mutable_camera() = wire::to_proto(s.camera);
-    *request.mutable_settings() = settings;
-    request.mutable_format()->set_encoding(v1::ENCODING_RAW_RGBA8);
-    v1::Frame full;
-    auto c = connection.context(std::chrono::seconds(60));
-    if (absl::Status st = to_status(connection.stub().RenderFrame(c.get(), request, &full));
-        !st.ok()) {
-      return fail(st);
-    }
-    absl::StatusOr<std::vector<std::uint8_t>> rgba = decode_rgba8(full);
-    if (!rgba.ok()) return fail(rgba.status());
-    absl::StatusOr<double> db =
-        scene::psnr(scene::resize_bilinear(s.image, full.width(), full.height()),
-                    rgb_of(*rgba, full.width(), full.height()));
-    if (!db.ok()) return fail(db.status());
-    psnrs.push_back(*db);
-  }
-  if (latency.empty()) return fail(absl::InternalError("no frame arrived while moving"));
-  const double fps = moving_frames / std::max(moving_s, 1e-9);
-  const auto p = [](const std::vector<double>& v, double q) {
-    return v.empty() ? -1.0 : percentile(v, q);
-  };
-  if (m.json) {
-    fmt::print("{}\n", nlohmann::json{{"width", m.width},
-                                      {"height", m.height},
-                                      {"workers", info.cells_size()},
-                                      {"encoding", m.encoding},
-                                      {"updates_per_s", m.updates_per_s},
-                                      {"moves", moves.size()},
-                                      {"moving_fps", fps},
-                                      {"moving_frames", moving_frames},
-                                      {"latency_p50_ms", p(latency, 0.5)},
-                                      {"latency_p95_ms", p(latency, 0.95)},
-                                      {"reduction_p50", p(reductions, 0.5)},
-                                      {"reduction_min", p(reductions, 0.0)},
-                                      {"reduction_max", p(reductions, 1.0)},
-                                      {"full_after_last_p50_ms", p(full_after, 0.5)},
-                                      {"full_after_last_max_ms", p(full_after, 1.0)},
-                                      {"full_frames", full_after.size()},
-                                      {"full_encode_transport_p50_ms", p(full_costs, 0.5)},
-                                      {"psnr_p50_db", p(psnrs, 0.5)},
-                                      {"psnr_min_db", p(psnrs, 0.0)},
-                                      {"psnr_samples", psnrs.size()}}
-                           .dump());
-  } else {
-    fmt::print("| size | workers | encoding | moving frames/s | latency p50 ms | p95 ms | "
-               "reduction p50 (min-max) | full frame after the last update p50 / max ms | "
-               "full frame encode + transport ms | reduced frames' PSNR p50 (min) dB |\n"
-               "|---|---|---|---|---|---|---|---|---|---|\n");
-    fmt::print("| {}x{} | {} | {} | {:.1f} | {:.1f} | {:.1f} | {:.2f} ({:.2f}-{:.2f}) | {:.0f} / "
-               "{:.0f} | {:.1f} | {:.1f} ({:.1f}) |\n",
-               m.width, m.height, info.cells_size(), m.encoding, fps, p(latency, 0.5),
-               p(latency, 0.95), p(reductions, 0.5), p(reductions, 0.0), p(reductions, 1.0),
-               p(full_after, 0.5), p(full_after, 1.0), p(full_costs, 0.5), p(psnrs, 0.5),
-               p(psnrs, 0.0));
-  }
-  if (full_after.size() != moves.size()) {
+  const MotionFigures figures = motion_figures(moves, frames, sent);
+  absl::StatusOr<std::vector<double>> psnrs = reduced_frames_psnr(connection, settings, samples);
+  if (!psnrs.ok()) return fail(psnrs.status());
+  if (figures.latency.empty()) return fail(absl::InternalError("no frame arrived while moving"));
+  print_motion(m, info, moves.size(), figures, *psnrs);
+  if (figures.full_after.size() != moves.size()) {
     fmt::print(stderr, "{} of {} rests brought no full frame within {} s\n",
-               moves.size() - full_after.size(), moves.size(), kFullFrameWait.count());
+               moves.size() - figures.full_after.size(), moves.size(), kFullFrameWait.count());
     return 1;
   }
   return 0;

@@ -43,7 +43,7 @@ using scene::Frame;
 using scene::Mesh;
 using scene::Traversal;
 
-const std::filesystem::path kScenesDir = SHARDCAST_SCENES_DIR;
+using shardcast::testing::kScenesDir;
 constexpr double kPrimidMismatchBound = 1e-4;
 constexpr double kZErrorP99Bound = 1e-5;
 

@@ -31,7 +31,7 @@
 namespace shardcast::scene {
 namespace {
 
-const std::filesystem::path kScenesDir = SHARDCAST_SCENES_DIR;
+using shardcast::testing::kScenesDir;
 constexpr double kInf = std::numeric_limits<double>::infinity();
 
 Mesh mesh_of(std::vector<glm::dvec3> positions, std::vector<glm::uvec3> triangles) {

@@ -42,7 +42,7 @@ using scene::Frame;
 using scene::Mesh;
 using scene::Traversal;
 
-const std::filesystem::path kScenesDir = SHARDCAST_SCENES_DIR;
+using shardcast::testing::kScenesDir;
 
 Renderer& renderer() { return testing::shared_renderer(); }
 

@@ -43,7 +43,8 @@ find_package(MPI REQUIRED COMPONENTS CXX)
 add_library(shardcast_transport transport.cpp liveness.cpp)
 add_library(shardcast::transport ALIAS shardcast_transport)
 target_include_directories(shardcast_transport PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(shardcast_transport PUBLIC MPI::MPI_CXX absl::status PRIVATE fmt::fmt spdlog::spdlog)
+target_link_libraries(shardcast_transport PUBLIC MPI::MPI_CXX absl::status absl::statusor
+                                          PRIVATE fmt::fmt spdlog::spdlog)
 shardcast_target_defaults(shardcast_transport)
 
 # shardcast-worker: a worker rank's life (worker_rank.h).

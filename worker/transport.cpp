@@ -315,12 +315,25 @@ void abort_job(int code) {
 }
 
 absl::Status init_mpi(int& argc, char**& argv) {
+  // What a rank that dies takes with it must be its own messages only. The user's own settings
+  // win over these two.
+  //
   // MPICH 4.0.2's UCX endpoints have no peer error handling: a zero-copy transfer (UCX's
   // rendezvous, by CMA between processes of one host) with a rank that has died is a fatal
   // error in the survivor (the master died so in a soak, reading a dropped worker's reply once
-  // that worker had exited). Eager messages only go through shared-memory queues, whatever
-  // becomes of the peer. The user's own setting wins.
+  // that worker had exited). So every message is sent eager.
   setenv("UCX_RNDV_THRESH", "inf", /*overwrite=*/0);
+  // UCX's shared-memory transports (posix, sysv) give each receiver one ring of slots that all
+  // its senders share: a sender claims a slot, copies its fragment in, then marks the slot
+  // full, and the receiver takes the slots in order. A sender SIGKILLed between the claim and
+  // the mark leaves a slot that is never marked, and the receiver hears no one after it again:
+  // a worker killed while it sent to the master left the master deaf to every worker, and it
+  // dropped them all as silent (2 failover tests of 123 in about 1 run of the suite in 8; a
+  // sender streaming 256 KiB messages, killed at a random moment, did it in 1 kill of 16).
+  // Over TCP each pair of ranks has streams of its own. So shared memory is left out, and
+  // ranks of one host talk over the loopback (about 8 % on a 4-worker frame at 256^2 here,
+  // nothing measurable at 512^2: docs/design.md, "What a killed rank takes with it").
+  setenv("UCX_TLS", "^sm", /*overwrite=*/0);
   int provided = MPI_THREAD_SINGLE;
   MPI_Init_thread(&argc, &argv, kThreadSupport, &provided);
   MPI_Comm_set_errhandler(MPI_COMM_WORLD, MPI_ERRORS_RETURN);

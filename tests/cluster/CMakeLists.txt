@@ -15,8 +15,16 @@ target_compile_definitions(failover_test PRIVATE
   SHARDCAST_SERVER="$<TARGET_FILE:shardcast-server>"
   SHARDCAST_WORKER="$<TARGET_FILE:shardcast-worker>"
   SHARDCAST_CLIENT="$<TARGET_FILE:shardcast>"
-  SHARDCAST_RENDER="$<TARGET_FILE:shardcast-render>")
-add_dependencies(failover_test shardcast-server shardcast-worker shardcast shardcast-render)
+  SHARDCAST_RENDER="$<TARGET_FILE:shardcast-render>"
+  SHARDCAST_SENDER_PROBE="$<TARGET_FILE:sender_probe>")
+add_dependencies(failover_test shardcast-server shardcast-worker shardcast shardcast-render
+                 sender_probe)
+
+# A receiver and senders that stream to it, on the ranks' own transport settings, for
+# failover_test's kills of senders in the middle of their messages.
+add_executable(sender_probe sender_probe.cpp)
+target_link_libraries(sender_probe PRIVATE shardcast::transport fmt::fmt)
+shardcast_target_defaults(sender_probe)
 
 # Ranks on separate hosts: network namespaces joined by a bridge, ranks talking TCP, launched
 # from a hostfile through hydra (skips where namespaces cannot be made); a worker stopped on

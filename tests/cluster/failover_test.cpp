@@ -4,7 +4,7 @@
 // mid-orbit, in ray passing and sort-last, or during the load, is dropped; the cells are
 // re-planned over the others and every frame's digests still equal shardcast-render's (one
 // worker, the whole scene). Two workers lost in turn; the scene too big for the workers left;
-// the master killed. No rank is left behind: every rank of a job carries a tag in its
+// the master killed; senders killed in the middle of their messages (sender_probe). No rank is left behind: every rank of a job carries a tag in its
 // environment, and none may be running after the job.
 
 #include <fmt/format.h>
@@ -22,6 +22,7 @@
 #include <map>
 #include <nlohmann/json.hpp>
 #include <optional>
+#include <random>
 #include <sstream>
 #include <string>
 #include <thread>
@@ -46,11 +47,16 @@ const std::filesystem::path kScenesDir = SHARDCAST_SCENES_DIR;
 // the sanitizers), so that only the victims miss them.
 constexpr const char* kTimeout = "--worker-timeout 3";
 
-std::vector<std::string> failover_command(int workers, const std::string& arguments) {
+// mpiexec's options for a failover launch of `ranks` ranks: a hydra proxy each.
+std::vector<std::string> failover_launch(int ranks) {
   std::string hosts;
-  for (int r = 0; r <= workers; ++r) hosts += fmt::format("{}rank{}", r ? "," : "", r);
-  return shardcast::testing::mpiexec_line(
-      words(arguments), workers, {"-launcher", "fork", "-disable-auto-cleanup", "-hosts", hosts});
+  for (int r = 0; r < ranks; ++r) hosts += fmt::format("{}rank{}", r ? "," : "", r);
+  return {"-launcher", "fork", "-disable-auto-cleanup", "-hosts", hosts};
+}
+
+std::vector<std::string> failover_command(int workers, const std::string& arguments) {
+  return shardcast::testing::mpiexec_line(words(arguments), workers,
+                                          failover_launch(workers + 1));
 }
 
 // A batch job under a failover launch, its stdout (the --json frames) and stderr in `dir`.
@@ -215,6 +221,75 @@ TEST(Failover, AWorkerKilledMidOrbitLeavesEveryFrameExact) {
   EXPECT_NE(job.log().find("is lost: it answered no ping"), std::string::npos) << job.log();
   EXPECT_NE(job.log().find("recovered on 3 workers"), std::string::npos) << job.log();
   EXPECT_TRUE(job.ranks_left().empty());
+}
+
+// A job of sender_probe: `senders` that stream to rank 0, each but the last SIGKILLed in turn
+// at a moment of its stream that nothing chooses. The receiver's report, once it has listened
+// 2 s after the last kill; an empty object where it gave none.
+nlohmann::json kill_senders_in_turn(const std::string& name, int senders) {
+  const std::filesystem::path dir = scratch(name);
+  const std::string tag = "SHARDCAST_TEST_JOB=" + dir.string();
+  std::vector<std::string> argv = {"mpiexec"};
+  for (std::string& word : failover_launch(senders + 1)) argv.push_back(std::move(word));
+  for (std::string word : {std::string("-n"), std::to_string(senders + 1),
+                           std::string(SHARDCAST_SENDER_PROBE), dir.string()}) {
+    argv.push_back(std::move(word));
+  }
+  Process job({.argv = argv,
+               .env = {tag},
+               .stderr_path = dir / "job.log",
+               .pipe_stdout = true});
+  const auto pid_of = [&](int rank) -> pid_t {
+    std::ifstream in(dir / fmt::format("sender_{}.pid", rank));
+    pid_t pid = 0;
+    return in >> pid ? pid : 0;
+  };
+  for (int tries = 0; tries < 3000; ++tries) {
+    bool all = true;
+    for (int r = 1; r <= senders; ++r) all = all && pid_of(r) > 0;
+    if (all) break;
+    std::this_thread::sleep_for(10ms);
+  }
+  std::mt19937 random(std::random_device{}());
+  for (int r = 1; r < senders; ++r) {
+    std::this_thread::sleep_for(
+        std::chrono::microseconds(std::uniform_int_distribution<int>(100'000, 400'000)(random)));
+    const pid_t victim = pid_of(r);
+    EXPECT_GT(victim, 0) << "sender " << r << " never started";
+    if (victim > 0) {
+      EXPECT_EQ(kill(victim, SIGKILL), 0);
+    }
+  }
+  std::this_thread::sleep_for(2s);
+  std::ofstream(dir / "stop") << "\n";
+  const std::string line = job.read_line(60s).value_or("");
+  EXPECT_TRUE(job.wait_for(60s));
+  for (pid_t pid : tagged_processes(tag)) kill(pid, SIGKILL);
+  const nlohmann::json report = nlohmann::json::parse(line, nullptr, false);
+  if (!report.is_object()) {
+    ADD_FAILURE() << "no report: " << line << shardcast::testing::read_text(dir / "job.log");
+    return nlohmann::json::object();
+  }
+  return report;
+}
+
+// Senders SIGKILLed in the middle of their messages, one after another, leave their receiver
+// hearing the last sender all the same. Over UCX's shared memory, a sender killed between
+// claiming a slot of its receiver's ring and marking it full left the receiver deaf to everyone
+// (worker::init_mpi): in a failover job, a master that dropped every worker as silent. The
+// ranks run on their own transport settings, as shardcast's do. With shared memory let back in
+// (UCX_TLS=posix,sysv,self), this test failed in 8 runs of 10.
+TEST(Failover, SendersKilledMidMessageLeaveTheirReceiverHearingTheOthers) {
+  constexpr int kSenders = 6;
+  for (int job = 0; job < 2; ++job) {
+    const nlohmann::json report =
+        kill_senders_in_turn(fmt::format("sender_probe_{}", job), kSenders);
+    ASSERT_TRUE(report.contains("senders"));
+    const nlohmann::json& last = report["senders"][kSenders - 1];
+    EXPECT_GT(last["taken"].get<long>(), 0) << report;
+    // Heard within the last second, two after the last kill: not cut off at one of them.
+    EXPECT_LT(last["silent_s"].get<double>(), 1.0) << report;
+  }
 }
 
 // A worker SIGSTOPped mid-orbit (sort-last) is dropped at its deadline and the orbit ends on

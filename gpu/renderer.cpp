@@ -416,6 +416,7 @@ absl::StatusOr<RenderResult> Renderer::render(GpuScene& scene, const scene::Came
 
 absl::StatusOr<FrameStats> Renderer::render(GpuScene& scene, const scene::Camera& camera,
                                             const FrameSettings& settings, scene::Frame& frame) {
+  if (absl::Status valid = scene::validate(camera); !valid.ok()) return valid;
   return cast(scene, camera, settings, CastRequest{}, frame);
 }
 
@@ -423,7 +424,6 @@ absl::StatusOr<FrameStats> Renderer::cast(GpuScene& scene, const scene::Camera& 
                                           const FrameSettings& settings, const CastRequest& request,
                                           scene::Frame& frame, std::vector<float>* hit_t) {
   const Clock::time_point frame_start = Clock::now();
-  if (absl::Status valid = scene::validate(camera); !valid.ok()) return valid;
   // A band of rows: the clears, the passes and the readback are scissored to it.
   const std::uint32_t first_row = std::min(request.first_row, camera.height);
   const std::uint32_t end_row =

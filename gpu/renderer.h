@@ -121,8 +121,11 @@ class Renderer {
   // rays without a hit in their window, are misses) and, where `hit_t` is given, each hit's t
   // (the sort-last composite's key: the same float on every worker; +inf for no hit). A pixel
   // a ray-passing cast leaves a miss either was not cast or goes on to the next cell: the
-  // caller knows which (scene/ray_routing.h). Errors as render(), and INVALID_ARGUMENT for
-  // sources of the wrong size or naming a cell the scene was uploaded without.
+  // caller knows which (scene/ray_routing.h). `camera` is valid by the conventions
+  // (scene::validate): the cluster's frame request was checked where it entered, and the
+  // bands and rounds of a frame would check it again and again. Errors as render(), but none
+  // for the camera, and INVALID_ARGUMENT for sources of the wrong size or naming a cell the
+  // scene was uploaded without.
   absl::StatusOr<FrameStats> cast(GpuScene& scene, const scene::Camera& camera,
                                   const FrameSettings& settings, const CastRequest& request,
                                   scene::Frame& frame, std::vector<float>* hit_t = nullptr);

@@ -64,7 +64,6 @@ bool clip_to_box(const glm::dvec3& o, const glm::dvec3& d, const glm::dvec3& lo,
 
 absl::StatusOr<RayRouter> RayRouter::create(const BspTree& tree, const glm::dvec3& origin,
                                             const Camera& camera) {
-  if (absl::Status valid = validate(camera); !valid.ok()) return valid;
   if (tree.cell_count() == 0 || tree.cell_count() > kMaxRoutedCells) {
     return absl::InvalidArgumentError(fmt::format(
         "ray routing needs 1 to {} cells, the tree has {}", kMaxRoutedCells, tree.cell_count()));

@@ -57,8 +57,9 @@ inline constexpr std::size_t kMaxRoutedCells = 65534;
 // Holds a reference to the tree, which must outlive it. Queries are const and thread-safe.
 class RayRouter {
  public:
-  // INVALID_ARGUMENT for a camera that fails validate(), a tree with no cells or more than
-  // kMaxRoutedCells.
+  // `camera` is valid by the conventions (validate()): the frame request it comes in was
+  // checked where it entered (the service, the batch's flags). INVALID_ARGUMENT for a tree with
+  // no cells or more than kMaxRoutedCells.
   static absl::StatusOr<RayRouter> create(const BspTree& tree, const glm::dvec3& origin,
                                           const Camera& camera);
 

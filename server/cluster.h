@@ -141,7 +141,8 @@ class Cluster {
   // The open scene as it stands now: its cells change with a plane move
   // (ClusterFrameStats::planes_moved). FAILED_PRECONDITION where none is open.
   virtual absl::StatusOr<SceneSummary> scene() const = 0;
-  // The frame `request` asks for, checked by the caller (worker/frame_request.h). With its
+  // The frame `request` asks for, checked by the caller and at a reduction of 1
+  // (worker/frame_request.h: the service casts a reduced frame as FrameRequest::cast()). With its
   // balance, each cell's rays are split among the workers holding it (worker/balance.h);
   // otherwise every cell's rays are its own worker's.
   virtual absl::StatusOr<ClusterFrameStats> render(const worker::FrameRequest& request,

@@ -4,13 +4,12 @@
 #include <spdlog/spdlog.h>
 
 #include <algorithm>
-#include <condition_variable>
 #include <fstream>
-#include <thread>
 
 #include "proto/convert.h"
 #include "scene/image/image_io.h"
 #include "scene/timing.h"
+#include "server/camera_updates.h"
 #include "server/interaction.h"
 
 namespace shardcast::server {
@@ -21,6 +20,14 @@ namespace v1 = shardcast::v1;
 constexpr std::size_t kRecentFrames = 32;
 constexpr auto kPollInterval = std::chrono::milliseconds(20);
 constexpr std::uint32_t kDefaultJpegQuality = 90;
+
+// An Interact stream's camera update, checked.
+struct InteractUpdate {
+  std::uint64_t camera_id = 0;
+  CheckedRequest checked;
+  InteractionOptions interaction;
+  std::chrono::steady_clock::time_point received;
+};
 
 // Keeps the count of streams in progress for GetStatus.
 class StreamCount {
@@ -176,10 +183,10 @@ absl::StatusOr<ResolvedSettings> RenderService::resolve(const v1::RenderSettings
   absl::StatusOr<worker::Strategy> strategy = wire::from_proto(wire.strategy());
   if (!strategy.ok()) return strategy.status();
   ResolvedSettings out;
-  out.frame = {*traversal, *schedule};
-  out.strategy = *strategy;
-  out.overlap = !wire.no_overlap();
-  out.balance = !wire.has_balance() || wire.balance();
+  out.request.settings = {*traversal, *schedule};
+  out.request.strategy = *strategy;
+  out.request.overlap = !wire.no_overlap();
+  out.request.balance = !wire.has_balance() || wire.balance();
   out.wire = wire;
   return out;
 }
@@ -193,17 +200,17 @@ absl::Status RenderService::check_camera(const scene::Camera& camera) const {
   return scene::validate(camera);
 }
 
-absl::StatusOr<CheckedRequest> RenderService::check_request(
-    const v1::Camera& camera, const v1::RenderSettings& settings,
-    const v1::FrameFormat& format) const {
-  CheckedRequest out{wire::from_proto(camera), {}, {}};
-  if (absl::Status valid = check_camera(out.camera); !valid.ok()) return valid;
+absl::StatusOr<CheckedRequest> RenderService::check_request(const v1::Camera& camera,
+                                                            const v1::RenderSettings& settings,
+                                                            const v1::FrameFormat& format) const {
+  const scene::Camera asked = wire::from_proto(camera);
+  if (absl::Status valid = check_camera(asked); !valid.ok()) return valid;
   absl::StatusOr<ResolvedSettings> resolved = resolve(settings);
   if (!resolved.ok()) return resolved.status();
-  out.settings = *std::move(resolved);
   absl::StatusOr<v1::FrameFormat> resolved_format = resolve(format);
   if (!resolved_format.ok()) return resolved_format.status();
-  out.format = *std::move(resolved_format);
+  CheckedRequest out{resolved->request, resolved->wire, *std::move(resolved_format)};
+  out.request.camera = asked;
   return out;
 }
 
@@ -251,9 +258,7 @@ absl::Status RenderService::wait(grpc::ServerContext& context, std::future<bool>
 }
 
 absl::StatusOr<v1::Frame> RenderService::make_frame(grpc::ServerContext& context,
-                                                    const scene::Camera& camera,
-                                                    const ResolvedSettings& settings,
-                                                    const v1::FrameFormat& format,
+                                                    const CheckedRequest& asked,
                                                     Clock::time_point received) {
   struct Result {
     absl::StatusOr<ClusterFrameStats> stats = absl::UnknownError("not rendered");
@@ -267,11 +272,9 @@ absl::StatusOr<v1::Frame> RenderService::make_frame(grpc::ServerContext& context
       // Jobs run inside RenderQueue::run, which returns before the service is destroyed
       // (server/serve.cpp), so the job may update the scene itself: also when its client
       // has gone by the time a plane move ends.
-      [this, result, camera, settings, submitted](Cluster& cluster) {
+      [this, result, request = asked.request.cast(), submitted](Cluster& cluster) {
         result->queue_ms = milliseconds_since(submitted);
-        result->stats = cluster.render(
-            {camera, settings.frame, settings.strategy, settings.overlap, settings.balance},
-            result->frame);
+        result->stats = cluster.render(request, result->frame);
         if (result->stats.ok() && (result->stats->planes_moved || result->stats->recovered)) {
           if (absl::StatusOr<SceneSummary> scene = cluster.scene(); scene.ok()) set_scene(*scene);
         }
@@ -281,18 +284,18 @@ absl::StatusOr<v1::Frame> RenderService::make_frame(grpc::ServerContext& context
   if (!result->stats.ok()) return result->stats.status();
 
   const Clock::time_point encode_start = Clock::now();
-  absl::StatusOr<std::vector<std::uint8_t>> bytes = encode(result->frame, format);
+  absl::StatusOr<std::vector<std::uint8_t>> bytes = encode(result->frame, asked.format);
   if (!bytes.ok()) return bytes.status();
   v1::Frame frame;
   *frame.mutable_stats() = frame_stats(*result->stats, scene::primid_digest(result->frame));
   frame.mutable_stats()->set_encode_ms(milliseconds_since(encode_start));
   frame.mutable_stats()->set_queue_ms(result->queue_ms);
-  *frame.mutable_camera() = wire::to_proto(camera);
-  frame.set_width(camera.width);
-  frame.set_height(camera.height);
-  frame.set_reduction(1.0);
-  *frame.mutable_format() = format;
-  *frame.mutable_settings() = settings.wire;
+  *frame.mutable_camera() = wire::to_proto(asked.request.camera);
+  frame.set_width(result->frame.width);
+  frame.set_height(result->frame.height);
+  frame.set_reduction(asked.request.reduction);
+  *frame.mutable_format() = asked.format;
+  *frame.mutable_settings() = asked.wire;
   frame.set_data(bytes->data(), bytes->size());
   frame.mutable_stats()->set_server_ms(milliseconds_since(received));
   record(frame.stats());
@@ -378,8 +381,7 @@ grpc::Status RenderService::RenderFrame(grpc::ServerContext* context,
   absl::StatusOr<CheckedRequest> checked =
       check_request(request->camera(), request->settings(), request->format());
   if (!checked.ok()) return to_grpc(checked.status());
-  absl::StatusOr<v1::Frame> frame =
-      make_frame(*context, checked->camera, checked->settings, checked->format, received);
+  absl::StatusOr<v1::Frame> frame = make_frame(*context, *checked, received);
   if (!frame.ok()) return to_grpc(frame.status());
   *reply = *std::move(frame);
   reply->set_sequence(++frame_sequence_);
@@ -391,122 +393,56 @@ grpc::Status RenderService::Interact(
     grpc::ServerReaderWriter<v1::Frame, v1::InteractRequest>* stream) {
   if (grpc::Status token = check_token(*context); !token.ok()) return token;
   const StreamCount count(active_streams_);
-
-  // The latest camera update, checked; the reader replaces it (latest wins), the loop below
-  // takes it. A bad update ends the reads, so the reader is done before the call returns.
-  struct Pending {
-    std::uint64_t camera_id = 0;
-    CheckedRequest checked;
-    InteractionOptions interaction;
-    Clock::time_point received;
-  };
-  std::mutex mutex;
-  std::condition_variable changed;
-  std::optional<Pending> latest;
-  bool reads_done = false;
-  absl::Status refused;
-  std::thread reader([&] {
-    std::uint64_t last_id = 0;
-    bool first = true;
-    v1::InteractRequest request;
-    while (stream->Read(&request)) {
-      const Clock::time_point received = Clock::now();
-      absl::Status status;
-      if (!first && request.camera_id() <= last_id) {
-        status = absl::InvalidArgumentError(fmt::format(
-            "camera_id {} follows {}: the ids of a stream must increase", request.camera_id(),
-            last_id));
-      }
-      absl::StatusOr<CheckedRequest> checked =
-          check_request(request.camera(), request.settings(), request.format());
-      if (status.ok() && !checked.ok()) status = checked.status();
-      absl::StatusOr<InteractionOptions> interaction = interaction_options(request);
-      if (status.ok() && !interaction.ok()) status = interaction.status();
-      std::lock_guard lock(mutex);
-      if (!status.ok()) {
-        refused = absl::Status(status.code(), fmt::format("camera {}: {}", request.camera_id(),
-                                                          std::string(status.message())));
-        break;
-      }
-      latest = Pending{request.camera_id(), *std::move(checked), *interaction, received};
-      last_id = request.camera_id();
-      first = false;
-      changed.notify_one();
-    }
-    std::lock_guard lock(mutex);
-    reads_done = true;
-    changed.notify_one();
-  });
-
-  std::uint64_t sequence = 0;
-  absl::Status result;
+  CameraUpdates<InteractUpdate> updates(
+      *context, *stream,
+      [this](const v1::InteractRequest& request,
+             Clock::time_point received) -> absl::StatusOr<InteractUpdate> {
+        absl::StatusOr<CheckedRequest> checked =
+            check_request(request.camera(), request.settings(), request.format());
+        if (!checked.ok()) return checked.status();
+        absl::StatusOr<InteractionOptions> interaction = interaction_options(request);
+        if (!interaction.ok()) return interaction.status();
+        return InteractUpdate{request.camera_id(), *std::move(checked), *interaction, received};
+      });
   ReductionGovernor governor{InteractionOptions{}};
+  std::uint64_t sequence = 0;
   // An update rendered reduced: its full frame is owed once the camera has rested (or the
   // client has sent its last update).
-  std::optional<Pending> owed;
+  std::optional<InteractUpdate> owed;
   for (;;) {
-    Pending next;
-    bool full = true;
-    {
-      std::unique_lock lock(mutex);
-      const auto news = [&] { return latest || reads_done || !refused.ok(); };
-      if (owed) {
-        changed.wait_until(lock, owed->received + owed->interaction.rest, news);
-      } else {
-        changed.wait_for(lock, kPollInterval, news);
-      }
-      if (!refused.ok()) {
-        result = refused;
-        break;
-      }
-      if (latest) {
-        next = *std::move(latest);
-        latest.reset();
-        owed.reset();
-        full = false;
-      } else if (owed && (reads_done || Clock::now() >= owed->received + owed->interaction.rest)) {
-        next = *std::move(owed);
-        owed.reset();
-      } else {
-        if (reads_done || context->IsCancelled()) break;
-        continue;
-      }
-    }
-    const scene::Camera& camera = next.checked.camera;
-    double reduction = 1.0;
-    if (!full) {
+    const Clock::time_point until =
+        owed ? owed->received + owed->interaction.rest : Clock::now() + kPollInterval;
+    CameraUpdates<InteractUpdate>::Event event = updates.wait_until(until);
+    if (!event.refused.ok()) return to_grpc(event.refused);
+    InteractUpdate next;
+    if (event.update) {
+      next = *std::move(event.update);
+      owed.reset();
       governor.set_options(next.interaction);
-      reduction = governor.next(std::uint64_t{camera.width} * camera.height);
+      const scene::Camera& camera = next.checked.request.camera;
+      next.checked.request.reduction = governor.next(std::uint64_t{camera.width} * camera.height);
+    } else if (owed && (event.reads_done || Clock::now() >= until)) {
+      next = *std::exchange(owed, std::nullopt);
+      next.checked.request.reduction = 1.0;
+    } else if (event.reads_done || context->IsCancelled()) {
+      return grpc::Status::OK;
+    } else {
+      continue;
     }
-    const scene::Camera rendered = reduction > 1.0 ? scene::reduced_camera(camera, reduction) : camera;
     const Clock::time_point started = Clock::now();
-    absl::StatusOr<v1::Frame> frame =
-        make_frame(*context, rendered, next.checked.settings, next.checked.format, next.received);
+    absl::StatusOr<v1::Frame> frame = make_frame(*context, next.checked, next.received);
     if (!frame.ok()) {
-      if (frame.status().code() != absl::StatusCode::kCancelled) result = frame.status();
-      break;
+      return frame.status().code() == absl::StatusCode::kCancelled ? grpc::Status::OK
+                                                                   : to_grpc(frame.status());
     }
-    if (reduction > 1.0) owed = next;
+    if (next.checked.request.reduction > 1.0) owed = next;
     frame->set_sequence(++sequence);
     frame->set_camera_id(next.camera_id);
-    *frame->mutable_camera() = wire::to_proto(camera);
-    frame->set_reduction(reduction);
-    if (!stream->Write(*frame)) break;  // the client left
+    if (!stream->Write(*frame)) return grpc::Status::OK;  // the client left
     // The frame's whole cost to this stream (waiting behind other clients' frames, the
     // cluster, encoding, the write): what the client's frame rate is made of.
-    governor.observe(std::uint64_t{rendered.width} * rendered.height,
-                     milliseconds_since(started));
+    governor.observe(std::uint64_t{frame->width()} * frame->height(), milliseconds_since(started));
   }
-  // The reader may still be blocked in Read (a client that keeps its stream open after an
-  // error of ours): give it a moment to see the client's end, then cancel the call.
-  {
-    std::unique_lock lock(mutex);
-    if (!changed.wait_for(lock, std::chrono::seconds(1), [&] { return reads_done; })) {
-      context->TryCancel();
-    }
-  }
-  reader.join();
-  return to_grpc(result);
 }
 
 grpc::Status RenderService::RenderPath(grpc::ServerContext* context,
@@ -558,8 +494,9 @@ grpc::Status RenderService::RenderPath(grpc::ServerContext* context,
     }
   }
   for (std::size_t i = 0; i < cameras.size(); ++i) {
-    absl::StatusOr<v1::Frame> frame = make_frame(*context, cameras[i], *settings, *format,
-                                                 i == 0 ? received : Clock::now());
+    CheckedRequest asked{settings->request, settings->wire, *format};
+    asked.request.camera = cameras[i];
+    absl::StatusOr<v1::Frame> frame = make_frame(*context, asked, i == 0 ? received : Clock::now());
     if (!frame.ok()) return to_grpc(frame.status());
     v1::PathFrame out;
     out.set_index(static_cast<std::uint32_t>(i));

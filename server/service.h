@@ -17,6 +17,7 @@
 #include "server/cluster.h"
 #include "server/render_queue.h"
 #include "shardcast/v1/shardcast.grpc.pb.h"
+#include "worker/frame_request.h"
 
 namespace shardcast::server {
 
@@ -32,19 +33,19 @@ struct ServiceOptions {
   shardcast::v1::RenderSettings defaults;
 };
 
-// The resolved settings of a request: every field specified.
+// The resolved settings of a request, every field specified: as the cluster takes them and as
+// the reply echoes them.
 struct ResolvedSettings {
-  gpu::FrameSettings frame;
-  worker::Strategy strategy = worker::Strategy::kRayPassing;
-  bool overlap = true;
-  bool balance = true;
+  worker::FrameRequest request;  // all but the camera, which is each frame's
   shardcast::v1::RenderSettings wire;
 };
 
-// A request's camera, settings and format, checked and resolved.
+// A frame as it was asked for, checked and resolved: what the cluster casts (the camera within
+// the service's cap and valid by the conventions), and the settings and format the reply
+// echoes.
 struct CheckedRequest {
-  scene::Camera camera;
-  ResolvedSettings settings;
+  worker::FrameRequest request;
+  shardcast::v1::RenderSettings wire;
   shardcast::v1::FrameFormat format;
 };
 
@@ -92,12 +93,12 @@ class RenderService final : public shardcast::v1::Render::Service {
                                                const shardcast::v1::RenderSettings& settings,
                                                const shardcast::v1::FrameFormat& format) const;
   absl::StatusOr<scene::Bounds3d> scene_bounds() const;
-  // Queues the frame, waits for it while the client stays, encodes it.
+  // Queues the frame (at its request's reduction), waits for it while the client stays,
+  // encodes it. The reply carries the camera asked for, and the size cast.
   absl::StatusOr<shardcast::v1::Frame> make_frame(grpc::ServerContext& context,
-                                                  const scene::Camera& camera,
-                                                  const ResolvedSettings& settings,
-                                                  const shardcast::v1::FrameFormat& format,
+                                                  const CheckedRequest& asked,
                                                   std::chrono::steady_clock::time_point received);
+
   // Waits for a queued job; CANCELLED when the client leaves first (the job is then skipped if
   // it has not started), UNAVAILABLE when the server stops first.
   absl::Status wait(grpc::ServerContext& context, std::future<bool>& done,

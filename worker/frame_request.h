@@ -16,6 +16,17 @@ struct FrameRequest {
   Strategy strategy = Strategy::kRayPassing;
   bool overlap = true;  // a round cast in bands of rows, each routed while the next casts
   bool balance = true;  // each cell's rays split among the workers that hold it
+  // The frame cast at the camera's sides divided by this (scene::reduced_camera), while a
+  // camera moves; 1: the full frame. A cluster casts only requests at 1 (cast()).
+  double reduction = 1.0;
+
+  // The request as the cluster casts it: the camera reduced, at a reduction of 1.
+  FrameRequest cast() const {
+    FrameRequest out = *this;
+    if (reduction > 1.0) out.camera = scene::reduced_camera(camera, reduction);
+    out.reduction = 1.0;
+    return out;
+  }
 };
 
 }  // namespace shardcast::worker

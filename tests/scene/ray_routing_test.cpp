@@ -249,16 +249,15 @@ TEST_P(RayRouting, BatchesEqualSinglePixels) {
 
 INSTANTIATE_TEST_SUITE_P(CellCounts, RayRouting, ::testing::Values(1u, 2u, 3u, 5u, 8u));
 
-TEST(RayRouter, RefusesInvalidCamerasAndTrees) {
+// A camera comes checked (the service's and the batch's refusals of NaN and degenerate
+// cameras are tested where they enter: service_test, cluster_test); the tree is the router's.
+TEST(RayRouter, RefusesTreesItCannotRoute) {
   const Mesh mesh = make_sphere(200, false);
   const std::vector<dvec3> points = representative_points(mesh);
   absl::StatusOr<BspTree> tree = build_bsp(points, mesh.bounds(), 2);
   ASSERT_TRUE(tree.ok()) << tree.status();
-  Camera camera = orbit_camera(tree->root_box, 0, 8, 8);
+  const Camera camera = orbit_camera(tree->root_box, 0, 8, 8);
   EXPECT_TRUE(RayRouter::create(*tree, dvec3(0.0), camera).ok());
-  camera.target = camera.eye;
-  EXPECT_EQ(RayRouter::create(*tree, dvec3(0.0), camera).status().code(),
-            absl::StatusCode::kInvalidArgument);
   const BspTree empty;
   EXPECT_EQ(RayRouter::create(empty, dvec3(0.0), orbit_camera(tree->root_box, 0, 8, 8))
                 .status()

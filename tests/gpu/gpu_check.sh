@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The caster on a lent NVIDIA GPU (issue 30), prepared to run as one command within 8 minutes:
+# The caster on a lent NVIDIA GPU, prepared to run as one command within 8 minutes:
 # a Release build of the benchmark, then render_bench for every traversal and both schedules at
 # 1024² through EGL's device platform (the first hardware device; SHARDCAST_EGL_DEVICE picks
 # another), with Embree at full strength on the same host for scale, and the walk counters.

@@ -149,8 +149,8 @@ TEST(Bsp, LatticeWithPlanesThroughVertices) {
 }
 
 TEST(Bsp, AWorkerReadingItsCellByBoxGetsExactlyTheMastersPart) {
-  // The split of issue 4: the master builds the tree, each worker reads only its cell from the
-  // file. Both sides must agree on every triangle, vertex and id.
+  // The cluster's split of the load: the master builds the tree, each worker reads only its
+  // cell from the file. Both sides must agree on every triangle, vertex and id.
   const std::string path = std::string(SHARDCAST_SCENES_DIR) + "/bunny.ply";
   absl::StatusOr<Mesh> mesh = read_ply(path);
   ASSERT_TRUE(mesh.ok()) << mesh.status();

@@ -424,6 +424,10 @@ absl::StatusOr<FrameStats> Renderer::cast(GpuScene& scene, const scene::Camera& 
                                           const FrameSettings& settings, const CastRequest& request,
                                           scene::Frame& frame, std::vector<float>* hit_t) {
   const Clock::time_point frame_start = Clock::now();
+  if (request.count_walks && settings.schedule != Schedule::kSinglePass) {
+    return absl::InvalidArgumentError(
+        "counting the walks needs the single-pass schedule: the passes' kernels do not count");
+  }
   // A band of rows: the clears, the passes and the readback are scissored to it.
   const std::uint32_t first_row = std::min(request.first_row, camera.height);
   const std::uint32_t end_row =
@@ -494,13 +498,14 @@ absl::StatusOr<FrameStats> Renderer::cast(GpuScene& scene, const scene::Camera& 
           cover(coverage_program_.id(), coverage_query_.id(), scene.coverage_box_count(), stats);
       if (!covered.ok()) return covered;
     }
-    // count_walks' kernel is the fragment one.
+    // The counting kernel is the fragment one.
+    const bool counting = counting_ || request.count_walks;
     FrameSchedule& schedule =
-        kind == Schedule::kSinglePass && entry_ == Entry::kCompute && !counting_
+        kind == Schedule::kSinglePass && entry_ == Entry::kCompute && !counting
             ? *compute_
             : *schedules_[static_cast<std::size_t>(kind)];
     KernelVariant variant = scene.variant(settings.traversal);
-    variant.counters = counting_;
+    variant.counters = counting;
     return schedule.cast(variant, frame_targets, block.grid_resolution.w, stats);
   };
   if (absl::Status cast = clear_and_cast(settings.schedule); !cast.ok()) return cast;

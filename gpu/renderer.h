@@ -57,6 +57,10 @@ struct CastRequest {
   // a round in bands so that its CPU routes one band while the GPU casts the next.
   std::uint32_t first_row = 0;
   std::uint32_t end_row = 0;
+  // The kernel counts each ray's walk into its colour instead of shading it (count_walks'
+  // variant: x the steps, y the leaves or listed cells visited, z the triangle tests; 0 for a
+  // pixel not cast), primid, Z and t unchanged. The single-pass schedule only.
+  bool count_walks = false;
 };
 
 struct RenderResult {

@@ -62,6 +62,7 @@ struct Options {
   bool json = false;
   std::string worker_memory = "256MiB";
   bool no_overlap = false;
+  bool count_work = false;  // the batch's frames count their walks (FrameRequest::count_work)
   bool summary = false;
   bool send_parts = false;
   double grid_density = scene::GridOptions{}.density;
@@ -94,6 +95,19 @@ nlohmann::json frame_json(const cli::NamedView& view, const Combination& c, bool
     for (const worker::CellWork& w : r.work) {
       cells.push_back({{"cell", w.cell}, {"rays_in", w.rays_in}, {"cpu_ms", w.cpu_ms}});
     }
+    nlohmann::json rounds = nlohmann::json::array();
+    for (const worker::RoundWork& w : r.rounds) {
+      rounds.push_back({{"rays_cast", w.rays_cast},
+                        {"band_casts", w.band_casts},
+                        {"rows_cast", w.rows_cast},
+                        {"hits", w.hits},
+                        {"pixels_routed", w.pixels_routed},
+                        {"rays_sent", w.rays_sent},
+                        {"rays_received", w.rays_received},
+                        {"steps", w.steps},
+                        {"visits", w.visits},
+                        {"tests", w.tests}});
+    }
     ranks.push_back({{"rank", cell + 1},
                      {"cast_ms", r.frame.cast_ms},
                      {"idle_ms", r.idle_ms},
@@ -108,7 +122,8 @@ nlohmann::json frame_json(const cli::NamedView& view, const Combination& c, bool
                      {"bytes_sent", r.bytes_sent},
                      {"messages_sent", r.messages_sent},
                      {"rounds", r.frame.rounds},
-                     {"cells", cells}});
+                     {"cells", cells},
+                     {"round_work", rounds}});
   }
   return {{"view", view.stem},
           {"width", view.camera.width},
@@ -433,6 +448,13 @@ int run(Options o) {
   }
   if (!o.batch) return serve(o, *combos, *budget);
   if (o.scene_path.empty()) return refuse(kExitUsage, "--batch needs a SCENE.ply");
+  if (o.count_work && std::any_of(combos->begin(), combos->end(), [](const Combination& c) {
+        return c.settings.schedule != gpu::Schedule::kSinglePass;
+      })) {
+    return refuse(kExitUsage,
+                  "--count-work needs --schedule single: the passes' kernels do not "
+                  "count their walks");
+  }
   // The cameras need the scene's box: the header and a streaming pass would give it, but the
   // views are resolved against the BSP's root box, which the master computes anyway.
   server::ClusterOptions options = cluster_options_of(o, *budget);
@@ -480,8 +502,9 @@ int run(Options o) {
     }
     (*master)->forget_balance_history();  // each combination is a path of its own
     for (const cli::NamedView& view : *views) {
-      absl::StatusOr<server::ClusterFrameStats> stats = (*master)->render(
-          {view.camera, c.settings, c.strategy, !o.no_overlap, c.balance}, frame);
+      worker::FrameRequest request{view.camera, c.settings, c.strategy, !o.no_overlap, c.balance};
+      request.count_work = o.count_work;
+      absl::StatusOr<server::ClusterFrameStats> stats = (*master)->render(request, frame);
       if (!stats.ok()) {
         return fail(stats.status().code() == absl::StatusCode::kInvalidArgument ? kExitUsage
                                                                                  : kExitFailure,
@@ -606,6 +629,10 @@ int main(int argc, char** argv) {
                "gains)");
   app.add_flag("--no-overlap", o.no_overlap,
                "route a round's rays after its whole cast, not band by band beside the GPU");
+  app.add_flag("--count-work", o.count_work,
+               "batch: the kernels count each ray's walk (steps, leaves or listed cells, "
+               "triangle tests) into --json's round_work; the digests are unchanged, the colours "
+               "are counts (single-pass only)");
   int code = 0;
   try {
     app.parse(argc, argv);

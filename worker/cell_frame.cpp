@@ -20,6 +20,7 @@ CellFrame::CellFrame(gpu::Renderer& renderer, gpu::GpuScene* scene, std::uint32_
       settings_(request.settings),
       strategy_(request.strategy),
       overlap_(request.overlap),
+      count_work_(request.count_work),
       split_(split),
       worker_(worker),
       sources_(router.pixel_count(), gpu::kRayNotCast) {}
@@ -70,8 +71,17 @@ absl::Status CellFrame::receive(std::span<const std::uint32_t> ids, std::uint32_
 absl::StatusOr<std::vector<std::vector<std::uint32_t>>> CellFrame::cast_round() {
   const std::uint32_t cells = static_cast<std::uint32_t>(router_.tree().cell_count());
   std::vector<std::vector<std::uint32_t>> passed(cells);
+  last_round_ = RoundWork{};
   if (pending_ == 0) return passed;
   ++stats_.rounds;
+  last_round_.rays_cast = pending_;
+  const std::uint64_t hits_before = stats_.rays_hit;
+  struct HitsCounted {  // however the round returns
+    const std::uint64_t& hits;
+    std::uint64_t before;
+    std::uint64_t& out;
+    ~HitsCounted() { out = hits - before; }
+  } hits_counted{stats_.rays_hit, hits_before, last_round_.hits};
   const double cpu_start = process_cpu_ms();
   struct CpuSpent {  // however the round returns
     double start;
@@ -105,10 +115,12 @@ absl::StatusOr<std::vector<std::vector<std::uint32_t>>> CellFrame::cast_round() 
     const Clock::time_point cast_start = Clock::now();
     const gpu::CastRequest request{strategy_ == Strategy::kSortLast ? gpu::CastMode::kSortLast
                                                                     : gpu::CastMode::kRayPassing,
-                                   sources_, first_row, end_row};
+                                   sources_, first_row, end_row, count_work_};
     absl::StatusOr<gpu::FrameStats> cast =
         renderer_.cast(*scene_, router_.camera(), settings_, request, round_frame_,
                        strategy_ == Strategy::kSortLast ? &round_t_ : nullptr);
+    ++last_round_.band_casts;
+    last_round_.rows_cast += end_row - first_row;
     if (routing.valid()) routing.get();
     if (!cast.ok()) return cast.status();
     stats_.cast_ms += milliseconds_since(cast_start);
@@ -167,6 +179,13 @@ void CellFrame::route(std::uint32_t begin, std::uint32_t end,
   for (std::uint32_t i = begin; i < end; ++i) {
     if (sources_[i] == gpu::kRayNotCast) continue;
     sources_[i] = gpu::kRayNotCast;
+    if (count_work_) {
+      // The counting kernel's colour: whole counts, exact in a float below 2^24.
+      const glm::vec3& counts = round_frame_.rgb[i];
+      last_round_.steps += static_cast<std::uint64_t>(counts.x);
+      last_round_.visits += static_cast<std::uint64_t>(counts.y);
+      last_round_.tests += static_cast<std::uint64_t>(counts.z);
+    }
     if (round_frame_.primid[i] == scene::kNoTriangle) {
       without_hit.push_back(i);
       continue;

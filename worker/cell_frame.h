@@ -57,6 +57,9 @@ class CellFrame {
 
   const FinishedPixels& finished() const { return finished_; }
   const CellFrameStats& stats() const { return stats_; }
+  // The last cast_round's counts: its rays, casts, rows and hits (the rest of a RoundWork is
+  // the worker's).
+  const RoundWork& last_round() const { return last_round_; }
   std::uint32_t cell() const { return cell_; }
   bool mine(std::uint32_t pixel) const {
     return split_ == nullptr || split_->worker_of(cell_, pixel) == worker_;
@@ -70,6 +73,7 @@ class CellFrame {
   gpu::FrameSettings settings_;
   Strategy strategy_;
   bool overlap_;
+  bool count_work_;
   const RaySplit* split_;  // null: this frame casts all the cell's rays
   std::uint32_t worker_;
   std::vector<std::uint16_t> sources_;  // the next round's, per pixel
@@ -78,6 +82,7 @@ class CellFrame {
   std::vector<float> round_t_;
   FinishedPixels finished_;
   CellFrameStats stats_;
+  RoundWork last_round_;
 
   // The first row of every band of this round, then the end of the last: the rows from the
   // first with a ray to the last.

@@ -19,6 +19,10 @@ struct FrameRequest {
   // The frame cast at the camera's sides divided by this (scene::reduced_camera), while a
   // camera moves; 1: the full frame. A cluster casts only requests at 1 (cast()).
   double reduction = 1.0;
+  // The kernels count each ray's walk (steps, leaves or listed cells, triangle tests) into its
+  // colour, for the frame's counted work (RoundWork): the digests are unchanged, the colours
+  // are counts. Single-pass only.
+  bool count_work = false;
 
   // The request as the cluster casts it: the camera reduced, at a reduction of 1.
   FrameRequest cast() const {

@@ -193,6 +193,7 @@ std::vector<std::byte> encode(const Command& command) {
   w.put(command.request.strategy);
   put_bool(w, command.request.overlap);
   put_bool(w, command.request.balance);
+  put_bool(w, command.request.count_work);
   put_split(w, command.split);
   put_placement(w, command.placement);
   return std::move(w.bytes());
@@ -201,12 +202,12 @@ std::vector<std::byte> encode(const Command& command) {
 absl::StatusOr<Command> decode_command(std::span<const std::byte> bytes) {
   ByteReader r(bytes);
   Command c;
-  if (!r.get(c.kind) || !r.get(c.sequence) || !get_bool(r, c.world_intact) ||
-      !r.get(c.frame) || !r.get(c.request.camera) || !r.get(c.request.settings) ||
-      !r.get(c.request.strategy) || !get_bool(r, c.request.overlap) ||
-      !get_bool(r, c.request.balance) || !get_split(r, c.split) ||
-      !get_placement(r, c.placement) || !r.done() || !valid(c.kind) ||
-      !valid(c.request.settings) || !valid(c.request.strategy)) {
+  if (!r.get(c.kind) || !r.get(c.sequence) || !get_bool(r, c.world_intact) || !r.get(c.frame) ||
+      !r.get(c.request.camera) || !r.get(c.request.settings) || !r.get(c.request.strategy) ||
+      !get_bool(r, c.request.overlap) || !get_bool(r, c.request.balance) ||
+      !get_bool(r, c.request.count_work) || !get_split(r, c.split) ||
+      !get_placement(r, c.placement) || !r.done() || !valid(c.kind) || !valid(c.request.settings) ||
+      !valid(c.request.strategy)) {
     return corrupt("command");
   }
   return c;
@@ -260,6 +261,20 @@ absl::StatusOr<WorkerReport> decode_worker_report(std::span<const std::byte> byt
   return report;
 }
 
+RoundWork& RoundWork::operator+=(const RoundWork& other) {
+  rays_cast += other.rays_cast;
+  band_casts += other.band_casts;
+  rows_cast += other.rows_cast;
+  hits += other.hits;
+  pixels_routed += other.pixels_routed;
+  rays_sent += other.rays_sent;
+  rays_received += other.rays_received;
+  steps += other.steps;
+  visits += other.visits;
+  tests += other.tests;
+  return *this;
+}
+
 std::vector<std::byte> encode(const CellReport& report) {
   ByteWriter w;
   put_status(w, report.status);
@@ -270,6 +285,7 @@ std::vector<std::byte> encode(const CellReport& report) {
   w.put(report.bytes_sent);
   w.put(report.messages_sent);
   w.put_span(std::span<const CellWork>(report.work));
+  w.put_span(std::span<const RoundWork>(report.rounds));
   return std::move(w.bytes());
 }
 
@@ -278,7 +294,8 @@ absl::StatusOr<CellReport> decode_cell_report(std::span<const std::byte> bytes) 
   CellReport report;
   if (!get_status(r, report.status) || !r.get(report.frame) || !r.get(report.idle_ms) ||
       !r.get(report.busy_ms) || !r.get(report.cpu_ms) || !r.get(report.bytes_sent) ||
-      !r.get(report.messages_sent) || !r.get_vector(report.work) || !r.done()) {
+      !r.get(report.messages_sent) || !r.get_vector(report.work) || !r.get_vector(report.rounds) ||
+      !r.done()) {
     return corrupt("cell report");
   }
   return report;

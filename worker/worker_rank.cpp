@@ -197,7 +197,8 @@ bool hold(const Setup& setup, std::uint64_t sequence, const Placement& placement
 struct PartFrames {
   std::optional<scene::RayRouter> router;
   std::vector<std::unique_ptr<CellFrame>> frames;
-  std::vector<int> frame_of;  // by cell: its frame's index, or -1
+  std::vector<int> frame_of;        // by cell: its frame's index, or -1
+  std::uint64_t pixels_routed = 0;  // by start(): the pixels whose first cells it found
 
   absl::Status start(const Command& command, const Setup& setup, std::uint32_t worker,
                      LoadedCell& loaded, CellReport& report) {
@@ -211,6 +212,7 @@ struct PartFrames {
                                                        ? router->first_cells()
                                                        : std::vector<std::uint16_t>();
     report.frame.routing_ms += milliseconds_since(first_start);
+    pixels_routed = first_cells.size();
     for (const HeldCell& held : loaded.cells) {
       if (!command.split.casts(worker, held.cell)) continue;
       frame_of[held.cell] = static_cast<int>(frames.size());
@@ -218,6 +220,8 @@ struct PartFrames {
                                                    *router, command.request, &command.split,
                                                    worker));
       frames.back()->start(first_cells);
+      // Sort-last finds, for each cell it casts, the pixels whose rays cross it.
+      if (command.request.strategy == Strategy::kSortLast) pixels_routed += router->pixel_count();
     }
     for (std::uint32_t c = 0; c < setup.cells; ++c) {
       if (command.split.casts(worker, c) && frame_of[c] < 0) {
@@ -234,6 +238,7 @@ struct PartFrames {
     std::vector<std::vector<RayBatch>> batches;  // by destination worker
     std::uint64_t rays_sent = 0;
     bool cast_any = false;
+    RoundWork work;  // the frames' counts, and rays_sent
   };
   Casts cast_round(const Command& command, std::uint32_t cells, absl::Status& status) {
     Casts out;
@@ -242,6 +247,7 @@ struct PartFrames {
       if (!status.ok() || !frame->has_rays()) continue;
       out.cast_any = true;
       absl::StatusOr<std::vector<std::vector<std::uint32_t>>> passed = frame->cast_round();
+      out.work += frame->last_round();
       if (!passed.ok()) {
         status = passed.status();
         break;
@@ -258,12 +264,14 @@ struct PartFrames {
         out.rays_sent += (*passed)[to].size();
       }
     }
+    out.work.rays_sent = out.rays_sent;
     return out;
   }
 
-  // The rays the round's messages pass in (encode_batches's bytes, by sending worker).
+  // The rays the round's messages pass in (encode_batches's bytes, by sending worker), counted
+  // into `rays_received`.
   absl::Status receive(const std::vector<std::vector<std::byte>>& incoming, const Command& command,
-                       std::uint32_t worker) {
+                       std::uint32_t worker, std::uint64_t& rays_received) {
     const std::uint32_t pixels = command.request.camera.width * command.request.camera.height;
     const auto cells = static_cast<std::uint32_t>(frame_of.size());
     for (std::uint32_t from = 0; from < incoming.size(); ++from) {
@@ -279,6 +287,7 @@ struct PartFrames {
         }
         absl::Status status = frames[frame_of[batch.to_cell]]->receive(batch.ids, batch.from_cell);
         if (!status.ok()) return status;
+        rays_received += batch.ids.size();
       }
     }
     return absl::OkStatus();
@@ -362,12 +371,14 @@ bool render_part(const Command& command, const Setup& setup, std::uint32_t worke
   for (std::uint32_t round = 0;; ++round) {
     const PartFrames::Casts casts = part.cast_round(command, setup.cells, status);
     report.frame.rounds += casts.cast_any ? 1 : 0;
+    RoundWork& work = report.rounds.emplace_back(casts.work);
+    if (round == 0) work.pixels_routed = part.pixels_routed;
     if (command.request.strategy == Strategy::kSortLast) break;  // one round, nothing to exchange
     std::vector<std::vector<std::byte>> incoming;
     const std::optional<RoundTotals> totals =
         exchange(command, setup, worker, round, casts, !status.ok(), report, incoming, status);
     if (!totals) return false;
-    if (status.ok()) status = part.receive(incoming, command, worker);
+    if (status.ok()) status = part.receive(incoming, command, worker, work.rays_received);
     // Every rank sees the same totals, so every rank leaves at the same round.
     if (totals->over()) break;
     // A ray enters each convex cell at most once.

@@ -62,6 +62,51 @@ nlohmann::json placement(const ProcessRun& r) {
   return {};
 }
 
+// A frame's counted work (--json's round_work, a round each) adds up with its other figures:
+// each rank casts every ray that came into it once and finds its hits among them, passes on
+// what its routing passed, and what the ranks send at a round's end the ranks receive; a rank
+// routes the first cells of every pixel (ray passing) or of every pixel of each cell it casts
+// (sort-last). Every rank takes part in every round.
+void expect_round_work_adds_up(const nlohmann::json& line, const std::string& frame) {
+  const std::uint64_t pixels =
+      line["width"].get<std::uint64_t>() * line["height"].get<std::uint64_t>();
+  const bool passing = line["strategy"] == "passing";
+  const std::size_t rounds = line["ranks"][0]["round_work"].size();
+  ASSERT_GE(rounds, 1u) << frame;
+  std::vector<std::uint64_t> sent(rounds, 0), received(rounds, 0);
+  for (const nlohmann::json& rank : line["ranks"]) {
+    const nlohmann::json& work = rank["round_work"];
+    ASSERT_EQ(work.size(), rounds) << frame << ": every rank takes part in every round";
+    std::uint64_t cast = 0, hits = 0, passed = 0;
+    for (std::size_t r = 0; r < rounds; ++r) {
+      const nlohmann::json& w = work[r];
+      cast += w["rays_cast"].get<std::uint64_t>();
+      hits += w["hits"].get<std::uint64_t>();
+      passed += w["rays_sent"].get<std::uint64_t>();
+      sent[r] += w["rays_sent"].get<std::uint64_t>();
+      received[r] += w["rays_received"].get<std::uint64_t>();
+      EXPECT_LE(w["hits"].get<std::uint64_t>(), w["rays_cast"].get<std::uint64_t>()) << frame;
+      EXPECT_LE(w["rows_cast"].get<std::uint64_t>(),
+                w["band_casts"].get<std::uint64_t>() * line["height"].get<std::uint64_t>())
+          << frame;
+      if (r > 0) {
+        EXPECT_EQ(w["pixels_routed"], 0) << frame;
+      }
+    }
+    EXPECT_EQ(cast, rank["rays_in"].get<std::uint64_t>()) << frame << " rank " << rank["rank"];
+    EXPECT_EQ(hits, rank["rays_hit"].get<std::uint64_t>()) << frame << " rank " << rank["rank"];
+    EXPECT_EQ(passed, rank["rays_passed"].get<std::uint64_t>()) << frame;
+    const std::uint64_t routed = work[0]["pixels_routed"].get<std::uint64_t>();
+    if (passing) {
+      EXPECT_EQ(routed, pixels) << frame << " rank " << rank["rank"];
+    } else {
+      EXPECT_EQ(routed % pixels, 0u) << frame << " rank " << rank["rank"];
+      EXPECT_EQ(routed / pixels, rank["cells"].size()) << frame << " rank " << rank["rank"];
+    }
+  }
+  EXPECT_EQ(sent, received) << frame;
+}
+
 // Every combination of traversal, schedule and strategy (`settings`: the flags that name them)
 // for each worker count.
 constexpr const char* kEveryCombination =
@@ -96,6 +141,7 @@ void expect_exact(const std::string& scene_and_cameras, std::initializer_list<in
       if (line["strategy"] == "passing") {
         EXPECT_EQ(line["rays_started"], line["rays_ended"]) << what;
       }
+      expect_round_work_adds_up(line, what);
     }
   }
 }
@@ -112,6 +158,40 @@ TEST(Cluster, TheHierarchysFramesAreOneDdaWorkersOverMpi) {
   expect_exact(
       fmt::format("{} --view 11 --width 64 --height 64", (kScenesDir / "bunny.ply").string()), {3},
       "--traversal bvh --schedule single,multipass --strategy passing,sort-last", 4);
+}
+
+// The kernels' counts of the frame's walks (--count-work): the digests stay one worker's for
+// every traversal and both strategies, the counts add up as without them, and every rank that
+// cast rays into triangles counted steps, and at least a test for each of its hits. With the
+// passes' kernels, which do not count, the batch is refused.
+TEST(Cluster, CountedWalksLeaveTheDigestsAndAddUp) {
+  const std::string views =
+      fmt::format("{} --view 11 --width 64 --height 64", (kScenesDir / "bunny.ply").string());
+  expect_exact(views, {1, 3},
+               "--count-work --traversal bvh,dda,eacd --schedule single "
+               "--strategy passing,sort-last",
+               6);
+  const ProcessRun r =
+      cluster(3, fmt::format("--batch {} --json --count-work --traversal bvh,dda", views));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  for (const nlohmann::json& line : frames(r)) {
+    for (const nlohmann::json& rank : line["ranks"]) {
+      std::uint64_t steps = 0, tests = 0, hits = 0;
+      for (const nlohmann::json& w : rank["round_work"]) {
+        steps += w["steps"].get<std::uint64_t>();
+        tests += w["tests"].get<std::uint64_t>();
+        hits += w["hits"].get<std::uint64_t>();
+      }
+      EXPECT_GT(hits, 0u) << line["traversal"] << " rank " << rank["rank"];
+      EXPECT_GT(steps, 0u) << line["traversal"] << " rank " << rank["rank"];
+      EXPECT_GE(tests, hits) << line["traversal"] << " rank " << rank["rank"];
+    }
+  }
+  const ProcessRun refused =
+      cluster(2, fmt::format("--batch {} --count-work --schedule multipass", views), 60s);
+  EXPECT_EQ(refused.exit_code, 2) << refused.err;
+  EXPECT_NE(refused.err.find("--count-work needs --schedule single"), std::string::npos)
+      << refused.err;
 }
 
 // Each worker's placement says how much of its cell's bytes is the hierarchy's (all of a
@@ -203,6 +283,7 @@ void expect_rays_conserved(const nlohmann::json& line, const std::string& frame)
   if (line["strategy"] == "passing") {
     EXPECT_EQ(line["rays_started"], line["rays_ended"]) << frame;
   }
+  expect_round_work_adds_up(line, frame);
 }
 
 // Balance (worker/balance.h) over a path, where the planner learns from every frame: with the

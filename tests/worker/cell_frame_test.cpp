@@ -129,6 +129,8 @@ ClusterFrame render_cluster(const LocalCluster& cluster, const Camera& camera,
   // frames[k] casts cell cell_of[k]'s rays of worker worker_of[k]; frame_of[w][c] finds it.
   std::vector<std::unique_ptr<CellFrame>> frames;
   std::vector<std::vector<int>> frame_of(cells, std::vector<int>(cells, -1));
+  // Each frame's rounds' counts (CellFrame::last_round), summed.
+  std::vector<RoundWork> counted;
   const std::vector<std::uint16_t> first_cells = router->first_cells();
   for (std::uint32_t w = 0; w < cells; ++w) {
     for (std::uint32_t c : placement.cells_of(w)) {
@@ -139,6 +141,7 @@ ClusterFrame render_cluster(const LocalCluster& cluster, const Camera& camera,
       frames.back()->start(first_cells);
     }
   }
+  counted.resize(frames.size());
   // A ray enters each convex cell at most once: more rounds than cells is a routing loop.
   const int max_rounds = static_cast<int>(cluster.cells.size()) + 1;
   for (bool any = true; any; ++result.rounds) {
@@ -149,6 +152,13 @@ ClusterFrame render_cluster(const LocalCluster& cluster, const Camera& camera,
       absl::StatusOr<std::vector<std::vector<std::uint32_t>>> passed = frames[k]->cast_round();
       EXPECT_TRUE(passed.ok()) << passed.status();
       if (passed.ok()) out[k] = *std::move(passed);
+      const RoundWork& round = frames[k]->last_round();
+      counted[k].rays_cast += round.rays_cast;
+      counted[k].hits += round.hits;
+      EXPECT_LE(round.rows_cast, round.band_casts * camera.height);
+      // A cell with triangles casts its round's rays in bands; one without has none to cast.
+      EXPECT_EQ(round.band_casts > 0, round.rays_cast > 0 && cluster.cells[frames[k]->cell()])
+          << "cell " << frames[k]->cell();
     }
     any = false;
     for (std::size_t from = 0; from < out.size(); ++from) {
@@ -169,9 +179,13 @@ ClusterFrame render_cluster(const LocalCluster& cluster, const Camera& camera,
     }
   }
   std::vector<FinishedPixels> finished;
-  for (const auto& frame : frames) {
+  for (std::size_t k = 0; k < frames.size(); ++k) {
+    const auto& frame = frames[k];
     finished.push_back(frame->finished());
     const CellFrameStats& stats = frame->stats();
+    // Every ray that came in was cast once, in some round, and its hits are the frame's.
+    EXPECT_EQ(counted[k].rays_cast, stats.rays_in) << "cell " << frame->cell();
+    EXPECT_EQ(counted[k].hits, stats.rays_hit) << "cell " << frame->cell();
     result.rays_ended += stats.rays_hit + stats.rays_left;
     result.rays_in += stats.rays_in;
     result.rays_out += stats.rays_hit + stats.rays_left + stats.rays_passed;

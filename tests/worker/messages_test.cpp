@@ -84,6 +84,7 @@ CellReport sample_cell_report() {
   r.bytes_sent = 77;
   r.messages_sent = 2;
   r.work = {{0, 600, 200, 10.5}, {1, 400, 200, 21.0}};
+  r.rounds = {{1000, 3, 64, 500, 4096, 300, 250}, {250, 1, 20, 100, 0, 100, 0}};
   return r;
 }
 
@@ -250,6 +251,10 @@ TEST(Messages, EveryOtherMessageRoundTrips) {
   ASSERT_EQ(cell->work.size(), 2u);
   EXPECT_EQ(cell->work[1].cell, 1u);
   EXPECT_EQ(cell->work[1].cpu_ms, 21.0);
+  ASSERT_EQ(cell->rounds.size(), 2u);
+  EXPECT_EQ(cell->rounds[0].pixels_routed, 4096u);
+  EXPECT_EQ(cell->rounds[0].rays_received, 250u);
+  EXPECT_EQ(cell->rounds[1].rows_cast, 20u);
 
   const FinishedPixels p = sample_pixels();
   absl::StatusOr<FinishedPixels> pixels = decode_finished(encode(p));

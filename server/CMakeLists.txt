@@ -20,7 +20,7 @@ target_link_libraries(shardcast_service
 shardcast_target_defaults(shardcast_service)
 shardcast_front_end(shardcast_service)
 
-add_executable(shardcast-server main.cpp)
+add_executable(shardcast-server main.cpp work_costs.cpp)
 target_link_libraries(shardcast-server PRIVATE shardcast::service shardcast::master
                                                shardcast::transport shardcast::cli
                                                shardcast::image spdlog::spdlog fmt::fmt

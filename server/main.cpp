@@ -34,6 +34,7 @@
 #include "scene/image/image_io.h"
 #include "scene/timing.h"
 #include "server/master.h"
+#include "server/work_costs.h"
 #include "server/mpi_cluster.h"
 #include "server/serve.h"
 #include "worker/transport.h"
@@ -63,6 +64,8 @@ struct Options {
   std::string worker_memory = "256MiB";
   bool no_overlap = false;
   bool count_work = false;  // the batch's frames count their walks (FrameRequest::count_work)
+  std::filesystem::path work_costs;      // weights the counted work (worker/counted_work.h)
+  std::filesystem::path fit_work_costs;  // fits them to this batch's frames, and writes them
   bool summary = false;
   bool send_parts = false;
   double grid_density = scene::GridOptions{}.density;
@@ -86,8 +89,20 @@ struct Combination {
   std::string name;  // "dda-single-passing", "dda-single-passing-unbalanced"
 };
 
+// Each rank's rounds of counted work, as worker::frame_work takes them.
+std::vector<std::vector<worker::RoundWork>> round_work_of(const server::ClusterFrameStats& stats) {
+  std::vector<std::vector<worker::RoundWork>> out;
+  for (const worker::CellReport& r : stats.cells) out.push_back(r.rounds);
+  return out;
+}
+
 nlohmann::json frame_json(const cli::NamedView& view, const Combination& c, bool overlap,
-                          const server::ClusterFrameStats& stats, const scene::Frame& frame) {
+                          const server::ClusterFrameStats& stats, const scene::Frame& frame,
+                          const worker::WorkCosts* costs) {
+  const std::optional<worker::FrameWork> work =
+      costs != nullptr
+          ? std::optional(worker::frame_work(round_work_of(stats), view.camera.width, *costs))
+          : std::nullopt;
   nlohmann::json ranks = nlohmann::json::array();
   for (std::size_t cell = 0; cell < stats.cells.size(); ++cell) {
     const worker::CellReport& r = stats.cells[cell];
@@ -124,36 +139,42 @@ nlohmann::json frame_json(const cli::NamedView& view, const Combination& c, bool
                      {"rounds", r.frame.rounds},
                      {"cells", cells},
                      {"round_work", rounds}});
+    if (work) ranks.back()["work_ms"] = work->rank_ms[cell];
   }
-  return {{"view", view.stem},
-          {"width", view.camera.width},
-          {"height", view.camera.height},
-          {"traversal", scene::to_string(c.settings.traversal)},
-          {"schedule", gpu::to_string(c.settings.schedule)},
-          {"strategy", worker::to_string(c.strategy)},
-          {"overlap", overlap},
-          {"balance", c.balance},
-          {"balanced", stats.balanced},
-          {"workers", stats.cells.size()},
-          {"frame_ms", stats.frame_ms},
-          {"plan_ms", stats.plan_ms},
-          {"planes_moved", stats.planes_moved},
-          {"plane_move_ms", stats.plane_move_ms},
-          {"recovered", stats.recovered},
-          {"recovery_ms", stats.recovery_ms},
-          {"composite_ms", stats.composite_ms},
-          {"rounds", stats.rounds},
-          {"rays_started", stats.rays_started},
-          {"rays_ended", stats.rays_ended},
-          {"max_busy_ms", stats.max_busy_ms},
-          {"mean_busy_ms", stats.mean_busy_ms},
-          {"imbalance", stats.imbalance()},
-          {"max_cpu_ms", stats.max_cpu_ms},
-          {"mean_cpu_ms", stats.mean_cpu_ms},
-          {"imbalance_cpu", stats.imbalance_cpu()},
-          {"primid_digest", scene::digest_hex(scene::primid_digest(frame))},
-          {"z_digest", scene::digest_hex(scene::z_digest(frame))},
-          {"ranks", ranks}};
+  nlohmann::json line = {{"view", view.stem},
+                         {"width", view.camera.width},
+                         {"height", view.camera.height},
+                         {"traversal", scene::to_string(c.settings.traversal)},
+                         {"schedule", gpu::to_string(c.settings.schedule)},
+                         {"strategy", worker::to_string(c.strategy)},
+                         {"overlap", overlap},
+                         {"balance", c.balance},
+                         {"balanced", stats.balanced},
+                         {"workers", stats.cells.size()},
+                         {"frame_ms", stats.frame_ms},
+                         {"plan_ms", stats.plan_ms},
+                         {"planes_moved", stats.planes_moved},
+                         {"plane_move_ms", stats.plane_move_ms},
+                         {"recovered", stats.recovered},
+                         {"recovery_ms", stats.recovery_ms},
+                         {"composite_ms", stats.composite_ms},
+                         {"rounds", stats.rounds},
+                         {"rays_started", stats.rays_started},
+                         {"rays_ended", stats.rays_ended},
+                         {"max_busy_ms", stats.max_busy_ms},
+                         {"mean_busy_ms", stats.mean_busy_ms},
+                         {"imbalance", stats.imbalance()},
+                         {"max_cpu_ms", stats.max_cpu_ms},
+                         {"mean_cpu_ms", stats.mean_cpu_ms},
+                         {"imbalance_cpu", stats.imbalance_cpu()},
+                         {"primid_digest", scene::digest_hex(scene::primid_digest(frame))},
+                         {"z_digest", scene::digest_hex(scene::z_digest(frame))},
+                         {"ranks", ranks}};
+  if (work) {
+    line["imbalance_work"] = work->imbalance_work;
+    line["imbalance_rounds"] = work->imbalance_rounds;
+  }
+  return line;
 }
 
 // Who holds which cells, for --json: one line before the frames.
@@ -252,6 +273,22 @@ SummaryRow print_summary_row(const Combination& c, bool overlap,
              median(imbalance), row.imbalance_cpu_median, row.imbalance_cpu_worst,
              row.total_cpu_ms, median(rays_passed), median(kib_passed), median(rounds), ranks);
   return row;
+}
+
+// Under the summary row, the counted work's imbalances over the views (median and worst): the
+// frame form and the rounds form (worker/counted_work.h).
+void print_work_row(const std::vector<worker::FrameWork>& frames) {
+  std::vector<double> frame_form, rounds_form;
+  for (const worker::FrameWork& work : frames) {
+    frame_form.push_back(work.imbalance_work);
+    rounds_form.push_back(work.imbalance_rounds);
+  }
+  if (frame_form.empty()) return;
+  fmt::print(
+      "|  | counted work: imbalance median {:.2f}, worst {:.2f}; rounds form median {:.2f}, "
+      "worst {:.2f} |\n",
+      median(frame_form), *std::max_element(frame_form.begin(), frame_form.end()),
+      median(rounds_form), *std::max_element(rounds_form.begin(), rounds_form.end()));
 }
 
 // Balance on against off for each combination run both ways: the goals of the balance work
@@ -455,6 +492,12 @@ int run(Options o) {
                   "--count-work needs --schedule single: the passes' kernels do not "
                   "count their walks");
   }
+  std::optional<worker::WorkCosts> costs;
+  if (!o.work_costs.empty()) {
+    absl::StatusOr<worker::WorkCosts> read = server::read_work_costs(o.work_costs);
+    if (!read.ok()) return refuse(kExitUsage, std::string(read.status().message()));
+    costs = *read;
+  }
   // The cameras need the scene's box: the header and a streaming pass would give it, but the
   // views are resolved against the BSP's root box, which the master computes anyway.
   server::ClusterOptions options = cluster_options_of(o, *budget);
@@ -480,6 +523,14 @@ int run(Options o) {
       cli::resolve_views(o.camera, (*master)->tree().root_box);
   if (!views.ok()) return fail(kExitUsage, std::string(views.status().message()));
 
+  if (!o.fit_work_costs.empty() && ((*master)->worker_count() != 1 || !o.count_work)) {
+    return fail(kExitUsage,
+                fmt::format("--fit-work-costs fits one worker's frames, with --count-work: this "
+                            "batch has {} workers{}",
+                            (*master)->worker_count(), o.count_work ? "" : " and no --count-work"));
+  }
+  std::vector<worker::WorkSample> samples;
+
   scene::Frame frame;
   if (o.summary) {
     fmt::print("| combination | overlap | balance | workers | frame ms | frame max/min | max busy "
@@ -491,6 +542,7 @@ int run(Options o) {
   std::vector<std::pair<Combination, SummaryRow>> rows;
   for (const Combination& c : *combos) {
     std::vector<server::ClusterFrameStats> frames;
+    std::vector<worker::FrameWork> works;
     std::filesystem::path out = o.out;
     if (!out.empty() && combos->size() > 1) out /= c.name;
     if (!out.empty()) {
@@ -517,19 +569,41 @@ int run(Options o) {
         }
       }
       if (o.summary) frames.push_back(*stats);
+      if (o.summary && costs) {
+        works.push_back(worker::frame_work(round_work_of(*stats), view.camera.width, *costs));
+      }
+      if (!o.fit_work_costs.empty()) {
+        worker::WorkSample sample{{}, view.camera.width, stats->cells[0].cpu_ms};
+        for (const worker::RoundWork& w : stats->cells[0].rounds) sample.work += w;
+        samples.push_back(sample);
+      }
       if (o.json) {
-        fmt::print("{}\n", frame_json(view, c, !o.no_overlap, *stats, frame).dump());
+        fmt::print(
+            "{}\n",
+            frame_json(view, c, !o.no_overlap, *stats, frame, costs ? &*costs : nullptr).dump());
       } else {
-        spdlog::info("{} {} {}x{}: {:.1f} ms on {} workers, {} rounds, imbalance {:.2f} (cpu "
-                     "{:.2f})",
-                     view.stem, c.name, view.camera.width, view.camera.height, stats->frame_ms,
-                     stats->cells.size(), stats->rounds, stats->imbalance(),
-                     stats->imbalance_cpu());
+        spdlog::info(
+            "{} {} {}x{}: {:.1f} ms on {} workers, {} rounds, imbalance {:.2f} (cpu "
+            "{:.2f})",
+            view.stem, c.name, view.camera.width, view.camera.height, stats->frame_ms,
+            stats->cells.size(), stats->rounds, stats->imbalance(), stats->imbalance_cpu());
       }
     }
-    if (o.summary) rows.emplace_back(c, print_summary_row(c, !o.no_overlap, frames));
+    if (o.summary) {
+      rows.emplace_back(c, print_summary_row(c, !o.no_overlap, frames));
+      if (costs) print_work_row(works);
+    }
   }
   if (o.summary) print_balance_comparison(rows, **master);
+  if (!o.fit_work_costs.empty()) {
+    absl::StatusOr<worker::WorkCosts> fitted = worker::fit_work_costs(samples);
+    if (!fitted.ok()) return fail(kExitFailure, std::string(fitted.status().message()));
+    if (absl::Status written = server::write_work_costs(o.fit_work_costs, *fitted); !written.ok()) {
+      return fail(kExitFailure, std::string(written.message()));
+    }
+    spdlog::info("the counted work's costs, fitted to {} frames, written to {}", samples.size(),
+                 o.fit_work_costs.string());
+  }
   return 0;
 }
 
@@ -629,6 +703,13 @@ int main(int argc, char** argv) {
                "gains)");
   app.add_flag("--no-overlap", o.no_overlap,
                "route a round's rays after its whole cast, not band by band beside the GPU");
+  app.add_option("--work-costs", o.work_costs,
+                 "batch: weight the counted work by these costs (a --fit-work-costs file): "
+                 "--json's work_ms, imbalance_work and imbalance_rounds, and a --summary row")
+      ->check(CLI::ExistingFile);
+  app.add_option("--fit-work-costs", o.fit_work_costs,
+                 "batch, one worker, with --count-work: fit the counted work's costs to the "
+                 "frames' CPU time and write them to this file");
   app.add_flag("--count-work", o.count_work,
                "batch: the kernels count each ray's walk (steps, leaves or listed cells, "
                "triangle tests) into --json's round_work; the digests are unchanged, the colours "

@@ -3,8 +3,8 @@
 #
 # shardcast_balance: the load balance (balance.h): which workers hold which cells (replicas
 # within the budget), each frame's split of a cell's rays among its holders, and the cost model
-# the split learns.
-add_library(shardcast_balance balance.cpp)
+# the split learns; and balance judged by counted work (counted_work.h).
+add_library(shardcast_balance balance.cpp counted_work.cpp)
 add_library(shardcast::balance ALIAS shardcast_balance)
 target_include_directories(shardcast_balance PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(shardcast_balance PUBLIC shardcast::scene glm::glm)

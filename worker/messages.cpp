@@ -261,20 +261,6 @@ absl::StatusOr<WorkerReport> decode_worker_report(std::span<const std::byte> byt
   return report;
 }
 
-RoundWork& RoundWork::operator+=(const RoundWork& other) {
-  rays_cast += other.rays_cast;
-  band_casts += other.band_casts;
-  rows_cast += other.rows_cast;
-  hits += other.hits;
-  pixels_routed += other.pixels_routed;
-  rays_sent += other.rays_sent;
-  rays_received += other.rays_received;
-  steps += other.steps;
-  visits += other.visits;
-  tests += other.tests;
-  return *this;
-}
-
 std::vector<std::byte> encode(const CellReport& report) {
   ByteWriter w;
   put_status(w, report.status);

@@ -45,6 +45,7 @@
 #include "scene/grid.h"
 #include "scene/mesh.h"
 #include "worker/balance.h"
+#include "worker/counted_work.h"
 #include "worker/frame_request.h"
 #include "worker/strategy.h"
 
@@ -234,29 +235,6 @@ struct WorkerReport {
 };
 std::vector<std::byte> encode(const WorkerReport& report);
 absl::StatusOr<WorkerReport> decode_worker_report(std::span<const std::byte> bytes);
-
-// What a worker did in one round of a frame, counted exactly: the terms its time is made of
-// (the cost model of client/bench/scale_model.h fits the same), to judge balance by work where
-// ranks share cores and CPU time counts their waits. Round 0 holds the frame's first cast, with
-// the routing of its first cells.
-struct RoundWork {
-  std::uint64_t rays_cast = 0;      // rays the round's casts started
-  std::uint64_t band_casts = 0;     // the renderer's casts (bands of rows) they took
-  std::uint64_t rows_cast = 0;      // the rows those casts spanned: clears, readback, fragments
-  std::uint64_t hits = 0;           // of the rays cast, those that ended at a hit here
-  std::uint64_t pixels_routed = 0;  // pixels whose first cells this worker found (round 0)
-  std::uint64_t rays_sent = 0;      // passed on at the round's end, to any cell
-  std::uint64_t rays_received = 0;  // passed in at the round's end, for the next round
-  // With FrameRequest::count_work, the kernels' counts over the rays cast (0 without): the
-  // walks' steps (boxes tested by the hierarchy, cells stepped through by the grids), the
-  // leaves or listed cells they visited, and their triangle tests.
-  std::uint64_t steps = 0;
-  std::uint64_t visits = 0;
-  std::uint64_t tests = 0;
-
-  // Field by field: a rank's round is the sum of its cells' rounds.
-  RoundWork& operator+=(const RoundWork& other);
-};
 
 // What a worker says after a frame: its status, its Figure-4.12 figures and its exchange.
 struct CellReport {

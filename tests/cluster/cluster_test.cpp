@@ -19,6 +19,7 @@
 #include <thread>
 #include <vector>
 
+#include "scene/camera.h"
 #include "scene/generators.h"
 #include "scene/ply.h"
 #include "tests/cluster/single_worker.h"
@@ -192,6 +193,91 @@ TEST(Cluster, CountedWalksLeaveTheDigestsAndAddUp) {
   EXPECT_EQ(refused.exit_code, 2) << refused.err;
   EXPECT_NE(refused.err.find("--count-work needs --schedule single"), std::string::npos)
       << refused.err;
+}
+
+// Costs fitted to one worker's frames (--fit-work-costs) weight a cluster's counted work
+// (--work-costs): each rank's work_ms, and the frame's imbalances, the rounds form never below
+// the frame form (each round waits for its busiest rank). Fitting a cluster of several workers,
+// or without the kernels' counts, is refused, and so is a costs file with a negative figure.
+TEST(Cluster, CostsFittedAtOneWorkerWeightTheCountedWork) {
+  const std::filesystem::path dir = shardcast::testing::scratch("work_costs");
+  const std::filesystem::path costs = dir / "costs.json";
+  const std::string bunny = (kScenesDir / "bunny.ply").string();
+  // Frames of three sizes: at one size the fixed cost and the per-pixel terms are one column.
+  const std::filesystem::path cams = dir / "sizes.cams";
+  {
+    absl::StatusOr<shardcast::scene::Mesh> mesh = shardcast::scene::read_ply(bunny);
+    ASSERT_TRUE(mesh.ok()) << mesh.status();
+    std::ofstream out(cams);
+    for (const std::uint32_t size : {32u, 64u, 96u}) {
+      for (int view = 0; view < 36; view += 3) {
+        const shardcast::scene::Camera c =
+            shardcast::scene::orbit_camera(mesh->bounds(), view, size, size);
+        out << fmt::format(
+            "v{}_{} {:.17g},{:.17g},{:.17g} {:.17g},{:.17g},{:.17g} "
+            "{:.17g},{:.17g},{:.17g} {:.17g} {}x{}\n",
+            view, size, c.eye.x, c.eye.y, c.eye.z, c.target.x, c.target.y, c.target.z, c.up.x,
+            c.up.y, c.up.z, c.fov_y_deg, size, size);
+      }
+    }
+  }
+  const ProcessRun one_size = cluster(
+      1,
+      fmt::format("--batch {} --orbit --width 48 --height 48 --count-work --fit-work-costs {}",
+                  bunny, (dir / "one_size.json").string()),
+      60s);
+  EXPECT_EQ(one_size.exit_code, 1) << one_size.err;
+  EXPECT_NE(one_size.err.find("frames of one size"), std::string::npos) << one_size.err;
+  const ProcessRun fit =
+      cluster(1, fmt::format("--batch {} --cameras {} --count-work --fit-work-costs {}", bunny,
+                             cams.string(), costs.string()));
+  ASSERT_EQ(fit.exit_code, 0) << fit.err;
+  const nlohmann::json fitted = nlohmann::json::parse(shardcast::testing::read_text(costs));
+  ASSERT_TRUE(fitted.contains("ms_per")) << fitted.dump();
+  double sum = 0.0;
+  for (const auto& [term, ms] : fitted["ms_per"].items()) {
+    EXPECT_GE(ms.get<double>(), 0.0) << term;
+    sum += ms.get<double>();
+  }
+  EXPECT_GT(sum, 0.0) << fitted.dump();
+  EXPECT_GT(fitted["ms_per_frame"].get<double>(), 0.0) << fitted.dump();
+
+  const ProcessRun weighted =
+      cluster(3, fmt::format("--batch {} --orbit --width 48 --height 48 --json --count-work "
+                             "--work-costs {}",
+                             bunny, costs.string()));
+  ASSERT_EQ(weighted.exit_code, 0) << weighted.err;
+  const std::vector<nlohmann::json> lines = frames(weighted);
+  ASSERT_EQ(lines.size(), 36u);
+  for (const nlohmann::json& line : lines) {
+    double most = 0.0, total = 0.0;
+    for (const nlohmann::json& rank : line["ranks"]) {
+      const double ms = rank["work_ms"].get<double>();
+      EXPECT_GT(ms, 0.0) << line.dump();
+      most = std::max(most, ms);
+      total += ms;
+    }
+    const double imbalance = line["imbalance_work"].get<double>();
+    EXPECT_NEAR(imbalance, most / (total / 3.0), 1e-9) << line.dump();
+    EXPECT_GE(imbalance, 1.0);
+    EXPECT_GE(line["imbalance_rounds"].get<double>(), imbalance - 1e-9) << line.dump();
+  }
+
+  const ProcessRun two = cluster(2,
+                                 fmt::format("--batch {} --view 0 --count-work --fit-work-costs {}",
+                                             bunny, (dir / "two.json").string()),
+                                 60s);
+  EXPECT_EQ(two.exit_code, 2) << two.err;
+  EXPECT_NE(two.err.find("fits one worker's frames"), std::string::npos) << two.err;
+  {
+    std::ofstream bad(dir / "bad.json");
+    bad << R"({"ms_per_frame": 0.5, "ms_per": {"ray": -1.0}})";
+  }
+  const ProcessRun negative = cluster(
+      2, fmt::format("--batch {} --view 0 --work-costs {}", bunny, (dir / "bad.json").string()),
+      60s);
+  EXPECT_EQ(negative.exit_code, 2) << negative.err;
+  EXPECT_NE(negative.err.find("\"ray\" is -1"), std::string::npos) << negative.err;
 }
 
 // Each worker's placement says how much of its cell's bytes is the hierarchy's (all of a

@@ -9,3 +9,6 @@ target_link_libraries(cell_frame_test PRIVATE shardcast::worker shardcast::compo
 
 shardcast_test(balance_test ONE_PROCESS FRONT_END balance_test.cpp)
 target_link_libraries(balance_test PRIVATE shardcast::balance shardcast::worker_messages)
+
+shardcast_test(counted_work_test ONE_PROCESS counted_work_test.cpp)
+target_link_libraries(counted_work_test PRIVATE shardcast::balance)

@@ -89,6 +89,16 @@ struct Combination {
   std::string name;  // "dda-single-passing", "dda-single-passing-unbalanced"
 };
 
+// Max over mean of the ranks' CPU time outside the round exchanges (cast and route).
+double imbalance_work_cpu(const server::ClusterFrameStats& stats) {
+  double most = 0.0, total = 0.0;
+  for (const worker::CellReport& r : stats.cells) {
+    most = std::max(most, r.work_cpu_ms());
+    total += r.work_cpu_ms();
+  }
+  return total > 0.0 ? most * static_cast<double>(stats.cells.size()) / total : 1.0;
+}
+
 // Each rank's rounds of counted work, as worker::frame_work takes them.
 std::vector<std::vector<worker::RoundWork>> round_work_of(const server::ClusterFrameStats& stats) {
   std::vector<std::vector<worker::RoundWork>> out;
@@ -130,6 +140,8 @@ nlohmann::json frame_json(const cli::NamedView& view, const Combination& c, bool
                      {"upload_ms", r.frame.upload_ms},
                      {"busy_ms", r.busy_ms},
                      {"cpu_ms", r.cpu_ms},
+                     {"wait_cpu_ms", r.wait_cpu_ms},
+                     {"work_cpu_ms", r.work_cpu_ms()},
                      {"rays_in", r.frame.rays_in},
                      {"rays_hit", r.frame.rays_hit},
                      {"rays_left", r.frame.rays_left},
@@ -167,6 +179,7 @@ nlohmann::json frame_json(const cli::NamedView& view, const Combination& c, bool
                          {"max_cpu_ms", stats.max_cpu_ms},
                          {"mean_cpu_ms", stats.mean_cpu_ms},
                          {"imbalance_cpu", stats.imbalance_cpu()},
+                         {"imbalance_work_cpu", imbalance_work_cpu(stats)},
                          {"primid_digest", scene::digest_hex(scene::primid_digest(frame))},
                          {"z_digest", scene::digest_hex(scene::z_digest(frame))},
                          {"ranks", ranks}};
@@ -275,20 +288,29 @@ SummaryRow print_summary_row(const Combination& c, bool overlap,
   return row;
 }
 
-// Under the summary row, the counted work's imbalances over the views (median and worst): the
-// frame form and the rounds form (worker/counted_work.h).
-void print_work_row(const std::vector<worker::FrameWork>& frames) {
-  std::vector<double> frame_form, rounds_form;
-  for (const worker::FrameWork& work : frames) {
+// Under the summary row, over the views (median and worst): the imbalance of the CPU time
+// spent casting and routing, and with costs, of the counted work, in the frame form and the
+// rounds form (worker/counted_work.h).
+void print_work_row(const std::vector<server::ClusterFrameStats>& frames,
+                    const std::vector<worker::FrameWork>& works) {
+  std::vector<double> work_cpu, frame_form, rounds_form;
+  for (const server::ClusterFrameStats& f : frames) work_cpu.push_back(imbalance_work_cpu(f));
+  for (const worker::FrameWork& work : works) {
     frame_form.push_back(work.imbalance_work);
     rounds_form.push_back(work.imbalance_rounds);
   }
-  if (frame_form.empty()) return;
-  fmt::print(
-      "|  | counted work: imbalance median {:.2f}, worst {:.2f}; rounds form median {:.2f}, "
-      "worst {:.2f} |\n",
-      median(frame_form), *std::max_element(frame_form.begin(), frame_form.end()),
-      median(rounds_form), *std::max_element(rounds_form.begin(), rounds_form.end()));
+  const auto worst = [](const std::vector<double>& v) {
+    return v.empty() ? 0.0 : *std::max_element(v.begin(), v.end());
+  };
+  std::string counted;
+  if (!works.empty()) {
+    counted = fmt::format(
+        "; counted work: imbalance median {:.2f}, worst {:.2f}; rounds form "
+        "median {:.2f}, worst {:.2f}",
+        median(frame_form), worst(frame_form), median(rounds_form), worst(rounds_form));
+  }
+  fmt::print("|  | cast-and-route CPU: imbalance median {:.2f}, worst {:.2f}{} |\n",
+             median(work_cpu), worst(work_cpu), counted);
 }
 
 // Balance on against off for each combination run both ways: the goals of the balance work
@@ -591,7 +613,7 @@ int run(Options o) {
     }
     if (o.summary) {
       rows.emplace_back(c, print_summary_row(c, !o.no_overlap, frames));
-      if (costs) print_work_row(works);
+      print_work_row(frames, works);
     }
   }
   if (o.summary) print_balance_comparison(rows, **master);

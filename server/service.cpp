@@ -70,6 +70,8 @@ v1::FrameStats frame_stats(const ClusterFrameStats& cluster, std::uint64_t diges
     rank->set_bytes_sent(r.bytes_sent);
     rank->set_rounds(static_cast<std::uint32_t>(r.frame.rounds));
     rank->set_cpu_ms(r.cpu_ms);
+    rank->set_wait_cpu_ms(r.wait_cpu_ms);
+    rank->set_work_cpu_ms(r.work_cpu_ms());
     cast = std::max(cast, r.frame.cast_ms);
   }
   out.set_cast_ms(cast);

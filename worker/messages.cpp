@@ -268,6 +268,7 @@ std::vector<std::byte> encode(const CellReport& report) {
   w.put(report.idle_ms);
   w.put(report.busy_ms);
   w.put(report.cpu_ms);
+  w.put(report.wait_cpu_ms);
   w.put(report.bytes_sent);
   w.put(report.messages_sent);
   w.put_span(std::span<const CellWork>(report.work));
@@ -279,9 +280,9 @@ absl::StatusOr<CellReport> decode_cell_report(std::span<const std::byte> bytes) 
   ByteReader r(bytes);
   CellReport report;
   if (!get_status(r, report.status) || !r.get(report.frame) || !r.get(report.idle_ms) ||
-      !r.get(report.busy_ms) || !r.get(report.cpu_ms) || !r.get(report.bytes_sent) ||
-      !r.get(report.messages_sent) || !r.get_vector(report.work) || !r.get_vector(report.rounds) ||
-      !r.done()) {
+      !r.get(report.busy_ms) || !r.get(report.cpu_ms) || !r.get(report.wait_cpu_ms) ||
+      !r.get(report.bytes_sent) || !r.get(report.messages_sent) || !r.get_vector(report.work) ||
+      !r.get_vector(report.rounds) || !r.done()) {
     return corrupt("cell report");
   }
   return report;

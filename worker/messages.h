@@ -244,9 +244,13 @@ struct CellReport {
   double idle_ms = 0.0;            // waiting in the round exchanges
   double busy_ms = 0.0;            // the frame's wall time minus idle_ms
   double cpu_ms = 0.0;             // the rank process's CPU time over the frame, all threads
+  double wait_cpu_ms = 0.0;        // of cpu_ms, in the round exchanges (polling while it waits)
   std::uint64_t bytes_sent = 0;    // encoded ray ids
-  std::uint64_t messages_sent = 0; // non-empty batches
-  std::vector<CellWork> work;      // per cell it cast: the planner's measurements
+  std::uint64_t messages_sent = 0;  // non-empty batches
+  std::vector<CellWork> work;       // per cell it cast: the planner's measurements
+
+  // The rest of cpu_ms: cast and route (what balance is judged by where ranks share cores).
+  double work_cpu_ms() const { return cpu_ms - wait_cpu_ms; }
 };
 std::vector<std::byte> encode(const CellReport& report);
 absl::StatusOr<CellReport> decode_cell_report(std::span<const std::byte> bytes);

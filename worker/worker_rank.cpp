@@ -336,8 +336,10 @@ std::optional<RoundTotals> exchange(const Command& command, const Setup& setup,
     outgoing[to] = encode_round(message);
   }
   const Clock::time_point wait_start = Clock::now();
+  const double wait_cpu_start = process_cpu_ms();
   std::optional<std::vector<std::vector<std::byte>>> exchanged =
       exchange_round(setup.ranks, worker, command.frame, round, std::move(outgoing));
+  report.wait_cpu_ms += process_cpu_ms() - wait_cpu_start;
   if (!exchanged) return std::nullopt;
   incoming = *std::move(exchanged);
   RoundTotals totals;

@@ -94,6 +94,15 @@ void expect_round_work_adds_up(const nlohmann::json& line, const std::string& fr
         EXPECT_EQ(w["pixels_routed"], 0) << frame;
       }
     }
+    // The CPU in the exchanges is part of the rank's, and none where there is no exchange.
+    const double wait_cpu = rank["wait_cpu_ms"].get<double>();
+    EXPECT_GE(wait_cpu, 0.0) << frame;
+    EXPECT_LE(wait_cpu, rank["cpu_ms"].get<double>() + 1e-9) << frame;
+    EXPECT_NEAR(wait_cpu + rank["work_cpu_ms"].get<double>(), rank["cpu_ms"].get<double>(), 1e-9)
+        << frame;
+    if (!passing) {
+      EXPECT_EQ(wait_cpu, 0.0) << frame;
+    }
     EXPECT_EQ(cast, rank["rays_in"].get<std::uint64_t>()) << frame << " rank " << rank["rank"];
     EXPECT_EQ(hits, rank["rays_hit"].get<std::uint64_t>()) << frame << " rank " << rank["rank"];
     EXPECT_EQ(passed, rank["rays_passed"].get<std::uint64_t>()) << frame;

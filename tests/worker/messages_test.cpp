@@ -81,6 +81,7 @@ CellReport sample_cell_report() {
   r.idle_ms = 4.0;
   r.busy_ms = 20.0;
   r.cpu_ms = 31.5;
+  r.wait_cpu_ms = 6.25;
   r.bytes_sent = 77;
   r.messages_sent = 2;
   r.work = {{0, 600, 200, 10.5}, {1, 400, 200, 21.0}};
@@ -248,6 +249,8 @@ TEST(Messages, EveryOtherMessageRoundTrips) {
   EXPECT_EQ(cell->frame.rounds, 3);
   EXPECT_EQ(cell->bytes_sent, 77u);
   EXPECT_EQ(cell->cpu_ms, 31.5);
+  EXPECT_EQ(cell->wait_cpu_ms, 6.25);
+  EXPECT_EQ(cell->work_cpu_ms(), 25.25);
   ASSERT_EQ(cell->work.size(), 2u);
   EXPECT_EQ(cell->work[1].cell, 1u);
   EXPECT_EQ(cell->work[1].cpu_ms, 21.0);

@@ -108,11 +108,7 @@ std::vector<std::vector<worker::RoundWork>> round_work_of(const server::ClusterF
 
 nlohmann::json frame_json(const cli::NamedView& view, const Combination& c, bool overlap,
                           const server::ClusterFrameStats& stats, const scene::Frame& frame,
-                          const worker::WorkCosts* costs) {
-  const std::optional<worker::FrameWork> work =
-      costs != nullptr
-          ? std::optional(worker::frame_work(round_work_of(stats), view.camera.width, *costs))
-          : std::nullopt;
+                          const worker::FrameWork* work) {
   nlohmann::json ranks = nlohmann::json::array();
   for (std::size_t cell = 0; cell < stats.cells.size(); ++cell) {
     const worker::CellReport& r = stats.cells[cell];
@@ -591,9 +587,9 @@ int run(Options o) {
         }
       }
       if (o.summary) frames.push_back(*stats);
-      if (o.summary && costs) {
-        works.push_back(worker::frame_work(round_work_of(*stats), view.camera.width, *costs));
-      }
+      std::optional<worker::FrameWork> work;
+      if (costs) work = worker::frame_work(round_work_of(*stats), view.camera.width, *costs);
+      if (o.summary && work) works.push_back(*work);
       if (!o.fit_work_costs.empty()) {
         worker::WorkSample sample{{}, view.camera.width, stats->cells[0].cpu_ms};
         for (const worker::RoundWork& w : stats->cells[0].rounds) sample.work += w;
@@ -602,7 +598,7 @@ int run(Options o) {
       if (o.json) {
         fmt::print(
             "{}\n",
-            frame_json(view, c, !o.no_overlap, *stats, frame, costs ? &*costs : nullptr).dump());
+            frame_json(view, c, !o.no_overlap, *stats, frame, work ? &*work : nullptr).dump());
       } else {
         spdlog::info(
             "{} {} {}x{}: {:.1f} ms on {} workers, {} rounds, imbalance {:.2f} (cpu "

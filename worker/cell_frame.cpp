@@ -75,13 +75,6 @@ absl::StatusOr<std::vector<std::vector<std::uint32_t>>> CellFrame::cast_round() 
   if (pending_ == 0) return passed;
   ++stats_.rounds;
   last_round_.rays_cast = pending_;
-  const std::uint64_t hits_before = stats_.rays_hit;
-  struct HitsCounted {  // however the round returns
-    const std::uint64_t& hits;
-    std::uint64_t before;
-    std::uint64_t& out;
-    ~HitsCounted() { out = hits - before; }
-  } hits_counted{stats_.rays_hit, hits_before, last_round_.hits};
   const double cpu_start = process_cpu_ms();
   struct CpuSpent {  // however the round returns
     double start;
@@ -196,6 +189,7 @@ void CellFrame::route(std::uint32_t begin, std::uint32_t end,
     finished_.rgb.push_back(round_frame_.rgb[i]);
     if (strategy_ == Strategy::kSortLast) finished_.t.push_back(round_t_[i]);
     ++stats_.rays_hit;
+    ++last_round_.hits;
   }
   if (strategy_ == Strategy::kSortLast) {
     stats_.rays_left += without_hit.size();

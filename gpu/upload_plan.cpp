@@ -113,6 +113,31 @@ absl::StatusOr<std::uint32_t> workers_needed(std::uint64_t triangles, std::uint6
   return kMostWorkers;
 }
 
+std::uint32_t leaves_per_cell(std::uint64_t triangles, std::uint64_t vertices,
+                              std::uint32_t workers, const WorkerMemory& memory) {
+  if (memory.budget == 0 || workers == 0) return 1;
+  const std::uint64_t frame =
+      frame_bytes(memory.frame_width, memory.frame_height,
+                  memory.multi_pass ? Schedule::kMultiPass : Schedule::kSinglePass);
+  // Whether K leaves and `replicas` more fit the budget beside the frame.
+  const auto fits = [&](std::uint32_t leaves, std::uint32_t replicas) {
+    const std::uint64_t parts = std::uint64_t{workers} * leaves;
+    const auto share = [&](std::uint64_t count) {
+      return static_cast<std::uint64_t>(1.05 * static_cast<double>((count + parts - 1) / parts));
+    };
+    const std::uint64_t leaf =
+        estimate_upload_bytes(share(triangles), share(vertices), memory.traversals, memory.grid);
+    return frame + (std::uint64_t{leaves} + replicas) * leaf <= memory.budget;
+  };
+  for (std::uint32_t replicas : {2u, 1u}) {
+    for (std::uint32_t leaves = 1; leaves <= kMostAutoLeaves; leaves *= 2) {
+      if (std::uint64_t{workers} * leaves > triangles) break;
+      if (fits(leaves, replicas)) return leaves;
+    }
+  }
+  return 1;
+}
+
 std::uint64_t triangles_that_fit(double vertices_per_triangle, const WorkerMemory& memory) {
   if (memory.budget == 0) return std::numeric_limits<std::uint64_t>::max();
   const std::uint64_t frame =

@@ -60,6 +60,14 @@ struct WorkerMemory {
 absl::StatusOr<std::uint32_t> workers_needed(std::uint64_t triangles, std::uint64_t vertices,
                                              const WorkerMemory& memory);
 
+// The leaves each of `workers` cells is cut into (scene/bsp.h) where the budget is tight: the
+// fewest of 1, 2, 4 and 8 whose K leaves (each of the cell's triangles and vertices / K, plus
+// 5 %) leave room beside the largest frame for two more leaves of replica; else the fewest that
+// leave room for one; else 1 (no replica fits: finer leaves would cost rounds and repay none).
+// 1 without a budget.
+inline constexpr std::uint32_t kMostAutoLeaves = 8;
+std::uint32_t leaves_per_cell(std::uint64_t triangles, std::uint64_t vertices,
+                              std::uint32_t workers, const WorkerMemory& memory);
 // The most triangles one worker's part may have (with `vertices_per_triangle` of the scene's
 // vertices each) to fit the budget beside the largest frame: the cap of a plane move. UINT64_MAX
 // without a budget; 0 where the frame alone does not fit.

@@ -21,20 +21,23 @@ struct Builder {
   std::span<const double> weights;  // empty: every point weighs 1
   std::uint64_t max_cell_points = std::numeric_limits<std::uint64_t>::max();
 
-  // Builds the subtree for order[begin, end) inside `box` with `leaves` leaves; returns its
-  // node index.
-  std::uint32_t build(std::size_t begin, std::size_t end, const Bounds3d& box,
-                      std::uint32_t leaves) {
+  // Builds the subtree for order[begin, end) inside `box` with `cells` cells of `leaves_per_cell`
+  // leaves each; returns its node index. The cells are cut first, as a tree of `cells` leaves
+  // would cut them, then each cell into its leaves: a cell's leaves are consecutive, and one leaf
+  // a cell is the tree of `cells` leaves itself.
+  std::uint32_t build(std::size_t begin, std::size_t end, const Bounds3d& box, std::uint32_t cells,
+                      std::uint32_t leaves_per_cell) {
+    if (cells == 1 && leaves_per_cell > 1) return build(begin, end, box, leaves_per_cell, 1);
     const auto index = static_cast<std::uint32_t>(tree.nodes.size());
     tree.nodes.emplace_back();
-    if (leaves == 1) {
+    if (cells == 1) {
       tree.nodes[index].cell = static_cast<std::uint32_t>(tree.cells.size());
       tree.cells.push_back(box);
       return index;
     }
     const int axis = box.longest_axis();
-    const std::uint32_t left_leaves = (leaves + 1) / 2;
-    const double plane = split_plane(begin, end, box, axis, left_leaves, leaves);
+    const std::uint32_t left_cells = (cells + 1) / 2;
+    const double plane = split_plane(begin, end, box, axis, left_cells, cells);
 
     auto first_right = std::partition(
         order.begin() + static_cast<std::ptrdiff_t>(begin),
@@ -45,8 +48,9 @@ struct Builder {
     Bounds3d left_box = box, right_box = box;
     left_box.hi[axis] = plane;
     right_box.lo[axis] = plane;
-    const std::uint32_t left = build(begin, middle, left_box, left_leaves);
-    const std::uint32_t right = build(middle, end, right_box, leaves - left_leaves);
+    const std::uint32_t left = build(begin, middle, left_box, left_cells, leaves_per_cell);
+    const std::uint32_t right =
+        build(middle, end, right_box, cells - left_cells, leaves_per_cell);
     BspNode& node = tree.nodes[index];
     node.axis = axis;
     node.plane = plane;
@@ -138,14 +142,16 @@ std::uint32_t BspTree::locate(const glm::dvec3& p, const glm::dvec3& direction) 
 }
 
 absl::StatusOr<BspTree> build_bsp(std::span<const glm::dvec3> points, const Bounds3d& root_box,
-                                  std::uint32_t cells) {
-  return build_weighted_bsp(points, {}, root_box, cells);
+                                  std::uint32_t cells, std::uint32_t leaves_per_cell) {
+  return build_weighted_bsp(points, {}, root_box, cells,
+                            std::numeric_limits<std::uint64_t>::max(), leaves_per_cell);
 }
 
 absl::StatusOr<BspTree> build_weighted_bsp(std::span<const glm::dvec3> points,
                                            std::span<const double> weights,
                                            const Bounds3d& root_box, std::uint32_t cells,
-                                           std::uint64_t max_cell_points) {
+                                           std::uint64_t max_cell_points,
+                                           std::uint32_t leaves_per_cell) {
   if (!weights.empty() && weights.size() != points.size()) {
     return absl::InvalidArgumentError(
         fmt::format("{} weights for {} points", weights.size(), points.size()));
@@ -155,19 +161,28 @@ absl::StatusOr<BspTree> build_weighted_bsp(std::span<const glm::dvec3> points,
     return absl::InvalidArgumentError("a BSP weight is negative or not finite");
   }
   if (cells == 0) return absl::InvalidArgumentError("a BSP needs at least one cell");
-  if (cells > points.size()) {
+  if (leaves_per_cell == 0 || leaves_per_cell > kMostLeavesPerCell) {
+    return absl::InvalidArgumentError(fmt::format("{} leaves a cell: from 1 to {}",
+                                                  leaves_per_cell, kMostLeavesPerCell));
+  }
+  if (leaves_per_cell > 1 &&
+      (!weights.empty() || max_cell_points != std::numeric_limits<std::uint64_t>::max())) {
+    return absl::InvalidArgumentError("a weighted or capped cut has one leaf a cell");
+  }
+  const std::uint64_t leaves = std::uint64_t{cells} * leaves_per_cell;
+  if (leaves > points.size()) {
     return absl::InvalidArgumentError(fmt::format(
         "cannot cut {} triangles into {} cells: at most one cell per triangle", points.size(),
-        cells));
+        leaves));
   }
   if (root_box.empty()) return absl::InvalidArgumentError("the scene box is empty");
   Builder builder{points, std::vector<std::uint32_t>(points.size()), {}, weights,
                   std::max<std::uint64_t>(max_cell_points, 1)};
   std::iota(builder.order.begin(), builder.order.end(), 0u);
   builder.tree.root_box = root_box;
-  builder.tree.nodes.reserve(2 * std::size_t{cells} - 1);
-  builder.tree.cells.reserve(cells);
-  builder.build(0, points.size(), root_box, cells);
+  builder.tree.nodes.reserve(2 * leaves - 1);
+  builder.tree.cells.reserve(leaves);
+  builder.build(0, points.size(), root_box, cells, leaves_per_cell);
   return std::move(builder.tree);
 }
 
@@ -230,14 +245,16 @@ absl::StatusOr<PlySample> sample_ply_points(const std::filesystem::path& path,
 }
 
 absl::StatusOr<StreamedBsp> build_bsp_from_ply(const std::filesystem::path& path,
-                                               std::uint32_t cells, std::uint64_t max_points) {
+                                               std::uint32_t cells, std::uint64_t max_points,
+                                               std::uint32_t leaves_per_cell) {
   absl::StatusOr<PlySample> sample = sample_ply_points(path, max_points);
   if (!sample.ok()) return sample.status();
   StreamedBsp result;
   result.triangle_count = sample->triangle_count;
   result.points_used = sample->points.size();
   result.face_index = std::move(sample->face_index);
-  absl::StatusOr<BspTree> tree = build_bsp(sample->points, sample->root_box, cells);
+  absl::StatusOr<BspTree> tree =
+      build_bsp(sample->points, sample->root_box, cells, leaves_per_cell);
   if (!tree.ok()) return tree.status();
   result.tree = *std::move(tree);
   return result;

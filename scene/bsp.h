@@ -36,9 +36,16 @@
 
 namespace shardcast::scene {
 
+// Leaves finer than workers (docs/design.md, "Leaves"): the tree may cut each of the N cells
+// that it would cut for N workers into K leaves, by the same rule within the cell. Its leaves are
+// then the unit of everything cell-wise (uploads, replicas, ray passing, the split): `cells`
+// below are leaves, N x K of them, cell w's leaves the K consecutive ones from w x K. K = 1 is
+// the tree of N cells itself.
+inline constexpr std::uint32_t kMostLeavesPerCell = 64;
+
 struct BspNode {
   // Inner node: split axis (0, 1, 2) and plane; children index into BspTree::nodes.
-  // Leaf: axis = -1, cell = the cell (and worker) index.
+  // Leaf: axis = -1, cell = the leaf's index.
   int axis = -1;
   double plane = 0.0;
   std::uint32_t left = 0;   // points with p[axis] < plane
@@ -65,20 +72,23 @@ struct BspTree {
   std::uint32_t locate(const glm::dvec3& p, const glm::dvec3& direction) const;
 };
 
-// Builds the tree over the triangles' representative points. `cells` >= 1; fails for 0 cells
-// or more cells than points.
+// Builds the tree over the triangles' representative points: `cells` cells of
+// `leaves_per_cell` leaves each. Fails for 0 cells, leaves a cell outside [1,
+// kMostLeavesPerCell], or more leaves than points.
 absl::StatusOr<BspTree> build_bsp(std::span<const glm::dvec3> points, const Bounds3d& root_box,
-                                  std::uint32_t cells);
+                                  std::uint32_t cells, std::uint32_t leaves_per_cell = 1);
 
 // The same split toward cost (a plane move, server/master.cpp): each plane divides the node's
 // points where their weights (>= 0, finite) divide in proportion to the leaves each side
 // makes, moved only as far as keeps every cell at `max_cell_points` points or fewer where the
 // node's points allow. Equal weights and no cap give build_bsp's tree but for ties. Fails as
-// build_bsp, and for weights that are not one per point, negative or not finite.
+// build_bsp, for weights that are not one per point, negative or not finite, and for weights or
+// a cap with more than one leaf a cell (a plane move cuts cells of one leaf).
 absl::StatusOr<BspTree> build_weighted_bsp(
     std::span<const glm::dvec3> points, std::span<const double> weights, const Bounds3d& root_box,
     std::uint32_t cells,
-    std::uint64_t max_cell_points = std::numeric_limits<std::uint64_t>::max());
+    std::uint64_t max_cell_points = std::numeric_limits<std::uint64_t>::max(),
+    std::uint32_t leaves_per_cell = 1);
 
 // The representative point of each triangle of a mesh (its first vertex).
 std::vector<glm::dvec3> representative_points(const Mesh& mesh);
@@ -109,7 +119,8 @@ struct StreamedBsp {
 };
 absl::StatusOr<StreamedBsp> build_bsp_from_ply(const std::filesystem::path& path,
                                                std::uint32_t cells,
-                                               std::uint64_t max_points = std::uint64_t{1} << 24);
+                                               std::uint64_t max_points = std::uint64_t{1} << 24,
+                                               std::uint32_t leaves_per_cell = 1);
 
 // Which triangles each cell holds: cell_triangles[c] lists local triangle indices of the mesh
 // in increasing order.

@@ -39,6 +39,11 @@ struct ClusterOptions {
   // Send every worker its part over MPI, as for workers that cannot read the file (a scene on
   // the master's disk only); by default only those get it.
   bool send_parts = false;
+  // Leaves a worker's cell is cut into (scene/bsp.h), each loaded, replicated and split on its
+  // own: finer replicas where a whole cell's copy does not fit. 0: chosen from the budget
+  // (gpu::leaves_per_cell: 1 where it holds two whole cells of replica). 1 is one cell a
+  // worker, the thesis's cut.
+  std::uint32_t leaves = 0;
   // Hold replicas of other cells where the budget leaves room, for balanced frames
   // (worker/balance.h); off, every worker holds its own cell only and no frame is balanced.
   bool replicas = true;
@@ -118,7 +123,8 @@ struct CellSummary {
   std::uint32_t rank = 0;  // the MPI rank holding it (not cell + 1 once a worker was lost)
   std::string device;  // GL renderer
   double load_ms = 0.0;
-  // The replicas worker k holds beside cell k (worker/balance.h), and their uploads' bytes.
+  // The replicas worker k holds beside its own cell (worker/balance.h): leaves of the BSP
+  // (scene/bsp.h), cells at one leaf a cell; and their uploads' bytes.
   std::vector<std::uint32_t> replicas;
   std::uint64_t replica_bytes = 0;
   std::uint64_t bvh_bytes = 0;  // of gpu_bytes, the hierarchy's

@@ -21,6 +21,7 @@
 
 #include <CLI/CLI.hpp>
 #include <algorithm>
+#include <cctype>
 #include <cstdlib>
 #include <filesystem>
 #include <limits>
@@ -30,6 +31,7 @@
 
 #include "gpu/upload_plan.h"
 #include "proto/convert.h"
+#include "scene/bsp.h"
 #include "scene/cli/camera_flags.h"
 #include "scene/image/image_io.h"
 #include "scene/timing.h"
@@ -58,6 +60,8 @@ struct Options {
   std::vector<std::string> schedules;
   std::vector<std::string> strategies;
   std::vector<std::string> balance;  // "on", "off"
+  std::vector<std::string> local_continuation;  // "on", "off"
+  std::string leaves = "auto";  // per worker's cell: "auto" or a count
   server::ServeOptions serve;
   std::filesystem::path out;
   bool json = false;
@@ -86,7 +90,9 @@ struct Combination {
   gpu::FrameSettings settings;
   worker::Strategy strategy;
   bool balance = true;
-  std::string name;  // "dda-single-passing", "dda-single-passing-unbalanced"
+  bool continue_locally = true;
+  // "dda-single-passing", "dda-single-passing-unbalanced", "dda-single-passing-nolocal"
+  std::string name;
 };
 
 // Max over mean of the ranks' CPU time outside the round exchanges (cast and route).
@@ -124,6 +130,7 @@ nlohmann::json frame_json(const cli::NamedView& view, const Combination& c, bool
                         {"hits", w.hits},
                         {"pixels_routed", w.pixels_routed},
                         {"rays_sent", w.rays_sent},
+                        {"rays_continued", w.rays_continued},
                         {"rays_received", w.rays_received},
                         {"steps", w.steps},
                         {"visits", w.visits},
@@ -157,6 +164,7 @@ nlohmann::json frame_json(const cli::NamedView& view, const Combination& c, bool
                          {"strategy", worker::to_string(c.strategy)},
                          {"overlap", overlap},
                          {"balance", c.balance},
+                         {"local_continuation", c.continue_locally},
                          {"balanced", stats.balanced},
                          {"workers", stats.cells.size()},
                          {"frame_ms", stats.frame_ms},
@@ -192,12 +200,18 @@ nlohmann::json placement_json(const server::Master& master) {
   for (std::uint32_t w = 0; w < master.worker_count(); ++w) {
     const worker::WorkerReport& r = master.worker_reports()[w];
     nlohmann::json replicas = nlohmann::json::array();
-    for (const worker::ReplicaReport& replica : r.replicas) {
+    for (const worker::CellUpload& replica : r.replicas) {
       replicas.push_back(
           {{"cell", replica.cell}, {"gpu_bytes", replica.gpu_bytes}, {"triangles", replica.triangles}});
     }
+    nlohmann::json own = nlohmann::json::array();
+    for (const worker::CellUpload& leaf : r.own) {
+      own.push_back(
+          {{"cell", leaf.cell}, {"gpu_bytes", leaf.gpu_bytes}, {"triangles", leaf.triangles}});
+    }
     workers.push_back({{"rank", w + 1},
                        {"cell", w},
+                       {"own", own},
                        {"gpu_bytes", r.gpu_bytes},
                        {"bvh_bytes", r.bvh_bytes},
                        {"held_bytes", r.held_bytes()},
@@ -215,6 +229,7 @@ nlohmann::json placement_json(const server::Master& master) {
   }
   return {{"placement", workers},
           {"replicas", master.placement().replica_count()},
+          {"leaves_per_cell", master.leaves_per_cell()},
           {"master",
            {{"bsp_ms", master.bsp_ms()},
             {"peak_rss_bytes", peak_rss_bytes()},
@@ -230,6 +245,13 @@ struct SummaryRow {
   // Over the views, max / min of the busiest rank's CPU time: the frame time's spread on a
   // cluster with a core per rank, which the wall time of an oversubscribed machine hides.
   double max_cpu_spread = 1.0;
+  double rounds_median = 0.0;
+  // The CPU outside the exchanges (cast and route), and with costs, the counted work
+  // (worker/counted_work.h): imbalance median and worst, the work summed over the ranks and
+  // views, and the busiest rank's work max / min over the views.
+  double work_cpu_median = 1.0, work_cpu_worst = 1.0;
+  bool counted = false;
+  double work_median = 1.0, work_worst = 1.0, total_work_ms = 0.0, max_work_spread = 1.0;
 };
 
 SummaryRow print_summary_row(const Combination& c, bool overlap,
@@ -272,6 +294,7 @@ SummaryRow print_summary_row(const Combination& c, bool overlap,
     row.max_cpu_spread = *low > 0.0 ? *high / *low : 1.0;
   }
   row.imbalance_cpu_median = median(imbalance_cpu);
+  row.rounds_median = median(rounds);
   if (!imbalance_cpu.empty()) {
     row.imbalance_cpu_worst = *std::max_element(imbalance_cpu.begin(), imbalance_cpu.end());
   }
@@ -286,27 +309,87 @@ SummaryRow print_summary_row(const Combination& c, bool overlap,
 
 // Under the summary row, over the views (median and worst): the imbalance of the CPU time
 // spent casting and routing, and with costs, of the counted work, in the frame form and the
-// rounds form (worker/counted_work.h).
+// rounds form (worker/counted_work.h); into `row` for the balance's goals. As the CPU figures,
+// the imbalances leave out the path's first frame.
 void print_work_row(const std::vector<server::ClusterFrameStats>& frames,
-                    const std::vector<worker::FrameWork>& works) {
-  std::vector<double> work_cpu, frame_form, rounds_form;
-  for (const server::ClusterFrameStats& f : frames) work_cpu.push_back(imbalance_work_cpu(f));
-  for (const worker::FrameWork& work : works) {
-    frame_form.push_back(work.imbalance_work);
-    rounds_form.push_back(work.imbalance_rounds);
+                    const std::vector<worker::FrameWork>& works, SummaryRow& row) {
+  std::vector<double> work_cpu, frame_form, rounds_form, busiest;
+  for (std::size_t k = 0; k < frames.size(); ++k) {
+    if (k > 0 || frames.size() == 1) work_cpu.push_back(imbalance_work_cpu(frames[k]));
+  }
+  for (std::size_t k = 0; k < works.size(); ++k) {
+    const worker::FrameWork& work = works[k];
+    if (k > 0 || works.size() == 1) {
+      frame_form.push_back(work.imbalance_work);
+      rounds_form.push_back(work.imbalance_rounds);
+    }
+    for (double ms : work.rank_ms) row.total_work_ms += ms;
+    if (!work.rank_ms.empty()) {
+      busiest.push_back(*std::max_element(work.rank_ms.begin(), work.rank_ms.end()));
+    }
   }
   const auto worst = [](const std::vector<double>& v) {
-    return v.empty() ? 0.0 : *std::max_element(v.begin(), v.end());
+    return v.empty() ? 1.0 : *std::max_element(v.begin(), v.end());
   };
+  row.work_cpu_median = median(work_cpu);
+  row.work_cpu_worst = worst(work_cpu);
   std::string counted;
   if (!works.empty()) {
+    row.counted = true;
+    row.work_median = median(frame_form);
+    row.work_worst = worst(frame_form);
+    const auto [low, high] = std::minmax_element(busiest.begin(), busiest.end());
+    row.max_work_spread = *low > 0.0 ? *high / *low : 1.0;
     counted = fmt::format(
         "; counted work: imbalance median {:.2f}, worst {:.2f}; rounds form "
         "median {:.2f}, worst {:.2f}",
-        median(frame_form), worst(frame_form), median(rounds_form), worst(rounds_form));
+        row.work_median, row.work_worst, median(rounds_form), worst(rounds_form));
   }
   fmt::print("|  | cast-and-route CPU: imbalance median {:.2f}, worst {:.2f}{} |\n",
-             median(work_cpu), worst(work_cpu), counted);
+             row.work_cpu_median, row.work_cpu_worst, counted);
+}
+
+// The balance's goals (issue 32, docs/results.md): median / worst frame, max over mean. Where
+// no worker's budget holds a whole cell of another beside its own (a tight budget, 1.25 cells a
+// worker), the goals are looser.
+struct BalanceGoals {
+  double work_median, work_worst, cpu_median, cpu_worst;
+};
+BalanceGoals balance_goals(bool tight, std::uint32_t workers) {
+  if (tight) return {1.15, 1.35, 1.20, 1.40};
+  if (workers >= 16) return {1.08, 1.20, 1.08, 1.20};
+  return {1.05, 1.12, 1.08, 1.20};
+}
+
+// One line of a balanced row's goals against its unbalanced twin: each figure, its goal, and
+// whether it is met.
+void print_goals(const std::string& name, const SummaryRow& on, const SummaryRow& off,
+                 const BalanceGoals& goals, std::uint32_t workers) {
+  const auto met = [](bool ok) { return ok ? "met" : "missed"; };
+  std::string line = fmt::format("goals {}: ", name);
+  if (on.counted && off.counted) {
+    const double total =
+        off.total_work_ms > 0.0 ? 100.0 * (on.total_work_ms / off.total_work_ms - 1.0) : 0.0;
+    line += fmt::format(
+        "counted work {:.2f} / {:.2f} (off {:.2f} / {:.2f}; goal {:.2f} / {:.2f}: {}); total "
+        "counted work {:+.1f} % against off (goal +5 %: {}); busiest rank's counted work "
+        "max/min over the views {:.2f} (off {:.2f}; goal half off's excess: {}); ",
+        on.work_median, on.work_worst, off.work_median, off.work_worst, goals.work_median,
+        goals.work_worst,
+        met(on.work_median <= goals.work_median && on.work_worst <= goals.work_worst),
+        total, met(total <= 5.0), on.max_work_spread, off.max_work_spread,
+        met(on.max_work_spread - 1.0 <= 0.5 * (off.max_work_spread - 1.0)));
+  }
+  if (workers <= 4) {
+    line += fmt::format(
+        "cast-and-route cpu {:.2f} / {:.2f} (off {:.2f} / {:.2f}; goal {:.2f} / {:.2f}: {}); ",
+        on.work_cpu_median, on.work_cpu_worst, off.work_cpu_median, off.work_cpu_worst,
+        goals.cpu_median, goals.cpu_worst,
+        met(on.work_cpu_median <= goals.cpu_median && on.work_cpu_worst <= goals.cpu_worst));
+  }
+  line += fmt::format("rounds median {:.0f} (off {:.0f}; goal off + 1: {})", on.rounds_median,
+                      off.rounds_median, met(on.rounds_median <= off.rounds_median + 1.0));
+  fmt::print("{}\n", line);
 }
 
 // Balance on against off for each combination run both ways: the goals of the balance work
@@ -321,6 +404,24 @@ void print_balance_comparison(const std::vector<std::pair<Combination, SummaryRo
   fmt::print("\nreplicas: {} over {} workers, {} in all; the fullest worker holds {}\n",
              master.placement().replica_count(), master.worker_count(),
              gpu::format_bytes(replica_bytes), gpu::format_bytes(budget_used));
+  // The leaves' cuts hold a triangle crossing a plane on both sides.
+  std::uint64_t own_triangles = 0, smallest_cell = std::numeric_limits<std::uint64_t>::max(),
+                most_room = 0;
+  for (std::uint32_t w = 0; w < master.worker_count(); ++w) {
+    own_triangles += master.worker_reports()[w].triangles;
+    smallest_cell = std::min(smallest_cell, master.worker_reports()[w].gpu_bytes);
+    most_room = std::max(most_room, master.replica_room(w));
+  }
+  const bool tight = most_room < smallest_cell;
+  fmt::print("leaves: {} a cell; the workers' own leaves hold {} triangles, {:+.2f} % over the "
+             "scene's {} (triangles on the cuts, held on both sides); {} budget\n",
+             master.leaves_per_cell(), own_triangles,
+             master.triangle_count() > 0
+                 ? 100.0 * (static_cast<double>(own_triangles) /
+                                static_cast<double>(master.triangle_count()) -
+                            1.0)
+                 : 0.0,
+             master.triangle_count(), tight ? "a tight" : "a full");
   if (master.placement().replica_count() == 0 && master.worker_count() > 1) {
     // Then the imbalance is all the memory's: say by how much a replica misses.
     std::uint64_t room = 0, smallest = std::numeric_limits<std::uint64_t>::max();
@@ -345,7 +446,8 @@ void print_balance_comparison(const std::vector<std::pair<Combination, SummaryRo
   std::vector<bool> used(rows.size(), false);
   const auto same = [](const Combination& a, const Combination& b) {
     return a.settings.traversal == b.settings.traversal &&
-           a.settings.schedule == b.settings.schedule && a.strategy == b.strategy;
+           a.settings.schedule == b.settings.schedule && a.strategy == b.strategy &&
+           a.continue_locally == b.continue_locally;
   };
   for (std::size_t i = 0; i < rows.size(); ++i) {
     if (!rows[i].first.balance) continue;
@@ -367,6 +469,8 @@ void print_balance_comparison(const std::vector<std::pair<Combination, SummaryRo
                on.imbalance_cpu_worst, off.imbalance_cpu_worst,
                off.total_cpu_ms > 0.0 ? 100.0 * (on.total_cpu_ms / off.total_cpu_ms - 1.0) : 0.0,
                on.max_cpu_spread, off.max_cpu_spread, on.frame_spread, off.frame_spread);
+    print_goals(rows[i].first.name, on, off, balance_goals(tight, master.worker_count()),
+                master.worker_count());
   }
 }
 
@@ -380,14 +484,24 @@ absl::StatusOr<std::vector<Combination>> combinations(Options& o) {
   or_default(o.schedules, "single");
   or_default(o.strategies, "passing");
   or_default(o.balance, "on");
-  std::vector<bool> balances;
-  for (const std::string& b : o.balance) {
-    if (b != "on" && b != "off") {
-      return absl::InvalidArgumentError(
-          fmt::format("--balance \"{}\" is neither on nor off", b));
+  or_default(o.local_continuation, "on");
+  const auto on_off = [](const std::vector<std::string>& values,
+                         std::string_view flag) -> absl::StatusOr<std::vector<bool>> {
+    std::vector<bool> out;
+    for (const std::string& b : values) {
+      if (b != "on" && b != "off") {
+        return absl::InvalidArgumentError(
+            fmt::format("{} \"{}\" is neither on nor off", flag, b));
+      }
+      out.push_back(b == "on");
     }
-    balances.push_back(b == "on");
-  }
+    return out;
+  };
+  const absl::StatusOr<std::vector<bool>> balances = on_off(o.balance, "--balance");
+  if (!balances.ok()) return balances.status();
+  const absl::StatusOr<std::vector<bool>> locals =
+      on_off(o.local_continuation, "--local-continuation");
+  if (!locals.ok()) return locals.status();
   std::vector<Combination> out;
   for (const std::string& t : o.traversals) {
     absl::StatusOr<scene::Traversal> traversal = scene::parse_traversal(t);
@@ -398,11 +512,15 @@ absl::StatusOr<std::vector<Combination>> combinations(Options& o) {
       for (const std::string& k : o.strategies) {
         absl::StatusOr<worker::Strategy> strategy = worker::parse_strategy(k);
         if (!strategy.ok()) return strategy.status();
-        for (bool balance : balances) {
-          out.push_back({{*traversal, *schedule},
-                         *strategy,
-                         balance,
-                         fmt::format("{}-{}-{}{}", t, s, k, balance ? "" : "-unbalanced")});
+        for (bool balance : *balances) {
+          for (bool local : *locals) {
+            out.push_back({{*traversal, *schedule},
+                           *strategy,
+                           balance,
+                           local,
+                           fmt::format("{}-{}-{}{}{}", t, s, k, balance ? "" : "-unbalanced",
+                                       local ? "" : "-nolocal")});
+          }
         }
       }
     }
@@ -448,6 +566,7 @@ server::ClusterOptions cluster_options_of(const Options& o, std::uint64_t worker
   options.worker_timeout_s = o.worker_timeout;
   options.worker_hang_s = o.worker_hang;
   options.rebase = !o.no_rebase;
+  options.leaves = o.leaves == "auto" ? 0 : static_cast<std::uint32_t>(std::stoul(o.leaves));
   return options;
 }
 
@@ -572,7 +691,8 @@ int run(Options o) {
     }
     (*master)->forget_balance_history();  // each combination is a path of its own
     for (const cli::NamedView& view : *views) {
-      worker::FrameRequest request{view.camera, c.settings, c.strategy, !o.no_overlap, c.balance};
+      worker::FrameRequest request{view.camera, c.settings, c.strategy, !o.no_overlap, c.balance,
+                                   c.continue_locally};
       request.count_work = o.count_work;
       absl::StatusOr<server::ClusterFrameStats> stats = (*master)->render(request, frame);
       if (!stats.ok()) {
@@ -608,8 +728,9 @@ int run(Options o) {
       }
     }
     if (o.summary) {
-      rows.emplace_back(c, print_summary_row(c, !o.no_overlap, frames));
-      print_work_row(frames, works);
+      SummaryRow row = print_summary_row(c, !o.no_overlap, frames);
+      print_work_row(frames, works, row);
+      rows.emplace_back(c, row);
     }
   }
   if (o.summary) print_balance_comparison(rows, **master);
@@ -676,6 +797,28 @@ int main(int argc, char** argv) {
                  "held (comma-separated: each; the service takes the first as its default; "
                  "default on)")
       ->delimiter(',');
+  app.add_option("--local-continuation", o.local_continuation,
+                 "on: a ray passed between two cells one worker casts it in goes on in the same "
+                 "round; off: it waits for the round's exchange (comma-separated: each; default "
+                 "on)")
+      ->delimiter(',');
+  app.add_option("--leaves", o.leaves,
+                 "leaves each worker's BSP cell is cut into, each replicated on its own: auto "
+                 "(from the budget: 1 where two whole cells of replica fit) or 1 to " +
+                     std::to_string(shardcast::scene::kMostLeavesPerCell))
+      ->capture_default_str()
+      ->check([](const std::string& v) -> std::string {
+        if (v == "auto") return {};
+        if (v.empty() || v.size() > 3 || !std::all_of(v.begin(), v.end(), ::isdigit)) {
+          return "--leaves is auto or a count";
+        }
+        const unsigned long k = std::stoul(v);
+        if (k < 1 || k > shardcast::scene::kMostLeavesPerCell) {
+          return fmt::format("--leaves {} is not from 1 to {}", v,
+                             shardcast::scene::kMostLeavesPerCell);
+        }
+        return {};
+      });
   app.add_option("--out", o.out, "write NAME.png and NAME.exr here");
   app.add_flag("--json", o.json, "one JSON line per view and combination on stdout");
   app.add_option("--worker-memory", o.worker_memory,

@@ -66,16 +66,21 @@ absl::StatusOr<worker::Setup> Master::plan(const ClusterOptions& options, std::u
         options.scene.string(), header->face_count, *needed,
         gpu::format_bytes(options.worker_memory), workers));
   }
+  const std::uint32_t leaves = options.leaves != 0
+                                   ? options.leaves
+                                   : gpu::leaves_per_cell(header->face_count, header->vertex_count,
+                                                          workers, worker_memory(options));
   const Clock::time_point bsp_start = Clock::now();
   absl::StatusOr<scene::StreamedBsp> bsp =
-      scene::build_bsp_from_ply(options.scene, workers, options.max_bsp_points);
+      scene::build_bsp_from_ply(options.scene, workers, options.max_bsp_points, leaves);
   if (!bsp.ok()) return bsp.status();
   bsp_ms = milliseconds_since(bsp_start);
-  spdlog::info("BSP of {} cells over {} triangles ({} points) in {:.1f} ms", workers,
-               bsp->triangle_count, bsp->points_used, bsp_ms);
+  spdlog::info("BSP of {} cells, {} leaves a cell, over {} triangles ({} points) in {:.1f} ms",
+               workers, leaves, bsp->triangle_count, bsp->points_used, bsp_ms);
   triangle_count = bsp->triangle_count;
   worker::Setup setup;
-  setup.cells = workers;
+  setup.workers = workers;
+  setup.owners = worker::Placement::primaries(workers * leaves, leaves).owners();
   setup.scene_path = std::filesystem::absolute(options.scene).string();
   setup.face_index = std::move(bsp->face_index);
   setup.tree = std::move(bsp->tree);
@@ -184,8 +189,8 @@ absl::Status Master::load() {
   setup_.master_silence_s = std::max(10.0, 5.0 * options_.worker_timeout_s);
   reports_.clear();
   scene_open_ = false;
-  placement_ = worker::Placement::primaries(workers);
-  planner_ = worker::BalancePlanner(workers);
+  placement_ = worker::Placement::owned(setup_.owners);
+  planner_ = worker::BalancePlanner(placement_.cell_count(), workers);
   last_depth_.clear();
   reset_plane_move_window();
   move_window_.move_due = false;
@@ -193,21 +198,21 @@ absl::Status Master::load() {
   open.kind = worker::CommandKind::kOpen;
   if (absl::Status sent = send_command(open, worker::encode(setup_)); !sent.ok()) return sent;
   std::vector<std::vector<std::uint32_t>> own(workers);
-  for (std::uint32_t w = 0; w < workers; ++w) own[w] = {w};
+  for (std::uint32_t w = 0; w < workers; ++w) own[w] = placement_.own_cells(w);
   absl::StatusOr<std::vector<worker::WorkerReport>> reports = load_parts(own);
   if (!reports.ok()) return reports.status();
   fit_load_cost(*reports);
   std::string failures;
-  for (std::uint32_t cell = 0; cell < workers; ++cell) {
-    worker::WorkerReport& report = (*reports)[cell];
+  for (std::uint32_t w = 0; w < workers; ++w) {
+    worker::WorkerReport& report = (*reports)[w];
     const absl::Status status = report.status.status();
     if (!status.ok()) {
-      failures += fmt::format("{}rank {} (cell {}): {}", failures.empty() ? "" : "; ",
-                              workers_[cell], cell, std::string(status.message()));
+      failures += fmt::format("{}rank {} (cell {}): {}", failures.empty() ? "" : "; ", workers_[w],
+                              w, std::string(status.message()));
     }
-    spdlog::info("rank {}: cell {} with {} triangles, {} on {} (loaded in {:.0f} ms)",
-                 workers_[cell], cell, report.triangles, gpu::format_bytes(report.gpu_bytes),
-                 report.device, report.load_ms);
+    spdlog::info("rank {}: cell {} ({} leaves) with {} triangles, {} on {} (loaded in {:.0f} ms)",
+                 workers_[w], w, own[w].size(), report.triangles,
+                 gpu::format_bytes(report.gpu_bytes), report.device, report.load_ms);
     reports_.push_back(std::move(report));
   }
   if (!failures.empty()) {

@@ -71,8 +71,14 @@ class Master {
   bool scene_open() const { return scene_open_; }
   const std::string& scene_path() const { return setup_.scene_path; }
 
-  std::uint32_t worker_count() const { return setup_.cells; }
-  // The MPI rank of worker w (the holder of cell w).
+  std::uint32_t worker_count() const { return setup_.workers; }
+  // The leaves each worker's cell is cut into (ClusterOptions::leaves, resolved).
+  std::uint32_t leaves_per_cell() const {
+    return setup_.workers == 0
+               ? 1
+               : static_cast<std::uint32_t>(setup_.tree.cell_count() / setup_.workers);
+  }
+  // The MPI rank of worker w (the primary of cell w's leaves).
   int rank_of(std::uint32_t worker) const { return workers_[worker]; }
   // Each worker rank's state, and whether the cluster serves (server/cluster.h).
   ClusterHealth health() const;
@@ -234,7 +240,7 @@ class Master {
   std::vector<worker::WorkerReport> reports_;
   double bsp_ms_ = 0.0;
   worker::Placement placement_;
-  worker::BalancePlanner planner_{0};
+  worker::BalancePlanner planner_{0, 0};
   std::vector<float> last_depth_;  // the last frame's Z: how far each pixel's ray went
   std::uint64_t triangle_count_ = 0;
   std::uint64_t frames_ = 0;

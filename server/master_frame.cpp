@@ -81,9 +81,9 @@ absl::StatusOr<ClusterFrameStats> Master::render_once(const worker::FrameRequest
   command.kind = worker::CommandKind::kFrame;
   command.frame = ++frames_;
   command.request = request;
-  if (request.balance) {
-    command.split = planner_.plan(*router, placement_, request.strategy, last_depth_);
-  }
+  command.split = request.balance
+                      ? planner_.plan(*router, placement_, request.strategy, last_depth_)
+                      : worker::RaySplit::primaries(placement_);
   stats.balanced = std::any_of(command.split.cells.begin(), command.split.cells.end(),
                                [](const worker::CellSplit& c) { return !c.ends.empty(); });
   stats.plan_ms = milliseconds_since(start) - stats.plane_move_ms;

@@ -39,14 +39,17 @@ std::uint64_t Master::replica_room(std::uint32_t worker) const {
 }
 
 absl::Status Master::hold_replicas() {
-  const std::uint32_t workers = setup_.cells;
+  const std::uint32_t workers = setup_.workers;
   if (workers < 2 || !options_.replicas) return absl::OkStatus();
-  std::vector<std::uint64_t> bytes(workers), room(workers);
+  const worker::Placement primaries = worker::Placement::owned(setup_.owners);
+  std::vector<std::uint64_t> bytes(primaries.cell_count()), room(workers);
   for (std::uint32_t w = 0; w < workers; ++w) {
-    bytes[w] = reports_[w].gpu_bytes;
+    for (const worker::CellUpload& own : reports_[w].own) {
+      if (own.cell < bytes.size()) bytes[own.cell] = own.gpu_bytes;
+    }
     room[w] = replica_room(w);
   }
-  const worker::Placement planned = worker::plan_replicas(bytes, room);
+  const worker::Placement planned = worker::plan_replicas(primaries, bytes, room);
   if (planned.replica_count() == 0) {
     spdlog::info("no replicas: the budget leaves no worker room for another cell");
     return absl::OkStatus();
@@ -60,11 +63,13 @@ absl::Status Master::hold_replicas() {
   absl::StatusOr<std::vector<worker::WorkerReport>> reports = load_parts(replicas);
   if (!reports.ok()) return reports.status();
   // What the workers hold, whatever was planned: a replica that did not load is left out.
-  worker::Placement held = worker::Placement::primaries(workers);
+  worker::Placement held = primaries;
   for (std::uint32_t w = 0; w < workers; ++w) {
     worker::WorkerReport& report = (*reports)[w];
-    for (const worker::ReplicaReport& r : report.replicas) {
-      if (r.cell < workers && r.cell != w) held.holders[r.cell].push_back(w);
+    for (const worker::CellUpload& r : report.replicas) {
+      if (r.cell < held.cell_count() && held.primary_of(r.cell) != w) {
+        held.holders[r.cell].push_back(w);
+      }
     }
     spdlog::info("rank {}: holds {} replicas, {} in all", workers_[w], report.replicas.size(),
                  gpu::format_bytes(report.held_bytes()));
@@ -78,7 +83,8 @@ absl::Status Master::hold_replicas() {
 
 void Master::start_plane_moves() {
   move_window_ = MoveWindow{};
-  move_window_.length = options_.plane_move_window;
+  // A cut into leaves balances by replicas of single leaves; its planes stay.
+  move_window_.length = leaves_per_cell() == 1 ? options_.plane_move_window : 0;
   plane_moves_.clear();
 }
 

@@ -34,7 +34,8 @@ SceneSummary MpiCluster::summary() const {
   for (std::size_t cell = 0; cell < master_->worker_reports().size(); ++cell) {
     const worker::WorkerReport& r = master_->worker_reports()[cell];
     CellSummary summary;
-    summary.box = master_->tree().cells[cell];
+    // Its own leaves tile its cell of the BSP.
+    for (const worker::CellUpload& own : r.own) summary.box.extend(master_->tree().cells[own.cell]);
     summary.rank = static_cast<std::uint32_t>(master_->rank_of(static_cast<std::uint32_t>(cell)));
     summary.triangles = r.triangles;
     summary.gpu_bytes = r.gpu_bytes;
@@ -42,7 +43,7 @@ SceneSummary MpiCluster::summary() const {
     summary.bvh_build_ms = r.bvh_build_ms;
     summary.device = r.device;
     summary.load_ms = r.load_ms;
-    for (const worker::ReplicaReport& replica : r.replicas) {
+    for (const worker::CellUpload& replica : r.replicas) {
       summary.replicas.push_back(replica.cell);
       summary.replica_bytes += replica.gpu_bytes;
     }

@@ -29,9 +29,10 @@ target_include_directories(shardcast_composite PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(shardcast_composite PUBLIC shardcast::worker_messages PRIVATE fmt::fmt)
 shardcast_target_defaults(shardcast_composite)
 
-# shardcast_worker: a worker's part of a cluster frame on its GPU renderer (cell_frame.h). No
-# MPI: the MPI ranks drive it, and the tests run a whole cluster in one process.
-add_library(shardcast_worker cell_frame.cpp)
+# shardcast_worker: a worker's part of a cluster frame on its GPU renderer (cell_frame.h,
+# part_frame.h). No MPI: the MPI ranks drive it, and the tests run a whole cluster in one
+# process.
+add_library(shardcast_worker cell_frame.cpp part_frame.cpp)
 add_library(shardcast::worker ALIAS shardcast_worker)
 target_link_libraries(shardcast_worker
   PUBLIC shardcast::worker_messages shardcast::gpu shardcast::scene

@@ -8,16 +8,44 @@
 
 namespace shardcast::worker {
 
-Placement Placement::primaries(std::uint32_t cells) {
+Placement Placement::primaries(std::uint32_t cells, std::uint32_t leaves_per_worker) {
+  std::vector<std::uint32_t> owner(cells);
+  for (std::uint32_t c = 0; c < cells; ++c) owner[c] = c / std::max(leaves_per_worker, 1u);
+  return owned(owner);
+}
+
+Placement Placement::owned(std::span<const std::uint32_t> owner) {
   Placement placement;
-  placement.holders.resize(cells);
-  for (std::uint32_t c = 0; c < cells; ++c) placement.holders[c] = {c};
+  placement.holders.reserve(owner.size());
+  for (std::uint32_t w : owner) placement.holders.push_back({w});
   return placement;
 }
 
-std::vector<std::uint32_t> Placement::cells_of(std::uint32_t worker) const {
+std::uint32_t Placement::worker_count() const {
+  std::uint32_t workers = 0;
+  for (const auto& h : holders) {
+    for (std::uint32_t w : h) workers = std::max(workers, w + 1);
+  }
+  return workers;
+}
+
+std::vector<std::uint32_t> Placement::owners() const {
+  std::vector<std::uint32_t> out;
+  out.reserve(holders.size());
+  for (const auto& h : holders) out.push_back(h.empty() ? 0 : h[0]);
+  return out;
+}
+
+std::vector<std::uint32_t> Placement::own_cells(std::uint32_t worker) const {
   std::vector<std::uint32_t> cells;
-  if (worker < holders.size()) cells.push_back(worker);
+  for (std::uint32_t c = 0; c < holders.size(); ++c) {
+    if (!holders[c].empty() && holders[c][0] == worker) cells.push_back(c);
+  }
+  return cells;
+}
+
+std::vector<std::uint32_t> Placement::cells_of(std::uint32_t worker) const {
+  std::vector<std::uint32_t> cells = own_cells(worker);
   const std::vector<std::uint32_t> replicas = replicas_of(worker);
   cells.insert(cells.end(), replicas.begin(), replicas.end());
   return cells;
@@ -26,7 +54,7 @@ std::vector<std::uint32_t> Placement::cells_of(std::uint32_t worker) const {
 std::vector<std::uint32_t> Placement::replicas_of(std::uint32_t worker) const {
   std::vector<std::uint32_t> cells;
   for (std::uint32_t c = 0; c < holders.size(); ++c) {
-    if (c != worker && holds(worker, c)) cells.push_back(c);
+    if (!holders[c].empty() && holders[c][0] != worker && holds(worker, c)) cells.push_back(c);
   }
   return cells;
 }
@@ -43,26 +71,43 @@ std::size_t Placement::replica_count() const {
   return count;
 }
 
-Placement plan_replicas(std::span<const std::uint64_t> cell_bytes,
+Placement plan_replicas(const Placement& primaries, std::span<const std::uint64_t> cell_bytes,
                         std::span<const std::uint64_t> room) {
-  const auto n = static_cast<std::uint32_t>(cell_bytes.size());
-  Placement placement = Placement::primaries(n);
+  const auto n = static_cast<std::uint32_t>(room.size());
+  Placement placement = primaries;
+  std::vector<std::vector<std::uint32_t>> own(n);
+  std::size_t most_own = 0;
+  for (std::uint32_t w = 0; w < n; ++w) {
+    own[w] = primaries.own_cells(w);
+    most_own = std::max(most_own, own[w].size());
+  }
   std::vector<std::uint64_t> left(room.begin(), room.end());
-  left.resize(n, 0);
-  for (std::uint32_t distance = 1; distance < n; ++distance) {
-    for (std::uint32_t w = 0; w < n; ++w) {
-      const std::uint32_t cell = (w + n - distance) % n;
-      if (cell_bytes[cell] > left[w]) continue;
-      left[w] -= cell_bytes[cell];
-      placement.holders[cell].push_back(w);
+  // Pick j of distance d from worker o is o's cell (j + d) mod (its cells): at one cell a
+  // worker, the distances alone, as chained replication takes them.
+  for (std::size_t pick = 0; pick < most_own; ++pick) {
+    for (std::uint32_t distance = 1; distance < n; ++distance) {
+      for (std::uint32_t w = 0; w < n; ++w) {
+        const std::vector<std::uint32_t>& cells = own[(w + n - distance) % n];
+        if (pick >= cells.size()) continue;
+        const std::uint32_t cell = cells[(pick + distance) % cells.size()];
+        if (cell >= cell_bytes.size() || cell_bytes[cell] > left[w]) continue;
+        left[w] -= cell_bytes[cell];
+        placement.holders[cell].push_back(w);
+      }
     }
   }
   for (auto& h : placement.holders) std::sort(h.begin() + 1, h.end());
   return placement;
 }
 
+RaySplit RaySplit::primaries(const Placement& placement) {
+  RaySplit split;
+  split.owners = placement.owners();
+  return split;
+}
+
 std::uint32_t RaySplit::worker_of(std::uint32_t cell, std::uint32_t pixel) const {
-  if (cell >= cells.size() || cells[cell].ends.empty()) return cell;
+  if (cell >= cells.size() || cells[cell].ends.empty()) return owner_of(cell);
   const CellSplit& split = cells[cell];
   const auto k = static_cast<std::size_t>(
       std::upper_bound(split.ends.begin(), split.ends.end(), pixel) - split.ends.begin());
@@ -70,7 +115,7 @@ std::uint32_t RaySplit::worker_of(std::uint32_t cell, std::uint32_t pixel) const
 }
 
 bool RaySplit::casts(std::uint32_t worker, std::uint32_t cell) const {
-  if (cell >= cells.size() || cells[cell].ends.empty()) return worker == cell;
+  if (cell >= cells.size() || cells[cell].ends.empty()) return worker == owner_of(cell);
   const std::vector<std::uint32_t>& w = cells[cell].workers;
   return std::find(w.begin(), w.end(), worker) != w.end();
 }
@@ -196,8 +241,8 @@ std::vector<std::vector<double>> balanced_shares(
   return shares;
 }
 
-BalancePlanner::BalancePlanner(std::uint32_t cells)
-    : cost_per_ray_(cells, 1.0), pass_on_(cells, 1.0), overhead_(cells, 0.0) {}
+BalancePlanner::BalancePlanner(std::uint32_t cells, std::uint32_t workers)
+    : cost_per_ray_(cells, 1.0), pass_on_(cells, 1.0), overhead_(workers, 0.0) {}
 
 void BalancePlanner::forget() {
   std::fill(cost_per_ray_.begin(), cost_per_ray_.end(), 1.0);
@@ -359,9 +404,13 @@ std::vector<std::uint32_t> pixels_at(const SampledWork& s, std::uint32_t c,
 RaySplit BalancePlanner::plan(const scene::RayRouter& router, const Placement& placement,
                               Strategy strategy, std::span<const float> last_depth) {
   const std::uint32_t cells = placement.cell_count();
-  RaySplit split;
+  const auto workers = static_cast<std::uint32_t>(overhead_.size());
+  RaySplit split = RaySplit::primaries(placement);
   predicted_.clear();
-  if (placement.replica_count() == 0 || cells != router.tree().cell_count()) return split;
+  if (placement.replica_count() == 0 || cells != router.tree().cell_count() ||
+      cells != cost_per_ray_.size() || placement.worker_count() > workers) {
+    return split;
+  }
 
   SampledWork s;
   s.width = router.camera().width;
@@ -408,7 +457,7 @@ RaySplit BalancePlanner::plan(const scene::RayRouter& router, const Placement& p
   const double piece_cost = has_history_ ? piece_cost_ : 0.0;
   if (fractions_holders_ != placement.holders) fractions_.clear();  // a new placement
   const std::vector<std::vector<double>> shares = balanced_shares(
-      placement, loads, cells,
+      placement, loads, workers,
       has_overhead_ ? std::span<const double>(overhead_) : std::span<const double>(),
       piece_cost, fractions_);
   fractions_holders_ = placement.holders;
@@ -420,7 +469,7 @@ RaySplit BalancePlanner::plan(const scene::RayRouter& router, const Placement& p
     for (std::size_t k = 0; k < shares[c].size(); ++k) fractions_[c][k] = shares[c][k] / loads[c];
   }
   if (has_history_) {  // a prediction in CPU ms, for the overheads
-    predicted_.assign(cells, 0.0);
+    predicted_.assign(workers, 0.0);
     for (std::uint32_t c = 0; c < cells; ++c) {
       for (std::size_t k = 0; k < shares[c].size(); ++k) {
         if (shares[c][k] <= 0.0) continue;
@@ -458,7 +507,7 @@ RaySplit BalancePlanner::plan(const scene::RayRouter& router, const Placement& p
       }
       previous = end;
     }
-    if (cell.workers.size() == 1 && cell.workers[0] == c) cell = {};  // all on its own worker
+    if (cell.workers.size() == 1 && cell.workers[0] == holders[0]) cell = {};  // all on its own
   }
   return split;
 }

@@ -25,30 +25,44 @@
 
 namespace shardcast::worker {
 
-// holders[c]: the workers that hold cell c, its primary (worker c) first, the others in
-// increasing order.
+// holders[c]: the workers that hold cell c (a BSP leaf), its primary first, the others in
+// increasing order. A worker is the primary of one or more cells: cell w alone at one leaf a
+// cell, the leaves of its BSP cell where the cells are cut finer (scene/bsp.h), or any other
+// ownership map.
 struct Placement {
   std::vector<std::vector<std::uint32_t>> holders;
 
-  // Every cell on its primary alone.
-  static Placement primaries(std::uint32_t cells);
+  // Every cell on its primary alone: cell c on worker c / leaves_per_worker.
+  static Placement primaries(std::uint32_t cells, std::uint32_t leaves_per_worker = 1);
+  // Every cell c on owner[c] alone.
+  static Placement owned(std::span<const std::uint32_t> owner);
   std::uint32_t cell_count() const { return static_cast<std::uint32_t>(holders.size()); }
-  // The cells worker w holds, its own first, then the replicas in increasing order.
+  // The workers 0 .. n - 1 that hold a cell.
+  std::uint32_t worker_count() const;
+  std::uint32_t primary_of(std::uint32_t cell) const { return holders[cell][0]; }
+  // Every cell's primary, by cell.
+  std::vector<std::uint32_t> owners() const;
+  // The cells worker w is the primary of, in increasing order.
+  std::vector<std::uint32_t> own_cells(std::uint32_t worker) const;
+  // The cells worker w holds, its own first, then the replicas, each in increasing order.
   std::vector<std::uint32_t> cells_of(std::uint32_t worker) const;
-  // Its replicas alone: cells_of less its own cell.
+  // Its replicas alone: cells_of less its own cells.
   std::vector<std::uint32_t> replicas_of(std::uint32_t worker) const;
   bool holds(std::uint32_t worker, std::uint32_t cell) const;
   std::size_t replica_count() const;
 };
 
-// The replicas a cluster's memory leaves room for. `cell_bytes[c]` is cell c's upload as its
-// primary reported it (a replica is the same upload); `room[w]` what worker w has left beside
-// its own cell and its largest frame. Chained, as in k-way replication (Samanta et al. 2001):
-// every worker first takes the cell before its own (w - 1 mod n), then, where room is left,
-// the one before that, and so on, the workers taking turns at each distance, so the copies
-// spread evenly and a cell's holders overlap its neighbours'. A worker skips a cell that does
-// not fit and tries the next. A room of UINT64_MAX (no budget) takes every cell.
-Placement plan_replicas(std::span<const std::uint64_t> cell_bytes,
+// The replicas a cluster's memory leaves room for, beside `primaries` (every cell on its primary
+// alone). `cell_bytes[c]` is cell c's upload as its primary reported it (a replica is the same
+// upload); `room[w]` what worker w has left beside its own cells and its largest frame. Chained,
+// as in k-way replication (Samanta et al. 2001): every worker first takes a cell of the worker
+// before it (w - 1 mod n), then one of the worker before that, and so on, the workers taking
+// turns at each distance, so the copies spread evenly and a cell's holders overlap its
+// neighbours'. Where workers own several cells (leaves), a worker takes one of each other
+// worker's before a second of any, so its replicas come from several workers, and the workers
+// at different distances from one owner take different ones of its cells. A worker skips a cell
+// that does not fit and tries the next. A room of UINT64_MAX (no budget) takes every cell.
+Placement plan_replicas(const Placement& primaries, std::span<const std::uint64_t> cell_bytes,
                         std::span<const std::uint64_t> room);
 
 // One cell's rays among its holders: the pixel ids [ends[k - 1], ends[k]) (from 0) go to
@@ -59,9 +73,16 @@ struct CellSplit {
 };
 
 // Every cell's split; a cell without pieces (or a split without cells: balancing off) is cast
-// by its primary alone.
+// by its primary alone: owners[c] (without owners, worker c).
 struct RaySplit {
   std::vector<CellSplit> cells;
+  std::vector<std::uint32_t> owners;
+
+  // No cell split: each on its primary.
+  static RaySplit primaries(const Placement& placement);
+  std::uint32_t owner_of(std::uint32_t cell) const {
+    return cell < owners.size() ? owners[cell] : cell;
+  }
 
   std::uint32_t worker_of(std::uint32_t cell, std::uint32_t pixel) const;
   // Whether `worker` casts any of the cell's rays.
@@ -113,7 +134,7 @@ class BalancePlanner {
   // A cell's cost is learnt from a frame where it had at least this share of the frame's rays.
   static constexpr double kLeastRaysToLearn = 0.01;
 
-  explicit BalancePlanner(std::uint32_t cells);
+  BalancePlanner(std::uint32_t cells, std::uint32_t workers);
 
   // `last_depth`, where given (the last frame's scene::Frame::z at this frame's size), says how
   // far each ray went: a ray is taken to reach the cells it enters before that distance, and

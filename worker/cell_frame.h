@@ -35,8 +35,8 @@ class CellFrame {
   // hit and passes every ray on); `router` is the frame's camera over the same tree and origin.
   // All outlive the CellFrame. `request` is the frame's, its camera the router's (the balance it
   // asks for is the split's). `worker` and `split` say which of the cell's rays are this
-  // frame's: those split.worker_of(cell, id) gives to `worker` (without a split, worker ==
-  // cell casts them all).
+  // frame's: those split.worker_of(cell, id) gives to `worker` (without a split, it casts them
+  // all).
   // With the request's overlap, a round is cast in bands of rows (worker/bands.h), and a CPU thread routes
   // each band's finished rays while the GPU casts the next (the thesis's CPU/GPU overlap).
   CellFrame(gpu::Renderer& renderer, gpu::GpuScene* scene, std::uint32_t cell,

@@ -125,6 +125,7 @@ RoundWork& RoundWork::operator+=(const RoundWork& other) {
   hits += other.hits;
   pixels_routed += other.pixels_routed;
   rays_sent += other.rays_sent;
+  rays_continued += other.rays_continued;
   rays_received += other.rays_received;
   steps += other.steps;
   visits += other.visits;

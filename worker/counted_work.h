@@ -30,7 +30,7 @@ struct RoundWork {
   std::uint64_t rows_cast = 0;      // the rows those casts spanned: clears, readback, fragments
   std::uint64_t hits = 0;           // of the rays cast, those that ended at a hit here
   std::uint64_t pixels_routed = 0;  // pixels whose first cells this worker found (round 0)
-  std::uint64_t rays_sent = 0;      // passed on at the round's end, to any cell
+  std::uint64_t rays_sent = 0;      // passed on at the round's end, to another worker's cast
   std::uint64_t rays_received = 0;  // passed in at the round's end, for the next round
   // With FrameRequest::count_work, the kernels' counts over the rays cast (0 without): the
   // walks' steps (boxes tested by the hierarchy, cells stepped through by the grids), the
@@ -38,6 +38,9 @@ struct RoundWork {
   std::uint64_t steps = 0;
   std::uint64_t visits = 0;
   std::uint64_t tests = 0;
+  // Passed on to a cell this worker casts them in, within the round (local continuation,
+  // worker/part_frame.h): cast again this round, neither sent nor received.
+  std::uint64_t rays_continued = 0;
 
   // Field by field: a rank's round is the sum of its cells' rounds.
   RoundWork& operator+=(const RoundWork& other);

@@ -16,6 +16,10 @@ struct FrameRequest {
   Strategy strategy = Strategy::kRayPassing;
   bool overlap = true;  // a round cast in bands of rows, each routed while the next casts
   bool balance = true;  // each cell's rays split among the workers that hold it
+  // A ray passed between two cells that one worker casts it in goes on in the same round,
+  // without the exchange (worker/worker_rank.cpp); off, it waits for the round's end as a ray
+  // passed to another worker does. The frame is the same either way.
+  bool continue_locally = true;
   // The frame cast at the camera's sides divided by this (scene::reduced_camera), while a
   // camera moves; 1: the full frame. A cluster casts only requests at 1 (cast()).
   double reduction = 1.0;

@@ -37,7 +37,8 @@ bool valid(CommandKind k) {
          k == CommandKind::kHold || k == CommandKind::kDrop;
 }
 
-// Holders that are workers of the placement, each cell's primary first.
+// Holders below the cell count (every worker is the primary of one cell or more, so there are
+// no more workers than cells), each cell's primary first.
 void put_placement(ByteWriter& w, const Placement& p) {
   w.put<std::uint64_t>(p.holders.size());
   for (const auto& h : p.holders) w.put_span(std::span<const std::uint32_t>(h));
@@ -48,7 +49,7 @@ bool get_placement(ByteReader& r, Placement& p) {
   p.holders.resize(cells);
   for (std::uint64_t c = 0; c < cells; ++c) {
     std::vector<std::uint32_t>& h = p.holders[c];
-    if (!r.get_vector(h) || h.empty() || h[0] != c) return false;
+    if (!r.get_vector(h) || h.empty()) return false;
     if (std::any_of(h.begin(), h.end(), [&](std::uint32_t w) { return w >= cells; })) {
       return false;
     }
@@ -58,6 +59,7 @@ bool get_placement(ByteReader& r, Placement& p) {
 
 // Pieces whose ends increase and whose workers are workers of the split.
 void put_split(ByteWriter& w, const RaySplit& split) {
+  w.put_span(std::span<const std::uint32_t>(split.owners));
   w.put<std::uint64_t>(split.cells.size());
   for (const CellSplit& c : split.cells) {
     w.put_span(std::span<const std::uint32_t>(c.ends));
@@ -65,8 +67,15 @@ void put_split(ByteWriter& w, const RaySplit& split) {
   }
 }
 bool get_split(ByteReader& r, RaySplit& split) {
+  if (!r.get_vector(split.owners)) return false;
   std::uint64_t cells = 0;
   if (!r.get(cells) || cells > r.rest().size() / (2 * sizeof(std::uint64_t))) return false;
+  if (!split.owners.empty() && cells != 0 && cells != split.owners.size()) return false;
+  const std::uint64_t bound = std::max<std::uint64_t>(cells, split.owners.size());
+  if (std::any_of(split.owners.begin(), split.owners.end(),
+                  [&](std::uint32_t w) { return w >= bound; })) {
+    return false;
+  }
   split.cells.resize(cells);
   for (CellSplit& c : split.cells) {
     if (!r.get_vector(c.ends) || !r.get_vector(c.workers) || c.ends.size() != c.workers.size() ||
@@ -77,6 +86,16 @@ bool get_split(ByteReader& r, RaySplit& split) {
     }
   }
   return true;
+}
+
+// Every cell owned by one of the workers, and every worker the owner of a cell.
+bool valid_owners(std::span<const std::uint32_t> owners, std::uint32_t workers) {
+  std::vector<bool> owns(workers, false);
+  for (std::uint32_t w : owners) {
+    if (w >= workers) return false;
+    owns[w] = true;
+  }
+  return std::all_of(owns.begin(), owns.end(), [](bool b) { return b; });
 }
 
 // A tree whose walks end at a leaf naming one of its cells: the nodes are in preorder, so a
@@ -106,7 +125,8 @@ WireStatus WireStatus::of(const absl::Status& status) {
 
 std::vector<std::byte> encode(const Setup& setup) {
   ByteWriter w;
-  w.put(setup.cells);
+  w.put(setup.workers);
+  w.put_span(std::span<const std::uint32_t>(setup.owners));
   w.put_span(std::span<const std::int32_t>(setup.ranks));
   w.put(setup.master_silence_s);
   w.put_string(setup.scene_path);
@@ -128,8 +148,8 @@ std::vector<std::byte> encode(const Setup& setup) {
 absl::StatusOr<Setup> decode_setup(std::span<const std::byte> bytes) {
   ByteReader r(bytes);
   Setup s;
-  if (!r.get(s.cells) || !r.get_vector(s.ranks) || !r.get(s.master_silence_s) ||
-      !r.get_string(s.scene_path) || !r.get(s.face_index.file_bytes) ||
+  if (!r.get(s.workers) || !r.get_vector(s.owners) || !r.get_vector(s.ranks) ||
+      !r.get(s.master_silence_s) || !r.get_string(s.scene_path) || !r.get(s.face_index.file_bytes) ||
       !r.get(s.face_index.vertex_offset) || !r.get_vector(s.face_index.runs) ||
       !r.get(s.tree.root_box) ||
       !r.get_vector(s.tree.nodes) || !r.get_vector(s.tree.cells) || !r.get(s.origin) ||
@@ -137,8 +157,9 @@ absl::StatusOr<Setup> decode_setup(std::span<const std::byte> bytes) {
       !r.get_vector(s.warm) || !get_bool(r, s.send_parts) || !r.done()) {
     return corrupt("setup");
   }
-  if (s.cells != 0 && (s.tree.cells.size() != s.cells || s.tree.nodes.empty() ||
-                       s.ranks.size() != s.cells)) {
+  if (s.workers != 0 &&
+      (s.tree.cells.size() != s.owners.size() || s.tree.nodes.empty() ||
+       s.ranks.size() != s.workers || !valid_owners(s.owners, s.workers))) {
     return corrupt("setup");
   }
   if (!valid(s.tree) ||
@@ -194,6 +215,7 @@ std::vector<std::byte> encode(const Command& command) {
   put_bool(w, command.request.overlap);
   put_bool(w, command.request.balance);
   put_bool(w, command.request.count_work);
+  put_bool(w, command.request.continue_locally);
   put_split(w, command.split);
   put_placement(w, command.placement);
   return std::move(w.bytes());
@@ -205,7 +227,8 @@ absl::StatusOr<Command> decode_command(std::span<const std::byte> bytes) {
   if (!r.get(c.kind) || !r.get(c.sequence) || !get_bool(r, c.world_intact) || !r.get(c.frame) ||
       !r.get(c.request.camera) || !r.get(c.request.settings) || !r.get(c.request.strategy) ||
       !get_bool(r, c.request.overlap) || !get_bool(r, c.request.balance) ||
-      !get_bool(r, c.request.count_work) || !get_split(r, c.split) ||
+      !get_bool(r, c.request.count_work) || !get_bool(r, c.request.continue_locally) ||
+      !get_split(r, c.split) ||
       !get_placement(r, c.placement) || !r.done() || !valid(c.kind) || !valid(c.request.settings) ||
       !valid(c.request.strategy)) {
     return corrupt("command");
@@ -237,13 +260,14 @@ std::vector<std::byte> encode(const WorkerReport& report) {
   w.put(report.upload_ms);
   w.put(report.peak_rss_bytes);
   w.put(report.anonymous_rss_bytes);
-  w.put_span(std::span<const ReplicaReport>(report.replicas));
+  w.put_span(std::span<const CellUpload>(report.own));
+  w.put_span(std::span<const CellUpload>(report.replicas));
   return std::move(w.bytes());
 }
 
 std::uint64_t WorkerReport::held_bytes() const {
   std::uint64_t bytes = gpu_bytes;
-  for (const ReplicaReport& r : replicas) bytes += r.gpu_bytes;
+  for (const CellUpload& r : replicas) bytes += r.gpu_bytes;
   return bytes;
 }
 
@@ -255,7 +279,7 @@ absl::StatusOr<WorkerReport> decode_worker_report(std::span<const std::byte> byt
       !r.get(report.read_ms) || !r.get(report.face_runs_read) || !r.get(report.face_runs) ||
       !r.get(report.build_ms) || !r.get(report.bvh_build_ms) || !r.get(report.upload_ms) ||
       !r.get(report.peak_rss_bytes) || !r.get(report.anonymous_rss_bytes) ||
-      !r.get_vector(report.replicas) || !r.done()) {
+      !r.get_vector(report.own) || !r.get_vector(report.replicas) || !r.done()) {
     return corrupt("worker report");
   }
   return report;

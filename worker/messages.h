@@ -1,11 +1,12 @@
 #pragma once
-// What the master (rank 0) and the workers (ranks 1..N, worker w owning BSP cell w - 1) say to
-// each other, and its byte encoding: plain values, without MPI or GL, so that the service and
-// the clients can carry a frame's figures and the codec is tested on its own. The exchanges go
-// point to point (worker/transport.h): the master sends each of its live workers a command
-// and collects every worker's replies by a deadline, each reply carrying the command's
-// sequence; a worker that fails still replies and says so (a Status in its report) instead of
-// leaving the others waiting, and one that does not reply in time is dropped:
+// What the master (rank 0) and the workers (ranks 1..N, worker w the primary of BSP cell w's
+// leaves, scene/bsp.h) say to each other, and its byte encoding: plain values, without MPI or
+// GL, so that the service and the clients can carry a frame's figures and the codec is tested
+// on its own. The exchanges go point to point (worker/transport.h): the master sends each of its
+// live workers a command and collects every worker's replies by a deadline, each reply carrying
+// the command's sequence; a worker that fails still replies and says so (a Status in its
+// report) instead of leaving the others waiting, and one that does not reply in time is
+// dropped:
 //
 //   setup   master Send(Setup) -> Reply(can-read flag) -> master Send(parts) to workers that
 //           cannot read the file -> Reply(WorkerReport)
@@ -142,12 +143,15 @@ class ByteReader {
   std::size_t offset_ = 0;
 };
 
-// What every worker needs to load its cell. cells == 0 tells the workers to exit (the master
+// What every worker needs to load its cells. workers == 0 tells the workers to exit (the master
 // failed before it could start them).
 struct Setup {
-  std::uint32_t cells = 0;
-  // The MPI rank of worker w (who holds cell w), one per cell: the workers still in the job.
-  // A worker not named here has been dropped.
+  std::uint32_t workers = 0;
+  // By cell (the tree's leaves): the worker that is its primary. Every worker owns one cell or
+  // more: cell w at one leaf a cell, the leaves w x K .. w x K + K - 1 at K.
+  std::vector<std::uint32_t> owners;
+  // The MPI rank of worker w: the workers still in the job. A worker not named here has been
+  // dropped.
   std::vector<std::int32_t> ranks;
   // How long a worker goes on without a word from the master before it takes it for gone and
   // exits (worker/transport.h), seconds.
@@ -204,18 +208,19 @@ struct WireStatus {
   static WireStatus of(const absl::Status& status);
 };
 
-// A cell a worker holds beside its own.
-struct ReplicaReport {
+// A cell (a BSP leaf) a worker holds: one of its own, or a replica.
+struct CellUpload {
   std::uint32_t cell = 0;
   std::uint64_t triangles = 0;
   std::uint64_t gpu_bytes = 0;  // its footprint (gpu::GpuScene::footprint_bytes)
 };
 
-// What a worker says after loading its cell (and, after a hold, its replicas).
+// What a worker says after loading its cells (and, after a hold, its replicas).
 struct WorkerReport {
   WireStatus status;
-  std::uint64_t triangles = 0;  // its own cell's
-  // Its own cell's footprint: the upload with the widest map it may build (gpu/gpu_scene.h).
+  std::uint64_t triangles = 0;  // its own cells', summed
+  // Its own cells' footprint: the uploads with the widest map they may build
+  // (gpu/gpu_scene.h), summed.
   std::uint64_t gpu_bytes = 0;
   std::uint64_t bvh_bytes = 0;  // of gpu_bytes, the hierarchy's (0 where bvh is not served)
   std::string device;  // GL renderer
@@ -230,8 +235,9 @@ struct WorkerReport {
   double upload_ms = 0.0;  // their buffers' creation and transfer (gpu::GpuScene::upload_ms)
   std::uint64_t peak_rss_bytes = 0;  // the process's resident peak, mapped file pages included
   std::uint64_t anonymous_rss_bytes = 0;  // its private resident memory, loaded
-  std::vector<ReplicaReport> replicas;
-  std::uint64_t held_bytes() const;  // its cell's upload and every replica's
+  std::vector<CellUpload> own;  // each of its own cells
+  std::vector<CellUpload> replicas;
+  std::uint64_t held_bytes() const;  // its own cells' uploads and every replica's
 };
 std::vector<std::byte> encode(const WorkerReport& report);
 absl::StatusOr<WorkerReport> decode_worker_report(std::span<const std::byte> bytes);

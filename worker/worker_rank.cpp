@@ -13,14 +13,14 @@
 #include "scene/ply.h"
 #include "scene/ray_routing.h"
 #include "scene/timing.h"
-#include "worker/cell_frame.h"
 #include "worker/messages.h"
+#include "worker/part_frame.h"
 #include "worker/transport.h"
 
 namespace shardcast::worker {
 namespace {
 
-// A cell this worker holds: its own, or a replica of another worker's.
+// A cell (a BSP leaf) this worker holds: one of its own, or a replica of another worker's.
 struct HeldCell {
   std::uint32_t cell = 0;
   std::uint64_t triangles = 0;
@@ -32,14 +32,15 @@ struct LoadedCell {
   absl::Status status;
   std::unique_ptr<gpu::Renderer> renderer;
   std::vector<HeldCell> cells;  // its own first; they die before the renderer
+  std::size_t own = 0;          // of `cells`, its own (the first ones)
   WorkerReport report;
 };
 
 // The parts of `cells`, read from the file by box or, for a worker that cannot read it (or is
 // told to be sent its parts), received from the master in the same order. The worker first
 // tells the master (a reply to command `sequence`) which it is. nullopt where the master moved
-// on meanwhile (a command is waiting). `runs_read`, where given, gets the first part's count of
-// the face index's runs read.
+// on meanwhile (a command is waiting). `runs_read`, where given, gets the face index's runs the
+// parts' reads parsed, of the index's runs.
 std::optional<std::vector<absl::StatusOr<scene::Mesh>>> read_parts(
     const Setup& setup, std::uint64_t sequence, std::span<const std::uint32_t> cells,
     scene::PlyRunsRead* runs_read = nullptr) {
@@ -52,9 +53,14 @@ std::optional<std::vector<absl::StatusOr<scene::Mesh>>> read_parts(
   for (std::uint32_t cell : cells) {
     const scene::Bounds3d& box = setup.tree.cells[cell];
     if (can_read == std::byte{1}) {
-      parts.push_back(scene::read_ply_in_box(
-          setup.scene_path, scene::Bounds3d(box.lo - margin, box.hi + margin), &setup.face_index,
-          parts.empty() ? runs_read : nullptr));
+      scene::PlyRunsRead part_runs;
+      parts.push_back(scene::read_ply_in_box(setup.scene_path,
+                                             scene::Bounds3d(box.lo - margin, box.hi + margin),
+                                             &setup.face_index, &part_runs));
+      if (runs_read != nullptr) {
+        runs_read->read += part_runs.read;
+        runs_read->of = part_runs.of;
+      }
       continue;
     }
     std::optional<std::vector<std::byte>> bytes = receive_part();
@@ -103,10 +109,14 @@ void share_budget(const Setup& setup, LoadedCell& loaded) {
   }
 }
 
-// False where the master moved on before the part came.
-bool load(const Setup& setup, std::uint64_t sequence, std::uint32_t cell, LoadedCell& loaded) {
+// Loads this worker's own cells: the leaves the setup's owners give it. False where the master
+// moved on before the parts came.
+bool load(const Setup& setup, std::uint64_t sequence, std::uint32_t worker, LoadedCell& loaded) {
   const Clock::time_point start = Clock::now();
-  const std::uint32_t own[] = {cell};
+  std::vector<std::uint32_t> own;
+  for (std::uint32_t c = 0; c < setup.owners.size(); ++c) {
+    if (setup.owners[c] == worker) own.push_back(c);
+  }
   scene::PlyRunsRead runs_read;
   std::optional<std::vector<absl::StatusOr<scene::Mesh>>> parts =
       read_parts(setup, sequence, own, &runs_read);
@@ -114,12 +124,12 @@ bool load(const Setup& setup, std::uint64_t sequence, std::uint32_t cell, Loaded
   loaded.report.read_ms = milliseconds_since(start);
   loaded.report.face_runs_read = runs_read.read;
   loaded.report.face_runs = runs_read.of;
-  absl::StatusOr<scene::Mesh> part = std::move(parts->front());
-  if (!part.ok()) {
-    loaded.status = part.status();
-    return true;
+  for (const absl::StatusOr<scene::Mesh>& part : *parts) {
+    if (!part.ok()) {
+      loaded.status = part.status();
+      return true;
+    }
   }
-  loaded.report.triangles = part->triangle_count();
   absl::StatusOr<std::unique_ptr<gpu::Renderer>> renderer = gpu::Renderer::create();
   if (!renderer.ok()) {
     loaded.status = renderer.status();
@@ -127,20 +137,32 @@ bool load(const Setup& setup, std::uint64_t sequence, std::uint32_t cell, Loaded
   }
   loaded.renderer = *std::move(renderer);
   loaded.report.device = loaded.renderer->device().renderer;
-  absl::StatusOr<std::unique_ptr<gpu::GpuScene>> scene =
-      upload_cell(setup, cell, *part, *loaded.renderer, setup.memory_budget);
-  if (!scene.ok()) {
-    loaded.status = scene.status();
-    return true;
+  for (std::size_t k = 0; k < own.size(); ++k) {
+    const scene::Mesh& part = *(*parts)[k];
+    // A leaf's budget is what the leaves before it left.
+    const std::uint64_t held = loaded.report.gpu_bytes;
+    std::uint64_t budget = setup.memory_budget;
+    if (budget != 0) budget = budget > held ? budget - held : 1;
+    absl::StatusOr<std::unique_ptr<gpu::GpuScene>> scene =
+        upload_cell(setup, own[k], part, *loaded.renderer, budget);
+    if (!scene.ok()) {
+      loaded.status = scene.status();
+      return true;
+    }
+    const std::uint64_t bytes = *scene ? (*scene)->footprint_bytes() : 0;
+    loaded.report.triangles += part.triangle_count();
+    loaded.report.gpu_bytes += bytes;
+    loaded.report.own.push_back({own[k], part.triangle_count(), bytes});
+    if (*scene) {
+      loaded.report.bvh_bytes += (*scene)->bvh_bytes();
+      loaded.report.build_ms += (*scene)->build_ms();
+      loaded.report.bvh_build_ms += (*scene)->bvh_build_ms();
+      loaded.report.upload_ms += (*scene)->upload_ms();
+    }
+    loaded.cells.push_back({own[k], part.triangle_count(), *std::move(scene)});
   }
-  loaded.report.gpu_bytes = *scene ? (*scene)->footprint_bytes() : 0;
-  loaded.report.bvh_bytes = *scene ? (*scene)->bvh_bytes() : 0;
-  if (*scene) {
-    loaded.report.build_ms = (*scene)->build_ms();
-    loaded.report.bvh_build_ms = (*scene)->bvh_build_ms();
-    loaded.report.upload_ms = (*scene)->upload_ms();
-  }
-  loaded.cells.push_back({cell, part->triangle_count(), *std::move(scene)});
+  loaded.own = loaded.cells.size();
+  share_budget(setup, loaded);
   loaded.report.load_ms = milliseconds_since(start);
   loaded.report.peak_rss_bytes = peak_rss_bytes();
   loaded.report.anonymous_rss_bytes = anonymous_rss_bytes();
@@ -151,11 +173,12 @@ bool load(const Setup& setup, std::uint64_t sequence, std::uint32_t cell, Loaded
 // not load (over the budget, a part that cannot be read) is left out and logged: the master
 // plans by what the workers report they hold. False where the master moved on meanwhile.
 bool hold(const Setup& setup, std::uint64_t sequence, const Placement& placement,
-          std::uint32_t cell, LoadedCell& loaded) {
+          std::uint32_t worker, LoadedCell& loaded) {
   const Clock::time_point start = Clock::now();
-  if (loaded.cells.size() > 1) loaded.cells.resize(1);  // the old replicas' memory goes first
+  // The old replicas' memory goes first.
+  if (loaded.cells.size() > loaded.own) loaded.cells.resize(loaded.own);
   loaded.report.replicas.clear();
-  const std::vector<std::uint32_t> wanted = placement.replicas_of(cell);
+  const std::vector<std::uint32_t> wanted = placement.replicas_of(worker);
   // Every part is read before any is uploaded. Reading and uploading one part at a time (so the
   // host holds one replica's triangles, not all) measured 25-40 % more CPU a frame at 8 workers
   // on llvmpipe, for the same scenes: where the allocator then puts the uploads matters to the
@@ -177,7 +200,7 @@ bool hold(const Setup& setup, std::uint64_t sequence, const Placement& placement
                           setup.memory_budget == 0 ? 0 : setup.memory_budget - held);
     }
     if (!scene.ok()) {
-      spdlog::warn("worker {}: no replica of cell {}: {}", cell + 1, replica,
+      spdlog::warn("worker {}: no replica of cell {}: {}", worker + 1, replica,
                    std::string(scene.status().message()));
       continue;
     }
@@ -186,147 +209,42 @@ bool hold(const Setup& setup, std::uint64_t sequence, const Placement& placement
     loaded.cells.push_back({replica, parts[k]->triangle_count(), *std::move(scene)});
   }
   share_budget(setup, loaded);
-  spdlog::info("worker {}: {} replicas ({}) in {:.0f} ms", cell + 1, loaded.report.replicas.size(),
+  spdlog::info("worker {}: {} replicas ({}) in {:.0f} ms", worker + 1,
+               loaded.report.replicas.size(),
                gpu::format_bytes(loaded.report.held_bytes() - loaded.report.gpu_bytes),
                milliseconds_since(start));
   return true;
 }
 
-// The CellFrames of one frame's part: one for every held cell the split has this worker cast
-// rays of, over the frame's router.
-struct PartFrames {
-  std::optional<scene::RayRouter> router;
-  std::vector<std::unique_ptr<CellFrame>> frames;
-  std::vector<int> frame_of;        // by cell: its frame's index, or -1
-  std::uint64_t pixels_routed = 0;  // by start(): the pixels whose first cells it found
-
-  absl::Status start(const Command& command, const Setup& setup, std::uint32_t worker,
-                     LoadedCell& loaded, CellReport& report) {
-    frame_of.assign(setup.cells, -1);
-    absl::StatusOr<scene::RayRouter> created =
-        scene::RayRouter::create(setup.tree, setup.origin, command.request.camera);
-    if (!created.ok()) return created.status();
-    router.emplace(*std::move(created));
-    const Clock::time_point first_start = Clock::now();
-    const std::vector<std::uint16_t> first_cells = command.request.strategy == Strategy::kRayPassing
-                                                       ? router->first_cells()
-                                                       : std::vector<std::uint16_t>();
-    report.frame.routing_ms += milliseconds_since(first_start);
-    pixels_routed = first_cells.size();
-    for (const HeldCell& held : loaded.cells) {
-      if (!command.split.casts(worker, held.cell)) continue;
-      frame_of[held.cell] = static_cast<int>(frames.size());
-      frames.push_back(std::make_unique<CellFrame>(*loaded.renderer, held.scene.get(), held.cell,
-                                                   *router, command.request, &command.split,
-                                                   worker));
-      frames.back()->start(first_cells);
-      // Sort-last finds, for each cell it casts, the pixels whose rays cross it.
-      if (command.request.strategy == Strategy::kSortLast) pixels_routed += router->pixel_count();
-    }
-    for (std::uint32_t c = 0; c < setup.cells; ++c) {
-      if (command.split.casts(worker, c) && frame_of[c] < 0) {
-        return absl::InternalError(fmt::format(
-            "worker {} is to cast rays of cell {}, which it does not hold", worker + 1, c));
-      }
-    }
-    return absl::OkStatus();
-  }
-
-  // A round's casts (none once `status` is an error): the rays they pass on, batched by the
-  // worker that casts each destination cell's share of them.
-  struct Casts {
-    std::vector<std::vector<RayBatch>> batches;  // by destination worker
-    std::uint64_t rays_sent = 0;
-    bool cast_any = false;
-    RoundWork work;  // the frames' counts, and rays_sent
-  };
-  Casts cast_round(const Command& command, std::uint32_t cells, absl::Status& status) {
-    Casts out;
-    out.batches.resize(cells);
-    for (auto& frame : frames) {
-      if (!status.ok() || !frame->has_rays()) continue;
-      out.cast_any = true;
-      absl::StatusOr<std::vector<std::vector<std::uint32_t>>> passed = frame->cast_round();
-      out.work += frame->last_round();
-      if (!passed.ok()) {
-        status = passed.status();
-        break;
-      }
-      for (std::uint32_t to = 0; to < cells; ++to) {
-        for (std::uint32_t id : (*passed)[to]) {
-          std::vector<RayBatch>& batches = out.batches[command.split.worker_of(to, id)];
-          if (batches.empty() || batches.back().to_cell != to ||
-              batches.back().from_cell != frame->cell()) {
-            batches.push_back({to, frame->cell(), {}});
-          }
-          batches.back().ids.push_back(id);
-        }
-        out.rays_sent += (*passed)[to].size();
-      }
-    }
-    out.work.rays_sent = out.rays_sent;
-    return out;
-  }
-
-  // The rays the round's messages pass in (encode_batches's bytes, by sending worker), counted
-  // into `rays_received`.
-  absl::Status receive(const std::vector<std::vector<std::byte>>& incoming, const Command& command,
-                       std::uint32_t worker, std::uint64_t& rays_received) {
-    const std::uint32_t pixels = command.request.camera.width * command.request.camera.height;
-    const auto cells = static_cast<std::uint32_t>(frame_of.size());
-    for (std::uint32_t from = 0; from < incoming.size(); ++from) {
-      if (incoming[from].empty()) continue;
-      absl::StatusOr<std::vector<RayBatch>> received =
-          decode_batches(incoming[from], command.frame, pixels, cells);
-      if (!received.ok()) return received.status();
-      for (const RayBatch& batch : *received) {
-        if (frame_of[batch.to_cell] < 0) {
-          return absl::InternalError(fmt::format(
-              "worker {} received rays for cell {} from worker {}, which it does not cast",
-              worker + 1, batch.to_cell, from + 1));
-        }
-        absl::Status status = frames[frame_of[batch.to_cell]]->receive(batch.ids, batch.from_cell);
-        if (!status.ok()) return status;
-        rays_received += batch.ids.size();
-      }
-    }
-    return absl::OkStatus();
-  }
-
-  // What every frame cast and finished, into the part's report and pixels.
-  void add_to(CellReport& report, FinishedPixels& finished) const {
-    for (const auto& frame : frames) {
-      const CellFrameStats& s = frame->stats();
-      report.frame.cast_ms += s.cast_ms;
-      report.frame.routing_ms += s.routing_ms;
-      report.frame.upload_ms += s.upload_ms;
-      report.frame.cpu_ms += s.cpu_ms;
-      report.frame.rays_in += s.rays_in;
-      report.frame.rays_hit += s.rays_hit;
-      report.frame.rays_left += s.rays_left;
-      report.frame.rays_passed += s.rays_passed;
-      report.work.push_back({frame->cell(), s.rays_in, s.rays_passed, s.cpu_ms});
-      const FinishedPixels& f = frame->finished();
-      finished.pixels.insert(finished.pixels.end(), f.pixels.begin(), f.pixels.end());
-      finished.primid.insert(finished.primid.end(), f.primid.begin(), f.primid.end());
-      finished.z.insert(finished.z.end(), f.z.begin(), f.z.end());
-      finished.rgb.insert(finished.rgb.end(), f.rgb.begin(), f.rgb.end());
-      finished.t.insert(finished.t.end(), f.t.begin(), f.t.end());
+// The rays the round's messages pass in (encode_batches's bytes, by sending worker), counted
+// into `rays_received`.
+absl::Status receive(PartFrame& part, const std::vector<std::vector<std::byte>>& incoming,
+                     const Command& command, const Setup& setup, std::uint64_t& rays_received) {
+  const std::uint32_t pixels = command.request.camera.width * command.request.camera.height;
+  const auto cells = static_cast<std::uint32_t>(setup.tree.cell_count());
+  for (std::uint32_t from = 0; from < incoming.size(); ++from) {
+    if (incoming[from].empty()) continue;
+    absl::StatusOr<std::vector<RayBatch>> received =
+        decode_batches(incoming[from], command.frame, pixels, cells);
+    if (!received.ok()) return received.status();
+    if (absl::Status status = part.receive(*received, from, rays_received); !status.ok()) {
+      return status;
     }
   }
-};
+  return absl::OkStatus();
+}
 
 // One round's exchange with every worker: the round's message to each (its totals and the
 // batches for it) and theirs in, their batches' bytes left in `incoming`. Nothing where the
 // frame was given up (the master sent a command meanwhile).
 std::optional<RoundTotals> exchange(const Command& command, const Setup& setup,
                                     std::uint32_t worker, std::uint32_t round,
-                                    const PartFrames::Casts& casts, bool failed, CellReport& report,
+                                    const PartFrame::Casts& casts, bool failed, CellReport& report,
                                     std::vector<std::vector<std::byte>>& incoming,
                                     absl::Status& status) {
-  const std::uint32_t cells = setup.cells;
-  std::vector<std::vector<std::byte>> outgoing(cells);
-  for (std::uint32_t to = 0; to < cells; ++to) {
+  const std::uint32_t workers = setup.workers;
+  std::vector<std::vector<std::byte>> outgoing(workers);
+  for (std::uint32_t to = 0; to < workers; ++to) {
     RoundMessage message{casts.rays_sent, failed, {}};
     if (!casts.batches[to].empty()) {
       message.batches = encode_batches(command.frame, casts.batches[to]);
@@ -343,7 +261,7 @@ std::optional<RoundTotals> exchange(const Command& command, const Setup& setup,
   if (!exchanged) return std::nullopt;
   incoming = *std::move(exchanged);
   RoundTotals totals;
-  for (std::uint32_t from = 0; from < cells; ++from) {
+  for (std::uint32_t from = 0; from < workers; ++from) {
     absl::StatusOr<RoundMessage> message = decode_round(incoming[from]);
     if (!message.ok()) {
       ++totals.failed;  // the frame fails everywhere
@@ -368,28 +286,38 @@ bool render_part(const Command& command, const Setup& setup, std::uint32_t worke
   const Clock::time_point start = Clock::now();
   const double cpu_start = process_cpu_ms();
   absl::Status status = loaded.status;
-  PartFrames part;
-  if (status.ok()) status = part.start(command, setup, worker, loaded, report);
+  std::vector<HeldScene> held;
+  for (const HeldCell& c : loaded.cells) held.push_back({c.cell, c.scene.get()});
+  std::optional<PartFrame> part;  // none where the cells did not load
+  if (status.ok()) {
+    part.emplace(*loaded.renderer, command.request, command.split, worker);
+    status = part->start(setup.tree, setup.origin, held, report.frame.routing_ms);
+  }
   for (std::uint32_t round = 0;; ++round) {
-    const PartFrames::Casts casts = part.cast_round(command, setup.cells, status);
+    PartFrame::Casts casts;
+    if (part) {
+      casts = part->cast_round(setup.workers, status);
+    } else {
+      casts.batches.resize(setup.workers);
+    }
     report.frame.rounds += casts.cast_any ? 1 : 0;
     RoundWork& work = report.rounds.emplace_back(casts.work);
-    if (round == 0) work.pixels_routed = part.pixels_routed;
+    if (round == 0 && part) work.pixels_routed = part->pixels_routed();
     if (command.request.strategy == Strategy::kSortLast) break;  // one round, nothing to exchange
     std::vector<std::vector<std::byte>> incoming;
     const std::optional<RoundTotals> totals =
         exchange(command, setup, worker, round, casts, !status.ok(), report, incoming, status);
     if (!totals) return false;
-    if (status.ok()) status = part.receive(incoming, command, worker, work.rays_received);
+    if (status.ok() && part) status = receive(*part, incoming, command, setup, work.rays_received);
     // Every rank sees the same totals, so every rank leaves at the same round.
     if (totals->over()) break;
     // A ray enters each convex cell at most once.
-    if (round > setup.cells + 1 && status.ok()) {
+    if (round > setup.tree.cell_count() + 1 && status.ok()) {
       status =
           absl::InternalError(fmt::format("ray passing did not end after {} rounds", round + 1));
     }
   }
-  part.add_to(report, finished);
+  if (part) part->add_to(report, finished);
   report.status = WireStatus::of(status);
   report.busy_ms = milliseconds_since(start) - report.idle_ms;
   report.cpu_ms = process_cpu_ms() - cpu_start;
@@ -404,10 +332,10 @@ bool render_part(const Command& command, const Setup& setup, std::uint32_t worke
   std::abort();
 }
 
-// Loads this worker's cell and replies with its report; false where the master moved on.
-bool load_and_report(const Setup& setup, std::uint64_t sequence, std::uint32_t cell,
+// Loads this worker's cells and replies with its report; false where the master moved on.
+bool load_and_report(const Setup& setup, std::uint64_t sequence, std::uint32_t worker,
                      LoadedCell& loaded) {
-  if (!load(setup, sequence, cell, loaded)) return false;
+  if (!load(setup, sequence, worker, loaded)) return false;
   loaded.report.status = WireStatus::of(loaded.status);
   return send_reply(sequence, encode(loaded.report)) == WaitEnd::kDone;
 }
@@ -420,13 +348,13 @@ WorkerExit run_worker_rank() {
   MPI_Comm_rank(MPI_COMM_WORLD, &rank);
   MPI_Comm_size(MPI_COMM_WORLD, &world);
   Setup setup;
-  std::uint32_t cell = 0;
+  std::uint32_t worker = 0;
   auto loaded = std::make_unique<LoadedCell>();
   // Where a rank was lost, MPI_Finalize would wait for it forever.
   const auto leave = [&](int code, bool world_intact) {
-    return WorkerExit{
-        code, world_intact &&
-                  (setup.cells == 0 || setup.ranks.size() + 1 == static_cast<std::size_t>(world))};
+    return WorkerExit{code,
+                      world_intact && (setup.workers == 0 ||
+                                       setup.ranks.size() + 1 == static_cast<std::size_t>(world))};
   };
   for (;;) {
     std::optional<std::vector<std::byte>> bytes = receive_command();
@@ -451,20 +379,21 @@ WorkerExit run_worker_rank() {
         absl::StatusOr<Setup> next = decode_setup(*setup_bytes);
         if (!next.ok()) protocol_error(rank, next.status());
         setup = *std::move(next);
-        if (setup.cells == 0) return leave(0, true);  // the master gave up before any scene loaded
+        if (setup.workers == 0)
+          return leave(0, true);  // the master gave up before any scene loaded
         const auto self = std::find(setup.ranks.begin(), setup.ranks.end(), rank);
         if (self == setup.ranks.end()) {
           spdlog::warn("worker {}: not among the master's workers any more; exiting", rank);
           return {kExitDropped, false};
         }
-        cell = static_cast<std::uint32_t>(self - setup.ranks.begin());
+        worker = static_cast<std::uint32_t>(self - setup.ranks.begin());
         set_master_silence_limit(std::chrono::duration<double>(setup.master_silence_s));
-        loaded = std::make_unique<LoadedCell>();  // the old cell's GPU memory goes first
-        load_and_report(setup, command->sequence, cell, *loaded);
+        loaded = std::make_unique<LoadedCell>();  // the old cells' GPU memory goes first
+        load_and_report(setup, command->sequence, worker, *loaded);
         continue;
       }
       case CommandKind::kHold:
-        if (hold(setup, command->sequence, command->placement, cell, *loaded)) {
+        if (hold(setup, command->sequence, command->placement, worker, *loaded)) {
           loaded->report.status = WireStatus::of(loaded->status);
           send_reply(command->sequence, encode(loaded->report));
         }
@@ -472,7 +401,7 @@ WorkerExit run_worker_rank() {
       case CommandKind::kFrame: {
         CellReport report;
         FinishedPixels finished;
-        if (render_part(*command, setup, cell, *loaded, report, finished) &&
+        if (render_part(*command, setup, worker, *loaded, report, finished) &&
             send_reply(command->sequence, encode(report)) == WaitEnd::kDone) {
           send_reply(command->sequence, encode(finished));
         }

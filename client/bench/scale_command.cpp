@@ -242,7 +242,7 @@ worker::RaySplit planned_split(const scene::RayRouter& router, const worker::Pla
                                const ViewHits& v, std::span<const CellGrid> grids,
                                const CostModel& model, double routing_ms) {
   const std::uint32_t cells = placement.cell_count();
-  worker::BalancePlanner planner(cells);
+  worker::BalancePlanner planner(cells, placement.worker_count());
   std::vector<float> last_depth(v.z.begin(), v.z.end());
   worker::RaySplit split;
   const NetworkModel none{"none", 0.0, 0.0, 1.0};
@@ -572,7 +572,7 @@ worker::Placement placement_for(const SimScene& s, std::uint32_t cells, std::uin
       room[w] = o.worker_memory > used ? o.worker_memory - used : 0;
     }
   }
-  return worker::plan_replicas(bytes, room);
+  return worker::plan_replicas(worker::Placement::primaries(cells), bytes, room);
 }
 
 absl::Status predict_scene(SimScene& s, const ScaleOptions& o, const CostModel& model,

@@ -15,6 +15,7 @@
 #include <fstream>
 #include <map>
 #include <nlohmann/json.hpp>
+#include <set>
 #include <string>
 #include <thread>
 #include <vector>
@@ -65,7 +66,8 @@ nlohmann::json placement(const ProcessRun& r) {
 
 // A frame's counted work (--json's round_work, a round each) adds up with its other figures:
 // each rank casts every ray that came into it once and finds its hits among them, passes on
-// what its routing passed, and what the ranks send at a round's end the ranks receive; a rank
+// what its routing passed (to other workers, or on within the round to a cell it casts the ray
+// in), and what the ranks send at a round's end the ranks receive; a rank
 // routes the first cells of every pixel (ray passing) or of every pixel of each cell it casts
 // (sort-last). Every rank takes part in every round.
 void expect_round_work_adds_up(const nlohmann::json& line, const std::string& frame) {
@@ -83,7 +85,7 @@ void expect_round_work_adds_up(const nlohmann::json& line, const std::string& fr
       const nlohmann::json& w = work[r];
       cast += w["rays_cast"].get<std::uint64_t>();
       hits += w["hits"].get<std::uint64_t>();
-      passed += w["rays_sent"].get<std::uint64_t>();
+      passed += w["rays_sent"].get<std::uint64_t>() + w["rays_continued"].get<std::uint64_t>();
       sent[r] += w["rays_sent"].get<std::uint64_t>();
       received[r] += w["rays_received"].get<std::uint64_t>();
       EXPECT_LE(w["hits"].get<std::uint64_t>(), w["rays_cast"].get<std::uint64_t>()) << frame;
@@ -363,6 +365,9 @@ std::uint64_t largest_cell(const nlohmann::json& placement_line) {
   return largest;
 }
 constexpr std::uint64_t kTargets32 = 32 * 32 * 34;
+// The bunny's orbit at 32 x 32 on DDA's grid, whose planned bytes the budget tests can count on.
+const std::string kBunnyDdaOrbit32 = fmt::format(
+    "{} --orbit --width 32 --height 32 --traversal dda", (kScenesDir / "bunny.ply").string());
 
 // A frame's --json line: rays in = rays out over the ranks, every rank worked, and (ray passing)
 // every ray that entered the scene ended.
@@ -420,7 +425,8 @@ TEST(Cluster, BalancedFramesAreExactWithinTheBudget) {
   const std::uint64_t targets = kTargets32;
   const std::uint64_t budget = targets + largest_cell(everywhere) * 26 / 10;
   const ProcessRun chain = cluster(
-      kWorkers, fmt::format("--batch {} --json --strategy passing,sort-last --worker-memory {}",
+      kWorkers, fmt::format("--batch {} --json --strategy passing,sort-last --worker-memory {} "
+                            "--leaves 1",
                             scene, budget));
   check(chain, fmt::format("a budget of {} B", budget), 2);
   const nlohmann::json chained = placement(chain);
@@ -432,6 +438,82 @@ TEST(Cluster, BalancedFramesAreExactWithinTheBudget) {
   }
 }
 
+// Leaves finer than workers where a whole cell's replica does not fit (scene/bsp.h): room for
+// 0.7 of the largest cell beside each worker's own and its frame's targets (DDA's grid, whose
+// estimate the master plans by stays close over its measure: PlaneMovesKeepFramesExact says
+// why). At 4 leaves a cell
+// the workers hold replicas of single leaves, from other workers, within the budget, and every
+// frame equals one worker's, balanced or not, with local continuation on and off. `--leaves
+// auto` cuts leaves at such a budget too, and none where two whole cells of replica fit.
+TEST(Cluster, LeavesBalanceWithinATightBudgetAndStayExact) {
+  const std::string& scene = kBunnyDdaOrbit32;
+  const auto expected = single_worker(scene);
+  ASSERT_EQ(expected.size(), 36u);
+  constexpr int kWorkers = 4;
+  const ProcessRun probe = cluster(kWorkers, fmt::format("--batch {} --json --balance off", scene));
+  ASSERT_EQ(probe.exit_code, 0) << probe.err;
+  EXPECT_EQ(placement(probe)["leaves_per_cell"], 1) << "two whole cells of replica fit";
+  const std::uint64_t budget = kTargets32 + largest_cell(placement(probe)) * 17 / 10;
+  const auto check = [&](const ProcessRun& r, const std::string& what, std::size_t runs) {
+    ASSERT_EQ(r.exit_code, 0) << what << ": " << r.err;
+    const std::vector<nlohmann::json> lines = frames(r);
+    EXPECT_EQ(lines.size(), 36u * runs) << what;
+    int balanced = 0;
+    std::uint64_t continued = 0;
+    for (const nlohmann::json& line : lines) {
+      const std::string frame = fmt::format(
+          "{}: {} {} balance {} local {}", what, line["view"].dump(), line["strategy"].dump(),
+          line["balance"].dump(), line["local_continuation"].dump());
+      EXPECT_EQ(line["primid_digest"], expected.at(line["view"]).first) << frame;
+      EXPECT_EQ(line["z_digest"], expected.at(line["view"]).second) << frame;
+      expect_rays_conserved(line, frame);
+      expect_round_work_adds_up(line, frame);
+      balanced += line["balanced"].get<bool>();
+      for (const nlohmann::json& rank : line["ranks"]) {
+        for (const nlohmann::json& w : rank["round_work"]) {
+          const auto n = w["rays_continued"].get<std::uint64_t>();
+          if (line["local_continuation"] == false) {
+            EXPECT_EQ(n, 0u) << frame;
+          }
+          continued += n;
+        }
+      }
+    }
+    EXPECT_GT(balanced, 0) << what << ": no frame was split among the leaves' holders";
+    EXPECT_GT(continued, 0u) << what << ": no ray went on between a worker's own leaves";
+    const nlohmann::json held = placement(r);
+    EXPECT_GT(held["leaves_per_cell"].get<int>(), 1) << held.dump();
+    EXPECT_GT(held["replicas"].get<int>(), 0) << held.dump();
+    for (const nlohmann::json& w : held["placement"]) {
+      // Memory within the budget, replicas included.
+      EXPECT_LE(w["held_bytes"].get<std::uint64_t>() + kTargets32, budget) << w.dump();
+      EXPECT_EQ(w["own"].size(), held["leaves_per_cell"].get<std::size_t>()) << w.dump();
+      std::uint64_t own_bytes = 0;
+      for (const nlohmann::json& leaf : w["own"])
+        own_bytes += leaf["gpu_bytes"].get<std::uint64_t>();
+      EXPECT_EQ(own_bytes, w["gpu_bytes"].get<std::uint64_t>()) << w.dump();
+    }
+  };
+  const ProcessRun four = cluster(
+      kWorkers, fmt::format("--batch {} --json --leaves 4 --worker-memory {} --strategy "
+                            "passing,sort-last --balance on,off --local-continuation on,off",
+                            scene, budget));
+  check(four, fmt::format("4 leaves a cell in {} B", budget), 8);
+  const nlohmann::json four_held = placement(four);
+  EXPECT_EQ(four_held["leaves_per_cell"], 4);
+  // Some worker's replicas come from two other workers.
+  bool from_two = false;
+  for (const nlohmann::json& w : four_held["placement"]) {
+    std::set<int> owners;
+    for (const nlohmann::json& r : w["replicas"]) owners.insert(r["cell"].get<int>() / 4);
+    from_two = from_two || owners.size() >= 2;
+  }
+  EXPECT_TRUE(from_two) << four_held.dump();
+  const ProcessRun chosen =
+      cluster(kWorkers, fmt::format("--batch {} --json --worker-memory {}", scene, budget));
+  check(chosen, fmt::format("--leaves auto in {} B", budget), 1);
+}
+
 // Plane moves (server/master.h) where no replica fits: a budget with room for under a third
 // of a cell beside each worker's own, a window of two frames and any imbalance over 1.0 a
 // reason to move. The planes move along the path and back to the cut by triangle count for the
@@ -440,8 +522,7 @@ TEST(Cluster, BalancedFramesAreExactWithinTheBudget) {
 // grid's bytes stays under (the hierarchy's estimate takes the most nodes a triangle of any
 // scene, 1.0 where the bunny has 0.72, and would refuse the cluster).
 TEST(Cluster, PlaneMovesKeepFramesExact) {
-  const std::string scene = fmt::format("{} --orbit --width 32 --height 32 --traversal dda",
-                                        (kScenesDir / "bunny.ply").string());
+  const std::string& scene = kBunnyDdaOrbit32;
   const auto expected = single_worker(scene);
   ASSERT_EQ(expected.size(), 36u);
   constexpr int kWorkers = 3;
@@ -451,7 +532,7 @@ TEST(Cluster, PlaneMovesKeepFramesExact) {
   ASSERT_EQ(probe.exit_code, 0) << probe.err;
   const std::uint64_t budget = kTargets32 + largest_cell(placement(probe)) * 13 / 10;
   const ProcessRun r = cluster(
-      kWorkers, fmt::format("--batch {} --json --worker-memory {} --balance on,off "
+      kWorkers, fmt::format("--batch {} --json --worker-memory {} --balance on,off --leaves 1 "
                             "--plane-move-window 2 --plane-move-above 1.0 --plane-move-payback 0",
                             scene, budget));
   ASSERT_EQ(r.exit_code, 0) << r.err;

@@ -206,13 +206,17 @@ const std::string kLongerOrbit =
 
 // A worker SIGKILLed mid-orbit (ray passing): the frame in flight is cast again on the other
 // three, and the orbit goes on there, every frame exact.
-TEST(Failover, AWorkerKilledMidOrbitLeavesEveryFrameExact) {
+// A 4-worker orbit (`flags` beside the batch's) whose worker `victim` is SIGKILLed after 5
+// frames: one frame is recovered on the 3 left, every frame equals one worker's, and the log
+// says `replanned` of the re-plan.
+void expect_kill_mid_orbit_recovered(const std::string& name, const std::string& flags,
+                                     std::size_t victim, const std::string& replanned) {
   const auto expected = single_worker(kOrbit);
-  Job job("killed", 4, fmt::format("--batch {} --json {}", kOrbit, kTimeout));
+  Job job(name, 4, fmt::format("--batch {} --json {} {}", kOrbit, flags, kTimeout));
   ASSERT_TRUE(job.wait_for_frames(5)) << job.log();
   const std::vector<pid_t> workers = job.workers();
   ASSERT_EQ(workers.size(), 4u);
-  ASSERT_EQ(kill(workers[2], SIGKILL), 0);
+  ASSERT_EQ(kill(workers[victim], SIGKILL), 0);
   ASSERT_TRUE(job.process().wait_for(300s)) << job.log();
   const std::vector<nlohmann::json> frames = job.frames();
   expect_exact(frames, expected);
@@ -220,7 +224,19 @@ TEST(Failover, AWorkerKilledMidOrbitLeavesEveryFrameExact) {
   EXPECT_EQ(frames.back()["workers"], 3) << job.log();
   EXPECT_NE(job.log().find("is lost: it answered no ping"), std::string::npos) << job.log();
   EXPECT_NE(job.log().find("recovered on 3 workers"), std::string::npos) << job.log();
+  EXPECT_NE(job.log().find(replanned), std::string::npos) << job.log();
   EXPECT_TRUE(job.ranks_left().empty());
+}
+
+TEST(Failover, AWorkerKilledMidOrbitLeavesEveryFrameExact) {
+  expect_kill_mid_orbit_recovered("killed", "", 2, "BSP of 3 cells, 1 leaves a cell");
+}
+
+// The same loss where each worker's cell is cut into 4 leaves, each with replicas of single
+// leaves of the others: the recovery cuts the scene into the 3 workers' leaves.
+TEST(Failover, AWorkerKilledMidOrbitWithLeavesLeavesEveryFrameExact) {
+  expect_kill_mid_orbit_recovered("killed_leaves", "--leaves 4", 1,
+                                  "BSP of 3 cells, 4 leaves a cell");
 }
 
 // A job of sender_probe: `senders` that stream to rank 0, each but the last SIGKILLed in turn

@@ -7,6 +7,7 @@
 #include <string>
 #include <unistd.h>
 
+#include <fmt/format.h>
 #include <gtest/gtest.h>
 
 #include "scene/generators.h"
@@ -191,6 +192,62 @@ TEST(Bsp, RefusesImpossibleCounts) {
   EXPECT_EQ(build_bsp(points, mesh.bounds(), 4).status().code(),
             absl::StatusCode::kInvalidArgument);
   EXPECT_TRUE(build_bsp(points, mesh.bounds(), 3).ok());
+}
+
+// Leaves nested in cells: cell w's K leaves are the K consecutive ones from w x K, and they are
+// the leaves a tree of K leaves over cell w's points alone, in cell w's box, would cut: they tile
+// that box and balance its triangles. K = 1 is the tree of N cells.
+TEST(Bsp, LeavesNestInTheCellsOfTheWorkers) {
+  const Mesh mesh = testing::random_triangles(6000, 17);
+  const std::vector<dvec3> points = representative_points(mesh);
+  for (std::uint32_t cells : {1u, 3u, 4u, 5u}) {
+    const BspTree by_cells = build(mesh, cells);
+    absl::StatusOr<BspTree> one = build_bsp(points, mesh.bounds(), cells, 1);
+    ASSERT_TRUE(one.ok()) << one.status();
+    EXPECT_EQ(one->cells, by_cells.cells) << cells;
+    for (std::uint32_t leaves : {2u, 3u, 4u, 8u}) {
+      const std::string what = fmt::format("{} cells of {} leaves", cells, leaves);
+      absl::StatusOr<BspTree> nested = build_bsp(points, mesh.bounds(), cells, leaves);
+      ASSERT_TRUE(nested.ok()) << what << ": " << nested.status();
+      ASSERT_EQ(nested->cell_count(), cells * leaves) << what;
+      for (std::uint32_t w = 0; w < cells; ++w) {
+        const Bounds3d& cell = by_cells.cells[w];
+        std::vector<dvec3> in_cell;  // in their order, so that ties break alike
+        for (const dvec3& p : points) {
+          if (by_cells.locate(p) == w) in_cell.push_back(p);
+        }
+        absl::StatusOr<BspTree> alone = build_bsp(in_cell, cell, leaves);
+        ASSERT_TRUE(alone.ok()) << what << ": " << alone.status();
+        double leaf_volume = 0.0;
+        for (std::uint32_t k = 0; k < leaves; ++k) {
+          const Bounds3d& leaf = nested->cells[w * leaves + k];
+          EXPECT_EQ(leaf, alone->cells[k]) << what << " cell " << w << " leaf " << k;
+          leaf_volume += volume(leaf);
+        }
+        EXPECT_NEAR(leaf_volume, volume(cell), 1e-9 * volume(cell)) << what << " cell " << w;
+      }
+    }
+  }
+}
+
+TEST(Bsp, RefusesImpossibleLeaves) {
+  const Mesh mesh = testing::random_triangles(40, 3);
+  const std::vector<dvec3> points = representative_points(mesh);
+  EXPECT_EQ(build_bsp(points, mesh.bounds(), 2, 0).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(build_bsp(points, mesh.bounds(), 1, kMostLeavesPerCell + 1).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  const absl::StatusOr<BspTree> too_many = build_bsp(points, mesh.bounds(), 6, 7);
+  EXPECT_EQ(too_many.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(too_many.status().message().find("42 cells"), std::string_view::npos)
+      << too_many.status();
+  EXPECT_TRUE(build_bsp(points, mesh.bounds(), 5, 8).ok());
+  // A plane move's weighted cut has one leaf a cell.
+  EXPECT_EQ(build_weighted_bsp(points, std::vector<double>(points.size(), 1.0), mesh.bounds(), 2,
+                               std::numeric_limits<std::uint64_t>::max(), 2)
+                .status()
+                .code(),
+            absl::StatusCode::kInvalidArgument);
 }
 
 // A PLY of `mesh` in the test's temporary folder, removed with the object.

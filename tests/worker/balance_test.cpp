@@ -20,9 +20,14 @@
 namespace shardcast::worker {
 namespace {
 
+// Replicas beside one cell a worker, cell w on worker w.
+Placement chained(std::span<const std::uint64_t> bytes, std::span<const std::uint64_t> room) {
+  return plan_replicas(Placement::primaries(static_cast<std::uint32_t>(bytes.size())), bytes, room);
+}
+
 TEST(Replicas, ChainedWhereOneCellFits) {
   const std::vector<std::uint64_t> bytes(4, 10);
-  const Placement placement = plan_replicas(bytes, std::vector<std::uint64_t>(4, 15));
+  const Placement placement = chained(bytes, std::vector<std::uint64_t>(4, 15));
   // Cell c on its worker and on the next one.
   for (std::uint32_t c = 0; c < 4; ++c) {
     EXPECT_EQ(placement.holders[c], (std::vector<std::uint32_t>{c, (c + 1) % 4})) << c;
@@ -34,8 +39,8 @@ TEST(Replicas, ChainedWhereOneCellFits) {
 
 TEST(Replicas, NoneWhereNothingFitsEveryCellWithoutABudget) {
   const std::vector<std::uint64_t> bytes(5, 10);
-  EXPECT_EQ(plan_replicas(bytes, std::vector<std::uint64_t>(5, 9)).replica_count(), 0u);
-  const Placement full = plan_replicas(
+  EXPECT_EQ(chained(bytes, std::vector<std::uint64_t>(5, 9)).replica_count(), 0u);
+  const Placement full = chained(
       bytes, std::vector<std::uint64_t>(5, std::numeric_limits<std::uint64_t>::max()));
   EXPECT_EQ(full.replica_count(), 20u);
   for (std::uint32_t w = 0; w < 5; ++w) EXPECT_EQ(full.cells_of(w).size(), 5u);
@@ -46,7 +51,7 @@ TEST(Replicas, NoneWhereNothingFitsEveryCellWithoutABudget) {
 TEST(Replicas, NeverOverTheRoom) {
   const std::vector<std::uint64_t> bytes = {30, 5, 40, 8, 12, 25};
   const std::vector<std::uint64_t> room = {20, 50, 7, 33, 0, 64};
-  const Placement placement = plan_replicas(bytes, room);
+  const Placement placement = chained(bytes, room);
   for (std::uint32_t w = 0; w < bytes.size(); ++w) {
     std::uint64_t used = 0;
     const std::vector<std::uint32_t> cells = placement.cells_of(w);
@@ -57,6 +62,73 @@ TEST(Replicas, NeverOverTheRoom) {
   // Worker 0's room of 20 does not take cell 5 (25) but does take cell 4 (12) and cell 3 (8).
   EXPECT_EQ(placement.cells_of(0), (std::vector<std::uint32_t>{0, 3, 4}));
   EXPECT_EQ(placement.cells_of(4), (std::vector<std::uint32_t>{4}));
+}
+
+// Leaves finer than workers: worker w the primary of its cell's K consecutive leaves, and a
+// split without pieces gives each leaf's rays to its primary.
+TEST(Replicas, LeavesNestedInCellsHaveTheirCellsWorkerAsPrimary) {
+  const Placement leaves = Placement::primaries(8, 2);
+  EXPECT_EQ(leaves.worker_count(), 4u);
+  EXPECT_EQ(leaves.own_cells(2), (std::vector<std::uint32_t>{4, 5}));
+  EXPECT_EQ(leaves.primary_of(7), 3u);
+  EXPECT_TRUE(leaves.replicas_of(1).empty());
+  const RaySplit split = RaySplit::primaries(leaves);
+  EXPECT_EQ(split.worker_of(5, 123), 2u);
+  EXPECT_TRUE(split.casts(2, 5));
+  EXPECT_FALSE(split.casts(5, 5));
+  // Any ownership map.
+  const std::vector<std::uint32_t> owner = {2, 0, 0, 1, 2};
+  const Placement any = Placement::owned(owner);
+  EXPECT_EQ(any.worker_count(), 3u);
+  EXPECT_EQ(any.cells_of(0), (std::vector<std::uint32_t>{1, 2}));
+  EXPECT_EQ(any.owners(), owner);
+}
+
+// Replicas of single leaves: a worker takes one leaf of each other worker (the nearest first)
+// before a second of any, the workers at different distances from one owner take different
+// leaves of it, and none takes more than its room.
+TEST(Replicas, SingleLeavesFromSeveralWorkers) {
+  constexpr std::uint32_t kWorkers = 4, kLeaves = 4;
+  const Placement primaries = Placement::primaries(kWorkers * kLeaves, kLeaves);
+  const std::vector<std::uint64_t> bytes(kWorkers * kLeaves, 10);
+  const Placement two = plan_replicas(primaries, bytes, std::vector<std::uint64_t>(kWorkers, 25));
+  EXPECT_EQ(two.replica_count(), 2u * kWorkers);
+  for (std::uint32_t w = 0; w < kWorkers; ++w) {
+    const std::vector<std::uint32_t> replicas = two.replicas_of(w);
+    ASSERT_EQ(replicas.size(), 2u) << w;
+    std::vector<std::uint32_t> from;
+    for (std::uint32_t c : replicas) from.push_back(two.primary_of(c));
+    std::sort(from.begin(), from.end());
+    std::vector<std::uint32_t> nearest = {(w + kWorkers - 1) % kWorkers,
+                                          (w + kWorkers - 2) % kWorkers};
+    std::sort(nearest.begin(), nearest.end());
+    EXPECT_EQ(from, nearest) << "worker " << w;
+  }
+  // Worker 0's leaves are copied by workers 1 (distance 1) and 2 (distance 2): different ones.
+  std::vector<std::uint32_t> copied;
+  for (std::uint32_t c : primaries.own_cells(0)) {
+    if (two.holders[c].size() > 1) copied.push_back(c);
+  }
+  EXPECT_EQ(copied.size(), 2u);
+  // Uneven leaves and rooms: never over the room, every leaf's primary first.
+  const std::vector<std::uint64_t> uneven = {5,  30, 12, 8, 40, 3,  9, 14,
+                                             22, 6,  1,  17, 11, 2, 35, 7};
+  const std::vector<std::uint64_t> room = {20, 0, 64, 33};
+  const Placement packed = plan_replicas(primaries, uneven, room);
+  for (std::uint32_t w = 0; w < kWorkers; ++w) {
+    std::uint64_t used = 0;
+    for (std::uint32_t c : packed.replicas_of(w)) used += uneven[c];
+    EXPECT_LE(used, room[w]) << "worker " << w;
+  }
+  EXPECT_TRUE(packed.replicas_of(1).empty());
+  for (std::uint32_t c = 0; c < packed.cell_count(); ++c) {
+    EXPECT_EQ(packed.primary_of(c), c / kLeaves);
+  }
+  // At one leaf a cell, exactly the chain.
+  const std::vector<std::uint64_t> four(4, 10);
+  const std::vector<std::uint64_t> room15(4, 15);
+  EXPECT_EQ(plan_replicas(Placement::primaries(4, 1), four, room15).holders,
+            chained(four, room15).holders);
 }
 
 TEST(RaySplit, PiecesNameTheirWorkersAndNoPiecesThePrimary) {
@@ -80,7 +152,7 @@ TEST(RaySplit, PiecesNameTheirWorkersAndNoPiecesThePrimary) {
 
 // Every cell on every one of `workers` workers.
 Placement full_replication(std::uint32_t workers) {
-  return plan_replicas(std::vector<std::uint64_t>(workers, 1),
+  return chained(std::vector<std::uint64_t>(workers, 1),
                        std::vector<std::uint64_t>(workers, 100));
 }
 
@@ -124,7 +196,7 @@ TEST(Shares, EvenCellsStayOnTheirOwnWorkers) {
 // A hot cell held by two workers of a chain: the best is half of it on each, and the others
 // take the cold cells.
 TEST(Shares, AsEvenAsAChainAllows) {
-  const Placement chain = plan_replicas(std::vector<std::uint64_t>(4, 10),
+  const Placement chain = chained(std::vector<std::uint64_t>(4, 10),
                                         std::vector<std::uint64_t>(4, 10));
   const std::vector<double> loads = {10.0, 1.0, 1.0, 1.0};
   EXPECT_NEAR(max_load(chain, balanced_shares(chain, loads, 4), 4), 5.0, 0.05);
@@ -202,7 +274,7 @@ TEST(Planner, ByTheCountsAloneTheWorkersGetEvenShares) {
   const Scene s = lattice(4);
   absl::StatusOr<scene::RayRouter> router = orbit_router(s, 5, 256);
   ASSERT_TRUE(router.ok()) << router.status();
-  BalancePlanner planner(4);
+  BalancePlanner planner(4, 4);
   // Sort-last predicts the crossing rays exactly; a holder's share of them is checked here on
   // the first cells' rays, which ray passing's prediction counts first.
   const Placement full = full_replication(4);
@@ -232,7 +304,7 @@ TEST(Planner, SortLastSharesTheCrossingRaysEvenly) {
   absl::StatusOr<scene::RayRouter> router = orbit_router(s, 11, 256);
   ASSERT_TRUE(router.ok()) << router.status();
   const Placement full = full_replication(4);
-  const RaySplit split = BalancePlanner(4).plan(*router, full, Strategy::kSortLast);
+  const RaySplit split = BalancePlanner(4, 4).plan(*router, full, Strategy::kSortLast);
   std::vector<double> rays(4, 0.0), alone(4, 0.0);
   for (std::uint32_t y = 0; y < 256; ++y) {
     for (std::uint32_t x = 0; x < 256; ++x) {
@@ -254,7 +326,7 @@ TEST(Planner, SortLastSharesTheCrossingRaysEvenly) {
 // The model learns a cell's cost per ray and pass-on fraction, damped; a cell no ray reached
 // on the first frame takes the measured cells' mean, so the costs share a unit.
 TEST(Planner, LearnsCostsDamped) {
-  BalancePlanner planner(3);
+  BalancePlanner planner(3, 3);
   EXPECT_FALSE(planner.has_history());
   planner.record(std::vector<CellWork>{{0, 100, 50, 10.0}, {1, 200, 0, 10.0}}, {});
   EXPECT_TRUE(planner.has_history());
@@ -276,7 +348,7 @@ TEST(Planner, LearnsCostsDamped) {
 // A cell that few of a frame's rays reached keeps its cost: over 2 rays its casts' fixed cost
 // would read as 2.5 ms a ray, against 0.001 for the others.
 TEST(Planner, AFewRaysTeachNoCost) {
-  BalancePlanner planner(3);
+  BalancePlanner planner(3, 3);
   planner.record(std::vector<CellWork>{{0, 10000, 0, 10.0}, {1, 10000, 0, 10.0},
                                        {2, 5000, 0, 5.0}},
                  {});
@@ -285,7 +357,7 @@ TEST(Planner, AFewRaysTeachNoCost) {
                  {});
   EXPECT_DOUBLE_EQ(planner.cost_per_ray(2), 0.001);
   // On the first frame it takes the mean of the cells measured.
-  BalancePlanner first(3);
+  BalancePlanner first(3, 3);
   first.record(std::vector<CellWork>{{0, 10000, 0, 10.0}, {1, 10000, 0, 30.0}, {2, 2, 0, 5.0}},
                {});
   EXPECT_DOUBLE_EQ(first.cost_per_ray(2), 0.002);
@@ -295,7 +367,7 @@ TEST(Planner, AFewRaysTeachNoCost) {
 // here 2 ms, with 0.01 ms a ray, from two holders of cell 0; cell 1's one holder says nothing.
 // The cost per ray is then what is left beside it.
 TEST(Planner, FitsTheFixedCostOfAPiece) {
-  BalancePlanner planner(2);
+  BalancePlanner planner(2, 2);
   planner.record(std::vector<CellWork>{{0, 1000, 0, 12.0}, {0, 200, 0, 4.0}, {1, 500, 0, 9.0}},
                  {});
   EXPECT_NEAR(planner.piece_cost(), 2.0, 1e-9);
@@ -325,7 +397,7 @@ TEST(Planner, TheSplitStaysPutUnderSmallChanges) {
   absl::StatusOr<scene::RayRouter> router = orbit_router(s, 5, 256);
   ASSERT_TRUE(router.ok()) << router.status();
   const Placement full = full_replication(4);
-  BalancePlanner planner(4);
+  BalancePlanner planner(4, 4);
   std::vector<std::uint32_t> last;
   double moved_most = 0.0;
   for (int frame = 0; frame < 8; ++frame) {
@@ -374,7 +446,7 @@ TEST(Planner, TheLastDepthSaysHowFarEachRayGoes) {
   const Placement full = full_replication(4);
   // Each cell 1000 rays at 0.01 ms; `passed` of them passed on.
   const auto learnt = [](std::uint64_t passed) {
-    BalancePlanner planner(4);
+    BalancePlanner planner(4, 4);
     std::vector<CellWork> work;
     for (std::uint32_t c = 0; c < 4; ++c) work.push_back({c, 1000, passed, 10.0 + c});
     planner.record(work, {});
@@ -415,7 +487,7 @@ TEST(Planner, ADearCellIsSpreadByCostNotCount) {
   // (dear) and worker 1 all of cell 1 and a little of cell 0.
   Placement placement = Placement::primaries(2);
   placement.holders[0] = {0, 1};
-  BalancePlanner planner(2);
+  BalancePlanner planner(2, 2);
   planner.record(std::vector<CellWork>{{0, 1000, 0, 100.0}, {1, 1000, 0, 10.0}}, {});
   const RaySplit split = planner.plan(*router, placement, Strategy::kSortLast);
   ASSERT_EQ(split.cells.size(), 2u);

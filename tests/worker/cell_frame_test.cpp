@@ -29,6 +29,7 @@
 #include "tests/support/shared_renderer.h"
 #include "worker/balance.h"
 #include "worker/composite.h"
+#include "worker/part_frame.h"
 
 namespace shardcast::worker {
 namespace {
@@ -58,22 +59,26 @@ Mesh cell_part(const Mesh& mesh, const scene::Bounds3d& cell, double margin) {
   return scene::extract_triangles(mesh, triangles);
 }
 
-// The cells of one cluster, uploaded.
+// The cells of one cluster, uploaded: `workers` cells of `leaves` leaves each (scene/bsp.h),
+// every leaf a scene of its own.
 struct LocalCluster {
   scene::BspTree tree;
+  std::uint32_t leaves = 1;
   std::vector<std::unique_ptr<GpuScene>> cells;
 };
 
 LocalCluster make_cluster(const Mesh& mesh, std::uint32_t workers,
-                          const std::vector<Traversal>& traversals = scene::kAllTraversals) {
+                          const std::vector<Traversal>& traversals = scene::kAllTraversals,
+                          std::uint32_t leaves = 1) {
   LocalCluster cluster;
   absl::StatusOr<scene::BspTree> tree =
-      scene::build_bsp(scene::representative_points(mesh), mesh.bounds(), workers);
+      scene::build_bsp(scene::representative_points(mesh), mesh.bounds(), workers, leaves);
   EXPECT_TRUE(tree.ok()) << tree.status();
   if (!tree.ok()) return cluster;
   cluster.tree = *std::move(tree);
+  cluster.leaves = leaves;
   const double margin = gpu::cell_margin(cluster.tree.root_box);
-  for (std::uint32_t c = 0; c < workers; ++c) {
+  for (std::uint32_t c = 0; c < cluster.tree.cell_count(); ++c) {
     const Mesh part = cell_part(mesh, cluster.tree.cells[c], margin);
     if (part.triangle_count() == 0) {
       cluster.cells.push_back(nullptr);  // an empty cell hits nothing and passes rays on
@@ -99,21 +104,25 @@ struct ClusterFrame {
   // per-rank figures a cluster reports must add up.
   std::uint64_t rays_in = 0;
   std::uint64_t rays_out = 0;
+  std::uint64_t rays_continued = 0;  // passed between two cells of one worker within a round
   int rounds = 0;
 };
 
 // Who holds which cells and who casts which of their rays (worker/balance.h); without one,
-// every cell's rays are its own worker's.
+// every cell's rays are its primary's (cell c on worker c / leaves).
 struct Assignment {
   Placement placement;
   RaySplit split;
 };
 
+// The frame as the workers' parts cast it (worker/part_frame.h), their batches handed over at
+// each round's end as the MPI exchange does.
 ClusterFrame render_cluster(const LocalCluster& cluster, const Camera& camera,
                             const FrameSettings& settings, Strategy strategy, bool overlap,
-                            const Assignment* assignment = nullptr) {
+                            const Assignment* assignment = nullptr, bool continue_locally = true) {
   ClusterFrame result;
-  const FrameRequest request{camera, settings, strategy, overlap, assignment != nullptr};
+  const FrameRequest request{camera,          settings, strategy, overlap, assignment != nullptr,
+                             continue_locally};
   const glm::dvec3 origin = gpu::rebasing_origin(cluster.tree.root_box);
   absl::StatusOr<scene::RayRouter> router = scene::RayRouter::create(cluster.tree, origin, camera);
   EXPECT_TRUE(router.ok()) << router.status();
@@ -122,74 +131,85 @@ ClusterFrame render_cluster(const LocalCluster& cluster, const Camera& camera,
 
   const auto cells = static_cast<std::uint32_t>(cluster.cells.size());
   const Placement placement =
-      assignment != nullptr ? assignment->placement : Placement::primaries(cells);
-  const RaySplit* split = assignment != nullptr ? &assignment->split : nullptr;
-  const RaySplit none;
-  const RaySplit& rule = split != nullptr ? *split : none;
-  // frames[k] casts cell cell_of[k]'s rays of worker worker_of[k]; frame_of[w][c] finds it.
-  std::vector<std::unique_ptr<CellFrame>> frames;
-  std::vector<std::vector<int>> frame_of(cells, std::vector<int>(cells, -1));
-  // Each frame's rounds' counts (CellFrame::last_round), summed.
-  std::vector<RoundWork> counted;
-  const std::vector<std::uint16_t> first_cells = router->first_cells();
-  for (std::uint32_t w = 0; w < cells; ++w) {
-    for (std::uint32_t c : placement.cells_of(w)) {
-      if (!rule.casts(w, c)) continue;
-      frame_of[w][c] = static_cast<int>(frames.size());
-      frames.push_back(std::make_unique<CellFrame>(renderer(), cluster.cells[c].get(), c, *router,
-                                                   request, split, w));
-      frames.back()->start(first_cells);
-    }
+      assignment != nullptr ? assignment->placement : Placement::primaries(cells, cluster.leaves);
+  RaySplit split = assignment != nullptr ? assignment->split : RaySplit::primaries(placement);
+  if (split.owners.empty()) split.owners = placement.owners();
+  const std::uint32_t workers = placement.worker_count();
+  std::vector<std::vector<HeldScene>> held(workers);
+  std::vector<std::unique_ptr<PartFrame>> parts;
+  for (std::uint32_t w = 0; w < workers; ++w) {
+    for (std::uint32_t c : placement.cells_of(w)) held[w].push_back({c, cluster.cells[c].get()});
+    parts.push_back(std::make_unique<PartFrame>(renderer(), request, split, w));
+    double routing_ms = 0.0;
+    const absl::Status started = parts[w]->start(cluster.tree, origin, held[w], routing_ms);
+    EXPECT_TRUE(started.ok()) << started;
+    if (!started.ok()) return result;
   }
-  counted.resize(frames.size());
+  // Each worker's rounds' counts, summed.
+  std::vector<RoundWork> counted(workers);
   // A ray enters each convex cell at most once: more rounds than cells is a routing loop.
-  const int max_rounds = static_cast<int>(cluster.cells.size()) + 1;
+  const int max_rounds = static_cast<int>(cells) + 1;
   for (bool any = true; any; ++result.rounds) {
     EXPECT_LE(result.rounds, max_rounds) << "ray passing does not terminate";
     if (result.rounds > max_rounds) return result;
-    std::vector<std::vector<std::vector<std::uint32_t>>> out(frames.size());
-    for (std::size_t k = 0; k < frames.size(); ++k) {
-      absl::StatusOr<std::vector<std::vector<std::uint32_t>>> passed = frames[k]->cast_round();
-      EXPECT_TRUE(passed.ok()) << passed.status();
-      if (passed.ok()) out[k] = *std::move(passed);
-      const RoundWork& round = frames[k]->last_round();
-      counted[k].rays_cast += round.rays_cast;
-      counted[k].hits += round.hits;
+    std::vector<PartFrame::Casts> casts(workers);
+    for (std::uint32_t w = 0; w < workers; ++w) {
+      absl::Status status;
+      casts[w] = parts[w]->cast_round(workers, status);
+      EXPECT_TRUE(status.ok()) << status;
+      const RoundWork& round = casts[w].work;
+      counted[w] += round;
       EXPECT_LE(round.rows_cast, round.band_casts * camera.height);
-      // A cell with triangles casts its round's rays in bands; one without has none to cast.
-      EXPECT_EQ(round.band_casts > 0, round.rays_cast > 0 && cluster.cells[frames[k]->cell()])
-          << "cell " << frames[k]->cell();
+      // Casts in bands only for rays to cast.
+      if (round.rays_cast == 0) {
+        EXPECT_EQ(round.band_casts, 0u) << "worker " << w;
+      }
+      if (!continue_locally) {
+        EXPECT_EQ(round.rays_continued, 0u) << "worker " << w;
+      }
     }
     any = false;
-    for (std::size_t from = 0; from < out.size(); ++from) {
-      for (std::uint32_t to = 0; to < out[from].size(); ++to) {
-        // Each id goes to the worker the split gives it, in increasing order per worker.
-        std::vector<std::vector<std::uint32_t>> by_worker(cells);
-        for (std::uint32_t id : out[from][to]) by_worker[rule.worker_of(to, id)].push_back(id);
-        for (std::uint32_t w = 0; w < cells; ++w) {
-          if (by_worker[w].empty()) continue;
-          const int k = frame_of[w][to];
-          EXPECT_GE(k, 0) << "worker " << w << " got rays of cell " << to << " it does not cast";
-          if (k < 0) return result;
-          const absl::Status received = frames[k]->receive(by_worker[w], frames[from]->cell());
-          EXPECT_TRUE(received.ok()) << received;
-          any = true;
+    for (std::uint32_t from = 0; from < workers; ++from) {
+      for (std::uint32_t to = 0; to < workers; ++to) {
+        const std::vector<RayBatch>& batches = casts[from].batches[to];
+        if (batches.empty()) continue;
+        for (const RayBatch& b : batches) {
+          EXPECT_TRUE(std::is_sorted(b.ids.begin(), b.ids.end()));
+          // Each id goes to the worker the split gives it.
+          for (std::uint32_t id : b.ids) EXPECT_EQ(split.worker_of(b.to_cell, id), to);
         }
+        const absl::Status received = parts[to]->receive(batches, from, counted[to].rays_received);
+        EXPECT_TRUE(received.ok()) << received;
+        if (!received.ok()) return result;
+        any = true;
       }
     }
   }
   std::vector<FinishedPixels> finished;
-  for (std::size_t k = 0; k < frames.size(); ++k) {
-    const auto& frame = frames[k];
-    finished.push_back(frame->finished());
-    const CellFrameStats& stats = frame->stats();
-    // Every ray that came in was cast once, in some round, and its hits are the frame's.
-    EXPECT_EQ(counted[k].rays_cast, stats.rays_in) << "cell " << frame->cell();
-    EXPECT_EQ(counted[k].hits, stats.rays_hit) << "cell " << frame->cell();
+  for (std::uint32_t w = 0; w < workers; ++w) {
+    CellReport report;
+    FinishedPixels part;
+    parts[w]->add_to(report, part);
+    finished.push_back(std::move(part));
+    const CellFrameStats& stats = report.frame;
+    // Every ray that came in was cast once, in some round, and its hits are the frame's; every
+    // ray passed on went to another worker or on within the round.
+    EXPECT_EQ(counted[w].rays_cast, stats.rays_in) << "worker " << w;
+    EXPECT_EQ(counted[w].hits, stats.rays_hit) << "worker " << w;
+    EXPECT_EQ(counted[w].rays_sent + counted[w].rays_continued, stats.rays_passed)
+        << "worker " << w;
     result.rays_ended += stats.rays_hit + stats.rays_left;
     result.rays_in += stats.rays_in;
     result.rays_out += stats.rays_hit + stats.rays_left + stats.rays_passed;
+    result.rays_continued += counted[w].rays_continued;
   }
+  // The rays the workers sent one another are the rays they received.
+  std::uint64_t sent = 0, received = 0;
+  for (const RoundWork& w : counted) {
+    sent += w.rays_sent;
+    received += w.rays_received;
+  }
+  EXPECT_EQ(sent, received);
   const absl::Status composited =
       composite(strategy, finished, camera.width, camera.height, result.frame);
   EXPECT_TRUE(composited.ok()) << composited;
@@ -213,6 +233,19 @@ std::size_t differing_bits(const std::vector<float>& a, const std::vector<float>
     n += std::memcmp(&a[i], &b[i], sizeof(float)) != 0;
   }
   return n;
+}
+
+// A cluster frame equals one worker's to the bit, and its rays add up: every ray into a
+// worker left it once, and (ray passing) every ray that entered the scene ended once.
+void expect_same_frame(const ClusterFrame& got, const Frame& expected, Strategy strategy,
+                       const std::string& what) {
+  ASSERT_EQ(got.frame.pixel_count(), expected.pixel_count()) << what;
+  EXPECT_EQ(differing(got.frame.primid, expected.primid), 0u) << what;
+  EXPECT_EQ(differing_bits(got.frame.z, expected.z), 0u) << what;
+  EXPECT_EQ(got.rays_in, got.rays_out) << what;
+  if (strategy == Strategy::kRayPassing) {
+    EXPECT_EQ(got.rays_ended, got.rays_started) << what;
+  }
 }
 
 struct Case {
@@ -307,14 +340,7 @@ void expect_exact(const Case& c, const std::vector<std::uint32_t>& worker_counts
                           scene::to_string(settings.traversal), gpu::to_string(settings.schedule),
                           to_string(split.strategy), split.overlap ? "" : " without overlap",
                           traversals.size() == 1 ? ", uploaded alone" : "");
-          ASSERT_EQ(got.frame.pixel_count(), expected[s][v].pixel_count()) << what;
-          EXPECT_EQ(differing(got.frame.primid, expected[s][v].primid), 0u) << what;
-          EXPECT_EQ(differing_bits(got.frame.z, expected[s][v].z), 0u) << what;
-          EXPECT_EQ(got.rays_in, got.rays_out) << what;
-          if (split.strategy == Strategy::kRayPassing) {
-            // Every ray that enters the scene ends exactly once, at a hit or leaving it.
-            EXPECT_EQ(got.rays_ended, got.rays_started) << what;
-          }
+          expect_same_frame(got, expected[s][v], split.strategy, what);
         }
       }
     }
@@ -480,7 +506,7 @@ std::vector<NamedAssignment> planted_assignments(const LocalCluster& cluster, co
   EXPECT_TRUE(router.ok()) << router.status();
   if (!router.ok()) return out;
   {  // The planner's, by the ray counts alone and with a cost model where cell 0 is dear.
-    BalancePlanner planner(cells);
+    BalancePlanner planner(cells, cells);
     const Placement full = every_worker_holds_every_cell(cells);
     out.push_back({"the planner's without history", {full, planner.plan(*router, full, strategy)}});
     std::vector<CellWork> work;
@@ -489,7 +515,8 @@ std::vector<NamedAssignment> planted_assignments(const LocalCluster& cluster, co
     out.push_back({"the planner's with history", {full, planner.plan(*router, full, strategy)}});
     // A chain: cell c on workers c and c + 1.
     const Placement chain =
-        plan_replicas(std::vector<std::uint64_t>(cells, 10), std::vector<std::uint64_t>(cells, 10));
+        plan_replicas(Placement::primaries(cells), std::vector<std::uint64_t>(cells, 10),
+                      std::vector<std::uint64_t>(cells, 10));
     out.push_back({"the planner's over a chain", {chain, planner.plan(*router, chain, strategy)}});
   }
   return out;
@@ -515,13 +542,7 @@ void expect_assignments_exact(const Case& c, std::uint32_t workers,
               "{} camera {} with {} workers, {}, {} {} {}{}", c.name, v, workers, a.name,
               scene::to_string(settings.traversal), gpu::to_string(settings.schedule),
               to_string(split.strategy), split.overlap ? "" : " without overlap");
-          ASSERT_EQ(got.frame.pixel_count(), expected.pixel_count()) << what;
-          EXPECT_EQ(differing(got.frame.primid, expected.primid), 0u) << what;
-          EXPECT_EQ(differing_bits(got.frame.z, expected.z), 0u) << what;
-          EXPECT_EQ(got.rays_in, got.rays_out) << what;
-          if (split.strategy == Strategy::kRayPassing) {
-            EXPECT_EQ(got.rays_ended, got.rays_started) << what;
-          }
+          expect_same_frame(got, expected, split.strategy, what);
         }
       }
     }
@@ -589,6 +610,88 @@ INSTANTIATE_TEST_SUITE_P(
                                        {{Traversal::kDda, Schedule::kSinglePass}},
                                        {0, 4}}),
     [](const auto& param) { return std::string(param.param.name); });
+
+// Leaves finer than workers (scene/bsp.h): the frame is one worker's for any K, any map of the
+// leaves to workers, replicas of single leaves split among their holders, and local
+// continuation on or off (worker/part_frame.h). With it on, rays go on between a worker's own
+// leaves within the round, so a frame takes no more rounds than with it off. A test per K, so
+// that ctest spreads them.
+class Leaves_ : public ::testing::TestWithParam<std::uint32_t> {};
+
+// Every cell on a worker drawn at random, each of the workers owning one at least.
+Placement scrambled(std::uint32_t cells, std::uint32_t workers, std::uint32_t seed) {
+  std::mt19937 rng(seed);
+  std::vector<std::uint32_t> owner(cells);
+  for (std::uint32_t c = 0; c < cells; ++c) {
+    owner[c] = c < workers ? c : static_cast<std::uint32_t>(rng() % workers);
+  }
+  std::shuffle(owner.begin(), owner.end(), rng);
+  return Placement::owned(owner);
+}
+
+TEST_P(Leaves_, AreExactForAnyOwnershipAndContinuation) {
+  const std::uint32_t leaves = GetParam();
+  constexpr std::uint32_t kWorkers = 3;
+  const Mesh bunny = testing::load_scene("bunny.ply");
+  const std::vector<Camera> cameras = orbit(bunny, 48, {0, 20});
+  gpu::SceneUploadOptions whole_options;
+  whole_options.traversals = scene::kAllTraversals;
+  absl::StatusOr<std::unique_ptr<GpuScene>> whole = renderer().upload(bunny, whole_options);
+  ASSERT_TRUE(whole.ok()) << whole.status();
+  const LocalCluster cluster = make_cluster(bunny, kWorkers, scene::kAllTraversals, leaves);
+  const auto cells = static_cast<std::uint32_t>(cluster.cells.size());
+  ASSERT_EQ(cells, kWorkers * leaves);
+  // The maps: leaves nested in their workers' cells, the same with room for two leaves of
+  // replica each (split by the planner), and leaves scrambled over the workers.
+  const Placement nested = Placement::primaries(cells, leaves);
+  const Placement replicated = plan_replicas(nested, std::vector<std::uint64_t>(cells, 10),
+                                             std::vector<std::uint64_t>(kWorkers, 20));
+  ASSERT_EQ(replicated.replica_count(), 2u * kWorkers);
+  const Placement shuffled = scrambled(cells, kWorkers, 7 * leaves);
+  const std::vector<FrameSettings> every = [] {
+    std::vector<FrameSettings> s = kEveryTraversalSinglePass;
+    s.insert(s.end(), kMultiPass.begin(), kMultiPass.end());
+    return s;
+  }();
+  for (const Camera& camera : cameras) {
+    for (const FrameSettings& settings : every) {
+      const Frame expected = render_whole(**whole, camera, settings);
+      for (const Split& split : kEverySplit) {
+        absl::StatusOr<scene::RayRouter> router = scene::RayRouter::create(
+            cluster.tree, gpu::rebasing_origin(cluster.tree.root_box), camera);
+        ASSERT_TRUE(router.ok()) << router.status();
+        BalancePlanner planner(cells, kWorkers);
+        const std::vector<NamedAssignment> maps = {
+            {"nested", {nested, RaySplit::primaries(nested)}},
+            {"nested with replicas",
+             {replicated, planner.plan(*router, replicated, split.strategy)}},
+            {"scrambled", {shuffled, RaySplit::primaries(shuffled)}}};
+        for (const NamedAssignment& map : maps) {
+          int rounds[2] = {0, 0};
+          for (bool local : {false, true}) {
+            const ClusterFrame got = render_cluster(cluster, camera, settings, split.strategy,
+                                                    split.overlap, &map.assignment, local);
+            const std::string what =
+                fmt::format("{} leaves a cell, {}, {} {} {}{}, local continuation {}", leaves,
+                            map.name, scene::to_string(settings.traversal),
+                            gpu::to_string(settings.schedule), to_string(split.strategy),
+                            split.overlap ? "" : " without overlap", local ? "on" : "off");
+            expect_same_frame(got, expected, split.strategy, what);
+            // Nested leaves pass rays among a worker's own: these go on within the round.
+            if (local && leaves > 1 && map.name == "nested" &&
+                split.strategy == Strategy::kRayPassing) {
+              EXPECT_GT(got.rays_continued, 0u) << what;
+            }
+            rounds[local] = got.rounds;
+          }
+          EXPECT_LE(rounds[1], rounds[0]) << leaves << " leaves, " << map.name;
+        }
+      }
+    }
+  }
+}
+
+INSTANTIATE_TEST_SUITE_P(LocalCluster, Leaves_, ::testing::Values(1u, 2u, 4u, 8u));
 
 // A camera whose eye is inside a cell, and one looking along the first split plane.
 TEST(LocalCluster, EyeInsideACellAndRaysAlongASplitPlane) {

@@ -16,7 +16,8 @@ namespace {
 
 Setup sample_setup() {
   Setup s;
-  s.cells = 2;
+  s.workers = 2;
+  s.owners = {1, 0};  // any map of cells to workers
   s.ranks = {1, 3};  // rank 2 was dropped
   s.master_silence_s = 12.5;
   s.scene_path = "/scenes/bunny.ply";
@@ -61,8 +62,10 @@ Command sample_command() {
   c.request.strategy = Strategy::kSortLast;
   c.request.overlap = false;
   c.request.balance = false;
+  c.request.continue_locally = false;
   c.split.cells = {{{1000, 307200}, {1, 0}}, {}};
-  c.placement.holders = {{0, 1}, {1}};
+  c.split.owners = {0, 0};  // worker 0 owns both cells; worker 1 holds a replica of cell 0
+  c.placement.holders = {{0, 1}, {0}};
   return c;
 }
 
@@ -150,7 +153,8 @@ TEST(Messages, SetupRoundTrips) {
   const worker::Setup s = sample_setup();
   absl::StatusOr<worker::Setup> back = decode_setup(encode(s));
   ASSERT_TRUE(back.ok()) << back.status();
-  EXPECT_EQ(back->cells, s.cells);
+  EXPECT_EQ(back->workers, s.workers);
+  EXPECT_EQ(back->owners, s.owners);
   EXPECT_EQ(back->ranks, s.ranks);
   EXPECT_EQ(back->master_silence_s, s.master_silence_s);
   EXPECT_EQ(back->scene_path, s.scene_path);
@@ -172,10 +176,10 @@ TEST(Messages, SetupRoundTrips) {
   EXPECT_EQ(back->traversals, s.traversals);
   EXPECT_EQ(back->warm, s.warm);
   EXPECT_TRUE(back->send_parts);
-  // cells == 0: the master's "exit", with no tree.
+  // workers == 0: the master's "exit", with no tree.
   absl::StatusOr<worker::Setup> dismissal = decode_setup(encode(worker::Setup{}));
   ASSERT_TRUE(dismissal.ok()) << dismissal.status();
-  EXPECT_EQ(dismissal->cells, 0u);
+  EXPECT_EQ(dismissal->workers, 0u);
 }
 
 TEST(Messages, EveryOtherMessageRoundTrips) {
@@ -200,6 +204,9 @@ TEST(Messages, EveryOtherMessageRoundTrips) {
   EXPECT_EQ(command->request.strategy, Strategy::kSortLast);
   EXPECT_FALSE(command->request.overlap);
   EXPECT_FALSE(command->request.balance);
+  EXPECT_FALSE(command->request.continue_locally);
+  EXPECT_EQ(command->split.owners, c.split.owners);
+  EXPECT_EQ(command->split.worker_of(1, 5), 0u);  // no pieces: its owner's
   ASSERT_EQ(command->split.cells.size(), 2u);
   EXPECT_EQ(command->split.cells[0].ends, c.split.cells[0].ends);
   EXPECT_EQ(command->split.cells[0].workers, c.split.cells[0].workers);
@@ -221,6 +228,7 @@ TEST(Messages, EveryOtherMessageRoundTrips) {
   w.upload_ms = 30.5;
   w.peak_rss_bytes = 7'000'000'000;  // past 32 bits: a 100M-triangle cell's worker
   w.anonymous_rss_bytes = 5'000'000'000;
+  w.own = {{0, 1000, 1 << 19}, {2, 2674, 1 << 19}};
   w.replicas = {{1, 1800, 1 << 19}};
   absl::StatusOr<WorkerReport> worker = decode_worker_report(encode(w));
   ASSERT_TRUE(worker.ok()) << worker.status();
@@ -238,6 +246,9 @@ TEST(Messages, EveryOtherMessageRoundTrips) {
   EXPECT_EQ(worker->upload_ms, 30.5);
   EXPECT_EQ(worker->peak_rss_bytes, 7'000'000'000u);
   EXPECT_EQ(worker->anonymous_rss_bytes, 5'000'000'000u);
+  ASSERT_EQ(worker->own.size(), 2u);
+  EXPECT_EQ(worker->own[1].cell, 2u);
+  EXPECT_EQ(worker->own[1].triangles, 2674u);
   ASSERT_EQ(worker->replicas.size(), 1u);
   EXPECT_EQ(worker->replicas[0].cell, 1u);
   EXPECT_EQ(worker->held_bytes(), (1u << 20) + (1u << 19));
@@ -332,10 +343,20 @@ TEST(Messages, InconsistentFieldsAreDataLoss) {
   part = sample_part();
   part.normals.pop_back();
   EXPECT_EQ(decode_mesh(encode(part)).status().code(), absl::StatusCode::kDataLoss);
-  // A setup for three cells with two.
+  // A setup for three workers with two cells.
   worker::Setup setup = sample_setup();
-  setup.cells = 3;
+  setup.workers = 3;
+  setup.ranks = {1, 3, 4};
   EXPECT_EQ(decode_setup(encode(setup)).status().code(), absl::StatusCode::kDataLoss);
+  // Owners that leave a worker without a cell, name one beyond the workers, or are not one a
+  // cell.
+  for (const std::vector<std::uint32_t>& owners :
+       {std::vector<std::uint32_t>{1, 1}, {0, 2}, {0, 1, 1}}) {
+    setup = sample_setup();
+    setup.owners = owners;
+    EXPECT_EQ(decode_setup(encode(setup)).status().code(), absl::StatusCode::kDataLoss)
+        << owners.size();
+  }
   // A setup whose workers are not one a cell.
   setup = sample_setup();
   setup.ranks.pop_back();
@@ -354,13 +375,14 @@ TEST(Messages, InconsistentFieldsAreDataLoss) {
 }
 
 TEST(Messages, BoolsAndEnumsOutsideTheirValuesAreDataLoss) {
-  // Without a split or a placement, the command's overlap flag is followed by their two
-  // counts; a 2 there is no bool.
+  // Without a split or a placement, the command's last flag (local continuation) is followed by
+  // their three counts (the split's owners and cells, the placement's cells); a 2 there is no
+  // bool.
   Command plain = sample_command();
   plain.split = {};
   plain.placement = {};
   std::vector<std::byte> bytes = encode(plain);
-  bytes[bytes.size() - 1 - 2 * sizeof(std::uint64_t)] = std::byte{2};
+  bytes[bytes.size() - 1 - 3 * sizeof(std::uint64_t)] = std::byte{2};
   EXPECT_EQ(decode_command(bytes).status().code(), absl::StatusCode::kDataLoss);
   // Its first four bytes are the kind.
   bytes = encode(sample_command());
@@ -425,7 +447,14 @@ TEST(Messages, InconsistentSplitsAndPlacementsAreDataLoss) {
   c.split.cells[0].workers = {1};
   EXPECT_EQ(decode_command(encode(c)).status().code(), absl::StatusCode::kDataLoss);
   c = sample_command();
-  c.placement.holders[1] = {0, 1};
+  c.placement.holders[1] = {};  // a cell without a primary
+  EXPECT_EQ(decode_command(encode(c)).status().code(), absl::StatusCode::kDataLoss);
+  // Owners beyond the cells (there are no more workers than cells), or not one a cell.
+  c = sample_command();
+  c.split.owners = {0, 7};
+  EXPECT_EQ(decode_command(encode(c)).status().code(), absl::StatusCode::kDataLoss);
+  c = sample_command();
+  c.split.owners = {0};
   EXPECT_EQ(decode_command(encode(c)).status().code(), absl::StatusCode::kDataLoss);
   c = sample_command();
   c.placement.holders[0] = {0, 5};

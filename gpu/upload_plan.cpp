@@ -119,23 +119,26 @@ std::uint32_t leaves_per_cell(std::uint64_t triangles, std::uint64_t vertices,
   const std::uint64_t frame =
       frame_bytes(memory.frame_width, memory.frame_height,
                   memory.multi_pass ? Schedule::kMultiPass : Schedule::kSinglePass);
-  // Whether K leaves and `replicas` more fit the budget beside the frame.
-  const auto fits = [&](std::uint32_t leaves, std::uint32_t replicas) {
-    const std::uint64_t parts = std::uint64_t{workers} * leaves;
-    const auto share = [&](std::uint64_t count) {
-      return static_cast<std::uint64_t>(1.05 * static_cast<double>((count + parts - 1) / parts));
-    };
-    const std::uint64_t leaf =
-        estimate_upload_bytes(share(triangles), share(vertices), memory.traversals, memory.grid);
-    return frame + (std::uint64_t{leaves} + replicas) * leaf <= memory.budget;
+  const auto share = [&](std::uint64_t count) {
+    return static_cast<std::uint64_t>(1.05 * static_cast<double>((count + workers - 1) / workers));
   };
-  for (std::uint32_t replicas : {2u, 1u}) {
+  const std::uint64_t cell =
+      estimate_upload_bytes(share(triangles), share(vertices), memory.traversals, memory.grid);
+  if (cell == 0 || frame + cell > memory.budget) return 1;
+  // The room in cells. A leaf is taken as its share of the cell: the estimate's fixed parts (a
+  // grid's coverage boxes, capped a scene) would make 8 leaves dearer than their cell, where
+  // the uploads are not.
+  const double room = static_cast<double>(memory.budget - frame - cell) / static_cast<double>(cell);
+  for (double replicas : {2.0, 1.0}) {
     for (std::uint32_t leaves = 1; leaves <= kMostAutoLeaves; leaves *= 2) {
       if (std::uint64_t{workers} * leaves > triangles) break;
-      if (fits(leaves, replicas)) return leaves;
+      if (room >= replicas / leaves) return leaves;
     }
   }
-  return 1;
+  // The estimate is above the uploads (DDA's grid by about a tenth, the hierarchy's by more):
+  // room that it says holds no leaf may hold one.
+  return room > 0.0 && std::uint64_t{workers} * kMostAutoLeaves <= triangles ? kMostAutoLeaves
+                                                                             : 1;
 }
 
 std::uint64_t triangles_that_fit(double vertices_per_triangle, const WorkerMemory& memory) {

@@ -61,10 +61,11 @@ absl::StatusOr<std::uint32_t> workers_needed(std::uint64_t triangles, std::uint6
                                              const WorkerMemory& memory);
 
 // The leaves each of `workers` cells is cut into (scene/bsp.h) where the budget is tight: the
-// fewest of 1, 2, 4 and 8 whose K leaves (each of the cell's triangles and vertices / K, plus
-// 5 %) leave room beside the largest frame for two more leaves of replica; else the fewest that
-// leave room for one; else 1 (no replica fits: finer leaves would cost rounds and repay none).
-// 1 without a budget.
+// fewest of 1, 2, 4 and 8 whose leaves (each 1/K of the cell's estimate, the cell's triangles and
+// vertices / workers plus 5 %) leave room beside the cell and the largest frame for two leaves of
+// replica; else the fewest that leave room for one; else 8 where any room is left (the estimate
+// is above the uploads, so room it finds too small for a leaf may hold one); else 1. 1 without a
+// budget.
 inline constexpr std::uint32_t kMostAutoLeaves = 8;
 std::uint32_t leaves_per_cell(std::uint64_t triangles, std::uint64_t vertices,
                               std::uint32_t workers, const WorkerMemory& memory);

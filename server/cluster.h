@@ -110,6 +110,10 @@ struct ClusterFrameStats {
   // pause that cost: the new cut and every worker's reload, inside frame_ms.
   bool planes_moved = false;
   double plane_move_ms = 0.0;
+  // The replicas were re-placed by cost before this frame (cells cut into leaves), and the
+  // pause that cost, inside frame_ms.
+  bool replicas_moved = false;
+  double replica_move_ms = 0.0;
   // A worker was lost during the frame: the cells were re-planned over the others (every
   // frame is the same for any worker count) and the frame cast again, inside frame_ms.
   bool recovered = false;

@@ -171,6 +171,8 @@ nlohmann::json frame_json(const cli::NamedView& view, const Combination& c, bool
                          {"plan_ms", stats.plan_ms},
                          {"planes_moved", stats.planes_moved},
                          {"plane_move_ms", stats.plane_move_ms},
+                         {"replicas_moved", stats.replicas_moved},
+                         {"replica_move_ms", stats.replica_move_ms},
                          {"recovered", stats.recovered},
                          {"recovery_ms", stats.recovery_ms},
                          {"composite_ms", stats.composite_ms},
@@ -262,7 +264,8 @@ SummaryRow print_summary_row(const Combination& c, bool overlap,
   SummaryRow row;
   for (std::size_t k = 0; k < frames.size(); ++k) {
     const server::ClusterFrameStats& f = frames[k];
-    frame_ms.push_back(f.frame_ms - f.plane_move_ms);  // a plane move's pause is counted apart
+    // A plane or replica move's pause is counted apart.
+    frame_ms.push_back(f.frame_ms - f.plane_move_ms - f.replica_move_ms);
     max_busy.push_back(f.max_busy_ms);
     mean_busy.push_back(f.mean_busy_ms);
     imbalance.push_back(f.imbalance());
@@ -440,6 +443,11 @@ void print_balance_comparison(const std::vector<std::pair<Combination, SummaryRo
                "(the budget holds back {:.2f}); pause {:.0f} ms\n",
                m.before_frame, m.window_sum_imbalance, m.window_imbalance, m.predicted,
                m.predicted_unbounded, m.predicted - m.predicted_unbounded, m.pause_ms);
+  }
+  for (const server::Master::ReplicaMove& m : master.replica_moves()) {
+    fmt::print("replica move before frame {}: the window's busiest worker {:.2f} of the mean "
+               "over the replicas before it, {:.2f} over the {} after it; pause {:.0f} ms\n",
+               m.before_frame, m.predicted_before, m.predicted_after, m.replicas, m.pause_ms);
   }
   // Each balanced row against the nearest unbalanced row of the same settings after it (or
   // before it), each row used once: `--balance on,off,on,off` interleaves the two.
@@ -650,6 +658,17 @@ int run(Options o) {
                                  [](const Combination& c) { return c.balance; });
   options.frame_width = o.camera.width;
   options.frame_height = o.camera.height;
+  if (!o.camera.cameras.empty()) {
+    // A cameras file names each frame's size: the budget plans for its largest.
+    absl::StatusOr<std::vector<scene::NamedCamera>> named = scene::read_cameras(o.camera.cameras);
+    if (!named.ok()) return refuse(kExitUsage, std::string(named.status().message()));
+    options.frame_width = 1;
+    options.frame_height = 1;
+    for (const scene::NamedCamera& n : *named) {
+      options.frame_width = std::max(options.frame_width, n.camera.width);
+      options.frame_height = std::max(options.frame_height, n.camera.height);
+    }
+  }
   absl::StatusOr<std::unique_ptr<server::Master>> master = server::Master::start(options);
   if (!master.ok()) return fail(kExitFailure, std::string(master.status().message()));
   struct KeepLostRanks {

@@ -114,6 +114,18 @@ class Master {
     double pause_ms = 0.0;
   };
   const std::vector<PlaneMove>& plane_moves() const { return plane_moves_; }
+  // Where the cells are cut into leaves, the replicas follow the cost instead of the planes
+  // (ClusterOptions::plane_move_window frames a window): each move re-placed by the window's
+  // CPU time per leaf (worker::plan_replicas_by_load), from the busiest worker's predicted load
+  // to the new placement's, and its pause.
+  struct ReplicaMove {
+    std::uint64_t before_frame = 0;
+    double predicted_before = 1.0;  // max / mean, the window's loads over the placement
+    double predicted_after = 1.0;
+    std::size_t replicas = 0;  // after it
+    double pause_ms = 0.0;
+  };
+  const std::vector<ReplicaMove>& replica_moves() const { return replica_moves_; }
   std::uint64_t triangle_count() const { return triangle_count_; }
 
   // One frame on the cluster, its request checked where it entered (worker/frame_request.h).
@@ -191,6 +203,15 @@ class Master {
   // The workers' replicas, planned from their reported uploads and the budget left beside
   // each worker's cell and its largest frame; placement_ is what they then report holding.
   absl::Status hold_replicas();
+  // Has the workers hold `planned`'s replicas in place of theirs.
+  absl::Status hold(const worker::Placement& planned);
+  // A frame's CPU time per cell into the replica-move window; true where the window just
+  // closed, so that the next frame re-places the replicas first.
+  bool count_for_replica_move(std::span<const worker::CellWork> work);
+  // Re-places the replicas by the window's cost where that lowers the busiest worker's
+  // predicted load by a twentieth and the saving repays the pause: whether it moved them. The
+  // windows double after each move and after each window that does not move.
+  absl::StatusOr<bool> move_replicas();
   // Has the workers read the parts of `cells[w]` (the last command's): collects who can read
   // the file, sends the parts to those that cannot, and returns every worker's report.
   absl::StatusOr<std::vector<worker::WorkerReport>> load_parts(
@@ -260,6 +281,15 @@ class Master {
   scene::BspTree triangle_cut_;  // the cut by triangle count, which unbalanced frames use
   bool path_start_ = false;      // no frame since forget_balance_history()
   std::vector<PlaneMove> plane_moves_;
+  // The frames toward the next replica move (leaves only).
+  struct ReplicaWindow {
+    std::uint32_t length = 0;  // 0: never
+    std::vector<double> cell_cpu_ms;
+    std::uint32_t frames = 0;
+    bool move_due = false;
+  };
+  ReplicaWindow replica_window_;
+  std::vector<ReplicaMove> replica_moves_;
   bool running_ = false;
   bool scene_open_ = false;
 };

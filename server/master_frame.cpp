@@ -109,6 +109,7 @@ absl::StatusOr<ClusterFrameStats> Master::render_once(const worker::FrameRequest
   std::vector<double> cpu_ms;
   for (const worker::CellReport& r : stats.cells) cpu_ms.push_back(r.cpu_ms);
   planner_.record(work, cpu_ms);
+  if (request.balance) replica_window_.move_due = count_for_replica_move(work);
   const Clock::time_point composite_start = Clock::now();
   if (absl::Status composited =
           worker::composite(request.strategy, finished, camera.width, camera.height, frame);
@@ -148,6 +149,14 @@ absl::Status Master::prepare_cut(bool balance, ClusterFrameStats& stats) {
     stats.plane_move_ms = milliseconds_since(start);
   }
   move_window_.move_due = false;
+  if (replica_window_.move_due && balance) {
+    const Clock::time_point replicas_start = Clock::now();
+    absl::StatusOr<bool> moved = move_replicas();
+    if (!moved.ok()) return moved.status();
+    stats.replicas_moved = *moved;
+    stats.replica_move_ms = milliseconds_since(replicas_start);
+  }
+  replica_window_.move_due = false;
   path_start_ = false;
   return absl::OkStatus();
 }
@@ -232,6 +241,11 @@ void Master::forget_balance_history() {
   last_depth_.clear();
   reset_plane_move_window();
   move_window_.move_due = false;
+  replica_window_.length =
+      leaves_per_cell() > 1 && options_.replicas ? options_.plane_move_window : 0;
+  replica_window_.cell_cpu_ms.clear();
+  replica_window_.frames = 0;
+  replica_window_.move_due = false;
 }
 
 }  // namespace shardcast::server

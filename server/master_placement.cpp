@@ -54,6 +54,12 @@ absl::Status Master::hold_replicas() {
     spdlog::info("no replicas: the budget leaves no worker room for another cell");
     return absl::OkStatus();
   }
+  return hold(planned);
+}
+
+absl::Status Master::hold(const worker::Placement& planned) {
+  const std::uint32_t workers = setup_.workers;
+  const worker::Placement primaries = worker::Placement::owned(setup_.owners);
   worker::Command command;
   command.kind = worker::CommandKind::kHold;
   command.placement = planned;
@@ -83,9 +89,74 @@ absl::Status Master::hold_replicas() {
 
 void Master::start_plane_moves() {
   move_window_ = MoveWindow{};
-  // A cut into leaves balances by replicas of single leaves; its planes stay.
+  // A cut into leaves balances by replicas of single leaves, which follow the cost instead of
+  // the planes.
   move_window_.length = leaves_per_cell() == 1 ? options_.plane_move_window : 0;
   plane_moves_.clear();
+  replica_window_ = ReplicaWindow{};
+  replica_window_.length =
+      leaves_per_cell() > 1 && options_.replicas ? options_.plane_move_window : 0;
+  replica_moves_.clear();
+}
+
+bool Master::count_for_replica_move(std::span<const worker::CellWork> work) {
+  if (replica_window_.length == 0 || worker_count() < 2) return false;
+  replica_window_.cell_cpu_ms.resize(setup_.tree.cell_count(), 0.0);
+  for (const worker::CellWork& w : work) {
+    if (w.cell < replica_window_.cell_cpu_ms.size())
+      replica_window_.cell_cpu_ms[w.cell] += w.cpu_ms;
+  }
+  return ++replica_window_.frames >= replica_window_.length;
+}
+
+absl::StatusOr<bool> Master::move_replicas() {
+  const Clock::time_point start = Clock::now();
+  const std::uint32_t workers = worker_count();
+  const std::vector<double> loads = replica_window_.cell_cpu_ms;
+  const std::uint32_t frames = replica_window_.frames;
+  replica_window_.cell_cpu_ms.assign(loads.size(), 0.0);
+  replica_window_.frames = 0;
+  // Each window that follows is twice as long: a move is for cost that moved for good.
+  replica_window_.length = std::min(2 * replica_window_.length, kLongestPlaneMoveWindow);
+  const worker::Placement primaries = worker::Placement::owned(setup_.owners);
+  std::vector<std::uint64_t> bytes(primaries.cell_count(), 0), room(workers);
+  for (std::uint32_t w = 0; w < workers; ++w) {
+    for (const worker::CellUpload& own : reports_[w].own) {
+      if (own.cell < bytes.size()) bytes[own.cell] = own.gpu_bytes;
+    }
+    room[w] = replica_room(w);
+  }
+  const worker::Placement planned = worker::plan_replicas_by_load(primaries, bytes, room, loads);
+  const double mean = std::accumulate(loads.begin(), loads.end(), 0.0) / workers;
+  if (mean <= 0.0 || frames == 0) return false;
+  ReplicaMove move;
+  move.before_frame = frames_ + 1;
+  move.predicted_before = worker::balanced_max_load(placement_, loads, workers) / mean;
+  move.predicted_after = worker::balanced_max_load(planned, loads, workers) / mean;
+  move.replicas = planned.replica_count();
+  // The pause: the last move's, or before any, the workers' slowest load.
+  double pause_ms = replica_moves_.empty() ? 0.0 : replica_moves_.back().pause_ms;
+  for (const worker::WorkerReport& r : reports_) {
+    if (replica_moves_.empty()) pause_ms = std::max(pause_ms, r.load_ms);
+  }
+  const double saving_ms = (move.predicted_before - move.predicted_after) * mean / frames;
+  if (move.predicted_after > 0.95 * move.predicted_before ||
+      (options_.plane_move_payback != 0 && saving_ms * options_.plane_move_payback < pause_ms)) {
+    spdlog::info(
+        "no replica move before frame {}: the window's loads would go from {:.2f} to "
+        "{:.2f} (saving {:.2f} ms a frame against a pause of {:.0f} ms)",
+        move.before_frame, move.predicted_before, move.predicted_after, saving_ms, pause_ms);
+    return false;
+  }
+  if (absl::Status held = hold(planned); !held.ok()) return held;
+  move.pause_ms = milliseconds_since(start);
+  spdlog::info(
+      "replicas moved before frame {} in {:.0f} ms: {} of them, the window's loads "
+      "{:.2f} over them against {:.2f} before",
+      move.before_frame, move.pause_ms, placement_.replica_count(),
+      worker::balanced_max_load(placement_, loads, workers) / mean, move.predicted_before);
+  replica_moves_.push_back(move);
+  return true;
 }
 
 absl::Status Master::load_cut(scene::BspTree tree) {

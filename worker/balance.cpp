@@ -90,7 +90,9 @@ Placement plan_replicas(const Placement& primaries, std::span<const std::uint64_
         const std::vector<std::uint32_t>& cells = own[(w + n - distance) % n];
         if (pick >= cells.size()) continue;
         const std::uint32_t cell = cells[(pick + distance) % cells.size()];
-        if (cell >= cell_bytes.size() || cell_bytes[cell] > left[w]) continue;
+        if (cell >= cell_bytes.size() || cell_bytes[cell] > left[w] || placement.holds(w, cell)) {
+          continue;
+        }
         left[w] -= cell_bytes[cell];
         placement.holders[cell].push_back(w);
       }
@@ -98,6 +100,73 @@ Placement plan_replicas(const Placement& primaries, std::span<const std::uint64_
   }
   for (auto& h : placement.holders) std::sort(h.begin() + 1, h.end());
   return placement;
+}
+
+double balanced_max_load(const Placement& placement, std::span<const double> loads,
+                         std::uint32_t workers) {
+  const std::vector<std::vector<double>> shares = balanced_shares(placement, loads, workers);
+  std::vector<double> load(workers, 0.0);
+  for (std::uint32_t c = 0; c < placement.cell_count(); ++c) {
+    for (std::size_t k = 0; k < shares[c].size(); ++k) {
+      load[placement.holders[c][k]] += shares[c][k];
+    }
+  }
+  return load.empty() ? 0.0 : *std::max_element(load.begin(), load.end());
+}
+
+Placement plan_replicas_by_load(const Placement& primaries,
+                                std::span<const std::uint64_t> cell_bytes,
+                                std::span<const std::uint64_t> room,
+                                std::span<const double> cell_load) {
+  const auto workers = static_cast<std::uint32_t>(room.size());
+  const std::uint32_t cells = primaries.cell_count();
+  Placement placement = primaries;
+  if (workers < 2 || cell_bytes.size() != cells || cell_load.size() != cells) return placement;
+  std::vector<std::uint64_t> left(room.begin(), room.end());
+  const double mean = std::accumulate(cell_load.begin(), cell_load.end(), 0.0) / workers;
+  double busiest = balanced_max_load(placement, cell_load, workers);
+  for (;;) {
+    // The busiest worker's cells, by the shares.
+    const std::vector<std::vector<double>> shares =
+        balanced_shares(placement, cell_load, workers);
+    std::vector<double> load(workers, 0.0);
+    for (std::uint32_t c = 0; c < cells; ++c) {
+      for (std::size_t k = 0; k < shares[c].size(); ++k) {
+        load[placement.holders[c][k]] += shares[c][k];
+      }
+    }
+    const auto b = static_cast<std::uint32_t>(
+        std::max_element(load.begin(), load.end()) - load.begin());
+    double best = busiest;
+    std::uint32_t best_cell = cells, best_worker = workers;
+    for (std::uint32_t c = 0; c < cells; ++c) {
+      const std::vector<std::uint32_t>& h = placement.holders[c];
+      const auto at = std::find(h.begin(), h.end(), b);
+      if (at == h.end() || shares[c][static_cast<std::size_t>(at - h.begin())] <= 0.0) continue;
+      for (std::uint32_t w = 0; w < workers; ++w) {
+        if (placement.holds(w, c) || cell_bytes[c] > left[w]) continue;
+        Placement tried = placement;
+        tried.holders[c].push_back(w);
+        std::sort(tried.holders[c].begin() + 1, tried.holders[c].end());
+        const double max = balanced_max_load(tried, cell_load, workers);
+        // Ties go to the smaller copy.
+        if (max < best - 1e-12 ||
+            (best_cell < cells && max <= best + 1e-12 && cell_bytes[c] < cell_bytes[best_cell])) {
+          best = max;
+          best_cell = c;
+          best_worker = w;
+        }
+      }
+    }
+    if (best_cell == cells || busiest - best < kLeastReplicaGain * mean) break;
+    left[best_worker] -= cell_bytes[best_cell];
+    placement.holders[best_cell].push_back(best_worker);
+    std::sort(placement.holders[best_cell].begin() + 1, placement.holders[best_cell].end());
+    busiest = best;
+  }
+  // The room left takes the chain's copies, so that a view the window did not see finds a
+  // placement as spread as the chain's.
+  return plan_replicas(placement, cell_bytes, left);
 }
 
 RaySplit RaySplit::primaries(const Placement& placement) {

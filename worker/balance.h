@@ -52,18 +52,35 @@ struct Placement {
   std::size_t replica_count() const;
 };
 
-// The replicas a cluster's memory leaves room for, beside `primaries` (every cell on its primary
-// alone). `cell_bytes[c]` is cell c's upload as its primary reported it (a replica is the same
-// upload); `room[w]` what worker w has left beside its own cells and its largest frame. Chained,
-// as in k-way replication (Samanta et al. 2001): every worker first takes a cell of the worker
-// before it (w - 1 mod n), then one of the worker before that, and so on, the workers taking
-// turns at each distance, so the copies spread evenly and a cell's holders overlap its
-// neighbours'. Where workers own several cells (leaves), a worker takes one of each other
-// worker's before a second of any, so its replicas come from several workers, and the workers
-// at different distances from one owner take different ones of its cells. A worker skips a cell
-// that does not fit and tries the next. A room of UINT64_MAX (no budget) takes every cell.
+// The replicas a cluster's memory leaves room for, beside `primaries` (every cell on its primary,
+// and the replicas it already has, which stay). `cell_bytes[c]` is cell c's upload as its
+// primary reported it (a replica is the same upload); `room[w]` what worker w has left beside
+// its own cells (and any replicas of `primaries`) and its largest frame. Chained, as in k-way
+// replication (Samanta et al. 2001): every worker first takes a cell of the worker before it
+// (w - 1 mod n), then one of the worker before that, and so on, the workers taking turns at each
+// distance, so the copies spread evenly and a cell's holders overlap its neighbours'. Where
+// workers own several cells (leaves), a worker takes one of each other worker's before a second
+// of any, so its replicas come from several workers, and the workers at different distances
+// from one owner take different ones of its cells. A worker skips a cell that does not fit and
+// tries the next. A room of UINT64_MAX (no budget) takes every cell.
 Placement plan_replicas(const Placement& primaries, std::span<const std::uint64_t> cell_bytes,
                         std::span<const std::uint64_t> room);
+
+// Replicas placed by cost, where the cost of each cell is known (the last frames' CPU time per
+// cell, `cell_load`): greedily, the copy that most lowers the busiest worker's load (as
+// balanced_shares would split the cells) among the cells the busiest worker casts, onto a worker
+// whose room takes it, until no copy lowers it by kLeastReplicaGain of the mean load; then the
+// room left is chained (plan_replicas). The first copies go where the cost is, not by distance:
+// at a tight budget, a chain's one or two leaves a worker are most often not the leaves the
+// view makes dear. Never over a worker's room.
+inline constexpr double kLeastReplicaGain = 0.01;
+Placement plan_replicas_by_load(const Placement& primaries,
+                                std::span<const std::uint64_t> cell_bytes,
+                                std::span<const std::uint64_t> room,
+                                std::span<const double> cell_load);
+// The busiest worker's load when `placement`'s holders share `loads` as balanced_shares does.
+double balanced_max_load(const Placement& placement, std::span<const double> loads,
+                         std::uint32_t workers);
 
 // One cell's rays among its holders: the pixel ids [ends[k - 1], ends[k]) (from 0) go to
 // workers[k]; the last end is at least the frame's pixel count.

@@ -443,8 +443,9 @@ TEST(Cluster, BalancedFramesAreExactWithinTheBudget) {
 // estimate the master plans by stays close over its measure: PlaneMovesKeepFramesExact says
 // why). At 4 leaves a cell
 // the workers hold replicas of single leaves, from other workers, within the budget, and every
-// frame equals one worker's, balanced or not, with local continuation on and off. `--leaves
-// auto` cuts leaves at such a budget too, and none where two whole cells of replica fit.
+// frame equals one worker's, balanced or not, with local continuation on and off, before and
+// after the replicas move. `--leaves auto` cuts leaves at such a budget too, and none where two
+// whole cells of replica fit.
 TEST(Cluster, LeavesBalanceWithinATightBudgetAndStayExact) {
   const std::string& scene = kBunnyDdaOrbit32;
   const auto expected = single_worker(scene);
@@ -494,11 +495,18 @@ TEST(Cluster, LeavesBalanceWithinATightBudgetAndStayExact) {
       EXPECT_EQ(own_bytes, w["gpu_bytes"].get<std::uint64_t>()) << w.dump();
     }
   };
+  // Windows of 2 frames for the replica moves (server/master.h), which may then re-place the
+  // replicas by cost between frames: every window is judged, and the frames after a move are
+  // exact like the others.
   const ProcessRun four = cluster(
       kWorkers, fmt::format("--batch {} --json --leaves 4 --worker-memory {} --strategy "
-                            "passing,sort-last --balance on,off --local-continuation on,off",
+                            "passing,sort-last --balance on,off --local-continuation on,off "
+                            "--plane-move-window 2 --plane-move-payback 0",
                             scene, budget));
   check(four, fmt::format("4 leaves a cell in {} B", budget), 8);
+  EXPECT_TRUE(four.err.find("replicas moved before frame") != std::string::npos ||
+              four.err.find("no replica move before frame") != std::string::npos)
+      << four.err;
   const nlohmann::json four_held = placement(four);
   EXPECT_EQ(four_held["leaves_per_cell"], 4);
   // Some worker's replicas come from two other workers.
@@ -562,8 +570,9 @@ TEST(Cluster, PlaneMovesKeepFramesExact) {
 
   // A move must repay its pause: within one frame, none of these does.
   const ProcessRun unpaid =
-      cluster(kWorkers, fmt::format("--batch {} --json --worker-memory {} --plane-move-window 2 "
-                                    "--plane-move-above 1.0 --plane-move-payback 1",
+      cluster(kWorkers, fmt::format("--batch {} --json --worker-memory {} --leaves 1 "
+                                    "--plane-move-window 2 --plane-move-above 1.0 "
+                                    "--plane-move-payback 1",
                                     scene, budget));
   ASSERT_EQ(unpaid.exit_code, 0) << unpaid.err;
   for (const nlohmann::json& line : frames(unpaid)) {

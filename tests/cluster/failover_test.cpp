@@ -233,9 +233,11 @@ TEST(Failover, AWorkerKilledMidOrbitLeavesEveryFrameExact) {
 }
 
 // The same loss where each worker's cell is cut into 4 leaves, each with replicas of single
-// leaves of the others: the recovery cuts the scene into the 3 workers' leaves.
+// leaves of the others, re-placed by cost every 2 frames before the loss: the recovery cuts
+// the scene into the 3 workers' leaves.
 TEST(Failover, AWorkerKilledMidOrbitWithLeavesLeavesEveryFrameExact) {
-  expect_kill_mid_orbit_recovered("killed_leaves", "--leaves 4", 1,
+  expect_kill_mid_orbit_recovered("killed_leaves",
+                                  "--leaves 4 --plane-move-window 2 --plane-move-payback 0", 1,
                                   "BSP of 3 cells, 4 leaves a cell");
 }
 
@@ -546,7 +548,7 @@ TEST(Failover, AWorkerLostWhileThePlanesMoveIsALossLikeAnyOther) {
   ASSERT_GT(needed, 1);
   Job job(
       "moving_loss", needed,
-      fmt::format("--batch {} --orbit --width 32 --height 32 --worker-memory 160KiB "
+      fmt::format("--batch {} --orbit --width 32 --height 32 --worker-memory 160KiB --leaves 1 "
                   "--plane-move-window 1 --plane-move-above 1.0 --plane-move-payback 0 --json {}",
                   scene, kTimeout));
   ASSERT_TRUE(job.wait_for_frames(3)) << job.log();

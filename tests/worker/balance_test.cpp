@@ -131,6 +131,37 @@ TEST(Replicas, SingleLeavesFromSeveralWorkers) {
             chained(four, room15).holders);
 }
 
+// Replicas by cost: the hot leaf is copied first, onto the worker with the least load, and the
+// room left is chained; no worker over its room, and the busiest load no higher than the
+// chain's over the same loads.
+TEST(Replicas, ByLoadCopiesTheHotLeafFirst) {
+  constexpr std::uint32_t kWorkers = 4, kLeaves = 4;
+  const Placement primaries = Placement::primaries(kWorkers * kLeaves, kLeaves);
+  const std::vector<std::uint64_t> bytes(kWorkers * kLeaves, 10);
+  std::vector<double> loads(kWorkers * kLeaves, 1.0);
+  loads[5] = 12.0;  // worker 1's second leaf
+  const std::vector<std::uint64_t> room = {10, 10, 10, 25};
+  const Placement by_load = plan_replicas_by_load(primaries, bytes, room, loads);
+  const Placement chain = plan_replicas(primaries, bytes, room);
+  EXPECT_GT(by_load.holders[5].size(), 1u) << "the hot leaf is copied";
+  EXPECT_LT(balanced_max_load(by_load, loads, kWorkers), balanced_max_load(chain, loads, kWorkers));
+  for (std::uint32_t w = 0; w < kWorkers; ++w) {
+    std::uint64_t used = 0;
+    for (std::uint32_t c : by_load.replicas_of(w)) used += bytes[c];
+    EXPECT_LE(used, room[w]) << "worker " << w;
+  }
+  // Worker 3's room takes two copies: the hot leaf's and one more, chained.
+  EXPECT_EQ(by_load.replicas_of(3).size(), 2u);
+  for (std::uint32_t c = 0; c < by_load.cell_count(); ++c) {
+    EXPECT_EQ(by_load.primary_of(c), c / kLeaves);
+  }
+  // Even loads leave nothing to gain: the chain alone.
+  EXPECT_EQ(plan_replicas_by_load(primaries, bytes, room,
+                                  std::vector<double>(kWorkers * kLeaves, 1.0))
+                .holders,
+            chain.holders);
+}
+
 TEST(RaySplit, PiecesNameTheirWorkersAndNoPiecesThePrimary) {
   RaySplit split;
   EXPECT_EQ(split.worker_of(3, 17), 3u);

@@ -142,19 +142,21 @@ TEST(ScaleModel, CalibrateRecoversKnownCostsAndNeverANegativeOne) {
   EXPECT_FALSE(calibrate({}, {}, 1.0).ok());
 }
 
-// The simulated frame against a real one: 3 workers (each its own cell, --balance off) render
-// the bunny's orbit view 3 at 96x96. The simulator's rays per rank, hits, rays passed, ray-id
-// bytes and rounds are those the workers report. Its hits are the float64 BVH's, the workers'
-// the GPU's float ones, which break a tie the other way on about 1e-6 of the pixels (README):
-// the counts may differ by a few rays, never more than 2 + 0.1 % of the frame's.
-TEST(ScaleModel, SimulatedFlowMatchesARealThreeWorkerRun) {
+// The simulated frame against a real one: 3 workers (each its own cell, or its cell's `leaves`
+// leaves, --balance off, without local continuation: the simulator exchanges every ray passed)
+// render the bunny's orbit view 3 at 96x96. The simulator's rays per rank, hits, rays passed,
+// ray-id bytes and rounds are those the workers report. Its hits are the float64 BVH's, the
+// workers' the GPU's float ones, which break a tie the other way on about 1e-6 of the pixels
+// (README): the counts may differ by a few rays, never more than 2 + 0.1 % of the frame's.
+void expect_simulated_flow_matches_a_three_worker_run(std::uint32_t leaves) {
   const std::filesystem::path scene_file = kScenesDir / "bunny.ply";
   constexpr std::uint32_t kWorkers = 3, kSize = 96;
   const shardcast::testing::ProcessRun run = shardcast::testing::run(
-      shardcast::testing::mpiexec_line({"--batch", scene_file.string(), "--view", "3", "--width",
-                                        std::to_string(kSize), "--height", std::to_string(kSize),
-                                        "--json", "--balance", "off"},
-                                       kWorkers),
+      shardcast::testing::mpiexec_line(
+          {"--batch", scene_file.string(), "--view", "3", "--width", std::to_string(kSize),
+           "--height", std::to_string(kSize), "--json", "--balance", "off", "--leaves",
+           std::to_string(leaves), "--local-continuation", "off"},
+          kWorkers),
       300s);
   ASSERT_EQ(run.exit_code, 0) << run.err;
   nlohmann::json frame;
@@ -164,7 +166,8 @@ TEST(ScaleModel, SimulatedFlowMatchesARealThreeWorkerRun) {
   ASSERT_TRUE(frame.contains("ranks")) << run.out;
   ASSERT_EQ(frame["ranks"].size(), kWorkers);
 
-  absl::StatusOr<scene::StreamedBsp> bsp = scene::build_bsp_from_ply(scene_file, kWorkers);
+  absl::StatusOr<scene::StreamedBsp> bsp =
+      scene::build_bsp_from_ply(scene_file, kWorkers, std::uint64_t{1} << 24, leaves);
   ASSERT_TRUE(bsp.ok()) << bsp.status();
   absl::StatusOr<scene::Mesh> mesh = scene::read_ply(scene_file);
   ASSERT_TRUE(mesh.ok()) << mesh.status();
@@ -176,8 +179,10 @@ TEST(ScaleModel, SimulatedFlowMatchesARealThreeWorkerRun) {
   const scene::BspAssignment assignment = scene::assign_triangles(bsp->tree, *mesh);
   std::vector<std::uint64_t> counts;
   for (const auto& cell : assignment.cell_triangles) counts.push_back(cell.size());
+  const worker::RaySplit split = worker::RaySplit::primaries(
+      worker::Placement::primaries(static_cast<std::uint32_t>(bsp->tree.cell_count()), leaves));
   const FrameFlow flow = route_frame(*router, hit_distances(bvh, *router),
-                                     cell_grids(bsp->tree, counts), worker::RaySplit{}, kWorkers);
+                                     cell_grids(bsp->tree, counts), split, kWorkers);
 
   // Every ray that enters ends once: a hit or the scene left.
   std::uint64_t ended = 0;
@@ -203,6 +208,14 @@ TEST(ScaleModel, SimulatedFlowMatchesARealThreeWorkerRun) {
   // The view passes rays (otherwise the comparison above says little about routing).
   EXPECT_GT(passed, 0u);
   EXPECT_EQ(flow.max_worker_rounds(), frame["rounds"].get<std::uint32_t>());
+}
+
+TEST(ScaleModel, SimulatedFlowMatchesARealThreeWorkerRun) {
+  expect_simulated_flow_matches_a_three_worker_run(1);
+}
+
+TEST(ScaleModel, SimulatedFlowMatchesARealThreeWorkerRunOnLeaves) {
+  expect_simulated_flow_matches_a_three_worker_run(4);
 }
 
 // Validation on a cameras file: every view measured and predicted (none is fitted on, the

@@ -194,6 +194,10 @@ absl::Status Master::load() {
   last_depth_.clear();
   reset_plane_move_window();
   move_window_.move_due = false;
+  // The replica moves' window is of these leaves' costs (a recovery cuts others).
+  replica_window_.cell_cpu_ms.clear();
+  replica_window_.frames = 0;
+  replica_window_.move_due = false;
   worker::Command open;
   open.kind = worker::CommandKind::kOpen;
   if (absl::Status sent = send_command(open, worker::encode(setup_)); !sent.ok()) return sent;

@@ -89,26 +89,36 @@ std::uint64_t frame_bytes(std::uint32_t width, std::uint32_t height, Schedule sc
   return std::uint64_t{width} * height * per_pixel;
 }
 
+namespace {
+
+// The largest frame's targets a worker's memory plans for.
+std::uint64_t largest_frame_bytes(const WorkerMemory& memory) {
+  return frame_bytes(memory.frame_width, memory.frame_height,
+                     memory.multi_pass ? Schedule::kMultiPass : Schedule::kSinglePass);
+}
+
+// The estimate of one of `parts` parts of a scene: its triangles and vertices / parts, plus 5 %.
+std::uint64_t part_bytes(std::uint64_t triangles, std::uint64_t vertices, std::uint64_t parts,
+                         const WorkerMemory& memory) {
+  const auto share = [&](std::uint64_t count) {
+    return static_cast<std::uint64_t>(1.05 * static_cast<double>((count + parts - 1) / parts));
+  };
+  return estimate_upload_bytes(share(triangles), share(vertices), memory.traversals, memory.grid);
+}
+
+}  // namespace
+
 absl::StatusOr<std::uint32_t> workers_needed(std::uint64_t triangles, std::uint64_t vertices,
                                              const WorkerMemory& memory) {
   if (memory.budget == 0) return 1;
-  const std::uint64_t frame =
-      frame_bytes(memory.frame_width, memory.frame_height,
-                  memory.multi_pass ? Schedule::kMultiPass : Schedule::kSinglePass);
+  const std::uint64_t frame = largest_frame_bytes(memory);
   if (frame >= memory.budget) {
     return absl::ResourceExhaustedError(fmt::format(
         "a {}x{} frame needs {} of render targets per worker, over the budget of {}",
         memory.frame_width, memory.frame_height, format_bytes(frame), format_bytes(memory.budget)));
   }
   for (std::uint32_t n = 1; n < kMostWorkers; ++n) {
-    const auto share = [&](std::uint64_t count) {
-      return static_cast<std::uint64_t>(1.05 * static_cast<double>((count + n - 1) / n));
-    };
-    if (estimate_upload_bytes(share(triangles), share(vertices), memory.traversals, memory.grid) +
-            frame <=
-        memory.budget) {
-      return n;
-    }
+    if (part_bytes(triangles, vertices, n, memory) + frame <= memory.budget) return n;
   }
   return kMostWorkers;
 }
@@ -116,14 +126,8 @@ absl::StatusOr<std::uint32_t> workers_needed(std::uint64_t triangles, std::uint6
 std::uint32_t leaves_per_cell(std::uint64_t triangles, std::uint64_t vertices,
                               std::uint32_t workers, const WorkerMemory& memory) {
   if (memory.budget == 0 || workers == 0) return 1;
-  const std::uint64_t frame =
-      frame_bytes(memory.frame_width, memory.frame_height,
-                  memory.multi_pass ? Schedule::kMultiPass : Schedule::kSinglePass);
-  const auto share = [&](std::uint64_t count) {
-    return static_cast<std::uint64_t>(1.05 * static_cast<double>((count + workers - 1) / workers));
-  };
-  const std::uint64_t cell =
-      estimate_upload_bytes(share(triangles), share(vertices), memory.traversals, memory.grid);
+  const std::uint64_t frame = largest_frame_bytes(memory);
+  const std::uint64_t cell = part_bytes(triangles, vertices, workers, memory);
   if (cell == 0 || frame + cell > memory.budget) return 1;
   // The room in cells. A leaf is taken as its share of the cell: the estimate's fixed parts (a
   // grid's coverage boxes, capped a scene) would make 8 leaves dearer than their cell, where
@@ -137,15 +141,12 @@ std::uint32_t leaves_per_cell(std::uint64_t triangles, std::uint64_t vertices,
   }
   // The estimate is above the uploads (DDA's grid by about a tenth, the hierarchy's by more):
   // room that it says holds no leaf may hold one.
-  return room > 0.0 && std::uint64_t{workers} * kMostAutoLeaves <= triangles ? kMostAutoLeaves
-                                                                             : 1;
+  return room > 0.0 && std::uint64_t{workers} * kMostAutoLeaves <= triangles ? kMostAutoLeaves : 1;
 }
 
 std::uint64_t triangles_that_fit(double vertices_per_triangle, const WorkerMemory& memory) {
   if (memory.budget == 0) return std::numeric_limits<std::uint64_t>::max();
-  const std::uint64_t frame =
-      frame_bytes(memory.frame_width, memory.frame_height,
-                  memory.multi_pass ? Schedule::kMultiPass : Schedule::kSinglePass);
+  const std::uint64_t frame = largest_frame_bytes(memory);
   const auto fits = [&](std::uint64_t triangles) {
     const auto vertices = static_cast<std::uint64_t>(
         std::ceil(vertices_per_triangle * static_cast<double>(triangles)));

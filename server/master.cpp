@@ -195,9 +195,7 @@ absl::Status Master::load() {
   reset_plane_move_window();
   move_window_.move_due = false;
   // The replica moves' window is of these leaves' costs (a recovery cuts others).
-  replica_window_.cell_cpu_ms.clear();
-  replica_window_.frames = 0;
-  replica_window_.move_due = false;
+  replica_window_.clear();
   worker::Command open;
   open.kind = worker::CommandKind::kOpen;
   if (absl::Status sent = send_command(open, worker::encode(setup_)); !sent.ok()) return sent;

@@ -205,6 +205,16 @@ class Master {
   absl::Status hold_replicas();
   // Has the workers hold `planned`'s replicas in place of theirs.
   absl::Status hold(const worker::Placement& planned);
+  // What replicas are planned with: every cell's upload as its primary reported it, and each
+  // worker's replica_room().
+  struct ReplicaBudget {
+    std::vector<std::uint64_t> cell_bytes;
+    std::vector<std::uint64_t> room;
+  };
+  ReplicaBudget replica_budget() const;
+  // A new scene's (or a new path's) replica moves: the window at the options' length where the
+  // cells are cut into leaves, none else.
+  void start_replica_window();
   // A frame's CPU time per cell into the replica-move window; true where the window just
   // closed, so that the next frame re-places the replicas first.
   bool count_for_replica_move(std::span<const worker::CellWork> work);
@@ -287,6 +297,11 @@ class Master {
     std::vector<double> cell_cpu_ms;
     std::uint32_t frames = 0;
     bool move_due = false;
+    void clear() {
+      cell_cpu_ms.clear();
+      frames = 0;
+      move_due = false;
+    }
   };
   ReplicaWindow replica_window_;
   std::vector<ReplicaMove> replica_moves_;

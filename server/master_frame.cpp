@@ -241,11 +241,7 @@ void Master::forget_balance_history() {
   last_depth_.clear();
   reset_plane_move_window();
   move_window_.move_due = false;
-  replica_window_.length =
-      leaves_per_cell() > 1 && options_.replicas ? options_.plane_move_window : 0;
-  replica_window_.cell_cpu_ms.clear();
-  replica_window_.frames = 0;
-  replica_window_.move_due = false;
+  start_replica_window();
 }
 
 }  // namespace shardcast::server

@@ -38,18 +38,23 @@ std::uint64_t Master::replica_room(std::uint32_t worker) const {
   return setup_.memory_budget > used ? setup_.memory_budget - used : 0;
 }
 
-absl::Status Master::hold_replicas() {
-  const std::uint32_t workers = setup_.workers;
-  if (workers < 2 || !options_.replicas) return absl::OkStatus();
-  const worker::Placement primaries = worker::Placement::owned(setup_.owners);
-  std::vector<std::uint64_t> bytes(primaries.cell_count()), room(workers);
-  for (std::uint32_t w = 0; w < workers; ++w) {
+Master::ReplicaBudget Master::replica_budget() const {
+  ReplicaBudget budget;
+  budget.cell_bytes.assign(setup_.tree.cell_count(), 0);
+  for (std::uint32_t w = 0; w < worker_count(); ++w) {
     for (const worker::CellUpload& own : reports_[w].own) {
-      if (own.cell < bytes.size()) bytes[own.cell] = own.gpu_bytes;
+      if (own.cell < budget.cell_bytes.size()) budget.cell_bytes[own.cell] = own.gpu_bytes;
     }
-    room[w] = replica_room(w);
+    budget.room.push_back(replica_room(w));
   }
-  const worker::Placement planned = worker::plan_replicas(primaries, bytes, room);
+  return budget;
+}
+
+absl::Status Master::hold_replicas() {
+  if (worker_count() < 2 || !options_.replicas) return absl::OkStatus();
+  const ReplicaBudget budget = replica_budget();
+  const worker::Placement planned = worker::plan_replicas(worker::Placement::owned(setup_.owners),
+                                                          budget.cell_bytes, budget.room);
   if (planned.replica_count() == 0) {
     spdlog::info("no replicas: the budget leaves no worker room for another cell");
     return absl::OkStatus();
@@ -93,10 +98,14 @@ void Master::start_plane_moves() {
   // the planes.
   move_window_.length = leaves_per_cell() == 1 ? options_.plane_move_window : 0;
   plane_moves_.clear();
+  start_replica_window();
+  replica_moves_.clear();
+}
+
+void Master::start_replica_window() {
   replica_window_ = ReplicaWindow{};
   replica_window_.length =
       leaves_per_cell() > 1 && options_.replicas ? options_.plane_move_window : 0;
-  replica_moves_.clear();
 }
 
 bool Master::count_for_replica_move(std::span<const worker::CellWork> work) {
@@ -114,19 +123,12 @@ absl::StatusOr<bool> Master::move_replicas() {
   const std::uint32_t workers = worker_count();
   const std::vector<double> loads = replica_window_.cell_cpu_ms;
   const std::uint32_t frames = replica_window_.frames;
-  replica_window_.cell_cpu_ms.assign(loads.size(), 0.0);
-  replica_window_.frames = 0;
+  replica_window_.clear();
   // Each window that follows is twice as long: a move is for cost that moved for good.
   replica_window_.length = std::min(2 * replica_window_.length, kLongestPlaneMoveWindow);
-  const worker::Placement primaries = worker::Placement::owned(setup_.owners);
-  std::vector<std::uint64_t> bytes(primaries.cell_count(), 0), room(workers);
-  for (std::uint32_t w = 0; w < workers; ++w) {
-    for (const worker::CellUpload& own : reports_[w].own) {
-      if (own.cell < bytes.size()) bytes[own.cell] = own.gpu_bytes;
-    }
-    room[w] = replica_room(w);
-  }
-  const worker::Placement planned = worker::plan_replicas_by_load(primaries, bytes, room, loads);
+  const ReplicaBudget budget = replica_budget();
+  const worker::Placement planned = worker::plan_replicas_by_load(
+      worker::Placement::owned(setup_.owners), budget.cell_bytes, budget.room, loads);
   const double mean = std::accumulate(loads.begin(), loads.end(), 0.0) / workers;
   if (mean <= 0.0 || frames == 0) return false;
   ReplicaMove move;
@@ -135,9 +137,11 @@ absl::StatusOr<bool> Master::move_replicas() {
   move.predicted_after = worker::balanced_max_load(planned, loads, workers) / mean;
   move.replicas = planned.replica_count();
   // The pause: the last move's, or before any, the workers' slowest load.
-  double pause_ms = replica_moves_.empty() ? 0.0 : replica_moves_.back().pause_ms;
-  for (const worker::WorkerReport& r : reports_) {
-    if (replica_moves_.empty()) pause_ms = std::max(pause_ms, r.load_ms);
+  double pause_ms = 0.0;
+  if (!replica_moves_.empty()) {
+    pause_ms = replica_moves_.back().pause_ms;
+  } else {
+    for (const worker::WorkerReport& r : reports_) pause_ms = std::max(pause_ms, r.load_ms);
   }
   const double saving_ms = (move.predicted_before - move.predicted_after) * mean / frames;
   if (move.predicted_after > 0.95 * move.predicted_before ||

@@ -102,15 +102,27 @@ Placement plan_replicas(const Placement& primaries, std::span<const std::uint64_
   return placement;
 }
 
-double balanced_max_load(const Placement& placement, std::span<const double> loads,
-                         std::uint32_t workers) {
-  const std::vector<std::vector<double>> shares = balanced_shares(placement, loads, workers);
+namespace {
+
+// Each worker's load: the shares it has of the cells it holds.
+std::vector<double> worker_loads(const Placement& placement,
+                                 const std::vector<std::vector<double>>& shares,
+                                 std::uint32_t workers) {
   std::vector<double> load(workers, 0.0);
   for (std::uint32_t c = 0; c < placement.cell_count(); ++c) {
     for (std::size_t k = 0; k < shares[c].size(); ++k) {
       load[placement.holders[c][k]] += shares[c][k];
     }
   }
+  return load;
+}
+
+}  // namespace
+
+double balanced_max_load(const Placement& placement, std::span<const double> loads,
+                         std::uint32_t workers) {
+  const std::vector<double> load =
+      worker_loads(placement, balanced_shares(placement, loads, workers), workers);
   return load.empty() ? 0.0 : *std::max_element(load.begin(), load.end());
 }
 
@@ -129,12 +141,7 @@ Placement plan_replicas_by_load(const Placement& primaries,
     // The busiest worker's cells, by the shares.
     const std::vector<std::vector<double>> shares =
         balanced_shares(placement, cell_load, workers);
-    std::vector<double> load(workers, 0.0);
-    for (std::uint32_t c = 0; c < cells; ++c) {
-      for (std::size_t k = 0; k < shares[c].size(); ++k) {
-        load[placement.holders[c][k]] += shares[c][k];
-      }
-    }
+    const std::vector<double> load = worker_loads(placement, shares, workers);
     const auto b = static_cast<std::uint32_t>(
         std::max_element(load.begin(), load.end()) - load.begin());
     double best = busiest;

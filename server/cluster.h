@@ -47,6 +47,13 @@ struct ClusterOptions {
   // Hold replicas of other cells where the budget leaves room, for balanced frames
   // (worker/balance.h); off, every worker holds its own cell only and no frame is balanced.
   bool replicas = true;
+  // Where the cells are cut into leaves, a replica move may also migrate leaves to new
+  // primaries (a cost-aware packing under the budget, Master::plan_leaf_moves): on, where that
+  // evens the window's loads out better than replicas alone; off, the primaries stay the BSP's
+  // and only the replicas follow the cost; always, whatever the packing moves, at every window
+  // (for tests and experiments: the mechanism without the judgement).
+  enum class LeafMigration : std::uint8_t { kOff, kOn, kAlways };
+  LeafMigration leaf_migration = LeafMigration::kOn;
   // Where no replica is held, balanced frames move the BSP's planes toward the measured cost:
   // at the end of every window of this many frames whose CPU time summed per worker has a
   // max / mean over `plane_move_above`, the cells are re-cut and the workers re-read their
@@ -114,6 +121,11 @@ struct ClusterFrameStats {
   // pause that cost, inside frame_ms.
   bool replicas_moved = false;
   double replica_move_ms = 0.0;
+  std::size_t leaves_migrated = 0;  // by that move: leaves given new primaries
+  // Each worker's uploads as it cast the frame (its own leaves' and its replicas'), and the
+  // leaves it was the primary of.
+  std::vector<std::uint64_t> held_bytes;
+  std::vector<std::vector<std::uint32_t>> own_leaves;
   // A worker was lost during the frame: the cells were re-planned over the others (every
   // frame is the same for any worker count) and the frame cast again, inside frame_ms.
   bool recovered = false;

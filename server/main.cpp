@@ -62,6 +62,7 @@ struct Options {
   std::vector<std::string> balance;  // "on", "off"
   std::vector<std::string> local_continuation;  // "on", "off"
   std::string leaves = "auto";  // per worker's cell: "auto" or a count
+  std::string leaf_migration = "on";
   server::ServeOptions serve;
   std::filesystem::path out;
   bool json = false;
@@ -155,6 +156,10 @@ nlohmann::json frame_json(const cli::NamedView& view, const Combination& c, bool
                      {"cells", cells},
                      {"round_work", rounds}});
     if (work) ranks.back()["work_ms"] = work->rank_ms[cell];
+    if (cell < stats.held_bytes.size()) {
+      ranks.back()["held_bytes"] = stats.held_bytes[cell];
+      ranks.back()["own_leaves"] = stats.own_leaves[cell];
+    }
   }
   nlohmann::json line = {{"view", view.stem},
                          {"width", view.camera.width},
@@ -173,6 +178,7 @@ nlohmann::json frame_json(const cli::NamedView& view, const Combination& c, bool
                          {"plane_move_ms", stats.plane_move_ms},
                          {"replicas_moved", stats.replicas_moved},
                          {"replica_move_ms", stats.replica_move_ms},
+                         {"leaves_migrated", stats.leaves_migrated},
                          {"recovered", stats.recovered},
                          {"recovery_ms", stats.recovery_ms},
                          {"composite_ms", stats.composite_ms},
@@ -446,8 +452,10 @@ void print_balance_comparison(const std::vector<std::pair<Combination, SummaryRo
   }
   for (const server::Master::ReplicaMove& m : master.replica_moves()) {
     fmt::print("replica move before frame {}: the window's busiest worker {:.2f} of the mean "
-               "over the replicas before it, {:.2f} over the {} after it; pause {:.0f} ms\n",
-               m.before_frame, m.predicted_before, m.predicted_after, m.replicas, m.pause_ms);
+               "over the replicas before it, {:.2f} over the {} after it ({} leaves migrated); "
+               "pause {:.0f} ms\n",
+               m.before_frame, m.predicted_before, m.predicted_after, m.replicas,
+               m.leaves_migrated, m.pause_ms);
   }
   // Each balanced row against the nearest unbalanced row of the same settings after it (or
   // before it), each row used once: `--balance on,off,on,off` interleaves the two.
@@ -575,6 +583,10 @@ server::ClusterOptions cluster_options_of(const Options& o, std::uint64_t worker
   options.worker_hang_s = o.worker_hang;
   options.rebase = !o.no_rebase;
   options.leaves = o.leaves == "auto" ? 0 : static_cast<std::uint32_t>(std::stoul(o.leaves));
+  options.leaf_migration = o.leaf_migration == "always"
+                               ? server::ClusterOptions::LeafMigration::kAlways
+                           : o.leaf_migration == "on" ? server::ClusterOptions::LeafMigration::kOn
+                                                      : server::ClusterOptions::LeafMigration::kOff;
   return options;
 }
 
@@ -838,6 +850,13 @@ int main(int argc, char** argv) {
         }
         return {};
       });
+  app.add_option("--leaf-migration", o.leaf_migration,
+                 "where the cells are cut into leaves, let a replica move also give leaves new "
+                 "primaries where that evens the load out better than replicas alone (on), "
+                 "keep every leaf on its cell's worker (off), or migrate whatever the packing "
+                 "moves at every window (always: for tests and experiments)")
+      ->capture_default_str()
+      ->check(CLI::IsMember({"on", "off", "always"}));
   app.add_option("--out", o.out, "write NAME.png and NAME.exr here");
   app.add_flag("--json", o.json, "one JSON line per view and combination on stdout");
   app.add_option("--worker-memory", o.worker_memory,

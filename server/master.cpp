@@ -190,6 +190,7 @@ absl::Status Master::load() {
   reports_.clear();
   scene_open_ = false;
   placement_ = worker::Placement::owned(setup_.owners);
+  migration_target_.reset();
   planner_ = worker::BalancePlanner(placement_.cell_count(), workers);
   last_depth_.clear();
   reset_plane_move_window();

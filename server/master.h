@@ -33,6 +33,7 @@
 #include <future>
 #include <type_traits>
 #include <map>
+#include <optional>
 #include <span>
 #include <string_view>
 #include <memory>
@@ -123,6 +124,7 @@ class Master {
     double predicted_before = 1.0;  // max / mean, the window's loads over the placement
     double predicted_after = 1.0;
     std::size_t replicas = 0;  // after it
+    std::size_t leaves_migrated = 0;  // leaves whose primary it changed
     double pause_ms = 0.0;
   };
   const std::vector<ReplicaMove>& replica_moves() const { return replica_moves_; }
@@ -210,6 +212,7 @@ class Master {
   struct ReplicaBudget {
     std::vector<std::uint64_t> cell_bytes;
     std::vector<std::uint64_t> room;
+    std::vector<std::uint64_t> capacity;  // all a worker may hold beside its largest frame
   };
   ReplicaBudget replica_budget() const;
   // A new scene's (or a new path's) replica moves: the window at the options' length where the
@@ -222,6 +225,16 @@ class Master {
   // predicted load by a twentieth and the saving repays the pause: whether it moved them. The
   // windows double after each move and after each window that does not move.
   absl::StatusOr<bool> move_replicas();
+  // The placement a replica move goes to, by the window's cost per leaf: the replicas
+  // re-placed beside the primaries, or, where it evens the loads out better
+  // (ClusterOptions::leaf_migration), some leaves migrated to new primaries as well
+  // (worker::plan_owners_by_load), `leaves_migrated` of them.
+  worker::Placement plan_leaf_moves(std::span<const double> loads,
+                                    std::size_t& leaves_migrated) const;
+  // The next step of a migration toward migration_target_ (worker::next_migration_step): one
+  // hold, before a frame, the frame then cast on what the workers hold. The target is dropped
+  // once reached, stuck, or after twice worker::kMostMigrationSteps steps.
+  absl::Status step_migration();
   // Has the workers read the parts of `cells[w]` (the last command's): collects who can read
   // the file, sends the parts to those that cannot, and returns every worker's report.
   absl::StatusOr<std::vector<worker::WorkerReport>> load_parts(
@@ -271,6 +284,9 @@ class Master {
   std::vector<worker::WorkerReport> reports_;
   double bsp_ms_ = 0.0;
   worker::Placement placement_;
+  // Where the leaves migrate to, while they do; the steps taken toward it.
+  std::optional<worker::Placement> migration_target_;
+  std::size_t migration_steps_ = 0;
   worker::BalancePlanner planner_{0, 0};
   std::vector<float> last_depth_;  // the last frame's Z: how far each pixel's ray went
   std::uint64_t triangle_count_ = 0;

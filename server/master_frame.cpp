@@ -87,6 +87,13 @@ absl::StatusOr<ClusterFrameStats> Master::render_once(const worker::FrameRequest
   stats.balanced = std::any_of(command.split.cells.begin(), command.split.cells.end(),
                                [](const worker::CellSplit& c) { return !c.ends.empty(); });
   stats.plan_ms = milliseconds_since(start) - stats.plane_move_ms;
+  stats.held_bytes.clear();
+  stats.own_leaves.clear();
+  for (const worker::WorkerReport& r : reports_) {
+    stats.held_bytes.push_back(r.held_bytes());
+    std::vector<std::uint32_t>& own = stats.own_leaves.emplace_back();
+    for (const worker::CellUpload& u : r.own) own.push_back(u.cell);
+  }
   if (absl::Status sent = send_command(command); !sent.ok()) return sent;
 
   // While the workers cast: how many rays enter the scene, for the count check.
@@ -140,21 +147,30 @@ absl::Status Master::prepare_cut(bool balance, ClusterFrameStats& stats) {
     if (!moved.ok()) return moved.status();
     stats.planes_moved = *moved;
     stats.plane_move_ms = milliseconds_since(start);
-  } else if (!balance && setup_.tree.cells != triangle_cut_.cells && path_start_) {
-    // A path of unbalanced frames is the thesis's: cells balanced by triangle count. Only at a
-    // path's start: a service's clients that ask balance on and off in turn must not make every
-    // frame pay a reload.
+  } else if (!balance && path_start_ &&
+             (setup_.tree.cells != triangle_cut_.cells || placement_.owners() != setup_.owners)) {
+    // A path of unbalanced frames is the thesis's: cells balanced by triangle count, each on
+    // its worker (no leaf migrated). Only at a path's start: a service's clients that ask
+    // balance on and off in turn must not make every frame pay a reload.
     if (absl::Status cut = load_cut(triangle_cut_); !cut.ok()) return cut;
     stats.planes_moved = true;
     stats.plane_move_ms = milliseconds_since(start);
   }
   move_window_.move_due = false;
-  if (replica_window_.move_due && balance) {
+  if (migration_target_ && balance) {
+    const Clock::time_point step_start = Clock::now();
+    if (absl::Status stepped = step_migration(); !stepped.ok()) return stepped;
+    stats.replicas_moved = true;
+    stats.replica_move_ms = milliseconds_since(step_start);
+  } else if (replica_window_.move_due && balance) {
     const Clock::time_point replicas_start = Clock::now();
     absl::StatusOr<bool> moved = move_replicas();
     if (!moved.ok()) return moved.status();
     stats.replicas_moved = *moved;
     stats.replica_move_ms = milliseconds_since(replicas_start);
+    if (*moved && !replica_moves_.empty() && replica_moves_.back().before_frame == frames_ + 1) {
+      stats.leaves_migrated = replica_moves_.back().leaves_migrated;
+    }
   }
   replica_window_.move_due = false;
   path_start_ = false;

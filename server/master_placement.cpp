@@ -41,11 +41,20 @@ std::uint64_t Master::replica_room(std::uint32_t worker) const {
 Master::ReplicaBudget Master::replica_budget() const {
   ReplicaBudget budget;
   budget.cell_bytes.assign(setup_.tree.cell_count(), 0);
+  const std::uint64_t frame_bytes = planned_frame_bytes(options_);
   for (std::uint32_t w = 0; w < worker_count(); ++w) {
-    for (const worker::CellUpload& own : reports_[w].own) {
-      if (own.cell < budget.cell_bytes.size()) budget.cell_bytes[own.cell] = own.gpu_bytes;
+    const worker::WorkerReport& report = reports_[w];
+    for (const auto* uploads : {&report.own, &report.replicas}) {
+      for (const worker::CellUpload& u : *uploads) {
+        if (u.cell < budget.cell_bytes.size()) budget.cell_bytes[u.cell] = u.gpu_bytes;
+      }
     }
     budget.room.push_back(replica_room(w));
+    budget.capacity.push_back(
+        setup_.memory_budget == 0 ? std::numeric_limits<std::uint64_t>::max()
+                                  : (setup_.memory_budget > frame_bytes
+                                         ? setup_.memory_budget - frame_bytes
+                                         : 0));
   }
   return budget;
 }
@@ -53,8 +62,8 @@ Master::ReplicaBudget Master::replica_budget() const {
 absl::Status Master::hold_replicas() {
   if (worker_count() < 2 || !options_.replicas) return absl::OkStatus();
   const ReplicaBudget budget = replica_budget();
-  const worker::Placement planned = worker::plan_replicas(worker::Placement::owned(setup_.owners),
-                                                          budget.cell_bytes, budget.room);
+  const worker::Placement planned = worker::plan_replicas(
+      worker::Placement::owned(placement_.owners()), budget.cell_bytes, budget.room);
   if (planned.replica_count() == 0) {
     spdlog::info("no replicas: the budget leaves no worker room for another cell");
     return absl::OkStatus();
@@ -64,29 +73,54 @@ absl::Status Master::hold_replicas() {
 
 absl::Status Master::hold(const worker::Placement& planned) {
   const std::uint32_t workers = setup_.workers;
-  const worker::Placement primaries = worker::Placement::owned(setup_.owners);
+  const std::uint32_t cells = planned.cell_count();
   worker::Command command;
   command.kind = worker::CommandKind::kHold;
   command.placement = planned;
   if (absl::Status sent = send_command(command); !sent.ok()) return sent;
-  std::vector<std::vector<std::uint32_t>> replicas(workers);
-  for (std::uint32_t w = 0; w < workers; ++w) replicas[w] = planned.replicas_of(w);
-  absl::StatusOr<std::vector<worker::WorkerReport>> reports = load_parts(replicas);
+  // What each worker lacks of its leaves, in the order it reads them (worker_rank.cpp's hold):
+  // the leaves it holds stay loaded.
+  std::vector<std::vector<std::uint32_t>> missing(workers);
+  for (std::uint32_t w = 0; w < workers; ++w) {
+    const worker::WorkerReport& before = reports_[w];
+    const auto held_before = [&](std::uint32_t cell) {
+      const auto is = [&](const worker::CellUpload& u) { return u.cell == cell; };
+      return std::any_of(before.own.begin(), before.own.end(), is) ||
+             std::any_of(before.replicas.begin(), before.replicas.end(), is);
+    };
+    for (std::uint32_t cell : planned.cells_of(w)) {
+      if (!held_before(cell)) missing[w].push_back(cell);
+    }
+  }
+  absl::StatusOr<std::vector<worker::WorkerReport>> reports = load_parts(missing);
   if (!reports.ok()) return reports.status();
-  // What the workers hold, whatever was planned: a replica that did not load is left out.
-  worker::Placement held = primaries;
+  // What the workers hold, whatever was planned: a leaf that did not load is left out. Each
+  // leaf's primary is the worker that reports it as its own (the planned one, which held it
+  // before the move or kept it), else any that holds it.
+  worker::Placement held;
+  held.holders.assign(cells, {});
   for (std::uint32_t w = 0; w < workers; ++w) {
     worker::WorkerReport& report = (*reports)[w];
-    for (const worker::CellUpload& r : report.replicas) {
-      if (r.cell < held.cell_count() && held.primary_of(r.cell) != w) {
-        held.holders[r.cell].push_back(w);
-      }
+    for (const worker::CellUpload& u : report.own) {
+      if (u.cell < cells) held.holders[u.cell].insert(held.holders[u.cell].begin(), w);
     }
-    spdlog::info("rank {}: holds {} replicas, {} in all", workers_[w], report.replicas.size(),
+    for (const worker::CellUpload& u : report.replicas) {
+      if (u.cell < cells) held.holders[u.cell].push_back(w);
+    }
+    spdlog::info("rank {}: holds {} leaves of its own and {} replicas, {} in all", workers_[w],
+                 report.own.size(), report.replicas.size(),
                  gpu::format_bytes(report.held_bytes()));
     reports_[w] = std::move(report);
   }
-  for (auto& h : held.holders) std::sort(h.begin() + 1, h.end());
+  for (std::uint32_t c = 0; c < cells; ++c) {
+    std::vector<std::uint32_t>& h = held.holders[c];
+    if (h.empty()) {
+      placement_ = std::move(held);
+      return absl::FailedPreconditionError(
+          fmt::format("leaf {} is held by no worker after the move", c));
+    }
+    std::sort(h.begin() + 1, h.end());
+  }
   placement_ = std::move(held);
   spdlog::info("{} replicas over {} workers", placement_.replica_count(), workers);
   return absl::OkStatus();
@@ -118,6 +152,74 @@ bool Master::count_for_replica_move(std::span<const worker::CellWork> work) {
   return ++replica_window_.frames >= replica_window_.length;
 }
 
+worker::Placement Master::plan_leaf_moves(std::span<const double> loads,
+                                          std::size_t& leaves_migrated) const {
+  const ReplicaBudget budget = replica_budget();
+  const std::uint32_t workers = worker_count();
+  const std::vector<std::uint32_t> owners_now = placement_.owners();
+  worker::Placement planned = worker::plan_replicas_by_load(
+      worker::Placement::owned(owners_now), budget.cell_bytes, budget.room, loads);
+  leaves_migrated = 0;
+  using LeafMigration = ClusterOptions::LeafMigration;
+  if (options_.leaf_migration == LeafMigration::kOff) return planned;
+  const std::vector<std::uint32_t> owners =
+      worker::plan_owners_by_load(placement_, budget.cell_bytes, budget.capacity, loads);
+  if (owners == owners_now) return planned;
+  std::vector<std::uint64_t> room = budget.capacity;
+  for (std::uint32_t c = 0; c < owners.size(); ++c) {
+    room[owners[c]] -= std::min(room[owners[c]], budget.cell_bytes[c]);
+  }
+  worker::Placement migrated = worker::plan_replicas_by_load(
+      worker::Placement::owned(owners), budget.cell_bytes, room, loads);
+  // Migration pays a second load (the new primaries' copies first, then the replicas): it is
+  // taken where it evens the loads out better than the replicas alone can.
+  const double mean = std::accumulate(loads.begin(), loads.end(), 0.0) / workers;
+  if (options_.leaf_migration != LeafMigration::kAlways &&
+      worker::balanced_max_load(migrated, loads, workers) >
+          worker::balanced_max_load(planned, loads, workers) - worker::kLeastReplicaGain * mean) {
+    return planned;
+  }
+  if (worker::migration_steps(placement_, migrated, budget.cell_bytes, budget.capacity).empty()) {
+    spdlog::info("no migration before frame {}: the budget leaves no way to the placement it "
+                 "plans in {} steps",
+                 frames_ + 1, worker::kMostMigrationSteps);
+    return planned;
+  }
+  for (std::uint32_t c = 0; c < owners.size(); ++c) leaves_migrated += owners[c] != owners_now[c];
+  return migrated;
+}
+
+absl::Status Master::step_migration() {
+  if (!migration_target_) return absl::OkStatus();
+  const ReplicaBudget budget = replica_budget();
+  const worker::Placement next = worker::next_migration_step(placement_, *migration_target_,
+                                                             budget.cell_bytes, budget.capacity);
+  if (next.holders == placement_.holders) {
+    spdlog::warn("the leaves' migration is stuck before frame {}: it ends where it is",
+                 frames_ + 1);
+    migration_target_.reset();
+    return absl::OkStatus();
+  }
+  absl::Status held = hold(next);
+  ++migration_steps_;
+  // A step whose loads failed is taken again from where the workers are, a few times.
+  if (!held.ok() || placement_.holders == migration_target_->holders ||
+      migration_steps_ >= 2 * worker::kMostMigrationSteps) {
+    if (held.ok() && placement_.holders != migration_target_->holders) {
+      spdlog::warn("the leaves' migration ends after {} steps short of its plan", migration_steps_);
+    }
+    migration_target_.reset();
+  }
+  if (held.code() == absl::StatusCode::kFailedPrecondition) {
+    // A leaf left without a holder (a load that failed where it should not): every worker
+    // loads its cell of the plan again.
+    spdlog::warn("the migration's step before frame {} did not hold: {}; the plan's cells again",
+                 frames_ + 1, std::string(held.message()));
+    return load();
+  }
+  return held;
+}
+
 absl::StatusOr<bool> Master::move_replicas() {
   const Clock::time_point start = Clock::now();
   const std::uint32_t workers = worker_count();
@@ -126,12 +228,10 @@ absl::StatusOr<bool> Master::move_replicas() {
   replica_window_.clear();
   // Each window that follows is twice as long: a move is for cost that moved for good.
   replica_window_.length = std::min(2 * replica_window_.length, kLongestPlaneMoveWindow);
-  const ReplicaBudget budget = replica_budget();
-  const worker::Placement planned = worker::plan_replicas_by_load(
-      worker::Placement::owned(setup_.owners), budget.cell_bytes, budget.room, loads);
   const double mean = std::accumulate(loads.begin(), loads.end(), 0.0) / workers;
   if (mean <= 0.0 || frames == 0) return false;
   ReplicaMove move;
+  const worker::Placement planned = plan_leaf_moves(loads, move.leaves_migrated);
   move.before_frame = frames_ + 1;
   move.predicted_before = worker::balanced_max_load(placement_, loads, workers) / mean;
   move.predicted_after = worker::balanced_max_load(planned, loads, workers) / mean;
@@ -144,20 +244,31 @@ absl::StatusOr<bool> Master::move_replicas() {
     for (const worker::WorkerReport& r : reports_) pause_ms = std::max(pause_ms, r.load_ms);
   }
   const double saving_ms = (move.predicted_before - move.predicted_after) * mean / frames;
-  if (move.predicted_after > 0.95 * move.predicted_before ||
-      (options_.plane_move_payback != 0 && saving_ms * options_.plane_move_payback < pause_ms)) {
+  const bool forced = move.leaves_migrated > 0 &&
+                      options_.leaf_migration == ClusterOptions::LeafMigration::kAlways;
+  if (!forced && (move.predicted_after > 0.95 * move.predicted_before ||
+                  (options_.plane_move_payback != 0 &&
+                   saving_ms * options_.plane_move_payback < pause_ms))) {
     spdlog::info(
         "no replica move before frame {}: the window's loads would go from {:.2f} to "
         "{:.2f} (saving {:.2f} ms a frame against a pause of {:.0f} ms)",
         move.before_frame, move.predicted_before, move.predicted_after, saving_ms, pause_ms);
     return false;
   }
-  if (absl::Status held = hold(planned); !held.ok()) return held;
+  if (move.leaves_migrated > 0) {
+    // A step now, the others before the next frames: the leaves' old primaries cast them until
+    // the new ones have them.
+    migration_target_ = planned;
+    migration_steps_ = 0;
+    if (absl::Status stepped = step_migration(); !stepped.ok()) return stepped;
+  } else if (absl::Status held = hold(planned); !held.ok()) {
+    return held;
+  }
   move.pause_ms = milliseconds_since(start);
   spdlog::info(
-      "replicas moved before frame {} in {:.0f} ms: {} of them, the window's loads "
-      "{:.2f} over them against {:.2f} before",
-      move.before_frame, move.pause_ms, placement_.replica_count(),
+      "replicas moved before frame {} in {:.0f} ms: {} of them, {} leaves migrated, the window's "
+      "loads {:.2f} over them against {:.2f} before",
+      move.before_frame, move.pause_ms, placement_.replica_count(), move.leaves_migrated,
       worker::balanced_max_load(placement_, loads, workers) / mean, move.predicted_before);
   replica_moves_.push_back(move);
   return true;

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <numeric>
 #include <optional>
 
@@ -174,6 +175,169 @@ Placement plan_replicas_by_load(const Placement& primaries,
   // The room left takes the chain's copies, so that a view the window did not see finds a
   // placement as spread as the chain's.
   return plan_replicas(placement, cell_bytes, left);
+}
+
+std::vector<std::uint32_t> plan_owners_by_load(const Placement& current,
+                                               std::span<const std::uint64_t> cell_bytes,
+                                               std::span<const std::uint64_t> capacity,
+                                               std::span<const double> cell_load) {
+  const auto workers = static_cast<std::uint32_t>(capacity.size());
+  const std::uint32_t cells = current.cell_count();
+  std::vector<std::uint32_t> owner = current.owners();
+  if (workers < 2 || cell_bytes.size() != cells || cell_load.size() != cells) return owner;
+  std::vector<double> load(workers, 0.0);
+  std::vector<std::uint64_t> own_bytes(workers, 0);
+  for (std::uint32_t c = 0; c < cells; ++c) {
+    if (owner[c] >= workers) return current.owners();
+    load[owner[c]] += cell_load[c];
+    own_bytes[owner[c]] += cell_bytes[c];
+  }
+  const double mean = std::accumulate(load.begin(), load.end(), 0.0) / workers;
+  if (!(mean > 0.0)) return owner;
+  std::uint64_t leaf_bytes = 0;
+  for (std::uint64_t b : cell_bytes) leaf_bytes += b;
+  const double mean_leaf_bytes = std::max(1.0, static_cast<double>(leaf_bytes) / cells);
+  const auto fits = [&](std::uint32_t w, std::uint64_t in, std::uint64_t out) {
+    return own_bytes[w] + in - out <= capacity[w];
+  };
+  std::vector<bool> moved(cells, false);
+  // Each move, and the owners after it.
+  struct Move {
+    std::uint32_t cell, back;
+    std::vector<std::uint32_t> owner;
+  };
+  std::vector<Move> moves;
+  for (;;) {
+    const auto b = static_cast<std::uint32_t>(
+        std::max_element(load.begin(), load.end()) - load.begin());
+    constexpr std::uint32_t kNone = std::numeric_limits<std::uint32_t>::max();
+    double best = load[b] - kLeastReplicaGain * mean;
+    std::uint32_t best_cell = kNone, best_worker = kNone, best_back = kNone;
+    const auto consider = [&](std::uint32_t c, std::uint32_t w, std::uint32_t d) {
+      const double back = d == kNone ? 0.0 : cell_load[d];
+      const std::uint64_t back_bytes = d == kNone ? 0 : cell_bytes[d];
+      if (!fits(w, cell_bytes[c], back_bytes) || !fits(b, back_bytes, cell_bytes[c])) return;
+      // A move's cost: the pair's larger load, and the bytes it makes a worker read.
+      double loaded = current.holds(w, c) ? 0.0 : static_cast<double>(cell_bytes[c]);
+      if (d != kNone && !current.holds(b, d)) loaded += static_cast<double>(cell_bytes[d]);
+      const double score = std::max(load[b] - cell_load[c] + back, load[w] + cell_load[c] - back) +
+                           kMigrationPenalty * mean * loaded / mean_leaf_bytes;
+      if (score < best) {
+        best = score;
+        best_cell = c;
+        best_worker = w;
+        best_back = d;
+      }
+    };
+    for (std::uint32_t c = 0; c < cells; ++c) {
+      if (owner[c] != b || moved[c] || !(cell_load[c] > 0.0)) continue;
+      for (std::uint32_t w = 0; w < workers; ++w) {
+        if (w == b) continue;
+        consider(c, w, kNone);
+        for (std::uint32_t d = 0; d < cells; ++d) {
+          if (owner[d] == w && !moved[d] && cell_load[d] < cell_load[c]) consider(c, w, d);
+        }
+      }
+    }
+    if (best_cell == kNone) break;
+    const auto move = [&](std::uint32_t c, std::uint32_t from, std::uint32_t to) {
+      owner[c] = to;
+      moved[c] = true;
+      load[from] -= cell_load[c];
+      load[to] += cell_load[c];
+      own_bytes[from] -= cell_bytes[c];
+      own_bytes[to] += cell_bytes[c];
+    };
+    move(best_cell, b, best_worker);
+    if (best_back != kNone) move(best_back, best_worker, b);
+    moves.push_back({best_cell, best_back, owner});
+  }
+  // The longest run of the moves the budget has a way to (two full workers cannot swap).
+  for (auto m = moves.rbegin(); m != moves.rend(); ++m) {
+    if (!migration_steps(current, Placement::owned(m->owner), cell_bytes, capacity,
+                         kMostMigrationSteps - 1)
+             .empty()) {
+      return m->owner;
+    }
+  }
+  return current.owners();
+}
+
+Placement next_migration_step(const Placement& current, const Placement& full_target,
+                              std::span<const std::uint64_t> cell_bytes,
+                              std::span<const std::uint64_t> capacity) {
+  const auto workers = static_cast<std::uint32_t>(capacity.size());
+  const std::uint32_t cells = current.cell_count();
+  if (full_target.cell_count() != cells || cell_bytes.size() != cells) return current;
+  // Until every leaf is on its new primary the steps go to the primaries alone: a replica kept
+  // or loaded meanwhile would take the room a move passes through.
+  bool primaries_placed = true;
+  for (std::uint32_t c = 0; c < cells; ++c) {
+    primaries_placed = primaries_placed && current.holds(full_target.primary_of(c), c);
+  }
+  const Placement owners_only = Placement::owned(full_target.owners());
+  const Placement& target = primaries_placed ? full_target : owners_only;
+  std::vector<std::vector<std::uint32_t>> holders(cells);
+  std::vector<std::uint64_t> used(workers, 0);
+  // A copy the target does not want goes once one of the leaf's holders in the target holds it
+  // (that one keeps it through the step); any other stays for now.
+  for (std::uint32_t c = 0; c < cells; ++c) {
+    const std::vector<std::uint32_t>& in_target = target.holders[c];
+    const bool settled = std::any_of(in_target.begin(), in_target.end(),
+                                     [&](std::uint32_t w) { return current.holds(w, c); });
+    for (std::uint32_t w : current.holders[c]) {
+      if (w >= workers || (!target.holds(w, c) && settled)) continue;
+      holders[c].push_back(w);
+      used[w] += cell_bytes[c];
+    }
+  }
+  // Then each worker loads what it lacks of the target, as its room allows: the leaves it is
+  // to be the primary of first (their old copies can go at the next step), then the replicas.
+  for (const bool primaries : {true, false}) {
+    for (std::uint32_t c = 0; c < cells; ++c) {
+      const std::vector<std::uint32_t>& in_target = target.holders[c];
+      for (std::size_t k = primaries ? 0 : 1; k < (primaries ? 1 : in_target.size()); ++k) {
+        const std::uint32_t w = in_target[k];
+        const std::vector<std::uint32_t>& h = holders[c];
+        if (w >= workers || std::find(h.begin(), h.end(), w) != h.end() ||
+            used[w] + cell_bytes[c] > capacity[w]) {
+          continue;
+        }
+        holders[c].push_back(w);
+        used[w] += cell_bytes[c];
+      }
+    }
+  }
+  // Its primary: the target's where that holds it, else the one it had, else any holder.
+  Placement step;
+  step.holders = std::move(holders);
+  for (std::uint32_t c = 0; c < cells; ++c) {
+    std::vector<std::uint32_t>& h = step.holders[c];
+    for (const std::uint32_t primary : {target.primary_of(c), current.primary_of(c)}) {
+      const auto at = std::find(h.begin(), h.end(), primary);
+      if (at == h.end()) continue;
+      std::rotate(h.begin(), at, at + 1);
+      break;
+    }
+    if (!h.empty()) std::sort(h.begin() + 1, h.end());
+  }
+  return step;
+}
+
+std::vector<Placement> migration_steps(const Placement& current, const Placement& target,
+                                       std::span<const std::uint64_t> cell_bytes,
+                                       std::span<const std::uint64_t> capacity,
+                                       std::size_t most_steps) {
+  std::vector<Placement> steps;
+  Placement at = current;
+  while (at.holders != target.holders && steps.size() < most_steps) {
+    Placement next = next_migration_step(at, target, cell_bytes, capacity);
+    if (next.holders == at.holders) return {};
+    steps.push_back(next);
+    at = std::move(next);
+  }
+  if (at.holders != target.holders) return {};
+  return steps;
 }
 
 RaySplit RaySplit::primaries(const Placement& placement) {

@@ -78,6 +78,40 @@ Placement plan_replicas_by_load(const Placement& primaries,
                                 std::span<const std::uint64_t> cell_bytes,
                                 std::span<const std::uint64_t> room,
                                 std::span<const double> cell_load);
+// Leaf migration: new primaries for some of the leaves, by cost (`cell_load`, the last frames'
+// CPU time per leaf), where replicas in the room left cannot even the load out. A cost-aware
+// packing under the memory cap: while it lowers the busiest worker's own load (each of its own
+// leaves' whole cost) by kLeastReplicaGain of the mean, one of the busiest worker's leaves goes
+// to the worker that leaves the pair's larger load least, or is swapped for a lighter leaf of
+// that worker's; a move whose new primary must read the leaf (it holds no replica of it) pays
+// kMigrationPenalty of the mean for a mean leaf's bytes, against one that does not. No worker
+// ends with more own bytes than its capacity; each leaf moves once at most a plan.
+// `capacity[w]`: what worker w may hold in all beside its largest frame. Returns every leaf's
+// primary, by leaf.
+inline constexpr double kMigrationPenalty = 0.01;
+std::vector<std::uint32_t> plan_owners_by_load(const Placement& current,
+                                               std::span<const std::uint64_t> cell_bytes,
+                                               std::span<const std::uint64_t> capacity,
+                                               std::span<const double> cell_load);
+// One step from `current` toward `target` that never leaves a leaf without a holder and never
+// puts a worker over its capacity: a copy the target does not want goes once a holder of the
+// leaf in the target holds it, and each worker then loads what it lacks as its room allows
+// (its new own leaves first). Until every leaf is on its new primary the steps go to the
+// primaries alone, and the replicas come after. Between two steps the frames are cast on the
+// step's placement:
+// a leaf's old primary keeps casting it until its new one has loaded it. `current` itself
+// where no step is possible (two full workers that would swap leaves).
+Placement next_migration_step(const Placement& current, const Placement& target,
+                              std::span<const std::uint64_t> cell_bytes,
+                              std::span<const std::uint64_t> capacity);
+// The steps from `current` to `target` (the last one `target`), or none where they take more
+// than `most_steps` or get stuck. plan_owners_by_load plans owners one step short of
+// kMostMigrationSteps, for the replicas' step after them.
+inline constexpr std::size_t kMostMigrationSteps = 5;
+std::vector<Placement> migration_steps(const Placement& current, const Placement& target,
+                                       std::span<const std::uint64_t> cell_bytes,
+                                       std::span<const std::uint64_t> capacity,
+                                       std::size_t most_steps = kMostMigrationSteps);
 // The busiest worker's load when `placement`'s holders share `loads` as balanced_shares does.
 double balanced_max_load(const Placement& placement, std::span<const double> loads,
                          std::uint32_t workers);

@@ -169,49 +169,84 @@ bool load(const Setup& setup, std::uint64_t sequence, std::uint32_t worker, Load
   return true;
 }
 
-// The replicas `placement` gives this worker, in place of those it held. A replica that does
-// not load (over the budget, a part that cannot be read) is left out and logged: the master
-// plans by what the workers report they hold. False where the master moved on meanwhile.
+// The leaves `placement` gives this worker (its own and its replicas), in place of those it
+// held: a leaf it holds already stays loaded (whatever it was before: a replica that becomes
+// its own, as a leaf migrates), the others go, and those it lacks are read and uploaded. A
+// leaf that does not load (over the budget, a part that cannot be read) is left out and
+// logged: the master plans by what the workers report they hold, and never gives a worker's
+// last copy of a leaf away before another holder has reported it. False where the master moved
+// on meanwhile.
 bool hold(const Setup& setup, std::uint64_t sequence, const Placement& placement,
           std::uint32_t worker, LoadedCell& loaded) {
   const Clock::time_point start = Clock::now();
-  // The old replicas' memory goes first.
-  if (loaded.cells.size() > loaded.own) loaded.cells.resize(loaded.own);
-  loaded.report.replicas.clear();
-  const std::vector<std::uint32_t> wanted = placement.replicas_of(worker);
+  const std::vector<std::uint32_t> wanted = placement.cells_of(worker);
+  // What goes, goes first: its memory is the new leaves'.
+  std::erase_if(loaded.cells, [&](const HeldCell& c) {
+    return std::find(wanted.begin(), wanted.end(), c.cell) == wanted.end();
+  });
+  std::vector<std::uint32_t> missing;
+  for (std::uint32_t cell : wanted) {
+    if (std::none_of(loaded.cells.begin(), loaded.cells.end(),
+                     [&](const HeldCell& c) { return c.cell == cell; })) {
+      missing.push_back(cell);
+    }
+  }
   // Every part is read before any is uploaded. Reading and uploading one part at a time (so the
   // host holds one replica's triangles, not all) measured 25-40 % more CPU a frame at 8 workers
   // on llvmpipe, for the same scenes: where the allocator then puts the uploads matters to the
-  // casts. The parts go when the replicas are up.
+  // casts. The parts go when the leaves are up.
   std::optional<std::vector<absl::StatusOr<scene::Mesh>>> read =
-      read_parts(setup, sequence, wanted);
+      read_parts(setup, sequence, missing);
   if (!read) return false;
   std::vector<absl::StatusOr<scene::Mesh>>& parts = *read;
-  if (!loaded.status.ok() || loaded.cells.empty()) return true;
-  for (std::size_t k = 0; k < wanted.size(); ++k) {
-    const std::uint32_t replica = wanted[k];
-    const std::uint64_t held = loaded.report.held_bytes();
+  if (!loaded.status.ok() || !loaded.renderer) return true;
+  for (std::size_t k = 0; k < missing.size(); ++k) {
+    std::uint64_t held = 0;
+    for (const HeldCell& c : loaded.cells) held += c.scene ? c.scene->footprint_bytes() : 0;
     absl::StatusOr<std::unique_ptr<gpu::GpuScene>> scene =
         absl::ResourceExhaustedError("the budget is spent");
     if (!parts[k].ok()) {
       scene = parts[k].status();
     } else if (setup.memory_budget == 0 || held < setup.memory_budget) {
-      scene = upload_cell(setup, replica, *parts[k], *loaded.renderer,
+      scene = upload_cell(setup, missing[k], *parts[k], *loaded.renderer,
                           setup.memory_budget == 0 ? 0 : setup.memory_budget - held);
     }
     if (!scene.ok()) {
-      spdlog::warn("worker {}: no replica of cell {}: {}", worker + 1, replica,
+      spdlog::warn("worker {}: no copy of cell {}: {}", worker + 1, missing[k],
                    std::string(scene.status().message()));
       continue;
     }
-    const std::uint64_t bytes = *scene ? (*scene)->footprint_bytes() : 0;
-    loaded.report.replicas.push_back({replica, parts[k]->triangle_count(), bytes});
-    loaded.cells.push_back({replica, parts[k]->triangle_count(), *std::move(scene)});
+    loaded.cells.push_back({missing[k], parts[k]->triangle_count(), *std::move(scene)});
+  }
+  // Its own leaves first, each list in increasing order, and the report's lists the same.
+  const std::vector<std::uint32_t> own = placement.own_cells(worker);
+  const auto is_own = [&](std::uint32_t cell) {
+    return std::find(own.begin(), own.end(), cell) != own.end();
+  };
+  std::sort(loaded.cells.begin(), loaded.cells.end(), [&](const HeldCell& a, const HeldCell& b) {
+    const bool a_own = is_own(a.cell), b_own = is_own(b.cell);
+    return a_own != b_own ? a_own : a.cell < b.cell;
+  });
+  loaded.own = 0;
+  loaded.report.own.clear();
+  loaded.report.replicas.clear();
+  loaded.report.triangles = 0;
+  loaded.report.gpu_bytes = 0;
+  for (const HeldCell& c : loaded.cells) {
+    const CellUpload upload{c.cell, c.triangles, c.scene ? c.scene->footprint_bytes() : 0};
+    if (is_own(c.cell)) {
+      ++loaded.own;
+      loaded.report.own.push_back(upload);
+      loaded.report.triangles += c.triangles;
+      loaded.report.gpu_bytes += upload.gpu_bytes;
+    } else {
+      loaded.report.replicas.push_back(upload);
+    }
   }
   share_budget(setup, loaded);
-  spdlog::info("worker {}: {} replicas ({}) in {:.0f} ms", worker + 1,
-               loaded.report.replicas.size(),
-               gpu::format_bytes(loaded.report.held_bytes() - loaded.report.gpu_bytes),
+  spdlog::info("worker {}: {} leaves of its own and {} replicas ({} in all), {} read, in {:.0f} ms",
+               worker + 1, loaded.report.own.size(), loaded.report.replicas.size(),
+               gpu::format_bytes(loaded.report.held_bytes()), missing.size(),
                milliseconds_since(start));
   return true;
 }

@@ -438,6 +438,23 @@ TEST(Cluster, BalancedFramesAreExactWithinTheBudget) {
   }
 }
 
+// Every leaf is one worker's own, whatever migrated.
+void expect_one_primary_a_leaf(const nlohmann::json& placement_line) {
+  const auto leaves = placement_line["leaves_per_cell"].get<std::size_t>() *
+                      placement_line["placement"].size();
+  std::vector<int> primaries(leaves, 0);
+  for (const nlohmann::json& w : placement_line["placement"]) {
+    for (const nlohmann::json& leaf : w["own"]) {
+      const auto cell = leaf["cell"].get<std::size_t>();
+      ASSERT_LT(cell, leaves) << placement_line.dump();
+      ++primaries[cell];
+    }
+  }
+  for (std::size_t c = 0; c < leaves; ++c) {
+    EXPECT_EQ(primaries[c], 1) << "leaf " << c << ": " << placement_line.dump();
+  }
+}
+
 // Leaves finer than workers where a whole cell's replica does not fit (scene/bsp.h): room for
 // 0.7 of the largest cell beside each worker's own and its frame's targets (DDA's grid, whose
 // estimate the master plans by stays close over its measure: PlaneMovesKeepFramesExact says
@@ -483,12 +500,12 @@ TEST(Cluster, LeavesBalanceWithinATightBudgetAndStayExact) {
     EXPECT_GT(balanced, 0) << what << ": no frame was split among the leaves' holders";
     EXPECT_GT(continued, 0u) << what << ": no ray went on between a worker's own leaves";
     const nlohmann::json held = placement(r);
+    expect_one_primary_a_leaf(held);
     EXPECT_GT(held["leaves_per_cell"].get<int>(), 1) << held.dump();
     EXPECT_GT(held["replicas"].get<int>(), 0) << held.dump();
     for (const nlohmann::json& w : held["placement"]) {
       // Memory within the budget, replicas included.
       EXPECT_LE(w["held_bytes"].get<std::uint64_t>() + kTargets32, budget) << w.dump();
-      EXPECT_EQ(w["own"].size(), held["leaves_per_cell"].get<std::size_t>()) << w.dump();
       std::uint64_t own_bytes = 0;
       for (const nlohmann::json& leaf : w["own"])
         own_bytes += leaf["gpu_bytes"].get<std::uint64_t>();
@@ -520,6 +537,70 @@ TEST(Cluster, LeavesBalanceWithinATightBudgetAndStayExact) {
   const ProcessRun chosen =
       cluster(kWorkers, fmt::format("--batch {} --json --worker-memory {}", scene, budget));
   check(chosen, fmt::format("--leaves auto in {} B", budget), 1);
+}
+
+// Leaf migration (Master::plan_leaf_moves) mid-orbit: at the budget of the test above, with
+// 4 leaves a cell, windows of 2 frames and `--leaf-migration always` (every window migrates
+// what the packing moves, so that the mechanism is exercised whatever the timings). Every
+// frame equals one worker's, in the middle of a migration's steps too, balanced or not, both
+// strategies, continuation on and off; every worker stays within its budget at every frame,
+// replicas included; each leaf has one primary at every frame; leaves migrate in the
+// balanced frames, and the unbalanced ones go back to the BSP's owners.
+TEST(Cluster, LeavesMigrateMidOrbitAndFramesStayExact) {
+  const std::string& scene = kBunnyDdaOrbit32;
+  const auto expected = single_worker(scene);
+  ASSERT_EQ(expected.size(), 36u);
+  constexpr int kWorkers = 4, kLeaves = 4;
+  const ProcessRun probe = cluster(kWorkers, fmt::format("--batch {} --json --balance off", scene));
+  ASSERT_EQ(probe.exit_code, 0) << probe.err;
+  const std::uint64_t budget = kTargets32 + largest_cell(placement(probe)) * 17 / 10;
+  const ProcessRun r = cluster(
+      kWorkers, fmt::format("--batch {} --json --leaves {} --worker-memory {} --strategy "
+                            "passing,sort-last --balance on,off --local-continuation on,off "
+                            "--plane-move-window 2 --plane-move-payback 0 --leaf-migration always",
+                            scene, kLeaves, budget));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const std::vector<nlohmann::json> lines = frames(r);
+  ASSERT_EQ(lines.size(), 36u * 8);
+  std::uint64_t migrated = 0;
+  int moved_owners = 0;
+  for (const nlohmann::json& line : lines) {
+    const std::string frame = fmt::format(
+        "{} {} balance {} local {}", line["view"].dump(), line["strategy"].dump(),
+        line["balance"].dump(), line["local_continuation"].dump());
+    EXPECT_EQ(line["primid_digest"], expected.at(line["view"]).first) << frame;
+    EXPECT_EQ(line["z_digest"], expected.at(line["view"]).second) << frame;
+    expect_rays_conserved(line, frame);
+    expect_round_work_adds_up(line, frame);
+    const auto leaves_migrated = line["leaves_migrated"].get<std::uint64_t>();
+    if (line["balance"] == false) {
+      EXPECT_EQ(leaves_migrated, 0u) << frame;
+    }
+    migrated += leaves_migrated;
+    std::vector<int> primaries(kWorkers * kLeaves, 0);
+    bool nested = true;
+    for (std::size_t w = 0; w < line["ranks"].size(); ++w) {
+      const nlohmann::json& rank = line["ranks"][w];
+      EXPECT_LE(rank["held_bytes"].get<std::uint64_t>() + kTargets32, budget) << frame;
+      for (const nlohmann::json& leaf : rank["own_leaves"]) {
+        const auto c = leaf.get<std::size_t>();
+        ASSERT_LT(c, primaries.size()) << frame;
+        ++primaries[c];
+        nested = nested && c / kLeaves == w;
+      }
+    }
+    for (std::size_t c = 0; c < primaries.size(); ++c) {
+      EXPECT_EQ(primaries[c], 1) << frame << ": leaf " << c;
+    }
+    if (line["balance"] == false) {
+      EXPECT_TRUE(nested) << frame << ": unbalanced frames are cast on the BSP's owners";
+    }
+    moved_owners += !nested;
+  }
+  EXPECT_GT(migrated, 0u) << r.err;
+  EXPECT_GT(moved_owners, 0) << "no frame was cast with a worker owning other than its cell's";
+  EXPECT_NE(r.err.find("leaves migrated"), std::string::npos) << r.err;
+  expect_one_primary_a_leaf(placement(r));
 }
 
 // Plane moves (server/master.h) where no replica fits: a budget with room for under a third

@@ -209,15 +209,18 @@ const std::string kLongerOrbit =
 // A 4-worker orbit (`flags` beside the batch's) whose worker `victim` is SIGKILLed after 5
 // frames: one frame is recovered on the 3 left, every frame equals one worker's, and the log
 // says `replanned` of the re-plan.
-void expect_kill_mid_orbit_recovered(const std::string& name, const std::string& flags,
-                                     std::size_t victim, const std::string& replanned) {
+std::vector<nlohmann::json> expect_kill_mid_orbit_recovered(const std::string& name,
+                                                            const std::string& flags,
+                                                            std::size_t victim,
+                                                            const std::string& replanned) {
   const auto expected = single_worker(kOrbit);
   Job job(name, 4, fmt::format("--batch {} --json {} {}", kOrbit, flags, kTimeout));
-  ASSERT_TRUE(job.wait_for_frames(5)) << job.log();
+  EXPECT_TRUE(job.wait_for_frames(5)) << job.log();
   const std::vector<pid_t> workers = job.workers();
-  ASSERT_EQ(workers.size(), 4u);
-  ASSERT_EQ(kill(workers[victim], SIGKILL), 0);
-  ASSERT_TRUE(job.process().wait_for(300s)) << job.log();
+  EXPECT_EQ(workers.size(), 4u);
+  if (workers.size() != 4u) return {};
+  EXPECT_EQ(kill(workers[victim], SIGKILL), 0);
+  EXPECT_TRUE(job.process().wait_for(300s)) << job.log();
   const std::vector<nlohmann::json> frames = job.frames();
   expect_exact(frames, expected);
   EXPECT_EQ(recovered_frames(frames), 1) << job.log();
@@ -226,6 +229,7 @@ void expect_kill_mid_orbit_recovered(const std::string& name, const std::string&
   EXPECT_NE(job.log().find("recovered on 3 workers"), std::string::npos) << job.log();
   EXPECT_NE(job.log().find(replanned), std::string::npos) << job.log();
   EXPECT_TRUE(job.ranks_left().empty());
+  return frames;
 }
 
 TEST(Failover, AWorkerKilledMidOrbitLeavesEveryFrameExact) {
@@ -239,6 +243,42 @@ TEST(Failover, AWorkerKilledMidOrbitWithLeavesLeavesEveryFrameExact) {
   expect_kill_mid_orbit_recovered("killed_leaves",
                                   "--leaves 4 --plane-move-window 2 --plane-move-payback 0", 1,
                                   "BSP of 3 cells, 4 leaves a cell");
+}
+
+// The same loss after leaves migrated (Master::plan_leaf_moves) at a tight budget: room for
+// 0.7 of a cell beside each worker's own and its frame's, 4 leaves a cell, and every window of
+// 2 frames migrating what the packing moves. The worker is lost with leaves of other cells as
+// its own (or in the middle of the steps): the recovery re-plans the scene over the 3 left,
+// cut into their leaves, and every frame is exact.
+TEST(Failover, AWorkerLostAfterLeavesMigratedIsRecoveredOverTheLeavesLeft) {
+  const ProcessRun probe = shardcast::testing::run(
+      failover_command(4, fmt::format("--batch {} --view 0 --width 96 --height 96 --json "
+                                      "--balance off --traversal dda",
+                                      (kScenesDir / "bunny.ply").string())),
+      120s);
+  ASSERT_EQ(probe.exit_code, 0) << probe.err;
+  std::uint64_t largest = 0;
+  for (const nlohmann::json& line : probe.lines()) {
+    if (!line.contains("placement")) continue;
+    for (const nlohmann::json& w : line["placement"]) {
+      largest = std::max(largest, w["gpu_bytes"].get<std::uint64_t>());
+    }
+  }
+  ASSERT_GT(largest, 0u) << probe.out;
+  constexpr std::uint64_t kTargets96 = 96 * 96 * 34;
+  const std::uint64_t budget = kTargets96 + largest * 17 / 10;
+  const std::vector<nlohmann::json> frames = expect_kill_mid_orbit_recovered(
+      "killed_migrated",
+      fmt::format("--traversal dda --leaves 4 --worker-memory {} --plane-move-window 2 "
+                  "--plane-move-payback 0 --leaf-migration always",
+                  budget),
+      2, "BSP of 3 cells, 4 leaves a cell");
+  std::uint64_t migrated_before_loss = 0;
+  for (const nlohmann::json& f : frames) {
+    if (f["recovered"].get<bool>()) break;
+    migrated_before_loss += f["leaves_migrated"].get<std::uint64_t>();
+  }
+  EXPECT_GT(migrated_before_loss, 0u) << "no leaf migrated before the loss";
 }
 
 // A job of sender_probe: `senders` that stream to rank 0, each but the last SIGKILLed in turn

@@ -10,6 +10,7 @@
 #include <algorithm>
 #include <limits>
 #include <numeric>
+#include <random>
 
 #include "gpu/upload_plan.h"
 #include "scene/bsp.h"
@@ -160,6 +161,173 @@ TEST(Replicas, ByLoadCopiesTheHotLeafFirst) {
                                   std::vector<double>(kWorkers * kLeaves, 1.0))
                 .holders,
             chain.holders);
+}
+
+// Each worker's bytes in `placement`, by worker.
+std::vector<std::uint64_t> held_bytes(const Placement& placement,
+                                      std::span<const std::uint64_t> bytes,
+                                      std::uint32_t workers) {
+  std::vector<std::uint64_t> held(workers, 0);
+  for (std::uint32_t c = 0; c < placement.cell_count(); ++c) {
+    for (std::uint32_t w : placement.holders[c]) held[w] += bytes[c];
+  }
+  return held;
+}
+
+TEST(Migration, HotLeavesOfOneWorkerSpreadWithinTheCapacity) {
+  constexpr std::uint32_t kWorkers = 4, kLeaves = 8;
+  const Placement primaries = Placement::primaries(kWorkers * kLeaves, kLeaves);
+  std::vector<std::uint64_t> bytes(kWorkers * kLeaves, 10);
+  bytes[3] = 12;  // leaves of different sizes
+  bytes[12] = 8;
+  std::vector<double> loads(kWorkers * kLeaves, 1.0);
+  for (std::uint32_t c = 0; c < kLeaves; ++c) loads[c] = 10.0 + 0.1 * c;  // worker 0's, all hot
+  // 1.15 cells a worker: a leaf of room beside the own ones, where three replicas cannot take
+  // eight hot leaves' load.
+  const std::vector<std::uint64_t> capacity(kWorkers, 92);
+  std::vector<std::uint64_t> room(kWorkers);
+  const std::vector<std::uint64_t> own_before = held_bytes(primaries, bytes, kWorkers);
+  for (std::uint32_t w = 0; w < kWorkers; ++w) room[w] = capacity[w] - own_before[w];
+  const Placement current = plan_replicas_by_load(primaries, bytes, room, loads);
+  const Placement replicas_only = current;
+
+  const std::vector<std::uint32_t> owners = plan_owners_by_load(current, bytes, capacity, loads);
+  ASSERT_EQ(owners.size(), primaries.cell_count());
+  EXPECT_NE(owners, primaries.owners()) << "hot leaves migrate";
+  const Placement own_after = Placement::owned(owners);
+  const std::vector<std::uint64_t> own_bytes = held_bytes(own_after, bytes, kWorkers);
+  std::vector<std::uint64_t> room_after(kWorkers);
+  for (std::uint32_t w = 0; w < kWorkers; ++w) {
+    EXPECT_LE(own_bytes[w], capacity[w]) << "worker " << w;
+    room_after[w] = capacity[w] - own_bytes[w];
+  }
+  const Placement migrated = plan_replicas_by_load(own_after, bytes, room_after, loads);
+  EXPECT_LT(balanced_max_load(migrated, loads, kWorkers),
+            0.6 * balanced_max_load(replicas_only, loads, kWorkers))
+      << "migration evens out what two leaves of replica room cannot";
+  for (std::uint32_t w = 0; w < kWorkers; ++w) {
+    EXPECT_LE(held_bytes(migrated, bytes, kWorkers)[w], capacity[w]) << "worker " << w;
+  }
+
+  // The steps there: every leaf held at each, by its old primary until its new one holds it,
+  // and no worker over its capacity.
+  const std::vector<Placement> steps = migration_steps(current, migrated, bytes, capacity);
+  ASSERT_FALSE(steps.empty());
+  ASSERT_LE(steps.size(), kMostMigrationSteps);
+  EXPECT_EQ(steps.back().holders, migrated.holders);
+  for (std::size_t k = 0; k < steps.size(); ++k) {
+    const Placement& step = steps[k];
+    const Placement& before = k == 0 ? current : steps[k - 1];
+    const std::vector<std::uint64_t> held = held_bytes(step, bytes, kWorkers);
+    for (std::uint32_t w = 0; w < kWorkers; ++w) {
+      EXPECT_LE(held[w], capacity[w]) << "step " << k << ", worker " << w;
+    }
+    for (std::uint32_t c = 0; c < step.cell_count(); ++c) {
+      ASSERT_FALSE(step.holders[c].empty()) << "step " << k << ", leaf " << c;
+      EXPECT_TRUE(step.holds(current.primary_of(c), c) || step.holds(migrated.primary_of(c), c))
+          << "step " << k << ", leaf " << c;
+      // A copy that goes was held after the step by a holder that keeps it.
+      for (std::uint32_t w : before.holders[c]) {
+        if (step.holds(w, c)) continue;
+        EXPECT_TRUE(std::any_of(step.holders[c].begin(), step.holders[c].end(),
+                                [&](std::uint32_t x) { return before.holds(x, c); }))
+            << "step " << k << ", leaf " << c;
+      }
+    }
+  }
+}
+
+TEST(Migration, NoLeafMovesWhereTheLoadIsEvenOrNoWorkerHasRoom) {
+  constexpr std::uint32_t kWorkers = 4, kLeaves = 4;
+  const Placement primaries = Placement::primaries(kWorkers * kLeaves, kLeaves);
+  const std::vector<std::uint64_t> bytes(kWorkers * kLeaves, 10);
+  std::vector<double> loads(kWorkers * kLeaves, 1.0);
+  const std::vector<std::uint64_t> roomy(kWorkers, 60);
+  EXPECT_EQ(plan_owners_by_load(primaries, bytes, roomy, loads), primaries.owners());
+  // Hot, but every worker's capacity is its own leaves: no leaf can be loaded beside them, so
+  // no swap has a way there.
+  for (std::uint32_t c = 0; c < kLeaves; ++c) loads[c] = 20.0;
+  const std::vector<std::uint64_t> full(kWorkers, 40);
+  EXPECT_EQ(plan_owners_by_load(primaries, bytes, full, loads), primaries.owners());
+  // One leaf of room each: hot leaves go, and the way there keeps every worker in its
+  // capacity.
+  const std::vector<std::uint64_t> one(kWorkers, 50);
+  const std::vector<std::uint32_t> owners = plan_owners_by_load(primaries, bytes, one, loads);
+  std::uint32_t moved = 0;
+  for (std::uint32_t c = 0; c < kLeaves; ++c) moved += owners[c] != 0;
+  EXPECT_GE(moved, 2u);
+  const std::vector<std::uint64_t> own = held_bytes(Placement::owned(owners), bytes, kWorkers);
+  for (std::uint32_t w = 0; w < kWorkers; ++w) EXPECT_LE(own[w], one[w]);
+  EXPECT_FALSE(migration_steps(primaries, Placement::owned(owners), bytes, one).empty());
+}
+
+TEST(Migration, AnyPlannedMigrationHasAWayThereWithItsReplicas) {
+  std::mt19937 engine(32);
+  const auto random = [&engine] { return static_cast<std::uint32_t>(engine()); };
+  int migrated = 0;
+  for (int trial = 0; trial < 200; ++trial) {
+    const std::uint32_t workers = 2 + random() % 7, leaves = 1u << (random() % 4);
+    const std::uint32_t cells = workers * leaves;
+    const Placement primaries = Placement::primaries(cells, leaves);
+    std::vector<std::uint64_t> bytes(cells);
+    std::vector<double> loads(cells);
+    for (std::uint32_t c = 0; c < cells; ++c) {
+      bytes[c] = 5 + random() % 10;
+      const double hot = random() % 4 == 0 ? 20.0 : 1.0;
+      loads[c] = hot * (1.0 + static_cast<double>(random() % 100) / 100.0);
+    }
+    const std::vector<std::uint64_t> own = held_bytes(primaries, bytes, workers);
+    std::vector<std::uint64_t> capacity(workers), room(workers);
+    for (std::uint32_t w = 0; w < workers; ++w) {
+      capacity[w] = *std::max_element(own.begin(), own.end()) + random() % 30;
+      room[w] = capacity[w] - own[w];
+    }
+    const Placement current = plan_replicas_by_load(primaries, bytes, room, loads);
+    const std::vector<std::uint32_t> owners = plan_owners_by_load(current, bytes, capacity, loads);
+    if (owners == current.owners()) continue;
+    ++migrated;
+    const std::vector<std::uint64_t> after = held_bytes(Placement::owned(owners), bytes, workers);
+    for (std::uint32_t w = 0; w < workers; ++w) {
+      ASSERT_LE(after[w], capacity[w]) << "trial " << trial;
+      room[w] = capacity[w] - after[w];
+    }
+    const Placement planned = plan_replicas_by_load(Placement::owned(owners), bytes, room, loads);
+    const std::vector<Placement> steps = migration_steps(current, planned, bytes, capacity);
+    ASSERT_FALSE(steps.empty()) << "trial " << trial;
+    for (const Placement& step : steps) {
+      const std::vector<std::uint64_t> held = held_bytes(step, bytes, workers);
+      for (std::uint32_t w = 0; w < workers; ++w) ASSERT_LE(held[w], capacity[w]);
+      for (const auto& h : step.holders) ASSERT_FALSE(h.empty());
+    }
+  }
+  EXPECT_GT(migrated, 20);
+}
+
+TEST(Migration, TwoFullWorkersCannotSwap) {
+  Placement current = Placement::primaries(2, 1);
+  const std::vector<std::uint64_t> bytes = {10, 10};
+  const std::vector<std::uint64_t> capacity = {10, 10};
+  const Placement swapped = Placement::owned(std::vector<std::uint32_t>{1, 0});
+  EXPECT_EQ(next_migration_step(current, swapped, bytes, capacity).holders, current.holders);
+  EXPECT_TRUE(migration_steps(current, swapped, bytes, capacity).empty());
+  // With room for one more on either, it takes three steps: in, out and in, out.
+  const std::vector<std::uint64_t> roomy = {20, 10};
+  const std::vector<Placement> steps = migration_steps(current, swapped, bytes, roomy);
+  ASSERT_EQ(steps.size(), 3u);
+  EXPECT_EQ(steps.back().holders, swapped.holders);
+}
+
+TEST(Migration, ALeafHeldAsAReplicaMovesBeforeOneThatMustBeRead) {
+  constexpr std::uint32_t kWorkers = 2, kLeaves = 4;
+  Placement current = Placement::primaries(kWorkers * kLeaves, kLeaves);
+  const std::vector<std::uint64_t> bytes(kWorkers * kLeaves, 10);
+  std::vector<double> loads(kWorkers * kLeaves, 1.0);
+  loads[1] = loads[2] = 8.0;  // worker 0's, equally hot
+  current.holders[2].push_back(1);  // worker 1 holds a replica of leaf 2
+  const std::vector<std::uint64_t> capacity(kWorkers, 60);
+  const std::vector<std::uint32_t> owners = plan_owners_by_load(current, bytes, capacity, loads);
+  EXPECT_EQ(owners[2], 1u) << "the copy already held migrates";
+  EXPECT_EQ(owners[1], 0u);
 }
 
 TEST(RaySplit, PiecesNameTheirWorkersAndNoPiecesThePrimary) {

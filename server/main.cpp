@@ -451,11 +451,11 @@ void print_balance_comparison(const std::vector<std::pair<Combination, SummaryRo
                m.predicted_unbounded, m.predicted - m.predicted_unbounded, m.pause_ms);
   }
   for (const server::Master::ReplicaMove& m : master.replica_moves()) {
-    fmt::print("replica move before frame {}: the window's busiest worker {:.2f} of the mean "
+    fmt::print("replica move before frame {}: {} busiest worker {:.2f} of the mean "
                "over the replicas before it, {:.2f} over the {} after it ({} leaves migrated); "
                "pause {:.0f} ms\n",
-               m.before_frame, m.predicted_before, m.predicted_after, m.replicas,
-               m.leaves_migrated, m.pause_ms);
+               m.before_frame, m.for_view ? "for the view's rays, the" : "the window's",
+               m.predicted_before, m.predicted_after, m.replicas, m.leaves_migrated, m.pause_ms);
   }
   // Each balanced row against the nearest unbalanced row of the same settings after it (or
   // before it), each row used once: `--balance on,off,on,off` interleaves the two.

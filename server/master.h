@@ -125,6 +125,7 @@ class Master {
     double predicted_after = 1.0;
     std::size_t replicas = 0;  // after it
     std::size_t leaves_migrated = 0;  // leaves whose primary it changed
+    bool for_view = false;  // placed for a path's first view, by its predicted rays
     double pause_ms = 0.0;
   };
   const std::vector<ReplicaMove>& replica_moves() const { return replica_moves_; }
@@ -221,10 +222,20 @@ class Master {
   // A frame's CPU time per cell into the replica-move window; true where the window just
   // closed, so that the next frame re-places the replicas first.
   bool count_for_replica_move(std::span<const worker::CellWork> work);
-  // Re-places the replicas by the window's cost where that lowers the busiest worker's
-  // predicted load by a twentieth and the saving repays the pause: whether it moved them. The
-  // windows double after each move and after each window that does not move.
+  // Re-places the replicas (and migrates leaves) by the window's cost: move_leaves. The
+  // windows keep their length.
   absl::StatusOr<bool> move_replicas();
+  // A path's first balanced frame places the replicas (and migrates leaves) for the view, by
+  // the rays the planner predicts in each leaf (worker::BalancePlanner::predicted_loads): the
+  // chain's placement knows nothing of the view, and a whole window of frames paid for that.
+  absl::Status place_for_view(const scene::RayRouter& router,
+                              const worker::FrameRequest& request);
+  // Re-places the replicas by `loads` per leaf (the CPU ms of `frames` frames where
+  // `measured`, else a view's predicted rays) where that lowers the busiest worker's predicted
+  // load by a twentieth and, for measured loads, the saving repays the pause; some leaves
+  // migrate too where plan_leaf_moves says so. Whether it moved them.
+  absl::StatusOr<bool> move_leaves(std::span<const double> loads, std::uint32_t frames,
+                                   bool measured);
   // The placement a replica move goes to, by the window's cost per leaf: the replicas
   // re-placed beside the primaries, or, where it evens the loads out better
   // (ClusterOptions::leaf_migration), some leaves migrated to new primaries as well

@@ -73,10 +73,21 @@ absl::StatusOr<ClusterFrameStats> Master::render_once(const worker::FrameRequest
   const scene::Camera& camera = request.camera;
   const Clock::time_point start = Clock::now();
   ClusterFrameStats stats;
+  const bool path_start = path_start_;
   if (absl::Status cut = prepare_cut(request.balance, stats); !cut.ok()) return cut;
   absl::StatusOr<scene::RayRouter> router =
       scene::RayRouter::create(setup_.tree, setup_.origin, camera);
   if (!router.ok()) return router.status();
+  if (path_start && request.balance && !migration_target_) {
+    const Clock::time_point view_start = Clock::now();
+    const std::size_t moves = replica_moves_.size();
+    if (absl::Status placed = place_for_view(*router, request); !placed.ok()) return placed;
+    if (replica_moves_.size() > moves) {
+      stats.replicas_moved = true;
+      stats.replica_move_ms = milliseconds_since(view_start);
+      stats.leaves_migrated = replica_moves_.back().leaves_migrated;
+    }
+  }
   worker::Command command;
   command.kind = worker::CommandKind::kFrame;
   command.frame = ++frames_;
@@ -86,7 +97,7 @@ absl::StatusOr<ClusterFrameStats> Master::render_once(const worker::FrameRequest
                       : worker::RaySplit::primaries(placement_);
   stats.balanced = std::any_of(command.split.cells.begin(), command.split.cells.end(),
                                [](const worker::CellSplit& c) { return !c.ends.empty(); });
-  stats.plan_ms = milliseconds_since(start) - stats.plane_move_ms;
+  stats.plan_ms = milliseconds_since(start) - stats.plane_move_ms - stats.replica_move_ms;
   stats.held_bytes.clear();
   stats.own_leaves.clear();
   for (const worker::WorkerReport& r : reports_) {

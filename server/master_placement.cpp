@@ -221,16 +221,34 @@ absl::Status Master::step_migration() {
 }
 
 absl::StatusOr<bool> Master::move_replicas() {
-  const Clock::time_point start = Clock::now();
-  const std::uint32_t workers = worker_count();
   const std::vector<double> loads = replica_window_.cell_cpu_ms;
   const std::uint32_t frames = replica_window_.frames;
+  // The windows keep their length: at a leaf's grain a move pauses the frames for a few
+  // replicas' reads, and the camera that made one due goes on moving. (Doubling them after
+  // each move, as the plane moves do, measured 1.18-1.32 median counted work on the 0.94M
+  // bunny's three paths at 17 MiB a worker, against 1.16-1.31 for windows of 6 throughout.)
   replica_window_.clear();
-  // Each window that follows is twice as long: a move is for cost that moved for good.
-  replica_window_.length = std::min(2 * replica_window_.length, kLongestPlaneMoveWindow);
+  return move_leaves(loads, frames, true);
+}
+
+absl::Status Master::place_for_view(const scene::RayRouter& router,
+                                    const worker::FrameRequest& request) {
+  if (replica_window_.length == 0 || worker_count() < 2) return absl::OkStatus();
+  const std::vector<double> rays =
+      planner_.predicted_loads(router, placement_, request.strategy, last_depth_);
+  absl::StatusOr<bool> moved = move_leaves(rays, 1, false);
+  return moved.status();
+}
+
+absl::StatusOr<bool> Master::move_leaves(std::span<const double> loads, std::uint32_t frames,
+                                         bool measured) {
+  const Clock::time_point start = Clock::now();
+  const std::uint32_t workers = worker_count();
   const double mean = std::accumulate(loads.begin(), loads.end(), 0.0) / workers;
-  if (mean <= 0.0 || frames == 0) return false;
+  if (mean <= 0.0 || frames == 0 || loads.size() != placement_.cell_count()) return false;
+  const std::string_view basis = measured ? "the window's loads" : "the view's rays";
   ReplicaMove move;
+  move.for_view = !measured;
   const worker::Placement planned = plan_leaf_moves(loads, move.leaves_migrated);
   move.before_frame = frames_ + 1;
   move.predicted_before = worker::balanced_max_load(placement_, loads, workers) / mean;
@@ -243,16 +261,18 @@ absl::StatusOr<bool> Master::move_replicas() {
   } else {
     for (const worker::WorkerReport& r : reports_) pause_ms = std::max(pause_ms, r.load_ms);
   }
+  // What it saves a frame, where the loads are in CPU ms (a view's rays are not).
   const double saving_ms = (move.predicted_before - move.predicted_after) * mean / frames;
   const bool forced = move.leaves_migrated > 0 &&
                       options_.leaf_migration == ClusterOptions::LeafMigration::kAlways;
   if (!forced && (move.predicted_after > 0.95 * move.predicted_before ||
-                  (options_.plane_move_payback != 0 &&
+                  (measured && options_.plane_move_payback != 0 &&
                    saving_ms * options_.plane_move_payback < pause_ms))) {
     spdlog::info(
-        "no replica move before frame {}: the window's loads would go from {:.2f} to "
-        "{:.2f} (saving {:.2f} ms a frame against a pause of {:.0f} ms)",
-        move.before_frame, move.predicted_before, move.predicted_after, saving_ms, pause_ms);
+        "no replica move before frame {}: {} would go from {:.2f} to {:.2f} (saving {:.2f} ms "
+        "a frame against a pause of {:.0f} ms)",
+        move.before_frame, basis, move.predicted_before, move.predicted_after, saving_ms,
+        pause_ms);
     return false;
   }
   if (move.leaves_migrated > 0) {
@@ -266,9 +286,9 @@ absl::StatusOr<bool> Master::move_replicas() {
   }
   move.pause_ms = milliseconds_since(start);
   spdlog::info(
-      "replicas moved before frame {} in {:.0f} ms: {} of them, {} leaves migrated, the window's "
-      "loads {:.2f} over them against {:.2f} before",
-      move.before_frame, move.pause_ms, placement_.replica_count(), move.leaves_migrated,
+      "replicas moved before frame {} in {:.0f} ms: {} of them, {} leaves migrated, {} "
+      "{:.2f} over them against {:.2f} before",
+      move.before_frame, move.pause_ms, placement_.replica_count(), move.leaves_migrated, basis,
       worker::balanced_max_load(placement_, loads, workers) / mean, move.predicted_before);
   replica_moves_.push_back(move);
   return true;

@@ -308,6 +308,24 @@ Placement next_migration_step(const Placement& current, const Placement& full_ta
       }
     }
   }
+  // Room the moves leave keeps the copies held now that would go (those the full target wants
+  // first): they balance the frames between the steps, and are the first to go at the next.
+  if (!primaries_placed) {
+    for (const bool wanted : {true, false}) {
+      for (std::uint32_t c = 0; c < cells; ++c) {
+        for (std::uint32_t w : current.holders[c]) {
+          const std::vector<std::uint32_t>& h = holders[c];
+          if (w >= workers || full_target.holds(w, c) != wanted ||
+              std::find(h.begin(), h.end(), w) != h.end() ||
+              used[w] + cell_bytes[c] > capacity[w]) {
+            continue;
+          }
+          holders[c].push_back(w);
+          used[w] += cell_bytes[c];
+        }
+      }
+    }
+  }
   // Its primary: the target's where that holds it, else the one it had, else any holder.
   Placement step;
   step.holders = std::move(holders);
@@ -639,7 +657,73 @@ std::vector<std::uint32_t> pixels_at(const SampledWork& s, std::uint32_t c,
   return pixels;
 }
 
+
+// The work each leaf's rays make on a sample of the pixels: each ray's cells by the router's
+// walk, each at its cost per ray, times the chance the ray is still going there.
+SampledWork sample_work(const scene::RayRouter& router, Strategy strategy,
+                        std::span<const float> last_depth, std::span<const double> cost_per_ray,
+                        std::span<const double> pass_on) {
+  const auto cells = static_cast<std::uint32_t>(cost_per_ray.size());
+  SampledWork s;
+  s.width = router.camera().width;
+  s.height = router.camera().height;
+  const double pixels = static_cast<double>(s.width) * s.height;
+  s.stride = std::max<std::uint32_t>(
+      1, static_cast<std::uint32_t>(std::ceil(std::sqrt(pixels / BalancePlanner::kSamples))));
+  s.columns = (s.width + s.stride - 1) / s.stride;
+  s.rows = (s.height + s.stride - 1) / s.stride;
+  s.per_ray.assign(cells, std::vector<double>(std::size_t{s.columns} * s.rows, 0.0));
+  const bool depth_known = last_depth.size() == router.pixel_count();
+  for (std::uint32_t sy = 0; sy < s.rows; ++sy) {
+    const std::uint32_t y = std::min(s.height - 1, sy * s.stride + s.stride / 2);
+    for (std::uint32_t sx = 0; sx < s.columns; ++sx) {
+      const std::uint32_t x = std::min(s.width - 1, sx * s.stride + s.stride / 2);
+      const std::size_t sample = std::size_t{sy} * s.columns + sx;
+      if (strategy == Strategy::kSortLast) {
+        for (std::uint32_t c = 0; c < cells; ++c) {
+          if (router.crosses_cell(x, y, c)) s.per_ray[c][sample] += cost_per_ray[c];
+        }
+        continue;
+      }
+      std::optional<std::uint32_t> cell = router.first_cell(x, y);
+      const double went = depth_known ? last_depth[std::size_t{y} * s.width + x] : 0.0;
+      double reach = 1.0;
+      for (std::uint32_t step = 0; cell && step <= cells; ++step) {
+        // Last frame's ray hit before this cell (the first casts it whatever the depth).
+        if (depth_known && step > 0 && router.entry_distance(x, y, *cell) > went) break;
+        s.per_ray[*cell][sample] += reach * cost_per_ray[*cell];
+        if (!depth_known) reach *= pass_on[*cell];
+        cell = router.next_cell(x, y, *cell);
+      }
+    }
+  }
+  return s;
+}
+
+// Each leaf's sampled work over the whole frame.
+std::vector<double> loads_of(const SampledWork& s) {
+  const auto cells = static_cast<std::uint32_t>(s.per_ray.size());
+  std::vector<double> loads(cells, 0.0);
+  for (std::uint32_t c = 0; c < cells; ++c) {
+    for (std::uint32_t sy = 0; sy < s.rows; ++sy) {
+      const std::uint32_t block_height = std::min(s.stride, s.height - sy * s.stride);
+      loads[c] += s.row_total(c, sy) * block_height;
+    }
+  }
+  return loads;
+}
+
 }  // namespace
+
+std::vector<double> BalancePlanner::predicted_loads(const scene::RayRouter& router,
+                                                    const Placement& placement, Strategy strategy,
+                                                    std::span<const float> last_depth) const {
+  if (placement.cell_count() != router.tree().cell_count() ||
+      placement.cell_count() != cost_per_ray_.size()) {
+    return {};
+  }
+  return loads_of(sample_work(router, strategy, last_depth, cost_per_ray_, pass_on_));
+}
 
 RaySplit BalancePlanner::plan(const scene::RayRouter& router, const Placement& placement,
                               Strategy strategy, std::span<const float> last_depth) {
@@ -652,47 +736,8 @@ RaySplit BalancePlanner::plan(const scene::RayRouter& router, const Placement& p
     return split;
   }
 
-  SampledWork s;
-  s.width = router.camera().width;
-  s.height = router.camera().height;
-  const double pixels = static_cast<double>(s.width) * s.height;
-  s.stride = std::max<std::uint32_t>(
-      1, static_cast<std::uint32_t>(std::ceil(std::sqrt(pixels / kSamples))));
-  s.columns = (s.width + s.stride - 1) / s.stride;
-  s.rows = (s.height + s.stride - 1) / s.stride;
-  s.per_ray.assign(cells, std::vector<double>(std::size_t{s.columns} * s.rows, 0.0));
-  const bool depth_known = last_depth.size() == router.pixel_count();
-  for (std::uint32_t sy = 0; sy < s.rows; ++sy) {
-    const std::uint32_t y = std::min(s.height - 1, sy * s.stride + s.stride / 2);
-    for (std::uint32_t sx = 0; sx < s.columns; ++sx) {
-      const std::uint32_t x = std::min(s.width - 1, sx * s.stride + s.stride / 2);
-      const std::size_t sample = std::size_t{sy} * s.columns + sx;
-      if (strategy == Strategy::kSortLast) {
-        for (std::uint32_t c = 0; c < cells; ++c) {
-          if (router.crosses_cell(x, y, c)) s.per_ray[c][sample] += cost_per_ray_[c];
-        }
-        continue;
-      }
-      std::optional<std::uint32_t> cell = router.first_cell(x, y);
-      const double went = depth_known ? last_depth[std::size_t{y} * s.width + x] : 0.0;
-      double reach = 1.0;
-      for (std::uint32_t step = 0; cell && step <= cells; ++step) {
-        // Last frame's ray hit before this cell (the first casts it whatever the depth).
-        if (depth_known && step > 0 && router.entry_distance(x, y, *cell) > went) break;
-        s.per_ray[*cell][sample] += reach * cost_per_ray_[*cell];
-        if (!depth_known) reach *= pass_on_[*cell];
-        cell = router.next_cell(x, y, *cell);
-      }
-    }
-  }
-
-  std::vector<double> loads(cells, 0.0);
-  for (std::uint32_t c = 0; c < cells; ++c) {
-    for (std::uint32_t sy = 0; sy < s.rows; ++sy) {
-      const std::uint32_t block_height = std::min(s.stride, s.height - sy * s.stride);
-      loads[c] += s.row_total(c, sy) * block_height;
-    }
-  }
+  const SampledWork s = sample_work(router, strategy, last_depth, cost_per_ray_, pass_on_);
+  const std::vector<double> loads = loads_of(s);
   // Without history the loads are ray counts, and a piece's cost is in another unit: none.
   const double piece_cost = has_history_ ? piece_cost_ : 0.0;
   if (fractions_holders_ != placement.holders) fractions_.clear();  // a new placement
@@ -719,7 +764,7 @@ RaySplit BalancePlanner::plan(const scene::RayRouter& router, const Placement& p
   }
 
   split.cells.resize(cells);
-  const auto frame_pixels = static_cast<std::uint32_t>(pixels);
+  const auto frame_pixels = static_cast<std::uint32_t>(std::uint64_t{s.width} * s.height);
   for (std::uint32_t c = 0; c < cells; ++c) {
     const std::vector<std::uint32_t>& holders = placement.holders[c];
     if (holders.size() < 2 || loads[c] <= 0.0) continue;

@@ -192,6 +192,11 @@ class BalancePlanner {
   // no further, in place of the cells' pass-on fractions (ray passing).
   RaySplit plan(const scene::RayRouter& router, const Placement& placement, Strategy strategy,
                 std::span<const float> last_depth = {});
+  // Each leaf's predicted work in the frame `router` casts, as plan() predicts it (ray counts
+  // where the planner has no history); empty where `placement` is not the router's leaves.
+  std::vector<double> predicted_loads(const scene::RayRouter& router, const Placement& placement,
+                                      Strategy strategy,
+                                      std::span<const float> last_depth = {}) const;
   // A frame's measured work: every worker's for every cell it cast, and each worker's CPU time
   // over the frame (empty where not known). What a worker took beyond the model's prediction
   // for it (the fixed costs of its casts, its exchanges, a slower device) is learnt as that

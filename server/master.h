@@ -206,7 +206,10 @@ class Master {
   // The workers' replicas, planned from their reported uploads and the budget left beside
   // each worker's cell and its largest frame; placement_ is what they then report holding.
   absl::Status hold_replicas();
-  // Has the workers hold `planned`'s replicas in place of theirs.
+  // Has the workers hold `planned`, their own leaves and replicas, in place of what they hold
+  // (each keeps what it holds already and reads the rest); placement_ is then what they
+  // report, each leaf's primary the worker that reports it as its own. FAILED_PRECONDITION
+  // where a leaf is left without a holder.
   absl::Status hold(const worker::Placement& planned);
   // What replicas are planned with: every cell's upload as its primary reported it, and each
   // worker's replica_room().

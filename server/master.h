@@ -231,8 +231,9 @@ class Master {
   // A path's first balanced frame places the replicas (and migrates leaves) for the view, by
   // the rays the planner predicts in each leaf (worker::BalancePlanner::predicted_loads): the
   // chain's placement knows nothing of the view, and a whole window of frames paid for that.
-  absl::Status place_for_view(const scene::RayRouter& router,
-                              const worker::FrameRequest& request);
+  // Whether it moved them.
+  absl::StatusOr<bool> place_for_view(const scene::RayRouter& router,
+                                      const worker::FrameRequest& request);
   // Re-places the replicas by `loads` per leaf (the CPU ms of `frames` frames where
   // `measured`, else a view's predicted rays) where that lowers the busiest worker's predicted
   // load by a twentieth and, for measured loads, the saving repays the pause; some leaves

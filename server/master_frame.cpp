@@ -80,9 +80,9 @@ absl::StatusOr<ClusterFrameStats> Master::render_once(const worker::FrameRequest
   if (!router.ok()) return router.status();
   if (path_start && request.balance && !migration_target_) {
     const Clock::time_point view_start = Clock::now();
-    const std::size_t moves = replica_moves_.size();
-    if (absl::Status placed = place_for_view(*router, request); !placed.ok()) return placed;
-    if (replica_moves_.size() > moves) {
+    absl::StatusOr<bool> placed = place_for_view(*router, request);
+    if (!placed.ok()) return placed.status();
+    if (*placed) {
       stats.replicas_moved = true;
       stats.replica_move_ms = milliseconds_since(view_start);
       stats.leaves_migrated = replica_moves_.back().leaves_migrated;
@@ -179,9 +179,7 @@ absl::Status Master::prepare_cut(bool balance, ClusterFrameStats& stats) {
     if (!moved.ok()) return moved.status();
     stats.replicas_moved = *moved;
     stats.replica_move_ms = milliseconds_since(replicas_start);
-    if (*moved && !replica_moves_.empty() && replica_moves_.back().before_frame == frames_ + 1) {
-      stats.leaves_migrated = replica_moves_.back().leaves_migrated;
-    }
+    if (*moved) stats.leaves_migrated = replica_moves_.back().leaves_migrated;
   }
   replica_window_.move_due = false;
   path_start_ = false;

@@ -231,13 +231,11 @@ absl::StatusOr<bool> Master::move_replicas() {
   return move_leaves(loads, frames, true);
 }
 
-absl::Status Master::place_for_view(const scene::RayRouter& router,
-                                    const worker::FrameRequest& request) {
-  if (replica_window_.length == 0 || worker_count() < 2) return absl::OkStatus();
-  const std::vector<double> rays =
-      planner_.predicted_loads(router, placement_, request.strategy, last_depth_);
-  absl::StatusOr<bool> moved = move_leaves(rays, 1, false);
-  return moved.status();
+absl::StatusOr<bool> Master::place_for_view(const scene::RayRouter& router,
+                                            const worker::FrameRequest& request) {
+  if (replica_window_.length == 0 || worker_count() < 2) return false;
+  return move_leaves(planner_.predicted_loads(router, placement_, request.strategy, last_depth_),
+                     1, false);
 }
 
 absl::StatusOr<bool> Master::move_leaves(std::span<const double> loads, std::uint32_t frames,

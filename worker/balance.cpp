@@ -137,7 +137,6 @@ Placement plan_replicas_by_load(const Placement& primaries,
   if (workers < 2 || cell_bytes.size() != cells || cell_load.size() != cells) return placement;
   std::vector<std::uint64_t> left(room.begin(), room.end());
   const double mean = std::accumulate(cell_load.begin(), cell_load.end(), 0.0) / workers;
-  double busiest = balanced_max_load(placement, cell_load, workers);
   for (;;) {
     // The busiest worker's cells, by the shares.
     const std::vector<std::vector<double>> shares =
@@ -145,6 +144,7 @@ Placement plan_replicas_by_load(const Placement& primaries,
     const std::vector<double> load = worker_loads(placement, shares, workers);
     const auto b = static_cast<std::uint32_t>(
         std::max_element(load.begin(), load.end()) - load.begin());
+    const double busiest = load[b];
     double best = busiest;
     std::uint32_t best_cell = cells, best_worker = workers;
     for (std::uint32_t c = 0; c < cells; ++c) {
@@ -170,7 +170,6 @@ Placement plan_replicas_by_load(const Placement& primaries,
     left[best_worker] -= cell_bytes[best_cell];
     placement.holders[best_cell].push_back(best_worker);
     std::sort(placement.holders[best_cell].begin() + 1, placement.holders[best_cell].end());
-    busiest = best;
   }
   // The room left takes the chain's copies, so that a view the window did not see finds a
   // placement as spread as the chain's.
@@ -201,12 +200,8 @@ std::vector<std::uint32_t> plan_owners_by_load(const Placement& current,
     return own_bytes[w] + in - out <= capacity[w];
   };
   std::vector<bool> moved(cells, false);
-  // Each move, and the owners after it.
-  struct Move {
-    std::uint32_t cell, back;
-    std::vector<std::uint32_t> owner;
-  };
-  std::vector<Move> moves;
+  // The owners after each move.
+  std::vector<std::vector<std::uint32_t>> after;
   for (;;) {
     const auto b = static_cast<std::uint32_t>(
         std::max_element(load.begin(), load.end()) - load.begin());
@@ -250,14 +245,14 @@ std::vector<std::uint32_t> plan_owners_by_load(const Placement& current,
     };
     move(best_cell, b, best_worker);
     if (best_back != kNone) move(best_back, best_worker, b);
-    moves.push_back({best_cell, best_back, owner});
+    after.push_back(owner);
   }
   // The longest run of the moves the budget has a way to (two full workers cannot swap).
-  for (auto m = moves.rbegin(); m != moves.rend(); ++m) {
-    if (!migration_steps(current, Placement::owned(m->owner), cell_bytes, capacity,
+  for (auto owners = after.rbegin(); owners != after.rend(); ++owners) {
+    if (!migration_steps(current, Placement::owned(*owners), cell_bytes, capacity,
                          kMostMigrationSteps - 1)
              .empty()) {
-      return m->owner;
+      return *owners;
     }
   }
   return current.owners();
@@ -279,6 +274,16 @@ Placement next_migration_step(const Placement& current, const Placement& full_ta
   const Placement& target = primaries_placed ? full_target : owners_only;
   std::vector<std::vector<std::uint32_t>> holders(cells);
   std::vector<std::uint64_t> used(workers, 0);
+  // Worker w holds leaf c after the step, where it is not already and its room allows.
+  const auto take = [&](std::uint32_t c, std::uint32_t w) {
+    const std::vector<std::uint32_t>& h = holders[c];
+    if (w >= workers || std::find(h.begin(), h.end(), w) != h.end() ||
+        used[w] + cell_bytes[c] > capacity[w]) {
+      return;
+    }
+    holders[c].push_back(w);
+    used[w] += cell_bytes[c];
+  };
   // A copy the target does not want goes once one of the leaf's holders in the target holds it
   // (that one keeps it through the step); any other stays for now.
   for (std::uint32_t c = 0; c < cells; ++c) {
@@ -297,14 +302,7 @@ Placement next_migration_step(const Placement& current, const Placement& full_ta
     for (std::uint32_t c = 0; c < cells; ++c) {
       const std::vector<std::uint32_t>& in_target = target.holders[c];
       for (std::size_t k = primaries ? 0 : 1; k < (primaries ? 1 : in_target.size()); ++k) {
-        const std::uint32_t w = in_target[k];
-        const std::vector<std::uint32_t>& h = holders[c];
-        if (w >= workers || std::find(h.begin(), h.end(), w) != h.end() ||
-            used[w] + cell_bytes[c] > capacity[w]) {
-          continue;
-        }
-        holders[c].push_back(w);
-        used[w] += cell_bytes[c];
+        take(c, in_target[k]);
       }
     }
   }
@@ -314,14 +312,7 @@ Placement next_migration_step(const Placement& current, const Placement& full_ta
     for (const bool wanted : {true, false}) {
       for (std::uint32_t c = 0; c < cells; ++c) {
         for (std::uint32_t w : current.holders[c]) {
-          const std::vector<std::uint32_t>& h = holders[c];
-          if (w >= workers || full_target.holds(w, c) != wanted ||
-              std::find(h.begin(), h.end(), w) != h.end() ||
-              used[w] + cell_bytes[c] > capacity[w]) {
-            continue;
-          }
-          holders[c].push_back(w);
-          used[w] += cell_bytes[c];
+          if (full_target.holds(w, c) == wanted) take(c, w);
         }
       }
     }
